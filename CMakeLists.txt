@@ -1,0 +1,45 @@
+cmake_minimum_required(VERSION 3.25)
+project(beliefdrive VERSION 0.1.0 DESCRIPTION "Risk-aware off-road MPC with learned belief-space dynamics" LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+
+option(BELIEFDRIVE_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+option(BELIEFDRIVE_NATIVE "Compile for the build machine's CPU (-march=native); binaries are not portable" OFF)
+option(BELIEFDRIVE_BUILD_TESTS "Build the unit tests" ON)
+option(BELIEFDRIVE_BUILD_BENCH "Build the Google Benchmark programs" ON)
+
+include(cmake/BeliefdriveOptions.cmake)
+
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(xsimd REQUIRED)
+# Debian's xsimd 8.1 target names `xtl` as a link dependency although xsimd only needs it for
+# xtl::xcomplex support, which beliefdrive does not use; drop it so no xtl package is required.
+set_property(TARGET xsimd PROPERTY INTERFACE_LINK_LIBRARIES "")
+find_package(yaml-cpp REQUIRED)
+find_package(CLI11 REQUIRED)
+find_package(fmt REQUIRED)
+find_package(spdlog REQUIRED)
+find_package(ZLIB REQUIRED)
+find_package(Threads REQUIRED)
+
+if(BELIEFDRIVE_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED)
+  include(GoogleTest)
+endif()
+if(BELIEFDRIVE_BUILD_BENCH)
+  find_package(benchmark REQUIRED)
+endif()
+
+add_subdirectory(src/math)
+add_subdirectory(src/io)
+add_subdirectory(src/vehicle)
+add_subdirectory(src/belief)
+add_subdirectory(src/terrain)
+add_subdirectory(apps/beliefdrive)
+if(BELIEFDRIVE_BUILD_BENCH)
+  add_subdirectory(bench)
+endif()

@@ -1,0 +1,11 @@
+# Benchmarks (make bench builds them in the `native` preset; see README "Benchmarks").
+function(beliefdrive_add_bench name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;DEPS" ${ARGN})
+  add_executable(${name} ${ARG_SOURCES})
+  target_link_libraries(${name} PRIVATE ${ARG_DEPS} benchmark::benchmark benchmark::benchmark_main Threads::Threads)
+endfunction()
+
+beliefdrive_add_bench(vehicle_bench SOURCES vehicle_bench.cc DEPS beliefdrive_vehicle)
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/terrain_bench.cc)
+  beliefdrive_add_bench(terrain_bench SOURCES terrain_bench.cc DEPS beliefdrive_terrain)
+endif()

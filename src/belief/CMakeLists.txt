@@ -1,0 +1,2 @@
+add_library(beliefdrive_belief INTERFACE)
+target_link_libraries(beliefdrive_belief INTERFACE beliefdrive_math)

@@ -1,0 +1,130 @@
+#include "beliefdrive/io/csv.h"
+
+#include <charconv>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <set>
+#include <sstream>
+#include <system_error>
+
+#include <fmt/format.h>
+
+#include "beliefdrive/io/error.h"
+
+namespace beliefdrive::io {
+namespace {
+
+std::string Trim(const std::string& s) {
+  const auto b = s.find_first_not_of(" \t\r");
+  if (b == std::string::npos) return "";
+  const auto e = s.find_last_not_of(" \t\r");
+  return s.substr(b, e - b + 1);
+}
+
+std::vector<std::string> SplitFields(const std::string& line) {
+  std::vector<std::string> out;
+  std::string field;
+  std::istringstream ss(line);
+  while (std::getline(ss, field, ',')) out.push_back(Trim(field));
+  if (!line.empty() && line.back() == ',') out.emplace_back();
+  return out;
+}
+
+}  // namespace
+
+size_t CsvTable::ColumnIndex(const std::string& name) const {
+  for (size_t i = 0; i < header.size(); ++i)
+    if (header[i] == name) return i;
+  throw InputError(source, "header", fmt::format("missing column '{}'", name));
+}
+
+bool CsvTable::HasColumn(const std::string& name) const {
+  for (const auto& h : header)
+    if (h == name) return true;
+  return false;
+}
+
+CsvTable ParseCsv(const std::string& text, const std::string& source) {
+  CsvTable t;
+  t.source = source;
+  std::istringstream in(text);
+  std::string line;
+  size_t line_no = 0;
+  bool have_header = false;
+  while (std::getline(in, line)) {
+    ++line_no;
+    const std::string trimmed = Trim(line);
+    if (trimmed.empty() || trimmed[0] == '#') continue;
+    const auto fields = SplitFields(trimmed);
+    if (!have_header) {
+      std::set<std::string> seen;
+      for (const auto& f : fields) {
+        if (f.empty()) throw InputError(source, fmt::format("row {}", line_no), "empty column name in header");
+        if (!seen.insert(f).second)
+          throw InputError(source, fmt::format("row {}", line_no), fmt::format("duplicate column '{}'", f));
+      }
+      t.header = fields;
+      t.columns.assign(fields.size(), {});
+      have_header = true;
+      continue;
+    }
+    if (fields.size() != t.header.size())
+      throw InputError(source, fmt::format("row {}", line_no),
+                       fmt::format("expected {} fields, found {}", t.header.size(), fields.size()));
+    for (size_t c = 0; c < fields.size(); ++c) {
+      const std::string& f = fields[c];
+      double v = 0.0;
+      const char* end = f.data() + f.size();
+      const auto res = std::from_chars(f.data(), end, v);
+      const bool is_nan_text = f == "nan" || f == "NaN" || f == "NAN" || f == "-nan";
+      if (is_nan_text || (res.ec == std::errc() && res.ptr == end && !std::isfinite(v)))
+        throw InputError(source, fmt::format("row {}, column {}", line_no, t.header[c]),
+                         fmt::format("non-finite value '{}'", f));
+      if (res.ec != std::errc() || res.ptr != end)
+        throw InputError(source, fmt::format("row {}, column {}", line_no, t.header[c]),
+                         fmt::format("'{}' is not a number", f));
+      t.columns[c].push_back(v);
+    }
+  }
+  if (!have_header) throw InputError(source, "", "empty file: no header row");
+  return t;
+}
+
+CsvTable ReadCsv(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) throw InputError(path, "", "cannot open file");
+  std::ostringstream ss;
+  ss << f.rdbuf();
+  return ParseCsv(ss.str(), path);
+}
+
+void WriteCsv(const std::string& path, const std::vector<std::string>& header,
+              const std::vector<std::vector<double>>& columns) {
+  if (header.size() != columns.size())
+    throw std::runtime_error(fmt::format("{}: {} header names for {} columns", path, header.size(), columns.size()));
+  const size_t rows = columns.empty() ? 0 : columns.front().size();
+  for (size_t c = 0; c < columns.size(); ++c)
+    if (columns[c].size() != rows)
+      throw std::runtime_error(fmt::format("{}: column '{}' has {} rows, expected {}", path, header[c],
+                                           columns[c].size(), rows));
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
+    if (!out) throw std::runtime_error(fmt::format("{}: cannot open for writing", tmp));
+    for (size_t c = 0; c < header.size(); ++c) out << (c ? "," : "") << header[c];
+    out << '\n';
+    for (size_t r = 0; r < rows; ++r) {
+      for (size_t c = 0; c < columns.size(); ++c) out << (c ? "," : "") << fmt::format("{:.17g}", columns[c][r]);
+      out << '\n';
+    }
+    out.flush();
+    if (!out) throw std::runtime_error(fmt::format("{}: write failed", tmp));
+  }
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) throw std::runtime_error(fmt::format("{}: cannot rename from {}: {}", path, tmp, ec.message()));
+}
+
+}  // namespace beliefdrive::io

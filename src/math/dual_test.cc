@@ -1,0 +1,70 @@
+// Dual-number derivatives against closed-form derivatives and central differences.
+#include "beliefdrive/math/dual.h"
+
+#include <cmath>
+#include <functional>
+
+#include <gtest/gtest.h>
+
+namespace beliefdrive::math {
+namespace {
+
+using D = Dual<double, 2>;
+
+// f(x, y) evaluated in duals; its gradient against central differences in double.
+template <class F>
+void ExpectGradient(F f, double x, double y) {
+  const D r = f(D::Seed(x, 0), D::Seed(y, 1));
+  const double h = 1e-6;
+  const double gx = (f(D(x + h), D(y)).v - f(D(x - h), D(y)).v) / (2 * h);
+  const double gy = (f(D(x), D(y + h)).v - f(D(x), D(y - h)).v) / (2 * h);
+  EXPECT_NEAR(r.d[0], gx, 1e-7 * (1 + std::abs(gx)));
+  EXPECT_NEAR(r.d[1], gy, 1e-7 * (1 + std::abs(gy)));
+}
+
+TEST(Dual, ArithmeticAndFunctionsMatchFiniteDifferences) {
+  const std::vector<std::function<D(const D&, const D&)>> fs = {
+      [](const D& a, const D& b) { return a * b + a / b - b; },
+      [](const D& a, const D& b) { return math::sin(a) * math::cos(b) + math::tan(a * 0.3); },
+      [](const D& a, const D& b) { return math::tanh(a * b) + math::atan(a - b); },
+      [](const D& a, const D& b) { return math::atan2(a, b) + math::sqrt(a * a + b * b); },
+      [](const D& a, const D& b) { return math::exp(a * 0.1) * math::log(b * b + 1.0); },
+      [](const D& a, const D& b) { return math::signed_square(a - b) + math::sigmoid(a) * 2.0; },
+      [](const D& a, const D& b) { return 3.0 - a + 2.0 / b + (a - 1.0) * 4.0; },
+  };
+  for (const auto& f : fs)
+    for (double x : {-1.3, 0.4, 2.1})
+      for (double y : {-0.7, 0.9, 1.7}) ExpectGradient(f, x, y);
+}
+
+TEST(Dual, SelectMaxMinAbsTakeTheActiveBranch) {
+  const D a = D::Seed(2.0, 0), b = D::Seed(-3.0, 1);
+  const D mx = math::max(a, b), mn = math::min(a, b);
+  EXPECT_EQ(mx.v, 2.0);
+  EXPECT_EQ(mx.d[0], 1.0);
+  EXPECT_EQ(mx.d[1], 0.0);
+  EXPECT_EQ(mn.d[1], 1.0);
+  const D ab = math::abs(b);
+  EXPECT_EQ(ab.v, 3.0);
+  EXPECT_EQ(ab.d[1], -1.0);
+  const D s = math::select(math::less(a, b), a * a, b * b * b);
+  EXPECT_EQ(s.v, -27.0);
+  EXPECT_EQ(s.d[1], 27.0);
+  EXPECT_EQ(math::sign(b).d[1], 0.0);
+}
+
+TEST(Dual, WorksOverSimdBatches) {
+  using B = xsimd::batch<double>;
+  using DB = Dual<B, 1>;
+  alignas(64) double xs[B::size];
+  for (size_t i = 0; i < B::size; ++i) xs[i] = 0.3 * static_cast<double>(i) - 0.5;
+  const DB r = math::sin(DB::Seed(B::load_aligned(xs), 0)) * math::tanh(DB::Seed(B::load_aligned(xs), 0));
+  for (size_t i = 0; i < B::size; ++i) {
+    const double x = xs[i];
+    const double expected = std::cos(x) * std::tanh(x) + std::sin(x) * (1 - std::tanh(x) * std::tanh(x));
+    EXPECT_NEAR(r.d[0].get(i), expected, 1e-14);
+  }
+}
+
+}  // namespace
+}  // namespace beliefdrive::math

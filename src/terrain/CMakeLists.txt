@@ -1,0 +1,2 @@
+add_library(beliefdrive_terrain INTERFACE)
+target_link_libraries(beliefdrive_terrain INTERFACE beliefdrive_math)

@@ -1,0 +1,172 @@
+#include "beliefdrive/vehicle/params.h"
+
+#include <cmath>
+#include <fstream>
+#include <sstream>
+
+#include <fmt/format.h>
+#include <yaml-cpp/yaml.h>
+
+#include "beliefdrive/io/error.h"
+
+namespace beliefdrive::vehicle {
+
+Params<double> DefaultParams() {
+  Params<double> p;
+  // Geometry: DESIGN.md 4 (Polaris RZR S4 1000 with crew and sensors).
+  p.mass = 1450.0;
+  p.wheel_base = 2.981;
+  p.cg_to_front = 1.40;
+  p.cg_to_rear = 1.581;
+  p.half_track = 0.737;
+  p.cg_height = 0.60;
+  p.wheel_radius = 0.32;
+  p.gravity = 9.81;
+  // Steering: full command = 360 steering-wheel degrees = 0.55 rad at the wheels. The linearised
+  // second-order system has omega = sqrt(c0 |c2|) = 12 rad/s and damping ratio 0.8.
+  p.steer_can_per_rad = 360.0 / 0.55;
+  p.steer_command_can = 360.0;
+  p.steer_gamma_c0 = 0.01;
+  p.steer_gamma_c1 = 0.0;
+  p.steer_gamma_c2 = -14400.0;
+  p.steer_damping = 19.2;
+  // Brake: pressure rises at most 3/s, falls at most 5/s (the actuator is slower going up).
+  p.brake_rise_c0 = 8.0;
+  p.brake_rise_c1 = 0.0;
+  p.brake_rise_c2 = -3.0;
+  p.brake_fall_c0 = 6.0;
+  p.brake_fall_c1 = 0.0;
+  p.brake_fall_c2 = -5.0;
+  // Engine: idle 1200 RPM, CVT raises RPM with speed.
+  p.rpm_idle = 1200.0;
+  p.rpm_max = 7000.0;
+  p.rpm_throttle_gain = 4500.0;
+  p.rpm_speed_gain = 150.0;
+  p.rpm_time_constant = 0.25;
+  // F_x: P(e) in kRPM times P(u_t) in N gives ~2.4 kN per axle at full throttle and 4 kRPM.
+  p.engine_poly_c0 = 0.40;
+  p.engine_poly_c1 = 0.35;
+  p.engine_poly_c2 = -0.02;
+  p.throttle_poly_c0 = 0.0;
+  p.throttle_poly_c1 = 1400.0;
+  p.throttle_poly_c2 = 200.0;
+  // Full brake: 2 x 5700 N on 1450 kg, about 0.8 g.
+  p.brake_poly_c0 = 0.0;
+  p.brake_poly_c1 = 5000.0;
+  p.brake_poly_c2 = 700.0;
+  p.brake_stiffness = 1.5;
+  p.rolling_coulomb = 120.0;
+  p.rolling_speed_scale = 0.5;
+  p.rolling_viscous = 15.0;
+  // Tyres: peak |F_y| = 5200 N per axle (mu ~ 0.73), cornering stiffness c_B c_C c_D ~ 58 kN/rad.
+  p.tire_b = 8.0;
+  p.tire_c = 1.4;
+  p.tire_d = -5200.0;
+  p.slip_min_speed = 3.0;
+  // Yaw: first-order lag (0.125 s) to the kinematic yaw rate v delta~ / L (c_r = c_rd).
+  p.yaw_gain = 8.0;
+  p.yaw_damping = 8.0;
+  p.drag_x = 0.012;
+  p.drag_y = 0.05;
+  p.gravity_x = -9.81;
+  p.gravity_y = -9.81;
+  // Suspension: heave 1.5 Hz, zeta 0.5; roll ~2 Hz; pitch ~1.3 Hz.
+  p.spring_k = 32000.0;
+  p.damper_c = 3400.0;
+  p.sprung_mass = 362.0;
+  p.roll_inertia = 110.0;
+  p.pitch_inertia = 1065.0;
+  return p;
+}
+
+int ParamCount() {
+  Params<double> p = DefaultParams();
+  int n = 0;
+  ForEachParam(p, [&](std::string_view, double&) { ++n; });
+  return n;
+}
+
+bool ParamsValid(const Params<double>& p, std::string* error) {
+  auto fail = [&](const std::string& m) {
+    if (error) *error = m;
+    return false;
+  };
+  Params<double> copy = p;
+  std::string bad;
+  ForEachParam(copy, [&](std::string_view name, double& v) {
+    if (bad.empty() && !std::isfinite(v)) bad = fmt::format("{} is not finite", name);
+  });
+  if (!bad.empty()) return fail(bad);
+  const std::pair<const char*, double> positive[] = {
+      {"mass", p.mass}, {"wheel_base", p.wheel_base}, {"cg_to_front", p.cg_to_front},
+      {"cg_to_rear", p.cg_to_rear}, {"half_track", p.half_track}, {"cg_height", p.cg_height},
+      {"wheel_radius", p.wheel_radius}, {"gravity", p.gravity}, {"steer_can_per_rad", p.steer_can_per_rad},
+      {"steer_command_can", p.steer_command_can}, {"rpm_time_constant", p.rpm_time_constant},
+      {"rolling_speed_scale", p.rolling_speed_scale}, {"slip_min_speed", p.slip_min_speed},
+      {"sprung_mass", p.sprung_mass}, {"roll_inertia", p.roll_inertia}, {"pitch_inertia", p.pitch_inertia}};
+  for (const auto& [name, v] : positive)
+    if (!(v > 0.0)) return fail(fmt::format("{} must be > 0 (got {})", name, v));
+  if (std::abs(p.cg_to_front + p.cg_to_rear - p.wheel_base) > 1e-3 * p.wheel_base)
+    return fail(fmt::format("cg_to_front + cg_to_rear ({}) must equal wheel_base ({})",
+                            p.cg_to_front + p.cg_to_rear, p.wheel_base));
+  if (p.brake_stiffness < 1.0) return fail(fmt::format("brake_stiffness must be >= 1 (got {})", p.brake_stiffness));
+  if (p.rpm_max <= p.rpm_idle) return fail("rpm_max must exceed rpm_idle");
+  if (p.spring_k < 0.0 || p.damper_c < 0.0 || p.steer_damping < 0.0 || p.yaw_damping < 0.0)
+    return fail("spring_k, damper_c, steer_damping and yaw_damping must be >= 0");
+  return true;
+}
+
+Params<double> ParseParamsYaml(const std::string& text, const std::string& source) {
+  YAML::Node root;
+  try {
+    root = YAML::Load(text);
+  } catch (const YAML::Exception& e) {
+    throw io::InputError(source, fmt::format("line {}", e.mark.line + 1), std::string("invalid YAML: ") + e.msg);
+  }
+  if (root.IsMap() && root["vehicle"]) root = root["vehicle"];
+  if (!root.IsMap()) throw io::InputError(source, "", "expected a mapping of vehicle parameter names to numbers");
+  Params<double> p = DefaultParams();
+  int known = 0;
+  ForEachParam(p, [&](std::string_view name, double& v) {
+    const YAML::Node n = root[std::string(name)];
+    if (!n) return;
+    ++known;
+    double value = 0.0;
+    try {
+      value = n.as<double>();
+    } catch (const YAML::Exception&) {
+      throw io::InputError(source, fmt::format("field {}", name), "expected a number");
+    }
+    if (!std::isfinite(value)) throw io::InputError(source, fmt::format("field {}", name), "value is not finite");
+    v = value;
+  });
+  if (static_cast<int>(root.size()) != known) {
+    for (const auto& kv : root) {
+      const std::string key = kv.first.as<std::string>();
+      bool found = false;
+      Params<double> probe = DefaultParams();
+      ForEachParam(probe, [&](std::string_view name, double&) { found = found || name == key; });
+      if (!found) throw io::InputError(source, fmt::format("field {}", key), "unknown vehicle parameter");
+    }
+  }
+  std::string error;
+  if (!ParamsValid(p, &error)) throw io::InputError(source, "", error);
+  return p;
+}
+
+Params<double> LoadParamsYaml(const std::string& path) {
+  std::ifstream f(path);
+  if (!f) throw io::InputError(path, "", "cannot open file");
+  std::ostringstream ss;
+  ss << f.rdbuf();
+  return ParseParamsYaml(ss.str(), path);
+}
+
+std::string ParamsToYaml(const Params<double>& p) {
+  Params<double> copy = p;
+  std::string out = "# beliefdrive vehicle parameters (docs/vehicle-model.md)\n";
+  ForEachParam(copy, [&](std::string_view name, double& v) { out += fmt::format("{}: {:.17g}\n", name, v); });
+  return out;
+}
+
+}  // namespace beliefdrive::vehicle
