@@ -1,1 +1,8 @@
-# placeholder
+add_executable(beliefdrive main.cc vehicle_command.cc demo_command.cc)
+target_link_libraries(beliefdrive PRIVATE beliefdrive_vehicle CLI11::CLI11 fmt::fmt)
+
+if(BELIEFDRIVE_BUILD_TESTS)
+  # End-to-end checks of the CLI contract (exit codes, files, messages).
+  add_test(NAME cli_test COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/cli_test.sh $<TARGET_FILE:beliefdrive>
+           ${CMAKE_CURRENT_BINARY_DIR}/cli_test_work)
+endif()

@@ -87,6 +87,7 @@ CsvTable ParseCsv(const std::string& text, const std::string& source) {
                          fmt::format("'{}' is not a number", f));
       t.columns[c].push_back(v);
     }
+    t.line.push_back(line_no);
   }
   if (!have_header) throw InputError(source, "", "empty file: no header row");
   return t;

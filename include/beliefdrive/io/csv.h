@@ -11,6 +11,7 @@ struct CsvTable {
   std::string source;                      ///< file name, for error messages
   std::vector<std::string> header;         ///< column names, in file order
   std::vector<std::vector<double>> columns;
+  std::vector<size_t> line;                ///< 1-based file line of each data row, for messages
 
   size_t rows() const { return columns.empty() ? 0 : columns.front().size(); }
   /// Index of a column; throws InputError naming the file and the missing column.

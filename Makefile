@@ -1,0 +1,48 @@
+# beliefdrive top-level entry points. Each target installs missing Debian packages first
+# (scripts/install-deps; uses sudo when not root).
+JOBS ?= 2
+BIN := build/release/apps/beliefdrive/beliefdrive
+
+.PHONY: all deps build demo test test-release test-sanitize test-long bench format clean
+
+all: build
+
+deps:
+	@scripts/install-deps
+
+build: deps
+	cmake --preset release
+	cmake --build --preset release -j $(JOBS)
+
+demo: build
+	$(BIN) demo --out out/demo
+
+# Release and ASan+UBSan builds, each running the default ctest set (label `long` excluded).
+test: deps test-release test-sanitize
+
+test-release:
+	cmake --preset release
+	cmake --build --preset release -j $(JOBS)
+	ctest --preset release
+
+test-sanitize:
+	cmake --preset sanitize
+	cmake --build --preset sanitize -j $(JOBS)
+	ctest --preset sanitize
+
+# Long experiments registered as ctest tests with the label `long` (outside `make test`).
+test-long: build
+	ctest --test-dir build/release -L long --output-on-failure
+
+# Benchmarks in the opt-in `native` preset (-march=native; see README "Benchmarks").
+bench: deps
+	cmake --preset native
+	cmake --build --preset native -j $(JOBS)
+	build/native/bench/vehicle_bench --benchmark_counters_tabular=true
+	@if [ -x build/native/bench/terrain_bench ]; then build/native/bench/terrain_bench --benchmark_counters_tabular=true; fi
+
+format:
+	find include src apps bench -name '*.h' -o -name '*.cc' | xargs clang-format -i
+
+clean:
+	rm -rf build out

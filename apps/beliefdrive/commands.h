@@ -1,0 +1,12 @@
+// Subcommand registration for the beliefdrive CLI. Each Register* adds a CLI11 subcommand whose
+// callback runs library code; the app holds no model logic (DESIGN.md 1, "app").
+#pragma once
+
+#include <CLI/CLI.hpp>
+
+namespace beliefdrive::app {
+
+void RegisterVehicleCommands(CLI::App& app);
+void RegisterDemoCommand(CLI::App& app);
+
+}  // namespace beliefdrive::app

@@ -1,0 +1,37 @@
+// `beliefdrive demo`: runs the most complete pipeline that exists on embedded defaults and says
+// what it ran. Today: the parametric vehicle model with belief propagation over a built-in
+// manoeuvre (the closed-loop MPPI demo replaces it when the control and sim modules land).
+#include <cstdio>
+#include <filesystem>
+
+#include "beliefdrive/vehicle/params.h"
+#include "beliefdrive/vehicle/rollout.h"
+#include "commands.h"
+
+namespace beliefdrive::app {
+
+void RegisterDemoCommand(CLI::App& app) {
+  auto out_dir = std::make_shared<std::string>("out/demo");
+  auto* demo = app.add_subcommand("demo", "Run the main job on embedded defaults");
+  demo->add_option("--out", *out_dir, "Output directory")->capture_default_str();
+  demo->callback([out_dir] {
+    std::filesystem::create_directories(*out_dir);
+    const auto params = vehicle::DefaultParams();
+    const auto controls = vehicle::DemoManeuver(12.0);
+    std::printf("beliefdrive demo: parametric RZR model (%d fit constants, defaults) with belief propagation\n",
+                vehicle::ParamCount());
+    std::printf("  manoeuvre: 12 s at 50 Hz: 3 s full throttle, 3 s left turn, 3 s right turn, 3 s full brake\n");
+    for (const bool closed : {false, true}) {
+      vehicle::RolloutOptions opt;
+      if (closed) opt.gains = vehicle::FeedbackGains::SpeedAndSteer(1.0, 0.2, 1.0);
+      const auto r = vehicle::RolloutParametric(params, controls, opt);
+      const std::string path = *out_dir + (closed ? "/rollout_closed_loop.csv" : "/rollout_open_loop.csv");
+      vehicle::WriteRolloutCsv(path, r);
+      std::printf("  %s covariance -> %s\n    %s\n", closed ? "closed-loop" : "open-loop", path.c_str(),
+                  vehicle::SummarizeRollout(r).c_str());
+    }
+    std::printf("not yet available: learned model, Colored MPPI, MuJoCo simulator (see README, Status)\n");
+  });
+}
+
+}  // namespace beliefdrive::app
