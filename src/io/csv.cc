@@ -117,7 +117,7 @@ void WriteCsv(const std::string& path, const std::vector<std::string>& header,
     for (size_t c = 0; c < header.size(); ++c) out << (c ? "," : "") << header[c];
     out << '\n';
     for (size_t r = 0; r < rows; ++r) {
-      for (size_t c = 0; c < columns.size(); ++c) out << (c ? "," : "") << fmt::format("{:.17g}", columns[c][r]);
+      for (size_t c = 0; c < columns.size(); ++c) out << (c ? "," : "") << fmt::format("{}", columns[c][r]);
       out << '\n';
     }
     out.flush();

@@ -165,7 +165,7 @@ Params<double> LoadParamsYaml(const std::string& path) {
 std::string ParamsToYaml(const Params<double>& p) {
   Params<double> copy = p;
   std::string out = "# beliefdrive vehicle parameters (docs/vehicle-model.md)\n";
-  ForEachParam(copy, [&](std::string_view name, double& v) { out += fmt::format("{}: {:.17g}\n", name, v); });
+  ForEachParam(copy, [&](std::string_view name, double& v) { out += fmt::format("{}: {}\n", name, v); });
   return out;
 }
 

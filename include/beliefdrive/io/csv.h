@@ -28,7 +28,7 @@ CsvTable ReadCsv(const std::string& path);
 /// Same, from text already in memory; `source` names it in errors.
 CsvTable ParseCsv(const std::string& text, const std::string& source);
 
-/// Writes a header and column-major data with full double precision (%.17g).
+/// Writes a header and column-major data with the shortest text that reads back to the same double.
 /// Writes to `path`.tmp and renames, so a failed write never leaves a partial file behind.
 /// @throws std::runtime_error if the file cannot be written or the columns differ in length.
 void WriteCsv(const std::string& path, const std::vector<std::string>& header,
