@@ -9,6 +9,7 @@
 #include <array>
 #include <atomic>
 #include <chrono>
+#include <mutex>
 #include <thread>
 #include <vector>
 
@@ -35,14 +36,16 @@ double MeasurePeakGflopsOneThread() {
     for (int i = 0; i < kChains; ++i) acc[i] = xsimd::fma(acc[i], a, c);
   const auto t1 = std::chrono::steady_clock::now();
   float sink = 0.0f;
-  for (int i = 0; i < kChains; ++i) sink += xsimd::reduce_add(acc[i]);
+  for (int i = 0; i < kChains; ++i) sink += xsimd::hadd(acc[i]);
   benchmark::DoNotOptimize(sink);
   const double seconds = std::chrono::duration<double>(t1 - t0).count();
   return 2.0 * kLanes * kChains * static_cast<double>(iters) / seconds * 1e-9;
 }
 
 double PeakGflops(int threads) {
+  static std::mutex mutex;
   static std::array<double, 8> cache{};
+  std::lock_guard<std::mutex> lock(mutex);
   if (cache[threads] > 0.0) return cache[threads];
   std::vector<double> per(static_cast<size_t>(threads));
   std::vector<std::thread> pool;
@@ -112,41 +115,36 @@ void StepRange(const Params<B>& p, const ModelOptions& opt, Batch& b, size_t beg
 }
 
 void BM_VehicleStepWithJacobians(benchmark::State& state) {
+  // Each benchmark thread owns n / threads samples (threads over sample blocks, DESIGN.md 2.2);
+  // Google Benchmark sums the per-thread rate counters, so the totals are for all 4096 samples.
   const size_t n = 4096;
-  const int threads = static_cast<int>(state.range(0));
+  const int threads = state.threads();
   const Params<B> p = ParamsAs(DefaultParams(), B(0.0f));
   const ModelOptions opt;
-  std::vector<Batch> batches;
-  for (int t = 0; t < threads; ++t) batches.emplace_back(n / static_cast<size_t>(threads));
+  Batch batch(n / static_cast<size_t>(threads));
+  const double peak = PeakGflops(threads);  // measured before timing starts
   double seconds = 0.0;
   for (auto _ : state) {
     const auto t0 = std::chrono::steady_clock::now();
-    if (threads == 1) {
-      StepRange(p, opt, batches[0], 0, batches[0].n);
-    } else {
-      std::vector<std::thread> pool;
-      for (int t = 0; t < threads; ++t)
-        pool.emplace_back([&, t] { StepRange(p, opt, batches[t], 0, batches[t].n); });
-      for (auto& th : pool) th.join();
-    }
+    StepRange(p, opt, batch, 0, batch.n);
     benchmark::ClobberMemory();
     seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   }
   const auto flops = FlopsPerSampleStep();
-  const double steps = static_cast<double>(n) * static_cast<double>(state.iterations());
+  const double steps = static_cast<double>(batch.n) * static_cast<double>(state.iterations());
+  const double gflops = steps * static_cast<double>(flops.arithmetic) / seconds * 1e-9;
   state.counters["sample_steps/s"] = benchmark::Counter(steps, benchmark::Counter::kIsRate);
   state.counters["GFLOP/s"] =
       benchmark::Counter(steps * static_cast<double>(flops.arithmetic) * 1e-9, benchmark::Counter::kIsRate);
-  state.counters["flops/step"] = static_cast<double>(flops.arithmetic);
-  state.counters["transc/step"] = static_cast<double>(flops.transcendentals);
-  const double gflops = steps * static_cast<double>(flops.arithmetic) / seconds * 1e-9;
-  state.counters["peak_GFLOP/s"] = PeakGflops(threads);
-  state.counters["peak_fraction"] = gflops / PeakGflops(threads);
-  state.counters["lanes"] = static_cast<double>(kLanes);
+  state.counters["peak_fraction"] = gflops / peak;  // summed over threads
+  state.counters["flops/step"] = benchmark::Counter(static_cast<double>(flops.arithmetic), benchmark::Counter::kAvgThreads);
+  state.counters["transc/step"] =
+      benchmark::Counter(static_cast<double>(flops.transcendentals), benchmark::Counter::kAvgThreads);
+  state.counters["peak_GFLOP/s"] = benchmark::Counter(peak, benchmark::Counter::kAvgThreads);
+  state.counters["lanes"] = benchmark::Counter(static_cast<double>(kLanes), benchmark::Counter::kAvgThreads);
   state.SetLabel(std::string("arch=") + xsimd::default_arch::name());
 }
-// Wall-clock time: the two-thread case spawns threads inside the timed loop.
-BENCHMARK(BM_VehicleStepWithJacobians)->Arg(1)->Arg(2)->UseRealTime()->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_VehicleStepWithJacobians)->Threads(1)->Threads(2)->UseRealTime()->Unit(benchmark::kMicrosecond);
 
 void BM_PeakFma(benchmark::State& state) {
   const int threads = static_cast<int>(state.range(0));

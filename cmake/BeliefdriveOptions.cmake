@@ -12,7 +12,9 @@ if(BELIEFDRIVE_SANITIZE)
 endif()
 if(BELIEFDRIVE_NATIVE)
   # Opt-in: the default build targets baseline x86-64 so binaries run on any CPU (DESIGN.md 2.6).
-  target_compile_options(beliefdrive_options INTERFACE -march=native)
+  # GCC 12 reports a false maybe-uninitialized inside avx512fintrin.h when Eigen's AVX-512
+  # packets are inlined; it is not in our code, so it is not an error in this opt-in preset.
+  target_compile_options(beliefdrive_options INTERFACE -march=native -Wno-maybe-uninitialized)
   target_compile_definitions(beliefdrive_options INTERFACE BELIEFDRIVE_NATIVE=1)
 endif()
 
