@@ -37,7 +37,7 @@ inline constexpr std::array<PiVariable, 16> kAllPi = {{
     {PiVariable::Kind::kForce, kFr}}};
 
 template <class T, int N>
-using Mat = std::array<std::array<T, N>, N>;  ///< row-major, M[row][col]
+using Mat = belief::SquareMat<T, static_cast<std::size_t>(N)>;  ///< row-major, M[row][col]
 
 /// A (4 x 4) and G (4 x M), row-major, for the belief state x~ in BeliefIndex order.
 template <class T, int M>

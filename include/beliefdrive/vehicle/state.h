@@ -3,6 +3,8 @@
 
 #include <array>
 
+#include "beliefdrive/belief/matrix.h"
+
 namespace beliefdrive::vehicle {
 
 /// The 16-dimensional state, in three groups predicted by the force model, the delay models and
@@ -39,9 +41,13 @@ enum ForceIndex : int { kFx = 0, kFyFront, kFyRear, kFr, kForceSize };
 /// Wheels, in this order everywhere (arrays of 4).
 enum WheelIndex : int { kFrontLeft = 0, kFrontRight, kRearLeft, kRearRight, kWheelCount };
 
-/// The belief state x~ = (p_x, p_y, yaw, v_x): indices into the belief vector, with the full-state
-/// index of each entry in kBeliefStateIndex.
-enum BeliefIndex : int { kBelPx = 0, kBelPy, kBelYaw, kBelVx, kBeliefSize };
+/// The belief state x~ = (p_x, p_y, yaw, v_x), whose layout belief/matrix.h defines; these are its
+/// indices as ints, with the full-state index of each entry in kBeliefStateIndex.
+inline constexpr int kBeliefSize = static_cast<int>(belief::kBeliefDim);
+inline constexpr int kBelPx = belief::kPx;
+inline constexpr int kBelPy = belief::kPy;
+inline constexpr int kBelYaw = belief::kYaw;
+inline constexpr int kBelVx = belief::kVx;
 inline constexpr std::array<int, kBeliefSize> kBeliefStateIndex = {kPx, kPy, kYaw, kVx};
 
 template <class T>
