@@ -1,5 +1,5 @@
-add_executable(beliefdrive main.cc vehicle_command.cc demo_command.cc)
-target_link_libraries(beliefdrive PRIVATE beliefdrive_vehicle CLI11::CLI11 fmt::fmt)
+add_executable(beliefdrive main.cc vehicle_command.cc demo_command.cc world_command.cc)
+target_link_libraries(beliefdrive PRIVATE beliefdrive_vehicle beliefdrive_sim CLI11::CLI11 fmt::fmt)
 
 if(BELIEFDRIVE_BUILD_TESTS)
   # End-to-end checks of the CLI contract (exit codes, files, messages).

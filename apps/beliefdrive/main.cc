@@ -16,6 +16,7 @@ int main(int argc, char** argv) {
   app.require_subcommand(0, 1);
   beliefdrive::app::RegisterVehicleCommands(app);
   beliefdrive::app::RegisterDemoCommand(app);
+  beliefdrive::app::RegisterWorldCommands(app);
   try {
     app.parse(argc, argv);
     if (app.get_subcommands().empty()) {

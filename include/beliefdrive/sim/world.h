@@ -1,0 +1,128 @@
+// Procedural off-road worlds: terrain layers plus the objects the simulator and the controller
+// need (trees, bushes, ditches, trails). A world is what `beliefdrive world generate` writes and
+// what the plant drives on. Frame: ENU world frame "world", metres.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <span>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "beliefdrive/terrain/grid_map.h"
+
+namespace beliefdrive::sim {
+
+/// The paper's four environments (dataset mixture desert 60, ranch 30, coastal sage 10, dunes 5).
+enum class WorldType { kDesert = 0, kRanch, kSage, kDunes };
+const char* WorldTypeName(WorldType t);
+/// Parses desert|ranch|sage|dunes; throws std::invalid_argument naming the value.
+WorldType ParseWorldType(const std::string& name);
+
+/// Terrain classes stored in the `terrain_class` layer (as float ids) with their friction.
+enum class TerrainClass : int { kDirt = 0, kSand = 1, kGrass = 2, kMud = 3, kRock = 4, kWater = 5 };
+inline constexpr int kTerrainClassCount = 6;
+const char* TerrainClassName(TerrainClass c);
+/// Tyre-ground friction coefficient of a class (dirt 0.8, sand 0.55, grass 0.65, mud 0.3, rock 0.9, water 0.35).
+double TerrainFriction(TerrainClass c);
+
+struct Tree {
+  Eigen::Vector2d position;  ///< trunk centre [m]
+  double radius;             ///< trunk radius [m]; the collision cylinder
+  double height;             ///< [m]
+};
+struct Bush {
+  Eigen::Vector2d position;
+  double radius;      ///< [m]; traversable, adds drag in the plant, marked in `risk`
+  double risk = 1.0;  ///< (0, 1]: the `risk` value of the cells it covers (denser bush: higher)
+};
+struct Ditch {
+  Eigen::Vector2d start, end;  ///< centre line [m]
+  double width;                ///< [m]
+  double depth;                ///< [m], up to vehicle size (~1.5 m)
+};
+
+struct WorldOptions {
+  uint64_t seed = 0;
+  WorldType type = WorldType::kDesert;
+  double size_m = 200.0;       ///< square side [m]
+  double resolution_m = 0.25;  ///< cell size [m]
+  bool IsValid(std::string* error) const;
+};
+
+/// Generation constants shared by the generator, the loader and their tests.
+inline constexpr double kWorldSpeedLimit = 13.4;   ///< [m/s] max_speed in the open (vehicle limiter)
+inline constexpr double kStartClearRadius = 10.0;  ///< [m] no tree, bush, ditch, pond or mud this close to (0, 0)
+inline constexpr double kTrailHalfWidth = 2.0;     ///< [m] `trail` falls from 1 (within 0.5 m) to 0 here
+inline constexpr double kMaxDitchWidth = 3.0;      ///< [m]
+inline constexpr double kMaxDitchDepth = 1.5;      ///< [m]
+inline constexpr double kMaxWaterDepth = 0.3;      ///< [m] ponds are shallow
+inline constexpr int kWorldFormatVersion = 1;      ///< world.yaml format_version
+inline constexpr std::string_view kWorldFrameId = "world";
+inline constexpr std::string_view kWorldMapFile = "map.bdmap";
+inline constexpr std::string_view kWorldYamlFile = "world.yaml";
+inline constexpr std::string_view kWorldPreviewFile = "preview.png";
+
+/// The layers every world map has, in the order they are stored. LoadWorld requires all of them,
+/// complete (no NaN).
+std::span<const std::string_view> RequiredWorldLayers();
+
+/// A generated world. `map` holds at least the layers elevation, normal_vectors_x/y/z, slope,
+/// roughness, terrain_class, friction, lethal, risk, trail, water, max_speed; centred at (0, 0).
+struct World {
+  WorldOptions options;
+  terrain::GridMap map;
+  std::vector<Tree> trees;
+  std::vector<Bush> bushes;
+  std::vector<Ditch> ditches;
+  std::vector<Eigen::Vector2d> trail;  ///< trail centre-line polyline [m]
+  /// Trail length [m] (sum of polyline segments).
+  double TrailLength() const;
+};
+
+/// Deterministic: the same options give bit-identical worlds on the same build. Every random
+/// number comes from a counter-based hash of (seed, stream, counter) mapped to doubles by integer
+/// arithmetic (no std distributions, no std::random_device). docs/worlds.md describes each type.
+/// @throws std::invalid_argument if !options.IsValid().
+World GenerateWorld(const WorldOptions& options);
+
+/// The bytes of DIR/world.yaml (fixed key order and formatting; doubles in their shortest
+/// round-trip form). Deterministic.
+std::string EncodeWorldYaml(const World& world);
+/// The bytes of DIR/preview.png: 8-bit RGB, north (+y) up, east (+x) right, one pixel per cell or
+/// the cell at the centre of each k x k block, k = ceil(cells / 1024). No text or time chunks,
+/// fixed zlib level: deterministic. @throws std::runtime_error if libpng fails.
+std::string EncodePreviewPng(const World& world);
+
+/// Writes DIR/map.bdmap (terrain format), DIR/world.yaml (type, seed, size, objects, trail,
+/// format version) and DIR/preview.png (top-down: hillshade, classes, trees, bushes, trail).
+/// Byte-identical for identical worlds. Creates DIR.
+void SaveWorld(const World& world, const std::string& dir);
+/// Loads and validates a world directory; throws io::InputError naming the file and the problem
+/// (missing/truncated/corrupt map or yaml, missing required layers, NaN elevation, objects
+/// outside the map, unknown fields). preview.png is not read (it may be absent). The rules are
+/// listed in docs/worlds.md.
+World LoadWorld(const std::string& dir);
+
+struct WorldSummary {
+  double size_x_m, size_y_m, resolution_m;
+  std::vector<std::string> layers;
+  int trees, bushes, ditches;
+  double trail_length_m;
+  double elevation_min_m, elevation_max_m;
+  // Additions beyond the basic counts.
+  WorldType type = WorldType::kDesert;
+  uint64_t seed = 0;
+  int cells_x = 0, cells_y = 0;
+  double max_slope_rad = 0.0;                          ///< largest `slope` [rad]
+  double water_area_m2 = 0.0;                          ///< cells with water > 0 [m^2]
+  std::array<double, kTerrainClassCount> class_fraction{};  ///< of all cells, by TerrainClass id
+  std::string BriefReport() const;  ///< one line
+  std::string Report() const;  ///< multi-line human-readable summary
+};
+WorldSummary Summarize(const World& world);
+
+}  // namespace beliefdrive::sim
