@@ -4,7 +4,7 @@
 // Reported counters:
 //   sample_steps/s   model steps (mean dynamics + A + G) per second
 //   GFLOP/s          arithmetic flops counted by math::Counted for one sample-step (transcendental
-//                    calls excluded: a lower bound) times sample_steps/s
+//                    calls excluded: a lower bound) times sample_steps/s, over the timed loop
 //   peak_fraction    GFLOP/s over the FMA peak measured by BM_PeakFma on the same machine/threads
 #include <array>
 #include <atomic>
@@ -134,8 +134,7 @@ void BM_VehicleStepWithJacobians(benchmark::State& state) {
   const double steps = static_cast<double>(batch.n) * static_cast<double>(state.iterations());
   const double gflops = steps * static_cast<double>(flops.arithmetic) / seconds * 1e-9;
   state.counters["sample_steps/s"] = benchmark::Counter(steps, benchmark::Counter::kIsRate);
-  state.counters["GFLOP/s"] =
-      benchmark::Counter(steps * static_cast<double>(flops.arithmetic) * 1e-9, benchmark::Counter::kIsRate);
+  state.counters["GFLOP/s"] = gflops;  // per thread; Google Benchmark sums over threads
   state.counters["peak_fraction"] = gflops / peak;  // summed over threads
   state.counters["flops/step"] = benchmark::Counter(static_cast<double>(flops.arithmetic), benchmark::Counter::kAvgThreads);
   state.counters["transc/step"] =
