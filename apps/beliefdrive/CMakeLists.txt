@@ -1,4 +1,4 @@
-add_executable(beliefdrive main.cc vehicle_command.cc demo_command.cc world_command.cc)
+add_executable(beliefdrive main.cc vehicle_command.cc demo_command.cc world_command.cc generate_command.cc)
 target_link_libraries(beliefdrive PRIVATE beliefdrive_vehicle beliefdrive_sim CLI11::CLI11 fmt::fmt)
 
 if(BELIEFDRIVE_BUILD_TESTS)

@@ -9,5 +9,6 @@ namespace beliefdrive::app {
 void RegisterVehicleCommands(CLI::App& app);
 void RegisterDemoCommand(CLI::App& app);
 void RegisterWorldCommands(CLI::App& app);
+void RegisterGenerateCommand(CLI::App& app);
 
 }  // namespace beliefdrive::app

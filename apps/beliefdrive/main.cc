@@ -17,6 +17,7 @@ int main(int argc, char** argv) {
   beliefdrive::app::RegisterVehicleCommands(app);
   beliefdrive::app::RegisterDemoCommand(app);
   beliefdrive::app::RegisterWorldCommands(app);
+  beliefdrive::app::RegisterGenerateCommand(app);
   try {
     app.parse(argc, argv);
     if (app.get_subcommands().empty()) {

@@ -196,10 +196,10 @@ std::vector<EpisodeRecord> RunStream(const GenerateOptions& opt, const World& wo
     std::vector<std::vector<double>> rows;
     const int total_steps = static_cast<int>(std::lround(duration * steps_per_s));
     PlantState state = plant.state();
-    const double t0 = state.t;
+    double reported = 0.0;  // simulated seconds of this episode already passed to progress
     for (int step = 0; step <= total_steps; ++step) {
       Measurement m = sensors.Measure(state);
-      m.t = state.t - t0;
+      m.t = step * opt.plant.control_dt;  // exact 50 Hz stamps (no accumulated rounding)
       const Controls<double> u = driver.Act(m, opt.plant.control_dt);
       const auto& e = m.estimate;
       std::vector<double> row = {m.t, e[kPx], e[kPy], e[kPz], e[kYaw], e[kRoll], e[kPitch], e[kVx], e[kVy],
@@ -223,6 +223,10 @@ std::vector<EpisodeRecord> RunStream(const GenerateOptions& opt, const World& wo
       }
       if (step == total_steps) break;
       state = plant.Step(u);
+      if (progress && step % 250 == 249) {  // every 5 s of driving
+        progress(250 * opt.plant.control_dt, 0.0);
+        reported += 250 * opt.plant.control_dt;
+      }
     }
     rec.duration_s = rows.empty() ? 0.0 : rows.back()[0];
     // Budget accounting uses the planned duration for time-limited episodes so that rounding of
@@ -265,7 +269,7 @@ std::vector<EpisodeRecord> RunStream(const GenerateOptions& opt, const World& wo
       sidecar += fmt::format("  - {{name: {}, unit: {}, description: {}}}\n", c.name, YamlString(c.unit),
                              YamlString(c.description));
     WriteTextAtomically(base.substr(0, base.size() - 4) + ".yaml", sidecar);
-    if (progress) progress(rec.termination == "time_limit" ? duration : rec.duration_s, 0.0);
+    if (progress) progress((rec.termination == "time_limit" ? duration : rec.duration_s) - reported, 0.0);
     records.push_back(std::move(rec));
   }
   return records;

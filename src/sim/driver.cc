@@ -70,8 +70,26 @@ void Driver::PlanRoute(const Eigen::Vector2d& from, double heading) {
   const Eigen::Vector2d centre = world_.map.position();
   Eigen::Vector2d p = from;
   double h = heading;
+  const auto terrain_class = world_.map.Sampler(terrain::layers::kTerrainClass);
   for (int k = 0; k < 6; ++k) {
     bool found = false;
+    // Humans collecting data seek out low-friction ground: a third of the waypoints go to mud if
+    // there is mud within reach (slides on mud are what the learned model must see).
+    if (unit(rng_) < 0.35) {
+      for (int attempt = 0; attempt < 300 && !found; ++attempt) {
+        const double angle = 2.0 * std::numbers::pi * unit(rng_);
+        const double dist = 15.0 + 45.0 * unit(rng_);
+        const Eigen::Vector2d q = p + dist * Eigen::Vector2d(std::cos(angle), std::sin(angle));
+        const Eigen::Vector2d rel = q - centre;
+        if (std::abs(rel.x()) > half.x() || std::abs(rel.y()) > half.y()) continue;
+        if (terrain_class.Nearest(q.x(), q.y()) != static_cast<float>(TerrainClass::kMud)) continue;
+        if (!SegmentClear(p, q, 2.0)) continue;
+        route_.push_back(q);
+        h = angle;
+        p = q;
+        found = true;
+      }
+    }
     for (int attempt = 0; attempt < 40 && !found; ++attempt) {
       const double spread = attempt < 20 ? 1.2 : std::numbers::pi;
       const double angle = h + spread * (2.0 * unit(rng_) - 1.0);
@@ -132,6 +150,39 @@ vehicle::Controls<double> Driver::Act(const Measurement& m, double dt) {
   const double t = m.t;
   if (route_.empty()) PlanRoute(pos, x[kYaw]);
   if (t >= maneuver_end_) StartManeuver(t);
+  // On mud at speed, provoke a slide now and then (sharp turn) instead of waiting for the schedule.
+  const float under = world_.map.Sampler(terrain::layers::kTerrainClass).Nearest(x[kPx], x[kPy]);
+  if (under == static_cast<float>(TerrainClass::kMud) && x[kVx] > 4.0 && maneuver_ == Maneuver::kCruise) {
+    std::uniform_real_distribution<double> unit(0.0, 1.0);
+    if (unit(rng_) < 1.0 * dt) {
+      StartManeuver(t);
+      --counts_[static_cast<int>(maneuver_)];  // re-labelled as the sharp turn it becomes
+      ++counts_[static_cast<int>(Maneuver::kSharpTurn)];
+      maneuver_ = Maneuver::kSharpTurn;
+      sharp_turn_sign_ = unit(rng_) < 0.5 ? -1.0 : 1.0;
+      cruise_speed_ = std::max(cruise_speed_, x[kVx]);
+      maneuver_end_ = t + 1.0 + unit(rng_);
+    }
+  }
+  // Near the map edge: head back towards the centre (beyond the edge the ground ends).
+  const Eigen::Vector2d rel = pos - world_.map.position();
+  const Eigen::Vector2d edge = world_.map.length() / 2.0 - Eigen::Vector2d::Constant(options_.map_margin_m);
+  const bool near_edge = std::abs(rel.x()) > edge.x() || std::abs(rel.y()) > edge.y();
+  if (near_edge && (route_.back() - world_.map.position()).norm() > 1.0) {
+    route_ = {pos, world_.map.position()};
+    target_ = 1;
+  }
+  // Look ahead along the heading for trees within stopping distance: brake and replan.
+  const Eigen::Vector2d heading(std::cos(x[kYaw]), std::sin(x[kYaw]));
+  const double look = std::max(4.0, 1.2 * x[kVx] + x[kVx] * x[kVx] / 8.0);
+  bool blocked = false;
+  if (!SegmentClear(pos + 2.0 * heading, pos + (2.0 + look) * heading, 1.2)) {
+    blocked = true;
+    if (t - last_replan_ > 1.0) {
+      PlanRoute(pos, x[kYaw] + std::numbers::pi * (route_.size() % 2 ? 0.5 : -0.5));
+      last_replan_ = t;
+    }
+  }
   // Advance along the route; replan near its end.
   while (target_ < route_.size() && (route_[target_] - pos).norm() < 6.0) ++target_;
   if (target_ >= route_.size()) PlanRoute(pos, x[kYaw]);
@@ -144,6 +195,8 @@ vehicle::Controls<double> Driver::Act(const Measurement& m, double dt) {
   const double dist = std::max(1.0, std::hypot(ahead, left));
   const double curvature = 2.0 * left / (dist * dist);
   double wheel_angle = std::atan(curvature * options_.wheel_base);
+  // A target behind the vehicle: pure pursuit degenerates, so turn at full lock towards it.
+  if (ahead < 0.0) wheel_angle = (left >= 0.0 ? 1.0 : -1.0) * options_.max_steer_rad;
 
   // Target speed of the manoeuvre, limited in curves by a lateral-acceleration budget.
   const double a = options_.aggressiveness;
@@ -159,7 +212,10 @@ vehicle::Controls<double> Driver::Act(const Measurement& m, double dt) {
         brake_override = 0.6 + 0.4 * a;
       }
       break;
-    case Maneuver::kSharpTurn: wheel_angle = sharp_turn_sign_ * options_.max_steer_rad; break;
+    case Maneuver::kSharpTurn:
+      wheel_angle = sharp_turn_sign_ * options_.max_steer_rad;
+      throttle_override = 0.3 + 0.6 * a;  // power through the turn: slides on low friction
+      break;
     case Maneuver::kSlalom:
       wheel_angle += slalom_amplitude_ * options_.max_steer_rad * std::sin(2.0 * std::numbers::pi * tau / slalom_period_);
       break;
@@ -178,6 +234,13 @@ vehicle::Controls<double> Driver::Act(const Measurement& m, double dt) {
   if (std::abs(curvature) > 1e-3 && maneuver_ != Maneuver::kSharpTurn)
     target_speed = std::min(target_speed, std::sqrt(lateral_budget / std::abs(curvature)));
   target_speed = std::min(target_speed, options_.speed_limit);
+  if (near_edge) {  // turn back slowly instead of sliding off the edge of the world
+    target_speed = std::min(target_speed, 4.0);
+    throttle_override = -1.0;
+    if (maneuver_ == Maneuver::kSharpTurn || maneuver_ == Maneuver::kSlalom)
+      wheel_angle = ahead < 0.0 ? (left >= 0.0 ? 1.0 : -1.0) * options_.max_steer_rad
+                                : std::atan(curvature * options_.wheel_base);
+  }
 
   // Human-like noise: low-pass filtered (1 s) random walk on steering and throttle.
   std::normal_distribution<double> unit(0.0, 1.0);
@@ -192,6 +255,7 @@ vehicle::Controls<double> Driver::Act(const Measurement& m, double dt) {
   double brake = error < -1.0 ? std::clamp(-(0.2 + 0.3 * a) * (error + 1.0), 0.0, 1.0) : 0.0;
   if (throttle_override >= 0.0) throttle = throttle_override, brake = 0.0;
   if (brake_override >= 0.0) brake = brake_override, throttle = 0.0, speed_integral_ = 0.0;
+  if (blocked && v > 1.0) brake = 1.0, speed_integral_ = 0.0;
   if (brake > 0.0) throttle = 0.0;
   const double steering = std::clamp(wheel_angle / options_.max_steer_rad + steer_noise_, -1.0, 1.0);
   return {throttle, brake, steering};

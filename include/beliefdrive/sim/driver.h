@@ -56,6 +56,7 @@ class Driver {
   double slalom_amplitude_ = 0.0, slalom_period_ = 3.0;
   double sharp_turn_sign_ = 1.0;
   bool stopped_ = false;
+  double last_replan_ = -1e9;
   double speed_integral_ = 0.0;
   double steer_noise_ = 0.0, throttle_noise_ = 0.0;
 };
