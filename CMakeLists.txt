@@ -10,6 +10,7 @@ option(BELIEFDRIVE_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSa
 option(BELIEFDRIVE_NATIVE "Compile for the build machine's CPU (-march=native); binaries are not portable" OFF)
 option(BELIEFDRIVE_BUILD_TESTS "Build the unit tests" ON)
 option(BELIEFDRIVE_BUILD_BENCH "Build the Google Benchmark programs" ON)
+option(BELIEFDRIVE_WITH_TORCH "Build the LibTorch part of the learn module (training)" ON)
 
 include(cmake/BeliefdriveOptions.cmake)
 
@@ -31,6 +32,9 @@ get_target_property(_mujoco_includes mujoco::mujoco INTERFACE_INCLUDE_DIRECTORIE
 list(FILTER _mujoco_includes EXCLUDE REGEX "libqhull_r")
 set_property(TARGET mujoco::mujoco PROPERTY INTERFACE_INCLUDE_DIRECTORIES "${_mujoco_includes}")
 find_package(PNG REQUIRED)
+if(BELIEFDRIVE_WITH_TORCH)
+  find_package(Torch REQUIRED)
+endif()
 
 if(BELIEFDRIVE_BUILD_TESTS)
   enable_testing()
@@ -47,6 +51,7 @@ add_subdirectory(src/vehicle)
 add_subdirectory(src/belief)
 add_subdirectory(src/terrain)
 add_subdirectory(src/sim)
+add_subdirectory(src/learn)
 add_subdirectory(apps/beliefdrive)
 if(BELIEFDRIVE_BUILD_BENCH)
   add_subdirectory(bench)

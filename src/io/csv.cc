@@ -5,6 +5,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <set>
 #include <sstream>
 #include <system_error>
@@ -16,20 +17,31 @@
 namespace beliefdrive::io {
 namespace {
 
-std::string Trim(const std::string& s) {
-  const auto b = s.find_first_not_of(" \t\r");
+// White space trimmed around lines and fields; never the delimiter itself (a tab-separated row
+// keeps its empty leading/trailing fields).
+std::string Trim(const std::string& s, char delimiter) {
+  const char* blanks = delimiter == '\t' ? " \r" : " \t\r";
+  const auto b = s.find_first_not_of(blanks);
   if (b == std::string::npos) return "";
-  const auto e = s.find_last_not_of(" \t\r");
+  const auto e = s.find_last_not_of(blanks);
   return s.substr(b, e - b + 1);
 }
 
-std::vector<std::string> SplitFields(const std::string& line) {
+std::vector<std::string> SplitFields(const std::string& line, char delimiter) {
   std::vector<std::string> out;
   std::string field;
   std::istringstream ss(line);
-  while (std::getline(ss, field, ',')) out.push_back(Trim(field));
-  if (!line.empty() && line.back() == ',') out.emplace_back();
+  while (std::getline(ss, field, delimiter)) out.push_back(Trim(field, delimiter));
+  if (!line.empty() && line.back() == delimiter) out.emplace_back();
   return out;
+}
+
+bool IsMissingText(const std::string& f) {
+  if (f.empty()) return true;
+  std::string lower;
+  for (char ch : f) lower += static_cast<char>(ch >= 'A' && ch <= 'Z' ? ch - 'A' + 'a' : ch);
+  return lower == "nan" || lower == "-nan" || lower == "+nan" || lower == "inf" || lower == "-inf" ||
+         lower == "+inf" || lower == "infinity" || lower == "-infinity";
 }
 
 }  // namespace
@@ -46,8 +58,13 @@ bool CsvTable::HasColumn(const std::string& name) const {
   return false;
 }
 
-CsvTable ParseCsv(const std::string& text, const std::string& source) {
+CsvTable ParseCsv(const std::string& text, const std::string& source) { return ParseCsv(text, source, CsvOptions{}); }
+
+CsvTable ParseCsv(const std::string& text, const std::string& source, const CsvOptions& options) {
+  const char delimiter = options.delimiter;
   CsvTable t;
+  std::vector<size_t> field_of;  // file field index of each stored column
+  size_t header_fields = 0;
   t.source = source;
   std::istringstream in(text);
   std::string line;
@@ -55,9 +72,9 @@ CsvTable ParseCsv(const std::string& text, const std::string& source) {
   bool have_header = false;
   while (std::getline(in, line)) {
     ++line_no;
-    const std::string trimmed = Trim(line);
+    const std::string trimmed = Trim(line, delimiter);
     if (trimmed.empty() || trimmed[0] == '#') continue;
-    const auto fields = SplitFields(trimmed);
+    const auto fields = SplitFields(trimmed, delimiter);
     if (!have_header) {
       std::set<std::string> seen;
       for (const auto& f : fields) {
@@ -65,23 +82,39 @@ CsvTable ParseCsv(const std::string& text, const std::string& source) {
         if (!seen.insert(f).second)
           throw InputError(source, fmt::format("row {}", line_no), fmt::format("duplicate column '{}'", f));
       }
-      t.header = fields;
-      t.columns.assign(fields.size(), {});
+      header_fields = fields.size();
+      for (size_t c = 0; c < fields.size(); ++c) {
+        bool keep = options.columns.empty();
+        for (const auto& want : options.columns) keep = keep || want == fields[c];
+        if (!keep) continue;
+        t.header.push_back(fields[c]);
+        field_of.push_back(c);
+      }
+      t.columns.assign(t.header.size(), {});
       have_header = true;
       continue;
     }
-    if (fields.size() != t.header.size())
+    if (fields.size() != header_fields)
       throw InputError(source, fmt::format("row {}", line_no),
-                       fmt::format("expected {} fields, found {}", t.header.size(), fields.size()));
-    for (size_t c = 0; c < fields.size(); ++c) {
-      const std::string& f = fields[c];
+                       fmt::format("expected {} fields, found {}", header_fields, fields.size()));
+    for (size_t c = 0; c < t.header.size(); ++c) {
+      const std::string& f = fields[field_of[c]];
+      if (options.missing_as_nan && IsMissingText(f)) {
+        t.columns[c].push_back(std::numeric_limits<double>::quiet_NaN());
+        continue;
+      }
       double v = 0.0;
       const char* end = f.data() + f.size();
       const auto res = std::from_chars(f.data(), end, v);
       const bool is_nan_text = f == "nan" || f == "NaN" || f == "NAN" || f == "-nan";
-      if (is_nan_text || (res.ec == std::errc() && res.ptr == end && !std::isfinite(v)))
+      if (is_nan_text || (res.ec == std::errc() && res.ptr == end && !std::isfinite(v))) {
+        if (options.missing_as_nan) {
+          t.columns[c].push_back(std::numeric_limits<double>::quiet_NaN());
+          continue;
+        }
         throw InputError(source, fmt::format("row {}, column {}", line_no, t.header[c]),
                          fmt::format("non-finite value '{}'", f));
+      }
       if (res.ec != std::errc() || res.ptr != end)
         throw InputError(source, fmt::format("row {}, column {}", line_no, t.header[c]),
                          fmt::format("'{}' is not a number", f));
@@ -93,12 +126,14 @@ CsvTable ParseCsv(const std::string& text, const std::string& source) {
   return t;
 }
 
-CsvTable ReadCsv(const std::string& path) {
+CsvTable ReadCsv(const std::string& path) { return ReadCsv(path, CsvOptions{}); }
+
+CsvTable ReadCsv(const std::string& path, const CsvOptions& options) {
   std::ifstream f(path, std::ios::binary);
   if (!f) throw InputError(path, "", "cannot open file");
   std::ostringstream ss;
   ss << f.rdbuf();
-  return ParseCsv(ss.str(), path);
+  return ParseCsv(ss.str(), path, options);
 }
 
 void WriteCsv(const std::string& path, const std::vector<std::string>& header,

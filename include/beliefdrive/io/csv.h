@@ -20,6 +20,21 @@ struct CsvTable {
   const std::vector<double>& Column(const std::string& name) const { return columns[ColumnIndex(name)]; }
 };
 
+/// Options of ReadCsv/ParseCsv. The defaults give the strict behaviour documented below; every
+/// option only relaxes it (a backward-compatible addition used by the driving-log loader).
+struct CsvOptions {
+  /// Field separator (',' by default; e.g. ';' or '\t' for other tools' exports).
+  char delimiter = ',';
+  /// When true, a field reading "nan"/"NaN"/"-nan", "inf"/"-inf" (any case) or an empty field is
+  /// stored as a quiet NaN instead of being rejected; the caller decides what a missing value means.
+  bool missing_as_nan = false;
+  /// When non-empty, only these columns are parsed and stored (in file order; names absent from the
+  /// header are ignored, check CsvTable::HasColumn). Fields of the other columns are not validated,
+  /// so e.g. text columns of a foreign log do not stop it loading. Every row must still have as
+  /// many fields as the header.
+  std::vector<std::string> columns;
+};
+
 /// Reads a CSV file. Empty lines and lines starting with '#' are skipped.
 /// @throws InputError (file, "row N" / "row N, column NAME") for an unreadable file, an empty file,
 ///         duplicate or empty column names, a row with the wrong number of fields, a field that is
@@ -27,6 +42,9 @@ struct CsvTable {
 CsvTable ReadCsv(const std::string& path);
 /// Same, from text already in memory; `source` names it in errors.
 CsvTable ParseCsv(const std::string& text, const std::string& source);
+/// Same, with options (CsvOptions{} gives exactly the functions above).
+CsvTable ReadCsv(const std::string& path, const CsvOptions& options);
+CsvTable ParseCsv(const std::string& text, const std::string& source, const CsvOptions& options);
 
 /// Writes a header and column-major data with the shortest text that reads back to the same double.
 /// Writes to `path`.tmp and renames, so a failed write never leaves a partial file behind.

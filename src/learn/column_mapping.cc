@@ -1,0 +1,652 @@
+#include "beliefdrive/learn/column_mapping.h"
+
+#include <cmath>
+#include <fstream>
+#include <numbers>
+#include <set>
+#include <sstream>
+#include <stdexcept>
+
+#include <fmt/format.h>
+#include <yaml-cpp/yaml.h>
+
+#include "beliefdrive/io/error.h"
+
+namespace beliefdrive::learn {
+namespace {
+
+using D = Dimension;
+using I = Interpolation;
+constexpr double kDeg = std::numbers::pi / 180.0;
+
+std::string Lower(std::string_view s) {
+  std::string out(s);
+  for (char& ch : out)
+    if (ch >= 'A' && ch <= 'Z') ch = static_cast<char>(ch - 'A' + 'a');
+  return out;
+}
+
+struct UnitEntry {
+  const char* name;  // canonical spelling
+  std::vector<const char*> aliases;
+  D dimension;
+  double to_si;
+};
+
+const std::vector<UnitEntry>& UnitTable() {
+  static const std::vector<UnitEntry> t = {
+      {"s", {"sec", "second", "seconds"}, D::kTime, 1.0},
+      {"ms", {"millisecond", "milliseconds"}, D::kTime, 1e-3},
+      {"us", {"µs", "usec", "microsecond", "microseconds"}, D::kTime, 1e-6},
+      {"ns", {"nanosecond", "nanoseconds"}, D::kTime, 1e-9},
+      {"min", {"minute", "minutes"}, D::kTime, 60.0},
+      {"h", {"hour", "hours"}, D::kTime, 3600.0},
+      {"m", {"meter", "meters", "metre", "metres"}, D::kLength, 1.0},
+      {"cm", {}, D::kLength, 1e-2},
+      {"mm", {}, D::kLength, 1e-3},
+      {"km", {}, D::kLength, 1e3},
+      {"ft", {"feet", "foot"}, D::kLength, 0.3048},
+      {"rad", {"radian", "radians"}, D::kAngle, 1.0},
+      {"deg", {"degree", "degrees", "°"}, D::kAngle, kDeg},
+      {"m/s", {"mps", "m s-1"}, D::kVelocity, 1.0},
+      {"km/h", {"kph", "kmh", "km/hr", "kmph"}, D::kVelocity, 1.0 / 3.6},
+      {"mph", {"mi/h"}, D::kVelocity, 0.44704},
+      {"kn", {"kt", "knot", "knots"}, D::kVelocity, 1852.0 / 3600.0},
+      {"ft/s", {"fps"}, D::kVelocity, 0.3048},
+      {"rad/s", {"rad s-1"}, D::kAngularVelocity, 1.0},
+      {"deg/s", {"dps", "°/s"}, D::kAngularVelocity, kDeg},
+      {"RPM", {"rev/min", "1/min", "r/min"}, D::kAngularVelocity, 2.0 * std::numbers::pi / 60.0},
+      {"rev/s", {"rps"}, D::kAngularVelocity, 2.0 * std::numbers::pi},
+      {"1", {"-", "none", "ratio", "fraction", "unitless"}, D::kDimensionless, 1.0},
+      {"percent", {"%", "pct"}, D::kDimensionless, 0.01},
+      {"Pa", {"pascal"}, D::kPressure, 1.0},
+      {"kPa", {}, D::kPressure, 1e3},
+      {"MPa", {}, D::kPressure, 1e6},
+      {"bar", {}, D::kPressure, 1e5},
+      {"mbar", {}, D::kPressure, 1e2},
+      {"psi", {}, D::kPressure, 6894.757293168361},
+      {"id", {"class", "category"}, D::kCategory, 1.0},
+  };
+  return t;
+}
+
+const char* DimensionName(D d) {
+  switch (d) {
+    case D::kTime: return "time";
+    case D::kLength: return "length";
+    case D::kAngle: return "angle";
+    case D::kVelocity: return "velocity";
+    case D::kAngularVelocity: return "angular velocity";
+    case D::kDimensionless: return "dimensionless";
+    case D::kPressure: return "pressure";
+    case D::kCategory: return "category";
+  }
+  return "?";
+}
+
+const char* InterpolationName(I i) {
+  switch (i) {
+    case I::kLinear: return "linear";
+    case I::kPrevious: return "previous";
+    case I::kNearest: return "nearest";
+  }
+  return "?";
+}
+
+// ---- YAML helpers: every error names the file, the line and the key path. ----
+
+struct Reader {
+  const std::string& source;
+
+  [[noreturn]] void Fail(const YAML::Node& n, const std::string& path, const std::string& problem) const {
+    const YAML::Mark m = n.Mark();
+    std::string where = m.line >= 0 ? fmt::format("line {}, ", m.line + 1) : std::string();
+    throw io::InputError(source, where + "key " + path, problem);
+  }
+
+  void CheckKeys(const YAML::Node& n, const std::string& path, const std::set<std::string>& allowed) const {
+    if (!n.IsMap()) Fail(n, path, "expected a mapping");
+    for (const auto& kv : n) {
+      const std::string key = kv.first.as<std::string>();
+      if (!allowed.count(key)) {
+        std::string list;
+        for (const auto& a : allowed) list += (list.empty() ? "" : ", ") + a;
+        Fail(kv.first, path.empty() ? key : path + "." + key, fmt::format("unknown key (expected one of: {})", list));
+      }
+    }
+  }
+
+  std::string String(const YAML::Node& n, const std::string& path) const {
+    if (!n.IsScalar()) Fail(n, path, "expected a string");
+    return n.as<std::string>();
+  }
+
+  double Number(const YAML::Node& n, const std::string& path) const {
+    double v = 0.0;
+    try {
+      if (!n.IsScalar()) throw YAML::Exception(n.Mark(), "not a scalar");
+      v = n.as<double>();
+    } catch (const YAML::Exception&) {
+      Fail(n, path, "expected a number");
+    }
+    if (!std::isfinite(v)) Fail(n, path, "value is not finite");
+    return v;
+  }
+
+  bool Bool(const YAML::Node& n, const std::string& path) const {
+    try {
+      if (!n.IsScalar()) throw YAML::Exception(n.Mark(), "not a scalar");
+      return n.as<bool>();
+    } catch (const YAML::Exception&) {
+      Fail(n, path, "expected true or false");
+    }
+  }
+};
+
+// Resolves `unit` (empty: the channel's canonical unit) of a channel into its conversion factor.
+void ResolveUnit(const Reader& r, const YAML::Node& node, const std::string& path, ChannelId c, bool geodetic,
+                 ChannelSource& s) {
+  const ChannelInfo& info = Info(c);
+  if (s.unit.empty()) s.unit = (geodetic && (c == kChPx || c == kChPy)) ? "deg" : info.unit;
+  const auto u = FindUnit(s.unit);
+  if (!u) r.Fail(node, path + ".unit", fmt::format("unknown unit '{}' (known: {})", s.unit, KnownUnits()));
+  if (s.full_scale) {
+    if (info.dimension != D::kDimensionless)
+      r.Fail(node, path + ".full_scale",
+             fmt::format("full_scale normalises a dimensionless channel; {} is in {}", info.name, info.unit));
+    s.to_canonical = 1.0;
+    return;
+  }
+  if (geodetic && (c == kChPx || c == kChPy)) {
+    if (u->dimension != D::kAngle)
+      r.Fail(node, path + ".unit",
+             fmt::format("with frames.position: geodetic, {} is a {} and needs an angle unit (deg or rad), not '{}'",
+                         c == kChPx ? "longitude" : "latitude", c == kChPx ? "longitude" : "latitude", s.unit));
+    s.to_canonical = u->to_si;  // radians
+    return;
+  }
+  const auto canon = FindUnit(info.unit);
+  const bool category_ok = info.dimension == D::kCategory && u->dimension == D::kDimensionless && u->to_si == 1.0;
+  if (u->dimension != info.dimension && !category_ok) {
+    std::string hint;
+    if (info.dimension == D::kDimensionless) hint = " (give full_scale to normalise it)";
+    r.Fail(node, path + ".unit",
+           fmt::format("unit '{}' ({}) does not convert to {} [{}] ({}){}", s.unit, DimensionName(u->dimension),
+                       info.name, info.unit, DimensionName(info.dimension), hint));
+  }
+  s.to_canonical = category_ok ? 1.0 : u->to_si / canon->to_si;
+}
+
+ChannelSource ParseChannel(const Reader& r, const YAML::Node& n, const std::string& path, ChannelId c,
+                           bool geodetic) {
+  r.CheckKeys(n, path,
+              {"column", "unit", "scale", "offset", "full_scale", "unwrap", "optional", "default", "absent", "derive",
+               "of", "interpolation", "note"});
+  ChannelSource s;
+  s.interpolation = Info(c).interpolation;
+  const bool has_column = static_cast<bool>(n["column"]);
+  const bool absent = n["absent"] && r.Bool(n["absent"], path + ".absent");
+  const bool derive = static_cast<bool>(n["derive"]);
+  if (n["absent"] && !absent) r.Fail(n["absent"], path + ".absent", "write `absent: true` or leave the key out");
+  if (has_column + absent + derive != 1)
+    r.Fail(n, path, "give exactly one of `column: NAME`, `derive: ...` or `absent: true`");
+  auto forbid = [&](std::initializer_list<const char*> keys, const char* why) {
+    for (const char* k : keys)
+      if (n[k]) r.Fail(n[k], path + "." + k, why);
+  };
+  if (n["note"]) s.note = r.String(n["note"], path + ".note");
+  if (n["default"]) s.default_value = r.Number(n["default"], path + ".default");
+  if (n["interpolation"]) {
+    const std::string v = r.String(n["interpolation"], path + ".interpolation");
+    if (v == "linear") s.interpolation = I::kLinear;
+    else if (v == "previous") s.interpolation = I::kPrevious;
+    else if (v == "nearest") s.interpolation = I::kNearest;
+    else r.Fail(n["interpolation"], path + ".interpolation", fmt::format("'{}': expected linear, previous or nearest", v));
+  }
+  if (absent) {
+    s.kind = SourceKind::kAbsent;
+    forbid({"unit", "scale", "offset", "full_scale", "unwrap", "optional", "of", "interpolation"},
+           "not allowed for an absent channel (only default and note)");
+    return s;
+  }
+  if (derive) {
+    forbid({"unit", "scale", "offset", "full_scale", "unwrap", "optional", "default", "interpolation"},
+           "not allowed for a derived channel (only of and note)");
+    const std::string how = r.String(n["derive"], path + ".derive");
+    if (how == "derivative") {
+      s.kind = SourceKind::kDerivative;
+      if (!n["of"]) r.Fail(n, path, "derive: derivative needs `of: CHANNEL`");
+      const std::string of = r.String(n["of"], path + ".of");
+      const auto oc = FindChannel(of);
+      if (!oc) r.Fail(n["of"], path + ".of", fmt::format("unknown channel '{}'", of));
+      s.derivative_of = *oc;
+    } else if (how == "body_velocity_from_position") {
+      s.kind = SourceKind::kBodyVelocityFromPosition;
+      forbid({"of"}, "body_velocity_from_position takes no `of`");
+      if (c != kChVx && c != kChVy) r.Fail(n["derive"], path + ".derive", "body_velocity_from_position is for v_x and v_y only");
+    } else {
+      r.Fail(n["derive"], path + ".derive", fmt::format("'{}': expected derivative or body_velocity_from_position", how));
+    }
+    return s;
+  }
+  s.kind = SourceKind::kColumn;
+  forbid({"of"}, "`of` belongs to derive: derivative");
+  s.column = r.String(n["column"], path + ".column");
+  if (s.column.empty()) r.Fail(n["column"], path + ".column", "empty column name");
+  if (n["unit"]) s.unit = r.String(n["unit"], path + ".unit");
+  if (n["scale"]) {
+    s.scale = r.Number(n["scale"], path + ".scale");
+    if (s.scale == 0.0) r.Fail(n["scale"], path + ".scale", "scale must not be 0");
+  }
+  if (n["offset"]) s.offset = r.Number(n["offset"], path + ".offset");
+  if (n["full_scale"]) {
+    s.full_scale = r.Number(n["full_scale"], path + ".full_scale");
+    if (*s.full_scale == 0.0) r.Fail(n["full_scale"], path + ".full_scale", "full_scale must not be 0");
+  }
+  if (n["unwrap"]) s.unwrap = r.Bool(n["unwrap"], path + ".unwrap");
+  if (n["optional"]) s.optional = r.Bool(n["optional"], path + ".optional");
+  if (s.default_value && !s.optional)
+    r.Fail(n["default"], path + ".default", "default applies to absent channels or `optional: true` columns");
+  ResolveUnit(r, n, path, c, geodetic, s);
+  if (s.unwrap && Info(c).dimension != D::kAngle) r.Fail(n["unwrap"], path + ".unwrap", "unwrap is for angle channels");
+  return s;
+}
+
+const char* kSimulatorYaml = R"(# Built-in copy of configs/datasets/beliefdrive_sim.yaml (a test holds them equal).
+format: beliefdrive_column_mapping
+version: 1
+name: beliefdrive_sim
+description: MuJoCo RZR plant logged at 50 Hz as the vehicle computer sees it
+time: {column: t, unit: s}
+channels:
+  p_x: {column: p_x, unit: m}
+  p_y: {column: p_y, unit: m}
+  yaw: {column: yaw, unit: rad}
+  v_x: {column: v_x, unit: m/s}
+  v_y: {column: v_y, unit: m/s}
+  yaw_rate: {column: yaw_rate, unit: rad/s}
+  brake: {column: brake_pressure, unit: kPa, full_scale: 8000, note: "CAN line pressure, 8000 kPa = full brake"}
+  rpm: {column: rpm, unit: RPM}
+  steer: {column: steer_can, unit: deg}
+  steer_rate: {derive: derivative, of: steer, note: "not logged: central differences of steer_can"}
+  p_z: {column: p_z, unit: m}
+  roll: {column: roll, unit: rad}
+  pitch: {column: pitch, unit: rad}
+  v_z: {column: v_z, unit: m/s}
+  roll_rate: {column: roll_rate, unit: rad/s}
+  pitch_rate: {column: pitch_rate, unit: rad/s}
+  throttle: {column: throttle, unit: "1"}
+  brake_cmd: {column: brake, unit: "1"}
+  steer_cmd: {column: steering, unit: "1"}
+  eta_x: {column: eta_x, unit: "1"}
+  eta_y: {column: eta_y, unit: "1"}
+  eta_z: {column: eta_z, unit: "1"}
+  ground_z_fl: {column: ground_z_fl, unit: m}
+  ground_z_fr: {column: ground_z_fr, unit: m}
+  ground_z_rl: {column: ground_z_rl, unit: m}
+  ground_z_rr: {column: ground_z_rr, unit: m}
+  normal_fl_x: {column: normal_fl_x, unit: "1"}
+  normal_fl_y: {column: normal_fl_y, unit: "1"}
+  normal_fl_z: {column: normal_fl_z, unit: "1"}
+  normal_fr_x: {column: normal_fr_x, unit: "1"}
+  normal_fr_y: {column: normal_fr_y, unit: "1"}
+  normal_fr_z: {column: normal_fr_z, unit: "1"}
+  normal_rl_x: {column: normal_rl_x, unit: "1"}
+  normal_rl_y: {column: normal_rl_y, unit: "1"}
+  normal_rl_z: {column: normal_rl_z, unit: "1"}
+  normal_rr_x: {column: normal_rr_x, unit: "1"}
+  normal_rr_y: {column: normal_rr_y, unit: "1"}
+  normal_rr_z: {column: normal_rr_z, unit: "1"}
+  wheel_speed_fl: {column: wheel_speed_fl, unit: rad/s}
+  wheel_speed_fr: {column: wheel_speed_fr, unit: rad/s}
+  wheel_speed_rl: {column: wheel_speed_rl, unit: rad/s}
+  wheel_speed_rr: {column: wheel_speed_rr, unit: rad/s}
+  true_p_x: {column: true_p_x, unit: m}
+  true_p_y: {column: true_p_y, unit: m}
+  true_p_z: {column: true_p_z, unit: m}
+  true_yaw: {column: true_yaw, unit: rad}
+  true_roll: {column: true_roll, unit: rad}
+  true_pitch: {column: true_pitch, unit: rad}
+  true_v_x: {column: true_v_x, unit: m/s}
+  true_v_y: {column: true_v_y, unit: m/s}
+  true_yaw_rate: {column: true_yaw_rate, unit: rad/s}
+  true_brake: {column: true_brake, unit: "1"}
+  true_steer: {column: true_steer_can, unit: deg}
+  true_rpm: {column: true_rpm, unit: RPM}
+  terrain_class: {column: terrain_class, unit: id, interpolation: previous}
+)";
+
+}  // namespace
+
+// ---- channel and unit tables ----
+
+const std::array<ChannelInfo, kChannelCount>& ChannelTable() {
+  static const std::array<ChannelInfo, kChannelCount> t = {{
+      {"p_x", "m", D::kLength, I::kLinear, "world x (ENU east)"},
+      {"p_y", "m", D::kLength, I::kLinear, "world y (north)"},
+      {"yaw", "rad", D::kAngle, I::kLinear, "yaw, counter-clockwise from world x, continuous"},
+      {"v_x", "m/s", D::kVelocity, I::kLinear, "body forward velocity"},
+      {"v_y", "m/s", D::kVelocity, I::kLinear, "body lateral velocity, left positive"},
+      {"yaw_rate", "rad/s", D::kAngularVelocity, I::kLinear, "yaw rate"},
+      {"brake", "1", D::kDimensionless, I::kLinear, "brake line pressure, normalised [0, 1] (state)"},
+      {"rpm", "RPM", D::kAngularVelocity, I::kLinear, "engine speed"},
+      {"steer", "deg", D::kAngle, I::kLinear, "steering angle, CAN units (steering-wheel deg)"},
+      {"steer_rate", "deg/s", D::kAngularVelocity, I::kLinear, "steering rate, CAN units"},
+      {"p_z", "m", D::kLength, I::kLinear, "world z of the body reference point"},
+      {"roll", "rad", D::kAngle, I::kLinear, "roll, left side up positive"},
+      {"pitch", "rad", D::kAngle, I::kLinear, "pitch, nose down positive"},
+      {"v_z", "m/s", D::kVelocity, I::kLinear, "world vertical velocity"},
+      {"roll_rate", "rad/s", D::kAngularVelocity, I::kLinear, "roll rate"},
+      {"pitch_rate", "rad/s", D::kAngularVelocity, I::kLinear, "pitch rate"},
+      {"throttle", "1", D::kDimensionless, I::kLinear, "throttle command [0, 1]"},
+      {"brake_cmd", "1", D::kDimensionless, I::kLinear, "brake command [0, 1]"},
+      {"steer_cmd", "1", D::kDimensionless, I::kLinear, "steering command [-1, 1], positive left"},
+      {"eta_x", "1", D::kDimensionless, I::kLinear, "ground normal averaged over the wheels, yaw frame, x"},
+      {"eta_y", "1", D::kDimensionless, I::kLinear, "same, y"},
+      {"eta_z", "1", D::kDimensionless, I::kLinear, "same, z"},
+      {"ground_z_fl", "m", D::kLength, I::kLinear, "perceived elevation under the front-left wheel"},
+      {"ground_z_fr", "m", D::kLength, I::kLinear, "same, front right"},
+      {"ground_z_rl", "m", D::kLength, I::kLinear, "same, rear left"},
+      {"ground_z_rr", "m", D::kLength, I::kLinear, "same, rear right"},
+      {"normal_fl_x", "1", D::kDimensionless, I::kLinear, "ground normal under the front-left wheel, yaw frame, x"},
+      {"normal_fl_y", "1", D::kDimensionless, I::kLinear, "same, y"},
+      {"normal_fl_z", "1", D::kDimensionless, I::kLinear, "same, z"},
+      {"normal_fr_x", "1", D::kDimensionless, I::kLinear, "front right, x"},
+      {"normal_fr_y", "1", D::kDimensionless, I::kLinear, "front right, y"},
+      {"normal_fr_z", "1", D::kDimensionless, I::kLinear, "front right, z"},
+      {"normal_rl_x", "1", D::kDimensionless, I::kLinear, "rear left, x"},
+      {"normal_rl_y", "1", D::kDimensionless, I::kLinear, "rear left, y"},
+      {"normal_rl_z", "1", D::kDimensionless, I::kLinear, "rear left, z"},
+      {"normal_rr_x", "1", D::kDimensionless, I::kLinear, "rear right, x"},
+      {"normal_rr_y", "1", D::kDimensionless, I::kLinear, "rear right, y"},
+      {"normal_rr_z", "1", D::kDimensionless, I::kLinear, "rear right, z"},
+      {"wheel_speed_fl", "rad/s", D::kAngularVelocity, I::kLinear, "front-left wheel spin rate"},
+      {"wheel_speed_fr", "rad/s", D::kAngularVelocity, I::kLinear, "front-right wheel spin rate"},
+      {"wheel_speed_rl", "rad/s", D::kAngularVelocity, I::kLinear, "rear-left wheel spin rate"},
+      {"wheel_speed_rr", "rad/s", D::kAngularVelocity, I::kLinear, "rear-right wheel spin rate"},
+      {"true_p_x", "m", D::kLength, I::kLinear, "ground truth p_x"},
+      {"true_p_y", "m", D::kLength, I::kLinear, "ground truth p_y"},
+      {"true_p_z", "m", D::kLength, I::kLinear, "ground truth p_z"},
+      {"true_yaw", "rad", D::kAngle, I::kLinear, "ground truth yaw"},
+      {"true_roll", "rad", D::kAngle, I::kLinear, "ground truth roll"},
+      {"true_pitch", "rad", D::kAngle, I::kLinear, "ground truth pitch"},
+      {"true_v_x", "m/s", D::kVelocity, I::kLinear, "ground truth v_x"},
+      {"true_v_y", "m/s", D::kVelocity, I::kLinear, "ground truth v_y"},
+      {"true_yaw_rate", "rad/s", D::kAngularVelocity, I::kLinear, "ground truth yaw rate"},
+      {"true_brake", "1", D::kDimensionless, I::kLinear, "ground truth normalised brake pressure"},
+      {"true_steer", "deg", D::kAngle, I::kLinear, "ground truth steering, CAN units"},
+      {"true_rpm", "RPM", D::kAngularVelocity, I::kLinear, "ground truth engine speed"},
+      {"terrain_class", "id", D::kCategory, I::kPrevious, "terrain class under the vehicle centre"},
+  }};
+  return t;
+}
+
+std::optional<ChannelId> FindChannel(std::string_view name) {
+  const auto& t = ChannelTable();
+  for (size_t i = 0; i < t.size(); ++i)
+    if (name == t[i].name) return static_cast<ChannelId>(i);
+  return std::nullopt;
+}
+
+std::vector<ChannelId> ParseChannelList(std::string_view names) {
+  std::vector<ChannelId> out;
+  size_t pos = 0;
+  while (pos <= names.size()) {
+    size_t end = names.find(',', pos);
+    if (end == std::string_view::npos) end = names.size();
+    std::string_view item = names.substr(pos, end - pos);
+    while (!item.empty() && item.front() == ' ') item.remove_prefix(1);
+    while (!item.empty() && item.back() == ' ') item.remove_suffix(1);
+    if (!item.empty()) {
+      const auto c = FindChannel(item);
+      if (!c) throw std::invalid_argument(fmt::format("unknown channel '{}'", item));
+      out.push_back(*c);
+    }
+    pos = end + 1;
+  }
+  return out;
+}
+
+std::vector<ChannelId> ModelChannels() {
+  std::vector<ChannelId> out;
+  for (int i = 0; i < vehicle::kStateSize; ++i) out.push_back(static_cast<ChannelId>(i));
+  for (ChannelId c : {kChThrottle, kChBrakeCmd, kChSteerCmd, kChEtaX, kChEtaY, kChEtaZ}) out.push_back(c);
+  return out;
+}
+
+std::optional<Unit> FindUnit(std::string_view name) {
+  const std::string key = Lower(name);
+  for (const auto& e : UnitTable()) {
+    if (Lower(e.name) == key) return Unit{e.name, e.dimension, e.to_si};
+    for (const char* a : e.aliases)
+      if (Lower(a) == key) return Unit{e.name, e.dimension, e.to_si};
+  }
+  return std::nullopt;
+}
+
+std::string KnownUnits() {
+  std::string out;
+  for (const auto& e : UnitTable()) out += (out.empty() ? "" : ", ") + std::string(e.name);
+  return out;
+}
+
+// ---- the mapping ----
+
+std::vector<std::string> ColumnMapping::Columns() const {
+  std::vector<std::string> out;
+  auto add = [&](const std::string& c) {
+    for (const auto& o : out)
+      if (o == c) return;
+    out.push_back(c);
+  };
+  if (!time.sample_rate_hz) add(time.column);
+  for (const auto& s : channels)
+    if (s && s->kind == SourceKind::kColumn) add(s->column);
+  return out;
+}
+
+bool ColumnMapping::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& m) {
+    if (error) *error = m;
+    return false;
+  };
+  auto is_column = [&](ChannelId c) {
+    const ChannelSource* s = Find(c);
+    return s && s->kind == SourceKind::kColumn;
+  };
+  if (time.sample_rate_hz) {
+    if (!(*time.sample_rate_hz > 0.0) || !std::isfinite(*time.sample_rate_hz))
+      return fail("time.sample_rate_hz must be > 0");
+  } else if (time.column.empty()) {
+    return fail("time needs a column or sample_rate_hz");
+  }
+  for (size_t i = 0; i < channels.size(); ++i) {
+    const auto& s = channels[i];
+    if (!s) continue;
+    const char* cname = ChannelName(static_cast<ChannelId>(i));
+    if (s->kind == SourceKind::kDerivative) {
+      if (s->derivative_of == static_cast<ChannelId>(i)) return fail(fmt::format("{} cannot be the derivative of itself", cname));
+      if (s->derivative_of >= kChannelCount || !is_column(s->derivative_of))
+        return fail(fmt::format("{}: derivative of '{}', which is not mapped to a column", cname,
+                                s->derivative_of < kChannelCount ? ChannelName(s->derivative_of) : "?"));
+    }
+    if (s->kind == SourceKind::kBodyVelocityFromPosition) {
+      if (i != kChVx && i != kChVy) return fail(fmt::format("{}: body_velocity_from_position is for v_x and v_y only", cname));
+      if (!is_column(kChPx) || !is_column(kChPy) || !is_column(kChYaw))
+        return fail(fmt::format("{}: body_velocity_from_position needs p_x, p_y and yaw mapped to columns", cname));
+    }
+    if (s->full_scale && !(std::isfinite(*s->full_scale) && *s->full_scale != 0.0))
+      return fail(fmt::format("{}: full_scale must be finite and non-zero", cname));
+    if (s->kind == SourceKind::kColumn && s->column.empty()) return fail(fmt::format("{}: empty column name", cname));
+  }
+  if (velocity_frame == VelocityFrame::kWorld) {
+    if (!is_column(kChVx) || !is_column(kChVy) || !is_column(kChYaw))
+      return fail("frames.velocity: world needs v_x (east), v_y (north) and yaw mapped to columns");
+    if (Find(kChVx)->optional || Find(kChVy)->optional)
+      return fail("frames.velocity: world: v_x and v_y cannot be optional");
+  }
+  if (position_frame == PositionFrame::kGeodetic) {
+    if (!is_column(kChPx) || !is_column(kChPy))
+      return fail("frames.position: geodetic needs p_x (longitude) and p_y (latitude) mapped to columns");
+    if (Find(kChPx)->optional || Find(kChPy)->optional)
+      return fail("frames.position: geodetic: p_x and p_y cannot be optional");
+    if (geodetic_origin && (std::abs((*geodetic_origin)[0]) > 90.0 || std::abs((*geodetic_origin)[1]) > 360.0))
+      return fail("frames.origin: latitude must be in [-90, 90] and longitude in [-360, 360] deg");
+  } else if (geodetic_origin) {
+    return fail("frames.origin is for frames.position: geodetic");
+  }
+  return true;
+}
+
+std::string ColumnMapping::Summary() const {
+  std::string out = fmt::format("column mapping '{}'", name);
+  if (!description.empty()) out += ": " + description;
+  out += "\n";
+  if (delimiter != ',') out += fmt::format("  delimiter '{}'\n", delimiter == '\t' ? std::string("\\t") : std::string(1, delimiter));
+  if (time.sample_rate_hz)
+    out += fmt::format("  time <- sample rate {} Hz\n", *time.sample_rate_hz);
+  else
+    out += fmt::format("  time <- column '{}' [{}] x{} {:+} -> s x{}\n", time.column, time.unit, time.scale, time.offset,
+                       time.to_seconds);
+  if (position_frame == PositionFrame::kGeodetic) {
+    out += "  positions: geodetic (p_x = longitude, p_y = latitude) -> local ENU";
+    out += geodetic_origin ? fmt::format(" about ({}, {}) deg\n", (*geodetic_origin)[0], (*geodetic_origin)[1])
+                           : std::string(" about each log's first fix\n");
+  }
+  if (velocity_frame == VelocityFrame::kWorld) out += "  velocities: world frame (v_x = east, v_y = north) -> body\n";
+  for (size_t i = 0; i < channels.size(); ++i) {
+    const auto& s = channels[i];
+    if (!s) continue;
+    const ChannelInfo& info = ChannelTable()[i];
+    std::string line = fmt::format("  {} [{}] ", info.name, info.unit);
+    switch (s->kind) {
+      case SourceKind::kColumn:
+        line += fmt::format("<- column '{}' [{}]", s->column, s->unit);
+        if (s->scale != 1.0 || s->offset != 0.0) line += fmt::format(" x{} {:+}", s->scale, s->offset);
+        if (s->full_scale) line += fmt::format(" / full scale {}", *s->full_scale);
+        else if (s->to_canonical != 1.0) line += fmt::format(" -> x{}", s->to_canonical);
+        if (s->unwrap) line += ", unwrapped";
+        if (s->optional) line += ", optional";
+        if (s->optional && s->default_value) line += fmt::format(" (default {})", *s->default_value);
+        if (s->interpolation != info.interpolation) line += fmt::format(", {} interpolation", InterpolationName(s->interpolation));
+        break;
+      case SourceKind::kDerivative:
+        line += fmt::format("<- d/dt {}", ChannelName(s->derivative_of));
+        break;
+      case SourceKind::kBodyVelocityFromPosition:
+        line += "<- body velocity from d/dt (p_x, p_y) and yaw";
+        break;
+      case SourceKind::kAbsent:
+        line += s->default_value ? fmt::format("absent, default {}", *s->default_value) : std::string("absent");
+        break;
+    }
+    if (!s->note.empty()) line += " (" + s->note + ")";
+    out += line + "\n";
+  }
+  return out;
+}
+
+ColumnMapping ParseColumnMapping(const std::string& yaml_text, const std::string& source) {
+  YAML::Node loaded;
+  try {
+    loaded = YAML::Load(yaml_text);
+  } catch (const YAML::Exception& e) {
+    throw io::InputError(source, fmt::format("line {}", e.mark.line + 1), std::string("invalid YAML: ") + e.msg);
+  }
+  const YAML::Node& root = loaded;  // const: lookups of missing keys never insert
+  const Reader r{source};
+  if (!root.IsMap()) throw io::InputError(source, "", "expected a column mapping (a YAML mapping with `channels`)");
+  r.CheckKeys(root, "", {"format", "version", "name", "description", "csv", "time", "frames", "channels"});
+  ColumnMapping m;
+  m.source = source;
+  if (root["format"] && r.String(root["format"], "format") != "beliefdrive_column_mapping")
+    r.Fail(root["format"], "format", "expected beliefdrive_column_mapping");
+  if (root["version"] && r.Number(root["version"], "version") != 1.0)
+    r.Fail(root["version"], "version", "only version 1 is known");
+  if (root["name"]) m.name = r.String(root["name"], "name");
+  if (root["description"]) m.description = r.String(root["description"], "description");
+  if (const YAML::Node csv = root["csv"]) {
+    r.CheckKeys(csv, "csv", {"delimiter"});
+    if (csv["delimiter"]) {
+      const std::string d = r.String(csv["delimiter"], "csv.delimiter");
+      if (d == "tab" || d == "\t") m.delimiter = '\t';
+      else if (d.size() == 1 && d != "#" && d != "\"" && d != "\n") m.delimiter = d[0];
+      else r.Fail(csv["delimiter"], "csv.delimiter", fmt::format("'{}': expected one character (or tab)", d));
+    }
+  }
+  if (const YAML::Node t = root["time"]) {
+    r.CheckKeys(t, "time", {"column", "unit", "scale", "offset", "sample_rate_hz"});
+    if (t["sample_rate_hz"]) {
+      if (t["column"]) r.Fail(t, "time", "give either column or sample_rate_hz");
+      m.time.sample_rate_hz = r.Number(t["sample_rate_hz"], "time.sample_rate_hz");
+      if (!(*m.time.sample_rate_hz > 0.0)) r.Fail(t["sample_rate_hz"], "time.sample_rate_hz", "must be > 0");
+      m.time.column.clear();
+    }
+    if (t["column"]) m.time.column = r.String(t["column"], "time.column");
+    if (t["unit"]) m.time.unit = r.String(t["unit"], "time.unit");
+    if (t["scale"]) {
+      m.time.scale = r.Number(t["scale"], "time.scale");
+      if (!(m.time.scale > 0.0)) r.Fail(t["scale"], "time.scale", "must be > 0 (time must increase)");
+    }
+    if (t["offset"]) m.time.offset = r.Number(t["offset"], "time.offset");
+    const auto u = FindUnit(m.time.unit);
+    if (!u || u->dimension != D::kTime)
+      r.Fail(t, "time.unit", fmt::format("'{}' is not a time unit (s, ms, us, ns, min, h)", m.time.unit));
+    m.time.to_seconds = u->to_si;
+  }
+  if (const YAML::Node f = root["frames"]) {
+    r.CheckKeys(f, "frames", {"position", "velocity", "origin"});
+    if (f["position"]) {
+      const std::string p = r.String(f["position"], "frames.position");
+      if (p == "local") m.position_frame = PositionFrame::kLocal;
+      else if (p == "geodetic") m.position_frame = PositionFrame::kGeodetic;
+      else r.Fail(f["position"], "frames.position", fmt::format("'{}': expected local or geodetic", p));
+    }
+    if (f["velocity"]) {
+      const std::string v = r.String(f["velocity"], "frames.velocity");
+      if (v == "body") m.velocity_frame = VelocityFrame::kBody;
+      else if (v == "world") m.velocity_frame = VelocityFrame::kWorld;
+      else r.Fail(f["velocity"], "frames.velocity", fmt::format("'{}': expected body or world", v));
+    }
+    if (const YAML::Node o = f["origin"]) {
+      r.CheckKeys(o, "frames.origin", {"latitude", "longitude"});
+      if (!o["latitude"] || !o["longitude"]) r.Fail(o, "frames.origin", "needs latitude and longitude [deg]");
+      m.geodetic_origin = std::array<double, 2>{r.Number(o["latitude"], "frames.origin.latitude"),
+                                                r.Number(o["longitude"], "frames.origin.longitude")};
+    }
+  }
+  const YAML::Node ch = root["channels"];
+  if (!ch) throw io::InputError(source, "key channels", "missing: map at least one channel");
+  if (!ch.IsMap()) r.Fail(ch, "channels", "expected a mapping of channel names");
+  const bool geodetic = m.position_frame == PositionFrame::kGeodetic;
+  for (const auto& kv : ch) {
+    const std::string key = kv.first.as<std::string>();
+    const auto c = FindChannel(key);
+    if (!c) {
+      std::string list;
+      for (const auto& info : ChannelTable()) list += (list.empty() ? "" : ", ") + std::string(info.name);
+      r.Fail(kv.first, "channels." + key, fmt::format("unknown channel (channels: {})", list));
+    }
+    m.channels[static_cast<size_t>(*c)] = ParseChannel(r, kv.second, "channels." + key, *c, geodetic);
+  }
+  std::string error;
+  if (!m.IsValid(&error)) throw io::InputError(source, "", error);
+  return m;
+}
+
+ColumnMapping LoadColumnMapping(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) throw io::InputError(path, "", "cannot open file");
+  std::ostringstream ss;
+  ss << f.rdbuf();
+  return ParseColumnMapping(ss.str(), path);
+}
+
+const char* SimulatorColumnMappingYaml() { return kSimulatorYaml; }
+
+const ColumnMapping& SimulatorColumnMapping() {
+  static const ColumnMapping m = ParseColumnMapping(kSimulatorYaml, "<built-in beliefdrive_sim mapping>");
+  return m;
+}
+
+}  // namespace beliefdrive::learn
