@@ -41,8 +41,8 @@ tire_b: 8
 tire_c: 1.4
 tire_d: -5200
 slip_min_speed: 3
-yaw_gain: 8
-yaw_damping: 8
+yaw_gain: 1
+yaw_damping: 0
 drag_x: 0.012
 drag_y: 0.05
 gravity_x: -9.81

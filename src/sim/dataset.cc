@@ -217,7 +217,7 @@ std::vector<EpisodeRecord> RunStream(const GenerateOptions& opt, const World& wo
       row.push_back(static_cast<double>(state.terrain_class_under));
       rows.push_back(std::move(row));
       if (state.event != PlantEvent::kNone) {
-        rec.termination = state.event == PlantEvent::kCrash ? "crash" : "rollover";
+        rec.termination = PlantEventName(state.event);
         rec.detail = state.event_detail;
         break;
       }

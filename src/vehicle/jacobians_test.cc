@@ -53,7 +53,7 @@ std::array<double, kBeliefSize> BeliefRate(const Params<double>& p, const ModelO
                                            const State<double>& x, const Forces<double>& extra_force) {
   Forces<double> f = ParametricForces(p, opt, x, s.u, s.terrain);
   for (int k = 0; k < kForceSize; ++k) f[k] += s.learned.force[k] + extra_force[k];
-  const auto body = BodyTransform(p, x, f, s.terrain);
+  const auto body = BodyTransform(p, x, f, s.terrain, opt.dt);
   return {body[kPx], body[kPy], body[kYaw], body[kVx]};
 }
 

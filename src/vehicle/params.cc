@@ -63,9 +63,10 @@ Params<double> DefaultParams() {
   p.tire_c = 1.4;
   p.tire_d = -5200.0;
   p.slip_min_speed = 3.0;
-  // Yaw: first-order lag (0.125 s) to the kinematic yaw rate v delta~ / L (c_r = c_rd).
-  p.yaw_gain = 8.0;
-  p.yaw_damping = 8.0;
+  // Yaw: psi-dot = F_r = c_r v delta~ / L - c_rd psi-dot_prev; c_r = 1, c_rd = 0 is the kinematic
+  // yaw rate (the networks learn the deviation).
+  p.yaw_gain = 1.0;
+  p.yaw_damping = 0.0;
   p.drag_x = 0.012;
   p.drag_y = 0.05;
   p.gravity_x = -9.81;
@@ -111,8 +112,10 @@ bool ParamsValid(const Params<double>& p, std::string* error) {
                             p.cg_to_front + p.cg_to_rear, p.wheel_base));
   if (p.brake_stiffness < 1.0) return fail(fmt::format("brake_stiffness must be >= 1 (got {})", p.brake_stiffness));
   if (p.rpm_max <= p.rpm_idle) return fail("rpm_max must exceed rpm_idle");
-  if (p.spring_k < 0.0 || p.damper_c < 0.0 || p.steer_damping < 0.0 || p.yaw_damping < 0.0)
-    return fail("spring_k, damper_c, steer_damping and yaw_damping must be >= 0");
+  if (p.spring_k < 0.0 || p.damper_c < 0.0 || p.steer_damping < 0.0)
+    return fail("spring_k, damper_c and steer_damping must be >= 0");
+  if (!(std::abs(p.yaw_damping) < 1.0))
+    return fail(fmt::format("|yaw_damping| must be < 1 for a stable yaw-rate recursion (got {})", p.yaw_damping));
   return true;
 }
 

@@ -7,7 +7,7 @@
 //   episode_<w>_<s>_<k>.csv            one log per episode, 50 Hz, header = channel names,
 //                                      a leading '# units:' comment line gives each unit
 //   episode_<w>_<s>_<k>.yaml           sidecar: vehicle, world, seed, dt, channels with units,
-//                                      termination (time_limit | crash | rollover), driver
+//                                      termination (time_limit | crash | rollover | simulation_failure), driver
 // w = world index, s = stream within the world, k = episode within the stream.
 #pragma once
 

@@ -30,9 +30,9 @@ struct PlantParams {
   double suspension_damping = 3500.0;     ///< per wheel [N s/m]
   double max_steer_rad = 0.55;            ///< wheel angle at |command| = 1 [rad]
   double steer_rate_limit = 1.2;          ///< internal controller's max wheel-angle rate [rad/s]
-  double steer_kp = 3000.0, steer_kd = 75.0;  ///< steering servo per front wheel [N m/rad], [N m s/rad]
+  double steer_kp = 40000.0, steer_kd = 2000.0;  ///< steering servo per front wheel [N m/rad], [N m s/rad]
   double steer_can_per_rad = 360.0 / 0.55;  ///< CAN steering units per rad (as the vehicle model)
-  // Engine (outside MuJoCo).
+  // Engine, CVT and driveline (outside MuJoCo, applied to the four spin hinges).
   double rpm_idle = 1200.0, rpm_max = 8000.0, rpm_clutch = 1800.0;  ///< clutch engages above rpm_clutch
   double clutch_band = 500.0;            ///< RPM over which the clutch goes from open to closed
   double rpm_full_throttle = 6500.0;     ///< RPM the CVT holds at full throttle while its ratio can
@@ -41,6 +41,9 @@ struct PlantParams {
   double max_engine_torque = 95.0;       ///< [N m] at the crank
   double cvt_ratio_low = 40.0, cvt_ratio_high = 9.0;  ///< total crank-to-wheel ratio range
   double engine_braking = 0.08;          ///< closed-throttle drag as a fraction of max torque
+  double engine_inertia = 0.05;          ///< crank + flywheel + primary sheave [kg m^2], reflected as ratio^2 while clutched
+  double driveline_inertia = 0.3;        ///< per wheel: axle, differential share, secondary sheave [kg m^2]
+  double differential_coupling = 60.0;   ///< viscous limited slip between the 4 wheels [N m s/rad]; 0: open
   double speed_limit = 13.4;             ///< limiter cuts throttle above this [m/s]
   double limiter_band = 0.5;             ///< throttle falls linearly to 0 over this below the limit [m/s]
   // Brakes.
@@ -61,11 +64,15 @@ struct PlantParams {
   double rollover_roll_rad = 1.1344640137963142;  ///< 65 deg: |roll| limit
   double rollover_pitch_rad = 1.1344640137963142; ///< 65 deg: |pitch| limit
   double settle_time = 1.0;              ///< Reset: simulated settling with full brake [s]
+  /// MuJoCo's PGS solver (30 iterations) instead of Newton: about 25 % more physics steps/s; wheel
+  /// loads at rest within ~1.5 % and braking distances within ~1 % of Newton's (sim_plant_test).
+  bool fast_solver = false;
 
   /// False (and a message naming the field) for non-finite values, non-positive masses, lengths,
   /// rates or time constants, control_dt not a positive multiple of physics_dt, cg_to_front outside
-  /// (0, wheel_base), mass <= 4 wheel_mass, rpm_idle >= rpm_clutch or rpm_clutch >= rpm_max,
-  /// cvt_ratio_high > cvt_ratio_low, or a physics_dt MuJoCo cannot integrate (> 0.01 s).
+  /// (0, wheel_base), mass <= 4 wheel_mass, wheel_radius >= cg_height, rpm_idle >= rpm_clutch or
+  /// rpm_clutch >= rpm_max, rpm_full_throttle outside (rpm_clutch, rpm_max], cvt_ratio_high >
+  /// cvt_ratio_low, or physics_dt > 0.01 s.
   bool IsValid(std::string* error) const;
 };
 

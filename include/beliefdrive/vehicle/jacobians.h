@@ -65,7 +65,7 @@ BeliefJacobians<P, M> ComputeBeliefJacobians(const Params<P>& p, const ModelOpti
   for (int k = 0; k < kForceSize; ++k) f[k] = f[k] + learned.force[k];
   for (int m = 0; m < M; ++m)
     if (pi[m].kind == PiVariable::Kind::kForce) f[pi[m].index] = f[pi[m].index] + D::Seed(math::constant(x[0], 0.0), kBeliefSize + m);
-  const std::array<D, 6> body = BodyTransform(p, xd, f, terrain);
+  const std::array<D, 6> body = BodyTransform(p, xd, f, terrain, opt.dt);
 
   BeliefJacobians<P, M> J;
   const P dt = math::constant(x[0], opt.dt);

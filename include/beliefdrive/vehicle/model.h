@@ -172,11 +172,14 @@ Forces<S> ParametricForces(const Params<P>& p, const ModelOptions& opt, const St
 }
 
 /// The body transform h (eq. hybrid_transform): d/dt of (p_x, p_y, yaw, v_x, v_y, yaw_rate) from
-/// the forces. Drag uses v |v| so that it opposes motion in reverse too; the yaw-rate state obeys
-/// d(yaw_rate)/dt = F_r (the paper's "yaw force"), and d(yaw)/dt is the yaw-rate state.
+/// the forces. Drag uses v |v| so that it opposes motion in reverse too. Yaw follows the paper's
+/// psi-dot = F_r: the yaw rate over the step is F_r (which feeds back the previous yaw rate through
+/// c_r,d), so d(yaw)/dt = F_r and the yaw-rate state is set to F_r by the Euler step
+/// (d(yaw_rate)/dt = (F_r - yaw_rate) / dt). This keeps yaw's dependence on v_x and delta in A and
+/// G (docs/vehicle-model.md, decision 4).
 template <class S, class P>
 std::array<S, 6> BodyTransform(const Params<P>& p, const State<S>& x, const Forces<S>& f,
-                               const TerrainInputs<P>& terrain) {
+                               const TerrainInputs<P>& terrain, double dt) {
   const S wheel_angle = WheelAngle(p, x[kSteer]);
   const S c = math::cos(wheel_angle);
   const S s = math::sin(wheel_angle);
@@ -186,12 +189,12 @@ std::array<S, 6> BodyTransform(const Params<P>& p, const State<S>& x, const Forc
   std::array<S, 6> d;
   d[kPx] = cy * x[kVx] - sy * x[kVy];
   d[kPy] = sy * x[kVx] + cy * x[kVy];
-  d[kYaw] = x[kYawRate];
+  d[kYaw] = f[kFr];
   d[kVx] = ((one + c) * f[kFx] - f[kFyFront] * s) / p.mass - math::signed_square(x[kVx]) * p.drag_x -
            p.gravity_x * terrain.normal[0] + x[kVy] * x[kYawRate];
   d[kVy] = (f[kFyRear] + c * f[kFyFront] + f[kFx] * s) / p.mass - math::signed_square(x[kVy]) * p.drag_y -
            p.gravity_y * terrain.normal[1] - x[kVx] * x[kYawRate];
-  d[kYawRate] = f[kFr];
+  d[kYawRate] = (f[kFr] - x[kYawRate]) * math::constant(p.mass, 1.0 / dt);
   return d;
 }
 
@@ -304,7 +307,7 @@ Derivative<S> StateDerivative(const Params<P>& p, const ModelOptions& opt, const
   Derivative<S> out;
   out.parametric = ParametricForces(p, opt, x, u, terrain);
   for (int k = 0; k < kForceSize; ++k) out.total[k] = out.parametric[k] + learned.force[k];
-  const auto body = BodyTransform(p, x, out.total, terrain);
+  const auto body = BodyTransform(p, x, out.total, terrain, opt.dt);
   for (int k = 0; k < 6; ++k) out.xdot[k] = body[k] + learned.derivative[k];
   const auto delay = DelayDerivatives(p, opt, x, u, learned);
   out.xdot[kBrake] = delay.brake_rate;

@@ -51,9 +51,9 @@ struct Params {
   T tire_c;             ///< c_C [1]
   T tire_d;             ///< c_D [N]; negative so that the force opposes the slip angle
   T slip_min_speed;     ///< c_max: slip angles use max(c_max, v_x) in the denominator [m/s]
-  // --- yaw: d(yaw_rate)/dt = F_r = (v_x / c_L) delta~ c_r - c_rd yaw_rate ---
-  T yaw_gain;           ///< c_r [1/s]
-  T yaw_damping;        ///< c_rd [1/s]
+  // --- yaw: yaw rate psi-dot = F_r = (v_x / c_L) delta~ c_r - c_rd psi-dot_prev ---
+  T yaw_gain;           ///< c_r [1]
+  T yaw_damping;        ///< c_rd [1], |c_rd| < 1
   // --- body transform h ---
   T drag_x;             ///< c_x,d in -c_x,d v_x |v_x| [1/m]
   T drag_y;             ///< c_y,d [1/m]

@@ -35,7 +35,7 @@ enum StateIndex : int {
 enum ControlIndex : int { kThrottle = 0, kBrakeCommand, kSteerCommand, kControlSize };
 
 /// Parametric force vector f = [F_x, F_yf, F_yb, F_r] of the paper (eq. x_front_force..yaw_rate_force).
-/// F_x, F_yf, F_yb are per-axle forces [N]; F_r is the yaw-rate force [rad/s^2].
+/// F_x, F_yf, F_yb are per-axle forces [N]; F_r is the predicted yaw rate [rad/s] (paper: psi-dot = F_r).
 enum ForceIndex : int { kFx = 0, kFyFront, kFyRear, kFr, kForceSize };
 
 /// Wheels, in this order everywhere (arrays of 4).

@@ -1,0 +1,48 @@
+# The paper's baseline ("bline"): force-space I-LSTM compensation of the parametric RZR model,
+# process noise from q only through G (pi = b, delta, v_y, F_x), A from the parametric model,
+# P0 = 1e-5 I, tau = 0.2 s, c_pi = 0.2 on (v_y, yaw_rate), delay models fixed.
+# Every key is listed with its default; docs/learning.md describes each one.
+name: bline
+dt: 0.02
+structure:
+  dynamics: vehicle
+  force_space: true
+  parametric: true
+  use_A: true
+  use_G: true
+  use_Qprime: false
+  noise_form: paper
+  large_q: false
+  pi: [brake, steer, v_y, F_x]
+  prior_inputs: true
+  combined: false
+architecture:
+  mean: ilstm
+  uncertainty: ilstm
+init:
+  p0: fixed
+  p0_form: diagonal
+  p0_fixed: 1.0e-5
+  p0_scale: 1.0e-2
+  tau: 0.2
+loss:
+  mode: baseline
+  c_pi: 0.2
+  jitter: 1.0e-9
+sizes:
+  predictor_hidden: 4
+  output_width: 20
+  output_depth: 1
+  init_hidden: 20
+  init_output: 100
+  fnn_widths: [128, 64]
+training:
+  epochs: 50
+  batch: 64
+  lr: 1.0e-3
+  schedule: constant
+  step_epochs: 10
+  step_gamma: 0.5
+  clip: 1.0
+  seed: 0
+  train_fit_constants: true

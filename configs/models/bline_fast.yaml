@@ -1,0 +1,19 @@
+# bline fast (paper, "Recommendations", speed): bline+ with
+#  1. a shorter history, tau = 0.1 s
+#  2. every output network reduced to a linear layer  -> output_depth 0 (init_output 0 as in bline+)
+#  3. a smaller predictor hidden / cell state         -> predictor_hidden 2 (the paper gives no number)
+name: bline_fast
+structure:
+  use_G: true
+  use_Qprime: true
+init:
+  p0: predicted
+  p0_form: diagonal
+  tau: 0.1
+loss:
+  mode: ta
+sizes:
+  predictor_hidden: 2
+  output_depth: 0
+  init_hidden: 8
+  init_output: 0

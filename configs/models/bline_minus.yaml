@@ -1,0 +1,17 @@
+# bline- (paper, "Recommendations"): bline+ simplified by
+#  1. removing G: only Q' is predicted ("No G")   -> use_G false, use_Qprime true
+#  2. removing the forces as network inputs        -> prior_inputs false ("No Prior")
+name: bline_minus
+structure:
+  use_G: false
+  use_Qprime: true
+  prior_inputs: false
+init:
+  p0: predicted
+  p0_form: diagonal
+  tau: 0.2
+loss:
+  mode: ta
+sizes:
+  init_hidden: 8
+  init_output: 0

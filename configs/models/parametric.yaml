@@ -1,0 +1,15 @@
+# The parametric model alone: no networks. The fit constants of the force model are trained and the
+# process noise is a learned constant: constant q through the parametric G (pi as the baseline)
+# plus a constant PSD Q'; P0 a meta-learned diagonal. No init network (tau: none).
+name: parametric
+structure:
+  use_G: true
+  use_Qprime: true
+  noise_form: psd
+architecture:
+  mean: none
+  uncertainty: none
+init:
+  p0: meta
+  p0_form: diagonal
+  tau: none

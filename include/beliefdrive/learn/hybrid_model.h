@@ -1,0 +1,141 @@
+// The hybrid belief-space dynamics model of the paper ("Methods: Belief Dynamics Learning"),
+// trained with LibTorch:
+//
+//   F'_t  = f^(x_t, u_t, y_t)                              parametric forces (vehicle/model.h)
+//   F_t   = F'_t + zeta_mu(x_t, u_t, y_t, F'_t)            mean network (force space; or "D": d/dt)
+//   x_t+1 = x_t + dt h(F_t)                                forward Euler (vehicle::StateDerivative)
+//   P_t+1 = A_t P_t A_t^T + Q_t dt                         belief::Propagate, A from dual numbers
+//   Q_t   = G_t diag(sigmoid(q_t) c_sigma) G_t^T + kappa(Q'_t) c_kappa     belief::StructuredProcessNoise
+//   [q_t, Q'_t] = zeta_Q(x_t, u_t, y_t, F_t)               uncertainty network
+//
+// and the trajectory loss (eq. loss_function)
+//
+//   L = sum_{t=0..T} 0.5 e_t^T P_t^-1 e_t + 0.5 ln|P_t| + || c_pi (pi_t - pi^_t) ||_2,   e_t = x~_t - x~^_t
+//
+// (no 0.5 n ln(2 pi) constant; pi here are the regularised states outside x~: (v_y, yaw_rate) in
+// the baseline, all 12 in the "Full" loss modes; the norm is sqrt(sum^2 + 1e-12) so its gradient
+// is finite at zero error). Every ablation variant is a ModelConfig (model_config.h).
+//
+// Tensors: float64 or float32, CPU or CUDA; the model takes the dtype/device of its parameters
+// (Module::to) and the batch must match.
+#pragma once
+
+#include <array>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <torch/torch.h>
+
+#include "beliefdrive/learn/model_config.h"
+#include "beliefdrive/learn/model_file.h"
+#include "beliefdrive/vehicle/params.h"
+
+namespace beliefdrive::learn {
+
+/// Channels of one history frame, in this order: the 16 states (vehicle::StateIndex), the 3
+/// controls (vehicle::ControlIndex) and the terrain normal eta (x, y, z; yaw-aligned body frame).
+inline constexpr int kHistoryChannels = int{vehicle::kStateSize} + int{vehicle::kControlSize} + 3;
+inline constexpr int kHistControl = vehicle::kStateSize;          ///< first control channel
+inline constexpr int kHistNormal = int{vehicle::kStateSize} + int{vehicle::kControlSize};  ///< first normal channel
+
+/// A batch of B trajectories with horizon T steps (training and evaluation input).
+///
+///   history  [B, H, kHistoryChannels]  the H = round(tau / dt) frames before t0 (oldest first);
+///                                      H may be 0. The init network runs over these H frames
+///                                      followed by the frame at t0 (x0, controls[:,0], normal[:,0]),
+///                                      so tau = 0 still initialises from the current state.
+///                                      With an init network H must equal round(tau / dt);
+///                                      without one the history is not read.
+///   x0       [B, 16]                   state at t0 (vehicle::StateIndex layout, units of state.h)
+///   controls [B, T, 3]                 u_t applied from step t to t+1 (throttle, brake, steer)
+///   normal   [B, T, 3]                 eta_t seen at the TRUE state x_t (paper: y_t is logged data
+///                                      during training); ground under the wheels is taken flat at
+///                                      p_z (the suspension states are not in the loss)
+///   targets  [B, T+1, 16]              true states x_0..x_T (targets[:,0] is normally x0)
+///
+/// All tensors share one dtype (float32 or float64) and device.
+struct TrajectoryBatch {
+  torch::Tensor history, x0, controls, normal, targets;
+
+  int64_t batch() const { return x0.size(0); }
+  int64_t horizon() const { return controls.size(1); }
+  /// Shapes, dtypes and finiteness; false with the first problem in *error.
+  bool IsValid(std::string* error) const;
+  TrajectoryBatch To(torch::Device device, torch::Dtype dtype) const;
+  /// Rows [begin, end) of every tensor.
+  TrajectoryBatch Slice(int64_t begin, int64_t end) const;
+  /// Rows by index (an int64 tensor), e.g. a shuffled minibatch.
+  TrajectoryBatch Index(const torch::Tensor& rows) const;
+};
+
+/// What one forward pass over a batch produces.
+struct ForwardResult {
+  torch::Tensor loss;        ///< [B] per-trajectory loss: nll + reg (eq. loss_function)
+  torch::Tensor nll;         ///< [B] sum over t = 0..T of 0.5 e^T P^-1 e + 0.5 ln|P|
+  torch::Tensor reg;         ///< [B] sum over t of || c_pi (pi - pi^) ||_2 (zero in loss mode "less")
+  torch::Tensor nll_steps;   ///< [B, T+1] the NLL term per step
+  torch::Tensor means;       ///< [B, T+1, 16] predicted states (means[:,0] = x0)
+  torch::Tensor covariances; ///< [B, T+1, 4, 4] predicted P over x~ = (p_x, p_y, yaw, v_x)
+  int64_t jittered = 0;      ///< number of (trajectory, step) covariances that needed a diagonal jitter
+  double max_jitter = 0.0;   ///< the largest jitter added (0 when none)
+};
+
+/// The NLL terms 0.5 e^T P^-1 e + 0.5 ln|P| of eq. loss_function for a batch of covariances
+/// P [..., n, n] and errors e [..., n] (no 0.5 n ln 2pi). A P that is not positive definite (a
+/// Cholesky failure) gets s * jitter, s * 10 jitter, ... (up to s * 1e12 jitter) added to its
+/// diagonal, s = n max_ij |P_ij| (which bounds |lambda_min|), until it factors; the number of such
+/// matrices and the largest absolute jitter are written to *jittered / *max_jitter (may be null).
+/// Returns [...]. Non-finite P or e give non-finite results (callers check).
+torch::Tensor GaussianNll(const torch::Tensor& P, const torch::Tensor& e, double jitter, int64_t* jittered,
+                          double* max_jitter);
+
+/// Names of the fit constants that are trainable for a config: the force-model and transform
+/// constants when training.train_fit_constants, plus the delay-model constants in loss modes TA and
+/// TA Full. Geometry, suspension and engine-lag constants stay fixed.
+std::vector<std::string> TrainableFitConstants(const ModelConfig& config);
+
+class HybridBeliefModelImpl;
+
+/// The model. Parameters are named: "fit_<field>" (vehicle::Params fields, see
+/// TrainableFitConstants; the fixed ones are buffers), "noise_*" (c_sigma, c_kappa, constant q/Q'
+/// when architecture.uncertainty is none, meta P0), and the submodules "init", "mean", "unc"
+/// (networks). A model without networks (the parametric and constant-velocity presets) has only
+/// "fit_" and "noise_" parameters.
+class HybridBeliefModelImpl : public torch::nn::Module {
+ public:
+  /// @throws std::invalid_argument when !config.IsValid().
+  HybridBeliefModelImpl(const ModelConfig& config, const vehicle::Params<double>& params);
+
+  /// Rolls out the mean and covariance over the batch horizon and evaluates the loss.
+  ForwardResult forward(const TrajectoryBatch& batch);
+
+  const ModelConfig& config() const { return config_; }
+  /// Current fit constants (detached, as doubles).
+  vehicle::Params<double> FitConstants() const;
+  /// Number of scalar entries in network (non-"fit_", non-"noise_") parameters.
+  int64_t NetworkParameterCount() const;
+  /// The trained model as an export file (model_file.h): config, fit constants, every other
+  /// parameter as a float64 array.
+  ModelFile Export();
+  /// The pi list in use (config.EffectivePi()).
+  const std::vector<vehicle::PiVariable>& pi() const { return pi_; }
+
+ private:
+  struct Nets;
+  ModelConfig config_;
+  std::vector<vehicle::PiVariable> pi_;
+  vehicle::Params<torch::Tensor> params_;
+  std::shared_ptr<Nets> nets_;
+  torch::Tensor log_noise_scale_;   ///< [M] log c_sigma
+  torch::Tensor log_kappa_scale_;   ///< [10] log c_kappa (packed upper triangle)
+  torch::Tensor const_q_, const_qprime_;  ///< constant q [M] / Q' [10] when there is no uncertainty net
+  torch::Tensor meta_p0_;           ///< [4] or [10] for init.p0 = meta
+};
+TORCH_MODULE(HybridBeliefModel);
+
+/// A model rebuilt from an export file (float64, CPU).
+/// @throws std::invalid_argument when an array is missing, extra or of the wrong shape.
+HybridBeliefModel ImportModel(const ModelFile& file);
+
+}  // namespace beliefdrive::learn

@@ -1,0 +1,53 @@
+// The exported model file: everything the LibTorch-free runtime needs to evaluate a trained
+// HybridBeliefModel, versioned and checksummed (DESIGN.md 2.5: loaders validate). No LibTorch.
+//
+// Format (text, UTF-8, '\n' line ends), version 1:
+//
+//   beliefdrive-model 1
+//   config <n>            followed by n bytes: ModelConfigToYaml (model_config.h)
+//   params <n>            followed by n bytes: vehicle::ParamsToYaml (the trained fit constants)
+//   arrays <count>
+//   <name> <ndim> <d0> .. <d(ndim-1)> <v0> <v1> ...     one line per array, row-major values,
+//                                                       shortest round-trip decimal doubles
+//   checksum <16 hex digits>   FNV-1a 64 of every byte before this line
+//
+// Array names are the torch::nn::Module parameter names (e.g. "mean.cell.weight_ih",
+// "noise_log_c_sigma"); the fit constants are in `params`, not in the arrays.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "beliefdrive/learn/model_config.h"
+#include "beliefdrive/vehicle/params.h"
+
+namespace beliefdrive::learn {
+
+struct NamedArray {
+  std::string name;
+  std::vector<int64_t> shape;
+  std::vector<double> values;  ///< row-major, product(shape) entries
+};
+
+struct ModelFile {
+  static constexpr int kVersion = 1;
+  ModelConfig config;
+  vehicle::Params<double> params;
+  std::vector<NamedArray> arrays;
+  /// nullptr when absent.
+  const NamedArray* Find(const std::string& name) const;
+};
+
+/// FNV-1a 64-bit hash.
+uint64_t Fnv1a64(const std::string& bytes);
+
+std::string SerializeModelFile(const ModelFile& file);
+/// @throws io::InputError naming `source` and the line/field: bad magic, unsupported version,
+///         checksum mismatch, truncation, shape/value count mismatch, non-finite values,
+///         invalid config or params.
+ModelFile ParseModelFile(const std::string& text, const std::string& source);
+void SaveModelFile(const ModelFile& file, const std::string& path);
+ModelFile LoadModelFile(const std::string& path);
+
+}  // namespace beliefdrive::learn

@@ -1,0 +1,54 @@
+// Training loop for HybridBeliefModel (paper: Adam, 50 epochs, the epoch with the lowest mean
+// validation loss is kept). Deterministic for a seed on one build: epoch e shuffles with
+// torch::manual_seed(seed + e), so a resumed run repeats the uninterrupted one.
+#pragma once
+
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "beliefdrive/learn/hybrid_model.h"
+
+namespace beliefdrive::learn {
+
+struct EpochSummary {
+  int epoch = 0;            ///< 0-based
+  double lr = 0.0;
+  double train_loss = 0.0;  ///< mean per-trajectory loss over the epoch's minibatches
+  double val_loss = 0.0;    ///< mean per-trajectory loss on the validation set (the selection metric)
+  double val_median = 0.0;  ///< median per-trajectory validation loss
+  int64_t jittered = 0;     ///< covariances that needed jitter in this epoch's training batches
+  double seconds = 0.0;
+};
+
+struct TrainOptions {
+  /// When non-empty: after every epoch the model, the optimiser and the progress are written to
+  /// <checkpoint_dir>/{model.pt, optimizer.pt, best.pt (best epoch's parameters), progress.txt} (the directory must exist).
+  std::string checkpoint_dir;
+  /// Continue from the checkpoint in checkpoint_dir (fails when none is there).
+  bool resume = false;
+  /// Called after every epoch (progress output); may be empty.
+  std::function<void(const EpochSummary&)> on_epoch;
+};
+
+struct TrainSummary {
+  std::vector<EpochSummary> epochs;  ///< every epoch run (including those before a resume)
+  int best_epoch = -1;
+  double best_val_loss = 0.0;
+  /// One line: epochs, best epoch and its validation loss.
+  std::string BriefReport() const;
+  /// One line per epoch.
+  std::string FullReport() const;
+};
+
+/// Trains with the model's config().training (Adam, batch, lr, schedule, clip, seed, epochs) and
+/// leaves the model at the best epoch's parameters.
+/// @throws std::invalid_argument for invalid batches, std::runtime_error for a non-finite loss
+///         or a missing/corrupt checkpoint when resuming.
+TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const TrajectoryBatch& val,
+                   const TrainOptions& options);
+
+/// The learning rate of an epoch under a config's schedule.
+double ScheduledLr(const ModelConfig::Training& t, int epoch);
+
+}  // namespace beliefdrive::learn

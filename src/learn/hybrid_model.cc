@@ -1,0 +1,643 @@
+#include "beliefdrive/learn/hybrid_model.h"
+
+#include <cmath>
+#include <set>
+#include <stdexcept>
+#include <string_view>
+
+#include <fmt/format.h>
+
+#include "beliefdrive/belief/process_noise.h"
+#include "beliefdrive/belief/propagate.h"
+#include "beliefdrive/learn/tensor_dual.h"
+#include "beliefdrive/learn/torch_scalar.h"
+#include "beliefdrive/vehicle/jacobians.h"
+#include "beliefdrive/vehicle/model.h"
+
+namespace beliefdrive::learn {
+
+using torch::Tensor;
+using namespace vehicle;
+
+// ---------------------------------------------------------------------------------------------
+// TrajectoryBatch
+
+bool TrajectoryBatch::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& m) {
+    if (error != nullptr) *error = m;
+    return false;
+  };
+  if (!x0.defined() || !history.defined() || !controls.defined() || !normal.defined() || !targets.defined())
+    return fail("TrajectoryBatch: every tensor must be defined");
+  if (x0.dim() != 2 || x0.size(1) != kStateSize) return fail("x0 must be [B, 16]");
+  const int64_t B = x0.size(0);
+  if (B < 1) return fail("batch is empty");
+  if (history.dim() != 3 || history.size(0) != B || history.size(2) != kHistoryChannels)
+    return fail("history must be [B, H, 22] (16 states, 3 controls, 3 normal)");
+  if (controls.dim() != 3 || controls.size(0) != B || controls.size(2) != kControlSize)
+    return fail("controls must be [B, T, 3]");
+  const int64_t T = controls.size(1);
+  if (T < 1) return fail("horizon T must be >= 1");
+  if (normal.dim() != 3 || normal.size(0) != B || normal.size(1) != T || normal.size(2) != 3)
+    return fail("normal must be [B, T, 3]");
+  if (targets.dim() != 3 || targets.size(0) != B || targets.size(1) != T + 1 || targets.size(2) != kStateSize)
+    return fail("targets must be [B, T+1, 16]");
+  for (const Tensor* t : {&history, &x0, &controls, &normal, &targets}) {
+    if (t->scalar_type() != x0.scalar_type() || t->device() != x0.device())
+      return fail("all tensors must share x0's dtype and device");
+    if (!torch::isfinite(*t).all().item<bool>()) return fail("a tensor holds a non-finite value");
+  }
+  if (x0.scalar_type() != torch::kFloat32 && x0.scalar_type() != torch::kFloat64)
+    return fail("dtype must be float32 or float64");
+  return true;
+}
+
+TrajectoryBatch TrajectoryBatch::To(torch::Device device, torch::Dtype dtype) const {
+  auto c = [&](const Tensor& t) { return t.to(device, dtype); };
+  return {c(history), c(x0), c(controls), c(normal), c(targets)};
+}
+
+TrajectoryBatch TrajectoryBatch::Slice(int64_t begin, int64_t end) const {
+  auto s = [&](const Tensor& t) { return t.slice(0, begin, end); };
+  return {s(history), s(x0), s(controls), s(normal), s(targets)};
+}
+
+TrajectoryBatch TrajectoryBatch::Index(const Tensor& rows) const {
+  auto s = [&](const Tensor& t) { return t.index_select(0, rows.to(t.device())); };
+  return {s(history), s(x0), s(controls), s(normal), s(targets)};
+}
+
+// ---------------------------------------------------------------------------------------------
+// NLL
+
+Tensor GaussianNll(const Tensor& P, const Tensor& e, double jitter, int64_t* jittered, double* max_jitter) {
+  const int64_t n = P.size(-1);
+  const auto batch_shape = e.sizes().slice(0, e.dim() - 1).vec();
+  Tensor Pf = P.reshape({-1, n, n});
+  const Tensor ef = e.reshape({-1, n, 1});
+  auto [L, info] = torch::linalg_cholesky_ex(Pf);
+  Tensor bad = info != 0;
+  int64_t count = bad.sum().item<int64_t>();
+  if (jittered != nullptr) *jittered = count;
+  double used = 0.0;
+  if (count > 0) {
+    // Jitter relative to each matrix's scale (n * max |P_ij|, which bounds |lambda_min|): jitter,
+    // 10 jitter, ... up to 1e12 jitter times that scale, which makes any finite P definite.
+    const Tensor eye = torch::eye(n, Pf.options());
+    const Tensor scale = (Pf.detach().abs().amax({-2, -1}) * static_cast<double>(n)).clamp_min(1e-12);  // 1e-12: representable in float32
+    Tensor added = torch::zeros({Pf.size(0)}, Pf.options());
+    for (int k = 0; count > 0 && k <= 12; ++k) {
+      const double j = jitter * std::pow(10.0, k);
+      added = torch::where(bad, scale * j, added);
+      auto res = torch::linalg_cholesky_ex(Pf + added.view({-1, 1, 1}) * eye);
+      L = std::get<0>(res);
+      bad = std::get<1>(res) != 0;
+      count = bad.sum().item<int64_t>();
+    }
+    used = added.max().item<double>();
+  }
+  if (max_jitter != nullptr) *max_jitter = used;
+  const Tensor z = torch::linalg_solve_triangular(L, ef, /*upper=*/false);
+  const Tensor maha = z.square().sum({-2, -1});
+  const Tensor logdet = 2.0 * torch::log(torch::diagonal(L, 0, -2, -1)).sum(-1);
+  return (0.5 * maha + 0.5 * logdet).reshape(batch_shape);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Fit constants
+
+namespace {
+
+bool StartsWith(std::string_view s, std::string_view p) { return s.substr(0, p.size()) == p; }
+
+bool IsDelayConstant(std::string_view name) {
+  return StartsWith(name, "brake_rise") || StartsWith(name, "brake_fall") || StartsWith(name, "steer_gamma") ||
+         name == "steer_damping";
+}
+
+bool IsForceConstant(std::string_view name) {
+  for (std::string_view p : {"engine_poly", "throttle_poly", "brake_poly", "rolling_", "tire_", "yaw_", "drag_"})
+    if (StartsWith(name, p)) return true;
+  return name == "gravity_x" || name == "gravity_y";
+}
+
+}  // namespace
+
+std::vector<std::string> TrainableFitConstants(const ModelConfig& config) {
+  std::vector<std::string> out;
+  Params<double> p = DefaultParams();
+  const bool vehicle_dyn = config.structure.dynamics == Dynamics::kVehicle;
+  ForEachParam(p, [&](std::string_view name, double&) {
+    if (!vehicle_dyn) return;
+    const bool force = config.training.train_fit_constants && config.structure.parametric && IsForceConstant(name);
+    const bool delay = config.TrainDelayModels() && IsDelayConstant(name);
+    if (force || delay) out.emplace_back(name);
+  });
+  return out;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Networks
+
+namespace {
+
+/// Input scaling of the network features: RPM in kRPM (paper), steering (CAN deg) / 100,
+/// forces in kN (F_r, rad/s^2, unscaled).
+constexpr double kRpmScale = 1e-3;
+constexpr double kSteerScale = 1e-2;
+constexpr double kForceScale = 1e-3;
+constexpr int kBaseFeatures = 13;  // v_x, v_y, yaw_rate, b, e, delta, delta_rate, u (3), eta (3)
+
+struct MlpImpl : torch::nn::Module {
+  MlpImpl(int64_t in, const std::vector<int64_t>& hidden, int64_t out, double last_scale) {
+    int64_t prev = in;
+    for (std::size_t i = 0; i <= hidden.size(); ++i) {
+      const int64_t next = i < hidden.size() ? hidden[i] : out;
+      layers.push_back(register_module(fmt::format("l{}", i), torch::nn::Linear(prev, next)));
+      prev = next;
+    }
+    torch::NoGradGuard guard;
+    layers.back()->weight.mul_(last_scale);
+    layers.back()->bias.mul_(last_scale);
+  }
+  Tensor forward(Tensor x) {
+    for (std::size_t i = 0; i < layers.size(); ++i) {
+      x = layers[i]->forward(x);
+      if (i + 1 < layers.size()) x = torch::tanh(x);
+    }
+    return x;
+  }
+  std::vector<torch::nn::Linear> layers;
+};
+TORCH_MODULE(Mlp);
+
+/// zeta_mu or zeta_Q: an LSTM cell with an output network on (features, h), or an FNN.
+struct StepNetImpl : torch::nn::Module {
+  StepNetImpl(NetKind kind_, int64_t in, int64_t out, const ModelConfig::Sizes& s, double last_scale)
+      : kind(kind_), hidden(s.predictor_hidden) {
+    if (kind == NetKind::kFnn) {
+      head = register_module("head", Mlp(in, std::vector<int64_t>(s.fnn_widths.begin(), s.fnn_widths.end()), out, last_scale));
+    } else {
+      cell = register_module("cell", torch::nn::LSTMCell(in, hidden));
+      std::vector<int64_t> widths(static_cast<std::size_t>(s.output_depth), s.output_width);
+      head = register_module("head", Mlp(in + hidden, widths, out, last_scale));
+    }
+  }
+  bool recurrent() const { return kind != NetKind::kFnn; }
+  /// One step; h, c are updated in place for recurrent nets.
+  Tensor forward(const Tensor& features, Tensor& h, Tensor& c) {
+    if (!recurrent()) return head->forward(features);
+    std::tie(h, c) = cell->forward(features, std::make_tuple(h, c));
+    return head->forward(torch::cat({features, h}, 1));
+  }
+  NetKind kind;
+  int64_t hidden;
+  torch::nn::LSTMCell cell{nullptr};
+  Mlp head{nullptr};
+};
+TORCH_MODULE(StepNet);
+
+/// The initialisation network: an LSTM over the history (+ the frame at t0), then the output layer.
+struct InitNetImpl : torch::nn::Module {
+  InitNetImpl(int64_t in, int64_t out, const ModelConfig::Sizes& s) {
+    lstm = register_module("lstm", torch::nn::LSTM(torch::nn::LSTMOptions(in, s.init_hidden).batch_first(true)));
+    std::vector<int64_t> widths;
+    if (s.init_output > 0) widths.push_back(s.init_output);
+    head = register_module("head", Mlp(s.init_hidden, widths, out, 0.1));
+  }
+  Tensor forward(const Tensor& seq) {
+    auto res = lstm->forward(seq);
+    const Tensor h = std::get<0>(std::get<1>(res));  // [1, B, hidden]
+    return head->forward(h[0]);
+  }
+  torch::nn::LSTM lstm{nullptr};
+  Mlp head{nullptr};
+};
+TORCH_MODULE(InitNet);
+
+/// The 13 base features from state columns, controls [B, 3] and normal [B, 3].
+Tensor BaseFeatures(const Tensor& vx, const Tensor& vy, const Tensor& r, const Tensor& b, const Tensor& e,
+                    const Tensor& d, const Tensor& dd, const Tensor& u, const Tensor& eta, int64_t dim) {
+  return torch::cat({torch::stack({vx, vy, r, b, e * kRpmScale, d * kSteerScale, dd * kSteerScale}, dim), u, eta}, dim);
+}
+
+Tensor ForceFeatures(const Forces<Tensor>& f) {
+  return torch::stack({f[kFx] * kForceScale, f[kFyFront] * kForceScale, f[kFyRear] * kForceScale, f[kFr]}, 1);
+}
+
+/// Initial c_sigma of a pi variable (state units^2 or N^2 per second through a discrete G): an
+/// order of magnitude that makes each term visible at the start; trained from there.
+double InitialNoiseScale(const PiVariable& v) {
+  if (v.kind == PiVariable::Kind::kForce) return v.index == kFr ? 1.0 : 1e7;
+  switch (v.index) {
+    case kVy: return 1e2;
+    case kYawRate: return 1e1;
+    case kBrake: return 1.0;
+    case kRpm: return 1e6;
+    case kSteer: return 1e4;
+    case kSteerRate: return 1e4;
+    default: return 1.0;
+  }
+}
+
+/// Initial c_kappa diagonal for (p_x, p_y, yaw, v_x) [units^2 / s].
+constexpr std::array<double, 4> kInitialKappa = {1.0, 1.0, 0.1, 1.0};
+
+}  // namespace
+
+struct HybridBeliefModelImpl::Nets {
+  InitNet init{nullptr};
+  StepNet mean{nullptr};
+  StepNet unc{nullptr};
+  int64_t mean_out = 0;   ///< width of the mean compensation (4 forces or 6 derivatives; 0 for none)
+  int64_t unc_out = 0;    ///< q (M if use_G) + Q' (10 if use_Qprime)
+  int64_t init_out = 0;
+  bool init_mean = false, init_unc = false;
+  int64_t p0_size = 0;    ///< predicted P0 width (4 or 10) in the init output
+};
+
+HybridBeliefModelImpl::HybridBeliefModelImpl(const ModelConfig& config, const Params<double>& params)
+    : config_(config), pi_(config.EffectivePi()), nets_(std::make_shared<Nets>()) {
+  std::string error;
+  if (!config_.IsValid(&error)) throw std::invalid_argument("invalid model config: " + error);
+  if (!ParamsValid(params, &error)) throw std::invalid_argument("invalid vehicle params: " + error);
+  const auto opts = torch::TensorOptions().dtype(torch::kFloat64);
+  const auto trainable = TrainableFitConstants(config_);
+  const std::set<std::string> train_set(trainable.begin(), trainable.end());
+  Params<double> copy = params;
+  std::vector<double> values;
+  ForEachParam(copy, [&](std::string_view, double& v) { values.push_back(v); });
+  std::size_t k = 0;
+  ForEachParam(params_, [&](std::string_view name, Tensor& t) {
+    Tensor v = torch::tensor(values[k++], opts);
+    const std::string n = fmt::format("fit_{}", name);
+    t = train_set.count(std::string(name)) ? register_parameter(n, v, true) : register_buffer(n, v);
+  });
+
+  const auto& s = config_.structure;
+  const auto& a = config_.architecture;
+  const int64_t M = static_cast<int64_t>(pi_.size());
+  // Noise constants.
+  if (s.use_G) {
+    std::vector<double> init;
+    for (const auto& v : pi_) init.push_back(std::log(InitialNoiseScale(v)));
+    log_noise_scale_ = register_parameter("noise_log_c_sigma", torch::tensor(init, opts));
+  }
+  if (s.use_Qprime) {
+    std::vector<double> init(belief::kPackedSize<4>);
+    for (std::size_t r = 0; r < 4; ++r)
+      for (std::size_t c = r; c < 4; ++c)
+        init[belief::PackedIndex<4>(r, c)] =
+            std::log(r == c ? kInitialKappa[r] : 0.1 * std::sqrt(kInitialKappa[r] * kInitialKappa[c]));
+    log_kappa_scale_ = register_parameter("noise_log_c_kappa", torch::tensor(init, opts));
+  }
+  const int64_t q_out = s.use_G ? M : 0;
+  const int64_t qp_out = s.use_Qprime ? static_cast<int64_t>(belief::kPackedSize<4>) : 0;
+  if (a.uncertainty == NetKind::kNone) {
+    if (q_out > 0) const_q_ = register_parameter("noise_q", torch::zeros({q_out}, opts));
+    if (qp_out > 0) {
+      // Start the off-diagonals at tanh^-1(0) = 0, the diagonals at sigmoid(0) = 0.5.
+      const_qprime_ = register_parameter("noise_qprime", torch::zeros({qp_out}, opts));
+    }
+  }
+  const int64_t p0_size = config_.init.p0_diagonal ? 4 : static_cast<int64_t>(belief::kPackedSize<4>);
+  if (config_.init.p0 == P0Mode::kMeta) meta_p0_ = register_parameter("noise_meta_p0", torch::full({p0_size}, -2.0, opts));
+
+  // Networks.
+  Nets& n = *nets_;
+  const bool has_init = config_.HasInitNetwork();
+  n.mean_out = a.mean == NetKind::kNone ? 0 : (s.force_space ? kForceSize : 6);
+  n.unc_out = a.uncertainty == NetKind::kNone ? 0 : q_out + qp_out;
+  const int64_t mean_in = kBaseFeatures + (s.prior_inputs && s.dynamics == Dynamics::kVehicle ? kForceSize : 0);
+  const int64_t unc_in = mean_in;
+  const ModelConfig::Sizes& z = config_.sizes;
+  if (s.combined) {
+    n.mean = register_module("mean", StepNet(a.mean, mean_in, n.mean_out + n.unc_out, z, 0.1));
+  } else {
+    if (a.mean != NetKind::kNone) n.mean = register_module("mean", StepNet(a.mean, mean_in, n.mean_out, z, 0.1));
+    if (a.uncertainty != NetKind::kNone) n.unc = register_module("unc", StepNet(a.uncertainty, unc_in, n.unc_out, z, 1.0));
+  }
+  n.init_mean = has_init && a.mean == NetKind::kILstm;
+  n.init_unc = has_init && !s.combined && a.uncertainty == NetKind::kILstm;
+  n.p0_size = config_.init.p0 == P0Mode::kPredicted ? p0_size : 0;
+  n.init_out = (n.init_mean ? 2 * z.predictor_hidden : 0) + (n.init_unc ? 2 * z.predictor_hidden : 0) + n.p0_size;
+  if (has_init && n.init_out > 0) n.init = register_module("init", InitNet(kBaseFeatures, n.init_out, z));
+  to(torch::kFloat64);  // networks are created in the default dtype; the model starts in float64
+}
+
+Params<double> HybridBeliefModelImpl::FitConstants() const {
+  Params<double> out;
+  std::vector<double> values;
+  Params<Tensor> copy = params_;
+  ForEachParam(copy, [&](std::string_view, Tensor& t) { values.push_back(t.detach().to(torch::kCPU).item<double>()); });
+  std::size_t k = 0;
+  ForEachParam(out, [&](std::string_view, double& v) { v = values[k++]; });
+  return out;
+}
+
+int64_t HybridBeliefModelImpl::NetworkParameterCount() const {
+  int64_t count = 0;
+  for (const auto& item : named_parameters(true)) {
+    const std::string& key = item.key();
+    if (StartsWith(key, "fit_") || StartsWith(key, "noise_")) continue;
+    count += item.value().numel();
+  }
+  return count;
+}
+
+ModelFile HybridBeliefModelImpl::Export() {
+  ModelFile f;
+  f.config = config_;
+  f.params = FitConstants();
+  for (const auto& item : named_parameters(true)) {
+    if (StartsWith(item.key(), "fit_")) continue;
+    NamedArray a;
+    a.name = item.key();
+    const Tensor t = item.value().detach().to(torch::kCPU, torch::kFloat64).contiguous();
+    a.shape = t.sizes().vec();
+    a.values.assign(t.data_ptr<double>(), t.data_ptr<double>() + t.numel());
+    f.arrays.push_back(std::move(a));
+  }
+  return f;
+}
+
+HybridBeliefModel ImportModel(const ModelFile& file) {
+  HybridBeliefModel model(file.config, file.params);
+  torch::NoGradGuard guard;
+  std::size_t used = 0;
+  for (auto& item : model->named_parameters(true)) {
+    if (StartsWith(item.key(), "fit_")) continue;
+    const NamedArray* a = file.Find(item.key());
+    if (a == nullptr) throw std::invalid_argument("model file lacks array " + item.key());
+    if (a->shape != item.value().sizes().vec())
+      throw std::invalid_argument("model file array " + item.key() + " has the wrong shape");
+    item.value().copy_(torch::tensor(a->values, torch::kFloat64).view(a->shape));
+    ++used;
+  }
+  if (used != file.arrays.size()) throw std::invalid_argument("model file has arrays this config does not use");
+  return model;
+}
+
+namespace {
+
+/// P0 from pre-activation values v [B or 1, 4 (diagonal) or 10 (packed full)].
+belief::SquareMat<Tensor, 4> MakeP0(const Tensor& v, bool diagonal, double fixed, double scale, const Tensor& like) {
+  belief::SquareMat<Tensor, 4> P = belief::FilledMat<4, 4>(like, 0.0);
+  if (diagonal) {
+    for (int i = 0; i < 4; ++i) P[i][i] = like * 0.0 + fixed + torch::sigmoid(v.select(-1, i)) * scale;
+    return P;
+  }
+  belief::Packed<Tensor, 4> packed;
+  for (std::size_t i = 0; i < packed.size(); ++i) packed[i] = like * 0.0 + v.select(-1, static_cast<int64_t>(i));
+  belief::SquareMat<Tensor, 4> kscale = belief::FilledMat<4, 4>(like, 0.0);
+  for (int i = 0; i < 4; ++i) kscale[i][i] = math::constant(like, scale);
+  P = belief::KappaPsd(packed, kscale);
+  for (int i = 0; i < 4; ++i) P[i][i] = P[i][i] + fixed;
+  return P;
+}
+
+/// Process noise Q for a compile-time M (4: a 4-entry pi; 16: padded to 16 columns).
+template <int M>
+belief::SquareMat<Tensor, 4> AssembleQ(const std::array<std::array<Tensor, M>, 4>& G, const std::vector<Tensor>& q,
+                                       const std::vector<Tensor>& c_sigma, const belief::Packed<Tensor, 4>& qprime,
+                                       const belief::SquareMat<Tensor, 4>& c_kappa, const belief::ProcessNoiseOptions& o,
+                                       const Tensor& like) {
+  belief::Vec<Tensor, M> qv, sv;
+  for (int m = 0; m < M; ++m) {
+    const bool used = static_cast<std::size_t>(m) < q.size();
+    qv[m] = used ? q[m] : math::constant(like, 0.0);
+    sv[m] = used ? c_sigma[m] : math::constant(like, 0.0);
+  }
+  return belief::StructuredProcessNoise<Tensor, 4, M>(G, qv, sv, qprime, c_kappa, o);
+}
+
+}  // namespace
+
+ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
+  std::string error;
+  if (!batch.IsValid(&error)) throw std::invalid_argument("HybridBeliefModel::forward: " + error);
+  if (batch.x0.scalar_type() != params_.mass.scalar_type() || batch.x0.device() != params_.mass.device())
+    throw std::invalid_argument("HybridBeliefModel::forward: the batch's dtype/device differ from the model's (use To / Module::to)");
+  const auto& s = config_.structure;
+  Nets& n = *nets_;
+  const int64_t B = batch.batch();
+  const int64_t T = batch.horizon();
+  const int64_t M = static_cast<int64_t>(pi_.size());
+  const double dt = config_.dt;
+  ModelOptions opt;
+  opt.dt = dt;
+  const bool vehicle_dyn = s.dynamics == Dynamics::kVehicle;
+
+  // ---- initial state
+  State<Tensor> x;
+  for (int k = 0; k < kStateSize; ++k) x[k] = batch.x0.select(1, k);
+  const Tensor like = x[0];
+
+  // ---- init network over history + frame at t0
+  Tensor init_out;
+  if (n.init) {
+    const int64_t expected_h = std::llround(config_.init.tau / dt);
+    if (batch.history.size(1) != expected_h)
+      throw std::invalid_argument(fmt::format("HybridBeliefModel::forward: history has {} frames, the config's tau = {} s "
+                                              "at dt = {} s needs {}", batch.history.size(1), config_.init.tau, dt, expected_h));
+    const Tensor& h = batch.history;
+    auto col = [&](const Tensor& t, int c) { return t.select(-1, c); };
+    Tensor hist_feat = BaseFeatures(col(h, kVx), col(h, kVy), col(h, kYawRate), col(h, kBrake), col(h, kRpm), col(h, kSteer),
+                                    col(h, kSteerRate), h.slice(-1, kHistControl, kHistControl + 3),
+                                    h.slice(-1, kHistNormal, kHistNormal + 3), 2);
+    const Tensor now = BaseFeatures(x[kVx], x[kVy], x[kYawRate], x[kBrake], x[kRpm], x[kSteer], x[kSteerRate],
+                                    batch.controls.select(1, 0), batch.normal.select(1, 0), 1);
+    init_out = n.init->forward(torch::cat({hist_feat, now.unsqueeze(1)}, 1));
+  }
+  const int64_t H = config_.sizes.predictor_hidden;
+  int64_t off = 0;
+  auto zeros_state = [&]() { return torch::zeros({B, H}, batch.x0.options()); };
+  Tensor hm = zeros_state(), cm = zeros_state(), hu = zeros_state(), cu = zeros_state();
+  if (n.init_mean) {
+    hm = init_out.slice(1, off, off + H);
+    cm = init_out.slice(1, off + H, off + 2 * H);
+    off += 2 * H;
+  }
+  if (n.init_unc) {
+    hu = init_out.slice(1, off, off + H);
+    cu = init_out.slice(1, off + H, off + 2 * H);
+    off += 2 * H;
+  }
+
+  // ---- P0
+  belief::SquareMat<Tensor, 4> P;
+  switch (config_.init.p0) {
+    case P0Mode::kFixed:
+      P = belief::FilledMat<4, 4>(like, 0.0);
+      for (int i = 0; i < 4; ++i) P[i][i] = math::constant(like, config_.init.p0_fixed);
+      break;
+    case P0Mode::kMeta:
+      P = MakeP0(meta_p0_, config_.init.p0_diagonal, config_.init.p0_fixed, config_.init.p0_scale, like);
+      break;
+    case P0Mode::kPredicted:
+      P = MakeP0(init_out.slice(1, off, off + n.p0_size), config_.init.p0_diagonal, config_.init.p0_fixed,
+                 config_.init.p0_scale, like);
+      break;
+  }
+
+  // ---- constants of Q
+  std::vector<Tensor> c_sigma;
+  if (s.use_G) {
+    const Tensor cs = torch::exp(log_noise_scale_);
+    for (int64_t m = 0; m < M; ++m) c_sigma.push_back(cs[m]);
+  }
+  belief::SquareMat<Tensor, 4> c_kappa = belief::FilledMat<4, 4>(like, 0.0);
+  if (s.use_Qprime) {
+    const Tensor ck = torch::exp(log_kappa_scale_);
+    for (std::size_t r = 0; r < 4; ++r)
+      for (std::size_t c = r; c < 4; ++c) c_kappa[r][c] = c_kappa[c][r] = ck[static_cast<int64_t>(belief::PackedIndex<4>(r, c))];
+  }
+  belief::ProcessNoiseOptions noise_opt;
+  noise_opt.form = s.noise_form;
+  noise_opt.use_structured = s.use_G;
+  noise_opt.use_unstructured = s.use_Qprime;
+  const bool pi_is_4 = M == 4;
+  std::vector<Tensor> means{batch.x0};
+  std::vector<Tensor> covs;
+  auto stack_p = [&](const belief::SquareMat<Tensor, 4>& p) {
+    std::vector<Tensor> rows;
+    for (int r = 0; r < 4; ++r) rows.push_back(torch::stack({p[r][0], p[r][1], p[r][2], p[r][3]}, -1));
+    return torch::stack(rows, -2).expand({B, 4, 4});
+  };
+  covs.push_back(stack_p(P));
+
+  for (int64_t t = 0; t < T; ++t) {
+    Controls<Tensor> u;
+    for (int k = 0; k < kControlSize; ++k) u[k] = batch.controls.select(1, t).select(1, k);
+    TerrainInputs<Tensor> terrain;
+    const Tensor eta = batch.normal.select(1, t);
+    terrain.normal = {eta.select(1, 0), eta.select(1, 1), eta.select(1, 2)};
+    for (int w = 0; w < kWheelCount; ++w) {
+      terrain.ground_z[w] = x[kPz].detach();
+      terrain.wheel_normal[w] = terrain.normal;
+    }
+    const Tensor base = BaseFeatures(x[kVx], x[kVy], x[kYawRate], x[kBrake], x[kRpm], x[kSteer], x[kSteerRate],
+                                     batch.controls.select(1, t), eta, 1);
+    LearnedTerms<Tensor> learned = LearnedTerms<Tensor>::Zero(like);
+    State<Tensor> next;
+    Tensor unc_raw;  // [B, unc_out] network outputs of zeta_Q
+    Derivative<Tensor> deriv;
+    if (vehicle_dyn) {
+      const Forces<Tensor> fp = ParametricForces(params_, opt, x, u, terrain);
+      Tensor mean_feat = s.prior_inputs ? torch::cat({base, ForceFeatures(fp)}, 1) : base;
+      Tensor zeta;
+      if (n.mean) {
+        Tensor out = n.mean->forward(mean_feat, hm, cm);
+        zeta = out.slice(1, 0, n.mean_out);
+        if (s.combined) unc_raw = out.slice(1, n.mean_out, n.mean_out + n.unc_out);
+      }
+      if (zeta.defined()) {
+        if (s.force_space) {
+          for (int k = 0; k < kForceSize; ++k) learned.force[k] = zeta.select(1, k) * (k == kFr ? 1.0 : 1.0 / kForceScale);
+        } else {
+          for (int k = 0; k < 6; ++k) learned.derivative[k] = zeta.select(1, k);
+        }
+      }
+      // "No P": F = zeta only. StateDerivative adds f^, so subtract it (exact in the gradient).
+      if (!s.parametric)
+        for (int k = 0; k < kForceSize; ++k) learned.force[k] = learned.force[k] - fp[k];
+      deriv = StateDerivative(params_, opt, x, u, terrain, learned);
+      if (n.unc) {
+        Tensor unc_feat = s.prior_inputs ? torch::cat({base, ForceFeatures(deriv.total)}, 1) : base;
+        unc_raw = n.unc->forward(unc_feat, hu, cu);
+      }
+      for (int k = 0; k < kStateSize; ++k) next[k] = x[k] + deriv.xdot[k] * dt;
+    } else {
+      // Constant velocity: v_x, v_y, yaw_rate and the other states held; p, yaw integrated.
+      const Tensor cy = torch::cos(x[kYaw]), sy = torch::sin(x[kYaw]);
+      next = x;
+      next[kPx] = x[kPx] + (cy * x[kVx] - sy * x[kVy]) * dt;
+      next[kPy] = x[kPy] + (sy * x[kVx] + cy * x[kVy]) * dt;
+      next[kYaw] = x[kYaw] + x[kYawRate] * dt;
+      if (n.unc) unc_raw = n.unc->forward(base, hu, cu);
+    }
+
+    // ---- A, G
+    belief::SquareMat<Tensor, 4> A = belief::IdentityMat<4>(like);
+    std::array<std::array<Tensor, 4>, 4> G4;
+    std::array<std::array<Tensor, 16>, 4> G16;
+    const Tensor zero = math::constant(like, 0.0);
+    for (auto& row : G4) row.fill(zero);
+    for (auto& row : G16) row.fill(zero);
+    if (vehicle_dyn && (s.use_A || s.use_G)) {
+      const auto J = ComputeBeliefJacobiansStacked(params_, opt, x, u, terrain, learned, pi_);
+      if (s.use_A) A = J.A;
+      for (int r = 0; r < 4; ++r)
+        for (int64_t m = 0; m < M; ++m) {
+          if (pi_is_4) G4[r][m] = J.G[r][m];
+          else G16[r][m] = J.G[r][m];
+        }
+    } else if (!vehicle_dyn && s.use_A) {
+      const Tensor cy = torch::cos(x[kYaw]), sy = torch::sin(x[kYaw]);
+      A[kBelPx][kBelYaw] = (-sy * x[kVx] - cy * x[kVy]) * dt;
+      A[kBelPx][kBelVx] = cy * dt;
+      A[kBelPy][kBelYaw] = (cy * x[kVx] - sy * x[kVy]) * dt;
+      A[kBelPy][kBelVx] = sy * dt;
+    }
+
+    // ---- q, Q'
+    std::vector<Tensor> q;
+    belief::Packed<Tensor, 4> qprime;
+    qprime.fill(zero);
+    int64_t q_off = 0;
+    const Tensor q_src = unc_raw.defined() ? unc_raw : Tensor();
+    if (s.use_G) {
+      for (int64_t m = 0; m < M; ++m) q.push_back(q_src.defined() ? q_src.select(1, m) : const_q_[m] + zero);
+      q_off = M;
+    }
+    if (s.use_Qprime)
+      for (int64_t i = 0; i < static_cast<int64_t>(qprime.size()); ++i)
+        qprime[i] = q_src.defined() ? q_src.select(1, q_off + i) : const_qprime_[i] + zero;
+    const belief::SquareMat<Tensor, 4> Q = pi_is_4 ? AssembleQ<4>(G4, q, c_sigma, qprime, c_kappa, noise_opt, like)
+                                                   : AssembleQ<16>(G16, q, c_sigma, qprime, c_kappa, noise_opt, like);
+    P = belief::Propagate(P, A, Q, dt);
+    x = next;
+    means.push_back(torch::stack(std::vector<Tensor>(x.begin(), x.end()), 1));
+    covs.push_back(stack_p(P));
+  }
+
+  ForwardResult r;
+  r.means = torch::stack(means, 1);       // [B, T+1, 16]
+  r.covariances = torch::stack(covs, 1);  // [B, T+1, 4, 4]
+  const Tensor bidx = torch::tensor(std::vector<int64_t>(kBeliefStateIndex.begin(), kBeliefStateIndex.end()),
+                                    torch::TensorOptions().dtype(torch::kLong).device(batch.x0.device()));
+  const Tensor e = batch.targets.index_select(2, bidx) - r.means.index_select(2, bidx);
+  r.nll_steps = GaussianNll(r.covariances, e, config_.loss.jitter, &r.jittered, &r.max_jitter);
+  r.nll = r.nll_steps.sum(1);
+  // Regularisation on states outside x~.
+  std::vector<std::pair<int, double>> reg_states;  // (state, unit scale)
+  if (config_.loss.mode != LossMode::kLess) {
+    if (config_.FullRegularisation()) {
+      for (int k = 0; k < kStateSize; ++k) {
+        if (k == kPx || k == kPy || k == kYaw || k == kVx) continue;
+        const double unit = k == kRpm ? kRpmScale : (k == kSteer || k == kSteerRate) ? kSteerScale : 1.0;
+        reg_states.emplace_back(k, unit);
+      }
+    } else {
+      reg_states = {{kVy, 1.0}, {kYawRate, 1.0}};
+    }
+  }
+  if (reg_states.empty() || config_.loss.c_pi == 0.0) {
+    r.reg = torch::zeros({B}, batch.x0.options());
+  } else {
+    std::vector<int64_t> idx;
+    std::vector<double> w;
+    for (const auto& [k, unit] : reg_states) {
+      idx.push_back(k);
+      w.push_back(unit * config_.loss.c_pi);
+    }
+    const Tensor it = torch::tensor(idx, torch::TensorOptions().dtype(torch::kLong).device(batch.x0.device()));
+    const Tensor wt = torch::tensor(w, batch.x0.options());
+    const Tensor d = (batch.targets.index_select(2, it) - r.means.index_select(2, it)) * wt;
+    r.reg = torch::sqrt(d.square().sum(2) + 1e-12).sum(1);
+  }
+  r.loss = r.nll + r.reg;
+  return r;
+}
+
+}  // namespace beliefdrive::learn

@@ -1,0 +1,530 @@
+// The hybrid belief model: NLL closed forms, loss gradients against finite differences, every
+// preset and ablation switch trains one step, a tiny synthetic set overfits, config round trips.
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include <unistd.h>
+
+#include <fmt/format.h>
+#include <gtest/gtest.h>
+
+#include "beliefdrive/io/error.h"
+#include "beliefdrive/learn/hybrid_model.h"
+#include "beliefdrive/learn/model_config.h"
+#include "beliefdrive/learn/tensor_dual.h"
+#include "beliefdrive/learn/trainer.h"
+#include "beliefdrive/learn/model_file.h"
+#include "beliefdrive/learn/torch_scalar.h"
+#include "beliefdrive/math/dual.h"
+#include "beliefdrive/vehicle/model.h"
+
+namespace beliefdrive::learn {
+namespace {
+
+using torch::Tensor;
+using namespace vehicle;
+
+// ------------------------------------------------------------------------------------------------
+// Synthetic data: the parametric model (with constants `truth`) rolled out from varied states with slowly varying controls;
+// noise enters v_x, v_y and yaw_rate at every step, so the trajectories are a real random process.
+TrajectoryBatch SyntheticBatch(int64_t B, int64_t H, int64_t T, uint64_t seed, double noise = 0.05,
+                               const Params<double>& truth = DefaultParams()) {
+  torch::manual_seed(seed);
+  const auto o = torch::TensorOptions().dtype(torch::kFloat64);
+  const Params<Tensor> p = TensorParams(truth, torch::kFloat64, false);
+  ModelOptions opt;
+  State<Tensor> x;
+  for (auto& v : x) v = torch::zeros({B}, o);
+  x[kYaw] = torch::rand({B}, o) * 2.0 - 1.0;
+  x[kVx] = 2.0 + 6.0 * torch::rand({B}, o);
+  x[kRpm] = torch::full({B}, 2500.0, o);
+  const Tensor throttle = 0.2 + 0.3 * torch::rand({B}, o);
+  const Tensor steer = 0.3 * (torch::rand({B}, o) * 2.0 - 1.0);
+  std::vector<Tensor> states, controls;
+  torch::NoGradGuard guard;
+  for (int64_t t = 0; t < H + T + 1; ++t) {
+    const double phase = 0.05 * static_cast<double>(t);
+    Controls<Tensor> u = {throttle + 0.1 * std::sin(phase), torch::zeros({B}, o), steer * std::cos(phase)};
+    states.push_back(torch::stack(std::vector<Tensor>(x.begin(), x.end()), 1));
+    controls.push_back(torch::stack(std::vector<Tensor>(u.begin(), u.end()), 1));
+    x = Step(p, opt, x, u, TerrainInputs<Tensor>::Flat(x[0]), LearnedTerms<Tensor>::Zero(x[0]));
+    x[kVx] = x[kVx] + noise * torch::randn({B}, o);
+    x[kVy] = x[kVy] + 0.2 * noise * torch::randn({B}, o);
+    x[kYawRate] = x[kYawRate] + 0.2 * noise * torch::randn({B}, o);
+  }
+  const Tensor S = torch::stack(states, 1);    // [B, H+T+1, 16]
+  const Tensor U = torch::stack(controls, 1);  // [B, H+T+1, 3]
+  const Tensor N = torch::zeros({B, H + T + 1, 3}, o).index_fill(2, torch::tensor({2}), 1.0);
+  TrajectoryBatch b;
+  b.history = torch::cat({S, U, N}, 2).slice(1, 0, H);
+  b.x0 = S.select(1, H).clone();
+  b.controls = U.slice(1, H, H + T).clone();
+  b.normal = N.slice(1, H, H + T).clone();
+  b.targets = S.slice(1, H, H + T + 1).clone();
+  return b;
+}
+
+ModelConfig Bline() { return ModelConfig{}; }
+
+std::vector<std::pair<std::string, ModelConfig>> AblationVariants() {
+  std::vector<std::pair<std::string, ModelConfig>> v;
+  auto add = [&](const std::string& name, const std::function<void(ModelConfig&)>& f) {
+    ModelConfig c = Bline();
+    c.name = name;
+    f(c);
+    v.emplace_back(name, c);
+  };
+  add("bline", [](ModelConfig&) {});
+  add("D", [](ModelConfig& c) { c.structure.force_space = false; });
+  add("No PAG", [](ModelConfig& c) {
+    c.structure.parametric = false;
+    c.structure.use_A = false;
+    c.structure.use_G = false;
+    c.structure.use_Qprime = true;
+  });
+  add("D No PAG", [](ModelConfig& c) {
+    c.structure.force_space = false;
+    c.structure.parametric = false;
+    c.structure.use_A = false;
+    c.structure.use_G = false;
+    c.structure.use_Qprime = true;
+  });
+  add("No A", [](ModelConfig& c) { c.structure.use_A = false; });
+  add("No AG", [](ModelConfig& c) {
+    c.structure.use_A = false;
+    c.structure.use_G = false;
+    c.structure.use_Qprime = true;
+  });
+  add("No G", [](ModelConfig& c) {
+    c.structure.use_G = false;
+    c.structure.use_Qprime = true;
+  });
+  add("HQ", [](ModelConfig& c) { c.structure.use_Qprime = true; });
+  add("HQ psd", [](ModelConfig& c) {
+    c.structure.use_Qprime = true;
+    c.structure.noise_form = belief::NoiseForm::kPsd;
+  });
+  add("Large Q", [](ModelConfig& c) { c.structure.large_q = true; });
+  add("pi3", [](ModelConfig& c) { c.structure.pi = {kBaselinePi[0], kBaselinePi[1], kBaselinePi[3]}; });
+  add("No Prior", [](ModelConfig& c) { c.structure.prior_inputs = false; });
+  add("C", [](ModelConfig& c) {
+    c.structure.combined = true;
+    c.sizes.predictor_hidden *= 2;
+    c.sizes.output_width *= 2;
+  });
+  add("M FNN", [](ModelConfig& c) { c.architecture.mean = NetKind::kFnn; });
+  add("U LSTM", [](ModelConfig& c) { c.architecture.uncertainty = NetKind::kLstm; });
+  add("All FNN", [](ModelConfig& c) {
+    c.architecture.mean = c.architecture.uncertainty = NetKind::kFnn;
+  });
+  add("All LSTM", [](ModelConfig& c) {
+    c.architecture.mean = c.architecture.uncertainty = NetKind::kLstm;
+  });
+  add("Meta D", [](ModelConfig& c) { c.init.p0 = P0Mode::kMeta; });
+  add("Meta ND", [](ModelConfig& c) {
+    c.init.p0 = P0Mode::kMeta;
+    c.init.p0_diagonal = false;
+  });
+  add("Pred D", [](ModelConfig& c) { c.init.p0 = P0Mode::kPredicted; });
+  add("Pred ND", [](ModelConfig& c) {
+    c.init.p0 = P0Mode::kPredicted;
+    c.init.p0_diagonal = false;
+  });
+  add("tau None", [](ModelConfig& c) { c.init.tau = -1.0; });
+  add("tau 0", [](ModelConfig& c) { c.init.tau = 0.0; });
+  add("Less", [](ModelConfig& c) { c.loss.mode = LossMode::kLess; });
+  add("Full", [](ModelConfig& c) { c.loss.mode = LossMode::kFull; });
+  add("TA", [](ModelConfig& c) { c.loss.mode = LossMode::kTrainAll; });
+  add("TA Full", [](ModelConfig& c) { c.loss.mode = LossMode::kTrainAllFull; });
+  add("depth 2", [](ModelConfig& c) { c.sizes.output_depth = 2; });
+  add("linear heads", [](ModelConfig& c) {
+    c.sizes.output_depth = 0;
+    c.sizes.init_output = 0;
+  });
+  return v;
+}
+
+std::vector<std::string> PresetFiles() {
+  std::vector<std::string> files;
+  for (const auto& e : std::filesystem::directory_iterator(BELIEFDRIVE_MODEL_CONFIG_DIR))
+    if (e.path().extension() == ".yaml") files.push_back(e.path().string());
+  std::sort(files.begin(), files.end());
+  return files;
+}
+
+int64_t HistorySteps(const ModelConfig& c) { return c.init.tau < 0.0 ? 0 : std::llround(c.init.tau / c.dt); }
+
+// ------------------------------------------------------------------------------------------------
+
+TEST(GaussianNll, DiagonalMatchesClosedForm) {
+  const auto o = torch::TensorOptions().dtype(torch::kFloat64);
+  const Tensor var = torch::tensor({0.5, 2.0, 1e-3, 4.0}, o);
+  const Tensor e = torch::tensor({0.3, -1.0, 0.01, 2.5}, o);
+  double expected = 0.0;
+  for (int i = 0; i < 4; ++i) {
+    const double v = var[i].item<double>(), x = e[i].item<double>();
+    expected += 0.5 * x * x / v + 0.5 * std::log(v);
+  }
+  int64_t jittered = -1;
+  const Tensor nll = GaussianNll(torch::diag(var).unsqueeze(0), e.unsqueeze(0), 1e-9, &jittered, nullptr);
+  EXPECT_NEAR(nll.item<double>(), expected, 1e-12);
+  EXPECT_EQ(jittered, 0);
+}
+
+TEST(GaussianNll, FullTwoByTwoMatchesClosedForm) {
+  const auto o = torch::TensorOptions().dtype(torch::kFloat64);
+  // P = [[a, b], [b, c]]: P^-1 = [[c, -b], [-b, a]] / det, det = ac - b^2.
+  const double a = 2.0, b = 0.7, c = 0.5, e0 = 0.4, e1 = -0.9;
+  const double det = a * c - b * b;
+  const double expected = 0.5 * (c * e0 * e0 - 2.0 * b * e0 * e1 + a * e1 * e1) / det + 0.5 * std::log(det);
+  const Tensor P = torch::tensor({a, b, b, c}, o).view({1, 1, 2, 2}).expand({3, 1, 2, 2});
+  const Tensor e = torch::tensor({e0, e1}, o).view({1, 1, 2}).expand({3, 1, 2});
+  const Tensor nll = GaussianNll(P, e, 1e-9, nullptr, nullptr);
+  ASSERT_EQ(nll.sizes(), (std::vector<int64_t>{3, 1}));
+  for (int i = 0; i < 3; ++i) EXPECT_NEAR(nll[i][0].item<double>(), expected, 1e-12);
+}
+
+TEST(GaussianNll, NonPositiveDefiniteIsJitteredAndReported) {
+  const auto o = torch::TensorOptions().dtype(torch::kFloat64);
+  const Tensor P = torch::stack({torch::eye(2, o), torch::tensor({{1.0, 1.0}, {1.0, 1.0}}, o)});  // second singular
+  const Tensor e = torch::tensor({{0.1, 0.1}, {0.1, 0.1}}, o);
+  int64_t jittered = 0;
+  double max_jitter = 0.0;
+  const Tensor nll = GaussianNll(P, e, 1e-9, &jittered, &max_jitter);
+  EXPECT_TRUE(torch::isfinite(nll).all().item<bool>());
+  EXPECT_EQ(jittered, 1);
+  EXPECT_GT(max_jitter, 0.0);
+  EXPECT_NEAR(nll[0].item<double>(), 0.5 * 0.02, 1e-12);  // the PD one is untouched
+}
+
+// The stacked-derivative dual used in training gives the Jacobians of vehicle::ComputeBeliefJacobians.
+TEST(TensorDual, StackedJacobiansEqualVehicleJacobians) {
+  torch::manual_seed(11);
+  const auto o = torch::TensorOptions().dtype(torch::kFloat64);
+  const int64_t B = 32;
+  State<Tensor> x;
+  for (auto& v : x) v = 0.1 * torch::randn({B}, o);
+  x[kVx] = -2.0 + 14.0 * torch::rand({B}, o);
+  x[kVy] = torch::randn({B}, o);
+  x[kYaw] = 3.0 * torch::randn({B}, o);
+  x[kYawRate] = 0.5 * torch::randn({B}, o);
+  x[kBrake] = torch::rand({B}, o);
+  x[kRpm] = 1200.0 + 5000.0 * torch::rand({B}, o);
+  x[kSteer] = 300.0 * torch::randn({B}, o);
+  x[kSteerRate] = 100.0 * torch::randn({B}, o);
+  const Controls<Tensor> u = {torch::rand({B}, o), torch::rand({B}, o), torch::rand({B}, o) * 2.0 - 1.0};
+  const Params<Tensor> p = TensorParams(DefaultParams(), torch::kFloat64, false);
+  ModelOptions opt;
+  TerrainInputs<Tensor> terrain = TerrainInputs<Tensor>::Flat(x[0]);
+  terrain.normal = {0.1 * torch::randn({B}, o), 0.1 * torch::randn({B}, o), torch::ones({B}, o)};
+  LearnedTerms<Tensor> learned = LearnedTerms<Tensor>::Zero(x[0]);
+  learned.force[kFx] = 100.0 * torch::randn({B}, o);
+  learned.force[kFr] = 0.1 * torch::randn({B}, o);
+  auto check = [&](const auto& ref, const std::vector<PiVariable>& pi) {
+    const auto J = ComputeBeliefJacobiansStacked(p, opt, x, u, terrain, learned, pi);
+    for (int r = 0; r < 4; ++r) {
+      for (int c = 0; c < 4; ++c)
+        EXPECT_TRUE(torch::allclose(J.A[r][c], ref.A[r][c], 1e-12, 1e-12)) << r << "," << c;
+      for (std::size_t m = 0; m < pi.size(); ++m)
+        EXPECT_TRUE(torch::allclose(J.G[r][m], ref.G[r][m], 1e-12, 1e-14)) << r << "," << PiName(pi[m]);
+    }
+  };
+  check(ComputeBeliefJacobians<4>(p, opt, x, u, terrain, learned, kBaselinePi),
+        std::vector<PiVariable>(kBaselinePi.begin(), kBaselinePi.end()));
+  check(ComputeBeliefJacobians<16>(p, opt, x, u, terrain, learned, kAllPi),
+        std::vector<PiVariable>(kAllPi.begin(), kAllPi.end()));
+}
+
+TEST(HybridModel, ForwardShapesAndInitialStep) {
+  HybridBeliefModel model(Bline(), DefaultParams());
+  const TrajectoryBatch b = SyntheticBatch(3, 10, 6, 1);
+  const ForwardResult r = model->forward(b);
+  EXPECT_EQ(r.means.sizes(), (std::vector<int64_t>{3, 7, 16}));
+  EXPECT_EQ(r.covariances.sizes(), (std::vector<int64_t>{3, 7, 4, 4}));
+  EXPECT_EQ(r.loss.sizes(), (std::vector<int64_t>{3}));
+  EXPECT_TRUE(torch::allclose(r.means.select(1, 0), b.x0));
+  // t = 0: error zero, P0 = 1e-5 I: the NLL term is 0.5 * 4 * ln(1e-5).
+  EXPECT_NEAR(r.nll_steps[0][0].item<double>(), 2.0 * std::log(1e-5), 1e-9);
+  EXPECT_TRUE(torch::isfinite(r.loss).all().item<bool>());
+  // Covariances stay symmetric.
+  EXPECT_TRUE(torch::allclose(r.covariances, r.covariances.transpose(-1, -2)));
+  // The same model in float32 on a float32 batch.
+  model->to(torch::kFloat32);
+  const ForwardResult r32 = model->forward(b.To(torch::kCPU, torch::kFloat32));
+  EXPECT_EQ(r32.loss.scalar_type(), torch::kFloat32);
+  EXPECT_TRUE(torch::allclose(r32.loss.to(torch::kFloat64), r.loss, 1e-3, 1e-2)) << r32.loss << r.loss;
+  EXPECT_THROW(model->forward(b), std::invalid_argument);  // float64 batch, float32 model
+}
+
+TEST(HybridModel, ParametricOnlyMeanEqualsVehicleRollout) {
+  ModelConfig c;
+  ASSERT_NO_THROW(c = LoadModelConfigYaml(std::string(BELIEFDRIVE_MODEL_CONFIG_DIR) + "/parametric.yaml"));
+  HybridBeliefModel model(c, DefaultParams());
+  const TrajectoryBatch b = SyntheticBatch(2, 0, 20, 2, 0.0);  // noise-free: the model's own rollout
+  torch::NoGradGuard g;
+  const ForwardResult r = model->forward(b);
+  const Tensor err = (r.means - b.targets).abs().max();
+  EXPECT_LT(err.item<double>(), 1e-9);
+}
+
+// d loss / d theta by autograd against central differences in double, for a network weight of
+// the mean and uncertainty nets, an init-network weight, a fit constant and a noise constant.
+TEST(HybridModel, LossGradientMatchesFiniteDifferences) {
+  ModelConfig c = Bline();
+  c.structure.use_Qprime = true;  // HQ: exercises both noise terms
+  HybridBeliefModel model(c, DefaultParams());
+  const TrajectoryBatch b = SyntheticBatch(3, 10, 8, 3);
+  auto total = [&]() { return model->forward(b).loss.sum(); };
+  model->zero_grad();
+  total().backward();
+  const std::vector<std::string> names = {"mean.head.l0.weight", "unc.head.l1.weight", "init.lstm.weight_ih_l0",
+                                          "fit_tire_b", "fit_throttle_poly_c1", "noise_log_c_sigma", "noise_log_c_kappa"};
+  auto params = model->named_parameters(true);
+  for (const auto& name : names) {
+    Tensor* p = params.find(name);
+    ASSERT_NE(p, nullptr) << name;
+    const Tensor flat = p->view({-1});
+    const int64_t i = 0;  // weights on v_x (always moving in the synthetic data), or the first entry
+    const double ad = p->grad().view({-1})[i].item<double>();
+    const double base = flat[i].item<double>();
+    const double h = 1e-6 * std::max(1.0, std::abs(base));
+    double lp, lm;
+    {
+      torch::NoGradGuard g;
+      flat[i].fill_(base + h);
+      lp = total().item<double>();
+      flat[i].fill_(base - h);
+      lm = total().item<double>();
+      flat[i].fill_(base);
+    }
+    const double fd = (lp - lm) / (2.0 * h);
+    EXPECT_GT(std::abs(fd), 1e-8) << name << ": the probe must move the loss";
+    EXPECT_NEAR(ad, fd, 1e-4 * std::abs(fd) + 1e-6) << name;
+  }
+}
+
+void TrainOneStep(const ModelConfig& c, const std::string& label) {
+  HybridBeliefModel model(c, DefaultParams());
+  torch::optim::Adam opt(model->parameters(), torch::optim::AdamOptions(1e-3));
+  const TrajectoryBatch b = SyntheticBatch(4, HistorySteps(c), 6, 5);
+  opt.zero_grad();
+  const ForwardResult r = model->forward(b);
+  ASSERT_TRUE(torch::isfinite(r.loss).all().item<bool>()) << label;
+  r.loss.mean().backward();
+  for (const auto& item : model->named_parameters(true)) {
+    if (!item.value().grad().defined()) continue;
+    ASSERT_TRUE(torch::isfinite(item.value().grad()).all().item<bool>()) << label << " grad " << item.key();
+  }
+  opt.step();
+  for (const auto& item : model->named_parameters(true))
+    ASSERT_TRUE(torch::isfinite(item.value()).all().item<bool>()) << label << " " << item.key();
+  torch::NoGradGuard g;
+  ASSERT_TRUE(torch::isfinite(model->forward(b).loss).all().item<bool>()) << label << " after step";
+}
+
+TEST(HybridModel, EveryAblationSwitchTrainsOneStep) {
+  for (const auto& [name, c] : AblationVariants()) {
+    std::string error;
+    ASSERT_TRUE(c.IsValid(&error)) << name << ": " << error;
+    TrainOneStep(c, name);
+  }
+}
+
+TEST(HybridModel, EveryPresetLoadsAndTrainsOneStep) {
+  const auto files = PresetFiles();
+  ASSERT_GE(files.size(), 6u);
+  for (const auto& f : files) {
+    ModelConfig c;
+    ASSERT_NO_THROW(c = LoadModelConfigYaml(f)) << f;
+    TrainOneStep(c, f);
+  }
+}
+
+TEST(HybridModel, NetworkFreePresetsHaveNoNetworkParameters) {
+  for (const char* f : {"parametric.yaml", "constant_velocity.yaml"}) {
+    const ModelConfig c = LoadModelConfigYaml(std::string(BELIEFDRIVE_MODEL_CONFIG_DIR) + "/" + f);
+    HybridBeliefModel model(c, DefaultParams());
+    EXPECT_EQ(model->NetworkParameterCount(), 0) << f;
+    EXPECT_TRUE(model->children().empty()) << f;
+    EXPECT_FALSE(model->parameters().empty()) << f;  // noise constants are still learned
+  }
+  HybridBeliefModel bline(Bline(), DefaultParams());
+  EXPECT_GT(bline->NetworkParameterCount(), 0);
+  // Geometry is never trained; force constants are; delay constants only in TA modes.
+  const auto names = TrainableFitConstants(Bline());
+  EXPECT_EQ(std::count(names.begin(), names.end(), "mass"), 0);
+  EXPECT_EQ(std::count(names.begin(), names.end(), "tire_b"), 1);
+  EXPECT_EQ(std::count(names.begin(), names.end(), "steer_gamma_c0"), 0);
+  ModelConfig ta = Bline();
+  ta.loss.mode = LossMode::kTrainAll;
+  const auto ta_names = TrainableFitConstants(ta);
+  EXPECT_EQ(std::count(ta_names.begin(), ta_names.end(), "steer_gamma_c0"), 1);
+}
+
+// A tiny synthetic set overfits: 8 trajectories of 0.3 s generated with perturbed constants
+// (throttle gain x1.5, tyre force x0.7, yaw gain x0.8) and process noise. Within 200 Adam steps on
+// the baseline model the loss falls by 1.5 times its initial magnitude (halving takes ~2 steps, so
+// the brief's "at least half" is exceeded on purpose) and the mean position error at the horizon
+// to a quarter; no step may produce a non-finite loss.
+TEST(HybridModel, TinySyntheticDatasetOverfits) {
+  torch::manual_seed(0);
+  torch::set_num_threads(1);  // tiny tensors: intra-op threads only add overhead
+  Params<double> truth = DefaultParams();
+  truth.throttle_poly_c1 *= 1.5;
+  truth.tire_d *= 0.7;
+  truth.yaw_gain *= 0.8;
+  const int64_t T = 15;
+  const TrajectoryBatch b = SyntheticBatch(8, 10, T, 7, 0.05, truth);
+  HybridBeliefModel model(Bline(), DefaultParams());
+  torch::optim::Adam opt(model->parameters(), torch::optim::AdamOptions(2e-2));
+  auto position_error = [&](const ForwardResult& r) {
+    return (r.means.select(1, T).slice(1, 0, 2) - b.targets.select(1, T).slice(1, 0, 2)).norm(2, 1).mean().item<double>();
+  };
+  double first = 0.0, first_pe = 0.0, best = 1e300, best_pe = 1e300;
+  const auto start = std::chrono::steady_clock::now();
+  int steps = 0;
+  for (; steps < 200; ++steps) {
+    opt.zero_grad();
+    const ForwardResult r = model->forward(b);
+    const Tensor loss = r.loss.mean();
+    const double l = loss.item<double>();
+    ASSERT_TRUE(std::isfinite(l)) << "step " << steps;
+    const double pe = position_error(r);
+    if (steps == 0) {
+      first = l;
+      first_pe = pe;
+    }
+    best = std::min(best, l);
+    best_pe = std::min(best_pe, pe);
+    if (best < first - 1.5 * std::abs(first) && best_pe < 0.25 * first_pe) break;
+    loss.backward();
+    torch::nn::utils::clip_grad_norm_(model->parameters(), 10.0);
+    opt.step();
+  }
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  std::printf("overfit: loss %.1f -> best %.1f, horizon position error %.4f -> best %.4f m, %d steps, %.1f s\n", first,
+              best, first_pe, best_pe, steps, seconds);
+  EXPECT_LT(best, first - 1.5 * std::abs(first));
+  EXPECT_LT(best_pe, 0.25 * first_pe);
+}
+
+// Train: best epoch by mean validation loss, the model left at the best epoch, and a run resumed
+// from a checkpoint after 2 epochs repeats the uninterrupted 3-epoch run exactly.
+TEST(Trainer, BestEpochAndDeterministicResume) {
+  torch::set_num_threads(1);
+  ModelConfig c = LoadModelConfigYaml(std::string(BELIEFDRIVE_MODEL_CONFIG_DIR) + "/parametric.yaml");
+  c.training.epochs = 3;
+  c.training.batch = 4;
+  c.training.lr = 2e-2;
+  c.training.seed = 5;
+  Params<double> truth = DefaultParams();
+  truth.throttle_poly_c1 *= 1.3;
+  const TrajectoryBatch train = SyntheticBatch(8, 0, 10, 21, 0.05, truth);
+  const TrajectoryBatch val = SyntheticBatch(4, 0, 10, 22, 0.05, truth);
+  const auto root = std::filesystem::temp_directory_path() / ("beliefdrive_trainer_" + std::to_string(::getpid()));
+  std::filesystem::create_directories(root / "a");
+  std::filesystem::create_directories(root / "b");
+  HybridBeliefModel straight(c, DefaultParams());
+  TrainOptions oa;
+  oa.checkpoint_dir = (root / "a").string();
+  const TrainSummary sa = Train(straight, train, val, oa);
+  ASSERT_EQ(sa.epochs.size(), 3u);
+  double min_val = 1e300;
+  for (const auto& e : sa.epochs) min_val = std::min(min_val, e.val_loss);
+  EXPECT_EQ(sa.best_val_loss, min_val);
+  EXPECT_LT(sa.epochs.back().val_loss, sa.epochs.front().val_loss) << sa.FullReport();
+  {
+    torch::NoGradGuard g;
+    EXPECT_NEAR(straight->forward(val).loss.mean().item<double>(), sa.best_val_loss, 1e-9 * std::abs(sa.best_val_loss));
+  }
+  ModelConfig c2 = c;
+  c2.training.epochs = 2;
+  HybridBeliefModel first(c2, DefaultParams());
+  TrainOptions ob;
+  ob.checkpoint_dir = (root / "b").string();
+  Train(first, train, val, ob);
+  HybridBeliefModel resumed(c, DefaultParams());
+  ob.resume = true;
+  const TrainSummary sb = Train(resumed, train, val, ob);
+  ASSERT_EQ(sb.epochs.size(), 3u);
+  for (int e = 0; e < 3; ++e) EXPECT_EQ(sb.epochs[e].val_loss, sa.epochs[e].val_loss) << e;
+  EXPECT_EQ(sb.best_epoch, sa.best_epoch);
+  auto pa = straight->parameters(), pb = resumed->parameters();
+  ASSERT_EQ(pa.size(), pb.size());
+  for (std::size_t i = 0; i < pa.size(); ++i) EXPECT_TRUE(torch::equal(pa[i], pb[i])) << i;
+  TrainOptions bad;
+  bad.checkpoint_dir = (root / "missing").string();
+  bad.resume = true;
+  EXPECT_THROW(Train(resumed, train, val, bad), std::runtime_error);
+  std::filesystem::remove_all(root);
+}
+
+// Export -> text -> import reproduces the model's outputs exactly; corruption and version
+// mismatches are rejected.
+TEST(ModelFile, ExportImportRoundTripAndValidation) {
+  ModelConfig c = Bline();
+  c.structure.use_Qprime = true;
+  c.init.p0 = P0Mode::kPredicted;
+  HybridBeliefModel model(c, DefaultParams());
+  {
+    torch::NoGradGuard g;
+    for (auto& p : model->parameters()) p.add_(0.01 * torch::randn_like(p));  // not the defaults
+  }
+  const std::string text = SerializeModelFile(model->Export());
+  const ModelFile back = ParseModelFile(text, "m.bdm");
+  HybridBeliefModel imported = ImportModel(back);
+  const TrajectoryBatch b = SyntheticBatch(2, 10, 5, 9);
+  torch::NoGradGuard g;
+  EXPECT_TRUE(torch::equal(model->forward(b).loss, imported->forward(b).loss));
+  EXPECT_EQ(SerializeModelFile(imported->Export()), text);
+  std::string corrupt = text;
+  corrupt[corrupt.size() / 2] = corrupt[corrupt.size() / 2] == '1' ? '2' : '1';
+  EXPECT_THROW(ParseModelFile(corrupt, "m.bdm"), io::InputError);
+  EXPECT_THROW(ParseModelFile(text.substr(0, text.size() - 30), "m.bdm"), io::InputError);
+  std::string v2 = text;
+  v2.replace(0, std::string("beliefdrive-model 1").size(), "beliefdrive-model 2");
+  const std::size_t cs = v2.rfind("checksum ");
+  v2 = v2.substr(0, cs) + fmt::format("checksum {:016x}\n", Fnv1a64(v2.substr(0, cs)));
+  try {
+    ParseModelFile(v2, "m.bdm");
+    FAIL();
+  } catch (const io::InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("version 2"), std::string::npos) << e.what();
+  }
+  ModelFile missing = back;
+  missing.arrays.pop_back();
+  EXPECT_THROW(ImportModel(missing), std::invalid_argument);
+}
+
+TEST(ModelConfig, YamlRoundTripAndErrors) {
+  for (const auto& [name, c] : AblationVariants()) {
+    const std::string text = ModelConfigToYaml(c);
+    const ModelConfig back = ParseModelConfigYaml(text, name);
+    EXPECT_EQ(ModelConfigToYaml(back), text) << name;
+  }
+  EXPECT_THROW(ParseModelConfigYaml("structure: {use_B: true}\n", "x.yaml"), io::InputError);
+  try {
+    ParseModelConfigYaml("sizes: {predictor_hidden: many}\n", "x.yaml");
+    FAIL();
+  } catch (const io::InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("sizes.predictor_hidden"), std::string::npos) << e.what();
+  }
+  try {
+    ParseModelConfigYaml("structure: {use_G: false, use_Qprime: false}\n", "x.yaml");
+    FAIL();
+  } catch (const io::InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("use_Qprime"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(ParseModelConfigYaml("structure: {pi: [p_x]}\n", "x.yaml"), io::InputError);
+  EXPECT_THROW(ParseModelConfigYaml("architecture: {mean: gru}\n", "x.yaml"), io::InputError);
+  EXPECT_EQ(ParseModelConfigYaml("init: {tau: none}\n", "x.yaml").init.tau, -1.0);
+  EXPECT_THROW(HybridBeliefModel(ParseModelConfigYaml("", "x"), DefaultParams())->forward(TrajectoryBatch{}),
+               std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace beliefdrive::learn

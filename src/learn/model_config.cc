@@ -1,0 +1,429 @@
+#include "beliefdrive/learn/model_config.h"
+
+#include <cmath>
+#include <fstream>
+#include <map>
+#include <set>
+#include <sstream>
+#include <stdexcept>
+
+#include <fmt/format.h>
+#include <yaml-cpp/yaml.h>
+
+#include "beliefdrive/io/error.h"
+
+namespace beliefdrive::learn {
+
+std::vector<vehicle::PiVariable> ModelConfig::EffectivePi() const {
+  if (structure.large_q) return {vehicle::kAllPi.begin(), vehicle::kAllPi.end()};
+  return structure.pi;
+}
+
+bool ModelConfig::HasInitNetwork() const {
+  if (init.tau < 0.0) return false;
+  const bool ilstm = architecture.mean == NetKind::kILstm || architecture.uncertainty == NetKind::kILstm;
+  return ilstm || init.p0 == P0Mode::kPredicted;
+}
+
+namespace {
+
+bool Fail(std::string* error, const std::string& message) {
+  if (error != nullptr) *error = message;
+  return false;
+}
+
+}  // namespace
+
+bool ModelConfig::IsValid(std::string* error) const {
+  const auto& s = structure;
+  const auto& a = architecture;
+  if (!(dt > 0.0) || !std::isfinite(dt)) return Fail(error, "dt must be positive");
+  if (!s.use_G && !s.use_Qprime)
+    return Fail(error, "structure: at least one of use_G and use_Qprime must be true (Q would be zero)");
+  if (!s.parametric && (s.use_A || s.use_G))
+    return Fail(error, "structure: parametric = false (No P) has no parametric Jacobians: set use_A and use_G to false");
+  if (s.dynamics == Dynamics::kConstantVelocity) {
+    if (a.mean != NetKind::kNone) return Fail(error, "constant_velocity dynamics takes no mean network (architecture.mean: none)");
+    if (s.use_G) return Fail(error, "constant_velocity dynamics has no force model: set use_G false (use_Qprime true)");
+  }
+  if (s.use_G) {
+    const auto pi = EffectivePi();
+    if (pi.empty()) return Fail(error, "structure.pi is empty but use_G is true");
+    if (pi.size() > vehicle::kAllPi.size()) return Fail(error, "structure.pi has more than 16 entries");
+    std::set<std::pair<int, int>> seen;
+    for (const auto& v : pi) {
+      if (v.kind == vehicle::PiVariable::Kind::kState) {
+        if (v.index < 0 || v.index >= vehicle::kStateSize) return Fail(error, "structure.pi: state index out of range");
+        for (int b : vehicle::kBeliefStateIndex)
+          if (b == v.index) return Fail(error, fmt::format("structure.pi: {} is in x~, not a noise input", PiName(v)));
+      } else if (v.index < 0 || v.index >= vehicle::kForceSize) {
+        return Fail(error, "structure.pi: force index out of range");
+      }
+      if (!seen.insert({static_cast<int>(v.kind), v.index}).second)
+        return Fail(error, fmt::format("structure.pi: {} listed twice", PiName(v)));
+    }
+  }
+  if (s.combined) {
+    if (a.mean != a.uncertainty) return Fail(error, "structure.combined needs architecture.mean == architecture.uncertainty");
+    if (a.mean == NetKind::kNone) return Fail(error, "structure.combined needs a network (not none)");
+  }
+  if (init.p0 == P0Mode::kPredicted && init.tau < 0.0)
+    return Fail(error, "init.p0 = predicted needs the init network (tau >= 0)");
+  if (!(init.p0_fixed > 0.0)) return Fail(error, "init.p0_fixed must be positive (P0 must be positive definite)");
+  if (!(init.p0_scale > 0.0)) return Fail(error, "init.p0_scale must be positive");
+  if (!std::isfinite(init.tau)) return Fail(error, "init.tau must be finite (negative for none)");
+  if (!(loss.c_pi >= 0.0)) return Fail(error, "loss.c_pi must be >= 0");
+  if (!(loss.jitter > 0.0)) return Fail(error, "loss.jitter must be positive");
+  const auto& z = sizes;
+  if (z.predictor_hidden < 1) return Fail(error, "sizes.predictor_hidden must be >= 1");
+  if (z.output_width < 1) return Fail(error, "sizes.output_width must be >= 1");
+  if (z.output_depth < 0) return Fail(error, "sizes.output_depth must be >= 0");
+  if (z.init_hidden < 1) return Fail(error, "sizes.init_hidden must be >= 1");
+  if (z.init_output < 0) return Fail(error, "sizes.init_output must be >= 0");
+  for (int w : z.fnn_widths)
+    if (w < 1) return Fail(error, "sizes.fnn_widths entries must be >= 1");
+  const auto& t = training;
+  if (t.epochs < 1) return Fail(error, "training.epochs must be >= 1");
+  if (t.batch < 1) return Fail(error, "training.batch must be >= 1");
+  if (!(t.lr > 0.0)) return Fail(error, "training.lr must be positive");
+  if (t.step_epochs < 1) return Fail(error, "training.step_epochs must be >= 1");
+  if (!(t.step_gamma > 0.0)) return Fail(error, "training.step_gamma must be positive");
+  if (!std::isfinite(t.clip)) return Fail(error, "training.clip must be finite");
+  return true;
+}
+
+std::string_view NetKindName(NetKind k) {
+  switch (k) {
+    case NetKind::kILstm: return "ilstm";
+    case NetKind::kLstm: return "lstm";
+    case NetKind::kFnn: return "fnn";
+    case NetKind::kNone: return "none";
+  }
+  return "unknown";
+}
+
+std::string_view LossModeName(LossMode m) {
+  switch (m) {
+    case LossMode::kBaseline: return "baseline";
+    case LossMode::kLess: return "less";
+    case LossMode::kFull: return "full";
+    case LossMode::kTrainAll: return "ta";
+    case LossMode::kTrainAllFull: return "ta_full";
+  }
+  return "unknown";
+}
+
+namespace {
+
+std::string_view DynamicsName(Dynamics d) { return d == Dynamics::kVehicle ? "vehicle" : "constant_velocity"; }
+std::string_view P0Name(P0Mode m) {
+  switch (m) {
+    case P0Mode::kFixed: return "fixed";
+    case P0Mode::kMeta: return "meta";
+    case P0Mode::kPredicted: return "predicted";
+  }
+  return "unknown";
+}
+std::string_view ScheduleName(Schedule s) {
+  switch (s) {
+    case Schedule::kConstant: return "constant";
+    case Schedule::kStep: return "step";
+    case Schedule::kCosine: return "cosine";
+  }
+  return "unknown";
+}
+
+template <class E>
+E ParseEnum(const std::map<std::string, E>& names, const std::string& value, const std::string& source,
+            const std::string& field) {
+  auto it = names.find(value);
+  if (it != names.end()) return it->second;
+  std::string expected;
+  for (const auto& [k, v] : names) expected += (expected.empty() ? "" : ", ") + k;
+  throw io::InputError(source, "field " + field, fmt::format("'{}' is not one of: {}", value, expected));
+}
+
+/// Reads the keys of one YAML mapping section, rejecting unknown ones.
+class Section {
+ public:
+  Section(const YAML::Node& node, std::string path, const std::string& source)
+      : node_(node), path_(std::move(path)), source_(source) {
+    if (!Present(node_)) node_ = YAML::Node();
+    if (Present(node_) && !node_.IsMap()) throw io::InputError(source_, "field " + path_, "expected a mapping");
+  }
+  ~Section() = default;
+  Section(const Section&) = delete;
+  Section& operator=(const Section&) = delete;
+
+  static bool Present(const YAML::Node& n) { return n.IsDefined() && !n.IsNull(); }
+  void CheckUnknown() const {
+    if (!Present(node_)) return;
+    for (const auto& kv : node_) {
+      const std::string key = kv.first.as<std::string>();
+      if (!known_.count(key)) throw io::InputError(source_, "field " + Field(key), "unknown key");
+    }
+  }
+  YAML::Node Child(const std::string& key) {
+    known_.insert(key);
+    if (!Present(node_)) return YAML::Node(YAML::NodeType::Undefined);
+    const YAML::Node& cnode = node_;
+    const YAML::Node n = cnode[key];
+    return Present(n) ? n : YAML::Node(YAML::NodeType::Undefined);
+  }
+  std::string Field(const std::string& key) const { return path_.empty() ? key : path_ + "." + key; }
+
+  template <class T>
+  void Get(const std::string& key, T& out) {
+    const YAML::Node n = Child(key);
+    if (!n) return;
+    try {
+      if constexpr (std::is_same_v<T, bool>) {
+        out = n.as<bool>();
+      } else if constexpr (std::is_floating_point_v<T>) {
+        out = n.as<double>();
+        if (!std::isfinite(out)) throw io::InputError(source_, "field " + Field(key), "value is not finite");
+      } else {
+        out = n.as<T>();
+      }
+    } catch (const YAML::Exception&) {
+      throw io::InputError(source_, "field " + Field(key), std::string("expected ") + TypeName<T>());
+    }
+  }
+  std::string GetString(const std::string& key, const std::string& def) {
+    std::string s = def;
+    Get(key, s);
+    return s;
+  }
+  const std::string& source() const { return source_; }
+
+ private:
+  template <class T>
+  static const char* TypeName() {
+    if constexpr (std::is_same_v<T, bool>) return "true or false";
+    else if constexpr (std::is_floating_point_v<T>) return "a number";
+    else if constexpr (std::is_integral_v<T>) return "an integer";
+    else return "a string";
+  }
+  YAML::Node node_;
+  std::string path_;
+  const std::string& source_;
+  std::set<std::string> known_;
+};
+
+vehicle::PiVariable ParsePi(const std::string& name, const std::string& source, const std::string& field) {
+  for (int k = 0; k < vehicle::kStateSize; ++k)
+    if (name == vehicle::kStateNames[k]) return {vehicle::PiVariable::Kind::kState, k};
+  for (int k = 0; k < vehicle::kForceSize; ++k)
+    if (name == vehicle::kForceNames[k]) return {vehicle::PiVariable::Kind::kForce, k};
+  throw io::InputError(source, "field " + field, fmt::format("'{}' is neither a state nor a force name", name));
+}
+
+}  // namespace
+
+std::string PiName(const vehicle::PiVariable& v) {
+  if (v.kind == vehicle::PiVariable::Kind::kState)
+    return v.index >= 0 && v.index < vehicle::kStateSize ? vehicle::kStateNames[v.index] : "?";
+  return v.index >= 0 && v.index < vehicle::kForceSize ? vehicle::kForceNames[v.index] : "?";
+}
+
+ModelConfig ParseModelConfigYaml(const std::string& text, const std::string& source) {
+  YAML::Node root;
+  try {
+    root = YAML::Load(text);
+  } catch (const YAML::Exception& e) {
+    throw io::InputError(source, fmt::format("line {}", e.mark.line + 1), std::string("invalid YAML: ") + e.msg);
+  }
+  if (root.IsNull()) root = YAML::Node(YAML::NodeType::Map);
+  ModelConfig c;
+  Section top(root, "", source);
+  top.Get("name", c.name);
+  top.Get("dt", c.dt);
+  {
+    Section s(top.Child("structure"), "structure", source);
+    c.structure.dynamics = ParseEnum<Dynamics>({{"vehicle", Dynamics::kVehicle}, {"constant_velocity", Dynamics::kConstantVelocity}},
+                                               s.GetString("dynamics", std::string(DynamicsName(c.structure.dynamics))),
+                                               source, "structure.dynamics");
+    s.Get("force_space", c.structure.force_space);
+    s.Get("parametric", c.structure.parametric);
+    s.Get("use_A", c.structure.use_A);
+    s.Get("use_G", c.structure.use_G);
+    s.Get("predict_q", c.structure.use_G);  // alias
+    s.Get("use_Qprime", c.structure.use_Qprime);
+    s.Get("predict_Qprime", c.structure.use_Qprime);  // alias
+    const std::string form = s.GetString("noise_form", std::string(belief::NoiseFormName(c.structure.noise_form)));
+    try {
+      c.structure.noise_form = belief::ParseNoiseForm(form);
+    } catch (const std::invalid_argument& e) {
+      throw io::InputError(source, "field structure.noise_form", e.what());
+    }
+    s.Get("large_q", c.structure.large_q);
+    const YAML::Node pi = s.Child("pi");
+    if (pi) {
+      if (!pi.IsSequence()) throw io::InputError(source, "field structure.pi", "expected a list of state/force names");
+      c.structure.pi.clear();
+      for (std::size_t i = 0; i < pi.size(); ++i) {
+        const std::string f = fmt::format("structure.pi[{}]", i);
+        std::string name;
+        try {
+          name = pi[i].as<std::string>();
+        } catch (const YAML::Exception&) {
+          throw io::InputError(source, "field " + f, "expected a name");
+        }
+        c.structure.pi.push_back(ParsePi(name, source, f));
+      }
+    }
+    s.Get("prior_inputs", c.structure.prior_inputs);
+    s.Get("combined", c.structure.combined);
+    s.CheckUnknown();
+  }
+  const std::map<std::string, NetKind> kinds = {
+      {"ilstm", NetKind::kILstm}, {"lstm", NetKind::kLstm}, {"fnn", NetKind::kFnn}, {"none", NetKind::kNone}};
+  {
+    Section s(top.Child("architecture"), "architecture", source);
+    c.architecture.mean = ParseEnum(kinds, s.GetString("mean", std::string(NetKindName(c.architecture.mean))), source, "architecture.mean");
+    c.architecture.uncertainty = ParseEnum(kinds, s.GetString("uncertainty", std::string(NetKindName(c.architecture.uncertainty))),
+                                           source, "architecture.uncertainty");
+    s.CheckUnknown();
+  }
+  {
+    Section s(top.Child("init"), "init", source);
+    c.init.p0 = ParseEnum<P0Mode>({{"fixed", P0Mode::kFixed}, {"meta", P0Mode::kMeta}, {"predicted", P0Mode::kPredicted}},
+                                  s.GetString("p0", std::string(P0Name(c.init.p0))), source, "init.p0");
+    const std::string form = s.GetString("p0_form", c.init.p0_diagonal ? "diagonal" : "full");
+    if (form != "diagonal" && form != "full")
+      throw io::InputError(source, "field init.p0_form", fmt::format("'{}' is not one of: diagonal, full", form));
+    c.init.p0_diagonal = form == "diagonal";
+    s.Get("p0_fixed", c.init.p0_fixed);
+    s.Get("p0_scale", c.init.p0_scale);
+    const YAML::Node tau = s.Child("tau");
+    if (tau) {
+      if (tau.IsScalar() && (tau.Scalar() == "none" || tau.Scalar() == "None")) {
+        c.init.tau = -1.0;
+      } else {
+        s.Get("tau", c.init.tau);
+        if (c.init.tau < 0.0) throw io::InputError(source, "field init.tau", "expected seconds >= 0 or none");
+      }
+    }
+    s.CheckUnknown();
+  }
+  {
+    Section s(top.Child("loss"), "loss", source);
+    c.loss.mode = ParseEnum<LossMode>({{"baseline", LossMode::kBaseline}, {"less", LossMode::kLess}, {"full", LossMode::kFull},
+                                       {"ta", LossMode::kTrainAll}, {"ta_full", LossMode::kTrainAllFull}},
+                                      s.GetString("mode", std::string(LossModeName(c.loss.mode))), source, "loss.mode");
+    s.Get("c_pi", c.loss.c_pi);
+    s.Get("jitter", c.loss.jitter);
+    s.CheckUnknown();
+  }
+  {
+    Section s(top.Child("sizes"), "sizes", source);
+    s.Get("predictor_hidden", c.sizes.predictor_hidden);
+    s.Get("output_width", c.sizes.output_width);
+    s.Get("output_depth", c.sizes.output_depth);
+    s.Get("init_hidden", c.sizes.init_hidden);
+    s.Get("init_output", c.sizes.init_output);
+    const YAML::Node w = s.Child("fnn_widths");
+    if (w) {
+      if (!w.IsSequence()) throw io::InputError(source, "field sizes.fnn_widths", "expected a list of integers");
+      c.sizes.fnn_widths.clear();
+      for (std::size_t i = 0; i < w.size(); ++i) {
+        try {
+          c.sizes.fnn_widths.push_back(w[i].as<int>());
+        } catch (const YAML::Exception&) {
+          throw io::InputError(source, fmt::format("field sizes.fnn_widths[{}]", i), "expected an integer");
+        }
+      }
+    }
+    s.CheckUnknown();
+  }
+  {
+    Section s(top.Child("training"), "training", source);
+    s.Get("epochs", c.training.epochs);
+    s.Get("batch", c.training.batch);
+    s.Get("lr", c.training.lr);
+    c.training.schedule = ParseEnum<Schedule>(
+        {{"constant", Schedule::kConstant}, {"step", Schedule::kStep}, {"cosine", Schedule::kCosine}},
+        s.GetString("schedule", std::string(ScheduleName(c.training.schedule))), source, "training.schedule");
+    s.Get("step_epochs", c.training.step_epochs);
+    s.Get("step_gamma", c.training.step_gamma);
+    s.Get("clip", c.training.clip);
+    s.Get("seed", c.training.seed);
+    s.Get("train_fit_constants", c.training.train_fit_constants);
+    s.CheckUnknown();
+  }
+  top.CheckUnknown();
+  std::string error;
+  if (!c.IsValid(&error)) throw io::InputError(source, "", error);
+  return c;
+}
+
+ModelConfig LoadModelConfigYaml(const std::string& path) {
+  std::ifstream f(path);
+  if (!f) throw io::InputError(path, "", "cannot open file");
+  std::stringstream ss;
+  ss << f.rdbuf();
+  return ParseModelConfigYaml(ss.str(), path);
+}
+
+std::string ModelConfigToYaml(const ModelConfig& c) {
+  YAML::Emitter out;
+  out.SetDoublePrecision(17);
+  out << YAML::BeginMap;
+  out << YAML::Key << "name" << YAML::Value << c.name;
+  out << YAML::Key << "dt" << YAML::Value << c.dt;
+  out << YAML::Key << "structure" << YAML::Value << YAML::BeginMap;
+  out << YAML::Key << "dynamics" << YAML::Value << std::string(DynamicsName(c.structure.dynamics));
+  out << YAML::Key << "force_space" << YAML::Value << c.structure.force_space;
+  out << YAML::Key << "parametric" << YAML::Value << c.structure.parametric;
+  out << YAML::Key << "use_A" << YAML::Value << c.structure.use_A;
+  out << YAML::Key << "use_G" << YAML::Value << c.structure.use_G;
+  out << YAML::Key << "use_Qprime" << YAML::Value << c.structure.use_Qprime;
+  out << YAML::Key << "noise_form" << YAML::Value << std::string(belief::NoiseFormName(c.structure.noise_form));
+  out << YAML::Key << "large_q" << YAML::Value << c.structure.large_q;
+  out << YAML::Key << "pi" << YAML::Value << YAML::Flow << YAML::BeginSeq;
+  for (const auto& v : c.structure.pi) out << PiName(v);
+  out << YAML::EndSeq;
+  out << YAML::Key << "prior_inputs" << YAML::Value << c.structure.prior_inputs;
+  out << YAML::Key << "combined" << YAML::Value << c.structure.combined;
+  out << YAML::EndMap;
+  out << YAML::Key << "architecture" << YAML::Value << YAML::BeginMap;
+  out << YAML::Key << "mean" << YAML::Value << std::string(NetKindName(c.architecture.mean));
+  out << YAML::Key << "uncertainty" << YAML::Value << std::string(NetKindName(c.architecture.uncertainty));
+  out << YAML::EndMap;
+  out << YAML::Key << "init" << YAML::Value << YAML::BeginMap;
+  out << YAML::Key << "p0" << YAML::Value << std::string(P0Name(c.init.p0));
+  out << YAML::Key << "p0_form" << YAML::Value << (c.init.p0_diagonal ? "diagonal" : "full");
+  out << YAML::Key << "p0_fixed" << YAML::Value << c.init.p0_fixed;
+  out << YAML::Key << "p0_scale" << YAML::Value << c.init.p0_scale;
+  if (c.init.tau < 0.0) out << YAML::Key << "tau" << YAML::Value << "none";
+  else out << YAML::Key << "tau" << YAML::Value << c.init.tau;
+  out << YAML::EndMap;
+  out << YAML::Key << "loss" << YAML::Value << YAML::BeginMap;
+  out << YAML::Key << "mode" << YAML::Value << std::string(LossModeName(c.loss.mode));
+  out << YAML::Key << "c_pi" << YAML::Value << c.loss.c_pi;
+  out << YAML::Key << "jitter" << YAML::Value << c.loss.jitter;
+  out << YAML::EndMap;
+  out << YAML::Key << "sizes" << YAML::Value << YAML::BeginMap;
+  out << YAML::Key << "predictor_hidden" << YAML::Value << c.sizes.predictor_hidden;
+  out << YAML::Key << "output_width" << YAML::Value << c.sizes.output_width;
+  out << YAML::Key << "output_depth" << YAML::Value << c.sizes.output_depth;
+  out << YAML::Key << "init_hidden" << YAML::Value << c.sizes.init_hidden;
+  out << YAML::Key << "init_output" << YAML::Value << c.sizes.init_output;
+  out << YAML::Key << "fnn_widths" << YAML::Value << YAML::Flow << c.sizes.fnn_widths;
+  out << YAML::EndMap;
+  out << YAML::Key << "training" << YAML::Value << YAML::BeginMap;
+  out << YAML::Key << "epochs" << YAML::Value << c.training.epochs;
+  out << YAML::Key << "batch" << YAML::Value << c.training.batch;
+  out << YAML::Key << "lr" << YAML::Value << c.training.lr;
+  out << YAML::Key << "schedule" << YAML::Value << std::string(ScheduleName(c.training.schedule));
+  out << YAML::Key << "step_epochs" << YAML::Value << c.training.step_epochs;
+  out << YAML::Key << "step_gamma" << YAML::Value << c.training.step_gamma;
+  out << YAML::Key << "clip" << YAML::Value << c.training.clip;
+  out << YAML::Key << "seed" << YAML::Value << c.training.seed;
+  out << YAML::Key << "train_fit_constants" << YAML::Value << c.training.train_fit_constants;
+  out << YAML::EndMap;
+  out << YAML::EndMap;
+  return std::string(out.c_str()) + "\n";
+}
+
+}  // namespace beliefdrive::learn
