@@ -53,6 +53,20 @@ TEST(Rollout, CovarianceStaysSymmetricPsdAndGrowsFor250Steps) {
   EXPECT_GE(r.min_covariance_eigenvalue, -1e-12);
 }
 
+TEST(Rollout, YawVarianceGrowsThroughSpeedNoiseWhenSteering) {
+  // psi-dot = F_r depends on v_x and delta, so speed noise alone must spread the yaw while turning
+  // (and not when driving straight): the coupling the baseline's A relies on.
+  const Params<double> p = DefaultParams();
+  RolloutOptions opt;
+  opt.initial_state[kVx] = 6.0;
+  opt.process_noise = {0.0, 0.0, 0.0, 0.1};
+  const Rollout turning = RolloutParametric(p, Constant(5.0, 0.4, 0.0, 0.3), opt);
+  const Rollout straight = RolloutParametric(p, Constant(5.0, 0.4, 0.0, 0.0), opt);
+  EXPECT_GT(turning.covariance.back()[2][2], 100.0 * opt.initial_variance[2]);
+  EXPECT_NEAR(straight.covariance.back()[2][2], opt.initial_variance[2], 1e-12);
+  EXPECT_GT(turning.covariance.back()[2][3], 0.0);  // faster -> more yaw: positive correlation
+}
+
 TEST(Rollout, ClosedLoopGainsShrinkTheCovariance) {
   const Params<double> p = DefaultParams();
   RolloutOptions open;
