@@ -12,6 +12,7 @@
 
 #include <fmt/format.h>
 
+#include "beliefdrive/io/atomic_file.h"
 #include "beliefdrive/io/error.h"
 
 namespace beliefdrive::io {
@@ -145,22 +146,14 @@ void WriteCsv(const std::string& path, const std::vector<std::string>& header,
     if (columns[c].size() != rows)
       throw std::runtime_error(fmt::format("{}: column '{}' has {} rows, expected {}", path, header[c],
                                            columns[c].size(), rows));
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) throw std::runtime_error(fmt::format("{}: cannot open for writing", tmp));
-    for (size_t c = 0; c < header.size(); ++c) out << (c ? "," : "") << header[c];
-    out << '\n';
-    for (size_t r = 0; r < rows; ++r) {
-      for (size_t c = 0; c < columns.size(); ++c) out << (c ? "," : "") << fmt::format("{}", columns[c][r]);
-      out << '\n';
-    }
-    out.flush();
-    if (!out) throw std::runtime_error(fmt::format("{}: write failed", tmp));
+  std::string text;
+  for (size_t c = 0; c < header.size(); ++c) text += (c ? "," : "") + header[c];
+  text += '\n';
+  for (size_t r = 0; r < rows; ++r) {
+    for (size_t c = 0; c < columns.size(); ++c) text += fmt::format("{}{}", c ? "," : "", columns[c][r]);
+    text += '\n';
   }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) throw std::runtime_error(fmt::format("{}: cannot rename from {}: {}", path, tmp, ec.message()));
+  WriteFileAtomically(path, text);
 }
 
 }  // namespace beliefdrive::io

@@ -1,5 +1,7 @@
 #include "beliefdrive/learn/dataset.h"
 
+#include "beliefdrive/math/hash.h"
+
 #include <algorithm>
 #include <bitset>
 #include <cmath>
@@ -152,21 +154,7 @@ std::vector<double> Derivative(const std::vector<double>& x, double dt) {
 
 std::string FormatSeconds(double s) { return fmt::format("{:.3f}", s); }
 
-uint64_t SplitMix64(uint64_t x) {
-  x += 0x9e3779b97f4a7c15ULL;
-  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ULL;
-  x = (x ^ (x >> 27)) * 0x94d049bb133111ebULL;
-  return x ^ (x >> 31);
-}
-
-uint64_t Fnv1a(const std::string& s) {
-  uint64_t h = 0xcbf29ce484222325ULL;
-  for (unsigned char ch : s) {
-    h ^= ch;
-    h *= 0x100000001b3ULL;
-  }
-  return h;
-}
+using math::SplitMix64;
 
 template <class T>
 void GatherImpl(const std::vector<Segment>& segments, const std::vector<Window>& windows, size_t first, size_t count,
@@ -847,7 +835,7 @@ EpisodeSplit SplitByEpisode(const std::vector<std::string>& episodes, double val
   };
   std::vector<Key> keys;
   for (size_t i = 0; i < n; ++i)
-    keys.push_back({SplitMix64(seed ^ Fnv1a(fs::path(episodes[i]).filename().string())), episodes[i], i});
+    keys.push_back({SplitMix64(seed ^ math::Fnv1a64(fs::path(episodes[i]).filename().string())), episodes[i], i});
   std::sort(keys.begin(), keys.end(), [](const Key& a, const Key& b) {
     if (a.hash != b.hash) return a.hash < b.hash;
     if (a.name != b.name) return a.name < b.name;

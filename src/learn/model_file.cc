@@ -7,6 +7,7 @@
 #include <fmt/format.h>
 
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/math/hash.h"
 
 namespace beliefdrive::learn {
 
@@ -16,14 +17,7 @@ const NamedArray* ModelFile::Find(const std::string& name) const {
   return nullptr;
 }
 
-uint64_t Fnv1a64(const std::string& bytes) {
-  uint64_t h = 14695981039346656037ull;
-  for (unsigned char c : bytes) {
-    h ^= c;
-    h *= 1099511628211ull;
-  }
-  return h;
-}
+uint64_t Fnv1a64(const std::string& bytes) { return math::Fnv1a64(bytes); }
 
 std::string SerializeModelFile(const ModelFile& file) {
   const std::string config = ModelConfigToYaml(file.config);

@@ -14,24 +14,21 @@
 
 #include <fmt/format.h>
 
+#include "beliefdrive/io/atomic_file.h"
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/math/hash.h"
 
 namespace beliefdrive::sim {
 namespace {
 
 using namespace vehicle;
 
-// splitmix64: a well-mixed 64-bit hash for deriving independent seeds from (seed, ids).
-uint64_t Mix(uint64_t x) {
-  x += 0x9e3779b97f4a7c15ULL;
-  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ULL;
-  x = (x ^ (x >> 27)) * 0x94d049bb133111ebULL;
-  return x ^ (x >> 31);
-}
+using math::SplitMix64;
+using math::UnitFromBits;
+// Independent seeds from (seed, ids) through chained SplitMix64.
 uint64_t DeriveSeed(uint64_t seed, uint64_t a, uint64_t b = 0, uint64_t c = 0) {
-  return Mix(Mix(Mix(Mix(seed) ^ a) ^ b) ^ c);
+  return SplitMix64(SplitMix64(SplitMix64(SplitMix64(seed) ^ a) ^ b) ^ c);
 }
-double UnitFromBits(uint64_t bits) { return static_cast<double>(bits >> 11) * 0x1.0p-53; }
 
 const char* kWheel[4] = {"fl", "fr", "rl", "rr"};
 
@@ -134,15 +131,6 @@ std::string YamlString(const std::string& s) {
   return out + "\"";
 }
 
-void WriteTextAtomically(const std::string& path, const std::string& text) {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-    f << text;
-    if (!f) throw std::runtime_error(fmt::format("{}: write failed", tmp));
-  }
-  std::filesystem::rename(tmp, path);
-}
 
 struct WorldInfo {
   std::string source;  // "generated" or the directory
@@ -244,7 +232,7 @@ std::vector<EpisodeRecord> RunStream(const GenerateOptions& opt, const World& wo
       text += "\n";
     }
     const std::string base = (std::filesystem::path(opt.out_dir) / rec.file).string();
-    WriteTextAtomically(base, text);
+    io::WriteFileAtomically(base, text);
     std::string sidecar = "# beliefdrive episode sidecar (docs/simulator.md)\nformat_version: 1\n";
     sidecar += fmt::format("log: {}\ndt: {}\nseed: {}\ndataset_seed: {}\nworld_index: {}\nstream: {}\nepisode: {}\n",
                            YamlString(rec.file), opt.plant.control_dt, seed, opt.seed, task.world, task.stream, k);
@@ -268,7 +256,7 @@ std::vector<EpisodeRecord> RunStream(const GenerateOptions& opt, const World& wo
     for (const auto& c : channels)
       sidecar += fmt::format("  - {{name: {}, unit: {}, description: {}}}\n", c.name, YamlString(c.unit),
                              YamlString(c.description));
-    WriteTextAtomically(base.substr(0, base.size() - 4) + ".yaml", sidecar);
+    io::WriteFileAtomically(base.substr(0, base.size() - 4) + ".yaml", sidecar);
     if (progress) progress((rec.termination == "time_limit" ? duration : rec.duration_s) - reported, 0.0);
     records.push_back(std::move(rec));
   }
@@ -359,7 +347,7 @@ DatasetSummary GenerateDataset(const GenerateOptions& opt, const ProgressFn& pro
     index += fmt::format("  - {{file: {}, world: {}, stream: {}, episode: {}, seed: {}, duration_s: {}, termination: {}}}\n",
                          YamlString(rec.file), rec.world, rec.stream, rec.index, rec.seed, rec.duration_s,
                          rec.termination);
-  WriteTextAtomically((std::filesystem::path(opt.out_dir) / "dataset.yaml").string(), index);
+  io::WriteFileAtomically((std::filesystem::path(opt.out_dir) / "dataset.yaml").string(), index);
   summary.wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall0).count();
   return summary;
 }

@@ -10,6 +10,8 @@
 //   max_speed.
 #include "beliefdrive/sim/world.h"
 
+#include "beliefdrive/math/hash.h"
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -32,15 +34,9 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 constexpr double kPi = std::numbers::pi;
 
 // --- random numbers ---------------------------------------------------------------------------
-// SplitMix64 finaliser (Steele, Lea, Flood 2014): a bijective 64-bit mix.
-constexpr uint64_t Mix64(uint64_t z) {
-  z += 0x9e3779b97f4a7c15ull;
-  z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
-  z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
-  return z ^ (z >> 31);
-}
-// [0, 1) from the top 53 bits: exact integer arithmetic, the same on every platform.
-constexpr double ToUnit(uint64_t h) { return static_cast<double>(h >> 11) * 0x1.0p-53; }
+// SplitMix64 finaliser and [0, 1) from the top 53 bits (math/hash.h): exact integer arithmetic.
+constexpr uint64_t Mix64(uint64_t z) { return math::SplitMix64(z); }
+constexpr double ToUnit(uint64_t h) { return math::UnitFromBits(h); }
 
 // Independent streams of one seed; adding a stream never changes the others.
 enum class Stream : uint64_t {

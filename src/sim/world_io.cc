@@ -10,6 +10,7 @@
 #include <fmt/format.h>
 #include <yaml-cpp/yaml.h>
 
+#include "beliefdrive/io/atomic_file.h"
 #include "beliefdrive/io/error.h"
 #include "beliefdrive/sim/world.h"
 #include "beliefdrive/terrain/grid_map_io.h"
@@ -24,29 +25,7 @@ using io::InputError;
 
 std::string PathIn(const std::string& dir, std::string_view name) { return (fs::path(dir) / fs::path(name)).string(); }
 
-// Writes via `path`.tmp and a rename, so readers never see a partial file.
-void WriteFileAtomically(const std::string& path, const std::string& bytes) {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) throw std::runtime_error(fmt::format("{}: cannot open for writing", tmp));
-    out.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
-    out.flush();
-    if (!out) {
-      out.close();
-      std::error_code ignored;
-      fs::remove(tmp, ignored);
-      throw std::runtime_error(fmt::format("{}: write failed", tmp));
-    }
-  }
-  std::error_code ec;
-  fs::rename(tmp, path, ec);
-  if (ec) {
-    std::error_code ignored;
-    fs::remove(tmp, ignored);
-    throw std::runtime_error(fmt::format("{}: cannot rename {} into place: {}", path, tmp, ec.message()));
-  }
-}
+using io::WriteFileAtomically;
 
 std::string ReadTextFile(const std::string& path) {
   std::error_code ec;

@@ -1,5 +1,7 @@
 #include "beliefdrive/terrain/grid_map_io.h"
 
+#include "beliefdrive/io/atomic_file.h"
+
 #include <bit>
 #include <charconv>
 #include <cmath>
@@ -289,29 +291,7 @@ GridMap DecodeGridMap(std::string_view bytes, const std::string& source, const L
   return std::move(*map);
 }
 
-void SaveGridMap(const GridMap& map, const std::string& path) {
-  const std::string bytes = EncodeGridMap(map);
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) throw std::runtime_error(fmt::format("{}: cannot open for writing", tmp));
-    out.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
-    out.flush();
-    if (!out) {
-      out.close();
-      std::error_code ignored;
-      std::filesystem::remove(tmp, ignored);
-      throw std::runtime_error(fmt::format("{}: write failed", tmp));
-    }
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) {
-    std::error_code ignored;
-    std::filesystem::remove(tmp, ignored);
-    throw std::runtime_error(fmt::format("{}: cannot rename {} into place: {}", path, tmp, ec.message()));
-  }
-}
+void SaveGridMap(const GridMap& map, const std::string& path) { io::WriteFileAtomically(path, EncodeGridMap(map)); }
 
 GridMap LoadGridMap(const std::string& path, const LoadOptions& options) {
   std::error_code ec;
