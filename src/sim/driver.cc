@@ -73,12 +73,12 @@ void Driver::PlanRoute(const Eigen::Vector2d& from, double heading) {
   const auto terrain_class = world_.map.Sampler(terrain::layers::kTerrainClass);
   for (int k = 0; k < 6; ++k) {
     bool found = false;
-    // Humans collecting data seek out low-friction ground: a third of the waypoints go to mud if
+    // Humans collecting data seek out low-friction ground: most waypoints go to mud if
     // there is mud within reach (slides on mud are what the learned model must see).
-    if (unit(rng_) < 0.35) {
-      for (int attempt = 0; attempt < 300 && !found; ++attempt) {
+    if (unit(rng_) < 0.6) {
+      for (int attempt = 0; attempt < 400 && !found; ++attempt) {
         const double angle = 2.0 * std::numbers::pi * unit(rng_);
-        const double dist = 15.0 + 45.0 * unit(rng_);
+        const double dist = 15.0 + 65.0 * unit(rng_);
         const Eigen::Vector2d q = p + dist * Eigen::Vector2d(std::cos(angle), std::sin(angle));
         const Eigen::Vector2d rel = q - centre;
         if (std::abs(rel.x()) > half.x() || std::abs(rel.y()) > half.y()) continue;
@@ -152,9 +152,10 @@ vehicle::Controls<double> Driver::Act(const Measurement& m, double dt) {
   if (t >= maneuver_end_) StartManeuver(t);
   // On mud at speed, provoke a slide now and then (sharp turn) instead of waiting for the schedule.
   const float under = world_.map.Sampler(terrain::layers::kTerrainClass).Nearest(x[kPx], x[kPy]);
-  if (under == static_cast<float>(TerrainClass::kMud) && x[kVx] > 4.0 && maneuver_ == Maneuver::kCruise) {
+  if (under == static_cast<float>(TerrainClass::kMud) && x[kVx] > 3.5 && maneuver_ != Maneuver::kSharpTurn &&
+      maneuver_ != Maneuver::kStopAndGo) {
     std::uniform_real_distribution<double> unit(0.0, 1.0);
-    if (unit(rng_) < 1.0 * dt) {
+    if (unit(rng_) < 2.0 * dt) {
       StartManeuver(t);
       --counts_[static_cast<int>(maneuver_)];  // re-labelled as the sharp turn it becomes
       ++counts_[static_cast<int>(Maneuver::kSharpTurn)];
