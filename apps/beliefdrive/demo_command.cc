@@ -1,9 +1,11 @@
 // `beliefdrive demo`: runs the most complete pipeline that exists on embedded defaults and says
-// what it ran. Today: the parametric vehicle model with belief propagation over a built-in
-// manoeuvre (the closed-loop MPPI demo replaces it when the control and sim modules land).
+// what it ran. Today: a procedural world driven by the MuJoCo plant and a data-collection driver
+// (a small dataset), and the parametric vehicle model with belief propagation over a built-in
+// manoeuvre. The closed-loop MPPI demo replaces it when the control module lands.
 #include <cstdio>
 #include <filesystem>
 
+#include "beliefdrive/sim/dataset.h"
 #include "beliefdrive/vehicle/params.h"
 #include "beliefdrive/vehicle/rollout.h"
 #include "commands.h"
@@ -30,7 +32,16 @@ void RegisterDemoCommand(CLI::App& app) {
       std::printf("  %s covariance -> %s\n    %s\n", closed ? "closed-loop" : "open-loop", path.c_str(),
                   vehicle::SummarizeRollout(r).c_str());
     }
-    std::printf("not yet available: learned model, Colored MPPI, MuJoCo simulator (see README, Status)\n");
+    sim::GenerateOptions data;
+    data.worlds = 1;
+    data.minutes = 0.5;
+    data.seed = 1;
+    data.world_size_m = 80.0;
+    data.out_dir = *out_dir + "/dataset";
+    std::printf("  MuJoCo plant: one 80 m procedural world (seed 1), 30 s of human-like driving at 50 Hz\n");
+    const auto summary = sim::GenerateDataset(data);
+    std::printf("    %s -> %s\n", summary.Report().c_str(), data.out_dir.c_str());
+    std::printf("not yet in the demo: learned model training, Colored MPPI closed loop (see README, Status)\n");
   });
 }
 
