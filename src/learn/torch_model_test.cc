@@ -45,26 +45,19 @@ Batch RandomBatch(uint64_t seed) {
   return b;
 }
 
-Tensor Column(const std::vector<double>& v) { return torch::tensor(v, torch::kFloat64); }
-
-State<Tensor> StateTensor(const Batch& b) {
-  State<Tensor> x;
-  for (int k = 0; k < kStateSize; ++k) {
+// Structure of arrays: entry k of every sample gathered into one 1-D float64 tensor.
+template <size_t N>
+std::array<Tensor, N> Columns(const std::vector<std::array<double, N>>& samples) {
+  std::array<Tensor, N> out;
+  for (size_t k = 0; k < N; ++k) {
     std::vector<double> col;
-    for (const auto& s : b.x) col.push_back(s[k]);
-    x[k] = Column(col);
+    for (const auto& s : samples) col.push_back(s[k]);
+    out[k] = torch::tensor(col, torch::kFloat64);
   }
-  return x;
+  return out;
 }
-Controls<Tensor> ControlTensor(const Batch& b) {
-  Controls<Tensor> u;
-  for (int k = 0; k < kControlSize; ++k) {
-    std::vector<double> col;
-    for (const auto& s : b.u) col.push_back(s[k]);
-    u[k] = Column(col);
-  }
-  return u;
-}
+State<Tensor> StateTensor(const Batch& b) { return Columns(b.x); }
+Controls<Tensor> ControlTensor(const Batch& b) { return Columns(b.u); }
 
 TEST(TorchModel, BatchedStepAndRolloutMatchDoublePerSample) {
   const Params<double> pd = DefaultParams();
@@ -165,18 +158,8 @@ TEST(TorchModel, AutogradThroughPhysicsMatchesFiniteDifferences) {
   Batch b8 = b;
   b8.x.resize(8);
   b8.u.resize(8);
-  State<Tensor> x;
-  for (int k = 0; k < kStateSize; ++k) {
-    std::vector<double> col;
-    for (const auto& s : b8.x) col.push_back(s[k]);
-    x[k] = Column(col);
-  }
-  Controls<Tensor> u;
-  for (int k = 0; k < kControlSize; ++k) {
-    std::vector<double> col;
-    for (const auto& s : b8.u) col.push_back(s[k]);
-    u[k] = Column(col);
-  }
+  State<Tensor> x = StateTensor(b8);
+  const Controls<Tensor> u = ControlTensor(b8);
   for (int s = 0; s < 50; ++s)
     x = Step(pt, opt, x, u, TerrainInputs<Tensor>::Flat(x[0]), LearnedTerms<Tensor>::Zero(x[0]));
   const Tensor loss = (x[kVx] * x[kVx] + x[kVy] * x[kVy] + x[kYawRate] + 1e-6 * x[kRpm]).sum();
