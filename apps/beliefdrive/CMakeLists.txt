@@ -1,5 +1,12 @@
-add_executable(beliefdrive main.cc vehicle_command.cc demo_command.cc world_command.cc generate_command.cc)
+add_executable(beliefdrive main.cc vehicle_command.cc demo_command.cc world_command.cc generate_command.cc progress.cc)
 target_link_libraries(beliefdrive PRIVATE beliefdrive_vehicle beliefdrive_sim CLI11::CLI11 fmt::fmt)
+if(TARGET beliefdrive_learn)
+  # train / eval / ablate need LibTorch (BELIEFDRIVE_WITH_TORCH).
+  target_sources(beliefdrive PRIVATE train_command.cc eval_command.cc ablate_command.cc learn_common.cc)
+  target_link_libraries(beliefdrive PRIVATE beliefdrive_learn)
+  target_compile_definitions(beliefdrive PRIVATE BELIEFDRIVE_HAVE_LEARN=1
+                             BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+endif()
 
 if(BELIEFDRIVE_BUILD_TESTS)
   # End-to-end checks of the CLI contract (exit codes, files, messages).

@@ -10,5 +10,10 @@ void RegisterVehicleCommands(CLI::App& app);
 void RegisterDemoCommand(CLI::App& app);
 void RegisterWorldCommands(CLI::App& app);
 void RegisterGenerateCommand(CLI::App& app);
+#ifdef BELIEFDRIVE_HAVE_LEARN
+void RegisterTrainCommand(CLI::App& app);
+void RegisterEvalCommand(CLI::App& app);
+void RegisterAblateCommand(CLI::App& app);
+#endif
 
 }  // namespace beliefdrive::app

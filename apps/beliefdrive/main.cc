@@ -18,6 +18,11 @@ int main(int argc, char** argv) {
   beliefdrive::app::RegisterDemoCommand(app);
   beliefdrive::app::RegisterWorldCommands(app);
   beliefdrive::app::RegisterGenerateCommand(app);
+#ifdef BELIEFDRIVE_HAVE_LEARN
+  beliefdrive::app::RegisterTrainCommand(app);
+  beliefdrive::app::RegisterEvalCommand(app);
+  beliefdrive::app::RegisterAblateCommand(app);
+#endif
   try {
     app.parse(argc, argv);
     if (app.get_subcommands().empty()) {

@@ -3,10 +3,20 @@
 beliefdrive_add_module(learn
   SOURCES ${CMAKE_CURRENT_LIST_DIR}/model_config.cc ${CMAKE_CURRENT_LIST_DIR}/hybrid_model.cc
           ${CMAKE_CURRENT_LIST_DIR}/trainer.cc ${CMAKE_CURRENT_LIST_DIR}/model_file.cc
-  DEPS beliefdrive_vehicle beliefdrive_belief ${TORCH_LIBRARIES} yaml-cpp fmt::fmt)
+          ${CMAKE_CURRENT_LIST_DIR}/pipeline.cc ${CMAKE_CURRENT_LIST_DIR}/ablation.cc
+  DEPS beliefdrive_vehicle beliefdrive_belief beliefdrive_learn_data ${TORCH_LIBRARIES} yaml-cpp fmt::fmt)
 beliefdrive_add_test(learn_test
   SOURCES ${CMAKE_CURRENT_LIST_DIR}/torch_model_test.cc ${CMAKE_CURRENT_LIST_DIR}/hybrid_model_test.cc
   DEPS beliefdrive_learn)
 if(TARGET learn_test)
   target_compile_definitions(learn_test PRIVATE BELIEFDRIVE_MODEL_CONFIG_DIR="${PROJECT_SOURCE_DIR}/configs/models")
+endif()
+# The report writer finds tools/plots/eval_boxplots.py here (BELIEFDRIVE_PLOT_SCRIPT overrides).
+target_compile_definitions(beliefdrive_learn PRIVATE BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+# Pipeline (batches, evaluation, reports) and ablation suites.
+beliefdrive_add_test(learn_pipeline_test
+  SOURCES ${CMAKE_CURRENT_LIST_DIR}/pipeline_test.cc ${CMAKE_CURRENT_LIST_DIR}/ablation_test.cc
+  DEPS beliefdrive_learn)
+if(TARGET learn_pipeline_test)
+  target_compile_definitions(learn_pipeline_test PRIVATE BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endif()

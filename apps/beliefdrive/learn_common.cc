@@ -1,0 +1,132 @@
+#include "learn_common.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <map>
+
+#include <fmt/format.h>
+#include <torch/torch.h>
+
+#include "beliefdrive/io/atomic_file.h"
+#include "beliefdrive/learn/model_file.h"
+#include "beliefdrive/learn/pipeline.h"
+#include "beliefdrive/learn/trainer.h"
+#include "beliefdrive/vehicle/params.h"
+#include "progress.h"
+
+namespace beliefdrive::app {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+learn::DatasetOptions DataOptions(const learn::ModelConfig& config, double horizon_s, double stride_s,
+                                  double history_s) {
+  learn::DatasetOptions d = learn::DatasetOptionsFor(config, horizon_s, history_s);
+  d.stride_steps = std::max(1, static_cast<int>(std::lround(stride_s / config.dt)));
+  return d;
+}
+
+double HistorySeconds(const learn::ModelConfig& c) { return c.HasInitNetwork() ? c.init.tau : 0.0; }
+
+}  // namespace
+
+void RunTrain(const TrainCommandOptions& o) {
+  torch::set_num_threads(o.threads);
+  learn::ModelConfig config = learn::LoadModelConfigYaml(o.model_config);
+  if (o.epochs > 0) config.training.epochs = o.epochs;
+  if (o.batch > 0) config.training.batch = o.batch;
+  if (o.lr > 0) config.training.lr = o.lr;
+  if (o.seed >= 0) config.training.seed = static_cast<uint64_t>(o.seed);
+  const vehicle::Params<double> params = o.vehicle.empty() ? vehicle::DefaultParams() : vehicle::LoadParamsYaml(o.vehicle);
+
+  const learn::Dataset data = learn::LoadModelDataset(
+      o.data, o.mapping, config, DataOptions(config, o.horizon_s, o.stride_s, HistorySeconds(config)));
+  std::fprintf(stderr, "data: %s\n", data.report.BriefReport().c_str());
+  const auto [train_set, val_set] = data.Split(o.val_fraction, config.training.seed);
+  std::vector<learn::TrajectoryOrigin> train_origins, val_origins;
+  learn::TrajectoryBatch train = learn::MakeBatch(train_set, config, 0, &train_origins);
+  learn::TrajectoryBatch val = learn::MakeBatch(val_set, config, 0, &val_origins);
+  train = learn::SubsetBatch(train, &train_origins, o.max_trajectories, config.training.seed, false);
+  std::fprintf(stderr, "train: %lld trajectories from %zu logs; validation: %lld from %zu logs; horizon %lld steps\n",
+               static_cast<long long>(train.batch()), train_set.logs.size(), static_cast<long long>(val.batch()),
+               val_set.logs.size(), static_cast<long long>(train.horizon()));
+
+  torch::manual_seed(config.training.seed);
+  learn::HybridBeliefModel model(config, params);
+  if (o.float32) {
+    model->to(torch::kFloat32);
+    train = train.To(torch::kCPU, torch::kFloat32);
+    val = val.To(torch::kCPU, torch::kFloat32);
+  }
+  learn::TrainOptions topt;
+  topt.checkpoint_dir = o.checkpoint;
+  topt.resume = o.resume;
+  if (!o.checkpoint.empty()) fs::create_directories(o.checkpoint);
+  ProgressBar bar;
+  topt.on_epoch = [&](const learn::EpochSummary& e) {
+    bar.Update(e.epoch + 1, config.training.epochs,
+               fmt::format("epoch {}/{}  train {:.3f}  val {:.3f} (median {:.3f})  {:.1f} s", e.epoch + 1,
+                           config.training.epochs, e.train_loss, e.val_loss, e.val_median, e.seconds));
+  };
+  const learn::TrainSummary summary = learn::Train(model, train, val, topt);
+  bar.Finish();
+  std::fprintf(stderr, "%s\n", summary.BriefReport().c_str());
+
+  if (o.float32) model->to(torch::kFloat64);
+  learn::ModelFile file = model->Export();
+  const fs::path out(o.out);
+  if (out.has_parent_path()) fs::create_directories(out.parent_path());
+  learn::SaveModelFile(file, o.out);
+  io::WriteFileAtomically(o.out + ".train.txt",
+                          fmt::format("data: {}\ntrain trajectories {}, validation {}\nseed {}\n{}\n{}", 
+                                      data.report.BriefReport(), train.batch(), val.batch(), config.training.seed,
+                                      summary.FullReport(), data.report.FullReport(20)));
+  std::printf("wrote %s (%s; %s)\n", o.out.c_str(), config.name.c_str(), summary.BriefReport().c_str());
+}
+
+void RunEval(const EvalCommandOptions& o) {
+  torch::set_num_threads(o.threads);
+  std::vector<learn::HybridBeliefModel> models;
+  std::vector<std::string> names;
+  std::map<std::string, int> seen;
+  double history_s = 0.0;
+  for (const auto& path : o.models) {
+    models.push_back(learn::ImportModel(learn::LoadModelFile(path)));
+    history_s = std::max(history_s, HistorySeconds(models.back()->config()));
+    // Report names are the config names, made unique with a counter (a directory per model).
+    const std::string& base = models.back()->config().name;
+    const int k = seen[base]++;
+    names.push_back(k == 0 ? base : fmt::format("{}_{}", base, k + 1));
+  }
+  const learn::ModelConfig& first = models.front()->config();
+  for (const auto& m : models)
+    if (std::abs(m->config().dt - first.dt) > 1e-12)
+      throw std::invalid_argument("eval: the models have different dt; evaluate them separately");
+  learn::ModelConfig loader = first;
+  for (const auto& m : models)  // load rpm when any model reads it
+    if (learn::ModelReadsRpm(m->config())) loader = m->config();
+  const learn::Dataset data =
+      learn::LoadModelDataset(o.data, o.mapping, loader, DataOptions(first, o.horizon_s, o.stride_s, history_s));
+  std::fprintf(stderr, "data: %s\n", data.report.BriefReport().c_str());
+  std::vector<learn::EvalResult> results;
+  for (size_t i = 0; i < models.size(); ++i) {
+    std::vector<learn::TrajectoryOrigin> origins;
+    learn::TrajectoryBatch batch = learn::MakeBatch(data, models[i]->config(), 0, &origins);
+    batch = learn::SubsetBatch(batch, &origins, o.max_trajectories, 0, true);
+    ProgressBar bar;
+    results.push_back(learn::Evaluate(models[i], batch, origins));
+    results.back().summary.model = names[i];
+    const auto& s = results.back().summary;
+    std::printf("%-20s %zu trajectories  median NLL %.2f  mean %.2f  p75 %.2f  coverage 68%% %.3f  95%% %.3f  "
+                "median final distance error %.2f m  (%.1f s)\n",
+                names[i].c_str(), s.trajectories, s.median_nll, s.mean_nll, s.p75_nll, s.coverage_68, s.coverage_95,
+                s.median_final_error[0], bar.Elapsed());
+  }
+  const auto files = learn::WriteEvalReport(o.out, results, !o.no_plots);
+  std::printf("wrote %zu files to %s\n", files.size(), o.out.c_str());
+}
+
+}  // namespace beliefdrive::app

@@ -1,0 +1,41 @@
+// `beliefdrive train`: trains one model variant on driving logs and exports the model file
+// (docs/learning.md, "Pipeline").
+#include <cstdio>
+#include <filesystem>
+
+#include <fmt/format.h>
+#include <torch/torch.h>
+
+#include "beliefdrive/learn/model_file.h"
+#include "beliefdrive/learn/pipeline.h"
+#include "beliefdrive/learn/trainer.h"
+#include "beliefdrive/vehicle/params.h"
+#include "commands.h"
+#include "learn_common.h"
+
+namespace beliefdrive::app {
+
+void RegisterTrainCommand(CLI::App& app) {
+  auto opt = std::make_shared<TrainCommandOptions>();
+  auto* cmd = app.add_subcommand("train", "Train a belief-dynamics model on driving logs");
+  cmd->add_option("--data", opt->data, "Dataset directory (from 'generate') or CSV log; repeatable")->required();
+  cmd->add_option("--model", opt->model_config, "Model variant YAML (configs/models/*.yaml)")->required();
+  cmd->add_option("--out", opt->out, "Model file to write (e.g. models/bline.bdm)")->required();
+  cmd->add_option("--epochs", opt->epochs, "Override training.epochs")->check(CLI::PositiveNumber);
+  cmd->add_option("--batch", opt->batch, "Override training.batch")->check(CLI::PositiveNumber);
+  cmd->add_option("--lr", opt->lr, "Override training.lr")->check(CLI::PositiveNumber);
+  cmd->add_option("--seed", opt->seed, "Override training.seed (also the train/validation split)");
+  cmd->add_option("--mapping", opt->mapping, "Column mapping YAML for logs not in the simulator format");
+  cmd->add_option("--vehicle", opt->vehicle, "Initial fit constants YAML (default: the built-in RZR constants)");
+  cmd->add_option("--horizon", opt->horizon_s, "Prediction horizon T [s]")->capture_default_str()->check(CLI::PositiveNumber);
+  cmd->add_option("--stride", opt->stride_s, "Start-to-start distance of trajectories [s]")->capture_default_str()->check(CLI::PositiveNumber);
+  cmd->add_option("--val-fraction", opt->val_fraction, "Episodes held out for validation")->capture_default_str()->check(CLI::Range(0.0, 0.9));
+  cmd->add_option("--max-trajectories", opt->max_trajectories, "Use at most this many training trajectories (random subset by seed)");
+  cmd->add_option("--threads", opt->threads, "LibTorch threads")->capture_default_str()->check(CLI::PositiveNumber);
+  cmd->add_option("--checkpoint", opt->checkpoint, "Checkpoint directory (written every epoch)");
+  cmd->add_flag("--resume", opt->resume, "Continue from --checkpoint");
+  cmd->add_flag("--float32", opt->float32, "Train in float32 (default float64)");
+  cmd->callback([opt] { RunTrain(*opt); });
+}
+
+}  // namespace beliefdrive::app

@@ -1,0 +1,107 @@
+// The learning pipeline behind `beliefdrive train | eval | ablate` (docs/learning.md, "Pipeline"):
+// datasets -> TrajectoryBatch tensors, evaluation metrics of a trained model on held-out
+// trajectories, and the evaluation report (per-trajectory CSV, summary.json, box plots).
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "beliefdrive/learn/dataset.h"
+#include "beliefdrive/learn/hybrid_model.h"
+
+namespace beliefdrive::learn {
+
+// ---------------------------------------------------------------------------------------------
+// Batches
+
+/// Dataset options matching a model: its dt, a horizon, and the longest history any model may need.
+DatasetOptions DatasetOptionsFor(const ModelConfig& config, double horizon_s, double history_s);
+
+/// Where each trajectory of a batch comes from (for reports).
+struct TrajectoryOrigin {
+  std::string source;  ///< log file
+  double t0 = 0.0;     ///< log time of x_0 [s]
+};
+
+/// Whether a model reads the engine speed (false for constant velocity and for an absent engine).
+bool ModelReadsRpm(const ModelConfig& config);
+
+/// Tensors of every trajectory of `dataset` for a model: the 22 model channels (ModelChannels()),
+/// x_0 at row `history_steps` of each window, the last round(tau / dt) history frames (0 for a
+/// model without init network), horizon `horizon_steps` (<= the dataset's; 0: the dataset's).
+/// A channel the model needs that the dataset lacks throws io::InputError naming the channel and
+/// the first log without it, except rpm when the model's config says the engine is absent.
+/// float64, CPU. `origins` (may be null) receives one entry per trajectory.
+TrajectoryBatch MakeBatch(const Dataset& dataset, const ModelConfig& config, int horizon_steps,
+                          std::vector<TrajectoryOrigin>* origins);
+
+/// Loads a dataset for training or evaluation of `config` with the built-in simulator mapping or
+/// the mapping file `mapping_path` (when non-empty), with `options` (from DatasetOptionsFor).
+/// Channels the model needs are required (rpm only when ModelReadsRpm).
+Dataset LoadModelDataset(const std::vector<std::string>& paths, const std::string& mapping_path,
+                         const ModelConfig& config, const DatasetOptions& options);
+
+/// At most `max_count` trajectories of a batch (and their origins): a random subset in original
+/// order, deterministic in `seed`; `evenly_spaced` picks every k-th instead. max_count <= 0 or
+/// >= the batch size returns the batch unchanged.
+TrajectoryBatch SubsetBatch(const TrajectoryBatch& batch, std::vector<TrajectoryOrigin>* origins, int64_t max_count,
+                            uint64_t seed, bool evenly_spaced);
+
+// ---------------------------------------------------------------------------------------------
+// Evaluation
+
+/// State variables whose end-of-horizon error is reported, in this order.
+inline constexpr std::array<const char*, 7> kFinalErrorNames = {
+    "distance_m", "yaw_rad", "v_x_mps", "v_y_mps", "yaw_rate_radps", "steer_deg", "rpm"};
+
+/// Metrics of one trajectory.
+struct TrajectoryMetrics {
+  TrajectoryOrigin origin;
+  double nll = 0.0;                        ///< summed NLL over t = 0..T (eq. loss_function without reg)
+  std::array<double, 7> final_error{};     ///< |x_T - x^_T| per kFinalErrorNames (distance: Euclidean p_x, p_y)
+  double inside_68 = 0.0, inside_95 = 0.0; ///< fraction of steps t = 1..T with x~ inside the 68 / 95 % ellipsoid
+};
+
+/// Aggregates over all trajectories of one model.
+struct EvalSummary {
+  std::string model;                       ///< model name (the report key)
+  size_t trajectories = 0;
+  int horizon_steps = 0;
+  double median_nll = 0.0, mean_nll = 0.0, p25_nll = 0.0, p75_nll = 0.0;
+  /// Fraction of all (trajectory, step t = 1..T) pairs whose x~ lies inside the predicted
+  /// Gaussian's 68 % / 95 % ellipsoid: Mahalanobis^2 <= chi^2_4 quantile (4.7189, 9.4877).
+  double coverage_68 = 0.0, coverage_95 = 0.0;
+  /// Per x~ variable (p_x, p_y, yaw, v_x): fraction with |e| <= 1 sigma / 2 sigma (marginals).
+  std::array<double, 4> marginal_1sigma{}, marginal_2sigma{};
+  std::array<double, 7> median_final_error{}, mean_final_error{};
+  int64_t jittered = 0;                    ///< covariances that needed a diagonal jitter
+};
+
+/// The chi^2 quantile with 4 degrees of freedom (CDF 1 - exp(-x/2)(1 + x/2)) for p in (0, 1).
+double ChiSquare4Quantile(double p);
+
+struct EvalResult {
+  EvalSummary summary;
+  std::vector<TrajectoryMetrics> trajectories;
+};
+
+/// Runs the model (no gradients) over `batch` in chunks of `chunk` trajectories and computes the
+/// metrics. `origins` (same length as the batch, or empty) label the trajectories.
+EvalResult Evaluate(HybridBeliefModel& model, const TrajectoryBatch& batch, const std::vector<TrajectoryOrigin>& origins,
+                    int64_t chunk = 64);
+
+/// Writes REPORT/: summary.json (one model: its summary at the top level; several: {"models":
+/// [names], "<name>": summary, ...}), <name>/trajectories.csv per model, and the box plots
+/// (tools/plots/eval_boxplots.py through /usr/bin/python3 when `plot`; a missing matplotlib is a
+/// warning on stderr, not an error). Names must be unique. Returns the files written.
+std::vector<std::string> WriteEvalReport(const std::string& dir, const std::vector<EvalResult>& results, bool plot);
+
+/// <name>/trajectories.csv text: trajectory,source,t0_s,nll,final_<kFinalErrorNames...>,inside_68,inside_95.
+std::string TrajectoryCsv(const EvalResult& result);
+
+/// summary.json text for the results (as WriteEvalReport writes it).
+std::string SummaryJson(const std::vector<EvalResult>& results);
+
+}  // namespace beliefdrive::learn

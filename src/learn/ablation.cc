@@ -1,0 +1,1 @@
+// Ablation suites (being written).

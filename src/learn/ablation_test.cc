@@ -1,0 +1,1 @@
+// Ablation suite tests (being written).

@@ -1,0 +1,286 @@
+// Tests of the learning pipeline glue: datasets -> batches, evaluation metrics against an
+// independent double-precision computation, calibration on samples drawn from the predicted
+// Gaussians, and the report files.
+#include "beliefdrive/learn/pipeline.h"
+
+#include <gtest/gtest.h>
+
+#include <Eigen/Dense>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include "beliefdrive/io/error.h"
+#include "beliefdrive/vehicle/params.h"
+
+namespace beliefdrive::learn {
+namespace {
+
+namespace fs = std::filesystem;
+using torch::Tensor;
+
+/// value of channel c at row k of segment s: distinct for every (segment, row, channel).
+double Code(size_t s, size_t k, ChannelId c) { return 1e5 * static_cast<double>(s) + 100.0 * static_cast<double>(k) + static_cast<int>(c); }
+
+/// A dataset of `segments` hand-made segments of `rows` rows at dt 0.02 with every model channel
+/// (or all but `missing`), values Code(segment, row, channel).
+Dataset SyntheticDataset(size_t segments, size_t rows, double horizon_s, double history_s,
+                         ChannelId missing = kChannelCount) {
+  Dataset d;
+  d.options.dt = 0.02;
+  d.options.horizon_s = horizon_s;
+  d.options.history_s = history_s;
+  d.options.stride_steps = 5;
+  for (size_t s = 0; s < segments; ++s) {
+    LogInfo info;
+    info.source = "log" + std::to_string(s) + ".csv";
+    Segment seg;
+    seg.source = info.source;
+    seg.log_index = s;
+    seg.t0 = 10.0 * static_cast<double>(s);
+    seg.dt = 0.02;
+    for (ChannelId c : ModelChannels()) {
+      if (c == missing) continue;
+      seg.channels.push_back(c);
+      info.status[static_cast<size_t>(c)] = ChannelStatus::kMeasured;
+    }
+    for (size_t k = 0; k < rows; ++k)
+      for (ChannelId c : seg.channels) seg.data.push_back(Code(s, k, c));
+    d.logs.push_back(info);
+    d.segments.push_back(seg);
+  }
+  return d;
+}
+
+ModelConfig LoadPreset(const std::string& name) {
+  return LoadModelConfigYaml(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/models/" + name + ".yaml");
+}
+
+TEST(ChiSquare4Quantile, InvertsTheCdfComputedByQuadrature) {
+  // Independent CDF: Simpson's rule on the chi^2_4 density x/4 exp(-x/2).
+  auto cdf = [](double x) {
+    const int n = 2000;
+    const double h = x / n;
+    double sum = 0.0;
+    for (int i = 0; i <= n; ++i) {
+      const double t = i * h, f = t / 4.0 * std::exp(-t / 2.0);
+      sum += f * (i == 0 || i == n ? 1.0 : (i % 2 ? 4.0 : 2.0));
+    }
+    return sum * h / 3.0;
+  };
+  for (double p : {0.05, 0.5, 0.68, 0.95, 0.99}) EXPECT_NEAR(cdf(ChiSquare4Quantile(p)), p, 1e-9) << p;
+  EXPECT_NEAR(ChiSquare4Quantile(0.95), 9.487729, 1e-5);  // tables
+  EXPECT_THROW(ChiSquare4Quantile(1.0), std::invalid_argument);
+}
+
+TEST(MakeBatch, PlacesHistoryStartHorizonAndTargetsFromTheWindows) {
+  // 0.1 s history (5 steps) and 0.2 s horizon (10 steps): windows of 16 rows, stride 5.
+  const Dataset d = SyntheticDataset(2, 40, 0.2, 0.1);
+  ModelConfig c = LoadPreset("bline");
+  c.init.tau = 0.06;  // the model reads the last 3 of the 5 history frames
+  std::vector<TrajectoryOrigin> origins;
+  const TrajectoryBatch b = MakeBatch(d, c, 8, &origins);
+  // (40 - 16) / 5 + 1 = 5 windows per segment
+  ASSERT_EQ(b.batch(), 10);
+  ASSERT_EQ(origins.size(), 10u);
+  EXPECT_EQ(b.horizon(), 8);
+  EXPECT_EQ(b.history.size(1), 3);
+  std::string error;
+  ASSERT_TRUE(b.IsValid(&error)) << error;
+  for (int64_t i : {0, 7}) {
+    const size_t s = static_cast<size_t>(i / 5), start = static_cast<size_t>(i % 5) * 5;
+    const size_t k0 = start + 5;  // row of x_0
+    EXPECT_EQ(origins[static_cast<size_t>(i)].source, d.segments[s].source);
+    EXPECT_NEAR(origins[static_cast<size_t>(i)].t0, 10.0 * static_cast<double>(s) + 0.02 * static_cast<double>(k0), 1e-12);
+    EXPECT_EQ(b.x0[i][vehicle::kVy].item<double>(), Code(s, k0, kChVy));
+    EXPECT_EQ(b.history[i][0][kHistControl + 1].item<double>(), Code(s, k0 - 3, kChBrakeCmd));
+    EXPECT_EQ(b.history[i][2][kHistNormal + 2].item<double>(), Code(s, k0 - 1, kChEtaZ));
+    EXPECT_EQ(b.controls[i][0][2].item<double>(), Code(s, k0, kChSteerCmd));
+    EXPECT_EQ(b.normal[i][7][0].item<double>(), Code(s, k0 + 7, kChEtaX));
+    EXPECT_EQ(b.targets[i][0][vehicle::kPx].item<double>(), Code(s, k0, kChPx));
+    EXPECT_EQ(b.targets[i][8][vehicle::kPitchRate].item<double>(), Code(s, k0 + 8, kChPitchRate));
+  }
+  // A model without init network reads no history; one needing more history than loaded fails.
+  ModelConfig none = c;
+  none.init.tau = -1.0;
+  none.architecture.mean = NetKind::kLstm;
+  none.architecture.uncertainty = NetKind::kLstm;
+  EXPECT_EQ(MakeBatch(d, none, 0, nullptr).history.size(1), 0);
+  c.init.tau = 0.2;
+  EXPECT_THROW(MakeBatch(d, c, 0, nullptr), std::invalid_argument);
+  EXPECT_THROW(MakeBatch(d, none, 11, nullptr), std::invalid_argument);  // horizon beyond the dataset's
+}
+
+TEST(MakeBatch, NamesAMissingChannelAndTheLog) {
+  const Dataset d = SyntheticDataset(1, 30, 0.2, 0.2, kChVy);
+  try {
+    MakeBatch(d, LoadPreset("bline"), 0, nullptr);
+    FAIL() << "a dataset without v_y was accepted";
+  } catch (const io::InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("'v_y'"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("log0.csv"), std::string::npos) << e.what();
+  }
+}
+
+TEST(MakeBatch, RpmIsRequiredOnlyByModelsThatReadIt) {
+  const Dataset d = SyntheticDataset(1, 30, 0.2, 0.0, kChRpm);
+  try {
+    MakeBatch(d, LoadPreset("bline"), 0, nullptr);
+    FAIL() << "the vehicle model accepted a log without rpm";
+  } catch (const io::InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("'rpm'"), std::string::npos) << e.what();
+  }
+  const TrajectoryBatch b = MakeBatch(d, LoadPreset("constant_velocity"), 0, nullptr);
+  EXPECT_EQ(b.x0.select(1, vehicle::kRpm).abs().max().item<double>(), 0.0);
+  EXPECT_EQ(b.x0[0][vehicle::kSteer].item<double>(), Code(0, 0, kChSteer));  // columns after rpm stay aligned
+  EXPECT_EQ(b.controls[0][0][0].item<double>(), Code(0, 0, kChThrottle));
+}
+
+TEST(SubsetBatch, IsDeterministicSortedAndSized) {
+  const Dataset d = SyntheticDataset(3, 60, 0.2, 0.0);
+  std::vector<TrajectoryOrigin> o1, o2, o3;
+  const TrajectoryBatch all = MakeBatch(d, LoadPreset("constant_velocity"), 0, &o1);
+  o2 = o1;
+  o3 = o1;
+  const TrajectoryBatch a = SubsetBatch(all, &o1, 7, 42, false), b = SubsetBatch(all, &o2, 7, 42, false);
+  const TrajectoryBatch e = SubsetBatch(all, &o3, 7, 0, true);
+  ASSERT_EQ(a.batch(), 7);
+  EXPECT_TRUE(torch::equal(a.x0, b.x0));
+  ASSERT_EQ(o1.size(), 7u);
+  for (size_t i = 1; i < o1.size(); ++i) EXPECT_LT(o1[i - 1].source + std::to_string(o1[i - 1].t0 + 1e3),
+                                                   o1[i].source + std::to_string(o1[i].t0 + 1e3));
+  EXPECT_EQ(e.batch(), 7);
+  EXPECT_EQ(e.x0[0][0].item<double>(), all.x0[0][0].item<double>());
+  EXPECT_EQ(SubsetBatch(all, nullptr, 0, 1, false).batch(), all.batch());
+}
+
+/// A constant-velocity batch from random initial states (targets filled in by the caller).
+TrajectoryBatch CvBatch(int64_t B, int64_t T, uint64_t seed) {
+  torch::manual_seed(seed);
+  TrajectoryBatch b;
+  const auto o = torch::TensorOptions().dtype(torch::kFloat64);
+  b.x0 = torch::zeros({B, vehicle::kStateSize}, o);
+  b.x0.select(1, vehicle::kVx).uniform_(1.0, 8.0);
+  b.x0.select(1, vehicle::kVy).uniform_(-0.5, 0.5);
+  b.x0.select(1, vehicle::kYawRate).uniform_(-0.3, 0.3);
+  b.x0.select(1, vehicle::kYaw).uniform_(-3.0, 3.0);
+  b.history = torch::zeros({B, 0, kHistoryChannels}, o);
+  b.controls = torch::zeros({B, T, 3}, o);
+  b.normal = torch::zeros({B, T, 3}, o).index_fill(2, torch::tensor({2}), 1.0);
+  b.targets = b.x0.unsqueeze(1).repeat({1, T + 1, 1});
+  return b;
+}
+
+TEST(Evaluate, MatchesAnIndependentDoublePrecisionComputation) {
+  HybridBeliefModel model(LoadPreset("constant_velocity"), vehicle::DefaultParams());
+  TrajectoryBatch b = CvBatch(6, 12, 3);
+  b.targets = b.targets + 0.05 * torch::randn_like(b.targets);
+  b.targets.select(1, 0).copy_(b.x0);
+  ForwardResult ref;
+  {
+    torch::NoGradGuard g;
+    ref = model->forward(b);
+  }
+  const EvalResult r = Evaluate(model, b, {}, 4);  // two chunks
+  ASSERT_EQ(r.trajectories.size(), 6u);
+  const double chi95 = ChiSquare4Quantile(0.95);
+  double inside_all = 0;
+  for (int64_t i = 0; i < 6; ++i) {
+    int inside = 0;
+    for (int64_t t = 1; t <= 12; ++t) {
+      Eigen::Matrix4d P;
+      Eigen::Vector4d e;
+      for (int r4 = 0; r4 < 4; ++r4)
+        for (int c4 = 0; c4 < 4; ++c4) P(r4, c4) = ref.covariances[i][t][r4][c4].item<double>();
+      const int idx[4] = {vehicle::kPx, vehicle::kPy, vehicle::kYaw, vehicle::kVx};
+      for (int k = 0; k < 4; ++k) e(k) = b.targets[i][t][idx[k]].item<double>() - ref.means[i][t][idx[k]].item<double>();
+      inside += e.dot(P.inverse() * e) <= chi95;
+    }
+    inside_all += inside;
+    const auto& m = r.trajectories[static_cast<size_t>(i)];
+    EXPECT_NEAR(m.inside_95, inside / 12.0, 1e-12);
+    EXPECT_NEAR(m.nll, ref.nll[i].item<double>(), 1e-9);
+    const double dx = b.targets[i][12][vehicle::kPx].item<double>() - ref.means[i][12][vehicle::kPx].item<double>();
+    const double dy = b.targets[i][12][vehicle::kPy].item<double>() - ref.means[i][12][vehicle::kPy].item<double>();
+    EXPECT_NEAR(m.final_error[0], std::hypot(dx, dy), 1e-12);
+    EXPECT_NEAR(m.final_error[2], std::abs(b.targets[i][12][vehicle::kVx].item<double>() -
+                                           ref.means[i][12][vehicle::kVx].item<double>()), 1e-12);
+  }
+  EXPECT_NEAR(r.summary.coverage_95, inside_all / 72.0, 1e-12);
+  std::vector<double> nll;
+  for (int64_t i = 0; i < 6; ++i) nll.push_back(ref.nll[i].item<double>());
+  std::sort(nll.begin(), nll.end());
+  EXPECT_NEAR(r.summary.median_nll, 0.5 * (nll[2] + nll[3]), 1e-9);
+  EXPECT_NEAR(r.summary.p75_nll, nll[3] + 0.75 * (nll[4] - nll[3]), 1e-9);
+}
+
+TEST(Evaluate, CoverageMatchesNominalOnSamplesFromThePredictedGaussians) {
+  HybridBeliefModel model(LoadPreset("constant_velocity"), vehicle::DefaultParams());
+  TrajectoryBatch b = CvBatch(64, 60, 5);
+  ForwardResult ref;
+  {
+    torch::NoGradGuard g;
+    ref = model->forward(b);
+  }
+  // x~ = mean + L z with z ~ N(0, I): exactly the predicted distribution at every step.
+  const Tensor L = torch::linalg_cholesky(ref.covariances.slice(1, 1));
+  const Tensor z = torch::randn({64, 60, 4, 1}, torch::kFloat64);
+  const Tensor x = ref.means.slice(1, 1).index_select(2, torch::tensor({0, 1, 2, 3})) + torch::matmul(L, z).squeeze(-1);
+  b.targets.slice(1, 1).slice(2, 0, 4).copy_(x);  // p_x, p_y, yaw, v_x are state indices 0..3
+  const EvalSummary s = Evaluate(model, b, {}).summary;
+  // 3840 samples: the standard error of a proportion near 0.7 is ~0.0074.
+  EXPECT_NEAR(s.coverage_68, 0.68, 0.03);
+  EXPECT_NEAR(s.coverage_95, 0.95, 0.015);
+  for (size_t k = 0; k < 4; ++k) {
+    EXPECT_NEAR(s.marginal_1sigma[k], 0.6827, 0.03) << k;
+    EXPECT_NEAR(s.marginal_2sigma[k], 0.9545, 0.015) << k;
+  }
+  // An overconfident model (errors 3x the predicted sigma) covers far less.
+  b.targets.slice(1, 1).slice(2, 0, 4).copy_(ref.means.slice(1, 1).slice(2, 0, 4) +
+                                              3.0 * torch::matmul(L, z).squeeze(-1));
+  EXPECT_LT(Evaluate(model, b, {}).summary.coverage_95, 0.3);
+}
+
+std::string ReadFile(const fs::path& p) {
+  std::ifstream f(p);
+  std::stringstream ss;
+  ss << f.rdbuf();
+  return ss.str();
+}
+
+TEST(WriteEvalReport, WritesSummaryJsonAndCsvPerModel) {
+  EvalResult a, b;
+  a.summary.model = "bline";
+  a.summary.median_nll = -12.5;
+  a.summary.coverage_95 = 0.93;
+  a.trajectories.push_back({{"x.csv", 1.5}, -12.5, {1, 2, 3, 4, 5, 6, 7}, 0.7, 0.9});
+  b = a;
+  b.summary.model = "parametric";
+  b.summary.median_nll = 40.0;
+  const fs::path dir = fs::temp_directory_path() / "beliefdrive_pipeline_test_report";
+  fs::remove_all(dir);
+  const auto one = SummaryJson({a});
+  EXPECT_NE(one.find("\"median_nll\": -12.5"), std::string::npos) << one;
+  EXPECT_NE(one.find("\"coverage_95\": 0.93"), std::string::npos);
+  EXPECT_EQ(one.find("\"models\""), std::string::npos);
+  const auto files = WriteEvalReport(dir.string(), {a, b}, false);
+  EXPECT_EQ(files.size(), 3u);
+  const std::string json = ReadFile(dir / "summary.json");
+  EXPECT_NE(json.find("\"models\": [\"bline\", \"parametric\"]"), std::string::npos) << json;
+  EXPECT_NE(json.find("\"parametric\": {"), std::string::npos);
+  EXPECT_NE(json.find("\"median_nll\": 40"), std::string::npos);
+  EXPECT_NE(json.find("\"median_final_distance_error_m\""), std::string::npos);
+  const std::string csv = ReadFile(dir / "bline" / "trajectories.csv");
+  EXPECT_EQ(csv.substr(0, csv.find('\n')),
+            "trajectory,source,t0_s,nll,final_distance_m,final_yaw_rad,final_v_x_mps,final_v_y_mps,"
+            "final_yaw_rate_radps,final_steer_deg,final_rpm,inside_68,inside_95");
+  EXPECT_NE(csv.find("0,x.csv,1.5,-12.5,1,2,3,4,5,6,7,0.7,0.9"), std::string::npos) << csv;
+  EXPECT_THROW(WriteEvalReport(dir.string(), {a, a}, false), std::invalid_argument);  // duplicate names
+  a.summary.model = "../up";
+  EXPECT_THROW(WriteEvalReport(dir.string(), {a}, false), std::invalid_argument);
+  fs::remove_all(dir);
+}
+
+}  // namespace
+}  // namespace beliefdrive::learn
