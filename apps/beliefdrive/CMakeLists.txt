@@ -6,6 +6,10 @@ if(TARGET beliefdrive_learn)
   target_link_libraries(beliefdrive PRIVATE beliefdrive_learn)
   target_compile_definitions(beliefdrive PRIVATE BELIEFDRIVE_HAVE_LEARN=1
                              BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  if(BELIEFDRIVE_BUILD_TESTS)
+    add_test(NAME learn_cli_test COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/learn_cli_test.sh $<TARGET_FILE:beliefdrive>
+             ${CMAKE_CURRENT_BINARY_DIR}/learn_cli_test_work ${PROJECT_SOURCE_DIR})
+  endif()
 endif()
 
 if(BELIEFDRIVE_BUILD_TESTS)

@@ -5,6 +5,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <map>
+#include <stdexcept>
 
 #include <fmt/format.h>
 #include <torch/torch.h>
@@ -45,7 +46,13 @@ void RunTrain(const TrainCommandOptions& o) {
   const learn::Dataset data = learn::LoadModelDataset(
       o.data, o.mapping, config, DataOptions(config, o.horizon_s, o.stride_s, HistorySeconds(config)));
   std::fprintf(stderr, "data: %s\n", data.report.BriefReport().c_str());
-  const auto [train_set, val_set] = data.Split(o.val_fraction, config.training.seed);
+  auto [train_set, val_set] = data.Split(o.val_fraction, config.training.seed);
+  if (train_set.logs.empty()) throw std::invalid_argument("train: no log left for training (lower --val-fraction)");
+  if (val_set.logs.empty()) {
+    std::fprintf(stderr, "warning: no validation episode (one log or --val-fraction 0): the best epoch is chosen "
+                         "on the training set\n");
+    val_set = train_set;
+  }
   std::vector<learn::TrajectoryOrigin> train_origins, val_origins;
   learn::TrajectoryBatch train = learn::MakeBatch(train_set, config, 0, &train_origins);
   learn::TrajectoryBatch val = learn::MakeBatch(val_set, config, 0, &val_origins);
@@ -56,6 +63,11 @@ void RunTrain(const TrainCommandOptions& o) {
 
   torch::manual_seed(config.training.seed);
   learn::HybridBeliefModel model(config, params);
+  if (!o.no_calibrate) {
+    const double offset =
+        learn::CalibrateNoiseScale(model, learn::SubsetBatch(train, nullptr, 64, config.training.seed, false));
+    std::fprintf(stderr, "noise calibration: process noise scaled by exp(%.2f)\n", offset);
+  }
   if (o.float32) {
     model->to(torch::kFloat32);
     train = train.To(torch::kCPU, torch::kFloat32);

@@ -17,6 +17,7 @@ struct TrainCommandOptions {
   int64_t max_trajectories = 0;     ///< 0: all
   int threads = 2;
   bool resume = false, float32 = false;
+  bool no_calibrate = false;        ///< skip CalibrateNoiseScale
 };
 
 struct EvalCommandOptions {

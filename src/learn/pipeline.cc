@@ -142,6 +142,7 @@ TrajectoryBatch MakeBatch(const Dataset& dataset, const ModelConfig& config, int
   const int T = horizon_steps <= 0 ? Td : horizon_steps;
   if (T > Td)
     throw std::invalid_argument(fmt::format("MakeBatch: horizon {} steps exceeds the dataset's {}", T, Td));
+  if (dataset.logs.empty()) throw std::invalid_argument("MakeBatch: the dataset has no logs");
   // Every model channel must be in every log; rpm may be absent when the model does not read it.
   const bool has_rpm = dataset.Has(kChRpm);
   for (ChannelId c : ModelChannels()) {
@@ -194,6 +195,41 @@ TrajectoryBatch MakeBatch(const Dataset& dataset, const ModelConfig& config, int
     }
   }
   return b;
+}
+
+double CalibrateNoiseScale(HybridBeliefModel& model, const TrajectoryBatch& batch) {
+  std::vector<Tensor> scales;
+  for (const auto& item : model->named_parameters(true))
+    if (item.key() == "noise_log_c_sigma" || item.key() == "noise_log_c_kappa") scales.push_back(item.value());
+  if (scales.empty()) return 0.0;
+  torch::NoGradGuard no_grad;
+  std::vector<Tensor> base;
+  for (const Tensor& t : scales) base.push_back(t.detach().clone());
+  auto nll_at = [&](double offset) {
+    for (size_t i = 0; i < scales.size(); ++i) scales[i].copy_(base[i] + offset);
+    const double v = model->forward(batch).nll.mean().item<double>();
+    return std::isfinite(v) ? v : INFINITY;
+  };
+  double best = 0.0, best_nll = nll_at(0.0);
+  for (double o = -8.0; o <= 20.0; o += 2.0) {
+    const double v = nll_at(o);
+    if (v < best_nll) best = o, best_nll = v;
+  }
+  // Golden-section search on [best - 2, best + 2].
+  const double g = 0.5 * (std::sqrt(5.0) - 1.0);
+  double a = best - 2.0, b = best + 2.0;
+  double c = b - g * (b - a), d = a + g * (b - a), fc = nll_at(c), fd = nll_at(d);
+  while (b - a > 0.05) {
+    if (fc < fd) {
+      b = d, d = c, fd = fc, c = b - g * (b - a), fc = nll_at(c);
+    } else {
+      a = c, c = d, fc = fd, d = a + g * (b - a), fd = nll_at(d);
+    }
+  }
+  const double refined = 0.5 * (a + b);
+  if (nll_at(refined) < best_nll) best = refined;
+  for (size_t i = 0; i < scales.size(); ++i) scales[i].copy_(base[i] + best);
+  return best;
 }
 
 TrajectoryBatch SubsetBatch(const TrajectoryBatch& batch, std::vector<TrajectoryOrigin>* origins, int64_t max_count,

@@ -242,6 +242,36 @@ TEST(Evaluate, CoverageMatchesNominalOnSamplesFromThePredictedGaussians) {
   EXPECT_LT(Evaluate(model, b, {}).summary.coverage_95, 0.3);
 }
 
+TEST(CalibrateNoiseScale, FindsTheNoiseLevelOfTheData) {
+  // Data drawn from the model's Gaussians with Q scaled by e^3 and P0 small: the calibrated
+  // offset must land near 3 and lower the NLL.
+  ModelConfig c = LoadPreset("constant_velocity");
+  c.init.p0 = P0Mode::kFixed;
+  HybridBeliefModel truth(c, vehicle::DefaultParams());
+  TrajectoryBatch b = CvBatch(32, 40, 9);
+  {
+    torch::NoGradGuard g;
+    for (auto& item : truth->named_parameters(true))
+      if (item.key() == "noise_log_c_kappa") item.value().add_(3.0);
+    const ForwardResult ref = truth->forward(b);
+    // A random walk with the model's increments: x_t = mean_t + sum of N(0, P_t - P_t-1) steps
+    // would need the increments; sampling each step from N(mean_t, P_t) gives the same marginals.
+    const Tensor L = torch::linalg_cholesky(ref.covariances.slice(1, 1));
+    const Tensor z = torch::randn({32, 40, 4, 1}, torch::kFloat64);
+    b.targets.slice(1, 1).slice(2, 0, 4).copy_(ref.means.slice(1, 1).slice(2, 0, 4) + torch::matmul(L, z).squeeze(-1));
+  }
+  HybridBeliefModel model(c, vehicle::DefaultParams());
+  double before = 0.0;
+  {
+    torch::NoGradGuard g;
+    before = model->forward(b).nll.mean().item<double>();
+  }
+  const double offset = CalibrateNoiseScale(model, b);
+  EXPECT_NEAR(offset, 3.0, 0.3);
+  torch::NoGradGuard g;
+  EXPECT_LT(model->forward(b).nll.mean().item<double>(), before);
+}
+
 std::string ReadFile(const fs::path& p) {
   std::ifstream f(p);
   std::stringstream ss;

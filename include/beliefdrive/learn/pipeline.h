@@ -50,6 +50,17 @@ TrajectoryBatch SubsetBatch(const TrajectoryBatch& batch, std::vector<Trajectory
                             uint64_t seed, bool evenly_spaced);
 
 // ---------------------------------------------------------------------------------------------
+// Noise calibration
+
+/// Adds one common offset to every log process-noise scale (noise_log_c_sigma, noise_log_c_kappa),
+/// i.e. multiplies Q by exp(offset), choosing the offset in [-8, 20] that minimises the mean NLL on
+/// `batch` (a grid of step 2, then golden-section search to 0.05). The NLL in the noise level is
+/// unimodal, and Adam moves a log scale by ~lr per step, so starting at the right order of
+/// magnitude saves hundreds of steps (our decision; the paper does not say how it initialises).
+/// Returns the offset applied (0 for a model without such parameters).
+double CalibrateNoiseScale(HybridBeliefModel& model, const TrajectoryBatch& batch);
+
+// ---------------------------------------------------------------------------------------------
 // Evaluation
 
 /// State variables whose end-of-horizon error is reported, in this order.

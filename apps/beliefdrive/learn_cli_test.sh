@@ -1,0 +1,98 @@
+#!/usr/bin/env bash
+# End-to-end checks of `beliefdrive train | eval`: a tiny simulated dataset, a short training run,
+# the report's files and keys, a log without a required channel, a corrupt model file, and a
+# user log through a column mapping without RPM. Usage: learn_cli_test.sh BINARY WORK_DIR SOURCE_DIR
+set -euo pipefail
+BIN=$1
+WORK=$2
+SRC=$3
+rm -rf "$WORK" && mkdir -p "$WORK" && cd "$WORK"
+failures=0
+fail() { echo "FAIL: $*"; failures=$((failures + 1)); }
+
+"$BIN" generate --worlds 1 --minutes 0.6 --seed 3 --size 80 --out data > /dev/null || fail "generate"
+# Train the parametric preset briefly on 1 s horizons (seconds, not minutes, under sanitizers).
+"$BIN" train --data data --model "$SRC/configs/models/parametric.yaml" --out m/param.bdm --epochs 1 \
+  --horizon 1 --stride 1 --batch 8 --max-trajectories 8 --val-fraction 0.3 > train.txt 2> train.err ||
+  fail "train: $(cat train.err)"
+[ -s m/param.bdm ] || fail "no model file"
+head -1 m/param.bdm | grep -q "^beliefdrive-model " || fail "model file lacks its magic line"
+grep -q "best epoch" m/param.bdm.train.txt || fail "training record lacks the epochs"
+
+# Two models side by side (the same file twice gets distinct report names).
+"$BIN" eval --model m/param.bdm --model m/param.bdm --data data --out report --horizon 1 --stride 1 \
+  --max-trajectories 6 --no-plots > eval.txt 2> eval.err || fail "eval: $(cat eval.err)"
+for key in median_nll mean_nll p75_nll coverage_68 coverage_95 median_final_distance_error_m; do
+  grep -q "\"$key\"" report/summary.json || fail "summary.json lacks $key"
+done
+grep -q '"models": \["parametric", "parametric_2"\]' report/summary.json || fail "summary.json lacks the model list"
+[ "$(wc -l < report/parametric/trajectories.csv)" -eq 7 ] || fail "trajectories.csv should have 6 rows + header"
+cov=$(grep -m1 '"coverage_95"' report/summary.json | sed 's/.*: \([0-9.e-]*\),/\1/')
+awk -v c="$cov" 'BEGIN { exit !(c >= 0 && c <= 1) }' || fail "coverage_95 = $cov is not a fraction"
+
+expect_fail() {  # description pattern command...
+  local what=$1 pattern=$2
+  shift 2
+  set +e
+  "$@" > /dev/null 2> err.txt
+  local rc=$?
+  set -e
+  [ "$rc" -eq 1 ] || fail "$what: exit code $rc (want 1): $(cat err.txt)"
+  grep -q -- "$pattern" err.txt || fail "$what: message lacks '$pattern': $(cat err.txt)"
+}
+
+# A log without the v_y column: eval fails and names the channel.
+mkdir -p nov_y
+log=$(ls data/*.csv | head -1)
+col=$(head -2 "$log" | tail -1 | tr ',' '\n' | grep -n '^v_y$' | cut -d: -f1)
+cut -d, -f"$col" --complement "$log" > nov_y/episode.csv
+expect_fail "log without v_y" "v_y" "$BIN" eval --model m/param.bdm --data nov_y --out r2 --horizon 1 --no-plots
+
+# A corrupt model file: named in the message.
+sed '3s/./X/' m/param.bdm > m/corrupt.bdm
+expect_fail "corrupt model" "corrupt.bdm" "$BIN" eval --model m/corrupt.bdm --data data --out r3 --horizon 1 --no-plots
+
+# A user's log through a column mapping: 25 Hz, no RPM, brake pedal, other names and units.
+awk -F, -v OFS=, 'NR == 1 { next }
+  NR == 2 { print "time_ms,x_m,y_m,heading_deg,speed_kph,lat_speed_mps,yaw_rate_dps,steer_wheel_deg,steer_rate_dps,brake_pedal_pct,throttle_pct,brake_cmd_pct,steer_cmd"; next }
+  (NR % 2) == 1 { print $1 * 1000, $2, $3, $5 * 57.29577951308232, $8 * 3.6, $9, $11 * 57.29577951308232, $14, 0, $15 / 100, $17 * 100, $18 * 100, $19 }' \
+  "$log" > user.csv
+cat > user_mapping.yaml <<'YAML'
+format: beliefdrive_column_mapping
+version: 1
+name: test-car
+time: {column: time_ms, unit: ms}
+channels:
+  p_x: {column: x_m, unit: m}
+  p_y: {column: y_m, unit: m}
+  yaw: {column: heading_deg, unit: deg, unwrap: true}
+  v_x: {column: speed_kph, unit: km/h}
+  v_y: {column: lat_speed_mps, unit: m/s}
+  yaw_rate: {column: yaw_rate_dps, unit: deg/s}
+  steer: {column: steer_wheel_deg, unit: deg}
+  steer_rate: {derive: derivative, of: steer}
+  brake: {column: brake_pedal_pct, unit: percent}
+  rpm: {absent: true}
+  throttle: {column: throttle_pct, unit: percent}
+  brake_cmd: {column: brake_cmd_pct, unit: percent}
+  steer_cmd: {column: steer_cmd}
+  p_z: {absent: true, default: 0}
+  roll: {absent: true, default: 0}
+  pitch: {absent: true, default: 0}
+  v_z: {absent: true, default: 0}
+  roll_rate: {absent: true, default: 0}
+  pitch_rate: {absent: true, default: 0}
+  eta_x: {absent: true, default: 0}
+  eta_y: {absent: true, default: 0}
+  eta_z: {absent: true, default: 1}
+YAML
+# The constant-velocity preset does not read RPM: it trains and evaluates on the mapped log.
+"$BIN" train --data user.csv --mapping user_mapping.yaml --model "$SRC/configs/models/constant_velocity.yaml" \
+  --out m/cv.bdm --epochs 1 --horizon 1 --stride 1 --batch 4 --max-trajectories 4 --val-fraction 0 > /dev/null 2> cv.err ||
+  fail "train through the mapping: $(cat cv.err)"
+
+if [ "$failures" -ne 0 ]; then
+  echo "$failures failure(s)"
+  exit 1
+fi
+echo "learn CLI checks passed"
