@@ -9,3 +9,7 @@ beliefdrive_add_bench(vehicle_bench SOURCES vehicle_bench.cc DEPS beliefdrive_ve
 if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/terrain_bench.cc)
   beliefdrive_add_bench(terrain_bench SOURCES terrain_bench.cc DEPS beliefdrive_terrain)
 endif()
+if(TARGET beliefdrive_learn)
+  # Training throughput of the hybrid belief model (LibTorch, CPU); docs/performance.md "Training throughput".
+  beliefdrive_add_bench(train_bench SOURCES train_bench.cc DEPS beliefdrive_learn)
+endif()

@@ -36,6 +36,13 @@ sizes:
   init_hidden: 20
   init_output: 100
   fnn_widths: [128, 64]
+# Delay models (zeta_e, zeta_delta and the brake/steering gamma constants): fitted beforehand by
+# FitDelayModels on the CAN labels and fixed here (not TA).
+delay:
+  engine: learned
+  steer: learned
+  rpm_reference: 3000.0
+  widths: [16]
 training:
   epochs: 50
   batch: 64

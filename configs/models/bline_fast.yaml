@@ -17,3 +17,9 @@ sizes:
   output_depth: 0
   init_hidden: 8
   init_output: 0
+# Delay models as bline; trained through the loss here (loss.mode: ta).
+delay:
+  engine: learned
+  steer: learned
+  rpm_reference: 3000.0
+  widths: [16]

@@ -16,3 +16,9 @@ loss:
 sizes:
   init_hidden: 8
   init_output: 0
+# Delay models as bline; trained through the loss here (loss.mode: ta).
+delay:
+  engine: learned
+  steer: learned
+  rpm_reference: 3000.0
+  widths: [16]

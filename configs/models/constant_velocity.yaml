@@ -15,3 +15,9 @@ init:
   p0: meta
   p0_form: diagonal
   tau: none
+# Listed for completeness: constant-velocity dynamics has no delay models (the block is ignored).
+delay:
+  engine: learned
+  steer: learned
+  rpm_reference: 3000.0
+  widths: [16]

@@ -13,3 +13,10 @@ init:
   p0: meta
   p0_form: diagonal
   tau: none
+# The same learned delay models as every other variant (paper: "the same delay models for all
+# comparisons"); fixed during training (not TA).
+delay:
+  engine: learned
+  steer: learned
+  rpm_reference: 3000.0
+  widths: [16]

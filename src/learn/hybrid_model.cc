@@ -123,6 +123,15 @@ bool IsForceConstant(std::string_view name) {
 
 }  // namespace
 
+std::vector<std::string> DelayFitConstantNames() {
+  std::vector<std::string> out;
+  Params<double> p = DefaultParams();
+  ForEachParam(p, [&](std::string_view name, double&) {
+    if (IsDelayConstant(name)) out.emplace_back(name);
+  });
+  return out;
+}
+
 std::vector<std::string> TrainableFitConstants(const ModelConfig& config) {
   std::vector<std::string> out;
   Params<double> p = DefaultParams();
@@ -215,6 +224,20 @@ struct InitNetImpl : torch::nn::Module {
 };
 TORCH_MODULE(InitNet);
 
+/// The delay networks: zeta_e ("engine", 3 inputs) and zeta_delta ("steer", 4 inputs), each a tanh
+/// FNN of delay.widths with one output, the last layer at 0.1 x the default init (so a new model is
+/// close to the parametric delay models, which are the priors).
+struct DelayNetImpl : torch::nn::Module {
+  explicit DelayNetImpl(const ModelConfig::Delay& d) {
+    const std::vector<int64_t> widths(d.widths.begin(), d.widths.end());
+    if (d.engine == EngineDelay::kLearned) engine = register_module("engine", Mlp(3, widths, 1, 0.1));
+    if (d.steer == SteerDelay::kLearned) steer = register_module("steer", Mlp(4, widths, 1, 0.1));
+  }
+  Mlp engine{nullptr};
+  Mlp steer{nullptr};
+};
+TORCH_MODULE(DelayNet);
+
 /// The 13 base features from state columns, controls [B, 3] and normal [B, 3].
 Tensor BaseFeatures(const Tensor& vx, const Tensor& vy, const Tensor& r, const Tensor& b, const Tensor& e,
                     const Tensor& d, const Tensor& dd, const Tensor& u, const Tensor& eta, int64_t dim) {
@@ -246,6 +269,7 @@ constexpr std::array<double, 4> kInitialKappa = {1.0, 1.0, 0.1, 1.0};
 }  // namespace
 
 struct HybridBeliefModelImpl::Nets {
+  DelayNet delay{nullptr};
   InitNet init{nullptr};
   StepNet mean{nullptr};
   StepNet unc{nullptr};
@@ -322,7 +346,55 @@ HybridBeliefModelImpl::HybridBeliefModelImpl(const ModelConfig& config, const Pa
   n.p0_size = config_.init.p0 == P0Mode::kPredicted ? p0_size : 0;
   n.init_out = (n.init_mean ? 2 * z.predictor_hidden : 0) + (n.init_unc ? 2 * z.predictor_hidden : 0) + n.p0_size;
   if (has_init && n.init_out > 0) n.init = register_module("init", InitNet(kBaseFeatures, n.init_out, z));
+  if (config_.HasDelayNetworks()) {
+    n.delay = register_module("delay", DelayNet(config_.delay));
+    // Fixed during Train() unless TA / TA Full (paper: the delay models "remain fixed during
+    // training of the other networks unless otherwise noted"); FitDelayModels trains them.
+    for (auto& t : n.delay->parameters()) t.requires_grad_(config_.TrainDelayModels());
+  }
   to(torch::kFloat64);  // networks are created in the default dtype; the model starts in float64
+}
+
+ModelOptions HybridBeliefModelImpl::DynamicsOptions() const {
+  ModelOptions opt;
+  opt.dt = config_.dt;
+  opt.learned_engine = config_.delay.engine != EngineDelay::kParametric;
+  opt.learned_steer = config_.delay.steer == SteerDelay::kLearned;
+  return opt;
+}
+
+void HybridBeliefModelImpl::SetDelayTerms(const Params<Tensor>& p, const State<Tensor>& x, const Controls<Tensor>& u,
+                                          LearnedTerms<Tensor>* learned) {
+  Nets& n = *nets_;
+  const Tensor& vx = x[kVx];
+  switch (config_.delay.engine) {
+    case EngineDelay::kParametric:
+      break;
+    case EngineDelay::kNone:
+      learned->rpm_rate = torch::zeros_like(vx);
+      break;
+    case EngineDelay::kLearned: {
+      // Prior: the parametric lag of vehicle::DelayDerivatives; the net is a correction.
+      const Tensor unclamped =
+          torch::clamp_min(vx, 0.0) * p.rpm_speed_gain + (p.rpm_idle + p.rpm_throttle_gain * u[kThrottle]);
+      const Tensor target = torch::minimum(unclamped, p.rpm_max + torch::zeros_like(vx));
+      const Tensor prior = (target - x[kRpm]) / p.rpm_time_constant;
+      const Tensor in = torch::stack({vx, u[kThrottle] + torch::zeros_like(vx), x[kRpm] * kRpmScale}, 1);
+      learned->rpm_rate = prior + n.delay->engine->forward(in).select(1, 0) * kEngineNetScale;
+      break;
+    }
+  }
+  if (config_.delay.steer == SteerDelay::kLearned) {
+    const Tensor prior = -x[kSteerRate] * p.steer_damping;
+    const Tensor in = torch::stack({vx, x[kSteer] * kSteerScale, x[kSteerRate] * kSteerScale,
+                                    u[kSteerCommand] + torch::zeros_like(vx)}, 1);
+    learned->steer_accel = prior + n.delay->steer->forward(in).select(1, 0) * kSteerNetScale;
+  }
+}
+
+std::vector<Tensor> HybridBeliefModelImpl::DelayNetworkParameters() {
+  if (!nets_->delay) return {};
+  return nets_->delay->parameters();
 }
 
 Params<double> HybridBeliefModelImpl::FitConstants() const {
@@ -424,23 +496,35 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
   const int64_t T = batch.horizon();
   const int64_t M = static_cast<int64_t>(pi_.size());
   const double dt = config_.dt;
-  ModelOptions opt;
-  opt.dt = dt;
+  const ModelOptions opt = DynamicsOptions();
   const bool vehicle_dyn = s.dynamics == Dynamics::kVehicle;
+  // delay.engine none: the log has no RPM; the rpm state is frozen at rpm_reference everywhere
+  // (x0, history frames and targets, so the "Full" regularisation sees zero rpm error).
+  const bool frozen_rpm = vehicle_dyn && config_.delay.engine == EngineDelay::kNone;
+  TrajectoryBatch frozen;
+  if (frozen_rpm) {
+    auto set_rpm = [&](const Tensor& t) {
+      Tensor c = t.clone();
+      if (c.size(-1) > kRpm) c.select(-1, kRpm).fill_(config_.delay.rpm_reference);
+      return c;
+    };
+    frozen = {set_rpm(batch.history), set_rpm(batch.x0), batch.controls, batch.normal, set_rpm(batch.targets)};
+  }
+  const TrajectoryBatch& bt = frozen_rpm ? frozen : batch;
 
   // ---- initial state
   State<Tensor> x;
-  for (int k = 0; k < kStateSize; ++k) x[k] = batch.x0.select(1, k);
+  for (int k = 0; k < kStateSize; ++k) x[k] = bt.x0.select(1, k);
   const Tensor like = x[0];
 
   // ---- init network over history + frame at t0
   Tensor init_out;
   if (n.init) {
     const int64_t expected_h = std::llround(config_.init.tau / dt);
-    if (batch.history.size(1) != expected_h)
+    if (bt.history.size(1) != expected_h)
       throw std::invalid_argument(fmt::format("HybridBeliefModel::forward: history has {} frames, the config's tau = {} s "
-                                              "at dt = {} s needs {}", batch.history.size(1), config_.init.tau, dt, expected_h));
-    const Tensor& h = batch.history;
+                                              "at dt = {} s needs {}", bt.history.size(1), config_.init.tau, dt, expected_h));
+    const Tensor& h = bt.history;
     auto col = [&](const Tensor& t, int c) { return t.select(-1, c); };
     Tensor hist_feat = BaseFeatures(col(h, kVx), col(h, kVy), col(h, kYawRate), col(h, kBrake), col(h, kRpm), col(h, kSteer),
                                     col(h, kSteerRate), h.slice(-1, kHistControl, kHistControl + 3),
@@ -451,7 +535,7 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
   }
   const int64_t H = config_.sizes.predictor_hidden;
   int64_t off = 0;
-  auto zeros_state = [&]() { return torch::zeros({B, H}, batch.x0.options()); };
+  auto zeros_state = [&]() { return torch::zeros({B, H}, bt.x0.options()); };
   Tensor hm = zeros_state(), cm = zeros_state(), hu = zeros_state(), cu = zeros_state();
   if (n.init_mean) {
     hm = init_out.slice(1, off, off + H);
@@ -497,7 +581,7 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
   noise_opt.use_structured = s.use_G;
   noise_opt.use_unstructured = s.use_Qprime;
   const bool pi_is_4 = M == 4;
-  std::vector<Tensor> means{batch.x0};
+  std::vector<Tensor> means{bt.x0};
   std::vector<Tensor> covs;
   auto stack_p = [&](const belief::SquareMat<Tensor, 4>& p) {
     std::vector<Tensor> rows;
@@ -519,6 +603,9 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
     const Tensor base = BaseFeatures(x[kVx], x[kVy], x[kYawRate], x[kBrake], x[kRpm], x[kSteer], x[kSteerRate],
                                      batch.controls.select(1, t), eta, 1);
     LearnedTerms<Tensor> learned = LearnedTerms<Tensor>::Zero(like);
+    // zeta_e, zeta_delta. They enter only the delay-state rates, which the one-step Jacobians A
+    // and G of x~ do not contain, so A and G hold them fixed like zeta_mu (no derivative lost).
+    if (vehicle_dyn) SetDelayTerms(params_, x, u, &learned);
     State<Tensor> next;
     Tensor unc_raw;  // [B, unc_out] network outputs of zeta_Q
     Derivative<Tensor> deriv;
@@ -605,8 +692,8 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
   r.means = torch::stack(means, 1);       // [B, T+1, 16]
   r.covariances = torch::stack(covs, 1);  // [B, T+1, 4, 4]
   const Tensor bidx = torch::tensor(std::vector<int64_t>(kBeliefStateIndex.begin(), kBeliefStateIndex.end()),
-                                    torch::TensorOptions().dtype(torch::kLong).device(batch.x0.device()));
-  const Tensor e = batch.targets.index_select(2, bidx) - r.means.index_select(2, bidx);
+                                    torch::TensorOptions().dtype(torch::kLong).device(bt.x0.device()));
+  const Tensor e = bt.targets.index_select(2, bidx) - r.means.index_select(2, bidx);
   r.nll_steps = GaussianNll(r.covariances, e, config_.loss.jitter, &r.jittered, &r.max_jitter);
   r.nll = r.nll_steps.sum(1);
   // Regularisation on states outside x~.
@@ -623,7 +710,7 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
     }
   }
   if (reg_states.empty() || config_.loss.c_pi == 0.0) {
-    r.reg = torch::zeros({B}, batch.x0.options());
+    r.reg = torch::zeros({B}, bt.x0.options());
   } else {
     std::vector<int64_t> idx;
     std::vector<double> w;
@@ -631,9 +718,9 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
       idx.push_back(k);
       w.push_back(unit * config_.loss.c_pi);
     }
-    const Tensor it = torch::tensor(idx, torch::TensorOptions().dtype(torch::kLong).device(batch.x0.device()));
-    const Tensor wt = torch::tensor(w, batch.x0.options());
-    const Tensor d = (batch.targets.index_select(2, it) - r.means.index_select(2, it)) * wt;
+    const Tensor it = torch::tensor(idx, torch::TensorOptions().dtype(torch::kLong).device(bt.x0.device()));
+    const Tensor wt = torch::tensor(w, bt.x0.options());
+    const Tensor d = (bt.targets.index_select(2, it) - r.means.index_select(2, it)) * wt;
     r.reg = torch::sqrt(d.square().sum(2) + 1e-12).sum(1);
   }
   r.loss = r.nll + r.reg;

@@ -263,6 +263,8 @@ TEST(HybridModel, ForwardShapesAndInitialStep) {
 TEST(HybridModel, ParametricOnlyMeanEqualsVehicleRollout) {
   ModelConfig c;
   ASSERT_NO_THROW(c = LoadModelConfigYaml(std::string(BELIEFDRIVE_MODEL_CONFIG_DIR) + "/parametric.yaml"));
+  c.delay.engine = EngineDelay::kParametric;  // the data's delay models (the preset's are learned)
+  c.delay.steer = SteerDelay::kParametric;
   HybridBeliefModel model(c, DefaultParams());
   const TrajectoryBatch b = SyntheticBatch(2, 0, 20, 2, 0.0);  // noise-free: the model's own rollout
   torch::NoGradGuard g;
@@ -344,9 +346,20 @@ TEST(HybridModel, EveryPresetLoadsAndTrainsOneStep) {
   }
 }
 
+// The parametric and constant-velocity presets have no mean/uncertainty/init networks; the
+// parametric one has the shared learned delay models ("delay" only), and none with parametric delays.
 TEST(HybridModel, NetworkFreePresetsHaveNoNetworkParameters) {
   for (const char* f : {"parametric.yaml", "constant_velocity.yaml"}) {
-    const ModelConfig c = LoadModelConfigYaml(std::string(BELIEFDRIVE_MODEL_CONFIG_DIR) + "/" + f);
+    ModelConfig c = LoadModelConfigYaml(std::string(BELIEFDRIVE_MODEL_CONFIG_DIR) + "/" + f);
+    HybridBeliefModel preset(c, DefaultParams());
+    int64_t delay_count = 0;
+    for (const auto& item : preset->named_parameters(true))
+      if (item.key().rfind("delay.", 0) == 0) delay_count += item.value().numel();
+    EXPECT_EQ(preset->NetworkParameterCount(), delay_count) << f;
+    for (const auto& child : preset->named_children()) EXPECT_EQ(child.key(), "delay") << f;
+    EXPECT_EQ(delay_count > 0, c.structure.dynamics == Dynamics::kVehicle) << f;
+    c.delay.engine = EngineDelay::kParametric;
+    c.delay.steer = SteerDelay::kParametric;
     HybridBeliefModel model(c, DefaultParams());
     EXPECT_EQ(model->NetworkParameterCount(), 0) << f;
     EXPECT_TRUE(model->children().empty()) << f;
@@ -428,6 +441,7 @@ TEST(Trainer, BestEpochAndDeterministicResume) {
   const auto root = std::filesystem::temp_directory_path() / ("beliefdrive_trainer_" + std::to_string(::getpid()));
   std::filesystem::create_directories(root / "a");
   std::filesystem::create_directories(root / "b");
+  torch::manual_seed(1);  // the same initial delay networks in every model
   HybridBeliefModel straight(c, DefaultParams());
   TrainOptions oa;
   oa.checkpoint_dir = (root / "a").string();
@@ -443,10 +457,12 @@ TEST(Trainer, BestEpochAndDeterministicResume) {
   }
   ModelConfig c2 = c;
   c2.training.epochs = 2;
+  torch::manual_seed(1);  // the same initial delay networks in every model
   HybridBeliefModel first(c2, DefaultParams());
   TrainOptions ob;
   ob.checkpoint_dir = (root / "b").string();
   Train(first, train, val, ob);
+  torch::manual_seed(1);  // the same initial delay networks in every model
   HybridBeliefModel resumed(c, DefaultParams());
   ob.resume = true;
   const TrainSummary sb = Train(resumed, train, val, ob);

@@ -82,6 +82,10 @@ bool ModelConfig::IsValid(std::string* error) const {
   if (z.init_output < 0) return Fail(error, "sizes.init_output must be >= 0");
   for (int w : z.fnn_widths)
     if (w < 1) return Fail(error, "sizes.fnn_widths entries must be >= 1");
+  if (!(delay.rpm_reference > 0.0) || !std::isfinite(delay.rpm_reference))
+    return Fail(error, "delay.rpm_reference must be positive");
+  for (int w : delay.widths)
+    if (w < 1) return Fail(error, "delay.widths entries must be >= 1");
   const auto& t = training;
   if (t.epochs < 1) return Fail(error, "training.epochs must be >= 1");
   if (t.batch < 1) return Fail(error, "training.batch must be >= 1");
@@ -109,6 +113,23 @@ std::string_view LossModeName(LossMode m) {
     case LossMode::kFull: return "full";
     case LossMode::kTrainAll: return "ta";
     case LossMode::kTrainAllFull: return "ta_full";
+  }
+  return "unknown";
+}
+
+std::string_view EngineDelayName(EngineDelay e) {
+  switch (e) {
+    case EngineDelay::kParametric: return "parametric";
+    case EngineDelay::kLearned: return "learned";
+    case EngineDelay::kNone: return "none";
+  }
+  return "unknown";
+}
+
+std::string_view SteerDelayName(SteerDelay s) {
+  switch (s) {
+    case SteerDelay::kParametric: return "parametric";
+    case SteerDelay::kLearned: return "learned";
   }
   return "unknown";
 }
@@ -218,6 +239,20 @@ vehicle::PiVariable ParsePi(const std::string& name, const std::string& source, 
   throw io::InputError(source, "field " + field, fmt::format("'{}' is neither a state nor a force name", name));
 }
 
+/// A list of integers (absent: `out` unchanged).
+void ReadIntList(const YAML::Node& w, const std::string& source, const std::string& field, std::vector<int>& out) {
+  if (!w) return;
+  if (!w.IsSequence()) throw io::InputError(source, "field " + field, "expected a list of integers");
+  out.clear();
+  for (std::size_t i = 0; i < w.size(); ++i) {
+    try {
+      out.push_back(w[i].as<int>());
+    } catch (const YAML::Exception&) {
+      throw io::InputError(source, fmt::format("field {}[{}]", field, i), "expected an integer");
+    }
+  }
+}
+
 }  // namespace
 
 std::string PiName(const vehicle::PiVariable& v) {
@@ -322,18 +357,19 @@ ModelConfig ParseModelConfigYaml(const std::string& text, const std::string& sou
     s.Get("output_depth", c.sizes.output_depth);
     s.Get("init_hidden", c.sizes.init_hidden);
     s.Get("init_output", c.sizes.init_output);
-    const YAML::Node w = s.Child("fnn_widths");
-    if (w) {
-      if (!w.IsSequence()) throw io::InputError(source, "field sizes.fnn_widths", "expected a list of integers");
-      c.sizes.fnn_widths.clear();
-      for (std::size_t i = 0; i < w.size(); ++i) {
-        try {
-          c.sizes.fnn_widths.push_back(w[i].as<int>());
-        } catch (const YAML::Exception&) {
-          throw io::InputError(source, fmt::format("field sizes.fnn_widths[{}]", i), "expected an integer");
-        }
-      }
-    }
+    ReadIntList(s.Child("fnn_widths"), source, "sizes.fnn_widths", c.sizes.fnn_widths);
+    s.CheckUnknown();
+  }
+  {
+    Section s(top.Child("delay"), "delay", source);
+    c.delay.engine = ParseEnum<EngineDelay>(
+        {{"parametric", EngineDelay::kParametric}, {"learned", EngineDelay::kLearned}, {"none", EngineDelay::kNone}},
+        s.GetString("engine", std::string(EngineDelayName(c.delay.engine))), source, "delay.engine");
+    c.delay.steer = ParseEnum<SteerDelay>({{"parametric", SteerDelay::kParametric}, {"learned", SteerDelay::kLearned}},
+                                          s.GetString("steer", std::string(SteerDelayName(c.delay.steer))), source,
+                                          "delay.steer");
+    s.Get("rpm_reference", c.delay.rpm_reference);
+    ReadIntList(s.Child("widths"), source, "delay.widths", c.delay.widths);
     s.CheckUnknown();
   }
   {
@@ -410,6 +446,12 @@ std::string ModelConfigToYaml(const ModelConfig& c) {
   out << YAML::Key << "init_hidden" << YAML::Value << c.sizes.init_hidden;
   out << YAML::Key << "init_output" << YAML::Value << c.sizes.init_output;
   out << YAML::Key << "fnn_widths" << YAML::Value << YAML::Flow << c.sizes.fnn_widths;
+  out << YAML::EndMap;
+  out << YAML::Key << "delay" << YAML::Value << YAML::BeginMap;
+  out << YAML::Key << "engine" << YAML::Value << std::string(EngineDelayName(c.delay.engine));
+  out << YAML::Key << "steer" << YAML::Value << std::string(SteerDelayName(c.delay.steer));
+  out << YAML::Key << "rpm_reference" << YAML::Value << c.delay.rpm_reference;
+  out << YAML::Key << "widths" << YAML::Value << YAML::Flow << c.delay.widths;
   out << YAML::EndMap;
   out << YAML::Key << "training" << YAML::Value << YAML::BeginMap;
   out << YAML::Key << "epochs" << YAML::Value << c.training.epochs;

@@ -5,6 +5,7 @@
 #include <sstream>
 
 #include <fmt/format.h>
+#include <yaml-cpp/yaml.h>
 
 #include "beliefdrive/io/error.h"
 #include "beliefdrive/math/hash.h"
@@ -80,7 +81,15 @@ ModelFile ParseModelFile(const std::string& text, const std::string& source) {
     throw io::InputError(source, "line 1", fmt::format("unsupported version {} (this build reads {})", version, ModelFile::kVersion));
   pos = eol + 1;
   ModelFile f;
-  f.config = ParseModelConfigYaml(ReadBlock(body, pos, "config", source), source + " (config)");
+  const std::string config = ReadBlock(body, pos, "config", source);
+  f.config = ParseModelConfigYaml(config, source + " (config)");
+  // Files written before the delay block existed had parametric delay models (the key's default is
+  // now learned): read them with their original meaning.
+  const YAML::Node root = YAML::Load(config);
+  if (!root["delay"]) {
+    f.config.delay.engine = EngineDelay::kParametric;
+    f.config.delay.steer = SteerDelay::kParametric;
+  }
   f.params = vehicle::ParseParamsYaml(ReadBlock(body, pos, "params", source), source + " (params)");
   std::istringstream rest(body.substr(pos));
   std::string key;

@@ -161,10 +161,12 @@ TrajectoryBatch CvBatch(int64_t B, int64_t T, uint64_t seed) {
   TrajectoryBatch b;
   const auto o = torch::TensorOptions().dtype(torch::kFloat64);
   b.x0 = torch::zeros({B, vehicle::kStateSize}, o);
-  b.x0.select(1, vehicle::kVx).uniform_(1.0, 8.0);
-  b.x0.select(1, vehicle::kVy).uniform_(-0.5, 0.5);
-  b.x0.select(1, vehicle::kYawRate).uniform_(-0.3, 0.3);
-  b.x0.select(1, vehicle::kYaw).uniform_(-3.0, 3.0);
+  // (uniform_ trips a GCC 12 -Wmaybe-uninitialized false positive in c10 under the sanitizers)
+  auto uniform = [&](double lo, double hi) { return lo + (hi - lo) * torch::rand({B}, o); };
+  b.x0.select(1, vehicle::kVx).copy_(uniform(1.0, 8.0));
+  b.x0.select(1, vehicle::kVy).copy_(uniform(-0.5, 0.5));
+  b.x0.select(1, vehicle::kYawRate).copy_(uniform(-0.3, 0.3));
+  b.x0.select(1, vehicle::kYaw).copy_(uniform(-3.0, 3.0));
   b.history = torch::zeros({B, 0, kHistoryChannels}, o);
   b.controls = torch::zeros({B, T, 3}, o);
   b.normal = torch::zeros({B, T, 3}, o).index_fill(2, torch::tensor({2}), 1.0);

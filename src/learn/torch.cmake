@@ -4,9 +4,11 @@ beliefdrive_add_module(learn
   SOURCES ${CMAKE_CURRENT_LIST_DIR}/model_config.cc ${CMAKE_CURRENT_LIST_DIR}/hybrid_model.cc
           ${CMAKE_CURRENT_LIST_DIR}/trainer.cc ${CMAKE_CURRENT_LIST_DIR}/model_file.cc
           ${CMAKE_CURRENT_LIST_DIR}/pipeline.cc ${CMAKE_CURRENT_LIST_DIR}/ablation.cc
+          ${CMAKE_CURRENT_LIST_DIR}/delay_training.cc
   DEPS beliefdrive_vehicle beliefdrive_belief beliefdrive_learn_data ${TORCH_LIBRARIES} yaml-cpp fmt::fmt)
 beliefdrive_add_test(learn_test
   SOURCES ${CMAKE_CURRENT_LIST_DIR}/torch_model_test.cc ${CMAKE_CURRENT_LIST_DIR}/hybrid_model_test.cc
+          ${CMAKE_CURRENT_LIST_DIR}/delay_training_test.cc
   DEPS beliefdrive_learn)
 if(TARGET learn_test)
   target_compile_definitions(learn_test PRIVATE BELIEFDRIVE_MODEL_CONFIG_DIR="${PROJECT_SOURCE_DIR}/configs/models")

@@ -29,6 +29,7 @@
 
 #include "beliefdrive/learn/model_config.h"
 #include "beliefdrive/learn/model_file.h"
+#include "beliefdrive/vehicle/model.h"
 #include "beliefdrive/vehicle/params.h"
 
 namespace beliefdrive::learn {
@@ -97,17 +98,32 @@ std::vector<std::string> TrainableFitConstants(const ModelConfig& config);
 
 class HybridBeliefModelImpl;
 
+/// Names of the delay-model fit constants of vehicle::Params: brake rise/fall gamma (c0..c2),
+/// steering gamma (c0..c2) and steer_damping (the parametric steering term, also the prior of
+/// zeta_delta). Trained by Train() only in TA / TA Full, and always by FitDelayModels
+/// (delay_training.h).
+std::vector<std::string> DelayFitConstantNames();
+
+/// Output units of the delay networks: zeta_e's net in kRPM/s, zeta_delta's in 1e3 deg/s^2.
+inline constexpr double kEngineNetScale = 1e3;  ///< [RPM/s per output unit]
+inline constexpr double kSteerNetScale = 1e3;   ///< [deg/s^2 per output unit]
+
 /// The model. Parameters are named: "fit_<field>" (vehicle::Params fields, see
 /// TrainableFitConstants; the fixed ones are buffers), "noise_*" (c_sigma, c_kappa, constant q/Q'
 /// when architecture.uncertainty is none, meta P0), and the submodules "init", "mean", "unc"
-/// (networks). A model without networks (the parametric and constant-velocity presets) has only
-/// "fit_" and "noise_" parameters.
+/// (networks) and "delay" (zeta_e as "delay.engine.l<i>.*", zeta_delta as "delay.steer.l<i>.*",
+/// present with ModelConfig::HasDelayNetworks()). The delay networks' parameters have
+/// requires_grad false unless config.TrainDelayModels() (Train() then leaves them unchanged);
+/// FitDelayModels trains them. A model without mean/uncertainty/init networks and with parametric
+/// delay models has only "fit_" and "noise_" parameters.
 class HybridBeliefModelImpl : public torch::nn::Module {
  public:
   /// @throws std::invalid_argument when !config.IsValid().
   HybridBeliefModelImpl(const ModelConfig& config, const vehicle::Params<double>& params);
 
-  /// Rolls out the mean and covariance over the batch horizon and evaluates the loss.
+  /// Rolls out the mean and covariance over the batch horizon and evaluates the loss. With
+  /// delay.engine none the rpm columns of x0, history and targets are replaced by
+  /// delay.rpm_reference (the batch's rpm values are ignored).
   ForwardResult forward(const TrajectoryBatch& batch);
 
   const ModelConfig& config() const { return config_; }
@@ -120,6 +136,22 @@ class HybridBeliefModelImpl : public torch::nn::Module {
   ModelFile Export();
   /// The pi list in use (config.EffectivePi()).
   const std::vector<vehicle::PiVariable>& pi() const { return pi_; }
+  /// The fit constants as 0-d tensors (the module's "fit_" parameters and buffers).
+  const vehicle::Params<torch::Tensor>& params() const { return params_; }
+
+  /// ModelOptions of the mean dynamics: dt, learned_engine (engine learned or none), learned_steer.
+  vehicle::ModelOptions DynamicsOptions() const;
+  /// Sets learned->rpm_rate and learned->steer_accel from the delay models at the state x (reads
+  /// kVx, kRpm, kSteer, kSteerRate; [B] each) and controls u ([B] each), with the constants p
+  /// (params(), or a copy holding other delay constants as FitDelayModels uses):
+  ///   engine learned: zeta_e = (target(v_x, u_t) - e) / rpm_time_constant + kEngineNetScale net(v_x, u_t, e 1e-3)
+  ///   engine none:    0 (the rpm state is frozen);  parametric: left unchanged (unused)
+  ///   steer learned:  zeta_delta = -steer_damping d(delta)/dt + kSteerNetScale net(v_x, delta/100, ddelta/100, u_delta)
+  ///   steer parametric: left unchanged (unused).
+  void SetDelayTerms(const vehicle::Params<torch::Tensor>& p, const vehicle::State<torch::Tensor>& x,
+                     const vehicle::Controls<torch::Tensor>& u, vehicle::LearnedTerms<torch::Tensor>* learned);
+  /// The parameters of the delay networks (empty without them).
+  std::vector<torch::Tensor> DelayNetworkParameters();
 
  private:
   struct Nets;

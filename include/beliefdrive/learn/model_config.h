@@ -50,6 +50,19 @@ enum class LossMode {
 /// Learning-rate schedule.
 enum class Schedule { kConstant, kStep, kCosine };
 
+/// Engine delay model (paper, "Delay Models": de/dt = zeta_e).
+enum class EngineDelay {
+  kParametric,  ///< the first-order lag of vehicle/model.h (rpm_* fit constants)
+  kLearned,     ///< zeta_e: the lag as a prior plus an FNN on (v_x, u_t, e * 1e-3) [RPM/s]
+  kNone,        ///< the log has no RPM: e frozen at delay.rpm_reference (de/dt = 0)
+};
+
+/// Steering delay model: d^2 delta/dt^2 = gamma(delta - u_delta; c_delta) + this term.
+enum class SteerDelay {
+  kParametric,  ///< viscous damping -steer_damping * d(delta)/dt
+  kLearned,     ///< zeta_delta: the damping as a prior plus an FNN on (v_x, delta/100, ddelta/100, u_delta)
+};
+
 struct ModelConfig {
   std::string name = "bline";  ///< free text, written into exported models
 
@@ -108,6 +121,14 @@ struct ModelConfig {
     bool train_fit_constants = true;  ///< force-model and transform constants are trainable
   } training;
 
+  /// Delay models (docs/learning.md, "Delay models"). Ignored by constant_velocity dynamics.
+  struct Delay {
+    EngineDelay engine = EngineDelay::kLearned;
+    SteerDelay steer = SteerDelay::kLearned;
+    double rpm_reference = 3000.0;   ///< e_ref [RPM] of engine: none (F_x = P(e_ref) P(u_t))
+    std::vector<int> widths = {16};  ///< tanh hidden widths of zeta_e and zeta_delta (empty: linear)
+  } delay;
+
   double dt = 0.02;  ///< Euler step [s] (DESIGN.md 3)
 
   /// The pi list actually used (kAllPi when large_q).
@@ -116,6 +137,11 @@ struct ModelConfig {
   bool HasInitNetwork() const;
   /// Delay-model constants are trainable (TA, TA Full).
   bool TrainDelayModels() const { return loss.mode == LossMode::kTrainAll || loss.mode == LossMode::kTrainAllFull; }
+  /// The vehicle dynamics has a delay network ("delay" submodule: zeta_e and/or zeta_delta).
+  bool HasDelayNetworks() const {
+    return structure.dynamics == Dynamics::kVehicle &&
+           (delay.engine == EngineDelay::kLearned || delay.steer == SteerDelay::kLearned);
+  }
   /// Full-state regularisation (Full, TA Full).
   bool FullRegularisation() const { return loss.mode == LossMode::kFull || loss.mode == LossMode::kTrainAllFull; }
 
@@ -132,6 +158,8 @@ std::string ModelConfigToYaml(const ModelConfig& config);
 
 std::string_view NetKindName(NetKind k);
 std::string_view LossModeName(LossMode m);
+std::string_view EngineDelayName(EngineDelay e);
+std::string_view SteerDelayName(SteerDelay s);
 /// Name of a pi entry: a state name (vehicle::kStateNames) or a force name (vehicle::kForceNames).
 std::string PiName(const vehicle::PiVariable& v);
 

@@ -1,0 +1,159 @@
+// Training throughput of the hybrid belief model on CPU (LibTorch): trajectory-steps (B x T) per
+// second for one forward pass (loss) and for forward + backward (a training step without the
+// optimiser), on synthetic trajectories, and where the time goes: the same pass for model variants
+// with parts removed.
+//
+// Arguments of BM_Train: {variant, mode, dtype bits, torch threads}
+//   variant  0 bline, 1 parametric preset (no networks), 2 bline with use_A false (no A P A^T),
+//            3 bline with the mean network only (architecture.uncertainty none: constant q)
+//   mode     0 forward only (under NoGradGuard, as validation), 1 forward + backward
+// Counters:
+//   traj_steps/s  B x T x iterations / wall time
+//   ms/step       wall time of one horizon step of the whole batch [ms]
+//   vs_bline      traj_steps/s over bline's with the same mode, dtype and threads in this run
+//                 (bline runs first), so the ratios come from one process on one machine
+//
+// Run: cmake --build build/release --target train_bench && build/release/bench/train_bench
+#include <chrono>
+#include <cmath>
+#include <cstdlib>
+#include <map>
+#include <string>
+#include <thread>
+#include <tuple>
+
+#include <benchmark/benchmark.h>
+#include <torch/torch.h>
+
+#include "beliefdrive/learn/hybrid_model.h"
+#include "beliefdrive/vehicle/params.h"
+
+namespace beliefdrive::learn {
+namespace {
+
+constexpr int64_t kBatch = 64;    // trajectories B
+constexpr int64_t kHorizon = 50;  // steps T (1 s at dt = 0.02 s)
+
+const char* const kVariantNames[] = {"bline", "parametric", "no_A", "mean_net_only"};
+
+ModelConfig VariantConfig(int variant) {
+  ModelConfig c;  // defaults = configs/models/bline.yaml
+  switch (variant) {
+    case 1:  // configs/models/parametric.yaml
+      c.name = "parametric";
+      c.structure.use_Qprime = true;
+      c.structure.noise_form = belief::NoiseForm::kPsd;
+      c.architecture.mean = c.architecture.uncertainty = NetKind::kNone;
+      c.init.p0 = P0Mode::kMeta;
+      c.init.tau = -1.0;
+      break;
+    case 2:
+      c.structure.use_A = false;
+      break;
+    case 3:
+      c.architecture.uncertainty = NetKind::kNone;
+      break;
+    default:
+      break;
+  }
+  return c;
+}
+
+// Synthetic trajectories: targets are a noisy rollout of the parametric model from varied states
+// (v_x 2..8 m/s, rpm 2500) under slowly varying throttle and steering, so the losses are finite and
+// no covariance needs jitter. History frames copy the t0 frame. Layouts as in TrajectoryBatch.
+TrajectoryBatch SyntheticBatch(int64_t history, torch::Dtype dtype) {
+  torch::manual_seed(1);
+  const auto o = torch::TensorOptions().dtype(torch::kFloat64);
+  torch::Tensor x0 = torch::zeros({kBatch, vehicle::kStateSize}, o);
+  x0.select(1, vehicle::kYaw).uniform_(-1.0, 1.0);
+  x0.select(1, vehicle::kVx).uniform_(2.0, 8.0);
+  x0.select(1, vehicle::kRpm).fill_(2500.0);
+  const torch::Tensor phase = torch::arange(kHorizon, o).mul(0.05).unsqueeze(0);  // [1, T]
+  torch::Tensor controls = torch::zeros({kBatch, kHorizon, vehicle::kControlSize}, o);
+  controls.select(2, 0).copy_((0.2 + 0.3 * torch::rand({kBatch, 1}, o)) + 0.1 * phase.sin());
+  controls.select(2, 2).copy_(0.3 * (torch::rand({kBatch, 1}, o) * 2.0 - 1.0) * phase.cos());
+  torch::Tensor normal = torch::zeros({kBatch, kHorizon, 3}, o);
+  normal.select(2, 2).fill_(1.0);
+  TrajectoryBatch b;
+  b.x0 = x0;
+  b.controls = controls;
+  b.normal = normal;
+  b.targets = x0.unsqueeze(1).expand({kBatch, kHorizon + 1, vehicle::kStateSize}).clone();
+  const torch::Tensor frame0 = torch::cat({x0, controls.select(1, 0), normal.select(1, 0)}, 1);  // [B, 22]
+  b.history = frame0.unsqueeze(1).expand({kBatch, history, kHistoryChannels}).clone();
+  {
+    torch::NoGradGuard guard;
+    HybridBeliefModel rollout(VariantConfig(1), vehicle::DefaultParams());
+    b.targets = rollout->forward(b).means.detach();
+    b.targets.slice(2, vehicle::kVx, vehicle::kVx + 1).add_(0.05 * torch::randn({kBatch, kHorizon + 1, 1}, o));
+  }
+  return b.To(torch::kCPU, dtype);
+}
+
+std::map<std::tuple<int, int, int>, double>& BlineRates() {
+  static std::map<std::tuple<int, int, int>, double> rates;
+  return rates;
+}
+
+void BM_Train(benchmark::State& state) {
+  const int variant = static_cast<int>(state.range(0));
+  const bool backward = state.range(1) != 0;
+  const torch::Dtype dtype = state.range(2) == 32 ? torch::kFloat32 : torch::kFloat64;
+  const int threads = static_cast<int>(state.range(3));
+  torch::set_num_threads(threads);
+  const ModelConfig config = VariantConfig(variant);
+  torch::manual_seed(0);  // the same initial weights in every case
+  HybridBeliefModel model(config, vehicle::DefaultParams());
+  model->to(dtype);
+  const int64_t history = config.HasInitNetwork() ? std::llround(config.init.tau / config.dt) : 0;
+  const TrajectoryBatch batch = SyntheticBatch(history, dtype);
+  double loss = 0.0;
+  const auto t0 = std::chrono::steady_clock::now();
+  for (auto _ : state) {
+    if (backward) {
+      model->zero_grad();
+      const torch::Tensor l = model->forward(batch).loss.mean();
+      l.backward();
+      loss = l.item<double>();
+    } else {
+      torch::NoGradGuard guard;
+      loss = model->forward(batch).loss.mean().item<double>();
+    }
+  }
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  benchmark::DoNotOptimize(loss);
+  const double steps = static_cast<double>(kBatch * kHorizon) * static_cast<double>(state.iterations());
+  const double rate = steps / seconds;
+  state.counters["traj_steps/s"] = rate;
+  state.counters["ms/step"] = 1e3 * seconds / (static_cast<double>(kHorizon) * static_cast<double>(state.iterations()));
+  state.counters["loss"] = loss;
+  const auto key = std::make_tuple(static_cast<int>(backward), static_cast<int>(state.range(2)), threads);
+  if (variant == 0) BlineRates()[key] = rate;
+  if (const auto it = BlineRates().find(key); it != BlineRates().end()) state.counters["vs_bline"] = rate / it->second;
+  state.SetLabel(std::string(kVariantNames[variant]) + (backward ? " fwd+bwd" : " fwd") +
+                 (dtype == torch::kFloat32 ? " f32" : " f64") + " threads=" + std::to_string(threads));
+}
+
+void Register() {
+  benchmark::AddCustomContext("torch_version", TORCH_VERSION);
+  benchmark::AddCustomContext("hardware_threads", std::to_string(std::thread::hardware_concurrency()));
+  const char* omp = std::getenv("OMP_NUM_THREADS");
+  benchmark::AddCustomContext("OMP_NUM_THREADS", omp != nullptr ? omp : "(unset)");
+  benchmark::AddCustomContext("batch_B_x_horizon_T", std::to_string(kBatch) + " x " + std::to_string(kHorizon));
+  for (int threads : {1, 2})
+    for (int bits : {64, 32})
+      for (int mode : {1, 0})
+        for (int variant : {0, 1, 2, 3})  // bline first: vs_bline needs its rate
+          benchmark::RegisterBenchmark("BM_Train", BM_Train)
+              ->Args({variant, mode, bits, threads})
+              ->ArgNames({"variant", "bwd", "bits", "threads"})
+              ->UseRealTime()
+              ->MinTime(1.0)
+              ->Unit(benchmark::kMillisecond);
+}
+
+const int kRegistered = (Register(), 0);
+
+}  // namespace
+}  // namespace beliefdrive::learn
