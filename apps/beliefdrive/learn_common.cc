@@ -11,6 +11,7 @@
 #include <torch/torch.h>
 
 #include "beliefdrive/io/atomic_file.h"
+#include "beliefdrive/learn/delay_training.h"
 #include "beliefdrive/learn/model_file.h"
 #include "beliefdrive/learn/pipeline.h"
 #include "beliefdrive/learn/trainer.h"
@@ -30,6 +31,22 @@ learn::DatasetOptions DataOptions(const learn::ModelConfig& config, double horiz
   return d;
 }
 
+/// The equivalent command line (recorded as provenance; config values after the flags' overrides).
+std::string TrainCommandLine(const TrainCommandOptions& o, const learn::ModelConfig& c) {
+  std::string cmd = "beliefdrive train";
+  for (const auto& d : o.data) cmd += " --data " + d;
+  cmd += fmt::format(" --model {} --out {} --epochs {} --batch {} --lr {} --seed {} --horizon {} --stride {}"
+                     " --val-fraction {} --delay-epochs {}",
+                     o.model_config, o.out, c.training.epochs, c.training.batch, c.training.lr, c.training.seed,
+                     o.horizon_s, o.stride_s, o.val_fraction, o.delay_epochs);
+  if (o.max_trajectories > 0) cmd += fmt::format(" --max-trajectories {}", o.max_trajectories);
+  if (!o.mapping.empty()) cmd += " --mapping " + o.mapping;
+  if (!o.vehicle.empty()) cmd += " --vehicle " + o.vehicle;
+  if (o.no_calibrate) cmd += " --no-calibrate";
+  if (o.float32) cmd += " --float32";
+  return cmd;
+}
+
 double HistorySeconds(const learn::ModelConfig& c) { return c.HasInitNetwork() ? c.init.tau : 0.0; }
 
 }  // namespace
@@ -46,6 +63,12 @@ void RunTrain(const TrainCommandOptions& o) {
   const learn::Dataset data = learn::LoadModelDataset(
       o.data, o.mapping, config, DataOptions(config, o.horizon_s, o.stride_s, HistorySeconds(config)));
   std::fprintf(stderr, "data: %s\n", data.report.BriefReport().c_str());
+  if (!data.Has(learn::kChRpm) && config.structure.dynamics == learn::Dynamics::kVehicle &&
+      config.delay.engine != learn::EngineDelay::kNone) {
+    // Only reachable when the config does not read rpm; kept for configs edited by hand.
+    std::fprintf(stderr, "note: the logs have no engine RPM: delay.engine set to none (throttle drives F_x)\n");
+    config.delay.engine = learn::EngineDelay::kNone;
+  }
   auto [train_set, val_set] = data.Split(o.val_fraction, config.training.seed);
   if (train_set.logs.empty()) throw std::invalid_argument("train: no log left for training (lower --val-fraction)");
   if (val_set.logs.empty()) {
@@ -63,10 +86,19 @@ void RunTrain(const TrainCommandOptions& o) {
 
   torch::manual_seed(config.training.seed);
   learn::HybridBeliefModel model(config, params);
+  if (o.delay_epochs > 0 && config.structure.dynamics == learn::Dynamics::kVehicle) {
+    // The delay models first, by MSE on their CAN labels (paper: fixed while the rest trains).
+    learn::DelayFitOptions d;
+    d.epochs = o.delay_epochs;
+    d.seed = config.training.seed;
+    const learn::DelayFitSummary s = learn::FitDelayModels(model, train, val, d);
+    std::fprintf(stderr, "delay models: %s\n", s.Report().c_str());
+  }
+  double noise_offset = 0.0;
   if (!o.no_calibrate) {
-    const double offset =
+    noise_offset =
         learn::CalibrateNoiseScale(model, learn::SubsetBatch(train, nullptr, 64, config.training.seed, false));
-    std::fprintf(stderr, "noise calibration: process noise scaled by exp(%.2f)\n", offset);
+    std::fprintf(stderr, "noise calibration: process noise scaled by exp(%.2f)\n", noise_offset);
   }
   if (o.float32) {
     model->to(torch::kFloat32);
@@ -78,10 +110,17 @@ void RunTrain(const TrainCommandOptions& o) {
   topt.resume = o.resume;
   if (!o.checkpoint.empty()) fs::create_directories(o.checkpoint);
   ProgressBar bar;
+  const int epochs = config.training.epochs;
+  topt.on_batch = [&](int epoch, int64_t done, int64_t total, double running) {
+    bar.Update(epoch + static_cast<double>(done) / static_cast<double>(total), epochs,
+               fmt::format("epoch {}/{}  {}/{} trajectories  running loss {:.3f}", epoch + 1, epochs, done, total,
+                           running));
+  };
   topt.on_epoch = [&](const learn::EpochSummary& e) {
-    bar.Update(e.epoch + 1, config.training.epochs,
-               fmt::format("epoch {}/{}  train {:.3f}  val {:.3f} (median {:.3f})  {:.1f} s", e.epoch + 1,
-                           config.training.epochs, e.train_loss, e.val_loss, e.val_median, e.seconds));
+    // One permanent line per epoch (the bar above is redrawn in place on a terminal).
+    bar.Finish();
+    std::fprintf(stderr, "epoch %d/%d  lr %.3g  train loss %.3f  validation NLL mean %.3f median %.3f  %.1f s\n",
+                 e.epoch + 1, epochs, e.lr, e.train_loss, e.val_loss, e.val_median, e.seconds);
   };
   const learn::TrainSummary summary = learn::Train(model, train, val, topt);
   bar.Finish();
@@ -89,6 +128,16 @@ void RunTrain(const TrainCommandOptions& o) {
 
   if (o.float32) model->to(torch::kFloat64);
   learn::ModelFile file = model->Export();
+  std::string data_list;
+  for (const auto& d : o.data) data_list += (data_list.empty() ? "" : ", ") + fmt::format("\"{}\"", d);
+  file.provenance = fmt::format(
+      "trainer: beliefdrive {}\ncommand: \"{}\"\ndata: [{}]\nmapping: \"{}\"\nseed: {}\nepochs: {}\nbest_epoch: {}\n"
+      "best_validation_mean_nll: {}\nfinal_train_loss: {}\ntrain_trajectories: {}\nvalidation_trajectories: {}\n"
+      "horizon_steps: {}\ndata_kept_s: {}\nnoise_calibration_offset: {}\n",
+      BELIEFDRIVE_VERSION, TrainCommandLine(o, config), data_list, o.mapping.empty() ? "built-in simulator mapping" : o.mapping,
+      config.training.seed, summary.epochs.size(), summary.best_epoch, summary.best_val_loss,
+      summary.epochs.empty() ? 0.0 : summary.epochs.back().train_loss, train.batch(), val.batch(), train.horizon(),
+      data.KeptSeconds(), noise_offset);
   const fs::path out(o.out);
   if (out.has_parent_path()) fs::create_directories(out.parent_path());
   learn::SaveModelFile(file, o.out);

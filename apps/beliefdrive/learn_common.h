@@ -15,9 +15,11 @@ struct TrainCommandOptions {
   int64_t seed = -1;                ///< < 0: the config's
   double horizon_s = 5.0, stride_s = 0.5, val_fraction = 0.2;
   int64_t max_trajectories = 0;     ///< 0: all
+  int delay_epochs = 20;            ///< FitDelayModels epochs before training (0: skip)
   int threads = 2;
   bool resume = false, float32 = false;
-  bool no_calibrate = false;        ///< skip CalibrateNoiseScale
+  bool no_calibrate = false;
+  std::string command_line;         ///< recorded in the model file's provenance        ///< skip CalibrateNoiseScale
 };
 
 struct EvalCommandOptions {

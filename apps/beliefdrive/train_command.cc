@@ -34,6 +34,8 @@ void RegisterTrainCommand(CLI::App& app) {
   cmd->add_option("--threads", opt->threads, "LibTorch threads")->capture_default_str()->check(CLI::PositiveNumber);
   cmd->add_option("--checkpoint", opt->checkpoint, "Checkpoint directory (written every epoch)");
   cmd->add_flag("--resume", opt->resume, "Continue from --checkpoint");
+  cmd->add_option("--delay-epochs", opt->delay_epochs, "Epochs of the delay-model MSE fit before training (0: skip)")
+      ->capture_default_str();
   cmd->add_flag("--no-calibrate", opt->no_calibrate, "Start from the config's noise scales (no noise calibration)");
   cmd->add_flag("--float32", opt->float32, "Train in float32 (default float64)");
   cmd->callback([opt] { RunTrain(*opt); });

@@ -1,17 +1,16 @@
-# The parametric model alone: no networks. The fit constants of the force model are trained and the
-# process noise is a learned constant: constant q through the parametric G (pi as the baseline)
-# plus a constant PSD Q'; P0 a meta-learned diagonal. No init network (tau: none).
+# bline with its networks removed: the parametric model alone. The fit constants of the force model
+# are trained and the process noise is a learned constant q through the parametric G (pi as the
+# baseline); P0 = 1e-5 I as bline; no init network (tau: none). The delay models are the same
+# learned ones as bline's (paper: "the same delay models for all comparisons").
 name: parametric
 structure:
   use_G: true
-  use_Qprime: true
-  noise_form: psd
+  use_Qprime: false
 architecture:
   mean: none
   uncertainty: none
 init:
-  p0: meta
-  p0_form: diagonal
+  p0: fixed
   tau: none
 # The same learned delay models as every other variant (paper: "the same delay models for all
 # comparisons"); fixed during training (not TA).

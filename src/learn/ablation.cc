@@ -186,14 +186,9 @@ void FinalSuite(SuiteBuilder& s) {
     c.sizes.init_output = 0;
     c.sizes.predictor_hidden = 2;
   });
-  // No networks: trained fit constants, constant q through G plus a constant PSD Q', meta P0.
+  // bline without networks: trained fit constants, a constant q through G, P0 fixed as bline.
   s.Add("parametric", [](ModelConfig& c) {
-    c.structure.use_G = true;
-    c.structure.use_Qprime = true;
-    c.structure.noise_form = belief::NoiseForm::kPsd;
     c.architecture.mean = c.architecture.uncertainty = NetKind::kNone;
-    c.init.p0 = P0Mode::kMeta;
-    c.init.p0_diagonal = true;
     c.init.tau = -1.0;
   });
   s.Add("constant velocity", [](ModelConfig& c) {

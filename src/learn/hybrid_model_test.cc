@@ -490,27 +490,43 @@ TEST(ModelFile, ExportImportRoundTripAndValidation) {
     torch::NoGradGuard g;
     for (auto& p : model->parameters()) p.add_(0.01 * torch::randn_like(p));  // not the defaults
   }
-  const std::string text = SerializeModelFile(model->Export());
+  ModelFile exported = model->Export();
+  exported.provenance = "data: [sim]\nseed: 7\n";
+  const std::string text = SerializeModelFile(exported);
   const ModelFile back = ParseModelFile(text, "m.bdm");
+  EXPECT_EQ(back.provenance, exported.provenance);
   HybridBeliefModel imported = ImportModel(back);
   const TrajectoryBatch b = SyntheticBatch(2, 10, 5, 9);
   torch::NoGradGuard g;
   EXPECT_TRUE(torch::equal(model->forward(b).loss, imported->forward(b).loss));
-  EXPECT_EQ(SerializeModelFile(imported->Export()), text);
+  ModelFile reexported = imported->Export();
+  reexported.provenance = back.provenance;
+  EXPECT_EQ(SerializeModelFile(reexported), text);
   std::string corrupt = text;
   corrupt[corrupt.size() / 2] = corrupt[corrupt.size() / 2] == '1' ? '2' : '1';
   EXPECT_THROW(ParseModelFile(corrupt, "m.bdm"), io::InputError);
   EXPECT_THROW(ParseModelFile(text.substr(0, text.size() - 30), "m.bdm"), io::InputError);
-  std::string v2 = text;
-  v2.replace(0, std::string("beliefdrive-model 1").size(), "beliefdrive-model 2");
-  const std::size_t cs = v2.rfind("checksum ");
-  v2 = v2.substr(0, cs) + fmt::format("checksum {:016x}\n", Fnv1a64(v2.substr(0, cs)));
+  // A re-checksummed file with another version line: 3 is rejected naming it; 1 (no provenance
+  // block) is the previous format and still loads.
+  auto with_version = [](std::string t, const std::string& first_line, bool drop_provenance) {
+    t.replace(0, t.find('\n'), first_line);
+    if (drop_provenance) {
+      const std::size_t p = t.find("provenance ");
+      const std::size_t a = t.find("arrays ", p);
+      t.erase(p, a - p);
+    }
+    const std::size_t cs = t.rfind("checksum ");
+    return t.substr(0, cs) + fmt::format("checksum {:016x}\n", Fnv1a64(t.substr(0, cs)));
+  };
   try {
-    ParseModelFile(v2, "m.bdm");
+    ParseModelFile(with_version(text, "beliefdrive-model 3", false), "m.bdm");
     FAIL();
   } catch (const io::InputError& e) {
-    EXPECT_NE(std::string(e.what()).find("version 2"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("version 3"), std::string::npos) << e.what();
   }
+  const ModelFile v1 = ParseModelFile(with_version(text, "beliefdrive-model 1", true), "m.bdm");
+  EXPECT_TRUE(v1.provenance.empty());
+  EXPECT_EQ(v1.arrays.size(), back.arrays.size());
   ModelFile missing = back;
   missing.arrays.pop_back();
   EXPECT_THROW(ImportModel(missing), std::invalid_argument);

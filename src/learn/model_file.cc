@@ -7,6 +7,7 @@
 #include <fmt/format.h>
 #include <yaml-cpp/yaml.h>
 
+#include "beliefdrive/io/atomic_file.h"
 #include "beliefdrive/io/error.h"
 #include "beliefdrive/math/hash.h"
 
@@ -27,6 +28,10 @@ std::string SerializeModelFile(const ModelFile& file) {
   out += config;
   out += fmt::format("params {}\n", params.size());
   out += params;
+  std::string provenance = file.provenance;
+  if (!provenance.empty() && provenance.back() != '\n') provenance += '\n';
+  out += fmt::format("provenance {}\n", provenance.size());
+  out += provenance;
   out += fmt::format("arrays {}\n", file.arrays.size());
   for (const auto& a : file.arrays) {
     out += fmt::format("{} {}", a.name, a.shape.size());
@@ -77,8 +82,9 @@ ModelFile ParseModelFile(const std::string& text, const std::string& source) {
   int version = 0;
   if (!(head >> magic >> version) || magic != "beliefdrive-model")
     throw io::InputError(source, "line 1", "not a beliefdrive model file");
-  if (version != ModelFile::kVersion)
-    throw io::InputError(source, "line 1", fmt::format("unsupported version {} (this build reads {})", version, ModelFile::kVersion));
+  if (version < 1 || version > ModelFile::kVersion)
+    throw io::InputError(source, "line 1",
+                         fmt::format("unsupported version {} (this build reads 1 to {})", version, ModelFile::kVersion));
   pos = eol + 1;
   ModelFile f;
   const std::string config = ReadBlock(body, pos, "config", source);
@@ -91,6 +97,7 @@ ModelFile ParseModelFile(const std::string& text, const std::string& source) {
     f.config.delay.steer = SteerDelay::kParametric;
   }
   f.params = vehicle::ParseParamsYaml(ReadBlock(body, pos, "params", source), source + " (params)");
+  if (version >= 2) f.provenance = ReadBlock(body, pos, "provenance", source);
   std::istringstream rest(body.substr(pos));
   std::string key;
   std::size_t count = 0;
@@ -127,10 +134,7 @@ ModelFile ParseModelFile(const std::string& text, const std::string& source) {
 }
 
 void SaveModelFile(const ModelFile& file, const std::string& path) {
-  std::ofstream f(path, std::ios::binary);
-  if (!f) throw io::InputError(path, "", "cannot open for writing");
-  f << SerializeModelFile(file);
-  if (!f) throw io::InputError(path, "", "write failed");
+  io::WriteFileAtomically(path, SerializeModelFile(file));
 }
 
 ModelFile LoadModelFile(const std::string& path) {

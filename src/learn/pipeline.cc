@@ -100,7 +100,7 @@ Tensor WrapAngle(const Tensor& a) { return torch::atan2(torch::sin(a), torch::co
 }  // namespace
 
 bool ModelReadsRpm(const ModelConfig& config) {
-  return config.structure.dynamics == Dynamics::kVehicle;
+  return config.structure.dynamics == Dynamics::kVehicle && config.delay.engine != EngineDelay::kNone;
 }
 
 double ChiSquare4Quantile(double p) {

@@ -128,13 +128,15 @@ TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const
       opt.step();
       loss_sum += l * static_cast<double>(mb.batch());
       es.jittered += r.jittered;
+      const int64_t done = std::min(N, b + bs);
+      if (options.on_batch) options.on_batch(epoch, done, N, loss_sum / static_cast<double>(done));
     }
     es.train_loss = loss_sum / static_cast<double>(N);
     {
       torch::NoGradGuard guard;
       model->eval();
       std::vector<Tensor> losses;
-      for (int64_t b = 0; b < val.batch(); b += bs) losses.push_back(model->forward(val.Slice(b, std::min(val.batch(), b + bs))).loss);
+      for (int64_t b = 0; b < val.batch(); b += bs) losses.push_back(model->forward(val.Slice(b, std::min(val.batch(), b + bs))).nll);
       const Tensor all = torch::cat(losses);
       es.val_loss = all.mean().item<double>();
       es.val_median = all.median().item<double>();

@@ -1,11 +1,13 @@
 // The exported model file: everything the LibTorch-free runtime needs to evaluate a trained
 // HybridBeliefModel, versioned and checksummed (DESIGN.md 2.5: loaders validate). No LibTorch.
 //
-// Format (text, UTF-8, '\n' line ends), version 1:
+// Format (text, UTF-8, '\n' line ends), version 2 (version 1 files, without provenance, still load):
 //
-//   beliefdrive-model 1
+//   beliefdrive-model 2
 //   config <n>            followed by n bytes: ModelConfigToYaml (model_config.h)
 //   params <n>            followed by n bytes: vehicle::ParamsToYaml (the trained fit constants)
+//   provenance <n>        followed by n bytes: free YAML written by the trainer (data, seed, epochs,
+//                         final losses, command); not interpreted by the loader
 //   arrays <count>
 //   <name> <ndim> <d0> .. <d(ndim-1)> <v0> <v1> ...     one line per array, row-major values,
 //                                                       shortest round-trip decimal doubles
@@ -31,9 +33,10 @@ struct NamedArray {
 };
 
 struct ModelFile {
-  static constexpr int kVersion = 1;
+  static constexpr int kVersion = 2;
   ModelConfig config;
   vehicle::Params<double> params;
+  std::string provenance;  ///< how the model was trained (YAML text; empty for version 1 files)
   std::vector<NamedArray> arrays;
   /// nullptr when absent.
   const NamedArray* Find(const std::string& name) const;

@@ -25,7 +25,7 @@ struct TrajectoryOrigin {
   double t0 = 0.0;     ///< log time of x_0 [s]
 };
 
-/// Whether a model reads the engine speed (false for constant velocity and for an absent engine).
+/// Whether a model reads the engine speed (false for constant velocity and for delay.engine: none).
 bool ModelReadsRpm(const ModelConfig& config);
 
 /// Tensors of every trajectory of `dataset` for a model: the 22 model channels (ModelChannels()),

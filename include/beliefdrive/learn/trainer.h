@@ -15,8 +15,8 @@ struct EpochSummary {
   int epoch = 0;            ///< 0-based
   double lr = 0.0;
   double train_loss = 0.0;  ///< mean per-trajectory loss over the epoch's minibatches
-  double val_loss = 0.0;    ///< mean per-trajectory loss on the validation set (the selection metric)
-  double val_median = 0.0;  ///< median per-trajectory validation loss
+  double val_loss = 0.0;    ///< mean per-trajectory NLL on the validation set (the selection metric)
+  double val_median = 0.0;  ///< median per-trajectory validation NLL
   int64_t jittered = 0;     ///< covariances that needed jitter in this epoch's training batches
   double seconds = 0.0;
 };
@@ -29,6 +29,9 @@ struct TrainOptions {
   bool resume = false;
   /// Called after every epoch (progress output); may be empty.
   std::function<void(const EpochSummary&)> on_epoch;
+  /// Called after every minibatch with the trajectories done so far in the epoch, the epoch's
+  /// size and the running mean training loss (a progress bar); may be empty.
+  std::function<void(int epoch, int64_t done, int64_t total, double running_loss)> on_batch;
 };
 
 struct TrainSummary {
