@@ -19,6 +19,7 @@
 
 #include "beliefdrive/io/atomic_file.h"
 #include "beliefdrive/learn/ablation.h"
+#include "beliefdrive/learn/delay_training.h"
 #include "beliefdrive/learn/model_file.h"
 #include "beliefdrive/learn/pipeline.h"
 #include "beliefdrive/learn/trainer.h"
@@ -38,6 +39,7 @@ struct AblateOptions {
   int threads = 2;
   int epochs = 0;          ///< 0: the preset's
   double horizon_s = 0.0;  ///< 0: the preset's
+  int delay_epochs = 20;   ///< FitDelayModels epochs (0: keep the initial delay models)
 };
 
 // What ablation.json records of one variant.
@@ -174,6 +176,7 @@ void RunAblate(const AblateOptions& o) {
   fs::create_directories(o.out);
   SplitCounts counts{train_set.logs.size(), val_set.logs.size(), test_set.logs.size(), 0, 0, 0};
   std::vector<VariantRecord> records;
+  std::vector<learn::HybridBeliefModel> delay_fits;  // one per distinct delay block
   std::vector<learn::EvalResult> results;
   const vehicle::Params<double> params = vehicle::DefaultParams();
   const auto suite_start = std::chrono::steady_clock::now();
@@ -205,6 +208,28 @@ void RunAblate(const AblateOptions& o) {
 
     torch::manual_seed(config.training.seed);
     learn::HybridBeliefModel model(config, params);
+    // The delay models: fitted once by MSE on their CAN labels, then shared by every variant with the
+    // same delay block (paper: "the same delay models for all comparisons").
+    if (config.structure.dynamics == learn::Dynamics::kVehicle) {
+      const auto& d = config.delay;
+      auto same = [&](const learn::HybridBeliefModel& m) {
+        const auto& e = m->config().delay;
+        return e.engine == d.engine && e.steer == d.steer && e.rpm_reference == d.rpm_reference && e.widths == d.widths;
+      };
+      auto it = std::find_if(delay_fits.begin(), delay_fits.end(), same);
+      if (it != delay_fits.end()) {
+        learn::CopyDelayModels(*it, model);
+      } else {
+        learn::DelayFitOptions dopt_fit;
+        dopt_fit.epochs = o.delay_epochs;
+        dopt_fit.seed = static_cast<uint64_t>(o.seed);
+        if (o.delay_epochs > 0) {
+          const learn::DelayFitSummary fit = learn::FitDelayModels(model, train, val, dopt_fit);
+          std::printf("  delay models: %s\n", fit.Report().c_str());
+        }
+        delay_fits.push_back(model);
+      }
+    }
     learn::TrainOptions topt;
     topt.on_epoch = [&](const learn::EpochSummary& e) {
       std::printf("  %-12s epoch %2d/%d  lr %.2g  train %.3f  val %.3f (median %.3f)  jittered %lld  %.1f s\n",
@@ -284,6 +309,8 @@ void RegisterAblateCommand(CLI::App& app) {
       ->check(CLI::NonNegativeNumber);
   cmd->add_option("--threads", opt->threads, "LibTorch threads")->capture_default_str()->check(CLI::PositiveNumber);
   cmd->add_option("--epochs", opt->epochs, "Override the preset's epochs")->check(CLI::PositiveNumber);
+  cmd->add_option("--delay-epochs", opt->delay_epochs, "Epochs of the shared delay-model MSE fit (0: skip)")
+      ->capture_default_str();
   cmd->add_option("--horizon", opt->horizon_s, "Override the preset's horizon T [s]")->check(CLI::PositiveNumber);
   cmd->callback([opt] { RunAblate(*opt); });
 }
