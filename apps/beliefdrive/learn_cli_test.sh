@@ -90,6 +90,18 @@ YAML
 "$BIN" train --data user.csv --mapping user_mapping.yaml --model "$SRC/configs/models/constant_velocity.yaml" \
   --out m/cv.bdm --epochs 1 --horizon 1 --stride 1 --batch 4 --max-trajectories 4 --val-fraction 0 > /dev/null 2> cv.err ||
   fail "train through the mapping: $(cat cv.err)"
+# The vehicle model on a log without RPM: the engine delay model is switched off (engine: none),
+# and the trained model evaluates on such logs.
+"$BIN" train --data user.csv --mapping user_mapping.yaml --model "$SRC/configs/models/parametric.yaml" \
+  --out m/user.bdm --epochs 1 --horizon 1 --stride 1 --batch 4 --max-trajectories 4 --val-fraction 0 \
+  --delay-epochs 1 > /dev/null 2> user.err || fail "train the vehicle model without rpm: $(cat user.err)"
+grep -q "delay.engine set to none" user.err || fail "train did not say that the engine model is off: $(cat user.err)"
+grep -q "engine: none" m/user.bdm || fail "the model file's config lacks engine: none"
+"$BIN" eval --model m/user.bdm --data user.csv --mapping user_mapping.yaml --out r4 --horizon 1 --no-plots \
+  > /dev/null 2> e4.err || fail "eval through the mapping: $(cat e4.err)"
+# A model that reads rpm, on a log without it: the error names the channel.
+expect_fail "rpm-reading model on a log without rpm" "rpm" "$BIN" eval --model m/param.bdm --data user.csv \
+  --mapping user_mapping.yaml --out r5 --horizon 1 --no-plots
 
 if [ "$failures" -ne 0 ]; then
   echo "$failures failure(s)"

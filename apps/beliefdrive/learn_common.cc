@@ -65,7 +65,8 @@ void RunTrain(const TrainCommandOptions& o) {
   std::fprintf(stderr, "data: %s\n", data.report.BriefReport().c_str());
   if (!data.Has(learn::kChRpm) && config.structure.dynamics == learn::Dynamics::kVehicle &&
       config.delay.engine != learn::EngineDelay::kNone) {
-    // Only reachable when the config does not read rpm; kept for configs edited by hand.
+    // The mapping declares rpm absent (e.g. a car logged without engine speed): paper's engine
+    // delay model off, throttle drives F_x through P(e_ref) P(u_t) (delay.engine: none).
     std::fprintf(stderr, "note: the logs have no engine RPM: delay.engine set to none (throttle drives F_x)\n");
     config.delay.engine = learn::EngineDelay::kNone;
   }
