@@ -1,6 +1,6 @@
 # The paper's baseline ("bline"): force-space I-LSTM compensation of the parametric RZR model,
 # process noise from q only through G (pi = b, delta, v_y, F_x), A from the parametric model,
-# P0 = 1e-5 I, tau = 0.2 s, c_pi = 0.2 on (v_y, yaw_rate), delay models fixed.
+# P0 = 1e-3 I (the simulator's estimator noise; the paper's 1e-5 suits its odometry), tau = 0.2 s, c_pi = 0.2 on (v_y, yaw_rate), delay models fixed.
 # Every key is listed with its default; docs/learning.md describes each one.
 name: bline
 dt: 0.02
@@ -22,7 +22,7 @@ architecture:
 init:
   p0: fixed
   p0_form: diagonal
-  p0_fixed: 1.0e-5
+  p0_fixed: 1.0e-3
   p0_scale: 1.0e-2
   tau: 0.2
 loss:

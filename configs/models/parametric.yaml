@@ -1,6 +1,6 @@
 # bline with its networks removed: the parametric model alone. The fit constants of the force model
 # are trained and the process noise is a learned constant q through the parametric G (pi as the
-# baseline); P0 = 1e-5 I as bline; no init network (tau: none). The delay models are the same
+# baseline); P0 = 1e-3 I as bline; no init network (tau: none). The delay models are the same
 # learned ones as bline's (paper: "the same delay models for all comparisons").
 name: parametric
 structure:

@@ -247,8 +247,8 @@ TEST(HybridModel, ForwardShapesAndInitialStep) {
   EXPECT_EQ(r.covariances.sizes(), (std::vector<int64_t>{3, 7, 4, 4}));
   EXPECT_EQ(r.loss.sizes(), (std::vector<int64_t>{3}));
   EXPECT_TRUE(torch::allclose(r.means.select(1, 0), b.x0));
-  // t = 0: error zero, P0 = 1e-5 I: the NLL term is 0.5 * 4 * ln(1e-5).
-  EXPECT_NEAR(r.nll_steps[0][0].item<double>(), 2.0 * std::log(1e-5), 1e-9);
+  // t = 0: error zero, P0 = p0_fixed I: the NLL term is 0.5 * 4 * ln(p0_fixed).
+  EXPECT_NEAR(r.nll_steps[0][0].item<double>(), 2.0 * std::log(Bline().init.p0_fixed), 1e-9);
   EXPECT_TRUE(torch::isfinite(r.loss).all().item<bool>());
   // Covariances stay symmetric.
   EXPECT_TRUE(torch::allclose(r.covariances, r.covariances.transpose(-1, -2)));
@@ -392,7 +392,10 @@ TEST(HybridModel, TinySyntheticDatasetOverfits) {
   truth.yaw_gain *= 0.8;
   const int64_t T = 15;
   const TrajectoryBatch b = SyntheticBatch(8, 10, T, 7, 0.05, truth);
-  HybridBeliefModel model(Bline(), DefaultParams());
+  // Noise-free initial states: the paper's P0 = 1e-5 (the default 1e-3 is the simulator's estimator noise).
+  ModelConfig c = Bline();
+  c.init.p0_fixed = 1e-5;
+  HybridBeliefModel model(c, DefaultParams());
   torch::optim::Adam opt(model->parameters(), torch::optim::AdamOptions(2e-2));
   auto position_error = [&](const ForwardResult& r) {
     return (r.means.select(1, T).slice(1, 0, 2) - b.targets.select(1, T).slice(1, 0, 2)).norm(2, 1).mean().item<double>();

@@ -33,7 +33,7 @@ enum class NetKind {
 
 /// How P0 (4 x 4 over x~) is obtained.
 enum class P0Mode {
-  kFixed,      ///< p0_fixed * I (paper: 1e-5 on the diagonal)
+  kFixed,      ///< p0_fixed * I (paper: 1e-5; ours 1e-3, see p0_fixed)
   kMeta,       ///< one trainable matrix shared by all trajectories ("Meta")
   kPredicted,  ///< an output head of the init network ("Pred")
 };
@@ -89,7 +89,12 @@ struct ModelConfig {
   struct Init {
     P0Mode p0 = P0Mode::kFixed;
     bool p0_diagonal = true;   ///< "D" (diagonal) vs "ND" (full, PSD form) for meta / predicted P0
-    double p0_fixed = 1e-5;    ///< the fixed diagonal, and the floor added to learned P0
+    /// The fixed diagonal of P0 (m², rad², (m/s)²), and the floor added to learned P0. It is the
+    /// state estimator's error variance: the paper's 1e-5 suits its 400 Hz LIO odometry; our
+    /// simulator's estimator has 2 cm / 3 cm/s white noise (sim/sensors.h), so x0 and every target
+    /// carry ~1e-3 of error variance, and 1e-5 left the first steps far outside the ellipsoids
+    /// (docs/learning.md, "Shipped models").
+    double p0_fixed = 1e-3;
     double p0_scale = 1e-2;    ///< learned P0 entries are sigmoid(.) * p0_scale (+ p0_fixed on the diagonal)
     double tau = 0.2;          ///< history length for the init network [s]; < 0 means "None" (no init network)
   } init;
