@@ -1,7 +1,9 @@
 // `beliefdrive demo`: runs the most complete pipeline that exists on embedded defaults and says
-// what it ran. Today: a procedural world driven by the MuJoCo plant and a data-collection driver
-// (a small dataset), and the parametric vehicle model with belief propagation over a built-in
-// manoeuvre. The closed-loop MPPI demo replaces it when the control module lands.
+// what it ran. Today: the parametric vehicle model with belief propagation over a built-in
+// manoeuvre, a procedural world driven by the MuJoCo plant and a data-collection driver (a small
+// dataset), and the shipped learned model (models/bline.bdm) evaluated on that fresh data against
+// the parametric and constant-velocity baselines. The closed-loop MPPI demo joins when the control
+// module lands.
 #include <cstdio>
 #include <filesystem>
 
@@ -9,6 +11,9 @@
 #include "beliefdrive/vehicle/params.h"
 #include "beliefdrive/vehicle/rollout.h"
 #include "commands.h"
+#ifdef BELIEFDRIVE_HAVE_LEARN
+#include "learn_common.h"
+#endif
 
 namespace beliefdrive::app {
 
@@ -41,7 +46,22 @@ void RegisterDemoCommand(CLI::App& app) {
     std::printf("  MuJoCo plant: one 80 m procedural world (seed 1), 30 s of human-like driving at 50 Hz\n");
     const auto summary = sim::GenerateDataset(data);
     std::printf("    %s -> %s\n", summary.Report().c_str(), data.out_dir.c_str());
-    std::printf("not yet in the demo: learned model training, Colored MPPI closed loop (see README, Status)\n");
+#ifdef BELIEFDRIVE_HAVE_LEARN
+    // The shipped models, trained by the pipeline on simulator data (docs/learning.md, "Shipped
+    // models"), predicting 5 s ahead on data they have never seen.
+    EvalCommandOptions eval;
+    for (const char* m : {"bline", "parametric", "constant_velocity"})
+      eval.models.push_back(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/" + m + ".bdm");
+    eval.data = {data.out_dir};
+    eval.out = *out_dir + "/eval";
+    eval.horizon_s = 5.0;
+    eval.stride_s = 1.0;
+    std::printf("  learned belief dynamics: shipped models on this new data, 5 s horizons -> %s\n", eval.out.c_str());
+    RunEval(eval);
+    std::printf("not yet in the demo: Colored MPPI closed loop (see README, Status)\n");
+#else
+    std::printf("not yet in the demo: learned models (build with LibTorch), Colored MPPI closed loop\n");
+#endif
   });
 }
 

@@ -456,7 +456,7 @@ TEST(Trainer, BestEpochAndDeterministicResume) {
   EXPECT_LT(sa.epochs.back().val_loss, sa.epochs.front().val_loss) << sa.FullReport();
   {
     torch::NoGradGuard g;
-    EXPECT_NEAR(straight->forward(val).loss.mean().item<double>(), sa.best_val_loss, 1e-9 * std::abs(sa.best_val_loss));
+    EXPECT_NEAR(straight->forward(val).nll.mean().item<double>(), sa.best_val_loss, 1e-9 * std::abs(sa.best_val_loss));
   }
   ModelConfig c2 = c;
   c2.training.epochs = 2;

@@ -1,8 +1,7 @@
 # The LibTorch part of the learn module (included from src/learn/CMakeLists.txt after
 # find_package(Torch) at the top level): model configs, the hybrid belief model and its tests.
 beliefdrive_add_module(learn
-  SOURCES ${CMAKE_CURRENT_LIST_DIR}/model_config.cc ${CMAKE_CURRENT_LIST_DIR}/hybrid_model.cc
-          ${CMAKE_CURRENT_LIST_DIR}/trainer.cc ${CMAKE_CURRENT_LIST_DIR}/model_file.cc
+  SOURCES ${CMAKE_CURRENT_LIST_DIR}/hybrid_model.cc ${CMAKE_CURRENT_LIST_DIR}/trainer.cc
           ${CMAKE_CURRENT_LIST_DIR}/pipeline.cc ${CMAKE_CURRENT_LIST_DIR}/ablation.cc
           ${CMAKE_CURRENT_LIST_DIR}/delay_training.cc
   DEPS beliefdrive_vehicle beliefdrive_belief beliefdrive_learn_data ${TORCH_LIBRARIES} yaml-cpp fmt::fmt)
