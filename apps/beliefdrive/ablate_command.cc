@@ -138,12 +138,9 @@ void RunAblate(const AblateOptions& o) {
 
   // One dataset for the whole suite: the longest history any variant needs, the engine speed when any reads it.
   double history_s = 0.0;
-  learn::ModelConfig loader = baseline;
-  for (const auto& v : variants) {
-    if (v.config.HasInitNetwork()) history_s = std::max(history_s, v.config.init.tau);
-    if (learn::ModelReadsRpm(v.config)) loader = v.config;
-    if (std::abs(v.config.dt - baseline.dt) > 1e-12) throw std::logic_error("ablate: variants with different dt");
-  }
+  std::vector<learn::ModelConfig> configs;
+  for (const auto& v : variants) configs.push_back(v.config);
+  const learn::ModelConfig loader = learn::SharedLoaderConfig(configs, &history_s);
   const learn::DatasetOptions dopt = learn::DatasetOptionsFor(loader, preset.horizon_s, history_s);
   const learn::Dataset data = learn::LoadModelDataset(o.data, o.mapping, loader, dopt);
   std::fprintf(stderr, "data: %s\n", data.report.BriefReport().c_str());

@@ -154,24 +154,19 @@ void RunEval(const EvalCommandOptions& o) {
   std::vector<learn::HybridBeliefModel> models;
   std::vector<std::string> names;
   std::map<std::string, int> seen;
-  double history_s = 0.0;
   for (const auto& path : o.models) {
     models.push_back(learn::ImportModel(learn::LoadModelFile(path)));
-    history_s = std::max(history_s, HistorySeconds(models.back()->config()));
     // Report names are the config names, made unique with a counter (a directory per model).
     const std::string& base = models.back()->config().name;
     const int k = seen[base]++;
     names.push_back(k == 0 ? base : fmt::format("{}_{}", base, k + 1));
   }
-  const learn::ModelConfig& first = models.front()->config();
-  for (const auto& m : models)
-    if (std::abs(m->config().dt - first.dt) > 1e-12)
-      throw std::invalid_argument("eval: the models have different dt; evaluate them separately");
-  learn::ModelConfig loader = first;
-  for (const auto& m : models)  // load rpm when any model reads it
-    if (learn::ModelReadsRpm(m->config())) loader = m->config();
+  std::vector<learn::ModelConfig> configs;
+  for (const auto& m : models) configs.push_back(m->config());
+  double history_s = 0.0;
+  const learn::ModelConfig loader = learn::SharedLoaderConfig(configs, &history_s);
   const learn::Dataset data =
-      learn::LoadModelDataset(o.data, o.mapping, loader, DataOptions(first, o.horizon_s, o.stride_s, history_s));
+      learn::LoadModelDataset(o.data, o.mapping, loader, DataOptions(loader, o.horizon_s, o.stride_s, history_s));
   std::fprintf(stderr, "data: %s\n", data.report.BriefReport().c_str());
   std::vector<learn::EvalResult> results;
   for (size_t i = 0; i < models.size(); ++i) {

@@ -891,11 +891,7 @@ TrajectoryOptions DatasetOptions::Trajectory() const {
 
 bool Dataset::Has(ChannelId c) const {
   if (logs.empty()) return false;
-  for (const auto& l : logs) {
-    const ChannelStatus s = l.status[static_cast<size_t>(c)];
-    if (s != ChannelStatus::kMeasured && s != ChannelStatus::kDerived && s != ChannelStatus::kDefault) return false;
-  }
-  return true;
+  return std::all_of(logs.begin(), logs.end(), [c](const LogInfo& l) { return l.Has(c); });
 }
 
 bool Dataset::Measured(ChannelId c) const {

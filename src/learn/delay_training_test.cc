@@ -22,6 +22,7 @@
 #include "beliefdrive/learn/torch_scalar.h"
 #include "beliefdrive/learn/trainer.h"
 #include "beliefdrive/vehicle/model.h"
+#include "synthetic_batch.h"
 
 namespace beliefdrive::learn {
 namespace {
@@ -92,41 +93,6 @@ TrajectoryBatch DelayBatch(int64_t B, int64_t T, uint64_t seed, const Params<dou
   return batch;
 }
 
-/// Full-model trajectories (the parametric vehicle model on flat ground, noise on v_x, v_y and
-/// yaw_rate) with H history frames, for Train() and forward().
-TrajectoryBatch VehicleBatch(int64_t B, int64_t H, int64_t T, uint64_t seed) {
-  torch::manual_seed(seed);
-  const auto o = torch::TensorOptions().dtype(torch::kFloat64);
-  const Params<Tensor> p = TensorParams(DefaultParams(), torch::kFloat64, false);
-  ModelOptions opt;
-  State<Tensor> x;
-  for (auto& v : x) v = torch::zeros({B}, o);
-  x[kVx] = 2.0 + 6.0 * torch::rand({B}, o);
-  x[kRpm] = torch::full({B}, 2500.0, o);
-  const Tensor throttle = 0.2 + 0.3 * torch::rand({B}, o);
-  const Tensor steer = 0.3 * (torch::rand({B}, o) * 2.0 - 1.0);
-  std::vector<Tensor> states, controls;
-  torch::NoGradGuard guard;
-  for (int64_t t = 0; t < H + T + 1; ++t) {
-    const double phase = 0.05 * static_cast<double>(t);
-    Controls<Tensor> u = {throttle + 0.1 * std::sin(phase), torch::zeros({B}, o), steer * std::cos(phase)};
-    states.push_back(torch::stack(std::vector<Tensor>(x.begin(), x.end()), 1));
-    controls.push_back(torch::stack(std::vector<Tensor>(u.begin(), u.end()), 1));
-    x = Step(p, opt, x, u, TerrainInputs<Tensor>::Flat(x[0]), LearnedTerms<Tensor>::Zero(x[0]));
-    x[kVx] = x[kVx] + 0.05 * torch::randn({B}, o);
-    x[kVy] = x[kVy] + 0.01 * torch::randn({B}, o);
-    x[kYawRate] = x[kYawRate] + 0.01 * torch::randn({B}, o);
-  }
-  const Tensor S = torch::stack(states, 1), Uc = torch::stack(controls, 1);
-  const Tensor N = torch::zeros({B, H + T + 1, 3}, o).index_fill(2, torch::tensor({2}), 1.0);
-  TrajectoryBatch b;
-  b.history = torch::cat({S, Uc, N}, 2).slice(1, 0, H);
-  b.x0 = S.select(1, H).clone();
-  b.controls = Uc.slice(1, H, H + T).clone();
-  b.normal = N.slice(1, H, H + T).clone();
-  b.targets = S.slice(1, H, H + T + 1).clone();
-  return b;
-}
 
 double Constant(const Params<double>& p, const std::string& name) {
   Params<double> copy = p;
@@ -229,7 +195,7 @@ TEST(DelayTraining, EngineNoneFreezesRpm) {
   HybridBeliefModel model(c, DefaultParams());
   EXPECT_TRUE(model->DynamicsOptions().learned_engine);
   for (const auto& item : model->named_parameters(true)) EXPECT_EQ(item.key().find("delay.engine"), std::string::npos);
-  const TrajectoryBatch b = VehicleBatch(3, 0, 12, 4);
+  const TrajectoryBatch b = SyntheticBatch(3, 0, 12, 4);
   torch::NoGradGuard g;
   const ForwardResult r = model->forward(b);
   ASSERT_TRUE(torch::isfinite(r.loss).all().item<bool>());
@@ -314,8 +280,8 @@ TEST(DelayTraining, ConfigKeysRoundTripAndErrors) {
 // (d) Train() leaves the delay networks and constants unchanged outside TA, and changes them in TA.
 TEST(DelayTraining, TrainChangesDelayModelsOnlyInTrainAll) {
   torch::set_num_threads(1);
-  const TrajectoryBatch train = VehicleBatch(4, 10, 8, 11);
-  const TrajectoryBatch val = VehicleBatch(2, 10, 8, 12);
+  const TrajectoryBatch train = SyntheticBatch(4, 10, 8, 11);
+  const TrajectoryBatch val = SyntheticBatch(2, 10, 8, 12);
   for (const LossMode mode : {LossMode::kBaseline, LossMode::kTrainAll}) {
     ModelConfig c;
     c.loss.mode = mode;
@@ -363,7 +329,7 @@ TEST(DelayTraining, ExportImportAndCopyDelayModels) {
   const std::string text = SerializeModelFile(file);
   HybridBeliefModel imported = ImportModel(ParseModelFile(text, "m.bdm"));
   EXPECT_EQ(imported->FitConstants().brake_rise_c2, model->FitConstants().brake_rise_c2);
-  const TrajectoryBatch b = VehicleBatch(2, 10, 6, 9);
+  const TrajectoryBatch b = SyntheticBatch(2, 10, 6, 9);
   {
     torch::NoGradGuard g;
     const ForwardResult r0 = model->forward(b), r1 = imported->forward(b);

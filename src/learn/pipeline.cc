@@ -103,6 +103,20 @@ bool ModelReadsRpm(const ModelConfig& config) {
   return config.structure.dynamics == Dynamics::kVehicle && config.delay.engine != EngineDelay::kNone;
 }
 
+ModelConfig SharedLoaderConfig(const std::vector<ModelConfig>& configs, double* history_s) {
+  if (configs.empty()) throw std::invalid_argument("SharedLoaderConfig: no models");
+  ModelConfig loader = configs.front();
+  double history = 0.0;
+  for (const ModelConfig& c : configs) {
+    if (std::abs(c.dt - loader.dt) > 1e-12)
+      throw std::invalid_argument("the models have different dt; evaluate them separately");
+    if (c.HasInitNetwork()) history = std::max(history, c.init.tau);
+    if (ModelReadsRpm(c)) loader = c;
+  }
+  if (history_s != nullptr) *history_s = history;
+  return loader;
+}
+
 double ChiSquare4Quantile(double p) {
   if (!(p > 0.0 && p < 1.0)) throw std::invalid_argument("ChiSquare4Quantile: p must be in (0, 1)");
   // CDF of chi^2 with 4 dof: 1 - exp(-x/2) (1 + x/2); monotone, so bisection on [0, 200].
@@ -149,9 +163,7 @@ TrajectoryBatch MakeBatch(const Dataset& dataset, const ModelConfig& config, int
     if (dataset.Has(c) || (c == kChRpm && !ModelReadsRpm(config))) continue;
     std::string log = "the dataset";
     for (const auto& info : dataset.logs)
-      if (!(info.status[static_cast<size_t>(c)] == ChannelStatus::kMeasured ||
-            info.status[static_cast<size_t>(c)] == ChannelStatus::kDerived ||
-            info.status[static_cast<size_t>(c)] == ChannelStatus::kDefault)) {
+      if (!info.Has(c)) {
         log = info.source;
         break;
       }

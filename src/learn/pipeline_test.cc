@@ -137,6 +137,22 @@ TEST(MakeBatch, RpmIsRequiredOnlyByModelsThatReadIt) {
   EXPECT_EQ(b.controls[0][0][0].item<double>(), Code(0, 0, kChThrottle));
 }
 
+TEST(SharedLoaderConfig, TakesTheLongestHistoryAndARpmReader) {
+  const ModelConfig cv = LoadPreset("constant_velocity");
+  ModelConfig long_tau = LoadPreset("bline");
+  long_tau.init.tau = 0.5;
+  double history = -1.0;
+  const ModelConfig loader = SharedLoaderConfig({cv, long_tau, LoadPreset("bline")}, &history);
+  EXPECT_DOUBLE_EQ(history, 0.5);
+  EXPECT_TRUE(ModelReadsRpm(loader));
+  SharedLoaderConfig({cv}, &history);
+  EXPECT_DOUBLE_EQ(history, 0.0);  // no init network
+  ModelConfig other_dt = cv;
+  other_dt.dt = 0.04;
+  EXPECT_THROW(SharedLoaderConfig({cv, other_dt}, nullptr), std::invalid_argument);
+  EXPECT_THROW(SharedLoaderConfig({}, nullptr), std::invalid_argument);
+}
+
 TEST(SubsetBatch, IsDeterministicSortedAndSized) {
   const Dataset d = SyntheticDataset(3, 60, 0.2, 0.0);
   std::vector<TrajectoryOrigin> o1, o2, o3;

@@ -291,6 +291,11 @@ struct LogInfo {
   size_t rows = 0;
   double dt_native = 0.0;
   std::array<ChannelStatus, kChannelCount> status{};
+  /// The log has data for the channel (measured, derived or defaulted), as Log::Has.
+  bool Has(ChannelId c) const {
+    const ChannelStatus s = status[static_cast<size_t>(c)];
+    return s == ChannelStatus::kMeasured || s == ChannelStatus::kDerived || s == ChannelStatus::kDefault;
+  }
 };
 
 struct Dataset {

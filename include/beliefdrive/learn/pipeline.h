@@ -28,6 +28,11 @@ struct TrajectoryOrigin {
 /// Whether a model reads the engine speed (false for constant velocity and for delay.engine: none).
 bool ModelReadsRpm(const ModelConfig& config);
 
+/// For one dataset serving several models (eval, ablate): a config to load it with (one that
+/// reads rpm when any model does) and, in *history_s, the longest history any model needs [s].
+/// @throws std::invalid_argument when `configs` is empty or the models' dt differ.
+ModelConfig SharedLoaderConfig(const std::vector<ModelConfig>& configs, double* history_s);
+
 /// Tensors of every trajectory of `dataset` for a model: the 22 model channels (ModelChannels()),
 /// x_0 at row `history_steps` of each window, the last round(tau / dt) history frames (0 for a
 /// model without init network), horizon `horizon_steps` (<= the dataset's; 0: the dataset's).
