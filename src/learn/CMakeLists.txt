@@ -1,17 +1,5 @@
-# Learning pipeline, dataset part: column mappings, log loading, resampling, trajectory cutting,
-# episode split and drop reports (docs/datasets.md). Plain C++; the LibTorch model builds on it.
-# Model configs and the model file format are here too: the LibTorch-free runtime reads them.
-beliefdrive_add_module(learn_data
-  SOURCES column_mapping.cc dataset.cc model_config.cc model_file.cc
-  DEPS beliefdrive_io beliefdrive_vehicle beliefdrive_belief yaml-cpp fmt::fmt)
-
-beliefdrive_add_test(learn_data_test SOURCES dataset_test.cc model_file_test.cc DEPS beliefdrive_learn_data)
-if(TARGET learn_data_test)
-  # The test checks configs/datasets/*.yaml against the built-in mapping and the documented format.
-  target_compile_definitions(learn_data_test PRIVATE BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
-endif()
-
-# The LibTorch part (hybrid model, training) when LibTorch is available; only `learn` links it.
+# The LibTorch half of learning (include/beliefdrive/learn/): the hybrid belief model, training,
+# evaluation and ablation. Only this module links LibTorch; it builds on beliefdrive_learn_data.
 if(BELIEFDRIVE_WITH_TORCH)
   include(${CMAKE_CURRENT_SOURCE_DIR}/torch.cmake)
 endif()

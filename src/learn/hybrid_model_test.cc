@@ -14,10 +14,10 @@
 
 #include "beliefdrive/io/error.h"
 #include "beliefdrive/learn/hybrid_model.h"
-#include "beliefdrive/learn/model_config.h"
+#include "beliefdrive/learn_data/model_config.h"
 #include "beliefdrive/learn/tensor_dual.h"
 #include "beliefdrive/learn/trainer.h"
-#include "beliefdrive/learn/model_file.h"
+#include "beliefdrive/learn_data/model_file.h"
 #include "beliefdrive/learn/torch_scalar.h"
 #include "beliefdrive/math/dual.h"
 #include "beliefdrive/vehicle/model.h"

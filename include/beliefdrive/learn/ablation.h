@@ -10,7 +10,7 @@
 #include <string>
 #include <vector>
 
-#include "beliefdrive/learn/model_config.h"
+#include "beliefdrive/learn_data/model_config.h"
 
 namespace beliefdrive::learn {
 

@@ -27,8 +27,8 @@
 
 #include <torch/torch.h>
 
-#include "beliefdrive/learn/model_config.h"
-#include "beliefdrive/learn/model_file.h"
+#include "beliefdrive/learn_data/model_config.h"
+#include "beliefdrive/learn_data/model_file.h"
 #include "beliefdrive/vehicle/model.h"
 #include "beliefdrive/vehicle/params.h"
 

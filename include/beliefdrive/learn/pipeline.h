@@ -8,7 +8,7 @@
 #include <string>
 #include <vector>
 
-#include "beliefdrive/learn/dataset.h"
+#include "beliefdrive/learn_data/dataset.h"
 #include "beliefdrive/learn/hybrid_model.h"
 
 namespace beliefdrive::learn {

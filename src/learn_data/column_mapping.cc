@@ -1,4 +1,4 @@
-#include "beliefdrive/learn/column_mapping.h"
+#include "beliefdrive/learn_data/column_mapping.h"
 
 #include <cmath>
 #include <fstream>

@@ -1,7 +1,7 @@
 // The model file read and written without LibTorch (what the runtime links): round trip of a
 // hand-made file, every truncation and a byte flip rejected naming the file, and the shipped
 // models under models/ loading with their provenance.
-#include "beliefdrive/learn/model_file.h"
+#include "beliefdrive/learn_data/model_file.h"
 
 #include <gtest/gtest.h>
 

@@ -1,4 +1,4 @@
-#include "beliefdrive/learn/model_file.h"
+#include "beliefdrive/learn_data/model_file.h"
 
 #include <cmath>
 #include <fstream>

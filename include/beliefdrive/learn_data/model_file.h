@@ -21,7 +21,7 @@
 #include <string>
 #include <vector>
 
-#include "beliefdrive/learn/model_config.h"
+#include "beliefdrive/learn_data/model_config.h"
 #include "beliefdrive/vehicle/params.h"
 
 namespace beliefdrive::learn {

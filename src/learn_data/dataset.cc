@@ -1,4 +1,4 @@
-#include "beliefdrive/learn/dataset.h"
+#include "beliefdrive/learn_data/dataset.h"
 
 #include "beliefdrive/math/hash.h"
 

@@ -17,8 +17,8 @@
 #include <utility>
 #include <vector>
 
-#include "beliefdrive/learn/channels.h"
-#include "beliefdrive/learn/column_mapping.h"
+#include "beliefdrive/learn_data/channels.h"
+#include "beliefdrive/learn_data/column_mapping.h"
 
 namespace beliefdrive::learn {
 

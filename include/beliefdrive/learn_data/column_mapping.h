@@ -20,7 +20,7 @@
 #include <string>
 #include <vector>
 
-#include "beliefdrive/learn/channels.h"
+#include "beliefdrive/learn_data/channels.h"
 
 namespace beliefdrive::learn {
 

@@ -1,4 +1,4 @@
-#include "beliefdrive/learn/model_config.h"
+#include "beliefdrive/learn_data/model_config.h"
 
 #include <cmath>
 #include <fstream>
