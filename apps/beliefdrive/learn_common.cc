@@ -12,7 +12,7 @@
 
 #include "beliefdrive/io/atomic_file.h"
 #include "beliefdrive/learn/delay_training.h"
-#include "beliefdrive/learn/model_file.h"
+#include "beliefdrive/learn_data/model_file.h"
 #include "beliefdrive/learn/pipeline.h"
 #include "beliefdrive/learn/trainer.h"
 #include "beliefdrive/vehicle/params.h"

@@ -6,7 +6,7 @@
 #include <fmt/format.h>
 #include <torch/torch.h>
 
-#include "beliefdrive/learn/model_file.h"
+#include "beliefdrive/learn_data/model_file.h"
 #include "beliefdrive/learn/pipeline.h"
 #include "beliefdrive/learn/trainer.h"
 #include "beliefdrive/vehicle/params.h"
