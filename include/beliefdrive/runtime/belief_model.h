@@ -1,0 +1,225 @@
+// The learned belief model evaluated without LibTorch for thousands of samples at once
+// (DESIGN.md 1, 2.2, 2.3, 6a). The model/workspace split of Crocoddyl and MuJoCo:
+//
+//   BeliefModel   loaded once from a .bdm model file; immutable, shared by every thread
+//   TerrainView   a perceived map packed for the rollout's queries; immutable, shared
+//   RolloutEngine per caller: a TBB arena and one workspace per worker thread, allocated on the
+//                 first call and reused (nothing allocates per call once the sizes are stable)
+//
+// One rollout takes N control sequences from one initial state x0 and its history, integrates the
+// mean of every sample and propagates the covariance of x~ = (p_x, p_y, yaw, v_x) along it
+// (learn_data/belief_step.h: the same step the LibTorch model trains), optionally with closed-loop
+// gains K (A - B K E, which leaves the mean unchanged). The init network runs once per call on
+// the history.
+//
+// Layouts (batch-by-time structure of arrays, state component major, sample minor):
+//   controls  [N][T][3]       sample-major input, u_t applied from step t to t + 1
+//   mean      [T+1][16][N]    mean states, mean(0) = x0
+//   cov       [T+1][10][N]    P over x~, packed upper triangle (belief::PackedIndex<4>)
+//   forces    [T][4][N]       F = F' + zeta_mu at each step (zero for constant velocity)
+//
+// SIMD: one sample block is one register (4, 8 or 16 floats); kernels exist for SSE2 (any x86-64),
+// AVX2+FMA and AVX-512, compiled in separate translation units and chosen at run time from the CPU
+// (Isa::kAuto), so the portable binary runs the widest the machine has. Threads take whole blocks;
+// every block is computed the same way whatever the thread count, so results do not depend on it.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <span>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "beliefdrive/learn_data/belief_step.h"
+#include "beliefdrive/learn_data/model_file.h"
+#include "beliefdrive/runtime/network.h"
+#include "beliefdrive/terrain/grid_map.h"
+#include "beliefdrive/vehicle/jacobians.h"
+
+namespace beliefdrive::runtime {
+
+/// Instruction sets with a kernel.
+enum class Isa { kAuto, kSse2, kAvx2, kAvx512 };
+std::string_view IsaName(Isa isa);
+/// "auto", "sse2", "avx2", "avx512". @throws std::invalid_argument naming the value.
+Isa ParseIsa(std::string_view name);
+/// The widest kernel this CPU can run.
+Isa BestIsa();
+/// True if the CPU can run `isa` (kAuto: always).
+bool IsaSupported(Isa isa);
+/// Floats per register (block size) of an ISA (kAuto: of BestIsa()).
+int IsaFloatLanes(Isa isa);
+
+/// The networks and constants of one model in one precision.
+template <class S>
+struct CompiledNets {
+  StepNet<S> mean, unc;
+  Mlp<S> engine, steer;  ///< zeta_e, zeta_delta networks (empty when not learned)
+  int scratch = 0;       ///< lanes of network scratch per block
+};
+
+/// A model file compiled for evaluation. Immutable after construction; share it between threads.
+class BeliefModel {
+ public:
+  /// @throws io::InputError naming the file for unreadable, truncated or corrupt files (checksum,
+  ///         syntax), and naming the field for a config or array this runtime cannot evaluate.
+  static BeliefModel Load(const std::string& path);
+  /// @param source names the model in error messages.
+  /// @throws io::InputError naming `source` and the field (missing, extra or misshapen arrays,
+  ///         unsupported switches).
+  static BeliefModel FromFile(const learn::ModelFile& file, const std::string& source);
+
+  const learn::ModelFile& file() const { return *file_; }
+  const learn::ModelConfig& config() const { return file_->config; }
+  const learn::StepSpec& spec() const { return spec_; }
+  const vehicle::Params<double>& params() const { return file_->params; }
+  const learn::NoiseConstants<double>& noise() const { return noise_; }
+  const InitNet<double>& init_net() const { return init_; }
+  template <class S>
+  const CompiledNets<S>& nets() const;
+  /// History frames the init network reads: round(tau / dt) (0 without an init network).
+  int history_frames() const { return history_frames_; }
+  /// Recurrent widths of zeta_mu and zeta_Q (0 for FNN / none).
+  int mean_hidden() const { return nets_d_.mean.hidden(); }
+  int unc_hidden() const { return nets_d_.unc.hidden(); }
+
+  /// Output of the init network for one history (double): h0 and c0 of zeta_mu / zeta_Q (zero where
+  /// the net is not initialised) and P0.
+  struct InitialBelief {
+    std::vector<double> h_mean, c_mean, h_unc, c_unc;
+    belief::SquareMat<double, 4> P0;
+  };
+  /// @param history  history_frames() frames of learn's history layout (16 states, 3 controls,
+  ///                 3 normal; oldest first), row-major
+  /// @param x0, u0, eta0  the frame at t0 (state, control applied at t0, terrain normal)
+  /// @throws std::invalid_argument if history has the wrong size.
+  InitialBelief Initialize(std::span<const double> history, const vehicle::State<double>& x0,
+                           const vehicle::Controls<double>& u0, const vehicle::Vec3<double>& eta0) const;
+
+ private:
+  BeliefModel() = default;
+  std::shared_ptr<const learn::ModelFile> file_;
+  learn::StepSpec spec_;
+  learn::NoiseConstants<double> noise_;
+  InitNet<double> init_;
+  CompiledNets<double> nets_d_;
+  CompiledNets<float> nets_f_;
+  int history_frames_ = 0;
+  int init_offset_p0_ = 0;  ///< first P0 entry in the init output
+  bool init_mean_ = false, init_unc_ = false;
+};
+
+/// Terrain layers (elevation, normal_vectors_x/y/z) of a map packed cell-interleaved for the
+/// rollout: one 16-byte record per cell, so a bilinear stencil reads four records. Built once per
+/// map update. Queries match terrain::LayerSampler::Interpolate (bilinear between cell centres,
+/// clamped at the border); an unknown (NaN) or out-of-map query falls back to flat ground at the
+/// body height with the normal straight up, as the simulator's sensors do, and is counted.
+class TerrainView {
+ public:
+  /// @throws std::invalid_argument naming a missing layer.
+  explicit TerrainView(const terrain::GridMap& map);
+  struct Cell {
+    float z, nx, ny, nz;
+  };
+  const Cell* cells() const { return cells_.data(); }
+  int size_x() const { return size_x_; }
+  int size_y() const { return size_y_; }
+  double top_x() const { return top_x_; }
+  double top_y() const { return top_y_; }
+  double resolution() const { return resolution_; }
+  /// World-frame (z, nx, ny, nz) at (x, y) by bilinear interpolation; false (and *out untouched) if
+  /// unknown or outside.
+  bool Query(double x, double y, Cell* out) const;
+
+ private:
+  std::vector<Cell> cells_;  ///< column-major like the grid map: (i, j) at i + j * size_x
+  int size_x_ = 0, size_y_ = 0;
+  double top_x_ = 0.0, top_y_ = 0.0, resolution_ = 1.0;
+};
+
+/// What the vehicle sees of the terrain at a state: the simulator's sensor model (per-wheel
+/// elevation and normals at the contact points, rotated into the yaw-aligned body frame, and their
+/// normalised mean), for one state in double. `terrain` may be null (flat at p_z). Returns false if
+/// a wheel fell back to flat ground.
+bool TerrainAt(const TerrainView* terrain, const vehicle::Params<double>& geometry, const vehicle::State<double>& x,
+               vehicle::TerrainInputs<double>* out);
+
+/// One rollout's inputs.
+template <class S>
+struct RolloutRequest {
+  vehicle::State<double> x0{};
+  std::vector<double> history;          ///< BeliefModel::history_frames() x learn's 22 channels
+  vehicle::Controls<double> init_control{};  ///< the control of the t0 frame the init network sees
+  int samples = 0;
+  int horizon = 0;
+  std::span<const S> controls;          ///< [samples][horizon][3]
+  const TerrainView* terrain = nullptr; ///< null: flat ground at the body height, normal up
+  const vehicle::FeedbackGains* gains = nullptr;  ///< null: open loop
+  /// Optional normals [samples][horizon][3] (yaw-aligned body frame) used instead of the map, with
+  /// ground at the body height (the training-time terrain inputs; parity tests and replays).
+  std::span<const S> normals;
+};
+
+template <class S>
+struct RolloutResult {
+  int samples = 0, horizon = 0;
+  std::vector<S> mean;    ///< [T+1][16][N]
+  std::vector<S> cov;     ///< [T+1][10][N]
+  std::vector<S> forces;  ///< [T][4][N]
+  int64_t unknown_terrain_queries = 0;  ///< wheel queries that fell back to flat ground
+
+  S Mean(int t, int state, int n) const { return mean[(static_cast<std::size_t>(t) * 16 + state) * samples + n]; }
+  S Cov(int t, int r, int c, int n) const {
+    const int lo = r < c ? r : c, hi = r < c ? c : r;
+    return cov[(static_cast<std::size_t>(t) * 10 + belief::PackedIndex<4>(lo, hi)) * samples + n];
+  }
+  S Force(int t, int k, int n) const { return forces[(static_cast<std::size_t>(t) * 4 + k) * samples + n]; }
+};
+
+struct RolloutOptions {
+  int threads = 1;     ///< worker threads (TBB arena)
+  Isa isa = Isa::kAuto;
+};
+
+/// Runs rollouts of one model. Not thread-safe itself (one engine per calling thread); the model
+/// and terrain are shared read-only.
+class RolloutEngine {
+ public:
+  /// @throws std::invalid_argument for threads < 1 or an ISA the CPU lacks.
+  RolloutEngine(const BeliefModel& model, RolloutOptions options = {});
+  ~RolloutEngine();
+  RolloutEngine(const RolloutEngine&) = delete;
+  RolloutEngine& operator=(const RolloutEngine&) = delete;
+
+  Isa isa() const { return isa_; }
+  int threads() const { return options_.threads; }
+
+  /// @throws std::invalid_argument for sizes that disagree (controls, history, normals) or
+  ///         non-finite x0 / history. Non-finite controls propagate as NaN into that sample only.
+  void Rollout(const RolloutRequest<float>& request, RolloutResult<float>* result);
+  void Rollout(const RolloutRequest<double>& request, RolloutResult<double>* result);
+
+ private:
+  template <class S>
+  void RolloutImpl(const RolloutRequest<S>& request, RolloutResult<S>* result);
+  struct Impl;
+  const BeliefModel& model_;
+  RolloutOptions options_;
+  Isa isa_;
+  std::unique_ptr<Impl> impl_;
+};
+
+/// Floating-point operations of one sample-step of this model (arithmetic and transcendental calls,
+/// counted by evaluating the same step on math::Counted), without terrain queries.
+struct StepFlops {
+  uint64_t arithmetic = 0;
+  uint64_t transcendentals = 0;
+};
+StepFlops CountStepFlops(const BeliefModel& model, bool with_gains);
+
+/// FP32 FMA peak of `threads` threads running the given ISA's widest FMA [GFLOP/s] (2 flops per
+/// lane per FMA; SSE2 has no FMA: a multiply and an add).
+double MeasurePeakGflops(Isa isa, int threads);
+
+}  // namespace beliefdrive::runtime

@@ -1,0 +1,19 @@
+# The batched belief-model runtime (include/beliefdrive/runtime/, docs/runtime.md): no LibTorch, no
+# MuJoCo. The rollout kernel is compiled once per instruction set; belief_model.cc (baseline
+# x86-64) picks one at run time, so the portable binary runs AVX-512 where the CPU has it and SSE2
+# on any x86-64.
+beliefdrive_add_module(runtime
+  SOURCES belief_model.cc rollout_sse2.cc rollout_avx2.cc rollout_avx512.cc
+  DEPS beliefdrive_learn_data beliefdrive_vehicle beliefdrive_belief beliefdrive_terrain TBB::tbb fmt::fmt)
+if(NOT BELIEFDRIVE_NATIVE)
+  set_source_files_properties(rollout_avx2.cc PROPERTIES COMPILE_OPTIONS "-mavx2;-mfma")
+  # GCC 12 reports a false maybe-uninitialized inside its AVX-512 intrinsics headers (see
+  # cmake/BeliefdriveOptions.cmake); it is not in our code.
+  set_source_files_properties(rollout_avx512.cc PROPERTIES COMPILE_OPTIONS
+    "-mavx512f;-mavx512cd;-mavx512dq;-mavx512bw;-mavx512vl;-mavx2;-mfma;-Wno-maybe-uninitialized;-Wno-uninitialized")
+endif()
+
+beliefdrive_add_test(runtime_test SOURCES runtime_test.cc DEPS beliefdrive_runtime)
+if(TARGET runtime_test)
+  target_compile_definitions(runtime_test PRIVATE BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+endif()

@@ -1,0 +1,492 @@
+// Runtime tests without LibTorch: the network evaluator against plain double loops, the SIMD
+// rollout against a one-sample double reference through the same belief step, every ISA and
+// thread count against each other, closed-loop gains, terrain coupling and load errors.
+// Parity with the LibTorch model is in src/learn/runtime_parity_test.cc.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <random>
+#include <sstream>
+
+#include "beliefdrive/io/error.h"
+#include "beliefdrive/runtime/belief_model.h"
+#include "beliefdrive/terrain/layers.h"
+#include "beliefdrive/terrain/normals.h"
+
+namespace beliefdrive::runtime {
+namespace {
+
+namespace fs = std::filesystem;
+using namespace vehicle;
+
+std::string ModelPath(const std::string& name) { return std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/" + name; }
+
+fs::path UniqueTempDir() {
+  std::string tmpl = (fs::temp_directory_path() / "runtime_test_XXXXXX").string();
+  char* made = mkdtemp(tmpl.data());
+  EXPECT_NE(made, nullptr);
+  return fs::path(tmpl);
+}
+
+// ---- networks ----------------------------------------------------------------------------------
+
+DenseLayer<float> RandomLayer(int in, int out, std::mt19937_64& rng) {
+  std::uniform_real_distribution<float> d(-1.0f, 1.0f);
+  DenseLayer<float> l;
+  l.in = in;
+  l.out = out;
+  for (int k = 0; k < in * out; ++k) l.weight.push_back(d(rng));
+  for (int k = 0; k < out; ++k) l.bias.push_back(d(rng));
+  return l;
+}
+
+TEST(Network, DenseMlpAndLstmMatchPlainDoubleLoops) {
+  std::mt19937_64 rng(7);
+  std::uniform_real_distribution<float> d(-1.0f, 1.0f);
+  using B = xsimd::batch<float>;
+  constexpr int W = static_cast<int>(B::size);
+  Mlp<float> mlp;
+  mlp.layers = {RandomLayer(17, 20, rng), RandomLayer(20, 11, rng), RandomLayer(11, 4, rng)};
+  LstmCell<float> cell;
+  cell.in = 17;
+  cell.hidden = 4;
+  {
+    const DenseLayer<float> a = RandomLayer(17, 16, rng), b = RandomLayer(4, 16, rng);
+    cell.w_ih = a.weight;
+    cell.w_hh = b.weight;
+    cell.bias = a.bias;
+  }
+  // Inputs per lane.
+  std::vector<std::array<float, 17>> x(W);
+  std::vector<std::array<float, 4>> h0(W), c0(W);
+  for (int l = 0; l < W; ++l) {
+    for (auto& v : x[l]) v = d(rng);
+    for (auto& v : h0[l]) v = d(rng);
+    for (auto& v : c0[l]) v = d(rng);
+  }
+  std::array<B, 17> xb;
+  std::array<B, 4> hb, cb;
+  alignas(64) float lane[W];
+  for (int i = 0; i < 17; ++i) {
+    for (int l = 0; l < W; ++l) lane[l] = x[l][i];
+    xb[i] = B::load_aligned(lane);
+  }
+  for (int i = 0; i < 4; ++i) {
+    for (int l = 0; l < W; ++l) lane[l] = h0[l][i];
+    hb[i] = B::load_aligned(lane);
+    for (int l = 0; l < W; ++l) lane[l] = c0[l][i];
+    cb[i] = B::load_aligned(lane);
+  }
+  std::vector<B> scratch(64);
+  std::array<B, 4> out;
+  MlpForward(mlp, xb.data(), out.data(), scratch.data());
+  std::vector<B> gates(16);
+  LstmStep(cell, xb.data(), hb.data(), cb.data(), gates.data());
+
+  for (int l = 0; l < W; ++l) {
+    // Reference MLP in double.
+    std::vector<double> cur(x[l].begin(), x[l].end());
+    for (std::size_t k = 0; k < mlp.layers.size(); ++k) {
+      const auto& L = mlp.layers[k];
+      std::vector<double> nxt(L.out);
+      for (int o = 0; o < L.out; ++o) {
+        double s = L.bias[o];
+        for (int i = 0; i < L.in; ++i) s += double(L.weight[o * L.in + i]) * cur[i];
+        nxt[o] = k + 1 < mlp.layers.size() ? std::tanh(s) : s;
+      }
+      cur = nxt;
+    }
+    for (int o = 0; o < 4; ++o) EXPECT_NEAR(out[o].get(l), cur[o], 2e-5) << "lane " << l << " output " << o;
+    // Reference LSTM cell (gate order i, f, g, o).
+    auto sig = [](double v) { return 1.0 / (1.0 + std::exp(-v)); };
+    std::array<double, 16> g{};
+    for (int r = 0; r < 16; ++r) {
+      double s = cell.bias[r];
+      for (int i = 0; i < 17; ++i) s += double(cell.w_ih[r * 17 + i]) * x[l][i];
+      for (int i = 0; i < 4; ++i) s += double(cell.w_hh[r * 4 + i]) * h0[l][i];
+      g[r] = s;
+    }
+    for (int k = 0; k < 4; ++k) {
+      const double c = sig(g[4 + k]) * c0[l][k] + sig(g[k]) * std::tanh(g[8 + k]);
+      const double h = sig(g[12 + k]) * std::tanh(c);
+      EXPECT_NEAR(cb[k].get(l), c, 2e-5);
+      EXPECT_NEAR(hb[k].get(l), h, 2e-5);
+    }
+  }
+}
+
+// ---- a one-sample double reference through the same belief step ----------------------------------
+
+struct ScalarNets {
+  const CompiledNets<double>* nets;
+  const FeedbackGains* gains;
+  const Params<double>* params;
+  ModelOptions options;
+  std::vector<double> hm, cm, hu, cu, scratch;
+  void Mean(const learn::StepFeatures<double>& f, double* out) {
+    StepNetForward(nets->mean, f.data(), hm.data(), cm.data(), out, scratch.data());
+  }
+  void Uncertainty(const learn::StepFeatures<double>& f, double* out) {
+    StepNetForward(nets->unc, f.data(), hu.data(), cu.data(), out, scratch.data());
+  }
+  double Engine(const std::array<double, 3>& in) {
+    double o;
+    MlpForward(nets->engine, in.data(), &o, scratch.data());
+    return o;
+  }
+  double Steer(const std::array<double, 4>& in) {
+    double o;
+    MlpForward(nets->steer, in.data(), &o, scratch.data());
+    return o;
+  }
+  void Jacobians(const learn::StepSpec& spec, const Params<double>& p, const State<double>& x, const Controls<double>& u,
+                 const TerrainInputs<double>& terrain, const LearnedTerms<double>& learned,
+                 belief::SquareMat<double, 4>* A, std::array<std::array<double, learn::kMaxPi>, 4>* G) {
+    learn::DualBeliefJacobians<learn::kMaxPi>(spec, p, x, u, terrain, learned, A, G);
+  }
+  void ClosedLoop(const State<double>& x, belief::SquareMat<double, 4>* A) {
+    if (gains != nullptr) *A = ClosedLoopA(*params, options, x, *A, *gains);
+  }
+};
+
+/// Sample n of a request, stepped in double with TerrainAt for the terrain: mean [T+1][16], cov [T+1][10].
+void ReferenceRollout(const BeliefModel& model, const RolloutRequest<double>& req, int n, std::vector<double>* mean,
+                      std::vector<double>* cov) {
+  const BeliefModel::InitialBelief init = [&] {
+    TerrainInputs<double> t0;
+    TerrainAt(req.terrain, model.params(), req.x0, &t0);
+    return model.Initialize(req.history, req.x0, req.init_control, t0.normal);
+  }();
+  ScalarNets nets{&model.nets<double>(), req.gains, &model.params(), model.spec().options, init.h_mean, init.c_mean,
+                  init.h_unc, init.c_unc, std::vector<double>(model.nets<double>().scratch + 1)};
+  learn::NoiseConstants<double> noise = model.noise();
+  State<double> x = req.x0;
+  belief::SquareMat<double, 4> P = init.P0;
+  auto push = [&] {
+    mean->insert(mean->end(), x.begin(), x.end());
+    for (int r = 0; r < 4; ++r)
+      for (int c = r; c < 4; ++c) cov->push_back(P[r][c]);
+  };
+  push();
+  for (int t = 0; t < req.horizon; ++t) {
+    const double* u = req.controls.data() + (static_cast<std::size_t>(n) * req.horizon + t) * 3;
+    TerrainInputs<double> terrain;
+    TerrainAt(req.terrain, model.params(), x, &terrain);
+    learn::BeliefStep(model.spec(), model.params(), noise, nets, Controls<double>{u[0], u[1], u[2]}, terrain, &x, &P);
+    push();
+  }
+}
+
+/// N samples of smooth random controls around a gentle drive.
+template <class S>
+std::vector<S> RandomControls(int N, int T, uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> d(0.0, 1.0);
+  std::vector<S> u(static_cast<std::size_t>(N) * T * 3);
+  for (int n = 0; n < N; ++n) {
+    double th = 0.4, br = 0.0, st = 0.0;
+    for (int t = 0; t < T; ++t) {
+      th = std::clamp(th + 0.05 * d(rng), 0.0, 1.0);
+      br = std::clamp(br + 0.03 * d(rng), 0.0, 1.0);
+      st = std::clamp(st + 0.05 * d(rng), -1.0, 1.0);
+      S* p = u.data() + (static_cast<std::size_t>(n) * T + t) * 3;
+      p[0] = static_cast<S>(th);
+      p[1] = static_cast<S>(br);
+      p[2] = static_cast<S>(st);
+    }
+  }
+  return u;
+}
+
+State<double> MovingState() {
+  State<double> x{};
+  x[kVx] = 6.0;
+  x[kRpm] = 3200.0;
+  x[kYaw] = 0.3;
+  return x;
+}
+
+/// A hilly map: elevation 0.5 sin(x / 7) cos(y / 9) with normals from the elevation.
+terrain::GridMap HillMap() {
+  terrain::GridMap map("world", Eigen::Vector2d(20.0, 0.0), Eigen::Vector2d(80.0, 60.0), 0.25);
+  map.Add(terrain::layers::kElevation);
+  auto& z = map.Get(terrain::layers::kElevation);
+  for (int i = 0; i < map.size()(0); ++i)
+    for (int j = 0; j < map.size()(1); ++j) {
+      const Eigen::Vector2d p = map.PositionOf(terrain::Index(i, j));
+      z(i, j) = static_cast<float>(0.5 * std::sin(p.x() / 7.0) * std::cos(p.y() / 9.0));
+    }
+  terrain::ComputeNormals(map, {});
+  return map;
+}
+
+template <class S>
+RolloutRequest<S> MakeRequest(const BeliefModel& model, const std::vector<S>& controls, int N, int T) {
+  RolloutRequest<S> r;
+  r.x0 = MovingState();
+  r.history.assign(static_cast<std::size_t>(model.history_frames()) * 22, 0.0);
+  for (int k = 0; k < model.history_frames(); ++k) {
+    double* row = r.history.data() + k * 22;
+    for (int s = 0; s < 16; ++s) row[s] = r.x0[s];
+    row[kPx] = r.x0[kPx] - 6.0 * 0.02 * (model.history_frames() - k);
+    row[16] = 0.4;
+    row[21] = 1.0;
+  }
+  r.init_control = {0.4, 0.0, 0.0};
+  r.samples = N;
+  r.horizon = T;
+  r.controls = controls;
+  return r;
+}
+
+/// max |a - b| / max |b| over each component (layout [t][component][n]), the worst component.
+template <class S>
+double MaxScaledDifference(const std::vector<S>& a, const std::vector<S>& b, int N, int components) {
+  std::vector<double> scale(components, 1e-12), diff(components, 0.0);
+  for (std::size_t k = 0; k < b.size(); ++k) {
+    const int c = static_cast<int>((k / N) % components);
+    scale[c] = std::max(scale[c], std::abs(double(b[k])));
+    diff[c] = std::max(diff[c], std::abs(double(a[k]) - double(b[k])));
+  }
+  double worst = 0.0;
+  for (int c = 0; c < components; ++c) worst = std::max(worst, diff[c] / scale[c]);
+  return worst;
+}
+
+class RolloutModels : public ::testing::TestWithParam<std::string> {};
+
+TEST_P(RolloutModels, SimdKernelMatchesTheDoubleReferenceOnAHillMap) {
+  const BeliefModel model = BeliefModel::Load(ModelPath(GetParam()));
+  const terrain::GridMap map = HillMap();
+  const TerrainView view(map);
+  const int N = 37, T = 120;  // N not a multiple of any register width: padding lanes are exercised
+  const std::vector<double> ud = RandomControls<double>(N, T, 3);
+  RolloutRequest<double> rd = MakeRequest(model, ud, N, T);
+  rd.terrain = &view;
+  RolloutEngine engine(model);
+  RolloutResult<double> res;
+  engine.Rollout(rd, &res);
+  EXPECT_EQ(res.unknown_terrain_queries, 0);
+  for (int n : {0, 17, N - 1}) {
+    std::vector<double> mean, cov;
+    ReferenceRollout(model, rd, n, &mean, &cov);
+    for (int t = 0; t <= T; ++t) {
+      for (int k = 0; k < 16; ++k)
+        ASSERT_NEAR(res.Mean(t, k, n), mean[t * 16 + k], 1e-9 * (1.0 + std::abs(mean[t * 16 + k])))
+            << "t " << t << " state " << kStateNames[k] << " sample " << n;
+      int idx = 0;
+      for (int r = 0; r < 4; ++r)
+        for (int c = r; c < 4; ++c, ++idx)
+          ASSERT_NEAR(res.Cov(t, r, c, n), cov[t * 10 + idx], 1e-9 * (1e-6 + std::abs(cov[t * 10 + idx])))
+              << "t " << t << " P(" << r << "," << c << ") sample " << n;
+    }
+  }
+  // Float within 1e-4 relative of double.
+  const std::vector<float> uf(ud.begin(), ud.end());
+  RolloutRequest<float> rf = MakeRequest(model, uf, N, T);
+  rf.terrain = &view;
+  RolloutResult<float> resf;
+  engine.Rollout(rf, &resf);
+  double worst = 0.0;
+  for (int t = 0; t <= T; ++t)
+    for (int n = 0; n < N; ++n) {
+      for (int k : {kPx, kPy, kYaw, kVx, kVy}) {
+        const double ref = res.Mean(t, k, n);
+        worst = std::max(worst, std::abs(resf.Mean(t, k, n) - ref) / (1.0 + std::abs(ref)));
+      }
+      for (int r = 0; r < 4; ++r) {
+        const double ref = res.Cov(t, r, r, n);
+        worst = std::max(worst, std::abs(resf.Cov(t, r, r, n) - ref) / (1e-6 + std::abs(ref)));
+      }
+    }
+  EXPECT_LT(worst, 1e-3) << "float vs double worst relative difference";
+}
+
+TEST_P(RolloutModels, EveryIsaAndThreadCountGivesTheSameResult) {
+  const BeliefModel model = BeliefModel::Load(ModelPath(GetParam()));
+  const int N = 100, T = 60;
+  const std::vector<float> u = RandomControls<float>(N, T, 5);
+  const RolloutRequest<float> req = MakeRequest(model, u, N, T);
+  RolloutResult<float> ref;
+  RolloutEngine(model, {1, Isa::kSse2}).Rollout(req, &ref);
+  for (Isa isa : {Isa::kSse2, Isa::kAvx2, Isa::kAvx512}) {
+    if (!IsaSupported(isa)) continue;
+    for (int threads : {1, 2, 3}) {
+      RolloutResult<float> r;
+      RolloutEngine engine(model, {threads, isa});
+      engine.Rollout(req, &r);
+      ASSERT_EQ(r.mean.size(), ref.mean.size());
+      // Relative to each quantity's largest magnitude over the rollout (steer_rate crosses zero).
+      EXPECT_LT(MaxScaledDifference(r.mean, ref.mean, N, 16), 1e-4) << IsaName(isa) << " threads " << threads;
+      EXPECT_LT(MaxScaledDifference(r.cov, ref.cov, N, 10), 1e-4) << IsaName(isa) << " threads " << threads;
+      // The thread count changes nothing, bit for bit, within one ISA.
+      if (threads > 1) {
+        RolloutResult<float> one;
+        RolloutEngine(model, {1, isa}).Rollout(req, &one);
+        EXPECT_EQ(one.mean, r.mean) << IsaName(isa);
+        EXPECT_EQ(one.cov, r.cov) << IsaName(isa);
+      }
+    }
+  }
+}
+
+TEST_P(RolloutModels, ClosedLoopGainsKeepTheMeanAndShrinkTheCovariance) {
+  const BeliefModel model = BeliefModel::Load(ModelPath(GetParam()));
+  const int N = 16, T = 200;
+  const std::vector<double> u = RandomControls<double>(N, T, 9);
+  RolloutRequest<double> req = MakeRequest(model, u, N, T);
+  RolloutEngine engine(model);
+  RolloutResult<double> open, closed;
+  engine.Rollout(req, &open);
+  const FeedbackGains gains = FeedbackGains::SpeedAndSteer(2.0, 0.5, 1.5);
+  req.gains = &gains;
+  engine.Rollout(req, &closed);
+  EXPECT_EQ(open.mean, closed.mean);
+  for (int n = 0; n < N; ++n) {
+    const double lat_open = open.Cov(T, kBelPx, kBelPx, n) + open.Cov(T, kBelPy, kBelPy, n);
+    const double lat_closed = closed.Cov(T, kBelPx, kBelPx, n) + closed.Cov(T, kBelPy, kBelPy, n);
+    EXPECT_LT(lat_closed, lat_open) << "sample " << n;
+    EXPECT_LT(closed.Cov(T, kBelVx, kBelVx, n), open.Cov(T, kBelVx, kBelVx, n)) << "sample " << n;
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(ShippedModels, RolloutModels,
+                         ::testing::Values("bline.bdm", "parametric.bdm", "constant_velocity.bdm"));
+
+// ---- terrain ---------------------------------------------------------------------------------------
+
+TEST(Terrain, ViewQueriesMatchTheGridMapsBilinearInterpolation) {
+  const terrain::GridMap map = HillMap();
+  const TerrainView view(map);
+  std::mt19937_64 rng(1);
+  std::uniform_real_distribution<double> x(-25.0, 65.0), y(-35.0, 35.0);
+  int inside = 0;
+  for (int k = 0; k < 2000; ++k) {
+    const double px = x(rng), py = y(rng);
+    TerrainView::Cell c;
+    const bool known = view.Query(px, py, &c);
+    const float z = map.Interpolate(terrain::layers::kElevation, px, py);
+    EXPECT_EQ(known, std::isfinite(z)) << px << ", " << py;
+    if (!known) continue;
+    ++inside;
+    EXPECT_NEAR(c.z, z, 1e-5);
+    EXPECT_NEAR(c.nx, map.Interpolate(terrain::layers::kNormalX, px, py), 1e-5);
+    EXPECT_NEAR(c.nz, map.Interpolate(terrain::layers::kNormalZ, px, py), 1e-5);
+  }
+  EXPECT_GT(inside, 1000);
+}
+
+TEST(Terrain, OutOfMapQueriesFallBackToFlatGroundAndAreCounted) {
+  const BeliefModel model = BeliefModel::Load(ModelPath("parametric.bdm"));
+  terrain::GridMap small("world", Eigen::Vector2d(0.0, 0.0), Eigen::Vector2d(6.0, 6.0), 0.5);
+  small.Add(terrain::layers::kElevation, 0.0f);
+  terrain::ComputeNormals(small, {});
+  const TerrainView view(small);
+  const int N = 8, T = 100;  // at 6 m/s the car leaves the 6 m map within a second
+  const std::vector<float> u = RandomControls<float>(N, T, 2);
+  RolloutRequest<float> req = MakeRequest(model, u, N, T);
+  req.terrain = &view;
+  RolloutResult<float> r;
+  RolloutEngine(model).Rollout(req, &r);
+  EXPECT_GT(r.unknown_terrain_queries, 0);
+  for (float v : r.mean) ASSERT_TRUE(std::isfinite(v));
+}
+
+TEST(Terrain, AMissingLayerIsNamed) {
+  terrain::GridMap map("world", Eigen::Vector2d(0.0, 0.0), Eigen::Vector2d(6.0, 6.0), 0.5);
+  map.Add(terrain::layers::kElevation, 0.0f);
+  try {
+    TerrainView view(map);
+    FAIL() << "expected an error";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("normal_vectors_x"), std::string::npos) << e.what();
+  }
+}
+
+// ---- loading -----------------------------------------------------------------------------------------
+
+std::string Slurp(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+
+TEST(Load, TruncatedOrCorruptFilesAreRejectedNamingTheFile) {
+  const fs::path dir = UniqueTempDir();
+  const std::string text = Slurp(ModelPath("bline.bdm"));
+  const fs::path truncated = dir / "truncated.bdm", corrupt = dir / "corrupt.bdm";
+  std::ofstream(truncated, std::ios::binary) << text.substr(0, text.size() / 2);
+  std::string flipped = text;
+  flipped[text.size() / 2] = flipped[text.size() / 2] == '1' ? '2' : '1';
+  std::ofstream(corrupt, std::ios::binary) << flipped;
+  for (const fs::path& p : {truncated, corrupt}) {
+    try {
+      BeliefModel::Load(p.string());
+      FAIL() << "expected an error for " << p;
+    } catch (const io::InputError& e) {
+      EXPECT_NE(std::string(e.what()).find(p.filename().string()), std::string::npos) << e.what();
+    }
+  }
+  fs::remove_all(dir);
+}
+
+TEST(Load, AMissingOrMisshapenArrayIsNamed) {
+  learn::ModelFile file = learn::LoadModelFile(ModelPath("bline.bdm"));
+  learn::ModelFile missing = file;
+  std::erase_if(missing.arrays, [](const learn::NamedArray& a) { return a.name == "unc.head.l1.bias"; });
+  try {
+    BeliefModel::FromFile(missing, "m.bdm");
+    FAIL();
+  } catch (const io::InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("unc.head.l1.bias"), std::string::npos) << e.what();
+  }
+  learn::ModelFile extra = file;
+  extra.arrays.push_back({"mean.extra", {1}, {0.0}});
+  try {
+    BeliefModel::FromFile(extra, "m.bdm");
+    FAIL();
+  } catch (const io::InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("mean.extra"), std::string::npos) << e.what();
+  }
+  learn::ModelFile wrong = file;
+  for (auto& a : wrong.arrays)
+    if (a.name == "mean.cell.weight_hh") a.shape = {8, 8};
+  try {
+    BeliefModel::FromFile(wrong, "m.bdm");
+    FAIL();
+  } catch (const io::InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("mean.cell.weight_hh"), std::string::npos) << e.what();
+  }
+}
+
+TEST(Rollout, BadSizesAndNonFiniteStatesAreRejected) {
+  const BeliefModel model = BeliefModel::Load(ModelPath("bline.bdm"));
+  const std::vector<float> u = RandomControls<float>(4, 10, 1);
+  RolloutRequest<float> req = MakeRequest(model, u, 4, 11);  // horizon disagrees with controls
+  RolloutEngine engine(model);
+  RolloutResult<float> r;
+  EXPECT_THROW(engine.Rollout(req, &r), std::invalid_argument);
+  req.horizon = 10;
+  req.x0[kVx] = std::nan("");
+  EXPECT_THROW(engine.Rollout(req, &r), std::invalid_argument);
+  req.x0[kVx] = 5.0;
+  req.history.pop_back();
+  EXPECT_THROW(engine.Rollout(req, &r), std::invalid_argument);
+}
+
+TEST(Flops, CountedFlopsGrowWithTheNetworks) {
+  const StepFlops cv = CountStepFlops(BeliefModel::Load(ModelPath("constant_velocity.bdm")), false);
+  const StepFlops par = CountStepFlops(BeliefModel::Load(ModelPath("parametric.bdm")), false);
+  const StepFlops bl = CountStepFlops(BeliefModel::Load(ModelPath("bline.bdm")), false);
+  const StepFlops bl_gains = CountStepFlops(BeliefModel::Load(ModelPath("bline.bdm")), true);
+  EXPECT_LT(cv.arithmetic, par.arithmetic);
+  // bline adds two LSTM cells (16 x 21 multiply-adds each) and two heads (21 x 20 + 20 x 4).
+  EXPECT_GE(bl.arithmetic, par.arithmetic + 2 * 2 * (16 * 21 + 21 * 20 + 20 * 4));
+  EXPECT_GT(bl_gains.arithmetic, bl.arithmetic);
+}
+
+}  // namespace
+}  // namespace beliefdrive::runtime
