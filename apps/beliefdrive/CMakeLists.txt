@@ -1,11 +1,12 @@
-add_executable(beliefdrive main.cc vehicle_command.cc demo_command.cc world_command.cc generate_command.cc progress.cc)
-target_link_libraries(beliefdrive PRIVATE beliefdrive_vehicle beliefdrive_sim CLI11::CLI11 fmt::fmt)
+add_executable(beliefdrive main.cc vehicle_command.cc demo_command.cc world_command.cc generate_command.cc progress.cc
+  bench_command.cc)
+target_link_libraries(beliefdrive PRIVATE beliefdrive_vehicle beliefdrive_sim beliefdrive_runtime CLI11::CLI11 fmt::fmt)
+target_compile_definitions(beliefdrive PRIVATE BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 if(TARGET beliefdrive_learn)
   # train / eval / ablate need LibTorch (BELIEFDRIVE_WITH_TORCH).
   target_sources(beliefdrive PRIVATE train_command.cc eval_command.cc ablate_command.cc learn_common.cc)
   target_link_libraries(beliefdrive PRIVATE beliefdrive_learn)
-  target_compile_definitions(beliefdrive PRIVATE BELIEFDRIVE_HAVE_LEARN=1
-                             BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  target_compile_definitions(beliefdrive PRIVATE BELIEFDRIVE_HAVE_LEARN=1)
   if(BELIEFDRIVE_BUILD_TESTS)
     add_test(NAME learn_cli_test COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/learn_cli_test.sh $<TARGET_FILE:beliefdrive>
              ${CMAKE_CURRENT_BINARY_DIR}/learn_cli_test_work ${PROJECT_SOURCE_DIR})

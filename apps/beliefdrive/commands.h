@@ -10,6 +10,7 @@ void RegisterVehicleCommands(CLI::App& app);
 void RegisterDemoCommand(CLI::App& app);
 void RegisterWorldCommands(CLI::App& app);
 void RegisterGenerateCommand(CLI::App& app);
+void RegisterBenchCommands(CLI::App& app);
 #ifdef BELIEFDRIVE_HAVE_LEARN
 void RegisterTrainCommand(CLI::App& app);
 void RegisterEvalCommand(CLI::App& app);

@@ -18,6 +18,7 @@ int main(int argc, char** argv) {
   beliefdrive::app::RegisterDemoCommand(app);
   beliefdrive::app::RegisterWorldCommands(app);
   beliefdrive::app::RegisterGenerateCommand(app);
+  beliefdrive::app::RegisterBenchCommands(app);
 #ifdef BELIEFDRIVE_HAVE_LEARN
   beliefdrive::app::RegisterTrainCommand(app);
   beliefdrive::app::RegisterEvalCommand(app);

@@ -1,5 +1,7 @@
 #include "beliefdrive/learn/hybrid_model.h"
 
+#include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <set>
 #include <stdexcept>
@@ -150,12 +152,6 @@ std::vector<std::string> TrainableFitConstants(const ModelConfig& config) {
 
 namespace {
 
-/// Input scaling of the network features: RPM in kRPM (paper), steering (CAN deg) / 100,
-/// forces in kN (F_r, rad/s^2, unscaled).
-constexpr double kRpmScale = 1e-3;
-constexpr double kSteerScale = 1e-2;
-constexpr double kForceScale = 1e-3;
-constexpr int kBaseFeatures = 13;  // v_x, v_y, yaw_rate, b, e, delta, delta_rate, u (3), eta (3)
 
 struct MlpImpl : torch::nn::Module {
   MlpImpl(int64_t in, const std::vector<int64_t>& hidden, int64_t out, double last_scale) {
@@ -725,6 +721,43 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
   }
   r.loss = r.nll + r.reg;
   return r;
+}
+
+double TimeTorchRollout(const ModelFile& file, const std::vector<float>& controls, int samples, int horizon, int threads,
+                        int repeats) {
+  if (controls.size() != static_cast<std::size_t>(samples) * horizon * kControlSize)
+    throw std::invalid_argument("TimeTorchRollout: controls must be [samples][horizon][3]");
+  HybridBeliefModel model = ImportModel(file);
+  model->to(torch::kFloat32);
+  model->eval();
+  const int previous_threads = torch::get_num_threads();
+  torch::set_num_threads(threads);
+  const int64_t H = file.config.HasInitNetwork() ? std::llround(file.config.init.tau / file.config.dt) : 0;
+  const auto f32 = torch::TensorOptions().dtype(torch::kFloat32);
+  TrajectoryBatch b;
+  b.x0 = torch::zeros({samples, kStateSize}, f32);
+  b.x0.select(1, kVx).fill_(5.0);
+  b.x0.select(1, kRpm).fill_(3000.0);
+  b.history = b.x0.unsqueeze(1).repeat({1, H, 1});
+  b.history = torch::cat({b.history, torch::zeros({samples, H, kHistoryChannels - kStateSize}, f32)}, 2);
+  if (H > 0) b.history.select(2, kHistNormal + 2).fill_(1.0);
+  b.controls = torch::from_blob(const_cast<float*>(controls.data()), {samples, horizon, kControlSize}, f32).clone();
+  b.normal = torch::zeros({samples, horizon, 3}, f32);
+  b.normal.select(2, 2).fill_(1.0);
+  b.targets = b.x0.unsqueeze(1).repeat({1, horizon + 1, 1});
+  std::vector<double> seconds;
+  {
+    torch::NoGradGuard no_grad;
+    model->forward(b);  // warm-up
+    for (int r = 0; r < std::max(repeats, 1); ++r) {
+      const auto t0 = std::chrono::steady_clock::now();
+      model->forward(b);
+      seconds.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    }
+  }
+  torch::set_num_threads(previous_threads);
+  std::sort(seconds.begin(), seconds.end());
+  return seconds[seconds.size() / 2];
 }
 
 }  // namespace beliefdrive::learn

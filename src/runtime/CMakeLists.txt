@@ -3,7 +3,7 @@
 # x86-64) picks one at run time, so the portable binary runs AVX-512 where the CPU has it and SSE2
 # on any x86-64.
 beliefdrive_add_module(runtime
-  SOURCES belief_model.cc rollout_sse2.cc rollout_avx2.cc rollout_avx512.cc
+  SOURCES belief_model.cc benchmark.cc rollout_sse2.cc rollout_avx2.cc rollout_avx512.cc
   DEPS beliefdrive_learn_data beliefdrive_vehicle beliefdrive_belief beliefdrive_terrain TBB::tbb fmt::fmt)
 if(NOT BELIEFDRIVE_NATIVE)
   set_source_files_properties(rollout_avx2.cc PROPERTIES COMPILE_OPTIONS "-mavx2;-mfma")

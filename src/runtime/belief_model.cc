@@ -14,6 +14,7 @@
 #include "beliefdrive/io/error.h"
 #include "beliefdrive/math/flop_counter.h"
 #include "beliefdrive/terrain/layers.h"
+#include "beliefdrive/runtime/benchmark.h"
 #include "kernel_table.h"
 
 namespace beliefdrive::runtime {
@@ -556,6 +557,17 @@ struct CountedNets {
   const vehicle::Params<math::Counted>* params;
   vehicle::ModelOptions options;
   std::vector<math::Counted> hm, cm, hu, cu, scratch;
+  math::FlopCounts networks{}, jacobians{};
+
+  /// Runs f and adds the flops it counted to *into.
+  template <class F>
+  static void Tally(math::FlopCounts* into, F&& f) {
+    const math::FlopCounts before = math::CurrentFlopCounts();
+    f();
+    const math::FlopCounts after = math::CurrentFlopCounts();
+    into->arithmetic += after.arithmetic - before.arithmetic;
+    into->transcendentals += after.transcendentals - before.transcendentals;
+  }
 
   template <class V>
   static std::vector<math::Counted> ToCounted(const std::vector<V>& v) {
@@ -564,27 +576,29 @@ struct CountedNets {
     return o;
   }
   void Mean(const learn::StepFeatures<math::Counted>& f, math::Counted* out) {
-    StepNetForward(nets->mean, f.data(), hm.data(), cm.data(), out, scratch.data());
+    Tally(&networks, [&] { StepNetForward(nets->mean, f.data(), hm.data(), cm.data(), out, scratch.data()); });
   }
   void Uncertainty(const learn::StepFeatures<math::Counted>& f, math::Counted* out) {
-    StepNetForward(nets->unc, f.data(), hu.data(), cu.data(), out, scratch.data());
+    Tally(&networks, [&] { StepNetForward(nets->unc, f.data(), hu.data(), cu.data(), out, scratch.data()); });
   }
   math::Counted Engine(const std::array<math::Counted, 3>& in) {
     math::Counted o;
-    MlpForward(nets->engine, in.data(), &o, scratch.data());
+    Tally(&networks, [&] { MlpForward(nets->engine, in.data(), &o, scratch.data()); });
     return o;
   }
   math::Counted Steer(const std::array<math::Counted, 4>& in) {
     math::Counted o;
-    MlpForward(nets->steer, in.data(), &o, scratch.data());
+    Tally(&networks, [&] { MlpForward(nets->steer, in.data(), &o, scratch.data()); });
     return o;
   }
   void Jacobians(const learn::StepSpec& spec, const vehicle::Params<math::Counted>& p,
                  const vehicle::State<math::Counted>& x, const vehicle::Controls<math::Counted>& u,
                  const vehicle::TerrainInputs<math::Counted>& terrain, const vehicle::LearnedTerms<math::Counted>& learned,
                  belief::SquareMat<math::Counted, 4>* A, std::array<std::array<math::Counted, learn::kMaxPi>, 4>* G) {
-    if (spec.pi_count <= 4) learn::DualBeliefJacobians<4>(spec, p, x, u, terrain, learned, A, G);
-    else learn::DualBeliefJacobians<learn::kMaxPi>(spec, p, x, u, terrain, learned, A, G);
+    Tally(&jacobians, [&] {
+      if (spec.pi_count <= 4) learn::DualBeliefJacobians<4>(spec, p, x, u, terrain, learned, A, G);
+      else learn::DualBeliefJacobians<learn::kMaxPi>(spec, p, x, u, terrain, learned, A, G);
+    });
   }
   void ClosedLoop(const vehicle::State<math::Counted>& x, belief::SquareMat<math::Counted, 4>* A) {
     if (gains != nullptr) *A = vehicle::ClosedLoopA(*params, options, x, *A, *gains);
@@ -593,7 +607,9 @@ struct CountedNets {
 
 }  // namespace
 
-StepFlops CountStepFlops(const BeliefModel& model, bool with_gains) {
+namespace {
+
+void CountStep(const BeliefModel& model, bool with_gains, StepFlops* total, StepFlops* networks, StepFlops* jacobians) {
   using namespace vehicle;
   using C = math::Counted;
   const Params<C> p = ParamsAs(model.params(), C(0.0));
@@ -607,7 +623,7 @@ StepFlops CountStepFlops(const BeliefModel& model, bool with_gains) {
     for (int c = 0; c < 4; ++c) noise.c_kappa[r][c] = C(nd.c_kappa[r][c]);
   for (int i = 0; i < learn::kPacked4; ++i) noise.const_qprime[i] = C(nd.const_qprime[i]);
   const FeedbackGains gains = FeedbackGains::SpeedAndSteer(1.0, 0.5, 1.0);
-  CountedNets nets{&model.nets<double>(), with_gains ? &gains : nullptr, &p, model.spec().options, {}, {}, {}, {}, {}};
+  CountedNets nets{&model.nets<double>(), with_gains ? &gains : nullptr, &p, model.spec().options, {}, {}, {}, {}, {}, {}, {}};
   nets.hm.assign(learn::kMaxPi, C(0.0));
   nets.cm = nets.hm;
   nets.hu = nets.hm;
@@ -625,7 +641,21 @@ StepFlops CountStepFlops(const BeliefModel& model, bool with_gains) {
   math::CurrentFlopCounts() = {};
   learn::BeliefStep(model.spec(), p, noise, nets, u, terrain, &x, &P);
   const math::FlopCounts counts = math::CurrentFlopCounts();
-  return {counts.arithmetic, counts.transcendentals};
+  if (total != nullptr) *total = {counts.arithmetic, counts.transcendentals};
+  if (networks != nullptr) *networks = {nets.networks.arithmetic, nets.networks.transcendentals};
+  if (jacobians != nullptr) *jacobians = {nets.jacobians.arithmetic, nets.jacobians.transcendentals};
+}
+
+}  // namespace
+
+StepFlops CountStepFlops(const BeliefModel& model, bool with_gains) {
+  StepFlops total;
+  CountStep(model, with_gains, &total, nullptr, nullptr);
+  return total;
+}
+
+void CountStepFlopShares(const BeliefModel& model, bool with_gains, StepFlops* networks, StepFlops* jacobians) {
+  CountStep(model, with_gains, nullptr, networks, jacobians);
 }
 
 }  // namespace beliefdrive::runtime

@@ -27,6 +27,7 @@
 
 #include <torch/torch.h>
 
+#include "beliefdrive/learn_data/belief_step.h"
 #include "beliefdrive/learn_data/model_config.h"
 #include "beliefdrive/learn_data/model_file.h"
 #include "beliefdrive/vehicle/model.h"
@@ -104,9 +105,6 @@ class HybridBeliefModelImpl;
 /// (delay_training.h).
 std::vector<std::string> DelayFitConstantNames();
 
-/// Output units of the delay networks: zeta_e's net in kRPM/s, zeta_delta's in 1e3 deg/s^2.
-inline constexpr double kEngineNetScale = 1e3;  ///< [RPM/s per output unit]
-inline constexpr double kSteerNetScale = 1e3;   ///< [deg/s^2 per output unit]
 
 /// The model. Parameters are named: "fit_<field>" (vehicle::Params fields, see
 /// TrainableFitConstants; the fixed ones are buffers), "noise_*" (c_sigma, c_kappa, constant q/Q'
@@ -165,6 +163,13 @@ class HybridBeliefModelImpl : public torch::nn::Module {
   torch::Tensor meta_p0_;           ///< [4] or [10] for init.p0 = meta
 };
 TORCH_MODULE(HybridBeliefModel);
+
+/// Median wall time [s] of one rollout of `file`'s model as batched LibTorch tensor ops (forward()
+/// without autograd, float32, `threads` intra-op threads): N samples from x0 = (v_x = 5 m/s, 3000
+/// RPM) on flat ground, controls [N][T][3]. The baseline `beliefdrive bench model` compares the
+/// runtime with, on the same work.
+double TimeTorchRollout(const ModelFile& file, const std::vector<float>& controls, int samples, int horizon, int threads,
+                        int repeats);
 
 /// A model rebuilt from an export file (float64, CPU).
 /// @throws std::invalid_argument when an array is missing, extra or of the wrong shape.

@@ -1,0 +1,101 @@
+// `beliefdrive bench model`: the runtime's rollout throughput against the FMA peak and against the
+// same rollout as batched LibTorch tensor ops, measured in the same run (docs/runtime.md).
+#include <cstdio>
+#include <memory>
+#include <string>
+
+#include <fmt/format.h>
+
+#include "beliefdrive/runtime/benchmark.h"
+#include "commands.h"
+#ifdef BELIEFDRIVE_HAVE_LEARN
+#include "beliefdrive/learn/hybrid_model.h"
+#endif
+
+namespace beliefdrive::app {
+namespace {
+
+struct BenchModelOptions {
+  std::string model = std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm";
+  runtime::ModelBenchOptions bench;
+  std::string isa = "auto";
+  bool json = false;
+  bool open_loop = false;
+  bool flat = false;
+  bool no_libtorch = false;
+  int libtorch_repeats = 1;
+};
+
+void RunBenchModel(BenchModelOptions& o) {
+  o.bench.isa = runtime::ParseIsa(o.isa);
+  o.bench.closed_loop = !o.open_loop;
+  o.bench.terrain = !o.flat;
+  const runtime::BeliefModel model = runtime::BeliefModel::Load(o.model);
+  const runtime::ModelBenchResult r = runtime::BenchmarkModel(model, o.bench);
+  double torch_rate = 0.0;
+#ifdef BELIEFDRIVE_HAVE_LEARN
+  if (!o.no_libtorch) {
+    const double s = learn::TimeTorchRollout(model.file(), r.controls, r.samples, r.horizon, r.threads, o.libtorch_repeats);
+    torch_rate = static_cast<double>(r.samples) * r.horizon / s;
+  }
+#endif
+  const double peak_fraction = r.gflops / r.peak_gflops;
+  const double total = static_cast<double>(r.flops.arithmetic);
+  const double net_share = r.network_flops.arithmetic / total, jac_share = r.jacobian_flops.arithmetic / total;
+  const double terrain_share = 1.0 - r.ms_per_rollout_flat / r.ms_per_rollout;
+  if (o.json) {
+    std::printf("%s\n",
+                fmt::format("{{\"model\": \"{}\", \"samples\": {}, \"horizon\": {}, \"threads\": {}, \"isa\": \"{}\", "
+                            "\"seed\": {}, \"closed_loop\": {}, \"terrain\": {}, \"sample_steps_per_s\": {:.6g}, "
+                            "\"ms_per_rollout\": {:.6g}, \"ms_per_rollout_flat\": {:.6g}, "
+                            "\"flops_per_sample_step\": {}, \"transcendentals_per_sample_step\": {}, "
+                            "\"network_flop_share\": {:.4f}, \"jacobian_flop_share\": {:.4f}, "
+                            "\"terrain_time_share\": {:.4f}, \"gflops\": {:.6g}, \"peak_gflops\": {:.6g}, "
+                            "\"peak_fraction\": {:.6g}, \"libtorch_sample_steps_per_s\": {}, \"libtorch_ratio\": {}}}",
+                            o.model, r.samples, r.horizon, r.threads, r.isa, r.seed, o.bench.closed_loop, o.bench.terrain,
+                            r.sample_steps_per_s, r.ms_per_rollout, r.ms_per_rollout_flat, r.flops.arithmetic,
+                            r.flops.transcendentals, net_share, jac_share, terrain_share, r.gflops, r.peak_gflops,
+                            peak_fraction, torch_rate > 0 ? fmt::format("{:.6g}", torch_rate) : "null",
+                            torch_rate > 0 ? fmt::format("{:.4g}", r.sample_steps_per_s / torch_rate) : "null")
+                    .c_str());
+    return;
+  }
+  std::printf("model %s: %d samples x %d steps, %d thread(s), %s kernel, %s, %s\n", o.model.c_str(), r.samples,
+              r.horizon, r.threads, r.isa.c_str(), o.bench.closed_loop ? "closed-loop gains" : "open loop",
+              o.bench.terrain ? "hilly map" : "flat ground");
+  std::printf("  %.3f ms per rollout, %.2f M sample-steps/s (flat ground: %.3f ms; terrain queries %.0f%% of the time)\n",
+              r.ms_per_rollout, r.sample_steps_per_s * 1e-6, r.ms_per_rollout_flat, 100.0 * terrain_share);
+  std::printf("  %llu flops + %llu transcendental calls per sample-step (networks %.0f%%, Jacobians %.0f%%, "
+              "physics + Q + covariance %.0f%% of the flops)\n",
+              static_cast<unsigned long long>(r.flops.arithmetic), static_cast<unsigned long long>(r.flops.transcendentals),
+              100.0 * net_share, 100.0 * jac_share, 100.0 * (1.0 - net_share - jac_share));
+  std::printf("  %.1f GFLOP/s counted, FMA peak %.1f GFLOP/s (same ISA, threads, run): %.1f%% of peak\n", r.gflops,
+              r.peak_gflops, 100.0 * peak_fraction);
+  if (torch_rate > 0)
+    std::printf("  LibTorch batched tensor ops, same rollout: %.3f M sample-steps/s; runtime / LibTorch = %.1fx\n",
+                torch_rate * 1e-6, r.sample_steps_per_s / torch_rate);
+}
+
+}  // namespace
+
+void RegisterBenchCommands(CLI::App& app) {
+  auto* bench = app.add_subcommand("bench", "Benchmarks (runtime throughput against the machine's peak)");
+  bench->require_subcommand(1);
+  auto o = std::make_shared<BenchModelOptions>();
+  auto* cmd = bench->add_subcommand("model", "Belief-model rollouts: sample-steps/s, GFLOP/s vs FMA peak, vs LibTorch");
+  cmd->add_option("--model", o->model, "Model file (.bdm)")->capture_default_str();
+  cmd->add_option("--samples", o->bench.samples, "Samples N")->capture_default_str()->check(CLI::PositiveNumber);
+  cmd->add_option("--horizon", o->bench.horizon, "Steps T")->capture_default_str()->check(CLI::PositiveNumber);
+  cmd->add_option("--threads", o->bench.threads, "Worker threads")->capture_default_str()->check(CLI::PositiveNumber);
+  cmd->add_option("--repeats", o->bench.repeats, "Timed rollouts (median)")->capture_default_str()->check(CLI::PositiveNumber);
+  cmd->add_option("--isa", o->isa, "Kernel: auto, sse2, avx2, avx512")->capture_default_str();
+  cmd->add_option("--seed", o->bench.seed, "Seed of the random controls")->capture_default_str();
+  cmd->add_flag("--open-loop", o->open_loop, "No closed-loop gains");
+  cmd->add_flag("--flat", o->flat, "Flat ground instead of the built-in hilly map");
+  cmd->add_flag("--no-libtorch", o->no_libtorch, "Skip the LibTorch comparison");
+  cmd->add_option("--libtorch-repeats", o->libtorch_repeats, "Timed LibTorch rollouts")->capture_default_str();
+  cmd->add_flag("--json", o->json, "One JSON object on stdout");
+  cmd->callback([o] { RunBenchModel(*o); });
+}
+
+}  // namespace beliefdrive::app

@@ -1,0 +1,48 @@
+// The runtime benchmark recipe behind `beliefdrive bench model` (docs/runtime.md, "Benchmark"):
+// rollouts of a model on a built-in hilly map, timed, with the counted flops of one sample-step and
+// the FMA peak of the same ISA and thread count measured in the same run.
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+#include "beliefdrive/runtime/belief_model.h"
+
+namespace beliefdrive::runtime {
+
+struct ModelBenchOptions {
+  int samples = 2048;
+  int horizon = 250;
+  int threads = 1;
+  Isa isa = Isa::kAuto;
+  int repeats = 5;          ///< timed rollouts (after one warm-up); the median is reported
+  bool closed_loop = true;  ///< closed-loop gains (the controller's configuration)
+  bool terrain = true;      ///< the built-in map (false: flat ground)
+  uint64_t seed = 1;        ///< controls
+};
+
+struct ModelBenchResult {
+  int samples = 0, horizon = 0, threads = 0;
+  std::string isa;
+  uint64_t seed = 0;
+  double ms_per_rollout = 0.0;        ///< median
+  double sample_steps_per_s = 0.0;
+  double ms_per_rollout_flat = 0.0;   ///< the same without terrain queries (flat ground)
+  StepFlops flops;                    ///< per sample-step
+  StepFlops network_flops, jacobian_flops;  ///< the networks' and A/G's share of `flops`
+  double gflops = 0.0;                ///< arithmetic flops x sample-steps/s
+  double peak_gflops = 0.0;           ///< FMA peak, same ISA and threads, same run
+  /// Controls [samples][horizon][3] of the run (so another implementation can time the same work).
+  std::vector<float> controls;
+};
+
+/// @throws std::invalid_argument for sizes < 1 or an ISA the CPU lacks.
+ModelBenchResult BenchmarkModel(const BeliefModel& model, const ModelBenchOptions& options);
+
+/// Network and Jacobian flops of one sample-step (subsets of CountStepFlops).
+void CountStepFlopShares(const BeliefModel& model, bool with_gains, StepFlops* networks, StepFlops* jacobians);
+
+/// The built-in benchmark map: 200 m x 200 m at 0.2 m of rolling hills, normals computed.
+terrain::GridMap BenchmarkMap();
+
+}  // namespace beliefdrive::runtime
