@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/io/temp_dir.h"
 
 namespace beliefdrive::io {
 namespace {
@@ -46,17 +47,15 @@ TEST(Csv, RejectsBadInputNamingRowAndColumn) {
 }
 
 TEST(Csv, WriteThenReadRoundTripsExactly) {
-  const auto dir = std::filesystem::temp_directory_path() / "beliefdrive_csv_test";
-  std::filesystem::create_directories(dir);
-  const std::string path = (dir / "t.csv").string();
+  const TempDir dir("csv_test");
+  const std::string path = dir.File("t.csv");
   const std::vector<std::vector<double>> cols = {{0.1, 1.0 / 3.0}, {-2e-300, 12345.678901234567}};
   WriteCsv(path, {"x", "y"}, cols);
   const CsvTable t = ReadCsv(path);
   EXPECT_EQ(t.columns, cols);
   EXPECT_FALSE(std::filesystem::exists(path + ".tmp"));
   EXPECT_THROW(WriteCsv(path, {"x"}, cols), std::runtime_error);
-  EXPECT_THROW(ReadCsv((dir / "missing.csv").string()), InputError);
-  std::filesystem::remove_all(dir);
+  EXPECT_THROW(ReadCsv(dir.File("missing.csv")), InputError);
 }
 
 }  // namespace

@@ -1,16 +1,14 @@
 #include "beliefdrive/learn_data/column_mapping.h"
 
 #include <cmath>
-#include <fstream>
 #include <numbers>
-#include <set>
-#include <sstream>
+#include <optional>
 #include <stdexcept>
 
 #include <fmt/format.h>
-#include <yaml-cpp/yaml.h>
 
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/io/yaml.h"
 
 namespace beliefdrive::learn {
 namespace {
@@ -93,75 +91,26 @@ const char* InterpolationName(I i) {
   return "?";
 }
 
-// ---- YAML helpers: every error names the file, the line and the key path. ----
-
-struct Reader {
-  const std::string& source;
-
-  [[noreturn]] void Fail(const YAML::Node& n, const std::string& path, const std::string& problem) const {
-    const YAML::Mark m = n.Mark();
-    std::string where = m.line >= 0 ? fmt::format("line {}, ", m.line + 1) : std::string();
-    throw io::InputError(source, where + "key " + path, problem);
-  }
-
-  void CheckKeys(const YAML::Node& n, const std::string& path, const std::set<std::string>& allowed) const {
-    if (!n.IsMap()) Fail(n, path, "expected a mapping");
-    for (const auto& kv : n) {
-      const std::string key = kv.first.as<std::string>();
-      if (!allowed.count(key)) {
-        std::string list;
-        for (const auto& a : allowed) list += (list.empty() ? "" : ", ") + a;
-        Fail(kv.first, path.empty() ? key : path + "." + key, fmt::format("unknown key (expected one of: {})", list));
-      }
-    }
-  }
-
-  std::string String(const YAML::Node& n, const std::string& path) const {
-    if (!n.IsScalar()) Fail(n, path, "expected a string");
-    return n.as<std::string>();
-  }
-
-  double Number(const YAML::Node& n, const std::string& path) const {
-    double v = 0.0;
-    try {
-      if (!n.IsScalar()) throw YAML::Exception(n.Mark(), "not a scalar");
-      v = n.as<double>();
-    } catch (const YAML::Exception&) {
-      Fail(n, path, "expected a number");
-    }
-    if (!std::isfinite(v)) Fail(n, path, "value is not finite");
-    return v;
-  }
-
-  bool Bool(const YAML::Node& n, const std::string& path) const {
-    try {
-      if (!n.IsScalar()) throw YAML::Exception(n.Mark(), "not a scalar");
-      return n.as<bool>();
-    } catch (const YAML::Exception&) {
-      Fail(n, path, "expected true or false");
-    }
-  }
-};
+// ---- reading a mapping (io/yaml.h: every error names the file, the line and the key path) ----
 
 // Resolves `unit` (empty: the channel's canonical unit) of a channel into its conversion factor.
-void ResolveUnit(const Reader& r, const YAML::Node& node, const std::string& path, ChannelId c, bool geodetic,
+// unit_at / full_scale_at locate errors (the key when written, else the channel).
+void ResolveUnit(const io::YamlNode& unit_at, const io::YamlNode& full_scale_at, ChannelId c, bool geodetic,
                  ChannelSource& s) {
   const ChannelInfo& info = Info(c);
   if (s.unit.empty()) s.unit = (geodetic && (c == kChPx || c == kChPy)) ? "deg" : info.unit;
   const auto u = FindUnit(s.unit);
-  if (!u) r.Fail(node, path + ".unit", fmt::format("unknown unit '{}' (known: {})", s.unit, KnownUnits()));
+  if (!u) unit_at.Fail(fmt::format("unknown unit '{}' (known: {})", s.unit, KnownUnits()));
   if (s.full_scale) {
     if (info.dimension != D::kDimensionless)
-      r.Fail(node, path + ".full_scale",
-             fmt::format("full_scale normalises a dimensionless channel; {} is in {}", info.name, info.unit));
+      full_scale_at.Fail(fmt::format("full_scale normalises a dimensionless channel; {} is in {}", info.name, info.unit));
     s.to_canonical = 1.0;
     return;
   }
   if (geodetic && (c == kChPx || c == kChPy)) {
     if (u->dimension != D::kAngle)
-      r.Fail(node, path + ".unit",
-             fmt::format("with frames.position: geodetic, {} is a {} and needs an angle unit (deg or rad), not '{}'",
-                         c == kChPx ? "longitude" : "latitude", c == kChPx ? "longitude" : "latitude", s.unit));
+      unit_at.Fail(fmt::format("with frames.position: geodetic, {} is a {} and needs an angle unit (deg or rad), not '{}'",
+                               c == kChPx ? "longitude" : "latitude", c == kChPx ? "longitude" : "latitude", s.unit));
     s.to_canonical = u->to_si;  // radians
     return;
   }
@@ -170,39 +119,31 @@ void ResolveUnit(const Reader& r, const YAML::Node& node, const std::string& pat
   if (u->dimension != info.dimension && !category_ok) {
     std::string hint;
     if (info.dimension == D::kDimensionless) hint = " (give full_scale to normalise it)";
-    r.Fail(node, path + ".unit",
-           fmt::format("unit '{}' ({}) does not convert to {} [{}] ({}){}", s.unit, DimensionName(u->dimension),
-                       info.name, info.unit, DimensionName(info.dimension), hint));
+    unit_at.Fail(fmt::format("unit '{}' ({}) does not convert to {} [{}] ({}){}", s.unit, DimensionName(u->dimension),
+                             info.name, info.unit, DimensionName(info.dimension), hint));
   }
   s.to_canonical = category_ok ? 1.0 : u->to_si / canon->to_si;
 }
 
-ChannelSource ParseChannel(const Reader& r, const YAML::Node& n, const std::string& path, ChannelId c,
-                           bool geodetic) {
-  r.CheckKeys(n, path,
-              {"column", "unit", "scale", "offset", "full_scale", "unwrap", "optional", "default", "absent", "derive",
+ChannelSource ParseChannel(const io::YamlNode& node, ChannelId c, bool geodetic) {
+  io::YamlMap n = node.Map();
+  n.CheckKeys({"column", "unit", "scale", "offset", "full_scale", "unwrap", "optional", "default", "absent", "derive",
                "of", "interpolation", "note"});
   ChannelSource s;
   s.interpolation = Info(c).interpolation;
-  const bool has_column = static_cast<bool>(n["column"]);
-  const bool absent = n["absent"] && r.Bool(n["absent"], path + ".absent");
-  const bool derive = static_cast<bool>(n["derive"]);
-  if (n["absent"] && !absent) r.Fail(n["absent"], path + ".absent", "write `absent: true` or leave the key out");
-  if (has_column + absent + derive != 1)
-    r.Fail(n, path, "give exactly one of `column: NAME`, `derive: ...` or `absent: true`");
-  auto forbid = [&](std::initializer_list<const char*> keys, const char* why) {
-    for (const char* k : keys)
-      if (n[k]) r.Fail(n[k], path + "." + k, why);
+  const std::optional<io::YamlNode> column = n.Find("column"), absent_key = n.Find("absent"), derive = n.Find("derive");
+  const bool absent = absent_key && absent_key->Bool();
+  if (absent_key && !absent) absent_key->Fail("write `absent: true` or leave the key out");
+  if (column.has_value() + absent + derive.has_value() != 1)
+    node.Fail("give exactly one of `column: NAME`, `derive: ...` or `absent: true`");
+  auto forbid = [&](std::initializer_list<std::string_view> keys, const char* why) {
+    for (std::string_view k : keys)
+      if (const auto v = n.Find(k)) v->Fail(why);
   };
-  if (n["note"]) s.note = r.String(n["note"], path + ".note");
-  if (n["default"]) s.default_value = r.Number(n["default"], path + ".default");
-  if (n["interpolation"]) {
-    const std::string v = r.String(n["interpolation"], path + ".interpolation");
-    if (v == "linear") s.interpolation = I::kLinear;
-    else if (v == "previous") s.interpolation = I::kPrevious;
-    else if (v == "nearest") s.interpolation = I::kNearest;
-    else r.Fail(n["interpolation"], path + ".interpolation", fmt::format("'{}': expected linear, previous or nearest", v));
-  }
+  n.Get("note", s.note);
+  if (const auto v = n.Find("default")) s.default_value = v->Number();
+  if (const auto v = n.Find("interpolation"))
+    s.interpolation = v->Enum<I>({{"linear", I::kLinear}, {"previous", I::kPrevious}, {"nearest", I::kNearest}});
   if (absent) {
     s.kind = SourceKind::kAbsent;
     forbid({"unit", "scale", "offset", "full_scale", "unwrap", "optional", "of", "interpolation"},
@@ -212,43 +153,45 @@ ChannelSource ParseChannel(const Reader& r, const YAML::Node& n, const std::stri
   if (derive) {
     forbid({"unit", "scale", "offset", "full_scale", "unwrap", "optional", "default", "interpolation"},
            "not allowed for a derived channel (only of and note)");
-    const std::string how = r.String(n["derive"], path + ".derive");
+    const std::string how = derive->String();
     if (how == "derivative") {
       s.kind = SourceKind::kDerivative;
-      if (!n["of"]) r.Fail(n, path, "derive: derivative needs `of: CHANNEL`");
-      const std::string of = r.String(n["of"], path + ".of");
+      const auto of_key = n.Find("of");
+      if (!of_key) node.Fail("derive: derivative needs `of: CHANNEL`");
+      const std::string of = of_key->String();
       const auto oc = FindChannel(of);
-      if (!oc) r.Fail(n["of"], path + ".of", fmt::format("unknown channel '{}'", of));
+      if (!oc) of_key->Fail(fmt::format("unknown channel '{}'", of));
       s.derivative_of = *oc;
     } else if (how == "body_velocity_from_position") {
       s.kind = SourceKind::kBodyVelocityFromPosition;
       forbid({"of"}, "body_velocity_from_position takes no `of`");
-      if (c != kChVx && c != kChVy) r.Fail(n["derive"], path + ".derive", "body_velocity_from_position is for v_x and v_y only");
+      if (c != kChVx && c != kChVy) derive->Fail("body_velocity_from_position is for v_x and v_y only");
     } else {
-      r.Fail(n["derive"], path + ".derive", fmt::format("'{}': expected derivative or body_velocity_from_position", how));
+      derive->Fail(fmt::format("'{}': expected derivative or body_velocity_from_position", how));
     }
     return s;
   }
   s.kind = SourceKind::kColumn;
   forbid({"of"}, "`of` belongs to derive: derivative");
-  s.column = r.String(n["column"], path + ".column");
-  if (s.column.empty()) r.Fail(n["column"], path + ".column", "empty column name");
-  if (n["unit"]) s.unit = r.String(n["unit"], path + ".unit");
-  if (n["scale"]) {
-    s.scale = r.Number(n["scale"], path + ".scale");
-    if (s.scale == 0.0) r.Fail(n["scale"], path + ".scale", "scale must not be 0");
+  s.column = column->String();
+  if (s.column.empty()) column->Fail("empty column name");
+  const std::optional<io::YamlNode> unit = n.Find("unit"), full_scale = n.Find("full_scale");
+  if (unit) s.unit = unit->String();
+  if (const auto v = n.Find("scale")) {
+    s.scale = v->Number();
+    if (s.scale == 0.0) v->Fail("scale must not be 0");
   }
-  if (n["offset"]) s.offset = r.Number(n["offset"], path + ".offset");
-  if (n["full_scale"]) {
-    s.full_scale = r.Number(n["full_scale"], path + ".full_scale");
-    if (*s.full_scale == 0.0) r.Fail(n["full_scale"], path + ".full_scale", "full_scale must not be 0");
+  n.Get("offset", s.offset);
+  if (full_scale) {
+    s.full_scale = full_scale->Number();
+    if (*s.full_scale == 0.0) full_scale->Fail("full_scale must not be 0");
   }
-  if (n["unwrap"]) s.unwrap = r.Bool(n["unwrap"], path + ".unwrap");
-  if (n["optional"]) s.optional = r.Bool(n["optional"], path + ".optional");
+  n.Get("unwrap", s.unwrap);
+  n.Get("optional", s.optional);
   if (s.default_value && !s.optional)
-    r.Fail(n["default"], path + ".default", "default applies to absent channels or `optional: true` columns");
-  ResolveUnit(r, n, path, c, geodetic, s);
-  if (s.unwrap && Info(c).dimension != D::kAngle) r.Fail(n["unwrap"], path + ".unwrap", "unwrap is for angle channels");
+    n.Find("default")->Fail("default applies to absent channels or `optional: true` columns");
+  ResolveUnit(unit ? *unit : node, full_scale ? *full_scale : node, c, geodetic, s);
+  if (s.unwrap && Info(c).dimension != D::kAngle) n.Find("unwrap")->Fail("unwrap is for angle channels");
   return s;
 }
 
@@ -546,101 +489,90 @@ std::string ColumnMapping::Summary() const {
   return out;
 }
 
-ColumnMapping ParseColumnMapping(const std::string& yaml_text, const std::string& source) {
-  YAML::Node loaded;
-  try {
-    loaded = YAML::Load(yaml_text);
-  } catch (const YAML::Exception& e) {
-    throw io::InputError(source, fmt::format("line {}", e.mark.line + 1), std::string("invalid YAML: ") + e.msg);
-  }
-  const YAML::Node& root = loaded;  // const: lookups of missing keys never insert
-  const Reader r{source};
-  if (!root.IsMap()) throw io::InputError(source, "", "expected a column mapping (a YAML mapping with `channels`)");
-  r.CheckKeys(root, "", {"format", "version", "name", "description", "csv", "time", "frames", "channels"});
+namespace {
+
+ColumnMapping ColumnMappingFromYaml(const io::YamlNode& document) {
+  const std::string& source = document.source();
+  if (!document.IsMap()) throw io::InputError(source, "", "expected a column mapping (a YAML mapping with `channels`)");
+  io::YamlMap root = document.Map();
+  root.CheckKeys({"format", "version", "name", "description", "csv", "time", "frames", "channels"});
   ColumnMapping m;
   m.source = source;
-  if (root["format"] && r.String(root["format"], "format") != "beliefdrive_column_mapping")
-    r.Fail(root["format"], "format", "expected beliefdrive_column_mapping");
-  if (root["version"] && r.Number(root["version"], "version") != 1.0)
-    r.Fail(root["version"], "version", "only version 1 is known");
-  if (root["name"]) m.name = r.String(root["name"], "name");
-  if (root["description"]) m.description = r.String(root["description"], "description");
-  if (const YAML::Node csv = root["csv"]) {
-    r.CheckKeys(csv, "csv", {"delimiter"});
-    if (csv["delimiter"]) {
-      const std::string d = r.String(csv["delimiter"], "csv.delimiter");
+  if (const auto v = root.Find("format"); v && v->String() != "beliefdrive_column_mapping")
+    v->Fail("expected beliefdrive_column_mapping");
+  if (const auto v = root.Find("version"); v && v->Number() != 1.0) v->Fail("only version 1 is known");
+  root.Get("name", m.name);
+  root.Get("description", m.description);
+  {
+    io::YamlMap csv = root.Section("csv");
+    csv.CheckKeys({"delimiter"});
+    if (const auto v = csv.Find("delimiter")) {
+      const std::string d = v->String();
       if (d == "tab" || d == "\t") m.delimiter = '\t';
       else if (d.size() == 1 && d != "#" && d != "\"" && d != "\n") m.delimiter = d[0];
-      else r.Fail(csv["delimiter"], "csv.delimiter", fmt::format("'{}': expected one character (or tab)", d));
+      else v->Fail(fmt::format("'{}': expected one character (or tab)", d));
     }
   }
-  if (const YAML::Node t = root["time"]) {
-    r.CheckKeys(t, "time", {"column", "unit", "scale", "offset", "sample_rate_hz"});
-    if (t["sample_rate_hz"]) {
-      if (t["column"]) r.Fail(t, "time", "give either column or sample_rate_hz");
-      m.time.sample_rate_hz = r.Number(t["sample_rate_hz"], "time.sample_rate_hz");
-      if (!(*m.time.sample_rate_hz > 0.0)) r.Fail(t["sample_rate_hz"], "time.sample_rate_hz", "must be > 0");
+  if (const auto time = root.Find("time")) {
+    io::YamlMap t = time->Map();
+    t.CheckKeys({"column", "unit", "scale", "offset", "sample_rate_hz"});
+    if (const auto v = t.Find("sample_rate_hz")) {
+      if (t.Has("column")) time->Fail("give either column or sample_rate_hz");
+      m.time.sample_rate_hz = v->Number();
+      if (!(*m.time.sample_rate_hz > 0.0)) v->Fail("must be > 0");
       m.time.column.clear();
     }
-    if (t["column"]) m.time.column = r.String(t["column"], "time.column");
-    if (t["unit"]) m.time.unit = r.String(t["unit"], "time.unit");
-    if (t["scale"]) {
-      m.time.scale = r.Number(t["scale"], "time.scale");
-      if (!(m.time.scale > 0.0)) r.Fail(t["scale"], "time.scale", "must be > 0 (time must increase)");
+    t.Get("column", m.time.column);
+    const auto unit = t.Find("unit");
+    if (unit) m.time.unit = unit->String();
+    if (const auto v = t.Find("scale")) {
+      m.time.scale = v->Number();
+      if (!(m.time.scale > 0.0)) v->Fail("must be > 0 (time must increase)");
     }
-    if (t["offset"]) m.time.offset = r.Number(t["offset"], "time.offset");
+    t.Get("offset", m.time.offset);
     const auto u = FindUnit(m.time.unit);
     if (!u || u->dimension != D::kTime)
-      r.Fail(t, "time.unit", fmt::format("'{}' is not a time unit (s, ms, us, ns, min, h)", m.time.unit));
+      (unit ? *unit : *time).Fail(fmt::format("'{}' is not a time unit (s, ms, us, ns, min, h)", m.time.unit));
     m.time.to_seconds = u->to_si;
   }
-  if (const YAML::Node f = root["frames"]) {
-    r.CheckKeys(f, "frames", {"position", "velocity", "origin"});
-    if (f["position"]) {
-      const std::string p = r.String(f["position"], "frames.position");
-      if (p == "local") m.position_frame = PositionFrame::kLocal;
-      else if (p == "geodetic") m.position_frame = PositionFrame::kGeodetic;
-      else r.Fail(f["position"], "frames.position", fmt::format("'{}': expected local or geodetic", p));
-    }
-    if (f["velocity"]) {
-      const std::string v = r.String(f["velocity"], "frames.velocity");
-      if (v == "body") m.velocity_frame = VelocityFrame::kBody;
-      else if (v == "world") m.velocity_frame = VelocityFrame::kWorld;
-      else r.Fail(f["velocity"], "frames.velocity", fmt::format("'{}': expected body or world", v));
-    }
-    if (const YAML::Node o = f["origin"]) {
-      r.CheckKeys(o, "frames.origin", {"latitude", "longitude"});
-      if (!o["latitude"] || !o["longitude"]) r.Fail(o, "frames.origin", "needs latitude and longitude [deg]");
-      m.geodetic_origin = std::array<double, 2>{r.Number(o["latitude"], "frames.origin.latitude"),
-                                                r.Number(o["longitude"], "frames.origin.longitude")};
+  {
+    io::YamlMap f = root.Section("frames");
+    f.CheckKeys({"position", "velocity", "origin"});
+    if (const auto v = f.Find("position"))
+      m.position_frame = v->Enum<PositionFrame>({{"local", PositionFrame::kLocal}, {"geodetic", PositionFrame::kGeodetic}});
+    if (const auto v = f.Find("velocity"))
+      m.velocity_frame = v->Enum<VelocityFrame>({{"body", VelocityFrame::kBody}, {"world", VelocityFrame::kWorld}});
+    if (const auto origin = f.Find("origin")) {
+      io::YamlMap o = origin->Map();
+      o.CheckKeys({"latitude", "longitude"});
+      if (!o.Has("latitude") || !o.Has("longitude")) origin->Fail("needs latitude and longitude [deg]");
+      m.geodetic_origin = std::array<double, 2>{o.Require<double>("latitude"), o.Require<double>("longitude")};
     }
   }
-  const YAML::Node ch = root["channels"];
-  if (!ch) throw io::InputError(source, "key channels", "missing: map at least one channel");
-  if (!ch.IsMap()) r.Fail(ch, "channels", "expected a mapping of channel names");
+  if (!root.Has("channels")) root.node().Fail("missing field 'channels': map at least one channel");
+  io::YamlMap channels = root.Required("channels").Map();
   const bool geodetic = m.position_frame == PositionFrame::kGeodetic;
-  for (const auto& kv : ch) {
-    const std::string key = kv.first.as<std::string>();
+  for (const auto& [key, value] : channels.Entries()) {
     const auto c = FindChannel(key);
     if (!c) {
       std::string list;
       for (const auto& info : ChannelTable()) list += (list.empty() ? "" : ", ") + std::string(info.name);
-      r.Fail(kv.first, "channels." + key, fmt::format("unknown channel (channels: {})", list));
+      value.Fail(fmt::format("unknown channel (channels: {})", list));
     }
-    m.channels[static_cast<size_t>(*c)] = ParseChannel(r, kv.second, "channels." + key, *c, geodetic);
+    m.channels[static_cast<size_t>(*c)] = ParseChannel(value, *c, geodetic);
   }
   std::string error;
   if (!m.IsValid(&error)) throw io::InputError(source, "", error);
   return m;
 }
 
-ColumnMapping LoadColumnMapping(const std::string& path) {
-  std::ifstream f(path, std::ios::binary);
-  if (!f) throw io::InputError(path, "", "cannot open file");
-  std::ostringstream ss;
-  ss << f.rdbuf();
-  return ParseColumnMapping(ss.str(), path);
+}  // namespace
+
+ColumnMapping ParseColumnMapping(const std::string& yaml_text, const std::string& source) {
+  return ColumnMappingFromYaml(io::ParseYaml(yaml_text, source));
 }
+
+ColumnMapping LoadColumnMapping(const std::string& path) { return ColumnMappingFromYaml(io::LoadYamlFile(path)); }
 
 const char* SimulatorColumnMappingYaml() { return kSimulatorYaml; }
 

@@ -14,10 +14,10 @@
 #include <stdexcept>
 
 #include <fmt/format.h>
-#include <yaml-cpp/yaml.h>
 
 #include "beliefdrive/io/csv.h"
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/io/yaml.h"
 
 namespace beliefdrive::learn {
 namespace {
@@ -957,25 +957,14 @@ std::vector<std::string> ListLogFiles(const std::vector<std::string>& paths) {
     const fs::path index = dir / "dataset.yaml";
     bool listed = false;
     if (fs::exists(index)) {
-      YAML::Node loaded;
-      try {
-        loaded = YAML::Load(ReadText(index.string()));
-      } catch (const YAML::Exception& e) {
-        throw io::InputError(index.string(), fmt::format("line {}", e.mark.line + 1), std::string("invalid YAML: ") + e.msg);
-      }
-      const YAML::Node& root = loaded;
-      if (root.IsMap() && root["episodes"]) {
-        const YAML::Node eps = root["episodes"];
-        if (!eps.IsSequence()) throw io::InputError(index.string(), "key episodes", "expected a list");
+      // The index lists the episode logs; its other keys (worlds, seeds, ...) are not read here.
+      io::YamlNode root = io::LoadYamlFile(index.string());
+      if (root.IsMap() && root.Map().Contains("episodes")) {
         listed = true;
-        for (size_t k = 0; k < eps.size(); ++k) {
-          const YAML::Node file = eps[k].IsMap() ? eps[k]["file"] : YAML::Node();
-          if (!file || !file.IsScalar())
-            throw io::InputError(index.string(), fmt::format("key episodes[{}].file", k), "expected a file name");
-          const fs::path p = dir / file.as<std::string>();
-          if (!fs::is_regular_file(p))
-            throw io::InputError(index.string(), fmt::format("key episodes[{}].file", k),
-                                 fmt::format("listed episode log '{}' does not exist", p.string()));
+        for (const io::YamlNode& episode : root.Map().Required("episodes").Sequence()) {
+          const io::YamlNode file = episode.Map().Required("file");
+          const fs::path p = dir / file.String();
+          if (!fs::is_regular_file(p)) file.Fail(fmt::format("listed episode log '{}' does not exist", p.string()));
           add(p);
         }
       }

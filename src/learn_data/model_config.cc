@@ -1,16 +1,14 @@
 #include "beliefdrive/learn_data/model_config.h"
 
 #include <cmath>
-#include <fstream>
-#include <map>
 #include <set>
-#include <sstream>
 #include <stdexcept>
 
 #include <fmt/format.h>
 #include <yaml-cpp/yaml.h>
 
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/io/yaml.h"
 
 namespace beliefdrive::learn {
 
@@ -154,103 +152,13 @@ std::string_view ScheduleName(Schedule s) {
   return "unknown";
 }
 
-template <class E>
-E ParseEnum(const std::map<std::string, E>& names, const std::string& value, const std::string& source,
-            const std::string& field) {
-  auto it = names.find(value);
-  if (it != names.end()) return it->second;
-  std::string expected;
-  for (const auto& [k, v] : names) expected += (expected.empty() ? "" : ", ") + k;
-  throw io::InputError(source, "field " + field, fmt::format("'{}' is not one of: {}", value, expected));
-}
-
-/// Reads the keys of one YAML mapping section, rejecting unknown ones.
-class Section {
- public:
-  Section(const YAML::Node& node, std::string path, const std::string& source)
-      : node_(node), path_(std::move(path)), source_(source) {
-    if (!Present(node_)) node_ = YAML::Node();
-    if (Present(node_) && !node_.IsMap()) throw io::InputError(source_, "field " + path_, "expected a mapping");
-  }
-  ~Section() = default;
-  Section(const Section&) = delete;
-  Section& operator=(const Section&) = delete;
-
-  static bool Present(const YAML::Node& n) { return n.IsDefined() && !n.IsNull(); }
-  void CheckUnknown() const {
-    if (!Present(node_)) return;
-    for (const auto& kv : node_) {
-      const std::string key = kv.first.as<std::string>();
-      if (!known_.count(key)) throw io::InputError(source_, "field " + Field(key), "unknown key");
-    }
-  }
-  YAML::Node Child(const std::string& key) {
-    known_.insert(key);
-    if (!Present(node_)) return YAML::Node(YAML::NodeType::Undefined);
-    const YAML::Node& cnode = node_;
-    const YAML::Node n = cnode[key];
-    return Present(n) ? n : YAML::Node(YAML::NodeType::Undefined);
-  }
-  std::string Field(const std::string& key) const { return path_.empty() ? key : path_ + "." + key; }
-
-  template <class T>
-  void Get(const std::string& key, T& out) {
-    const YAML::Node n = Child(key);
-    if (!n) return;
-    try {
-      if constexpr (std::is_same_v<T, bool>) {
-        out = n.as<bool>();
-      } else if constexpr (std::is_floating_point_v<T>) {
-        out = n.as<double>();
-        if (!std::isfinite(out)) throw io::InputError(source_, "field " + Field(key), "value is not finite");
-      } else {
-        out = n.as<T>();
-      }
-    } catch (const YAML::Exception&) {
-      throw io::InputError(source_, "field " + Field(key), std::string("expected ") + TypeName<T>());
-    }
-  }
-  std::string GetString(const std::string& key, const std::string& def) {
-    std::string s = def;
-    Get(key, s);
-    return s;
-  }
-  const std::string& source() const { return source_; }
-
- private:
-  template <class T>
-  static const char* TypeName() {
-    if constexpr (std::is_same_v<T, bool>) return "true or false";
-    else if constexpr (std::is_floating_point_v<T>) return "a number";
-    else if constexpr (std::is_integral_v<T>) return "an integer";
-    else return "a string";
-  }
-  YAML::Node node_;
-  std::string path_;
-  const std::string& source_;
-  std::set<std::string> known_;
-};
-
-vehicle::PiVariable ParsePi(const std::string& name, const std::string& source, const std::string& field) {
+vehicle::PiVariable ParsePi(const io::YamlNode& node) {
+  const std::string name = node.String();
   for (int k = 0; k < vehicle::kStateSize; ++k)
     if (name == vehicle::kStateNames[k]) return {vehicle::PiVariable::Kind::kState, k};
   for (int k = 0; k < vehicle::kForceSize; ++k)
     if (name == vehicle::kForceNames[k]) return {vehicle::PiVariable::Kind::kForce, k};
-  throw io::InputError(source, "field " + field, fmt::format("'{}' is neither a state nor a force name", name));
-}
-
-/// A list of integers (absent: `out` unchanged).
-void ReadIntList(const YAML::Node& w, const std::string& source, const std::string& field, std::vector<int>& out) {
-  if (!w) return;
-  if (!w.IsSequence()) throw io::InputError(source, "field " + field, "expected a list of integers");
-  out.clear();
-  for (std::size_t i = 0; i < w.size(); ++i) {
-    try {
-      out.push_back(w[i].as<int>());
-    } catch (const YAML::Exception&) {
-      throw io::InputError(source, fmt::format("field {}[{}]", field, i), "expected an integer");
-    }
-  }
+  node.Fail(fmt::format("'{}' is neither a state nor a force name", name));
 }
 
 }  // namespace
@@ -261,23 +169,18 @@ std::string PiName(const vehicle::PiVariable& v) {
   return v.index >= 0 && v.index < vehicle::kForceSize ? vehicle::kForceNames[v.index] : "?";
 }
 
-ModelConfig ParseModelConfigYaml(const std::string& text, const std::string& source) {
-  YAML::Node root;
-  try {
-    root = YAML::Load(text);
-  } catch (const YAML::Exception& e) {
-    throw io::InputError(source, fmt::format("line {}", e.mark.line + 1), std::string("invalid YAML: ") + e.msg);
-  }
-  if (root.IsNull()) root = YAML::Node(YAML::NodeType::Map);
+namespace {
+
+ModelConfig ModelConfigFromYaml(const io::YamlNode& document) {
   ModelConfig c;
-  Section top(root, "", source);
+  if (document.IsNull()) return c;  // an empty file: every default
+  io::YamlMap top = document.Map();
   top.Get("name", c.name);
   top.Get("dt", c.dt);
   {
-    Section s(top.Child("structure"), "structure", source);
-    c.structure.dynamics = ParseEnum<Dynamics>({{"vehicle", Dynamics::kVehicle}, {"constant_velocity", Dynamics::kConstantVelocity}},
-                                               s.GetString("dynamics", std::string(DynamicsName(c.structure.dynamics))),
-                                               source, "structure.dynamics");
+    io::YamlMap s = top.Section("structure");
+    if (auto n = s.Find("dynamics"))
+      c.structure.dynamics = n->Enum<Dynamics>({{"vehicle", Dynamics::kVehicle}, {"constant_velocity", Dynamics::kConstantVelocity}});
     s.Get("force_space", c.structure.force_space);
     s.Get("parametric", c.structure.parametric);
     s.Get("use_A", c.structure.use_A);
@@ -285,121 +188,106 @@ ModelConfig ParseModelConfigYaml(const std::string& text, const std::string& sou
     s.Get("predict_q", c.structure.use_G);  // alias
     s.Get("use_Qprime", c.structure.use_Qprime);
     s.Get("predict_Qprime", c.structure.use_Qprime);  // alias
-    const std::string form = s.GetString("noise_form", std::string(belief::NoiseFormName(c.structure.noise_form)));
-    try {
-      c.structure.noise_form = belief::ParseNoiseForm(form);
-    } catch (const std::invalid_argument& e) {
-      throw io::InputError(source, "field structure.noise_form", e.what());
+    if (auto n = s.Find("noise_form")) {
+      try {
+        c.structure.noise_form = belief::ParseNoiseForm(n->String());
+      } catch (const std::invalid_argument& e) {
+        n->Fail(e.what());
+      }
     }
     s.Get("large_q", c.structure.large_q);
-    const YAML::Node pi = s.Child("pi");
-    if (pi) {
-      if (!pi.IsSequence()) throw io::InputError(source, "field structure.pi", "expected a list of state/force names");
+    if (auto n = s.Find("pi")) {
       c.structure.pi.clear();
-      for (std::size_t i = 0; i < pi.size(); ++i) {
-        const std::string f = fmt::format("structure.pi[{}]", i);
-        std::string name;
-        try {
-          name = pi[i].as<std::string>();
-        } catch (const YAML::Exception&) {
-          throw io::InputError(source, "field " + f, "expected a name");
-        }
-        c.structure.pi.push_back(ParsePi(name, source, f));
-      }
+      for (const io::YamlNode& name : n->Sequence()) c.structure.pi.push_back(ParsePi(name));
     }
     s.Get("prior_inputs", c.structure.prior_inputs);
     s.Get("combined", c.structure.combined);
-    s.CheckUnknown();
-  }
-  const std::map<std::string, NetKind> kinds = {
-      {"ilstm", NetKind::kILstm}, {"lstm", NetKind::kLstm}, {"fnn", NetKind::kFnn}, {"none", NetKind::kNone}};
-  {
-    Section s(top.Child("architecture"), "architecture", source);
-    c.architecture.mean = ParseEnum(kinds, s.GetString("mean", std::string(NetKindName(c.architecture.mean))), source, "architecture.mean");
-    c.architecture.uncertainty = ParseEnum(kinds, s.GetString("uncertainty", std::string(NetKindName(c.architecture.uncertainty))),
-                                           source, "architecture.uncertainty");
-    s.CheckUnknown();
+    s.Finish();
   }
   {
-    Section s(top.Child("init"), "init", source);
-    c.init.p0 = ParseEnum<P0Mode>({{"fixed", P0Mode::kFixed}, {"meta", P0Mode::kMeta}, {"predicted", P0Mode::kPredicted}},
-                                  s.GetString("p0", std::string(P0Name(c.init.p0))), source, "init.p0");
-    const std::string form = s.GetString("p0_form", c.init.p0_diagonal ? "diagonal" : "full");
-    if (form != "diagonal" && form != "full")
-      throw io::InputError(source, "field init.p0_form", fmt::format("'{}' is not one of: diagonal, full", form));
-    c.init.p0_diagonal = form == "diagonal";
+    io::YamlMap s = top.Section("architecture");
+    auto kind = [](const io::YamlNode& n) {
+      return n.Enum<NetKind>({{"ilstm", NetKind::kILstm}, {"lstm", NetKind::kLstm}, {"fnn", NetKind::kFnn}, {"none", NetKind::kNone}});
+    };
+    if (auto n = s.Find("mean")) c.architecture.mean = kind(*n);
+    if (auto n = s.Find("uncertainty")) c.architecture.uncertainty = kind(*n);
+    s.Finish();
+  }
+  {
+    io::YamlMap s = top.Section("init");
+    if (auto n = s.Find("p0"))
+      c.init.p0 = n->Enum<P0Mode>({{"fixed", P0Mode::kFixed}, {"meta", P0Mode::kMeta}, {"predicted", P0Mode::kPredicted}});
+    if (auto n = s.Find("p0_form")) c.init.p0_diagonal = n->Enum<bool>({{"diagonal", true}, {"full", false}});
     s.Get("p0_fixed", c.init.p0_fixed);
     s.Get("p0_scale", c.init.p0_scale);
-    const YAML::Node tau = s.Child("tau");
-    if (tau) {
-      if (tau.IsScalar() && (tau.Scalar() == "none" || tau.Scalar() == "None")) {
+    if (auto n = s.Find("tau")) {
+      if (n->IsScalar() && (n->Scalar() == "none" || n->Scalar() == "None")) {
         c.init.tau = -1.0;
       } else {
-        s.Get("tau", c.init.tau);
-        if (c.init.tau < 0.0) throw io::InputError(source, "field init.tau", "expected seconds >= 0 or none");
+        c.init.tau = n->Number();
+        if (c.init.tau < 0.0) n->Fail("expected seconds >= 0 or none");
       }
     }
-    s.CheckUnknown();
+    s.Finish();
   }
   {
-    Section s(top.Child("loss"), "loss", source);
-    c.loss.mode = ParseEnum<LossMode>({{"baseline", LossMode::kBaseline}, {"less", LossMode::kLess}, {"full", LossMode::kFull},
-                                       {"ta", LossMode::kTrainAll}, {"ta_full", LossMode::kTrainAllFull}},
-                                      s.GetString("mode", std::string(LossModeName(c.loss.mode))), source, "loss.mode");
+    io::YamlMap s = top.Section("loss");
+    if (auto n = s.Find("mode"))
+      c.loss.mode = n->Enum<LossMode>({{"baseline", LossMode::kBaseline}, {"less", LossMode::kLess}, {"full", LossMode::kFull},
+                                       {"ta", LossMode::kTrainAll}, {"ta_full", LossMode::kTrainAllFull}});
     s.Get("c_pi", c.loss.c_pi);
     s.Get("jitter", c.loss.jitter);
-    s.CheckUnknown();
+    s.Finish();
   }
   {
-    Section s(top.Child("sizes"), "sizes", source);
+    io::YamlMap s = top.Section("sizes");
     s.Get("predictor_hidden", c.sizes.predictor_hidden);
     s.Get("output_width", c.sizes.output_width);
     s.Get("output_depth", c.sizes.output_depth);
     s.Get("init_hidden", c.sizes.init_hidden);
     s.Get("init_output", c.sizes.init_output);
-    ReadIntList(s.Child("fnn_widths"), source, "sizes.fnn_widths", c.sizes.fnn_widths);
-    s.CheckUnknown();
+    s.Get("fnn_widths", c.sizes.fnn_widths);
+    s.Finish();
   }
   {
-    Section s(top.Child("delay"), "delay", source);
-    c.delay.engine = ParseEnum<EngineDelay>(
-        {{"parametric", EngineDelay::kParametric}, {"learned", EngineDelay::kLearned}, {"none", EngineDelay::kNone}},
-        s.GetString("engine", std::string(EngineDelayName(c.delay.engine))), source, "delay.engine");
-    c.delay.steer = ParseEnum<SteerDelay>({{"parametric", SteerDelay::kParametric}, {"learned", SteerDelay::kLearned}},
-                                          s.GetString("steer", std::string(SteerDelayName(c.delay.steer))), source,
-                                          "delay.steer");
+    io::YamlMap s = top.Section("delay");
+    if (auto n = s.Find("engine"))
+      c.delay.engine = n->Enum<EngineDelay>(
+          {{"parametric", EngineDelay::kParametric}, {"learned", EngineDelay::kLearned}, {"none", EngineDelay::kNone}});
+    if (auto n = s.Find("steer"))
+      c.delay.steer = n->Enum<SteerDelay>({{"parametric", SteerDelay::kParametric}, {"learned", SteerDelay::kLearned}});
     s.Get("rpm_reference", c.delay.rpm_reference);
-    ReadIntList(s.Child("widths"), source, "delay.widths", c.delay.widths);
-    s.CheckUnknown();
+    s.Get("widths", c.delay.widths);
+    s.Finish();
   }
   {
-    Section s(top.Child("training"), "training", source);
+    io::YamlMap s = top.Section("training");
     s.Get("epochs", c.training.epochs);
     s.Get("batch", c.training.batch);
     s.Get("lr", c.training.lr);
-    c.training.schedule = ParseEnum<Schedule>(
-        {{"constant", Schedule::kConstant}, {"step", Schedule::kStep}, {"cosine", Schedule::kCosine}},
-        s.GetString("schedule", std::string(ScheduleName(c.training.schedule))), source, "training.schedule");
+    if (auto n = s.Find("schedule"))
+      c.training.schedule =
+          n->Enum<Schedule>({{"constant", Schedule::kConstant}, {"step", Schedule::kStep}, {"cosine", Schedule::kCosine}});
     s.Get("step_epochs", c.training.step_epochs);
     s.Get("step_gamma", c.training.step_gamma);
     s.Get("clip", c.training.clip);
     s.Get("seed", c.training.seed);
     s.Get("train_fit_constants", c.training.train_fit_constants);
-    s.CheckUnknown();
+    s.Finish();
   }
-  top.CheckUnknown();
+  top.Finish();
   std::string error;
-  if (!c.IsValid(&error)) throw io::InputError(source, "", error);
+  if (!c.IsValid(&error)) throw io::InputError(document.source(), "", error);
   return c;
 }
 
-ModelConfig LoadModelConfigYaml(const std::string& path) {
-  std::ifstream f(path);
-  if (!f) throw io::InputError(path, "", "cannot open file");
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return ParseModelConfigYaml(ss.str(), path);
+}  // namespace
+
+ModelConfig ParseModelConfigYaml(const std::string& text, const std::string& source) {
+  return ModelConfigFromYaml(io::ParseYaml(text, source));
 }
+
+ModelConfig LoadModelConfigYaml(const std::string& path) { return ModelConfigFromYaml(io::LoadYamlFile(path)); }
 
 std::string ModelConfigToYaml(const ModelConfig& c) {
   YAML::Emitter out;

@@ -5,10 +5,10 @@
 #include <sstream>
 
 #include <fmt/format.h>
-#include <yaml-cpp/yaml.h>
 
 #include "beliefdrive/io/atomic_file.h"
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/io/yaml.h"
 #include "beliefdrive/math/hash.h"
 
 namespace beliefdrive::learn {
@@ -91,8 +91,8 @@ ModelFile ParseModelFile(const std::string& text, const std::string& source) {
   f.config = ParseModelConfigYaml(config, source + " (config)");
   // Files written before the delay block existed had parametric delay models (the key's default is
   // now learned): read them with their original meaning.
-  const YAML::Node root = YAML::Load(config);
-  if (!root["delay"]) {
+  const io::YamlNode root = io::ParseYaml(config, source + " (config)");
+  if (!root.IsMap() || !root.Map().Has("delay")) {
     f.config.delay.engine = EngineDelay::kParametric;
     f.config.delay.steer = SteerDelay::kParametric;
   }

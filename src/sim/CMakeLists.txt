@@ -3,7 +3,7 @@
 beliefdrive_add_module(sim
   SOURCES world.cc world_io.cc world_png.cc plant.cc sensors.cc driver.cc dataset.cc
   DEPS beliefdrive_terrain beliefdrive_vehicle Eigen3::Eigen)
-target_link_libraries(beliefdrive_sim PRIVATE mujoco::mujoco PNG::PNG yaml-cpp fmt::fmt)
+target_link_libraries(beliefdrive_sim PRIVATE mujoco::mujoco PNG::PNG fmt::fmt)
 
 beliefdrive_add_test(sim_world_test SOURCES world_test.cc DEPS beliefdrive_sim)
 beliefdrive_add_test(sim_plant_test SOURCES plant_test.cc DEPS beliefdrive_sim)

@@ -1,17 +1,15 @@
 // World directories: SaveWorld, LoadWorld and the world.yaml format (docs/worlds.md, section 3).
-#include <charconv>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
-#include <set>
 #include <stdexcept>
 #include <system_error>
 
 #include <fmt/format.h>
-#include <yaml-cpp/yaml.h>
 
 #include "beliefdrive/io/atomic_file.h"
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/io/yaml.h"
 #include "beliefdrive/sim/world.h"
 #include "beliefdrive/terrain/grid_map_io.h"
 #include "beliefdrive/terrain/layers.h"
@@ -39,82 +37,11 @@ std::string ReadTextFile(const std::string& path) {
   return bytes;
 }
 
-std::string Where(const YAML::Node& node, const std::string& what) {
-  const YAML::Mark m = node.Mark();
-  if (m.is_null()) return what;
-  return fmt::format("line {}, {}", m.line + 1, what);
-}
-
-// Reads the fields of one YAML mapping; every key must be read exactly once (Finish checks).
-class Fields {
- public:
-  Fields(const YAML::Node& node, const std::string& file, std::string what)
-      : node_(node), file_(file), what_(std::move(what)) {
-    if (!node_.IsMap()) throw InputError(file_, Where(node_, what_), "expected a YAML mapping");
-  }
-  YAML::Node Get(const std::string& key) {
-    seen_.insert(key);
-    const YAML::Node& node = node_;  // const lookup: never inserts a key
-    const YAML::Node v = node[key];
-    if (!v) throw InputError(file_, Where(node_, what_), fmt::format("missing field '{}'", key));
-    return v;
-  }
-  std::string Scalar(const std::string& key) {
-    const YAML::Node v = Get(key);
-    if (!v.IsScalar()) throw Bad(v, key, "expected a scalar");
-    return v.Scalar();
-  }
-  double Number(const std::string& key) { return ParseNumber(Get(key), Name(key)); }
-  uint64_t Unsigned(const std::string& key) {
-    const YAML::Node v = Get(key);
-    const std::string s = v.IsScalar() ? v.Scalar() : std::string();
-    uint64_t out = 0;
-    const auto [end, ec] = std::from_chars(s.data(), s.data() + s.size(), out);
-    if (!v.IsScalar() || s.empty() || ec != std::errc() || end != s.data() + s.size())
-      throw Bad(v, key, fmt::format("expected an unsigned 64-bit integer, got '{}'", s));
-    return out;
-  }
-  Eigen::Vector2d Point(const std::string& key) { return ParsePoint(Get(key), Name(key)); }
-  void Finish() {
-    std::set<std::string> keys;
-    for (const auto& kv : node_) {
-      const std::string key = kv.first.IsScalar() ? kv.first.Scalar() : std::string("<non-scalar key>");
-      if (!seen_.count(key)) throw InputError(file_, Where(kv.first, what_), fmt::format("unknown field '{}'", key));
-      if (!keys.insert(key).second)
-        throw InputError(file_, Where(kv.first, what_), fmt::format("duplicate field '{}'", key));
-    }
-  }
-  InputError Bad(const YAML::Node& v, const std::string& key, const std::string& problem) const {
-    return InputError(file_, Where(v, Name(key)), problem);
-  }
-  std::string Name(const std::string& key) const {
-    return what_.empty() ? fmt::format("field '{}'", key) : fmt::format("{}.{}", what_, key);
-  }
-  double ParseNumber(const YAML::Node& v, const std::string& name) const {
-    const std::string s = v.IsScalar() ? v.Scalar() : std::string();
-    double out = 0.0;
-    const auto [end, ec] = std::from_chars(s.data(), s.data() + s.size(), out);
-    if (!v.IsScalar() || s.empty() || ec != std::errc() || end != s.data() + s.size())
-      throw InputError(file_, Where(v, name), fmt::format("expected a number, got '{}'", s));
-    if (!std::isfinite(out)) throw InputError(file_, Where(v, name), fmt::format("must be finite, got {}", s));
-    return out;
-  }
-  Eigen::Vector2d ParsePoint(const YAML::Node& v, const std::string& name) const {
-    if (!v.IsSequence() || v.size() != 2) throw InputError(file_, Where(v, name), "expected [x, y]");
-    return {ParseNumber(v[0], name), ParseNumber(v[1], name)};
-  }
-
- private:
-  YAML::Node node_;  // a handle: copies share the node
-  const std::string& file_;
-  std::string what_;
-  std::set<std::string> seen_;
-};
-
-YAML::Node Sequence(Fields& f, const std::string& key) {
-  const YAML::Node v = f.Get(key);
-  if (!v.IsSequence()) throw f.Bad(v, key, "expected a sequence");
-  return v;
+// [x, y], both finite.
+Eigen::Vector2d Point(const io::YamlNode& node) {
+  if (!node.IsSequence() || node.Sequence().size() != 2) node.Fail("expected [x, y]");
+  const std::vector<io::YamlNode> xy = node.Sequence();
+  return {xy[0].Number(), xy[1].Number()};
 }
 
 // The objects of the yaml, before they are checked against the map.
@@ -128,74 +55,64 @@ struct Parsed {
 };
 
 Parsed ParseWorldYaml(const std::string& text, const std::string& file) {
-  YAML::Node loaded;
-  try {
-    loaded = YAML::Load(text);
-  } catch (const YAML::Exception& e) {
-    throw InputError(file, e.mark.is_null() ? std::string() : fmt::format("line {}, column {}", e.mark.line + 1, e.mark.column + 1),
-                     fmt::format("malformed YAML: {}", e.msg));
-  }
-  const YAML::Node& root = loaded;  // const lookups from here on
-  if (!root.IsMap()) throw InputError(file, "", "expected a YAML mapping (is this a world.yaml?)");
+  const io::YamlNode document = io::ParseYaml(text, file);
+  if (!document.IsMap()) throw InputError(file, "", "expected a YAML mapping (is this a world.yaml?)");
+  io::YamlMap f = document.Map();
   Parsed p;
-  Fields f(root, file, "");
-  const std::string version = f.Scalar("format_version");
-  if (version != std::to_string(kWorldFormatVersion))
-    throw f.Bad(root["format_version"], "format_version",
-                fmt::format("unsupported format version '{}' (this reader supports {})", version, kWorldFormatVersion));
-  const std::string type = f.Scalar("type");
+  const io::YamlNode version = f.Required("format_version");
+  if (version.Scalar() != std::to_string(kWorldFormatVersion))
+    version.Fail(fmt::format("unsupported format version '{}' (this reader supports {})", version.Scalar(), kWorldFormatVersion));
+  const io::YamlNode type = f.Required("type");
   try {
-    p.options.type = ParseWorldType(type);
+    p.options.type = ParseWorldType(type.String());
   } catch (const std::invalid_argument& e) {
-    throw f.Bad(root["type"], "type", e.what());
+    type.Fail(e.what());
   }
-  p.options.seed = f.Unsigned("seed");
-  p.options.size_m = f.Number("size_m");
-  p.options.resolution_m = f.Number("resolution_m");
+  p.options.seed = f.Required("seed").Integer<uint64_t>();
+  const io::YamlNode size = f.Required("size_m");
+  p.options.size_m = size.Number();
+  p.options.resolution_m = f.Required("resolution_m").Number();
   std::string why;
-  if (!p.options.IsValid(&why)) throw InputError(file, Where(root["size_m"], "field 'size_m'/'resolution_m'"), why);
+  if (!p.options.IsValid(&why)) size.Fail(why);
 
-  const YAML::Node trail = Sequence(f, "trail");
-  for (std::size_t k = 0; k < trail.size(); ++k) {
-    const std::string what = fmt::format("trail[{}]", k);
-    p.trail.push_back(f.ParsePoint(trail[k], what));
-    p.trail_where.push_back(Where(trail[k], what));
+  const io::YamlNode trail = f.Required("trail");
+  for (const io::YamlNode& point : trail.Sequence()) {
+    p.trail.push_back(Point(point));
+    p.trail_where.push_back(point.Location());
   }
-  if (p.trail.size() < 2)
-    throw InputError(file, Where(trail, "field 'trail'"), fmt::format("needs at least 2 points, got {}", p.trail.size()));
+  if (p.trail.size() < 2) trail.Fail(fmt::format("needs at least 2 points, got {}", p.trail.size()));
 
-  const YAML::Node trees = Sequence(f, "trees");
-  for (std::size_t k = 0; k < trees.size(); ++k) {
-    Fields t(trees[k], file, fmt::format("trees[{}]", k));
-    Tree tree{{t.Number("x"), t.Number("y")}, t.Number("radius"), t.Number("height")};
+  for (const io::YamlNode& node : f.Required("trees").Sequence()) {
+    io::YamlMap t = node.Map();
+    const io::YamlNode radius = t.Required("radius"), height = t.Required("height");
+    const Tree tree{{t.Require<double>("x"), t.Require<double>("y")}, radius.Number(), height.Number()};
     t.Finish();
-    if (tree.radius <= 0.0) throw t.Bad(trees[k]["radius"], "radius", fmt::format("must be > 0 m, got {}", tree.radius));
-    if (tree.height <= 0.0) throw t.Bad(trees[k]["height"], "height", fmt::format("must be > 0 m, got {}", tree.height));
+    if (tree.radius <= 0.0) radius.Fail(fmt::format("must be > 0 m, got {}", tree.radius));
+    if (tree.height <= 0.0) height.Fail(fmt::format("must be > 0 m, got {}", tree.height));
     p.trees.push_back(tree);
-    p.tree_where.push_back(Where(trees[k], fmt::format("trees[{}]", k)));
+    p.tree_where.push_back(node.Location());
   }
-  const YAML::Node bushes = Sequence(f, "bushes");
-  for (std::size_t k = 0; k < bushes.size(); ++k) {
-    Fields b(bushes[k], file, fmt::format("bushes[{}]", k));
-    Bush bush{{b.Number("x"), b.Number("y")}, b.Number("radius"), b.Number("risk")};
+  for (const io::YamlNode& node : f.Required("bushes").Sequence()) {
+    io::YamlMap b = node.Map();
+    const io::YamlNode radius = b.Required("radius"), risk = b.Required("risk");
+    const Bush bush{{b.Require<double>("x"), b.Require<double>("y")}, radius.Number(), risk.Number()};
     b.Finish();
-    if (bush.radius <= 0.0) throw b.Bad(bushes[k]["radius"], "radius", fmt::format("must be > 0 m, got {}", bush.radius));
-    if (!(bush.risk > 0.0 && bush.risk <= 1.0))
-      throw b.Bad(bushes[k]["risk"], "risk", fmt::format("must be in (0, 1], got {}", bush.risk));
+    if (bush.radius <= 0.0) radius.Fail(fmt::format("must be > 0 m, got {}", bush.radius));
+    if (!(bush.risk > 0.0 && bush.risk <= 1.0)) risk.Fail(fmt::format("must be in (0, 1], got {}", bush.risk));
     p.bushes.push_back(bush);
-    p.bush_where.push_back(Where(bushes[k], fmt::format("bushes[{}]", k)));
+    p.bush_where.push_back(node.Location());
   }
-  const YAML::Node ditches = Sequence(f, "ditches");
-  for (std::size_t k = 0; k < ditches.size(); ++k) {
-    Fields d(ditches[k], file, fmt::format("ditches[{}]", k));
-    Ditch ditch{d.Point("start"), d.Point("end"), d.Number("width"), d.Number("depth")};
+  for (const io::YamlNode& node : f.Required("ditches").Sequence()) {
+    io::YamlMap d = node.Map();
+    const io::YamlNode width = d.Required("width"), depth = d.Required("depth");
+    const Ditch ditch{Point(d.Required("start")), Point(d.Required("end")), width.Number(), depth.Number()};
     d.Finish();
     if (!(ditch.width > 0.0 && ditch.width <= kMaxDitchWidth))
-      throw d.Bad(ditches[k]["width"], "width", fmt::format("must be in (0, {}] m, got {}", kMaxDitchWidth, ditch.width));
+      width.Fail(fmt::format("must be in (0, {}] m, got {}", kMaxDitchWidth, ditch.width));
     if (!(ditch.depth > 0.0 && ditch.depth <= kMaxDitchDepth))
-      throw d.Bad(ditches[k]["depth"], "depth", fmt::format("must be in (0, {}] m, got {}", kMaxDitchDepth, ditch.depth));
+      depth.Fail(fmt::format("must be in (0, {}] m, got {}", kMaxDitchDepth, ditch.depth));
     p.ditches.push_back(ditch);
-    p.ditch_where.push_back(Where(ditches[k], fmt::format("ditches[{}]", k)));
+    p.ditch_where.push_back(node.Location());
   }
   f.Finish();
   return p;
@@ -280,12 +197,7 @@ World LoadWorld(const std::string& dir) {
   if (!fs::is_directory(status)) throw InputError(dir, "", "not a directory (expected a world directory)");
 
   const std::string yaml_path = PathIn(dir, kWorldYamlFile);
-  Parsed p;
-  try {
-    p = ParseWorldYaml(ReadTextFile(yaml_path), yaml_path);
-  } catch (const YAML::Exception& e) {  // anything yaml-cpp raises outside Load (e.g. a bad node access)
-    throw InputError(yaml_path, "", fmt::format("malformed YAML: {}", e.what()));
-  }
+  Parsed p = ParseWorldYaml(ReadTextFile(yaml_path), yaml_path);
 
   const std::string map_path = PathIn(dir, kWorldMapFile);
   terrain::LoadOptions lo;

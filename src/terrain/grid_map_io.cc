@@ -1,9 +1,9 @@
 #include "beliefdrive/terrain/grid_map_io.h"
 
 #include "beliefdrive/io/atomic_file.h"
+#include "beliefdrive/io/yaml.h"
 
 #include <bit>
-#include <charconv>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -15,7 +15,6 @@
 #include <system_error>
 
 #include <fmt/format.h>
-#include <yaml-cpp/yaml.h>
 #include <zlib.h>
 
 namespace beliefdrive::terrain {
@@ -55,71 +54,16 @@ std::string Quote(const std::string& s) {
 
 // --- header parsing ---------------------------------------------------------------------------
 
-class HeaderReader {
- public:
-  HeaderReader(const YAML::Node& root, const std::string& source) : root_(root), source_(source) {}
+// Two numbers [a, b]; non-finite values pass (the caller checks them with its own message).
+std::pair<double, double> RealPair(const io::YamlNode& node) {
+  const std::vector<io::YamlNode> v = node.Sequence(2);
+  return {v[0].Number(io::YamlNode::Finite::kAllowNonFinite), v[1].Number(io::YamlNode::Finite::kAllowNonFinite)};
+}
 
-  YAML::Node Field(const std::string& key, YAML::NodeType::value type, const char* what) {
-    seen_.insert(key);
-    const YAML::Node node = root_[key];
-    if (!node) throw InputError(source_, "header", fmt::format("missing field '{}'", key));
-    if (node.Type() != type) throw Bad(key, fmt::format("expected {}", what));
-    return node;
-  }
-  std::string String(const std::string& key) { return Field(key, YAML::NodeType::Scalar, "a scalar").Scalar(); }
-  long long Integer(const std::string& key) { return ParseInteger(key, String(key)); }
-  double Real(const std::string& key) { return ParseReal(key, String(key)); }
-  std::vector<std::string> Strings(const std::string& key, std::size_t expected_size = 0) {
-    const YAML::Node node = Field(key, YAML::NodeType::Sequence, "a sequence");
-    if (expected_size != 0 && node.size() != expected_size)
-      throw Bad(key, fmt::format("expected {} elements, got {}", expected_size, node.size()));
-    std::vector<std::string> out;
-    for (const auto& item : node) {
-      if (!item.IsScalar()) throw Bad(key, "expected a sequence of scalars");
-      out.push_back(item.Scalar());
-    }
-    return out;
-  }
-  std::pair<double, double> RealPair(const std::string& key) {
-    const auto v = Strings(key, 2);
-    return {ParseReal(key, v[0]), ParseReal(key, v[1])};
-  }
-  std::pair<long long, long long> IntegerPair(const std::string& key) {
-    const auto v = Strings(key, 2);
-    return {ParseInteger(key, v[0]), ParseInteger(key, v[1])};
-  }
-  void RejectUnknownFields() {
-    std::set<std::string> keys;
-    for (const auto& kv : root_) {
-      const std::string key = kv.first.IsScalar() ? kv.first.Scalar() : std::string("<non-scalar key>");
-      if (!seen_.count(key)) throw InputError(source_, "header", fmt::format("unknown field '{}'", key));
-      if (!keys.insert(key).second) throw InputError(source_, "header", fmt::format("duplicate field '{}'", key));
-    }
-  }
-  InputError Bad(const std::string& key, const std::string& problem) const {
-    return InputError(source_, fmt::format("header field '{}'", key), problem);
-  }
-
- private:
-  long long ParseInteger(const std::string& key, const std::string& text) const {
-    long long v = 0;
-    const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), v);
-    if (ec != std::errc() || end != text.data() + text.size() || text.empty())
-      throw Bad(key, fmt::format("expected an integer, got '{}'", text));
-    return v;
-  }
-  double ParseReal(const std::string& key, const std::string& text) const {
-    double v = 0.0;
-    const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), v);
-    if (ec != std::errc() || end != text.data() + text.size() || text.empty())
-      throw Bad(key, fmt::format("expected a number, got '{}'", text));
-    return v;
-  }
-
-  const YAML::Node& root_;
-  const std::string& source_;
-  std::set<std::string> seen_;
-};
+std::pair<long long, long long> IntegerPair(const io::YamlNode& node) {
+  const std::vector<io::YamlNode> v = node.Sequence(2);
+  return {v[0].Integer<long long>(), v[1].Integer<long long>()};
+}
 
 }  // namespace
 
@@ -188,66 +132,62 @@ GridMap DecodeGridMap(std::string_view bytes, const std::string& source, const L
                      fmt::format("header checksum mismatch: prefix says crc32 {:#010x}, header has {:#010x}", header_crc,
                                  header_crc_actual));
 
-  // YAML header.
-  YAML::Node root;
-  try {
-    root = YAML::Load(std::string(header));
-  } catch (const YAML::Exception& e) {
-    throw InputError(source, "header", fmt::format("malformed YAML: {}", e.what()));
-  }
-  if (!root.IsMap()) throw InputError(source, "header", "expected a YAML mapping");
-  HeaderReader h(root, source);
-  const long long version = h.Integer("format_version");
+  // YAML header: errors read "<file>: header line L, field 'k': ...".
+  const io::YamlNode document = io::ParseYaml(header, source, "header");
+  if (!document.IsMap()) throw InputError(source, "header", "expected a YAML mapping");
+  io::YamlMap h = document.Map();
+  const io::YamlNode version_node = h.Required("format_version");
+  const long long version = version_node.Integer<long long>();
   if (version != kGridMapFormatVersion)
-    throw h.Bad("format_version", fmt::format("unsupported format version {} (this reader supports {})", version,
-                                              kGridMapFormatVersion));
-  const std::string frame_id = h.String("frame_id");
-  const auto [px, py] = h.RealPair("position");
-  const auto [lx, ly] = h.RealPair("length");
-  const double res = h.Real("resolution");
-  const auto [sx, sy] = h.IntegerPair("size");
-  const std::vector<std::string> layer_names = h.Strings("layers");
-  const std::string dtype = h.String("dtype");
-  const std::string byte_order = h.String("byte_order");
-  const std::string storage_order = h.String("storage_order");
-  const long long data_bytes = h.Integer("data_bytes");
-  const long long data_crc = h.Integer("data_crc32");
-  h.RejectUnknownFields();
+    version_node.Fail(fmt::format("unsupported format version {} (this reader supports {})", version, kGridMapFormatVersion));
+  const std::string frame_id = h.Required("frame_id").Scalar();
+  const io::YamlNode position = h.Required("position"), length = h.Required("length"),
+                     resolution = h.Required("resolution"), size = h.Required("size"), layers_node = h.Required("layers");
+  const auto [px, py] = RealPair(position);
+  const auto [lx, ly] = RealPair(length);
+  const double res = resolution.Number(io::YamlNode::Finite::kAllowNonFinite);
+  const auto [sx, sy] = IntegerPair(size);
+  std::vector<std::string> layer_names;
+  for (const io::YamlNode& name : layers_node.Sequence()) layer_names.push_back(name.Scalar());
+  const io::YamlNode dtype = h.Required("dtype"), byte_order = h.Required("byte_order"),
+                     storage_order = h.Required("storage_order"), data_bytes_node = h.Required("data_bytes"),
+                     data_crc_node = h.Required("data_crc32");
+  const long long data_bytes = data_bytes_node.Integer<long long>();
+  const long long data_crc = data_crc_node.Integer<long long>();
+  h.Finish();
 
-  if (dtype != "float32") throw h.Bad("dtype", fmt::format("unsupported dtype '{}' (expected float32)", dtype));
-  if (byte_order != "little")
-    throw h.Bad("byte_order", fmt::format("unsupported byte order '{}' (expected little)", byte_order));
-  if (storage_order != "column_major")
-    throw h.Bad("storage_order", fmt::format("unsupported storage order '{}' (expected column_major)", storage_order));
-  if (!std::isfinite(px) || !std::isfinite(py))
-    throw h.Bad("position", fmt::format("must be finite, got [{}, {}]", px, py));
-  if (!std::isfinite(res) || res <= 0.0) throw h.Bad("resolution", fmt::format("must be finite and > 0, got {}", res));
+  if (dtype.Scalar() != "float32") dtype.Fail(fmt::format("unsupported dtype '{}' (expected float32)", dtype.Scalar()));
+  if (byte_order.Scalar() != "little")
+    byte_order.Fail(fmt::format("unsupported byte order '{}' (expected little)", byte_order.Scalar()));
+  if (storage_order.Scalar() != "column_major")
+    storage_order.Fail(fmt::format("unsupported storage order '{}' (expected column_major)", storage_order.Scalar()));
+  if (!std::isfinite(px) || !std::isfinite(py)) position.Fail(fmt::format("must be finite, got [{}, {}]", px, py));
+  if (!std::isfinite(res) || res <= 0.0) resolution.Fail(fmt::format("must be finite and > 0, got {}", res));
   if (!std::isfinite(lx) || !std::isfinite(ly) || lx <= 0.0 || ly <= 0.0)
-    throw h.Bad("length", fmt::format("must be finite and > 0, got [{}, {}]", lx, ly));
+    length.Fail(fmt::format("must be finite and > 0, got [{}, {}]", lx, ly));
   if (sx < 1 || sy < 1 || sx > (1 << 20) || sy > (1 << 20))
-    throw h.Bad("size", fmt::format("must be in 1 .. 2^20 cells per side, got [{}, {}]", sx, sy));
+    size.Fail(fmt::format("must be in 1 .. 2^20 cells per side, got [{}, {}]", sx, sy));
   const double lengths[2] = {lx, ly};
   const long long sizes[2] = {sx, sy};
   for (int a = 0; a < 2; ++a) {
     const double expected = static_cast<double>(sizes[a]) * res;
     if (std::round(lengths[a] / res) != static_cast<double>(sizes[a]) || std::abs(lengths[a] - expected) > 1e-6 * res)
-      throw h.Bad("size", fmt::format("size/length/resolution mismatch: size [{}, {}] at resolution {} m needs length "
-                                      "[{}, {}] m, header says [{}, {}] m",
-                                      sx, sy, res, static_cast<double>(sx) * res, static_cast<double>(sy) * res, lx, ly));
+      size.Fail(fmt::format("size/length/resolution mismatch: size [{}, {}] at resolution {} m needs length "
+                            "[{}, {}] m, header says [{}, {}] m",
+                            sx, sy, res, static_cast<double>(sx) * res, static_cast<double>(sy) * res, lx, ly));
   }
   std::set<std::string> unique;
   for (const auto& name : layer_names) {
-    if (!layers::IsValidLayerName(name)) throw h.Bad("layers", fmt::format("unknown layer name '{}'", name));
-    if (!unique.insert(name).second) throw h.Bad("layers", fmt::format("duplicate layer name '{}'", name));
+    if (!layers::IsValidLayerName(name)) layers_node.Fail(fmt::format("unknown layer name '{}'", name));
+    if (!unique.insert(name).second) layers_node.Fail(fmt::format("duplicate layer name '{}'", name));
   }
   const std::size_t cells = static_cast<std::size_t>(sx) * static_cast<std::size_t>(sy);
   // sx, sy <= 2^20 and at most ~1 MiB of layer names: the product fits in 64 bits.
   const unsigned long long expected_bytes = static_cast<unsigned long long>(layer_names.size()) * cells * sizeof(float);
   if (data_bytes < 0 || static_cast<unsigned long long>(data_bytes) != expected_bytes)
-    throw h.Bad("data_bytes", fmt::format("{} does not match {} layers x {} x {} cells x 4 bytes = {}", data_bytes,
-                                          layer_names.size(), sx, sy, expected_bytes));
-  if (data_crc < 0 || data_crc > 0xffffffffLL)
-    throw h.Bad("data_crc32", fmt::format("must be in 0 .. 2^32-1, got {}", data_crc));
+    data_bytes_node.Fail(fmt::format("{} does not match {} layers x {} x {} cells x 4 bytes = {}", data_bytes,
+                                     layer_names.size(), sx, sy, expected_bytes));
+  if (data_crc < 0 || data_crc > 0xffffffffLL) data_crc_node.Fail(fmt::format("must be in 0 .. 2^32-1, got {}", data_crc));
 
   // Data.
   const std::size_t data_offset = kPrefixBytes + header_bytes;

@@ -1,13 +1,11 @@
 #include "beliefdrive/vehicle/params.h"
 
 #include <cmath>
-#include <fstream>
-#include <sstream>
 
 #include <fmt/format.h>
-#include <yaml-cpp/yaml.h>
 
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/io/yaml.h"
 
 namespace beliefdrive::vehicle {
 
@@ -119,51 +117,30 @@ bool ParamsValid(const Params<double>& p, std::string* error) {
   return true;
 }
 
-Params<double> ParseParamsYaml(const std::string& text, const std::string& source) {
-  YAML::Node root;
-  try {
-    root = YAML::Load(text);
-  } catch (const YAML::Exception& e) {
-    throw io::InputError(source, fmt::format("line {}", e.mark.line + 1), std::string("invalid YAML: ") + e.msg);
+namespace {
+
+Params<double> ParamsFromYaml(const io::YamlNode& document) {
+  io::YamlMap root = document.Map();
+  if (root.Contains("vehicle")) {  // the parameters may sit under a top-level `vehicle:` key
+    io::YamlMap outer = root;
+    root = outer.Required("vehicle").Map();
+    outer.Finish();
   }
-  if (root.IsMap() && root["vehicle"]) root = root["vehicle"];
-  if (!root.IsMap()) throw io::InputError(source, "", "expected a mapping of vehicle parameter names to numbers");
   Params<double> p = DefaultParams();
-  int known = 0;
-  ForEachParam(p, [&](std::string_view name, double& v) {
-    const YAML::Node n = root[std::string(name)];
-    if (!n) return;
-    ++known;
-    double value = 0.0;
-    try {
-      value = n.as<double>();
-    } catch (const YAML::Exception&) {
-      throw io::InputError(source, fmt::format("field {}", name), "expected a number");
-    }
-    if (!std::isfinite(value)) throw io::InputError(source, fmt::format("field {}", name), "value is not finite");
-    v = value;
-  });
-  if (static_cast<int>(root.size()) != known) {
-    for (const auto& kv : root) {
-      const std::string key = kv.first.as<std::string>();
-      bool found = false;
-      Params<double> probe = DefaultParams();
-      ForEachParam(probe, [&](std::string_view name, double&) { found = found || name == key; });
-      if (!found) throw io::InputError(source, fmt::format("field {}", key), "unknown vehicle parameter");
-    }
-  }
+  ForEachParam(p, [&](std::string_view name, double& v) { root.Get(name, v); });
+  root.Finish();
   std::string error;
-  if (!ParamsValid(p, &error)) throw io::InputError(source, "", error);
+  if (!ParamsValid(p, &error)) throw io::InputError(document.source(), "", error);
   return p;
 }
 
-Params<double> LoadParamsYaml(const std::string& path) {
-  std::ifstream f(path);
-  if (!f) throw io::InputError(path, "", "cannot open file");
-  std::ostringstream ss;
-  ss << f.rdbuf();
-  return ParseParamsYaml(ss.str(), path);
+}  // namespace
+
+Params<double> ParseParamsYaml(const std::string& text, const std::string& source) {
+  return ParamsFromYaml(io::ParseYaml(text, source));
 }
+
+Params<double> LoadParamsYaml(const std::string& path) { return ParamsFromYaml(io::LoadYamlFile(path)); }
 
 std::string ParamsToYaml(const Params<double>& p) {
   Params<double> copy = p;
