@@ -70,8 +70,10 @@ check(br["v_x"].min() >= -0.05, f"brake: v_x went to {br['v_x'].min()}")
 check(abs(br["v_x"][-1]) < 0.05, f"brake: did not stop (v_x {br['v_x'][-1]})")
 
 st = load("steer_out.csv")
-steer_can_per_rad = 360.0 / 0.55
-wheel_base = 2.981
+# The model's own constants (vehicle/geometry.h), as `vehicle params` wrote them.
+params = dict(l.split(":", 1) for l in open("params.yaml") if ":" in l and not l.startswith("#"))
+steer_can_per_rad = float(params["steer_can_per_rad"])
+wheel_base = float(params["wheel_base"])
 tail = st["t"] > 30.0
 r = st["yaw_rate"][tail]
 check(np.ptp(r) < 0.02 * abs(r.mean()), f"yaw rate not steady: range {np.ptp(r)}")

@@ -1,6 +1,7 @@
 # Column mapping of beliefdrive's own simulator logs (`beliefdrive generate`, docs/dataset-format.md)
 # onto the canonical channels of the learning pipeline (docs/datasets.md). The same mapping is built
-# into the library (learn::SimulatorColumnMapping); a test holds the two equal.
+# into the library (learn::SimulatorColumnMapping); a test holds the two equal. The brake full
+# scale (8000 kPa) is vehicle::geometry::kBrakeFullScaleKpa, the plant's and the sensors' default.
 format: beliefdrive_column_mapping
 version: 1
 name: beliefdrive_sim

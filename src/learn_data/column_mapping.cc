@@ -4,11 +4,13 @@
 #include <numbers>
 #include <optional>
 #include <stdexcept>
+#include <string>
 
 #include <fmt/format.h>
 
 #include "beliefdrive/io/error.h"
 #include "beliefdrive/io/yaml.h"
+#include "beliefdrive/vehicle/geometry.h"
 
 namespace beliefdrive::learn {
 namespace {
@@ -195,7 +197,9 @@ ChannelSource ParseChannel(const io::YamlNode& node, ChannelId c, bool geodetic)
   return s;
 }
 
-const char* kSimulatorYaml = R"(# Built-in copy of configs/datasets/beliefdrive_sim.yaml (a test holds them equal).
+// The simulator's mapping; @BRAKE_FULL_SCALE@ stands for vehicle::geometry::kBrakeFullScaleKpa
+// (SimulatorColumnMappingYaml() substitutes it).
+const char* kSimulatorYamlTemplate = R"(# Built-in copy of configs/datasets/beliefdrive_sim.yaml (a test holds them equal).
 format: beliefdrive_column_mapping
 version: 1
 name: beliefdrive_sim
@@ -208,7 +212,7 @@ channels:
   v_x: {column: v_x, unit: m/s}
   v_y: {column: v_y, unit: m/s}
   yaw_rate: {column: yaw_rate, unit: rad/s}
-  brake: {column: brake_pressure, unit: kPa, full_scale: 8000, note: "CAN line pressure, 8000 kPa = full brake"}
+  brake: {column: brake_pressure, unit: kPa, full_scale: @BRAKE_FULL_SCALE@, note: "CAN line pressure, @BRAKE_FULL_SCALE@ kPa = full brake"}
   rpm: {column: rpm, unit: RPM}
   steer: {column: steer_can, unit: deg}
   steer_rate: {derive: derivative, of: steer, note: "not logged: central differences of steer_can"}
@@ -574,10 +578,18 @@ ColumnMapping ParseColumnMapping(const std::string& yaml_text, const std::string
 
 ColumnMapping LoadColumnMapping(const std::string& path) { return ColumnMappingFromYaml(io::LoadYamlFile(path)); }
 
-const char* SimulatorColumnMappingYaml() { return kSimulatorYaml; }
+const char* SimulatorColumnMappingYaml() {
+  static const std::string text = [] {
+    std::string t = kSimulatorYamlTemplate;
+    const std::string key = "@BRAKE_FULL_SCALE@", value = fmt::format("{}", vehicle::geometry::kBrakeFullScaleKpa);
+    for (std::size_t at = t.find(key); at != std::string::npos; at = t.find(key, at)) t.replace(at, key.size(), value);
+    return t;
+  }();
+  return text.c_str();
+}
 
 const ColumnMapping& SimulatorColumnMapping() {
-  static const ColumnMapping m = ParseColumnMapping(kSimulatorYaml, "<built-in beliefdrive_sim mapping>");
+  static const ColumnMapping m = ParseColumnMapping(SimulatorColumnMappingYaml(), "<built-in beliefdrive_sim mapping>");
   return m;
 }
 

@@ -6,24 +6,26 @@
 
 #include "beliefdrive/io/error.h"
 #include "beliefdrive/io/yaml.h"
+#include "beliefdrive/vehicle/geometry.h"
 
 namespace beliefdrive::vehicle {
 
 Params<double> DefaultParams() {
   Params<double> p;
-  // Geometry: DESIGN.md 4 (Polaris RZR S4 1000 with crew and sensors).
-  p.mass = 1450.0;
-  p.wheel_base = 2.981;
-  p.cg_to_front = 1.40;
-  p.cg_to_rear = 1.581;
-  p.half_track = 0.737;
-  p.cg_height = 0.60;
-  p.wheel_radius = 0.32;
+  // Geometry: DESIGN.md 4 (Polaris RZR S4 1000 with crew and sensors), vehicle/geometry.h.
+  namespace g = geometry;
+  p.mass = g::kMass;
+  p.wheel_base = g::kWheelBase;
+  p.cg_to_front = g::kCgToFront;
+  p.cg_to_rear = g::kCgToRear;
+  p.half_track = g::kHalfTrack;
+  p.cg_height = g::kCgHeight;
+  p.wheel_radius = g::kWheelRadius;
   p.gravity = 9.81;
   // Steering: full command = 360 steering-wheel degrees = 0.55 rad at the wheels. The linearised
   // second-order system has omega = sqrt(c0 |c2|) = 12 rad/s and damping ratio 0.8.
-  p.steer_can_per_rad = 360.0 / 0.55;
-  p.steer_command_can = 360.0;
+  p.steer_can_per_rad = g::kSteerCanPerRad;
+  p.steer_command_can = g::kSteerCommandCan;
   p.steer_gamma_c0 = 0.01;
   p.steer_gamma_c1 = 0.0;
   p.steer_gamma_c2 = -14400.0;

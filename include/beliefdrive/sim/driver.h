@@ -12,6 +12,7 @@
 
 #include "beliefdrive/sim/sensors.h"
 #include "beliefdrive/sim/world.h"
+#include "beliefdrive/vehicle/geometry.h"
 #include "beliefdrive/vehicle/state.h"
 
 namespace beliefdrive::sim {
@@ -21,9 +22,9 @@ const char* ManeuverName(Maneuver m);
 
 struct DriverOptions {
   double aggressiveness = 0.5;   ///< [0, 1]: 0 gentle, 1 hard throttle/braking and sharp turns
-  double max_steer_rad = 0.55;   ///< wheel angle at |steering command| = 1 (the plant's)
-  double wheel_base = 2.981;     ///< [m]
-  double speed_limit = 13.4;     ///< [m/s]
+  double max_steer_rad = vehicle::geometry::kMaxSteerRad;  ///< wheel angle at |steering command| = 1 (the plant's)
+  double wheel_base = vehicle::geometry::kWheelBase;        ///< [m]
+  double speed_limit = vehicle::geometry::kSpeedLimit;      ///< [m/s]
   double map_margin_m = 12.0;    ///< routes stay this far inside the map edge
   bool IsValid(std::string* error) const;
 };

@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "beliefdrive/sim/world.h"
+#include "beliefdrive/vehicle/geometry.h"
 #include "beliefdrive/vehicle/state.h"
 
 namespace beliefdrive::sim {
@@ -19,19 +20,21 @@ namespace beliefdrive::sim {
 struct PlantParams {
   double physics_dt = 0.002;        ///< MuJoCo step [s]
   double control_dt = 0.02;         ///< control/sensor period [s] (50 Hz); a multiple of physics_dt
-  double mass = 1450.0;             ///< total, chassis + 4 wheels [kg]
-  double wheel_base = 2.981, half_track = 0.737, wheel_radius = 0.32, cg_height = 0.6;  ///< [m]
-  double cg_to_front = 1.40;        ///< CG to front axle [m] (as vehicle::Params); rear = wheel_base - this
+  // Geometry and limits default to the one definition in vehicle/geometry.h (as vehicle::Params).
+  double mass = vehicle::geometry::kMass;  ///< total, chassis + 4 wheels [kg]
+  double wheel_base = vehicle::geometry::kWheelBase, half_track = vehicle::geometry::kHalfTrack;  ///< [m]
+  double wheel_radius = vehicle::geometry::kWheelRadius, cg_height = vehicle::geometry::kCgHeight;  ///< [m]
+  double cg_to_front = vehicle::geometry::kCgToFront;  ///< CG to front axle [m]; rear = wheel_base - this
   double wheel_mass = 30.0;         ///< each wheel with hub and upright (unsprung) [kg]
   double wheel_width = 0.25;        ///< tyre width [m]
   double chassis_clearance = 0.30;  ///< collision box bottom above the ground at rest [m]
   double suspension_travel = 0.25;  ///< [m] each way
   double suspension_stiffness = 35000.0;  ///< per wheel [N/m]
   double suspension_damping = 3500.0;     ///< per wheel [N s/m]
-  double max_steer_rad = 0.55;            ///< wheel angle at |command| = 1 [rad]
+  double max_steer_rad = vehicle::geometry::kMaxSteerRad;  ///< wheel angle at |command| = 1 [rad]
   double steer_rate_limit = 1.2;          ///< internal controller's max wheel-angle rate [rad/s]
   double steer_kp = 40000.0, steer_kd = 2000.0;  ///< steering servo per front wheel [N m/rad], [N m s/rad]
-  double steer_can_per_rad = 360.0 / 0.55;  ///< CAN steering units per rad (as the vehicle model)
+  double steer_can_per_rad = vehicle::geometry::kSteerCanPerRad;  ///< CAN steering units per rad (as the vehicle model)
   // Engine, CVT and driveline (outside MuJoCo, applied to the four spin hinges).
   double rpm_idle = 1200.0, rpm_max = 8000.0, rpm_clutch = 1800.0;  ///< clutch engages above rpm_clutch
   double clutch_band = 500.0;            ///< RPM over which the clutch goes from open to closed
@@ -44,12 +47,12 @@ struct PlantParams {
   double engine_inertia = 0.05;          ///< crank + flywheel + primary sheave [kg m^2], reflected as ratio^2 while clutched
   double driveline_inertia = 0.3;        ///< per wheel: axle, differential share, secondary sheave [kg m^2]
   double differential_coupling = 60.0;   ///< viscous limited slip between the 4 wheels [N m s/rad]; 0: open
-  double speed_limit = 13.4;             ///< limiter cuts throttle above this [m/s]
+  double speed_limit = vehicle::geometry::kSpeedLimit;  ///< limiter cuts throttle above this [m/s]
   double limiter_band = 0.5;             ///< throttle falls linearly to 0 over this below the limit [m/s]
   // Brakes.
   double brake_rise_rate = 2.5, brake_fall_rate = 6.0;  ///< normalised pressure per second
   double max_brake_torque = 2200.0;      ///< per wheel at full pressure [N m]
-  double max_brake_pressure_kpa = 8000.0;  ///< CAN pressure at normalised 1
+  double max_brake_pressure_kpa = vehicle::geometry::kBrakeFullScaleKpa;  ///< CAN pressure at normalised 1
   // Resistances.
   double rolling_resistance = 0.015;     ///< rolling-resistance coefficient (torque = c N r per wheel)
   double aero_drag = 1.8;                ///< F = aero_drag v |v| on the chassis [N s^2/m^2]

@@ -11,6 +11,7 @@
 #include "beliefdrive/sim/plant.h"
 #include "beliefdrive/sim/world.h"
 #include "beliefdrive/terrain/grid_map.h"
+#include "beliefdrive/vehicle/geometry.h"
 #include "beliefdrive/vehicle/params.h"
 
 namespace beliefdrive::sim {
@@ -28,7 +29,7 @@ struct SensorOptions {
   double steer_noise_can = 0.5;           ///< [CAN steering units]
   double brake_noise_kpa = 15.0;          ///< [kPa]
   double rpm_noise = 15.0;                ///< [RPM]
-  double brake_full_scale_kpa = 8000.0;   ///< CAN pressure of normalised brake 1 (PlantParams::max_brake_pressure_kpa)
+  double brake_full_scale_kpa = vehicle::geometry::kBrakeFullScaleKpa;  ///< CAN pressure of normalised brake 1 (PlantParams::max_brake_pressure_kpa)
   // Perception: the perceived elevation is the true one plus smooth noise, smoothed again.
   double elevation_noise_m = 0.04;        ///< std dev of the perception error [m]
   double elevation_noise_length_m = 1.5;  ///< correlation length of that error [m]

@@ -13,6 +13,7 @@
 #include <Eigen/Core>
 
 #include "beliefdrive/terrain/grid_map.h"
+#include "beliefdrive/vehicle/geometry.h"
 
 namespace beliefdrive::sim {
 
@@ -54,7 +55,7 @@ struct WorldOptions {
 };
 
 /// Generation constants shared by the generator, the loader and their tests.
-inline constexpr double kWorldSpeedLimit = 13.4;   ///< [m/s] max_speed in the open (vehicle limiter)
+inline constexpr double kWorldSpeedLimit = vehicle::geometry::kSpeedLimit;  ///< [m/s] max_speed in the open (the vehicle limiter)
 inline constexpr double kStartClearRadius = 10.0;  ///< [m] no tree, bush, ditch, pond or mud this close to (0, 0)
 inline constexpr double kTrailHalfWidth = 2.0;     ///< [m] `trail` falls from 1 (within 0.5 m) to 0 here
 inline constexpr double kMaxDitchWidth = 3.0;      ///< [m]
