@@ -3,11 +3,11 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
-#include <random>
 
 #include <gtest/gtest.h>
 
 #include "beliefdrive/math/dual.h"
+#include "beliefdrive/math/rng.h"
 #include "test_util.h"
 
 namespace beliefdrive::belief {
@@ -48,7 +48,7 @@ TEST(Cholesky, ClosedForm2x2) {
 }
 
 TEST(Cholesky, MatchesEigenLltOnRandomSpd) {
-  std::mt19937_64 rng(42);
+  math::Rng rng(42);
   for (int trial = 0; trial < 500; ++trial) {
     const auto P = RandomSpd<4>(rng);
     const auto r = Cholesky(P);
@@ -59,7 +59,7 @@ TEST(Cholesky, MatchesEigenLltOnRandomSpd) {
 }
 
 TEST(Cholesky, EveryOrderReproducesPAndMatchesEigenOnPermutedMatrix) {
-  std::mt19937_64 rng(43);
+  math::Rng rng(43);
   CholeskyOrder<4> order = IdentityOrder<4>();
   int orders = 0;
   do {
@@ -92,7 +92,7 @@ TEST(Cholesky, PaperOrderIsIdentity) {
 }
 
 TEST(Cholesky, NonPositiveDefiniteGivesZeroFactorAndFlag) {
-  std::mt19937_64 rng(44);
+  math::Rng rng(44);
   const auto spd = RandomSpd<4>(rng);
   std::vector<std::pair<const char*, SquareMat<double, 4>>> cases;
   SquareMat<double, 4> m{};
@@ -133,7 +133,7 @@ TEST(Cholesky, NonPositiveDefiniteGivesZeroFactorAndFlag) {
 TEST(Cholesky, BatchMatchesScalarFloatPerLane) {
   using testing::FloatBatch;
   using testing::kLanes;
-  std::mt19937_64 rng(45);
+  math::Rng rng(45);
   // Two batches so that every kind of input lands in some lane whatever kLanes is.
   for (int batch = 0; batch < 2; ++batch) {
     std::array<SquareMat<float, 4>, kLanes> P;
@@ -180,7 +180,7 @@ TEST(Cholesky, BatchMatchesScalarFloatPerLane) {
 TEST(Cholesky, DualDerivativeMatchesFiniteDifference) {
   // d S / d P for a symmetric perturbation E (both (1,2) and (2,1) move), seeded through math::Dual.
   using D = math::Dual<double, 1>;
-  std::mt19937_64 rng(46);
+  math::Rng rng(46);
   const auto P = RandomSpd<3>(rng);
   SquareMat<D, 3> Pd;
   for (std::size_t r = 0; r < 3; ++r)

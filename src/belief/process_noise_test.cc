@@ -3,11 +3,12 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
-#include <random>
 #include <stdexcept>
 #include <string>
 
 #include <gtest/gtest.h>
+
+#include "beliefdrive/math/rng.h"
 
 #include "test_util.h"
 
@@ -52,14 +53,14 @@ Eigen::Matrix4d PsdReference(const Packed<double, 4>& p, const Eigen::Matrix4d& 
 }
 
 template <std::size_t K>
-std::array<double, K> RandomArray(std::mt19937_64& rng, double lo, double hi) {
-  std::uniform_real_distribution<double> u(lo, hi);
+std::array<double, K> RandomArray(math::Rng& rng, double lo, double hi) {
+  math::UniformDistribution<double> u(lo, hi);
   std::array<double, K> a;
   for (double& v : a) v = u(rng);
   return a;
 }
 
-SquareMat<double, 4> RandomSymmetric(std::mt19937_64& rng, double lo, double hi) {
+SquareMat<double, 4> RandomSymmetric(math::Rng& rng, double lo, double hi) {
   auto m = testing::RandomMat<4, 4>(rng, lo, hi);
   for (std::size_t r = 0; r < 4; ++r)
     for (std::size_t c = 0; c < r; ++c) m[r][c] = m[c][r];
@@ -104,7 +105,7 @@ TEST(ProcessNoise, KappaPaperKnownValues) {
 }
 
 TEST(ProcessNoise, PaperFormMatchesEigen) {
-  std::mt19937_64 rng(2024);
+  math::Rng rng(2024);
   for (int trial = 0; trial < 200; ++trial) {
     const auto G = testing::RandomMat<4, 3>(rng, -2.0, 2.0);
     const auto q = RandomArray<3>(rng, -4.0, 4.0);
@@ -136,7 +137,7 @@ TEST(ProcessNoise, PaperFormMatchesEigen) {
 
 TEST(ProcessNoise, NoStructuredInputs) {
   // M = 0: only the kappa term, whatever the flags say about the structured one.
-  std::mt19937_64 rng(5);
+  math::Rng rng(5);
   const auto qp = RandomArray<10>(rng, -3.0, 3.0);
   const auto kappa_scale = RandomSymmetric(rng, 0.1, 1.0);
   const Mat<double, 4, 0> G{};
@@ -146,7 +147,7 @@ TEST(ProcessNoise, NoStructuredInputs) {
 }
 
 TEST(ProcessNoise, PsdFormMatchesEigen) {
-  std::mt19937_64 rng(77);
+  math::Rng rng(77);
   for (int trial = 0; trial < 200; ++trial) {
     const auto qp = RandomArray<10>(rng, -3.0, 3.0);
     const auto kappa_scale = RandomSymmetric(rng, -2.0, 2.0);  // negative diagonals exercise |.|
@@ -179,9 +180,9 @@ TEST(ProcessNoise, PsdFactorLayout) {
 // measured (and asserted to be non-PSD sometimes, with unit kappa_scale).
 TEST(ProcessNoise, PsdFormIsPsdAndPaperFormIsMeasured) {
   constexpr int kTrials = 10000;
-  std::mt19937_64 rng(31337);
+  math::Rng rng(31337);
   for (double spread : {0.5, 1.0, 2.0}) {
-    std::normal_distribution<double> normal(0.0, spread);
+    math::NormalDistribution<double> normal(0.0, spread);
     int paper_not_psd_unit = 0, paper_not_psd_scaled = 0, full_not_psd = 0, psd_violations = 0;
     double worst_psd_relative = std::numeric_limits<double>::infinity();
     for (int t = 0; t < kTrials; ++t) {
@@ -236,8 +237,8 @@ TEST(ProcessNoise, KnownIndefinitePaperExample) {
 TEST(ProcessNoise, BatchMatchesScalarPerLane) {
   using testing::FloatBatch;
   using testing::kLanes;
-  std::mt19937_64 rng(8);
-  std::uniform_real_distribution<float> u(-3.0f, 3.0f);
+  math::Rng rng(8);
+  math::UniformDistribution<float> u(-3.0f, 3.0f);
   std::array<Packed<float, 4>, kLanes> qp;
   Packed<FloatBatch, 4> qpb;
   for (std::size_t i = 0; i < 10; ++i) {

@@ -1,9 +1,10 @@
 #include "beliefdrive/belief/propagate.h"
 
 #include <cmath>
-#include <random>
 
 #include <gtest/gtest.h>
+
+#include "beliefdrive/math/rng.h"
 
 #include "test_util.h"
 
@@ -51,7 +52,7 @@ TEST(Propagate, DiagonalClosedForm) {
 }
 
 TEST(Propagate, MatchesEigenOnRandomInputs) {
-  std::mt19937_64 rng(12345);
+  math::Rng rng(12345);
   for (int trial = 0; trial < 200; ++trial) {
     const auto P = RandomSpd<4>(rng);
     const auto A = RandomMat<4, 4>(rng, -2.0, 2.0);
@@ -64,7 +65,7 @@ TEST(Propagate, MatchesEigenOnRandomInputs) {
 }
 
 TEST(Propagate, FloatResultIsExactlySymmetric) {
-  std::mt19937_64 rng(7);
+  math::Rng rng(7);
   for (int trial = 0; trial < 100; ++trial) {
     const auto Pd = RandomSpd<4>(rng);
     const auto Ad = RandomMat<4, 4>(rng, -3.0, 3.0);
@@ -84,14 +85,14 @@ TEST(Propagate, FloatResultIsExactlySymmetric) {
 TEST(Propagate, BatchMatchesScalarPerLane) {
   using testing::FloatBatch;
   using testing::kLanes;
-  std::mt19937_64 rng(99);
+  math::Rng rng(99);
   std::array<SquareMat<float, 4>, kLanes> P, A, Q;
   SquareMat<FloatBatch, 4> Pb, Ab, Qb;
   for (std::size_t r = 0; r < 4; ++r)
     for (std::size_t c = 0; c < 4; ++c) {
       std::array<float, kLanes> p{}, a{}, q{};
       for (std::size_t l = 0; l < kLanes; ++l) {
-        std::uniform_real_distribution<float> u(-1.0f, 1.0f);
+        math::UniformDistribution<float> u(-1.0f, 1.0f);
         p[l] = P[l][r][c] = u(rng);
         a[l] = A[l][r][c] = u(rng);
         q[l] = Q[l][r][c] = u(rng);

@@ -4,12 +4,13 @@
 #include <cmath>
 #include <limits>
 #include <numeric>
-#include <random>
 #include <stdexcept>
 #include <string>
 #include <vector>
 
 #include <gtest/gtest.h>
+
+#include "beliefdrive/math/rng.h"
 
 #include "test_util.h"
 
@@ -52,9 +53,9 @@ double RuMinimum(const std::vector<double>& l, double alpha) {
   return best;
 }
 
-std::vector<double> RandomCosts(std::mt19937_64& rng, std::size_t n) {
-  std::uniform_real_distribution<double> u(0.0, 100.0);
-  std::bernoulli_distribution tie(0.2);
+std::vector<double> RandomCosts(math::Rng& rng, std::size_t n) {
+  math::UniformDistribution<double> u(0.0, 100.0);
+  math::BernoulliDistribution tie(0.2);
   std::vector<double> c(n);
   for (std::size_t i = 0; i < n; ++i) c[i] = (i > 0 && tie(rng)) ? c[i - 1] : u(rng);  // some ties
   return c;
@@ -111,7 +112,7 @@ TEST(Risk, CvarHandValues) {
 }
 
 TEST(Risk, CvarEndpointsAreMeanAndMax) {
-  std::mt19937_64 rng(3);
+  math::Rng rng(3);
   for (std::size_t n : {1u, 2u, 5u, 9u, 17u, 33u, 50u}) {
     for (int trial = 0; trial < 20; ++trial) {
       const auto c = RandomCosts(rng, n);
@@ -126,8 +127,8 @@ TEST(Risk, CvarEndpointsAreMeanAndMax) {
 }
 
 TEST(Risk, CvarAtLeastVarAndExactMatchesIndependentForms) {
-  std::mt19937_64 rng(4);
-  std::uniform_real_distribution<double> ua(0.0, 1.0);
+  math::Rng rng(4);
+  math::UniformDistribution<double> ua(0.0, 1.0);
   for (int trial = 0; trial < 2000; ++trial) {
     const std::size_t n = 1 + std::size_t(trial % 40);  // covers the stack and the heap path (n > 33)
     const auto c = RandomCosts(rng, n);
@@ -144,7 +145,7 @@ TEST(Risk, CvarAtLeastVarAndExactMatchesIndependentForms) {
 }
 
 TEST(Risk, PaperCvarIsMonotoneAtTheKnots) {
-  std::mt19937_64 rng(5);
+  math::Rng rng(5);
   for (std::size_t n : {2u, 3u, 9u, 17u}) {
     for (int trial = 0; trial < 200; ++trial) {
       const auto c = RandomCosts(rng, n);
@@ -160,7 +161,7 @@ TEST(Risk, PaperCvarIsMonotoneAtTheKnots) {
 }
 
 TEST(Risk, ExactCvarIsMonotoneOnAFineGrid) {
-  std::mt19937_64 rng(6);
+  math::Rng rng(6);
   for (std::size_t n : {2u, 3u, 9u, 17u, 40u}) {
     for (int trial = 0; trial < 50; ++trial) {
       const auto c = RandomCosts(rng, n);
@@ -222,8 +223,8 @@ TEST(Risk, FloatMatchesDouble) {
 TEST(Risk, BatchMatchesScalarFloatPerLane) {
   using testing::FloatBatch;
   using testing::kLanes;
-  std::mt19937_64 rng(7);
-  std::uniform_real_distribution<float> u(0.0f, 10.0f);
+  math::Rng rng(7);
+  math::UniformDistribution<float> u(0.0f, 10.0f);
   constexpr std::size_t n = 9;
   std::array<std::array<float, n>, kLanes> lanes;
   for (auto& l : lanes)

@@ -2,10 +2,11 @@
 
 #include <cmath>
 #include <limits>
-#include <random>
 #include <string>
 
 #include <gtest/gtest.h>
+
+#include "beliefdrive/math/rng.h"
 
 #include "test_util.h"
 
@@ -30,7 +31,7 @@ TEST(SigmaPoints, WeightsFormula) {
 }
 
 TEST(SigmaPoints, LayoutIsMeanPlusMinusColumns) {
-  std::mt19937_64 rng(1);
+  math::Rng rng(1);
   const auto P = RandomSpd<4>(rng);
   const Vec<double, 4> mean = {1.0, -2.0, 0.3, 5.0};
   const double c = 2.0;
@@ -47,8 +48,8 @@ TEST(SigmaPoints, LayoutIsMeanPlusMinusColumns) {
 }
 
 TEST(SigmaPoints, ReproduceMeanAndCovarianceForSeveralScalesAndOrders) {
-  std::mt19937_64 rng(2);
-  std::uniform_real_distribution<double> u(-10.0, 10.0);
+  math::Rng rng(2);
+  math::UniformDistribution<double> u(-10.0, 10.0);
   for (double c : {0.5, 1.0, std::sqrt(3.0), 2.0, 3.7}) {
     for (const auto& order : {IdentityOrder<4>(), CholeskyOrder<4>{3, 2, 1, 0}, CholeskyOrder<4>{1, 3, 0, 2}}) {
       for (int trial = 0; trial < 50; ++trial) {

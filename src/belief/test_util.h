@@ -4,12 +4,12 @@
 
 #include <array>
 #include <cstddef>
-#include <random>
 
 #include <Eigen/Dense>
 #include <xsimd/xsimd.hpp>
 
 #include "beliefdrive/belief/matrix.h"
+#include "beliefdrive/math/rng.h"
 
 namespace beliefdrive::belief::testing {
 
@@ -33,8 +33,8 @@ Mat<double, R, C> FromEigen(const Eigen::Matrix<double, int(R), int(C)>& e) {
 }
 
 template <std::size_t R, std::size_t C>
-Mat<double, R, C> RandomMat(std::mt19937_64& rng, double lo = -1.0, double hi = 1.0) {
-  std::uniform_real_distribution<double> u(lo, hi);
+Mat<double, R, C> RandomMat(math::Rng& rng, double lo = -1.0, double hi = 1.0) {
+  math::UniformDistribution<double> u(lo, hi);
   Mat<double, R, C> m;
   for (auto& row : m)
     for (double& v : row) v = u(rng);
@@ -43,7 +43,7 @@ Mat<double, R, C> RandomMat(std::mt19937_64& rng, double lo = -1.0, double hi = 
 
 /// B B^T + eps I with B uniform in [-1, 1]: symmetric positive definite, condition number moderate.
 template <std::size_t N>
-Mat<double, N, N> RandomSpd(std::mt19937_64& rng, double eps = 0.1) {
+Mat<double, N, N> RandomSpd(math::Rng& rng, double eps = 0.1) {
   const auto B = ToEigen(RandomMat<N, N>(rng));
   Eigen::Matrix<double, int(N), int(N)> P = B * B.transpose();
   P += eps * Eigen::Matrix<double, int(N), int(N)>::Identity();

@@ -6,7 +6,6 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
-#include <random>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -21,6 +20,7 @@
 #include "beliefdrive/learn_data/model_file.h"
 #include "beliefdrive/learn/torch_scalar.h"
 #include "beliefdrive/learn/trainer.h"
+#include "beliefdrive/math/rng.h"
 #include "beliefdrive/vehicle/model.h"
 #include "synthetic_batch.h"
 
@@ -49,9 +49,9 @@ Params<double> DelayTruth() {
 /// piecewise-constant random controls (held 0.1-0.5 s; brake and throttle exclusive) and a random
 /// v_x walk. States outside (v_x, b, e, delta, ddelta) are 0; normal (0, 0, 1); no history.
 TrajectoryBatch DelayBatch(int64_t B, int64_t T, uint64_t seed, const Params<double>& truth) {
-  std::mt19937_64 rng(seed);
-  std::uniform_real_distribution<double> u01(0.0, 1.0);
-  std::normal_distribution<double> normal(0.0, 1.0);
+  math::Rng rng(seed);
+  math::UniformDistribution<double> u01(0.0, 1.0);
+  math::NormalDistribution<double> normal(0.0, 1.0);
   ModelOptions opt;
   std::vector<double> X(static_cast<std::size_t>(B * (T + 1) * kStateSize), 0.0);
   std::vector<double> U(static_cast<std::size_t>(B * T * kControlSize), 0.0);

@@ -13,7 +13,7 @@
 
 #include "beliefdrive/io/atomic_file.h"
 #include "beliefdrive/io/error.h"
-#include "beliefdrive/math/hash.h"
+#include "beliefdrive/math/rng.h"
 
 namespace beliefdrive::learn {
 
@@ -254,11 +254,8 @@ TrajectoryBatch SubsetBatch(const TrajectoryBatch& batch, std::vector<Trajectory
   } else {
     std::vector<int64_t> all(static_cast<size_t>(n));
     std::iota(all.begin(), all.end(), int64_t{0});
-    uint64_t state = seed;
-    for (size_t i = all.size() - 1; i > 0; --i) {  // Fisher-Yates with a SplitMix64 stream
-      state = math::SplitMix64(state);
-      std::swap(all[i], all[state % (i + 1)]);
-    }
+    math::Rng rng(seed);  // Fisher-Yates on the project's stream (math/rng.h)
+    for (size_t i = all.size() - 1; i > 0; --i) std::swap(all[i], all[rng() % (i + 1)]);
     rows.assign(all.begin(), all.begin() + max_count);
     std::sort(rows.begin(), rows.end());
   }

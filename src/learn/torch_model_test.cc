@@ -1,13 +1,13 @@
 // The vehicle model, its Jacobians and the belief propagation instantiated with torch::Tensor
 // against the double instantiation, and autograd through the physics against finite differences.
 #include <cmath>
-#include <random>
 
 #include <gtest/gtest.h>
 
 #include "beliefdrive/belief/propagate.h"
 #include "beliefdrive/learn/torch_scalar.h"
 #include "beliefdrive/math/dual.h"
+#include "beliefdrive/math/rng.h"
 #include "beliefdrive/vehicle/jacobians.h"
 
 namespace beliefdrive::learn {
@@ -24,8 +24,8 @@ struct Batch {
 };
 
 Batch RandomBatch(uint64_t seed) {
-  std::mt19937_64 rng(seed);
-  std::uniform_real_distribution<double> unit(0.0, 1.0), sym(-1.0, 1.0);
+  math::Rng rng(seed);
+  math::UniformDistribution<double> unit(0.0, 1.0), sym(-1.0, 1.0);
   Batch b;
   for (int i = 0; i < kBatch; ++i) {
     State<double> x{};
@@ -105,8 +105,8 @@ TEST(TorchModel, DualTensorJacobiansMatchDouble) {
 }
 
 TEST(TorchModel, CovariancePropagationInTorchEqualsBeliefModule) {
-  std::mt19937_64 rng(3);
-  std::normal_distribution<double> n(0.0, 1.0);
+  math::Rng rng(3);
+  math::NormalDistribution<double> n(0.0, 1.0);
   belief::SquareMat<double, 4> A, L, Q;
   for (auto& row : A)
     for (auto& v : row) v = n(rng);

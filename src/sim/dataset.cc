@@ -8,7 +8,6 @@
 #include <fstream>
 #include <map>
 #include <mutex>
-#include <random>
 #include <stdexcept>
 #include <thread>
 
@@ -23,12 +22,12 @@ namespace {
 
 using namespace vehicle;
 
-using math::SplitMix64;
+using math::StreamSeed;
 using math::UnitFromBits;
-// Independent seeds from (seed, ids) through chained SplitMix64.
-uint64_t DeriveSeed(uint64_t seed, uint64_t a, uint64_t b = 0, uint64_t c = 0) {
-  return SplitMix64(SplitMix64(SplitMix64(SplitMix64(seed) ^ a) ^ b) ^ c);
-}
+// Sub-streams of the dataset seed (math/rng.h): world w's seed StreamSeed(S, kWorldSeeds, w), its
+// type from StreamSeed(S, kWorldTypes, w), episode k of stream s in world w StreamSeed(S, w, s, k)
+// and, per episode, the sensors and the driver StreamSeed(episode, kSensors / kDriver).
+enum : uint64_t { kWorldSeeds = 0x57, kWorldTypes = 0x776f726c64, kSensors = 1, kDriver = 2 };
 
 const char* kWheel[4] = {"fl", "fr", "rl", "rr"};
 
@@ -101,7 +100,7 @@ bool GenerateOptions::IsValid(std::string* error) const {
 WorldType MixtureWorldType(uint64_t seed, int index) {
   // desert 60, ranch 30, coastal sage 10, dunes 5: weights normalised by their sum (105).
   static constexpr double kWeights[4] = {60.0, 30.0, 10.0, 5.0};
-  const double u = UnitFromBits(DeriveSeed(seed, 0x776f726c64ULL, static_cast<uint64_t>(index))) * 105.0;
+  const double u = UnitFromBits(StreamSeed(seed, kWorldTypes, static_cast<uint64_t>(index))) * 105.0;
   double acc = 0.0;
   for (int k = 0; k < 4; ++k) {
     acc += kWeights[k];
@@ -153,24 +152,23 @@ std::vector<EpisodeRecord> RunStream(const GenerateOptions& opt, const World& wo
   const int steps_per_s = static_cast<int>(std::lround(1.0 / opt.plant.control_dt));
   const auto& channels = DatasetChannels();
   for (int k = 0; used < task.budget_s - 1e-9; ++k) {
-    const uint64_t seed = DeriveSeed(opt.seed, static_cast<uint64_t>(task.world), static_cast<uint64_t>(task.stream),
+    const uint64_t seed = StreamSeed(opt.seed, static_cast<uint64_t>(task.world), static_cast<uint64_t>(task.stream),
                                      static_cast<uint64_t>(k));
-    std::mt19937_64 rng(seed);
-    std::uniform_real_distribution<double> unit(0.0, 1.0);
-    const double aggressiveness = unit(rng);
-    const double start_x = world.map.position().x() + 6.0 * (unit(rng) - 0.5);
-    const double start_y = world.map.position().y() + 6.0 * (unit(rng) - 0.5);
-    const double start_yaw = 2.0 * M_PI * unit(rng);
+    math::Rng rng(seed);
+    const double aggressiveness = rng.Uniform();
+    const double start_x = world.map.position().x() + 6.0 * (rng.Uniform() - 0.5);
+    const double start_y = world.map.position().y() + 6.0 * (rng.Uniform() - 0.5);
+    const double start_yaw = 2.0 * M_PI * rng.Uniform();
     const double duration = std::min(opt.episode_max_s, task.budget_s - used);
     SensorOptions sensor_options = opt.sensors;
     sensor_options.brake_full_scale_kpa = opt.plant.max_brake_pressure_kpa;
-    Sensors sensors(world, sensor_options, DeriveSeed(seed, 1));
+    Sensors sensors(world, sensor_options, StreamSeed(seed, kSensors));
     DriverOptions driver_options;
     driver_options.aggressiveness = aggressiveness;
     driver_options.max_steer_rad = opt.plant.max_steer_rad;
     driver_options.wheel_base = opt.plant.wheel_base;
     driver_options.speed_limit = opt.plant.speed_limit;
-    Driver driver(world, driver_options, DeriveSeed(seed, 2));
+    Driver driver(world, driver_options, StreamSeed(seed, kDriver));
     plant.Reset(start_x, start_y, start_yaw);
 
     EpisodeRecord rec;
@@ -285,7 +283,7 @@ DatasetSummary GenerateDataset(const GenerateOptions& opt, const ProgressFn& pro
       pool.emplace_back([&] {
         for (int w; (w = next++) < world_count;) {
           WorldOptions wo;
-          wo.seed = DeriveSeed(opt.seed, 0x57, static_cast<uint64_t>(w));
+          wo.seed = StreamSeed(opt.seed, kWorldSeeds, static_cast<uint64_t>(w));
           wo.type = MixtureWorldType(opt.seed, w);
           wo.size_m = opt.world_size_m;
           wo.resolution_m = opt.world_resolution_m;

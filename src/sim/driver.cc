@@ -10,6 +10,11 @@
 #include "beliefdrive/terrain/layers.h"
 
 namespace beliefdrive::sim {
+namespace {
+
+constexpr uint64_t kDriverStream = 1;  // routes, manoeuvres and control noise (math/rng.h)
+
+}  // namespace
 
 using vehicle::kPx;
 using vehicle::kPy;
@@ -39,7 +44,7 @@ bool DriverOptions::IsValid(std::string* error) const {
 }
 
 Driver::Driver(const World& world, const DriverOptions& options, uint64_t seed)
-    : world_(world), options_(options), rng_(seed) {
+    : world_(world), options_(options), rng_(seed, kDriverStream) {
   std::string error;
   if (!options.IsValid(&error)) throw std::invalid_argument("driver options: " + error);
 }
@@ -63,7 +68,6 @@ bool Driver::SegmentClear(const Eigen::Vector2d& a, const Eigen::Vector2d& b, do
 void Driver::PlanRoute(const Eigen::Vector2d& from, double heading) {
   // A chain of waypoints 15-50 m apart, each reachable in a straight line with 2 m clearance
   // from trees and inside the margin; biased ahead of the vehicle so routes flow.
-  std::uniform_real_distribution<double> unit(0.0, 1.0);
   route_.clear();
   route_.push_back(from);
   const Eigen::Vector2d half = world_.map.length() / 2.0 - Eigen::Vector2d::Constant(options_.map_margin_m);
@@ -75,10 +79,10 @@ void Driver::PlanRoute(const Eigen::Vector2d& from, double heading) {
     bool found = false;
     // Humans collecting data seek out low-friction ground: most waypoints go to mud if
     // there is mud within reach (slides on mud are what the learned model must see).
-    if (unit(rng_) < 0.6) {
+    if (rng_.Uniform() < 0.6) {
       for (int attempt = 0; attempt < 400 && !found; ++attempt) {
-        const double angle = 2.0 * std::numbers::pi * unit(rng_);
-        const double dist = 15.0 + 65.0 * unit(rng_);
+        const double angle = 2.0 * std::numbers::pi * rng_.Uniform();
+        const double dist = 15.0 + 65.0 * rng_.Uniform();
         const Eigen::Vector2d q = p + dist * Eigen::Vector2d(std::cos(angle), std::sin(angle));
         const Eigen::Vector2d rel = q - centre;
         if (std::abs(rel.x()) > half.x() || std::abs(rel.y()) > half.y()) continue;
@@ -92,8 +96,8 @@ void Driver::PlanRoute(const Eigen::Vector2d& from, double heading) {
     }
     for (int attempt = 0; attempt < 40 && !found; ++attempt) {
       const double spread = attempt < 20 ? 1.2 : std::numbers::pi;
-      const double angle = h + spread * (2.0 * unit(rng_) - 1.0);
-      const double dist = 15.0 + 35.0 * unit(rng_);
+      const double angle = h + spread * (2.0 * rng_.Uniform() - 1.0);
+      const double dist = 15.0 + 35.0 * rng_.Uniform();
       const Eigen::Vector2d q = p + dist * Eigen::Vector2d(std::cos(angle), std::sin(angle));
       const Eigen::Vector2d rel = q - centre;
       if (std::abs(rel.x()) > half.x() || std::abs(rel.y()) > half.y()) continue;
@@ -113,34 +117,33 @@ void Driver::PlanRoute(const Eigen::Vector2d& from, double heading) {
 }
 
 void Driver::StartManeuver(double t) {
-  std::uniform_real_distribution<double> unit(0.0, 1.0);
   const double a = options_.aggressiveness;
   // Gentle drivers mostly cruise; aggressive ones sprint, brake hard and throw the car into turns.
   const double weights[5] = {3.0 - 2.0 * a, 0.3 + 1.5 * a, 0.2 + 1.2 * a, 0.5 + 0.5 * a, 0.6};
   double total = 0.0;
   for (double w : weights) total += w;
-  double pick = unit(rng_) * total;
+  double pick = rng_.Uniform() * total;
   int chosen = 0;
   while (chosen < 4 && pick > weights[chosen]) pick -= weights[chosen++];
   maneuver_ = static_cast<Maneuver>(chosen);
   ++counts_[chosen];
   phase_start_ = t;
   stopped_ = false;
-  cruise_speed_ = (2.0 + (4.0 + 7.0 * a) * unit(rng_));
+  cruise_speed_ = (2.0 + (4.0 + 7.0 * a) * rng_.Uniform());
   switch (maneuver_) {
-    case Maneuver::kCruise: maneuver_end_ = t + 5.0 + 10.0 * unit(rng_); break;
-    case Maneuver::kSprintAndBrake: maneuver_end_ = t + 4.0 + 4.0 * unit(rng_); break;
+    case Maneuver::kCruise: maneuver_end_ = t + 5.0 + 10.0 * rng_.Uniform(); break;
+    case Maneuver::kSprintAndBrake: maneuver_end_ = t + 4.0 + 4.0 * rng_.Uniform(); break;
     case Maneuver::kSharpTurn:
-      sharp_turn_sign_ = unit(rng_) < 0.5 ? -1.0 : 1.0;
-      cruise_speed_ = 4.0 + 6.0 * a * unit(rng_) + 2.0 * unit(rng_);
-      maneuver_end_ = t + 1.5 + 2.0 * unit(rng_);
+      sharp_turn_sign_ = rng_.Uniform() < 0.5 ? -1.0 : 1.0;
+      cruise_speed_ = 4.0 + 6.0 * a * rng_.Uniform() + 2.0 * rng_.Uniform();
+      maneuver_end_ = t + 1.5 + 2.0 * rng_.Uniform();
       break;
     case Maneuver::kSlalom:
-      slalom_amplitude_ = 0.2 + 0.6 * a * unit(rng_);
-      slalom_period_ = 2.0 + 2.0 * unit(rng_);
+      slalom_amplitude_ = 0.2 + 0.6 * a * rng_.Uniform();
+      slalom_period_ = 2.0 + 2.0 * rng_.Uniform();
       maneuver_end_ = t + 2.0 * slalom_period_;
       break;
-    case Maneuver::kStopAndGo: maneuver_end_ = t + 4.0 + 3.0 * unit(rng_); break;
+    case Maneuver::kStopAndGo: maneuver_end_ = t + 4.0 + 3.0 * rng_.Uniform(); break;
   }
 }
 
@@ -154,15 +157,14 @@ vehicle::Controls<double> Driver::Act(const Measurement& m, double dt) {
   const float under = world_.map.Sampler(terrain::layers::kTerrainClass).Nearest(x[kPx], x[kPy]);
   if (under == static_cast<float>(TerrainClass::kMud) && x[kVx] > 3.5 && maneuver_ != Maneuver::kSharpTurn &&
       maneuver_ != Maneuver::kStopAndGo) {
-    std::uniform_real_distribution<double> unit(0.0, 1.0);
-    if (unit(rng_) < 2.0 * dt) {
+      if (rng_.Uniform() < 2.0 * dt) {
       StartManeuver(t);
       --counts_[static_cast<int>(maneuver_)];  // re-labelled as the sharp turn it becomes
       ++counts_[static_cast<int>(Maneuver::kSharpTurn)];
       maneuver_ = Maneuver::kSharpTurn;
-      sharp_turn_sign_ = unit(rng_) < 0.5 ? -1.0 : 1.0;
+      sharp_turn_sign_ = rng_.Uniform() < 0.5 ? -1.0 : 1.0;
       cruise_speed_ = std::max(cruise_speed_, x[kVx]);
-      maneuver_end_ = t + 1.0 + unit(rng_);
+      maneuver_end_ = t + 1.0 + rng_.Uniform();
     }
   }
   // Near the map edge: head back towards the centre (beyond the edge the ground ends).
@@ -244,10 +246,9 @@ vehicle::Controls<double> Driver::Act(const Measurement& m, double dt) {
   }
 
   // Human-like noise: low-pass filtered (1 s) random walk on steering and throttle.
-  std::normal_distribution<double> unit(0.0, 1.0);
   const double alpha = std::min(1.0, dt / 1.0);
-  steer_noise_ += alpha * (0.05 * unit(rng_) * std::sqrt(1.0 / alpha) - steer_noise_);
-  throttle_noise_ += alpha * (0.05 * unit(rng_) * std::sqrt(1.0 / alpha) - throttle_noise_);
+  steer_noise_ += alpha * (0.05 * rng_.Normal() * std::sqrt(1.0 / alpha) - steer_noise_);
+  throttle_noise_ += alpha * (0.05 * rng_.Normal() * std::sqrt(1.0 / alpha) - throttle_noise_);
 
   // Speed loop: PI on throttle, proportional braking when well above the target.
   const double error = target_speed - v;

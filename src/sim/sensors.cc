@@ -10,6 +10,13 @@
 #include "beliefdrive/vehicle/model.h"
 
 namespace beliefdrive::sim {
+namespace {
+
+// Streams of the sensors' seed (math/rng.h).
+constexpr uint64_t kPerceptionStream = 1;   // the perceived map's elevation error
+constexpr uint64_t kMeasurementStream = 2;  // per-sample noise and drift
+
+}  // namespace
 
 namespace tl = terrain::layers;
 using vehicle::kWheelCount;
@@ -40,14 +47,13 @@ terrain::GridMap Sensors::PerceiveMap(const World& world, const SensorOptions& o
   Eigen::MatrixXf elevation = truth.Get(tl::kElevation);
   // Smooth perception error: white noise on a coarse lattice of spacing elevation_noise_length_m,
   // bilinearly interpolated to the cells (a cheap correlated field).
-  std::mt19937_64 rng(seed ^ 0x9e3779b97f4a7c15ULL);
-  std::normal_distribution<double> normal(0.0, options.elevation_noise_m);
+  math::Rng rng(seed, kPerceptionStream);
   const double spacing = options.elevation_noise_length_m;
   const int nx = static_cast<int>(std::ceil(truth.length().x() / spacing)) + 2;
   const int ny = static_cast<int>(std::ceil(truth.length().y() / spacing)) + 2;
   Eigen::MatrixXd lattice(nx, ny);
   for (int j = 0; j < ny; ++j)
-    for (int i = 0; i < nx; ++i) lattice(i, j) = normal(rng);
+    for (int i = 0; i < nx; ++i) lattice(i, j) = rng.Normal(0.0, options.elevation_noise_m);
   const double x0 = truth.position().x() - truth.length().x() / 2, y0 = truth.position().y() - truth.length().y() / 2;
   for (int j = 0; j < elevation.cols(); ++j)
     for (int i = 0; i < elevation.rows(); ++i) {
@@ -68,7 +74,7 @@ terrain::GridMap Sensors::PerceiveMap(const World& world, const SensorOptions& o
 
 Sensors::Sensors(const World& world, const SensorOptions& options, uint64_t seed)
     : options_(options), perceived_(PerceiveMap(world, options, seed)), geometry_(vehicle::DefaultParams()),
-      rng_(seed) {
+      rng_(seed, kMeasurementStream) {
   std::string error;
   if (!options.IsValid(&error)) throw std::invalid_argument("sensor options: " + error);
 }
@@ -105,9 +111,8 @@ Measurement Sensors::Measure(const PlantState& truth) {
   m.t = truth.t;
   const double dt = std::max(0.0, truth.t - last_t_);
   last_t_ = truth.t;
-  std::normal_distribution<double> unit(0.0, 1.0);
-  auto noisy = [&](double v, double sigma) { return v + sigma * unit(rng_); };
-  for (double& d : drift_) d += options_.position_drift_m_per_sqrt_s * std::sqrt(dt) * unit(rng_);
+  auto noisy = [&](double v, double sigma) { return v + sigma * rng_.Normal(); };
+  for (double& d : drift_) d += options_.position_drift_m_per_sqrt_s * std::sqrt(dt) * rng_.Normal();
   State<double> e = truth.x;
   e[kPx] = noisy(e[kPx] + drift_[0], options_.position_noise_m);
   e[kPy] = noisy(e[kPy] + drift_[1], options_.position_noise_m);

@@ -11,6 +11,7 @@
 #include "beliefdrive/sim/world.h"
 
 #include "beliefdrive/math/hash.h"
+#include "beliefdrive/math/rng.h"
 
 #include <algorithm>
 #include <cmath>
@@ -34,7 +35,8 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 constexpr double kPi = std::numbers::pi;
 
 // --- random numbers ---------------------------------------------------------------------------
-// SplitMix64 finaliser and [0, 1) from the top 53 bits (math/hash.h): exact integer arithmetic.
+// The project's generator and sub-streams (math/rng.h); the value noise below hashes lattice
+// points with the same SplitMix64 finaliser (math/hash.h): exact integer arithmetic.
 constexpr uint64_t Mix64(uint64_t z) { return math::SplitMix64(z); }
 constexpr double ToUnit(uint64_t h) { return math::UnitFromBits(h); }
 
@@ -44,28 +46,19 @@ enum class Stream : uint64_t {
   kTrees, kBushes, kClassNoise, kRockNoise, kMudNoise,
 };
 
-// Counter-based generator: value k of a stream is Mix64(key + k * golden), i.e. SplitMix64; the
-// key mixes the seed, the world type and the stream.
-class Rng {
+// A math::Rng whose key is math::StreamSeed(seed, stream) mixed with the world type (so that two
+// types of one seed differ): SplitMix64(StreamSeed(seed, stream) + type).
+class Rng : public math::Rng {
  public:
   Rng(uint64_t seed, WorldType type, Stream stream)
-      : key_(Mix64(Mix64(Mix64(seed) ^ (static_cast<uint64_t>(stream) * 0xd1b54a32d192ed03ull)) +
-                   static_cast<uint64_t>(type))) {}
-  uint64_t Next() { return Mix64(key_ + 0x9e3779b97f4a7c15ull * ++counter_); }
-  double Uniform() { return ToUnit(Next()); }
-  double Uniform(double lo, double hi) { return lo + (hi - lo) * Uniform(); }
-  /// Integer in [lo, hi].
-  int Int(int lo, int hi) { return lo + std::min(static_cast<int>(Uniform() * (hi - lo + 1)), hi - lo); }
+      : math::Rng(Mix64(math::StreamSeed(seed, static_cast<uint64_t>(stream)) + static_cast<uint64_t>(type))) {}
+  uint64_t Next() { return (*this)(); }
   /// Uniform in the disc of radius r about the origin.
   Vector2d InDisc(double r) {
     const double rho = r * std::sqrt(Uniform());
     const double a = Uniform(0.0, 2.0 * kPi);
     return {rho * std::cos(a), rho * std::sin(a)};
   }
-
- private:
-  uint64_t key_;
-  uint64_t counter_ = 0;
 };
 
 // --- noise ------------------------------------------------------------------------------------

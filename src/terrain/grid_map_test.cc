@@ -3,12 +3,13 @@
 #include <cmath>
 #include <cstring>
 #include <algorithm>
-#include <random>
 #include <span>
 #include <stdexcept>
 #include <vector>
 
 #include <gtest/gtest.h>
+
+#include "beliefdrive/math/rng.h"
 
 namespace beliefdrive::terrain {
 namespace {
@@ -90,8 +91,8 @@ TEST(GridMapGeometry, IndexPositionRoundTrips) {
       ASSERT_TRUE(back.has_value());
       ASSERT_EQ(V(*back), V(Index(i, j)));
     }
-  std::mt19937 rng(7);
-  std::uniform_real_distribution<double> ux(-12.3 - 3.6, -12.3 + 3.6), uy(45.6 - 1.5, 45.6 + 1.5);
+  math::Rng rng(7);
+  math::UniformDistribution<double> ux(-12.3 - 3.6, -12.3 + 3.6), uy(45.6 - 1.5, 45.6 + 1.5);
   for (int k = 0; k < 1000; ++k) {
     const Eigen::Vector2d p(ux(rng), uy(rng));
     const auto idx = m.IndexOf(p);
@@ -159,9 +160,9 @@ GridMap PlaneMap(double a, double b, double c) {
 TEST(GridMapQuery, BilinearReproducesAPlane) {
   const double a = 2.0, b = 0.8, c = -1.3;
   const GridMap m = PlaneMap(a, b, c);
-  std::mt19937 rng(3);
+  math::Rng rng(3);
   // Interior: more than half a cell from the border, where the stencil is not clamped.
-  std::uniform_real_distribution<double> ux(0.7 - 1.45, 0.7 + 1.45), uy(-1.1 - 0.95, -1.1 + 0.95);
+  math::UniformDistribution<double> ux(0.7 - 1.45, 0.7 + 1.45), uy(-1.1 - 0.95, -1.1 + 0.95);
   for (int k = 0; k < 2000; ++k) {
     const double x = ux(rng), y = uy(rng);
     EXPECT_NEAR(m.Interpolate("elevation", x, y), a + b * x + c * y, 2e-5) << x << " " << y;
@@ -233,8 +234,8 @@ TEST(GridMapQuery, SingleCellAxis) {
 
 TEST(GridMapQuery, BatchEqualsScalarBitForBit) {
   GridMap m("odom", {5.0, -3.0}, {6.4, 4.0}, 0.2);  // 32 x 20
-  std::mt19937 rng(11);
-  std::normal_distribution<float> noise(0.0f, 1.0f);
+  math::Rng rng(11);
+  math::NormalDistribution<float> noise(0.0f, 1.0f);
   Eigen::MatrixXf z(32, 20);
   for (int k = 0; k < z.size(); ++k) z.data()[k] = noise(rng);
   z(5, 7) = kNaN;
@@ -243,7 +244,7 @@ TEST(GridMapQuery, BatchEqualsScalarBitForBit) {
   m.Add("elevation", z);
   const int n = 4099;  // not a multiple of any vector width
   std::vector<float> xs(n), ys(n), out(n), out_nearest(n);
-  std::uniform_real_distribution<float> ux(5.0f - 4.0f, 5.0f + 4.0f), uy(-3.0f - 2.5f, -3.0f + 2.5f);
+  math::UniformDistribution<float> ux(5.0f - 4.0f, 5.0f + 4.0f), uy(-3.0f - 2.5f, -3.0f + 2.5f);
   for (int k = 0; k < n; ++k) {
     xs[k] = ux(rng);
     ys[k] = uy(rng);
@@ -282,8 +283,8 @@ TEST(GridMapQuery, NearestMatchesIndexOf) {
   Eigen::MatrixXf v(8, 12);
   for (int k = 0; k < v.size(); ++k) v.data()[k] = static_cast<float>(k);
   m.Add("max_speed", v);
-  std::mt19937 rng(5);
-  std::uniform_real_distribution<double> ux(-0.8, 1.4), uy(-1.2, 2.0);
+  math::Rng rng(5);
+  math::UniformDistribution<double> ux(-0.8, 1.4), uy(-1.2, 2.0);
   for (int k = 0; k < 1000; ++k) {
     const double x = ux(rng), y = uy(rng);
     const auto idx = m.IndexOf({x, y});

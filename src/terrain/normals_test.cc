@@ -1,10 +1,11 @@
 #include "beliefdrive/terrain/normals.h"
 
 #include <cmath>
-#include <random>
 #include <stdexcept>
 
 #include <gtest/gtest.h>
+
+#include "beliefdrive/math/rng.h"
 
 namespace beliefdrive::terrain {
 namespace {
@@ -85,8 +86,8 @@ Reference BruteForce(const Eigen::MatrixXf& z, int w) {
 
 TEST(Normals, NoiseMatchesBruteForceAndIsRough) {
   GridMap m("odom", {0.0, 0.0}, {2.4, 1.8}, 0.1);  // 24 x 18
-  std::mt19937 rng(42);
-  std::normal_distribution<float> noise(0.0f, 0.05f);
+  math::Rng rng(42);
+  math::NormalDistribution<float> noise(0.0f, 0.05f);
   Eigen::MatrixXf z(24, 18);
   for (int k = 0; k < z.size(); ++k) z.data()[k] = noise(rng);
   m.Add("elevation", z);

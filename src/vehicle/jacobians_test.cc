@@ -2,9 +2,10 @@
 #include "beliefdrive/vehicle/jacobians.h"
 
 #include <cmath>
-#include <random>
 
 #include <gtest/gtest.h>
+
+#include "beliefdrive/math/rng.h"
 
 namespace beliefdrive::vehicle {
 namespace {
@@ -16,8 +17,8 @@ struct Sample {
   LearnedTerms<double> learned;
 };
 
-Sample RandomSample(std::mt19937_64& rng) {
-  std::uniform_real_distribution<double> unit(0.0, 1.0), sym(-1.0, 1.0);
+Sample RandomSample(math::Rng& rng) {
+  math::UniformDistribution<double> unit(0.0, 1.0), sym(-1.0, 1.0);
   Sample s;
   s.x[kPx] = 100.0 * sym(rng);
   s.x[kPy] = 100.0 * sym(rng);
@@ -107,7 +108,7 @@ void ExpectMatchesFiniteDifferences(const Params<double>& p, const ModelOptions&
 TEST(BeliefJacobians, BaselinePiMatchesCentralDifferencesOn10000Samples) {
   const Params<double> p = DefaultParams();
   const ModelOptions opt;
-  std::mt19937_64 rng(20261213);
+  math::Rng rng(20261213);
   int checked = 0;
   for (int i = 0; i < 10000; ++i) {
     const Sample s = RandomSample(rng);
@@ -123,7 +124,7 @@ TEST(BeliefJacobians, BaselinePiMatchesCentralDifferencesOn10000Samples) {
 TEST(BeliefJacobians, AllPiVariablesMatchCentralDifferences) {
   const Params<double> p = DefaultParams();
   const ModelOptions opt;
-  std::mt19937_64 rng(7);
+  math::Rng rng(7);
   int checked = 0;
   for (int i = 0; i < 1000; ++i) {
     ExpectMatchesFiniteDifferences<16>(p, opt, RandomSample(rng), kAllPi, 1e-6, &checked);
@@ -156,7 +157,7 @@ TEST(BeliefJacobians, SimdBatchMatchesScalarLaneByLane) {
   constexpr size_t kLanes = B::size;
   const Params<double> pd = DefaultParams();
   const ModelOptions opt;
-  std::mt19937_64 rng(11);
+  math::Rng rng(11);
   std::array<Sample, kLanes> samples;
   for (auto& s : samples) s = RandomSample(rng);
   auto gather = [&](auto get) {

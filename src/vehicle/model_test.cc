@@ -3,9 +3,10 @@
 
 #include <cmath>
 #include <cstdio>
-#include <random>
 
 #include <gtest/gtest.h>
+
+#include "beliefdrive/math/rng.h"
 
 namespace beliefdrive::vehicle {
 namespace {
@@ -245,8 +246,8 @@ TEST_F(ModelTest, SimdBatchStepMatchesScalar) {
   using B = xsimd::batch<float>;
   const Params<B> pb = ParamsAs(p, B(0.0f));
   const Params<float> pf = ParamsAs(p, 0.0f);
-  std::mt19937_64 rng(3);
-  std::uniform_real_distribution<float> sym(-1.0f, 1.0f);
+  math::Rng rng(3);
+  math::UniformDistribution<float> sym(-1.0f, 1.0f);
   alignas(64) float lanes[kStateSize][B::size];
   for (int k = 0; k < kStateSize; ++k)
     for (size_t l = 0; l < B::size; ++l) lanes[k][l] = sym(rng);

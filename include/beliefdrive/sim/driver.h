@@ -5,11 +5,11 @@
 #pragma once
 
 #include <cstdint>
-#include <random>
 #include <vector>
 
 #include <Eigen/Core>
 
+#include "beliefdrive/math/rng.h"
 #include "beliefdrive/sim/sensors.h"
 #include "beliefdrive/sim/world.h"
 #include "beliefdrive/vehicle/geometry.h"
@@ -31,7 +31,8 @@ struct DriverOptions {
 
 class Driver {
  public:
-  /// The route and manoeuvre schedule are drawn from `seed`; the world must outlive the driver.
+  /// The route, manoeuvre schedule and control noise are drawn from stream 1 of `seed`
+  /// (math::Rng(seed, 1)); the world must outlive the driver.
   Driver(const World& world, const DriverOptions& options, uint64_t seed);
   /// Controls for the next control step from what the vehicle computer measures.
   vehicle::Controls<double> Act(const Measurement& m, double dt);
@@ -46,7 +47,7 @@ class Driver {
 
   const World& world_;
   DriverOptions options_;
-  std::mt19937_64 rng_;
+  math::Rng rng_;
   std::vector<Eigen::Vector2d> route_;
   size_t target_ = 0;
   Maneuver maneuver_ = Maneuver::kCruise;

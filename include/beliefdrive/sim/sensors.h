@@ -5,9 +5,9 @@
 
 #include <array>
 #include <cstdint>
-#include <random>
 #include <string>
 
+#include "beliefdrive/math/rng.h"
 #include "beliefdrive/sim/plant.h"
 #include "beliefdrive/sim/world.h"
 #include "beliefdrive/terrain/grid_map.h"
@@ -54,7 +54,8 @@ struct Measurement {
 /// Builds the perceived map once per world; Measure() is called once per control step.
 class Sensors {
  public:
-  /// @param seed seeds both the perception error and the measurement noise.
+  /// @param seed seeds both the perception error and the measurement noise (streams 1 and 2 of
+  ///        `seed`, math::StreamSeed).
   Sensors(const World& world, const SensorOptions& options, uint64_t seed);
 
   Measurement Measure(const PlantState& truth);
@@ -72,7 +73,7 @@ class Sensors {
   SensorOptions options_;
   terrain::GridMap perceived_;
   vehicle::Params<double> geometry_;
-  std::mt19937_64 rng_;
+  math::Rng rng_;
   std::array<double, 2> drift_{0.0, 0.0};
   double last_t_ = 0.0;
 };
