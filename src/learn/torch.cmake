@@ -7,10 +7,11 @@ beliefdrive_add_module(learn
   DEPS beliefdrive_vehicle beliefdrive_belief beliefdrive_learn_data ${TORCH_LIBRARIES} yaml-cpp fmt::fmt)
 beliefdrive_add_test(learn_test
   SOURCES ${CMAKE_CURRENT_LIST_DIR}/torch_model_test.cc ${CMAKE_CURRENT_LIST_DIR}/hybrid_model_test.cc
-          ${CMAKE_CURRENT_LIST_DIR}/delay_training_test.cc
-  DEPS beliefdrive_learn)
+          ${CMAKE_CURRENT_LIST_DIR}/delay_training_test.cc ${CMAKE_CURRENT_LIST_DIR}/runtime_parity_test.cc
+  DEPS beliefdrive_learn beliefdrive_runtime)
 if(TARGET learn_test)
-  target_compile_definitions(learn_test PRIVATE BELIEFDRIVE_MODEL_CONFIG_DIR="${PROJECT_SOURCE_DIR}/configs/models")
+  target_compile_definitions(learn_test PRIVATE BELIEFDRIVE_MODEL_CONFIG_DIR="${PROJECT_SOURCE_DIR}/configs/models"
+                             BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endif()
 # The report writer finds tools/plots/eval_boxplots.py here (BELIEFDRIVE_PLOT_SCRIPT overrides).
 target_compile_definitions(beliefdrive_learn PRIVATE BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

@@ -156,12 +156,18 @@ LstmCell<double> ReadLstmD(ArrayReader& r, const std::string& prefix, const std:
   LstmCell<double> c;
   c.in = in;
   c.hidden = hidden;
-  c.w_ih = r.Get(prefix + ".weight_ih" + suffix, {4 * hidden, in}).values;
-  c.w_hh = r.Get(prefix + ".weight_hh" + suffix, {4 * hidden, hidden}).values;
+  const auto& wi = r.Get(prefix + ".weight_ih" + suffix, {4 * hidden, in}).values;
+  const auto& wh = r.Get(prefix + ".weight_hh" + suffix, {4 * hidden, hidden}).values;
   const auto& bi = r.Get(prefix + ".bias_ih" + suffix, {4 * hidden}).values;
   const auto& bh = r.Get(prefix + ".bias_hh" + suffix, {4 * hidden}).values;
-  c.bias.resize(bi.size());
-  for (std::size_t k = 0; k < bi.size(); ++k) c.bias[k] = bi[k] + bh[k];
+  DenseLayer<double>& g = c.gates;
+  g.in = in + hidden;
+  g.out = 4 * hidden;
+  for (int row = 0; row < 4 * hidden; ++row) {
+    g.weight.insert(g.weight.end(), wi.begin() + row * in, wi.begin() + (row + 1) * in);
+    g.weight.insert(g.weight.end(), wh.begin() + row * hidden, wh.begin() + (row + 1) * hidden);
+    g.bias.push_back(bi[row] + bh[row]);
+  }
   return c;
 }
 
@@ -191,7 +197,9 @@ StepNet<S> CastStepNet(const StepNet<double>& n) {
   StepNet<S> o;
   o.present = n.present;
   o.recurrent = n.recurrent;
-  o.cell = {n.cell.in, n.cell.hidden, Cast<S>(n.cell.w_ih), Cast<S>(n.cell.w_hh), Cast<S>(n.cell.bias)};
+  o.cell.in = n.cell.in;
+  o.cell.hidden = n.cell.hidden;
+  o.cell.gates = {n.cell.gates.in, n.cell.gates.out, Cast<S>(n.cell.gates.weight), Cast<S>(n.cell.gates.bias)};
   if (n.present) o.head = CastMlp<S>(n.head);
   return o;
 }
@@ -322,11 +330,13 @@ BeliefModel::InitialBelief BeliefModel::Initialize(std::span<const double> histo
   if (init_.present) {
     const int Hi = init_.lstm.hidden;
     std::vector<double> h(Hi, 0.0), cc(Hi, 0.0), gates(4 * Hi), scratch(2 * init_.head.max_width() + 1);
+    std::vector<double> xh(learn::kBaseFeatures + Hi, 0.0);
     auto frame = [&](const State<double>& xs, const Controls<double>& us, const Vec3<double>& eta) {
       State<double> xf = xs;
       if (frozen_rpm) xf[kRpm] = c.delay.rpm_reference;
       const learn::StepFeatures<double> f = learn::BaseFeatures(xf, us, eta);
-      LstmStep(init_.lstm, f.data(), h.data(), cc.data(), gates.data());
+      std::copy(f.begin(), f.begin() + learn::kBaseFeatures, xh.begin());
+      LstmStep(init_.lstm, xh.data(), h.data(), cc.data(), gates.data());
     };
     for (int k = 0; k < history_frames_; ++k) {
       const double* row = history.data() + static_cast<std::size_t>(k) * kCh;
@@ -391,7 +401,7 @@ TerrainView::TerrainView(const terrain::GridMap& map) {
   for (std::size_t k = 0; k < cells_.size(); ++k) cells_[k] = {z[k], nx[k], ny[k], nz[k]};
 }
 
-bool TerrainView::Query(double x, double y, Cell* out) const {
+bool TerrainView::Query(double x, double y, Sample* out) const {
   const double tx = top_x_ - x, ty = top_y_ - y;
   if (!(tx >= 0.0 && tx < size_x_ * resolution_ && ty >= 0.0 && ty < size_y_ * resolution_)) return false;
   const double u = std::clamp(tx / resolution_ - 0.5, 0.0, static_cast<double>(size_x_ - 1));
@@ -405,10 +415,12 @@ bool TerrainView::Query(double x, double y, Cell* out) const {
   const Cell& c10 = cells_[i0 + di + j0 * sx];
   const Cell& c01 = cells_[i0 + (j0 + dj) * sx];
   const Cell& c11 = cells_[i0 + di + (j0 + dj) * sx];
+  // The kernels evaluate this expression in the same order (rollout_kernel.h, QueryTerrain).
   auto blend = [&](float Cell::*f) {
-    return static_cast<float>((1 - a) * (1 - b) * (c00.*f) + a * (1 - b) * (c10.*f) + (1 - a) * b * (c01.*f) + a * b * (c11.*f));
+    return (1 - a) * (1 - b) * double(c00.*f) + a * (1 - b) * double(c10.*f) + (1 - a) * b * double(c01.*f) +
+           a * b * double(c11.*f);
   };
-  const Cell r{blend(&Cell::z), blend(&Cell::nx), blend(&Cell::ny), blend(&Cell::nz)};
+  const Sample r{blend(&Cell::z), blend(&Cell::nx), blend(&Cell::ny), blend(&Cell::nz)};
   if (!std::isfinite(r.z) || !std::isfinite(r.nx) || !std::isfinite(r.ny) || !std::isfinite(r.nz)) return false;
   *out = r;
   return true;
@@ -424,10 +436,10 @@ bool TerrainAt(const TerrainView* terrain, const vehicle::Params<double>& geomet
   Vec3<double> mean{0.0, 0.0, 0.0};
   bool known = true;
   for (int w = 0; w < kWheelCount; ++w) {
-    TerrainView::Cell cell{static_cast<float>(x[kPz]), 0.0f, 0.0f, 1.0f};
+    TerrainView::Sample cell{x[kPz], 0.0, 0.0, 1.0};
     if (!terrain->Query(wheels[w][0], wheels[w][1], &cell)) {
       known = false;
-      cell = {0.0f, 0.0f, 0.0f, 1.0f};
+      cell = {0.0, 0.0, 0.0, 1.0};
       out->ground_z[w] = x[kPz];
     } else {
       out->ground_z[w] = cell.z;

@@ -57,34 +57,74 @@ struct BlockNets {
   vehicle::ModelOptions options;
 };
 
-/// Bilinear query of the packed terrain (TerrainView::Query's arithmetic, with internal linkage).
-inline bool QueryCell(const TerrainView& v, double x, double y, TerrainView::Cell* out) {
-  const double tx = v.top_x() - x, ty = v.top_y() - y;
-  const double lx = v.size_x() * v.resolution(), ly = v.size_y() * v.resolution();
-  if (!(tx >= 0.0 && tx < lx && ty >= 0.0 && ty < ly)) return false;
-  const double inv = 1.0 / v.resolution();
-  // Continuous cell coordinates of the point relative to cell centres.
-  const double u = std::clamp(tx * inv - 0.5, 0.0, static_cast<double>(v.size_x() - 1));
-  const double w = std::clamp(ty * inv - 0.5, 0.0, static_cast<double>(v.size_y() - 1));
-  const int i0 = std::min(static_cast<int>(u), std::max(v.size_x() - 2, 0));
-  const int j0 = std::min(static_cast<int>(w), std::max(v.size_y() - 2, 0));
-  const int di = v.size_x() > 1 ? 1 : 0, dj = v.size_y() > 1 ? 1 : 0;
-  const double a = u - i0, b = w - j0;
-  const TerrainView::Cell* c = v.cells();
-  const std::ptrdiff_t sx = v.size_x();
-  const TerrainView::Cell& c00 = c[i0 + j0 * sx];
-  const TerrainView::Cell& c10 = c[i0 + di + j0 * sx];
-  const TerrainView::Cell& c01 = c[i0 + (j0 + dj) * sx];
-  const TerrainView::Cell& c11 = c[i0 + di + (j0 + dj) * sx];
-  auto blend = [&](float TerrainView::Cell::*f) {
-    return static_cast<float>((1 - a) * (1 - b) * (c00.*f) + a * (1 - b) * (c10.*f) + (1 - a) * b * (c01.*f) +
-                              a * b * (c11.*f));
-  };
-  TerrainView::Cell r{blend(&TerrainView::Cell::z), blend(&TerrainView::Cell::nx), blend(&TerrainView::Cell::ny),
-                      blend(&TerrainView::Cell::nz)};
-  if (!std::isfinite(r.z) || !std::isfinite(r.nx) || !std::isfinite(r.ny) || !std::isfinite(r.nz)) return false;
-  *out = r;
-  return true;
+/// Terrain under the four wheels for one register of samples: per-wheel elevation and normals
+/// (bilinear on the packed view, the arithmetic of TerrainView::Query, gathered per lane), rotated
+/// into the yaw-aligned body frame, and their normalised mean. Unknown or out-of-map wheels fall
+/// back to flat ground at p_z with the normal up (as TerrainAt); returns how many of the first
+/// `valid` lanes did, summed over the wheels.
+template <class T>
+int QueryTerrain(const TerrainView& view, const vehicle::Params<T>& p, const vehicle::State<T>& x, int valid,
+                 vehicle::TerrainInputs<T>* out) {
+  using namespace vehicle;
+  using S = typename T::value_type;
+  using I = xsimd::as_integer_t<T>;
+  using IS = typename I::value_type;
+  const auto wheels = WheelQueryPoints(p, x, T(S(0)));
+  const S inv = S(1.0 / view.resolution());
+  const T lx = T(S(view.size_x() * view.resolution())), ly = T(S(view.size_y() * view.resolution()));
+  const T zero(S(0)), one(S(1)), half(S(0.5));
+  const T umax(S(view.size_x() - 1)), wmax(S(view.size_y() - 1));
+  const T i0max(S(std::max(view.size_x() - 2, 0))), j0max(S(std::max(view.size_y() - 2, 0)));
+  const IS sx = view.size_x();
+  const I di(IS(view.size_x() > 1 ? 4 : 0)), dj(IS(view.size_y() > 1 ? 4 * sx : 0));
+  const float* cells = &view.cells()->z;  // 4 floats per cell: z, nx, ny, nz
+  const T cy = math::cos(x[kYaw]), sy = math::sin(x[kYaw]);
+  Vec3<T> mean{zero, zero, zero};
+  int unknown = 0;
+  for (int w = 0; w < kWheelCount; ++w) {
+    const T tx = T(S(view.top_x())) - wheels[w][0], ty = T(S(view.top_y())) - wheels[w][1];
+    const auto inside = (tx >= zero) && (tx < lx) && (ty >= zero) && (ty < ly);
+    // Outside lanes read cell (0, 0) (any valid index) and are replaced below.
+    const T u = xsimd::select(inside, xsimd::min(xsimd::max(tx * T(inv) - half, zero), umax), zero);
+    const T v = xsimd::select(inside, xsimd::min(xsimd::max(ty * T(inv) - half, zero), wmax), zero);
+    const T i0 = xsimd::min(xsimd::floor(u), i0max), j0 = xsimd::min(xsimd::floor(v), j0max);
+    const T a = u - i0, b = v - j0;
+    const I base = (xsimd::to_int(i0) + xsimd::to_int(j0) * I(sx)) * I(IS(4));
+    const T w00 = (one - a) * (one - b), w10 = a * (one - b), w01 = (one - a) * b, w11 = a * b;
+    T comp[4];
+    for (int c = 0; c < 4; ++c) {
+      // Gathers of float cells, widened to S (exact), blended in S in TerrainView::Query's order.
+      const auto g = [&](const I& index) {
+        // xsimd 8.1's gather takes a generic lane-by-lane path; use the instructions directly.
+        if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::avx512f>>) {
+          return T(_mm512_i32gather_ps(index, cells + c, 4));
+        } else if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::fma3<xsimd::avx2>>>) {
+          return T(_mm256_i32gather_ps(cells + c, index, 4));
+        }
+        alignas(64) IS idx[T::size];
+        alignas(64) S vals[T::size];
+        index.store_aligned(idx);
+        for (std::size_t l = 0; l < T::size; ++l) vals[l] = static_cast<S>(cells[idx[l] + c]);
+        return T::load_aligned(vals);
+      };
+      comp[c] = w00 * g(base) + w10 * g(base + di) + w01 * g(base + dj) + w11 * g(base + di + dj);
+    }
+    auto known = inside;
+    for (int c = 0; c < 4; ++c) known = known && ((comp[c] - comp[c]) == zero);  // false for NaN and inf
+    if (!xsimd::all(known)) {
+      alignas(64) S flag[T::size];
+      xsimd::select(known, zero, one).store_aligned(flag);
+      for (int l = 0; l < valid; ++l) unknown += flag[l] != S(0);
+    }
+    const T nx = xsimd::select(known, comp[1], zero), ny = xsimd::select(known, comp[2], zero);
+    const T nz = xsimd::select(known, comp[3], one);
+    out->ground_z[w] = xsimd::select(known, comp[0], x[kPz]);
+    out->wheel_normal[w] = {cy * nx + sy * ny, cy * ny - sy * nx, nz};
+    for (int k = 0; k < 3; ++k) mean[k] = mean[k] + out->wheel_normal[w][k];
+  }
+  const T norm = math::sqrt(mean[0] * mean[0] + mean[1] * mean[1] + mean[2] * mean[2]);
+  for (int k = 0; k < 3; ++k) out->normal[k] = mean[k] / norm;
+  return unknown;
 }
 
 template <class Arch>
@@ -129,8 +169,6 @@ struct ArchKernel {
     BlockNets<T, S> policy{&nets, req.gains, &p, hm, cm, hu, cu, net_scratch, spec.options};
     const BeliefModel::InitialBelief& init = *job.init;
     alignas(64) S lane[W];
-    alignas(64) S wx[kWheelCount][W], wy[kWheelCount][W];
-    alignas(64) S gz[kWheelCount][W], gn[kWheelCount][3][W];
     int64_t unknown = 0;
 
     for (int block = block_begin; block < block_end; ++block) {
@@ -195,39 +233,7 @@ struct ArchKernel {
           terrain = TerrainInputs<T>::Flat(x[kPz]);
           for (int w = 0; w < kWheelCount; ++w) terrain.ground_z[w] = x[kPz];
         } else {
-          const auto wheels = WheelQueryPoints(p, x, T(S(0)));
-          for (int w = 0; w < kWheelCount; ++w) {
-            wheels[w][0].store_aligned(wx[w]);
-            wheels[w][1].store_aligned(wy[w]);
-          }
-          x[kPz].store_aligned(lane);
-          for (int w = 0; w < kWheelCount; ++w)
-            for (int l = 0; l < W; ++l) {
-              TerrainView::Cell cell;
-              if (QueryCell(*req.terrain, wx[w][l], wy[w][l], &cell)) {
-                gz[w][l] = cell.z;
-                gn[w][0][l] = cell.nx;
-                gn[w][1][l] = cell.ny;
-                gn[w][2][l] = cell.nz;
-              } else {
-                if (l < valid) ++unknown;
-                gz[w][l] = lane[l];
-                gn[w][0][l] = 0;
-                gn[w][1][l] = 0;
-                gn[w][2][l] = 1;
-              }
-            }
-          // World-frame normals rotated by -yaw into the yaw-aligned body frame; eta = their mean.
-          const T cy = math::cos(x[kYaw]), sy = math::sin(x[kYaw]);
-          Vec3<T> mean{T(S(0)), T(S(0)), T(S(0))};
-          for (int w = 0; w < kWheelCount; ++w) {
-            const T nx = T::load_aligned(gn[w][0]), ny = T::load_aligned(gn[w][1]), nz = T::load_aligned(gn[w][2]);
-            terrain.wheel_normal[w] = {cy * nx + sy * ny, cy * ny - sy * nx, nz};
-            terrain.ground_z[w] = T::load_aligned(gz[w]);
-            for (int a = 0; a < 3; ++a) mean[a] = mean[a] + terrain.wheel_normal[w][a];
-          }
-          const T norm = math::sqrt(mean[0] * mean[0] + mean[1] * mean[1] + mean[2] * mean[2]);
-          for (int a = 0; a < 3; ++a) terrain.normal[a] = mean[a] / norm;
+          unknown += QueryTerrain(*req.terrain, p, x, valid, &terrain);
         }
         const learn::StepOutputs<T> out = learn::BeliefStep(spec, p, noise, policy, u, terrain, &x, &P);
         S* f = res.forces.data() + static_cast<std::size_t>(t) * 4 * N + n0;

@@ -52,12 +52,7 @@ TEST(Network, DenseMlpAndLstmMatchPlainDoubleLoops) {
   LstmCell<float> cell;
   cell.in = 17;
   cell.hidden = 4;
-  {
-    const DenseLayer<float> a = RandomLayer(17, 16, rng), b = RandomLayer(4, 16, rng);
-    cell.w_ih = a.weight;
-    cell.w_hh = b.weight;
-    cell.bias = a.bias;
-  }
+  cell.gates = RandomLayer(21, 16, rng);  // [W_ih | W_hh]
   // Inputs per lane.
   std::vector<std::array<float, 17>> x(W);
   std::vector<std::array<float, 4>> h0(W), c0(W);
@@ -83,7 +78,10 @@ TEST(Network, DenseMlpAndLstmMatchPlainDoubleLoops) {
   std::array<B, 4> out;
   MlpForward(mlp, xb.data(), out.data(), scratch.data());
   std::vector<B> gates(16);
-  LstmStep(cell, xb.data(), hb.data(), cb.data(), gates.data());
+  std::array<B, 21> xh;
+  for (int i = 0; i < 17; ++i) xh[i] = xb[i];
+  for (int i = 0; i < 4; ++i) xh[17 + i] = hb[i];
+  LstmStep(cell, xh.data(), hb.data(), cb.data(), gates.data());
 
   for (int l = 0; l < W; ++l) {
     // Reference MLP in double.
@@ -103,9 +101,9 @@ TEST(Network, DenseMlpAndLstmMatchPlainDoubleLoops) {
     auto sig = [](double v) { return 1.0 / (1.0 + std::exp(-v)); };
     std::array<double, 16> g{};
     for (int r = 0; r < 16; ++r) {
-      double s = cell.bias[r];
-      for (int i = 0; i < 17; ++i) s += double(cell.w_ih[r * 17 + i]) * x[l][i];
-      for (int i = 0; i < 4; ++i) s += double(cell.w_hh[r * 4 + i]) * h0[l][i];
+      double s = cell.gates.bias[r];
+      for (int i = 0; i < 17; ++i) s += double(cell.gates.weight[r * 21 + i]) * x[l][i];
+      for (int i = 0; i < 4; ++i) s += double(cell.gates.weight[r * 21 + 17 + i]) * h0[l][i];
       g[r] = s;
     }
     for (int k = 0; k < 4; ++k) {
@@ -113,6 +111,7 @@ TEST(Network, DenseMlpAndLstmMatchPlainDoubleLoops) {
       const double h = sig(g[12 + k]) * std::tanh(c);
       EXPECT_NEAR(cb[k].get(l), c, 2e-5);
       EXPECT_NEAR(hb[k].get(l), h, 2e-5);
+      EXPECT_EQ(xh[17 + k].get(l), hb[k].get(l));  // the new h is written back for the head
     }
   }
 }
@@ -365,7 +364,7 @@ TEST(Terrain, ViewQueriesMatchTheGridMapsBilinearInterpolation) {
   int inside = 0;
   for (int k = 0; k < 2000; ++k) {
     const double px = x(rng), py = y(rng);
-    TerrainView::Cell c;
+    TerrainView::Sample c;
     const bool known = view.Query(px, py, &c);
     const float z = map.Interpolate(terrain::layers::kElevation, px, py);
     EXPECT_EQ(known, std::isfinite(z)) << px << ", " << py;

@@ -128,9 +128,13 @@ class TerrainView {
   double top_x() const { return top_x_; }
   double top_y() const { return top_y_; }
   double resolution() const { return resolution_; }
-  /// World-frame (z, nx, ny, nz) at (x, y) by bilinear interpolation; false (and *out untouched) if
-  /// unknown or outside.
-  bool Query(double x, double y, Cell* out) const;
+  /// Interpolated world-frame values at a point (double; the rollout kernels compute the same).
+  struct Sample {
+    double z, nx, ny, nz;
+  };
+  /// (z, nx, ny, nz) at (x, y) by bilinear interpolation; false (and *out untouched) if unknown or
+  /// outside the map.
+  bool Query(double x, double y, Sample* out) const;
 
  private:
   std::vector<Cell> cells_;  ///< column-major like the grid map: (i, j) at i + j * size_x

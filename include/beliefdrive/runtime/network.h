@@ -8,7 +8,7 @@
 // Semantics (as torch::nn):
 //   Dense:    y = W x + b, W [out][in] row-major
 //   Mlp:      Dense, tanh, Dense, tanh, ..., Dense (no activation after the last layer)
-//   LstmCell: gates = W_ih x + W_hh h + (b_ih + b_hh), chunks (i, f, g, o) of H each;
+//   LstmCell: gates = [W_ih | W_hh] [x; h] + (b_ih + b_hh), chunks (i, f, g, o) of H each;
 //             c' = sigmoid(f) c + sigmoid(i) tanh(g), h' = sigmoid(o) tanh(c')
 //   StepNet:  LSTM: cell on x, then the Mlp head on [x, h']; FNN: the Mlp head on x
 //   InitNet:  the LSTM (hidden Hi) over a sequence from h = c = 0, then the Mlp head on the last h
@@ -57,9 +57,9 @@ struct Mlp {
 template <class S>
 struct LstmCell {
   int in = 0, hidden = 0;
-  std::vector<S> w_ih;  ///< [4H][in]
-  std::vector<S> w_hh;  ///< [4H][H]
-  std::vector<S> bias;  ///< [4H]: b_ih + b_hh
+  /// The gate pre-activations as one dense layer on [x, h] (in + H inputs, 4H outputs): rows are
+  /// [W_ih | W_hh], the bias is b_ih + b_hh; gate chunks (i, f, g, o) as in torch.
+  DenseLayer<S> gates;
 };
 
 /// zeta_mu or zeta_Q.
@@ -82,28 +82,27 @@ struct InitNet {
 
 // ---- evaluation ------------------------------------------------------------------------------
 
-/// out[o] = act(W x + b)[o]. Accumulates eight outputs at a time so each input is loaded once per
-/// eight FMAs (weights are scalar broadcasts). `in` and `out` must not overlap.
+/// K outputs of a dense layer from K independent accumulators (K is a compile-time constant, so
+/// they stay in registers and the FMA latency is hidden), each input loaded once per K FMAs.
+template <int K, class T, class S>
+inline void DenseChunk(const S* w, int in, const S* bias, const T* x, T* out, bool apply_tanh) {
+  T acc[K];
+  for (int k = 0; k < K; ++k) acc[k] = T(bias[k]);
+  for (int i = 0; i < in; ++i) {
+    const T xi = x[i];
+    for (int k = 0; k < K; ++k) acc[k] = MulAdd(T(w[k * in + i]), xi, acc[k]);
+  }
+  for (int k = 0; k < K; ++k) out[k] = apply_tanh ? math::tanh(acc[k]) : acc[k];
+}
+
+/// out[o] = act(W x + b)[o], in chunks of 8, 4 and 1 outputs. `in` and `out` must not overlap.
 template <class T, class S>
 void DenseForward(const DenseLayer<S>& l, const T* in, T* out, bool apply_tanh) {
-  constexpr int kChunk = 8;
   int o = 0;
-  for (; o + kChunk <= l.out; o += kChunk) {
-    T acc[kChunk];
-    for (int k = 0; k < kChunk; ++k) acc[k] = T(l.bias[o + k]);
-    const S* w = l.weight.data() + static_cast<std::ptrdiff_t>(o) * l.in;
-    for (int i = 0; i < l.in; ++i) {
-      const T x = in[i];
-      for (int k = 0; k < kChunk; ++k) acc[k] = MulAdd(T(w[k * l.in + i]), x, acc[k]);
-    }
-    for (int k = 0; k < kChunk; ++k) out[o + k] = apply_tanh ? math::tanh(acc[k]) : acc[k];
-  }
-  for (; o < l.out; ++o) {
-    T acc = T(l.bias[o]);
-    const S* w = l.weight.data() + static_cast<std::ptrdiff_t>(o) * l.in;
-    for (int i = 0; i < l.in; ++i) acc = MulAdd(T(w[i]), in[i], acc);
-    out[o] = apply_tanh ? math::tanh(acc) : acc;
-  }
+  const auto row = [&](int r) { return l.weight.data() + static_cast<std::ptrdiff_t>(r) * l.in; };
+  for (; o + 8 <= l.out; o += 8) DenseChunk<8>(row(o), l.in, l.bias.data() + o, in, out + o, apply_tanh);
+  for (; o + 4 <= l.out; o += 4) DenseChunk<4>(row(o), l.in, l.bias.data() + o, in, out + o, apply_tanh);
+  for (; o < l.out; ++o) DenseChunk<1>(row(o), l.in, l.bias.data() + o, in, out + o, apply_tanh);
 }
 
 /// Mlp forward: x (net.in()) -> out (net.out()); scratch holds 2 * max_width() lanes.
@@ -120,18 +119,12 @@ void MlpForward(const Mlp<S>& net, const T* x, T* out, T* scratch) {
   }
 }
 
-/// One LSTM cell step: h, c (hidden lanes each) updated in place; gates holds 4 * hidden lanes.
+/// One LSTM cell step. xh holds [x, h] (in + H lanes) on entry; h, c (H lanes each) are updated
+/// in place and xh's h part is set to the new h. gates holds 4H lanes.
 template <class T, class S>
-void LstmStep(const LstmCell<S>& cell, const T* x, T* h, T* c, T* gates) {
+void LstmStep(const LstmCell<S>& cell, T* xh, T* h, T* c, T* gates) {
   const int H = cell.hidden;
-  for (int g = 0; g < 4 * H; ++g) {
-    T acc = T(cell.bias[g]);
-    const S* wi = cell.w_ih.data() + static_cast<std::ptrdiff_t>(g) * cell.in;
-    for (int i = 0; i < cell.in; ++i) acc = MulAdd(T(wi[i]), x[i], acc);
-    const S* wh = cell.w_hh.data() + static_cast<std::ptrdiff_t>(g) * H;
-    for (int k = 0; k < H; ++k) acc = MulAdd(T(wh[k]), h[k], acc);
-    gates[g] = acc;
-  }
+  DenseForward(cell.gates, xh, gates, false);
   for (int k = 0; k < H; ++k) {
     const T i = math::sigmoid(gates[k]);
     const T f = math::sigmoid(gates[H + k]);
@@ -139,6 +132,7 @@ void LstmStep(const LstmCell<S>& cell, const T* x, T* h, T* c, T* gates) {
     const T o = math::sigmoid(gates[3 * H + k]);
     c[k] = f * c[k] + i * g;
     h[k] = o * math::tanh(c[k]);
+    xh[cell.in + k] = h[k];
   }
 }
 
@@ -158,12 +152,12 @@ void StepNetForward(const StepNet<S>& net, const T* x, T* h, T* c, T* out, T* sc
     return;
   }
   const int in = net.cell.in, H = net.cell.hidden;
-  T* joined = scratch;  // [x, h'] for the head
+  T* joined = scratch;  // [x, h]: the cell's input, then (with the new h) the head's
   T* gates = scratch + in + H;
   T* mlp = gates + 4 * H;
-  LstmStep(net.cell, x, h, c, gates);
   for (int i = 0; i < in; ++i) joined[i] = x[i];
   for (int k = 0; k < H; ++k) joined[in + k] = h[k];
+  LstmStep(net.cell, joined, h, c, gates);
   MlpForward(net.head, joined, out, mlp);
 }
 

@@ -1,0 +1,234 @@
+// Parity of the LibTorch-free runtime (runtime/belief_model.h) with the LibTorch model that trains
+// (learn/hybrid_model.h): for the shipped models and every ablation variant the model file can
+// hold, the mean and the covariance over 250 steps agree to 1e-9 (double) and 1e-4 (float),
+// relative to each quantity's magnitude over the rollout.
+#include <cmath>
+#include <random>
+#include <string>
+#include <vector>
+
+#include <fmt/format.h>
+#include <gtest/gtest.h>
+
+#include "ablation_variants.h"
+#include "beliefdrive/learn/hybrid_model.h"
+#include "beliefdrive/runtime/belief_model.h"
+
+namespace beliefdrive::learn {
+namespace {
+
+using torch::Tensor;
+using namespace vehicle;
+
+constexpr int kSamples = 20;  // more than one AVX-512 block, not a multiple of any width
+constexpr int kHorizon = 250;
+
+/// Inputs shared by both implementations: one x0 and history, per-sample controls and per-step
+/// terrain normals (the same first control and normal, the t0 frame the init network sees: the
+/// runtime runs it once per call).
+struct Scenario {
+  State<double> x0{};
+  std::vector<double> history;   // [H][22]
+  std::vector<double> controls;  // [N][T][3]
+  std::vector<double> normals;   // [N][T][3]
+};
+
+Scenario MakeScenario(int history_frames, uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> d(0.0, 1.0);
+  Scenario s;
+  s.x0[kVx] = 6.0;
+  s.x0[kVy] = 0.2;
+  s.x0[kYawRate] = 0.05;
+  s.x0[kRpm] = 3100.0;
+  s.x0[kSteer] = 20.0;
+  s.x0[kPz] = 0.1;
+  s.x0[kYaw] = 0.4;
+  for (int k = 0; k < history_frames; ++k) {
+    for (int c = 0; c < kStateSize; ++c) s.history.push_back(s.x0[c] + 0.01 * d(rng));
+    s.history.push_back(0.4);
+    s.history.push_back(0.0);
+    s.history.push_back(0.1);
+    s.history.push_back(0.05 * d(rng));
+    s.history.push_back(0.05 * d(rng));
+    s.history.push_back(1.0);
+  }
+  for (int n = 0; n < kSamples; ++n) {
+    double th = 0.4, br = 0.0, st = 0.1;
+    for (int t = 0; t < kHorizon; ++t) {
+      if (t > 0) {
+        th = std::clamp(th + 0.05 * d(rng), 0.0, 1.0);
+        br = std::clamp(br + 0.03 * d(rng) - 0.01, 0.0, 1.0);
+        st = std::clamp(st + 0.05 * d(rng), -1.0, 1.0);
+      }
+      s.controls.insert(s.controls.end(), {th, br, st});
+      // The same normal for every sample at t = 0 (the init network's frame at x0), then per sample.
+      const double nx = 0.1 * std::sin(0.03 * t + (t > 0 ? n : 0)), ny = 0.08 * std::cos(0.05 * t);
+      const double nz = std::sqrt(1.0 - nx * nx - ny * ny);
+      s.normals.insert(s.normals.end(), {nx, ny, nz});
+    }
+  }
+  return s;
+}
+
+/// The torch model's rollout of the scenario (float64): means [N, T+1, 16], covariances [N, T+1, 4, 4].
+ForwardResult TorchRollout(HybridBeliefModel& model, const Scenario& s, int history_frames) {
+  const auto f64 = torch::TensorOptions().dtype(torch::kFloat64);
+  TrajectoryBatch b;
+  b.x0 = torch::tensor(std::vector<double>(s.x0.begin(), s.x0.end()), f64).unsqueeze(0).repeat({kSamples, 1});
+  b.history = history_frames == 0 ? torch::zeros({kSamples, 0, kHistoryChannels}, f64)
+                                  : torch::tensor(s.history, f64).view({1, history_frames, kHistoryChannels}).repeat({kSamples, 1, 1});
+  b.controls = torch::tensor(s.controls, f64).view({kSamples, kHorizon, 3});
+  b.normal = torch::tensor(s.normals, f64).view({kSamples, kHorizon, 3});
+  b.targets = b.x0.unsqueeze(1).repeat({1, kHorizon + 1, 1});
+  torch::NoGradGuard guard;
+  return model->forward(b);
+}
+
+template <class S>
+runtime::RolloutResult<S> RuntimeRollout(const runtime::BeliefModel& model, const Scenario& s, std::vector<S>* controls,
+                                         std::vector<S>* normals, runtime::Isa isa = runtime::Isa::kAuto) {
+  controls->assign(s.controls.begin(), s.controls.end());
+  normals->assign(s.normals.begin(), s.normals.end());
+  runtime::RolloutRequest<S> r;
+  r.x0 = s.x0;
+  r.history = s.history;
+  r.init_control = {s.controls[0], s.controls[1], s.controls[2]};
+  r.samples = kSamples;
+  r.horizon = kHorizon;
+  r.controls = *controls;
+  r.normals = *normals;
+  runtime::RolloutResult<S> out;
+  runtime::RolloutEngine(model, {1, isa}).Rollout(r, &out);
+  return out;
+}
+
+/// Worst |runtime - torch| / max(max |torch|, floor) over the rollout, per mean state (the
+/// suspension states p_z .. pitch_rate only when `suspension`) and per covariance entry; the name of
+/// the worst quantity in *worst_name. The floor (in the quantity's unit) keeps quantities that stay
+/// at zero (roll on flat ground) from dividing rounding noise by zero.
+template <class S>
+double WorstDifference(const runtime::RolloutResult<S>& rt, const ForwardResult& torch_result, std::string* worst_name,
+                       double floor = 1e-6, bool suspension = true) {
+  const Tensor means = torch_result.means.contiguous();
+  const Tensor covs = torch_result.covariances.contiguous();
+  const auto m = means.accessor<double, 3>();
+  const auto c = covs.accessor<double, 4>();
+  double worst = 0.0;
+  auto check = [&](const std::string& name, auto rt_value, auto ref_value) {
+    double scale = floor, diff = 0.0;
+    for (int n = 0; n < kSamples; ++n)
+      for (int t = 0; t <= kHorizon; ++t) {
+        scale = std::max(scale, std::abs(ref_value(t, n)));
+        diff = std::max(diff, std::abs(double(rt_value(t, n)) - ref_value(t, n)));
+      }
+    if (diff / scale > worst) {
+      worst = diff / scale;
+      *worst_name = name;
+    }
+  };
+  for (int k = 0; k < kStateSize; ++k)
+    if (suspension || k < kPz) check(kStateNames[k], [&](int t, int n) { return rt.Mean(t, k, n); }, [&](int t, int n) { return m[n][t][k]; });
+  for (int r = 0; r < 4; ++r)
+    for (int q = r; q < 4; ++q)
+      check(fmt::format("P({},{})", r, q), [&](int t, int n) { return rt.Cov(t, r, q, n); },
+            [&](int t, int n) { return c[n][t][r][q]; });
+  return worst;
+}
+
+/// Every network weight of a fresh model moved by N(0, 0.05^2), so the variants are not at their
+/// initial values (a new model's output layers start at 0.1 x the default init).
+void Perturb(HybridBeliefModel& model, uint64_t seed) {
+  torch::manual_seed(static_cast<int64_t>(seed));
+  torch::NoGradGuard guard;
+  for (auto& item : model->named_parameters(true)) {
+    const std::string& key = item.key();
+    if (key.rfind("fit_", 0) == 0) continue;
+    item.value().add_(torch::randn_like(item.value()) * 0.05);
+  }
+}
+
+void ExpectParity(const ModelFile& file, const std::string& label, uint64_t seed) {
+  const runtime::BeliefModel rt_model = runtime::BeliefModel::FromFile(file, label);
+  HybridBeliefModel torch_model = ImportModel(file);
+  const Scenario s = MakeScenario(rt_model.history_frames(), seed);
+  const ForwardResult ref = TorchRollout(torch_model, s, rt_model.history_frames());
+  ASSERT_TRUE(torch::isfinite(ref.means).all().item<bool>()) << label;
+  std::string name;
+  std::vector<double> cd, nd;
+  const double worst_double = WorstDifference(RuntimeRollout<double>(rt_model, s, &cd, &nd), ref, &name);
+  EXPECT_LT(worst_double, 1e-9) << label << ": double runtime vs LibTorch float64, worst " << name;
+  std::vector<float> cf, nf;
+  const runtime::RolloutResult<float> rf = RuntimeRollout<float>(rt_model, s, &cf, &nf);
+  // x~, the force-model and delay states and P: 1e-4 of their magnitude (measured: <= 2.2e-5).
+  EXPECT_LT(WorstDifference(rf, ref, &name, 1e-3, false), 1e-4) << label << ": float vs LibTorch float64, worst " << name;
+  // The suspension states stay near zero on this ground; float rounding of the stiff spring
+  // forces leaves up to ~4e-7 (m, rad, per s) there: 1e-4 of a 1e-2 floor.
+  EXPECT_LT(WorstDifference(rf, ref, &name, 1e-2, true), 1e-4) << label << ": float vs LibTorch float64, worst " << name;
+}
+
+TEST(RuntimeParity, ShippedModels) {
+  for (const char* name : {"bline.bdm", "parametric.bdm", "constant_velocity.bdm"}) {
+    const ModelFile file = LoadModelFile(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/" + name);
+    ExpectParity(file, name, 11);
+  }
+}
+
+TEST(RuntimeParity, EveryAblationVariantAndDelayMode) {
+  std::vector<std::pair<std::string, ModelConfig>> variants = AblationVariants();
+  auto add = [&](const std::string& name, auto f) {
+    ModelConfig c;
+    c.name = name;
+    f(c);
+    variants.emplace_back(name, c);
+  };
+  add("engine none", [](ModelConfig& c) { c.delay.engine = EngineDelay::kNone; });
+  add("engine parametric", [](ModelConfig& c) { c.delay.engine = EngineDelay::kParametric; });
+  add("steer parametric", [](ModelConfig& c) { c.delay.steer = SteerDelay::kParametric; });
+  add("constant velocity", [](ModelConfig& c) {
+    c.structure.dynamics = Dynamics::kConstantVelocity;
+    c.architecture.mean = NetKind::kNone;
+    c.structure.use_G = false;
+    c.structure.use_Qprime = true;
+  });
+  add("constant velocity Pred ND", [](ModelConfig& c) {
+    c.structure.dynamics = Dynamics::kConstantVelocity;
+    c.architecture.mean = NetKind::kNone;
+    c.structure.use_G = false;
+    c.structure.use_Qprime = true;
+    c.init.p0 = P0Mode::kPredicted;
+    c.init.p0_diagonal = false;
+  });
+  add("parametric only", [](ModelConfig& c) {
+    c.architecture.mean = c.architecture.uncertainty = NetKind::kNone;
+    c.init.tau = -1.0;
+  });
+  uint64_t seed = 100;
+  for (const auto& [name, config] : variants) {
+    SCOPED_TRACE(name);
+    HybridBeliefModel model(config, DefaultParams());
+    Perturb(model, seed);
+    ExpectParity(model->Export(), name, seed++);
+  }
+}
+
+TEST(RuntimeParity, EveryIsaMatchesLibTorch) {
+  const ModelFile file = LoadModelFile(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
+  const runtime::BeliefModel rt_model = runtime::BeliefModel::FromFile(file, "bline.bdm");
+  HybridBeliefModel torch_model = ImportModel(file);
+  const Scenario s = MakeScenario(rt_model.history_frames(), 3);
+  const ForwardResult ref = TorchRollout(torch_model, s, rt_model.history_frames());
+  for (runtime::Isa isa : {runtime::Isa::kSse2, runtime::Isa::kAvx2, runtime::Isa::kAvx512}) {
+    if (!runtime::IsaSupported(isa)) continue;
+    std::string name;
+    std::vector<float> c, n;
+    EXPECT_LT(WorstDifference(RuntimeRollout<float>(rt_model, s, &c, &n, isa), ref, &name, 1e-2), 1e-4)
+        << runtime::IsaName(isa) << " worst " << name;
+    std::vector<double> cd, nd;
+    EXPECT_LT(WorstDifference(RuntimeRollout<double>(rt_model, s, &cd, &nd, isa), ref, &name), 1e-9)
+        << runtime::IsaName(isa) << " worst " << name;
+  }
+}
+
+}  // namespace
+}  // namespace beliefdrive::learn
