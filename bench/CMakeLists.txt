@@ -6,6 +6,8 @@ function(beliefdrive_add_bench name)
 endfunction()
 
 beliefdrive_add_bench(vehicle_bench SOURCES vehicle_bench.cc DEPS beliefdrive_vehicle)
+# MuJoCo plant speed: physics steps per CPU second (docs/simulator.md 1.10).
+beliefdrive_add_bench(plant_bench SOURCES plant_bench.cc DEPS beliefdrive_sim)
 if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/terrain_bench.cc)
   beliefdrive_add_bench(terrain_bench SOURCES terrain_bench.cc DEPS beliefdrive_terrain)
 endif()

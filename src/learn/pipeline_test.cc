@@ -12,6 +12,7 @@
 #include <sstream>
 
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/io/temp_dir.h"
 #include "beliefdrive/vehicle/params.h"
 
 namespace beliefdrive::learn {
@@ -306,8 +307,8 @@ TEST(WriteEvalReport, WritesSummaryJsonAndCsvPerModel) {
   b = a;
   b.summary.model = "parametric";
   b.summary.median_nll = 40.0;
-  const fs::path dir = fs::temp_directory_path() / "beliefdrive_pipeline_test_report";
-  fs::remove_all(dir);
+  const io::TempDir tmp("pipeline_test");  // unique: concurrent test runs never share it
+  const fs::path dir = tmp.path() / "report";
   const auto one = SummaryJson({a});
   EXPECT_NE(one.find("\"median_nll\": -12.5"), std::string::npos) << one;
   EXPECT_NE(one.find("\"coverage_95\": 0.93"), std::string::npos);
@@ -327,7 +328,6 @@ TEST(WriteEvalReport, WritesSummaryJsonAndCsvPerModel) {
   EXPECT_THROW(WriteEvalReport(dir.string(), {a, a}, false), std::invalid_argument);  // duplicate names
   a.summary.model = "../up";
   EXPECT_THROW(WriteEvalReport(dir.string(), {a}, false), std::invalid_argument);
-  fs::remove_all(dir);
 }
 
 }  // namespace

@@ -11,10 +11,10 @@
 
 #include <fmt/format.h>
 #include <gtest/gtest.h>
-#include <unistd.h>
 
 #include "beliefdrive/io/csv.h"
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/io/temp_dir.h"
 
 namespace beliefdrive::learn {
 namespace {
@@ -23,29 +23,18 @@ namespace fs = std::filesystem;
 constexpr double kPi = std::numbers::pi;
 constexpr double kDeg = kPi / 180.0;
 
-// A scratch directory per test (ctest runs tests as parallel processes).
+// A scratch directory per test: unique (io::TempDir, mkdtemp) even when two builds test at once.
 class TempDir {
  public:
-  TempDir() {
-    const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-    path_ = fs::temp_directory_path() /
-            fmt::format("beliefdrive_learn_{}_{}_{}", info->test_suite_name(), info->name(), getpid());
-    fs::remove_all(path_);
-    fs::create_directories(path_);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path_, ec);
-  }
   std::string Write(const std::string& name, const std::string& text) const {
-    const fs::path p = path_ / name;
+    const std::string p = dir_.File(name);
     std::ofstream(p, std::ios::binary) << text;
-    return p.string();
+    return p;
   }
-  std::string str() const { return path_.string(); }
+  std::string str() const { return dir_.str(); }
 
  private:
-  fs::path path_;
+  io::TempDir dir_{"learn_data_test"};
 };
 
 // Expects `f` to throw io::InputError whose message contains every needle.

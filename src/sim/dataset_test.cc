@@ -10,6 +10,8 @@
 
 #include "beliefdrive/io/csv.h"
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/io/temp_dir.h"
+#include "beliefdrive/math/rng.h"
 
 namespace beliefdrive::sim {
 namespace {
@@ -21,12 +23,6 @@ std::string ReadFile(const fs::path& p) {
   std::ostringstream ss;
   ss << f.rdbuf();
   return ss.str();
-}
-
-fs::path TempDir(const std::string& name) {
-  const fs::path dir = fs::temp_directory_path() / ("beliefdrive_dataset_test_" + name);
-  fs::remove_all(dir);
-  return dir;
 }
 
 GenerateOptions Small(const fs::path& out) {
@@ -49,11 +45,32 @@ TEST(Dataset, MixtureFollowsThePaperProportions) {
   EXPECT_NEAR(counts[WorldType::kRanch] / double(n), 30.0 / 105.0, 0.015);
   EXPECT_NEAR(counts[WorldType::kSage] / double(n), 10.0 / 105.0, 0.01);
   EXPECT_NEAR(counts[WorldType::kDunes] / double(n), 5.0 / 105.0, 0.01);
-  EXPECT_EQ(MixtureWorldType(99, 17), MixtureWorldType(99, 17));
+}
+
+TEST(Dataset, MixtureTypeIsTheDocumentedFunctionOfSeedAndIndex) {
+  // docs/simulator.md, "Random streams": u = 105 * UnitFromBits(StreamSeed(S, 0x776f726c64, w)),
+  // desert below 60, ranch below 90, sage below 100, dunes above, computed here independently.
+  std::map<WorldType, int> seen;
+  for (const uint64_t seed : {0ULL, 99ULL, 0xffffffffffffffffULL})
+    for (int w = 0; w < 64; ++w) {
+      const double u = 105.0 * math::UnitFromBits(math::StreamSeed(seed, 0x776f726c64ULL, static_cast<uint64_t>(w)));
+      const WorldType expected = u < 60.0   ? WorldType::kDesert
+                                 : u < 90.0 ? WorldType::kRanch
+                                 : u < 100.0 ? WorldType::kSage
+                                             : WorldType::kDunes;
+      EXPECT_EQ(MixtureWorldType(seed, w), expected) << "seed " << seed << " world " << w;
+      ++seen[expected];
+    }
+  EXPECT_EQ(seen.size(), 4u);  // every type occurs
+  // Another seed gives another sequence of types.
+  int differ = 0;
+  for (int w = 0; w < 64; ++w) differ += MixtureWorldType(1, w) != MixtureWorldType(2, w);
+  EXPECT_GT(differ, 10);
 }
 
 TEST(Dataset, SmallDatasetIsCompleteFiniteAndDeterministicAcrossThreadCounts) {
-  const fs::path a = TempDir("a"), b = TempDir("b");
+  const io::TempDir dir_a("dataset_test"), dir_b("dataset_test");
+  const fs::path a = dir_a.path() / "out", b = dir_b.path() / "out";
   GenerateOptions oa = Small(a), ob = Small(b);
   ob.threads = 1;
   const DatasetSummary sa = GenerateDataset(oa);
@@ -79,21 +96,18 @@ TEST(Dataset, SmallDatasetIsCompleteFiniteAndDeterministicAcrossThreadCounts) {
   EXPECT_NE(sidecar.find("dt: 0.02"), std::string::npos);
   EXPECT_NE(sidecar.find("seed: "), std::string::npos);
   EXPECT_NE(sidecar.find("termination: "), std::string::npos);
-  fs::remove_all(a);
-  fs::remove_all(b);
 }
 
 TEST(Dataset, BadWorldDirectoryIsAnInputErrorNamingIt) {
-  const fs::path out = TempDir("bad");
-  GenerateOptions o = Small(out);
-  o.world_dir = (fs::temp_directory_path() / "beliefdrive_no_such_world").string();
+  const io::TempDir dir("dataset_test");
+  GenerateOptions o = Small(dir.path() / "out");
+  o.world_dir = (dir.path() / "beliefdrive_no_such_world").string();
   try {
     GenerateDataset(o);
     FAIL() << "accepted a missing world";
   } catch (const io::InputError& e) {
     EXPECT_NE(std::string(e.what()).find("beliefdrive_no_such_world"), std::string::npos) << e.what();
   }
-  fs::remove_all(out);
 }
 
 TEST(Dataset, InvalidOptionsAreRejected) {

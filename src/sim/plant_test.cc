@@ -4,10 +4,8 @@
 #include "beliefdrive/sim/plant.h"
 
 #include <algorithm>
-#include <chrono>
 #include <cmath>
 #include <cstdio>
-#include <ctime>
 #include <functional>
 #include <limits>
 #include <stdexcept>
@@ -573,27 +571,34 @@ TEST(PlantTest, FastSolverAgreesWithNewton) {
   EXPECT_NEAR(d[1], d[0], 0.03 * d[0]);
 }
 
-TEST(PlantTest, PhysicsStepsPerSecond) {
+// Cruising a rolling world with gentle steering (the workload bench/plant_bench.cc times): both
+// solvers advance exactly control_dt / physics_dt physics steps per control step, hold the cruise
+// speed and report no event.
+TEST(PlantTest, CruisesARollingWorldAtAFixedPhysicsStepCount) {
   const World w = MakeWorld(Eigen::Vector2d(0, 0), Eigen::Vector2d(200, 200), 0.25,
                             [](double x, double y) { return 0.5 * std::sin(0.2 * x) * std::cos(0.15 * y); });
   for (bool fast_solver : {false, true}) {
+    SCOPED_TRACE(fast_solver ? "PGS" : "Newton");
     PlantParams params;
     params.fast_solver = fast_solver;
     Plant plant(w, params);
     plant.Reset(-80.0, 0.0, 0.0);
     PlantState s = plant.state();
     const long steps0 = plant.physics_steps();
-    const auto t0 = std::chrono::steady_clock::now();
-    const std::clock_t c0 = std::clock();
     Cruise cruise(8.0);
-    while (s.t < 10.0) s = plant.Step(cruise(s, 0.3 * std::sin(0.5 * s.t)));
-    const double cpu = static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC;
-    const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    const double steps = static_cast<double>(plant.physics_steps() - steps0);
-    std::printf("timing (%s): %.0f physics steps/s per CPU second (%.0f per wall second, %.1fx real time) on a "
-                "200 m rolling world at 8 m/s, one thread\n",
-                fast_solver ? "PGS" : "Newton", steps / cpu, steps / wall, steps / wall * params.physics_dt);
-    EXPECT_GT(steps, 0.0);  // a print, not a performance assertion (DESIGN.md 2.7)
+    const long control_steps = 500;  // 10 s
+    double v_min = 1e9, v_max = -1e9;
+    for (long k = 0; k < control_steps; ++k) {
+      s = plant.Step(cruise(s, 0.3 * std::sin(0.5 * s.t)));
+      ASSERT_EQ(s.event, PlantEvent::kNone) << s.event_detail;
+      if (s.t > 5.0) v_min = std::min(v_min, s.x[kVx]), v_max = std::max(v_max, s.x[kVx]);
+    }
+    EXPECT_NEAR(s.t, 10.0, 1e-9);
+    EXPECT_EQ(plant.physics_steps() - steps0, control_steps * std::lround(params.control_dt / params.physics_dt));
+    std::printf("rolling world, %s: v_x in [%.2f, %.2f] m/s over the last 5 s\n", fast_solver ? "PGS" : "Newton", v_min,
+                v_max);
+    EXPECT_GT(v_min, 6.5);
+    EXPECT_LT(v_max, 9.5);
   }
 }
 

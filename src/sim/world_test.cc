@@ -1,6 +1,5 @@
 #include "beliefdrive/sim/world.h"
 
-#include <unistd.h>
 
 #include <cmath>
 #include <filesystem>
@@ -12,6 +11,7 @@
 #include <gtest/gtest.h>
 
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/io/temp_dir.h"
 #include "beliefdrive/terrain/grid_map_io.h"
 #include "beliefdrive/terrain/layers.h"
 
@@ -79,22 +79,7 @@ void WriteFile(const fs::path& p, const std::string& bytes) {
   out << bytes;
 }
 
-class TempDir {
- public:
-  explicit TempDir(const std::string& name)
-      : path_(fs::temp_directory_path() / ("beliefdrive_world_" + std::to_string(::getpid()) + "_" + name)) {
-    fs::remove_all(path_);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path_, ec);
-  }
-  const fs::path& path() const { return path_; }
-  std::string str() const { return path_.string(); }
-
- private:
-  fs::path path_;
-};
+using io::TempDir;  // unique per test (mkdtemp), removed with it
 
 // Expects fn() to throw io::InputError naming `file` and containing `text`.
 template <typename F>

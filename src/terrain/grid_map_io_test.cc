@@ -1,17 +1,18 @@
 #include "beliefdrive/terrain/grid_map_io.h"
 
-#include <unistd.h>
-
 #include <bit>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <memory>
 #include <sstream>
 
 #include <gtest/gtest.h>
 #include <zlib.h>
+
+#include "beliefdrive/io/temp_dir.h"
 
 namespace beliefdrive::terrain {
 namespace {
@@ -99,13 +100,10 @@ std::string ReadAll(const fs::path& p) {
 class GridMapIo : public ::testing::Test {
  protected:
   void SetUp() override {
-    dir_ = fs::temp_directory_path() /
-           ("beliefdrive_terrain_" + std::to_string(::getpid()) + "_" +
-            ::testing::UnitTest::GetInstance()->current_test_info()->name());
-    fs::remove_all(dir_);
-    fs::create_directories(dir_);
+    tmp_ = std::make_unique<io::TempDir>("terrain_test");  // unique (mkdtemp), removed in TearDown
+    dir_ = tmp_->path();
   }
-  void TearDown() override { fs::remove_all(dir_); }
+  void TearDown() override { tmp_.reset(); }
 
   std::string Write(const std::string& name, const std::string& bytes) {
     const std::string path = (dir_ / name).string();
@@ -131,6 +129,7 @@ class GridMapIo : public ::testing::Test {
     }
   }
 
+  std::unique_ptr<io::TempDir> tmp_;
   fs::path dir_;
 };
 
