@@ -234,16 +234,6 @@ struct DelayNetImpl : torch::nn::Module {
 };
 TORCH_MODULE(DelayNet);
 
-/// The 13 base features from state columns, controls [B, 3] and normal [B, 3].
-Tensor BaseFeatures(const Tensor& vx, const Tensor& vy, const Tensor& r, const Tensor& b, const Tensor& e,
-                    const Tensor& d, const Tensor& dd, const Tensor& u, const Tensor& eta, int64_t dim) {
-  return torch::cat({torch::stack({vx, vy, r, b, e * kRpmScale, d * kSteerScale, dd * kSteerScale}, dim), u, eta}, dim);
-}
-
-Tensor ForceFeatures(const Forces<Tensor>& f) {
-  return torch::stack({f[kFx] * kForceScale, f[kFyFront] * kForceScale, f[kFyRear] * kForceScale, f[kFr]}, 1);
-}
-
 /// Initial c_sigma of a pi variable (state units^2 or N^2 per second through a discrete G): an
 /// order of magnitude that makes each term visible at the start; trained from there.
 double InitialNoiseScale(const PiVariable& v) {
@@ -276,10 +266,51 @@ struct HybridBeliefModelImpl::Nets {
   int64_t p0_size = 0;    ///< predicted P0 width (4 or 10) in the init output
 };
 
+namespace {
+
+/// The Nets policy of learn::BeliefStep (belief_step.h) for the torch model: features stacked into
+/// [B, F], the torch modules, outputs split back into [B] columns; A and G by stacked tensor duals.
+struct TorchStepNets {
+  StepNet mean, unc;
+  DelayNet delay;
+  const StepSpec* spec;
+  const std::vector<PiVariable>* pi;
+  Tensor *hm, *cm, *hu, *cu;
+
+  static Tensor Stack(const StepFeatures<Tensor>& f, int count) {
+    return torch::stack(std::vector<Tensor>(f.begin(), f.begin() + count), 1);
+  }
+  static void Split(const Tensor& out, Tensor* dst) {
+    for (int64_t k = 0; k < out.size(1); ++k) dst[k] = out.select(1, k);
+  }
+  void Mean(const StepFeatures<Tensor>& f, Tensor* out) { Split(mean->forward(Stack(f, spec->feature_count()), *hm, *cm), out); }
+  void Uncertainty(const StepFeatures<Tensor>& f, Tensor* out) {
+    Split(unc->forward(Stack(f, spec->feature_count()), *hu, *cu), out);
+  }
+  Tensor Engine(const std::array<Tensor, 3>& in) {
+    return delay->engine->forward(torch::stack({in[0], in[1] + torch::zeros_like(in[0]), in[2]}, 1)).select(1, 0);
+  }
+  Tensor Steer(const std::array<Tensor, 4>& in) {
+    return delay->steer->forward(torch::stack({in[0], in[1], in[2], in[3] + torch::zeros_like(in[0])}, 1)).select(1, 0);
+  }
+  void Jacobians(const StepSpec& s, const Params<Tensor>& p, const State<Tensor>& x, const Controls<Tensor>& u,
+                 const TerrainInputs<Tensor>& terrain, const LearnedTerms<Tensor>& learned, belief::SquareMat<Tensor, 4>* A,
+                 std::array<std::array<Tensor, kMaxPi>, 4>* G) {
+    const auto J = ComputeBeliefJacobiansStacked(p, s.options, x, u, terrain, learned, *pi);
+    *A = J.A;
+    for (int r = 0; r < 4; ++r)
+      for (std::size_t m = 0; m < J.G[r].size(); ++m) (*G)[r][m] = J.G[r][m];
+  }
+  void ClosedLoop(const State<Tensor>&, belief::SquareMat<Tensor, 4>*) {}  // training is open loop
+};
+
+}  // namespace
+
 HybridBeliefModelImpl::HybridBeliefModelImpl(const ModelConfig& config, const Params<double>& params)
     : config_(config), pi_(config.EffectivePi()), nets_(std::make_shared<Nets>()) {
   std::string error;
   if (!config_.IsValid(&error)) throw std::invalid_argument("invalid model config: " + error);
+  spec_ = MakeStepSpec(config_);
   if (!ParamsValid(params, &error)) throw std::invalid_argument("invalid vehicle params: " + error);
   const auto opts = torch::TensorOptions().dtype(torch::kFloat64);
   const auto trainable = TrainableFitConstants(config_);
@@ -362,30 +393,13 @@ ModelOptions HybridBeliefModelImpl::DynamicsOptions() const {
 void HybridBeliefModelImpl::SetDelayTerms(const Params<Tensor>& p, const State<Tensor>& x, const Controls<Tensor>& u,
                                           LearnedTerms<Tensor>* learned) {
   Nets& n = *nets_;
-  const Tensor& vx = x[kVx];
+  TorchStepNets nets{n.mean, n.unc, n.delay, &spec_, &pi_, nullptr, nullptr, nullptr, nullptr};
   switch (config_.delay.engine) {
-    case EngineDelay::kParametric:
-      break;
-    case EngineDelay::kNone:
-      learned->rpm_rate = torch::zeros_like(vx);
-      break;
-    case EngineDelay::kLearned: {
-      // Prior: the parametric lag of vehicle::DelayDerivatives; the net is a correction.
-      const Tensor unclamped =
-          torch::clamp_min(vx, 0.0) * p.rpm_speed_gain + (p.rpm_idle + p.rpm_throttle_gain * u[kThrottle]);
-      const Tensor target = torch::minimum(unclamped, p.rpm_max + torch::zeros_like(vx));
-      const Tensor prior = (target - x[kRpm]) / p.rpm_time_constant;
-      const Tensor in = torch::stack({vx, u[kThrottle] + torch::zeros_like(vx), x[kRpm] * kRpmScale}, 1);
-      learned->rpm_rate = prior + n.delay->engine->forward(in).select(1, 0) * kEngineNetScale;
-      break;
-    }
+    case EngineDelay::kParametric: break;
+    case EngineDelay::kNone: learned->rpm_rate = torch::zeros_like(x[kVx]); break;
+    case EngineDelay::kLearned: learned->rpm_rate = EngineRate(p, x, u, nets.Engine(EngineNetInputs(x, u))); break;
   }
-  if (config_.delay.steer == SteerDelay::kLearned) {
-    const Tensor prior = -x[kSteerRate] * p.steer_damping;
-    const Tensor in = torch::stack({vx, x[kSteer] * kSteerScale, x[kSteerRate] * kSteerScale,
-                                    u[kSteerCommand] + torch::zeros_like(vx)}, 1);
-    learned->steer_accel = prior + n.delay->steer->forward(in).select(1, 0) * kSteerNetScale;
-  }
+  if (config_.delay.steer == SteerDelay::kLearned) learned->steer_accel = SteerAccel(p, x, nets.Steer(SteerNetInputs(x, u)));
 }
 
 std::vector<Tensor> HybridBeliefModelImpl::DelayNetworkParameters() {
@@ -446,41 +460,6 @@ HybridBeliefModel ImportModel(const ModelFile& file) {
   return model;
 }
 
-namespace {
-
-/// P0 from pre-activation values v [B or 1, 4 (diagonal) or 10 (packed full)].
-belief::SquareMat<Tensor, 4> MakeP0(const Tensor& v, bool diagonal, double fixed, double scale, const Tensor& like) {
-  belief::SquareMat<Tensor, 4> P = belief::FilledMat<4, 4>(like, 0.0);
-  if (diagonal) {
-    for (int i = 0; i < 4; ++i) P[i][i] = like * 0.0 + fixed + torch::sigmoid(v.select(-1, i)) * scale;
-    return P;
-  }
-  belief::Packed<Tensor, 4> packed;
-  for (std::size_t i = 0; i < packed.size(); ++i) packed[i] = like * 0.0 + v.select(-1, static_cast<int64_t>(i));
-  belief::SquareMat<Tensor, 4> kscale = belief::FilledMat<4, 4>(like, 0.0);
-  for (int i = 0; i < 4; ++i) kscale[i][i] = math::constant(like, scale);
-  P = belief::KappaPsd(packed, kscale);
-  for (int i = 0; i < 4; ++i) P[i][i] = P[i][i] + fixed;
-  return P;
-}
-
-/// Process noise Q for a compile-time M (4: a 4-entry pi; 16: padded to 16 columns).
-template <int M>
-belief::SquareMat<Tensor, 4> AssembleQ(const std::array<std::array<Tensor, M>, 4>& G, const std::vector<Tensor>& q,
-                                       const std::vector<Tensor>& c_sigma, const belief::Packed<Tensor, 4>& qprime,
-                                       const belief::SquareMat<Tensor, 4>& c_kappa, const belief::ProcessNoiseOptions& o,
-                                       const Tensor& like) {
-  belief::Vec<Tensor, M> qv, sv;
-  for (int m = 0; m < M; ++m) {
-    const bool used = static_cast<std::size_t>(m) < q.size();
-    qv[m] = used ? q[m] : math::constant(like, 0.0);
-    sv[m] = used ? c_sigma[m] : math::constant(like, 0.0);
-  }
-  return belief::StructuredProcessNoise<Tensor, 4, M>(G, qv, sv, qprime, c_kappa, o);
-}
-
-}  // namespace
-
 ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
   std::string error;
   if (!batch.IsValid(&error)) throw std::invalid_argument("HybridBeliefModel::forward: " + error);
@@ -492,7 +471,6 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
   const int64_t T = batch.horizon();
   const int64_t M = static_cast<int64_t>(pi_.size());
   const double dt = config_.dt;
-  const ModelOptions opt = DynamicsOptions();
   const bool vehicle_dyn = s.dynamics == Dynamics::kVehicle;
   // delay.engine none: the log has no RPM; the rpm state is frozen at rpm_reference everywhere
   // (x0, history frames and targets, so the "Full" regularisation sees zero rpm error).
@@ -520,13 +498,24 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
     if (bt.history.size(1) != expected_h)
       throw std::invalid_argument(fmt::format("HybridBeliefModel::forward: history has {} frames, the config's tau = {} s "
                                               "at dt = {} s needs {}", bt.history.size(1), config_.init.tau, dt, expected_h));
+    // The shared feature definition (belief_step.h) on [B, H] columns of the history and on the
+    // frame at t0 (x0, the first control, the first normal).
     const Tensor& h = bt.history;
-    auto col = [&](const Tensor& t, int c) { return t.select(-1, c); };
-    Tensor hist_feat = BaseFeatures(col(h, kVx), col(h, kVy), col(h, kYawRate), col(h, kBrake), col(h, kRpm), col(h, kSteer),
-                                    col(h, kSteerRate), h.slice(-1, kHistControl, kHistControl + 3),
-                                    h.slice(-1, kHistNormal, kHistNormal + 3), 2);
-    const Tensor now = BaseFeatures(x[kVx], x[kVy], x[kYawRate], x[kBrake], x[kRpm], x[kSteer], x[kSteerRate],
-                                    batch.controls.select(1, 0), batch.normal.select(1, 0), 1);
+    State<Tensor> xh;
+    Controls<Tensor> uh, u0;
+    Vec3<Tensor> eh, e0;
+    for (int k = 0; k < kStateSize; ++k) xh[k] = h.select(-1, k);
+    for (int k = 0; k < kControlSize; ++k) {
+      uh[k] = h.select(-1, kHistControl + k);
+      u0[k] = batch.controls.select(1, 0).select(1, k);
+    }
+    for (int k = 0; k < 3; ++k) {
+      eh[k] = h.select(-1, kHistNormal + k);
+      e0[k] = batch.normal.select(1, 0).select(1, k);
+    }
+    const StepFeatures<Tensor> fh = learn::BaseFeatures(xh, uh, eh), f0 = learn::BaseFeatures(x, u0, e0);
+    const Tensor hist_feat = torch::stack(std::vector<Tensor>(fh.begin(), fh.begin() + kBaseFeatures), 2);
+    const Tensor now = torch::stack(std::vector<Tensor>(f0.begin(), f0.begin() + kBaseFeatures), 1);
     init_out = n.init->forward(torch::cat({hist_feat, now.unsqueeze(1)}, 1));
   }
   const int64_t H = config_.sizes.predictor_hidden;
@@ -544,39 +533,45 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
     off += 2 * H;
   }
 
-  // ---- P0
+  // ---- P0 (belief_step.h)
+  auto packed_values = [&](const Tensor& v) {
+    std::array<Tensor, kPacked4> a;
+    for (int64_t i = 0; i < v.size(-1); ++i) a[static_cast<std::size_t>(i)] = v.select(-1, i);
+    return a;
+  };
   belief::SquareMat<Tensor, 4> P;
   switch (config_.init.p0) {
-    case P0Mode::kFixed:
-      P = belief::FilledMat<4, 4>(like, 0.0);
-      for (int i = 0; i < 4; ++i) P[i][i] = math::constant(like, config_.init.p0_fixed);
-      break;
+    case P0Mode::kFixed: P = FixedP0(like, config_.init.p0_fixed); break;
     case P0Mode::kMeta:
-      P = MakeP0(meta_p0_, config_.init.p0_diagonal, config_.init.p0_fixed, config_.init.p0_scale, like);
+      P = LearnedP0(packed_values(meta_p0_), config_.init.p0_diagonal, config_.init.p0_fixed, config_.init.p0_scale, like);
       break;
     case P0Mode::kPredicted:
-      P = MakeP0(init_out.slice(1, off, off + n.p0_size), config_.init.p0_diagonal, config_.init.p0_fixed,
-                 config_.init.p0_scale, like);
+      P = LearnedP0(packed_values(init_out.slice(1, off, off + n.p0_size)), config_.init.p0_diagonal,
+                    config_.init.p0_fixed, config_.init.p0_scale, like);
       break;
   }
 
   // ---- constants of Q
-  std::vector<Tensor> c_sigma;
+  const Tensor zero = math::constant(like, 0.0);
+  NoiseConstants<Tensor> noise;
+  noise.c_sigma.fill(zero);
+  noise.const_q.fill(zero);
+  noise.const_qprime.fill(zero);
+  noise.c_kappa = belief::FilledMat<4, 4>(like, 0.0);
   if (s.use_G) {
     const Tensor cs = torch::exp(log_noise_scale_);
-    for (int64_t m = 0; m < M; ++m) c_sigma.push_back(cs[m]);
+    for (int64_t m = 0; m < M; ++m) noise.c_sigma[m] = cs[m];
   }
-  belief::SquareMat<Tensor, 4> c_kappa = belief::FilledMat<4, 4>(like, 0.0);
   if (s.use_Qprime) {
     const Tensor ck = torch::exp(log_kappa_scale_);
     for (std::size_t r = 0; r < 4; ++r)
-      for (std::size_t c = r; c < 4; ++c) c_kappa[r][c] = c_kappa[c][r] = ck[static_cast<int64_t>(belief::PackedIndex<4>(r, c))];
+      for (std::size_t c = r; c < 4; ++c)
+        noise.c_kappa[r][c] = noise.c_kappa[c][r] = ck[static_cast<int64_t>(belief::PackedIndex<4>(r, c))];
   }
-  belief::ProcessNoiseOptions noise_opt;
-  noise_opt.form = s.noise_form;
-  noise_opt.use_structured = s.use_G;
-  noise_opt.use_unstructured = s.use_Qprime;
-  const bool pi_is_4 = M == 4;
+  if (const_q_.defined())
+    for (int64_t m = 0; m < M; ++m) noise.const_q[m] = const_q_[m];
+  if (const_qprime_.defined())
+    for (int i = 0; i < kPacked4; ++i) noise.const_qprime[i] = const_qprime_[i];
   std::vector<Tensor> means{bt.x0};
   std::vector<Tensor> covs;
   auto stack_p = [&](const belief::SquareMat<Tensor, 4>& p) {
@@ -586,9 +581,13 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
   };
   covs.push_back(stack_p(P));
 
+  // ---- the shared belief step (belief_step.h); the networks run as batched tensor ops.
+  TorchStepNets nets{n.mean, n.unc, n.delay, &spec_, &pi_, &hm, &cm, &hu, &cu};
   for (int64_t t = 0; t < T; ++t) {
     Controls<Tensor> u;
     for (int k = 0; k < kControlSize; ++k) u[k] = batch.controls.select(1, t).select(1, k);
+    // Training-time terrain: the logged normal at the true state, ground flat at p_z (the
+    // suspension states are not in the loss).
     TerrainInputs<Tensor> terrain;
     const Tensor eta = batch.normal.select(1, t);
     terrain.normal = {eta.select(1, 0), eta.select(1, 1), eta.select(1, 2)};
@@ -596,90 +595,7 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
       terrain.ground_z[w] = x[kPz].detach();
       terrain.wheel_normal[w] = terrain.normal;
     }
-    const Tensor base = BaseFeatures(x[kVx], x[kVy], x[kYawRate], x[kBrake], x[kRpm], x[kSteer], x[kSteerRate],
-                                     batch.controls.select(1, t), eta, 1);
-    LearnedTerms<Tensor> learned = LearnedTerms<Tensor>::Zero(like);
-    // zeta_e, zeta_delta. They enter only the delay-state rates, which the one-step Jacobians A
-    // and G of x~ do not contain, so A and G hold them fixed like zeta_mu (no derivative lost).
-    if (vehicle_dyn) SetDelayTerms(params_, x, u, &learned);
-    State<Tensor> next;
-    Tensor unc_raw;  // [B, unc_out] network outputs of zeta_Q
-    Derivative<Tensor> deriv;
-    if (vehicle_dyn) {
-      const Forces<Tensor> fp = ParametricForces(params_, opt, x, u, terrain);
-      Tensor mean_feat = s.prior_inputs ? torch::cat({base, ForceFeatures(fp)}, 1) : base;
-      Tensor zeta;
-      if (n.mean) {
-        Tensor out = n.mean->forward(mean_feat, hm, cm);
-        zeta = out.slice(1, 0, n.mean_out);
-        if (s.combined) unc_raw = out.slice(1, n.mean_out, n.mean_out + n.unc_out);
-      }
-      if (zeta.defined()) {
-        if (s.force_space) {
-          for (int k = 0; k < kForceSize; ++k) learned.force[k] = zeta.select(1, k) * (k == kFr ? 1.0 : 1.0 / kForceScale);
-        } else {
-          for (int k = 0; k < 6; ++k) learned.derivative[k] = zeta.select(1, k);
-        }
-      }
-      // "No P": F = zeta only. StateDerivative adds f^, so subtract it (exact in the gradient).
-      if (!s.parametric)
-        for (int k = 0; k < kForceSize; ++k) learned.force[k] = learned.force[k] - fp[k];
-      deriv = StateDerivative(params_, opt, x, u, terrain, learned);
-      if (n.unc) {
-        Tensor unc_feat = s.prior_inputs ? torch::cat({base, ForceFeatures(deriv.total)}, 1) : base;
-        unc_raw = n.unc->forward(unc_feat, hu, cu);
-      }
-      for (int k = 0; k < kStateSize; ++k) next[k] = x[k] + deriv.xdot[k] * dt;
-    } else {
-      // Constant velocity: v_x, v_y, yaw_rate and the other states held; p, yaw integrated.
-      const Tensor cy = torch::cos(x[kYaw]), sy = torch::sin(x[kYaw]);
-      next = x;
-      next[kPx] = x[kPx] + (cy * x[kVx] - sy * x[kVy]) * dt;
-      next[kPy] = x[kPy] + (sy * x[kVx] + cy * x[kVy]) * dt;
-      next[kYaw] = x[kYaw] + x[kYawRate] * dt;
-      if (n.unc) unc_raw = n.unc->forward(base, hu, cu);
-    }
-
-    // ---- A, G
-    belief::SquareMat<Tensor, 4> A = belief::IdentityMat<4>(like);
-    std::array<std::array<Tensor, 4>, 4> G4;
-    std::array<std::array<Tensor, 16>, 4> G16;
-    const Tensor zero = math::constant(like, 0.0);
-    for (auto& row : G4) row.fill(zero);
-    for (auto& row : G16) row.fill(zero);
-    if (vehicle_dyn && (s.use_A || s.use_G)) {
-      const auto J = ComputeBeliefJacobiansStacked(params_, opt, x, u, terrain, learned, pi_);
-      if (s.use_A) A = J.A;
-      for (int r = 0; r < 4; ++r)
-        for (int64_t m = 0; m < M; ++m) {
-          if (pi_is_4) G4[r][m] = J.G[r][m];
-          else G16[r][m] = J.G[r][m];
-        }
-    } else if (!vehicle_dyn && s.use_A) {
-      const Tensor cy = torch::cos(x[kYaw]), sy = torch::sin(x[kYaw]);
-      A[kBelPx][kBelYaw] = (-sy * x[kVx] - cy * x[kVy]) * dt;
-      A[kBelPx][kBelVx] = cy * dt;
-      A[kBelPy][kBelYaw] = (cy * x[kVx] - sy * x[kVy]) * dt;
-      A[kBelPy][kBelVx] = sy * dt;
-    }
-
-    // ---- q, Q'
-    std::vector<Tensor> q;
-    belief::Packed<Tensor, 4> qprime;
-    qprime.fill(zero);
-    int64_t q_off = 0;
-    const Tensor q_src = unc_raw.defined() ? unc_raw : Tensor();
-    if (s.use_G) {
-      for (int64_t m = 0; m < M; ++m) q.push_back(q_src.defined() ? q_src.select(1, m) : const_q_[m] + zero);
-      q_off = M;
-    }
-    if (s.use_Qprime)
-      for (int64_t i = 0; i < static_cast<int64_t>(qprime.size()); ++i)
-        qprime[i] = q_src.defined() ? q_src.select(1, q_off + i) : const_qprime_[i] + zero;
-    const belief::SquareMat<Tensor, 4> Q = pi_is_4 ? AssembleQ<4>(G4, q, c_sigma, qprime, c_kappa, noise_opt, like)
-                                                   : AssembleQ<16>(G16, q, c_sigma, qprime, c_kappa, noise_opt, like);
-    P = belief::Propagate(P, A, Q, dt);
-    x = next;
+    BeliefStep(spec_, params_, noise, nets, u, terrain, &x, &P);
     means.push_back(torch::stack(std::vector<Tensor>(x.begin(), x.end()), 1));
     covs.push_back(stack_p(P));
   }

@@ -154,6 +154,7 @@ class HybridBeliefModelImpl : public torch::nn::Module {
  private:
   struct Nets;
   ModelConfig config_;
+  StepSpec spec_;  ///< config_ resolved for the shared belief step
   std::vector<vehicle::PiVariable> pi_;
   vehicle::Params<torch::Tensor> params_;
   std::shared_ptr<Nets> nets_;
