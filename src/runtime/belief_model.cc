@@ -1,10 +1,14 @@
 #include "beliefdrive/runtime/belief_model.h"
 
 #include <algorithm>
+#include <cstdlib>
+#include <new>
 #include <cmath>
 #include <set>
 #include <stdexcept>
 #include <thread>
+
+#include <sys/mman.h>
 
 #include <fmt/format.h>
 #include <tbb/blocked_range.h>
@@ -83,6 +87,27 @@ double MeasurePeakGflops(Isa isa, int threads) {
   double sum = 0.0;
   for (double g : per) sum += g;
   return sum;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Buffers
+
+namespace {
+constexpr std::size_t kHugePage = std::size_t{2} << 20;
+}
+
+void* AllocateHugePages(std::size_t bytes) {
+  if (bytes < kHugePage) return ::operator new(bytes);
+  const std::size_t rounded = (bytes + kHugePage - 1) / kHugePage * kHugePage;
+  void* p = std::aligned_alloc(kHugePage, rounded);
+  if (p == nullptr) throw std::bad_alloc();
+  madvise(p, rounded, MADV_HUGEPAGE);  // advice only: without THP it stays 4 KiB pages
+  return p;
+}
+
+void FreeHugePages(void* p, std::size_t bytes) noexcept {
+  if (bytes < kHugePage) ::operator delete(p);
+  else std::free(p);
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -11,6 +11,7 @@
 #include <cstdint>
 #include <cstring>
 
+#include <immintrin.h>
 #include <xsimd/xsimd.hpp>
 
 #include "beliefdrive/learn_data/belief_step.h"
@@ -205,6 +206,15 @@ struct ArchKernel {
       }
       auto store = [&](S* dst, const T& v) {
         if (valid == W) {
+          // The outputs are written once and read after the rollout: non-temporal stores skip
+          // the read-for-ownership of each line and keep the caches for the working set.
+          if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::avx512f>>) {
+            if (reinterpret_cast<std::uintptr_t>(dst) % 64 == 0) return _mm512_stream_ps(dst, v);
+          } else if constexpr (std::is_same_v<T, xsimd::batch<double, xsimd::avx512f>>) {
+            if (reinterpret_cast<std::uintptr_t>(dst) % 64 == 0) return _mm512_stream_pd(dst, v);
+          } else if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::fma3<xsimd::avx2>>>) {
+            if (reinterpret_cast<std::uintptr_t>(dst) % 32 == 0) return _mm256_stream_ps(dst, v);
+          }
           v.store_unaligned(dst);
         } else {
           v.store_aligned(lane);
@@ -242,6 +252,7 @@ struct ArchKernel {
         store_state(t + 1);
       }
     }
+    _mm_sfence();  // order the non-temporal stores before the caller reads the result
     *job.unknown_terrain_queries += unknown;
   }
 

@@ -241,8 +241,8 @@ RolloutRequest<S> MakeRequest(const BeliefModel& model, const std::vector<S>& co
 }
 
 /// max |a - b| / max |b| over each component (layout [t][component][n]), the worst component.
-template <class S>
-double MaxScaledDifference(const std::vector<S>& a, const std::vector<S>& b, int N, int components) {
+template <class V>
+double MaxScaledDifference(const V& a, const V& b, int N, int components) {
   std::vector<double> scale(components, 1e-12), diff(components, 0.0);
   for (std::size_t k = 0; k < b.size(); ++k) {
     const int c = static_cast<int>((k / N) % components);

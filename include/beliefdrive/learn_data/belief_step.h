@@ -336,7 +336,7 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
     // "No P": F = zeta_mu only; StateDerivative adds f^, so subtract it (exact in the gradient).
     if (!spec.parametric)
       for (int k = 0; k < kForceSize; ++k) learned.force[k] = learned.force[k] - fp[k];
-    const Derivative<T> deriv = StateDerivative(p, spec.options, xt, u, terrain, learned);
+    const Derivative<T> deriv = StateDerivativeFromForces(p, spec.options, xt, u, terrain, learned, fp);
     out.forces = deriv.total;
     if (spec.has_unc_net) {
       if (spec.prior_inputs) AppendForceFeatures(deriv.total, &features);

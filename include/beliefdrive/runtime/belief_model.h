@@ -165,12 +165,42 @@ struct RolloutRequest {
   std::span<const S> normals;
 };
 
+/// An allocator for the large rollout buffers: 2 MiB-aligned and marked for transparent huge pages
+/// (madvise), since the [t][component][n] layout writes each step's 30 outputs 4N bytes apart, and
+/// with 4 KiB pages every one of those stores would miss the TLB. Small buffers use operator new.
+template <class T>
+struct HugePageAllocator {
+  using value_type = T;
+  HugePageAllocator() = default;
+  template <class U>
+  HugePageAllocator(const HugePageAllocator<U>&) noexcept {}
+  T* allocate(std::size_t n);
+  void deallocate(T* p, std::size_t n) noexcept;
+  template <class U>
+  bool operator==(const HugePageAllocator<U>&) const noexcept {
+    return true;
+  }
+};
+void* AllocateHugePages(std::size_t bytes);
+void FreeHugePages(void* p, std::size_t bytes) noexcept;
+template <class T>
+T* HugePageAllocator<T>::allocate(std::size_t n) {
+  return static_cast<T*>(AllocateHugePages(n * sizeof(T)));
+}
+template <class T>
+void HugePageAllocator<T>::deallocate(T* p, std::size_t n) noexcept {
+  FreeHugePages(p, n * sizeof(T));
+}
+
+template <class S>
+using RolloutBuffer = std::vector<S, HugePageAllocator<S>>;
+
 template <class S>
 struct RolloutResult {
   int samples = 0, horizon = 0;
-  std::vector<S> mean;    ///< [T+1][16][N]
-  std::vector<S> cov;     ///< [T+1][10][N]
-  std::vector<S> forces;  ///< [T][4][N]
+  RolloutBuffer<S> mean;    ///< [T+1][16][N]
+  RolloutBuffer<S> cov;     ///< [T+1][10][N]
+  RolloutBuffer<S> forces;  ///< [T][4][N]
   int64_t unknown_terrain_queries = 0;  ///< wheel queries that fell back to flat ground
 
   S Mean(int t, int state, int n) const { return mean[(static_cast<std::size_t>(t) * 16 + state) * samples + n]; }

@@ -34,6 +34,27 @@ inline xsimd::batch<S, A> MulAdd(const xsimd::batch<S, A>& a, const xsimd::batch
   return xsimd::fma(a, b, c);
 }
 
+/// tanh of the network activations. On SIMD batches a branch-free 1 - 2 / (1 + exp(2|x|)) with the
+/// sign restored (one exp and one division; absolute error ~1 ulp of 1, which is what the next
+/// layer's weighted sum sees); elsewhere math::tanh.
+template <class T>
+inline T Tanh(const T& x) {
+  return math::tanh(x);
+}
+template <class S, class A>
+inline xsimd::batch<S, A> Tanh(const xsimd::batch<S, A>& x) {
+  using B = xsimd::batch<S, A>;
+  const B one(S(1));
+  const B ax = xsimd::abs(x);
+  const B r = one - B(S(2)) / (one + xsimd::exp(ax + ax));
+  return xsimd::copysign(r, x);
+}
+/// The logistic sigmoid, 1 / (1 + exp(-x)).
+template <class T>
+inline T Sigmoid(const T& x) {
+  return math::sigmoid(x);
+}
+
 template <class S>
 struct DenseLayer {
   int in = 0, out = 0;
@@ -92,7 +113,7 @@ inline void DenseChunk(const S* w, int in, const S* bias, const T* x, T* out, bo
     const T xi = x[i];
     for (int k = 0; k < K; ++k) acc[k] = MulAdd(T(w[k * in + i]), xi, acc[k]);
   }
-  for (int k = 0; k < K; ++k) out[k] = apply_tanh ? math::tanh(acc[k]) : acc[k];
+  for (int k = 0; k < K; ++k) out[k] = apply_tanh ? Tanh(acc[k]) : acc[k];
 }
 
 /// out[o] = act(W x + b)[o], in chunks of 8, 4 and 1 outputs. `in` and `out` must not overlap.
@@ -126,12 +147,12 @@ void LstmStep(const LstmCell<S>& cell, T* xh, T* h, T* c, T* gates) {
   const int H = cell.hidden;
   DenseForward(cell.gates, xh, gates, false);
   for (int k = 0; k < H; ++k) {
-    const T i = math::sigmoid(gates[k]);
-    const T f = math::sigmoid(gates[H + k]);
-    const T g = math::tanh(gates[2 * H + k]);
-    const T o = math::sigmoid(gates[3 * H + k]);
+    const T i = Sigmoid(gates[k]);
+    const T f = Sigmoid(gates[H + k]);
+    const T g = Tanh(gates[2 * H + k]);
+    const T o = Sigmoid(gates[3 * H + k]);
     c[k] = f * c[k] + i * g;
-    h[k] = o * math::tanh(c[k]);
+    h[k] = o * Tanh(c[k]);
     xh[cell.in + k] = h[k];
   }
 }

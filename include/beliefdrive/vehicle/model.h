@@ -300,12 +300,14 @@ struct Derivative {
   SuspensionState<S> suspension;
 };
 
-/// The full hybrid model: d/dt x = h(f^(x, u, y) + zeta_mu) plus delay and suspension models.
+/// StateDerivative with the parametric forces f^(x, u, y) already evaluated (the learned step
+/// needs them first, as network inputs): d/dt x = h(parametric + zeta_mu) plus delay and suspension.
 template <class S, class P>
-Derivative<S> StateDerivative(const Params<P>& p, const ModelOptions& opt, const State<S>& x, const Controls<P>& u,
-                              const TerrainInputs<P>& terrain, const LearnedTerms<P>& learned) {
+Derivative<S> StateDerivativeFromForces(const Params<P>& p, const ModelOptions& opt, const State<S>& x,
+                                        const Controls<P>& u, const TerrainInputs<P>& terrain,
+                                        const LearnedTerms<P>& learned, const Forces<S>& parametric) {
   Derivative<S> out;
-  out.parametric = ParametricForces(p, opt, x, u, terrain);
+  out.parametric = parametric;
   for (int k = 0; k < kForceSize; ++k) out.total[k] = out.parametric[k] + learned.force[k];
   const auto body = BodyTransform(p, x, out.total, terrain, opt.dt);
   for (int k = 0; k < 6; ++k) out.xdot[k] = body[k] + learned.derivative[k];
@@ -318,6 +320,13 @@ Derivative<S> StateDerivative(const Params<P>& p, const ModelOptions& opt, const
   const auto susp = SuspensionDerivative(p, x, out.suspension);
   for (int k = 0; k < 6; ++k) out.xdot[kPz + k] = susp[k];
   return out;
+}
+
+/// The full hybrid model: d/dt x = h(f^(x, u, y) + zeta_mu) plus delay and suspension models.
+template <class S, class P>
+Derivative<S> StateDerivative(const Params<P>& p, const ModelOptions& opt, const State<S>& x, const Controls<P>& u,
+                              const TerrainInputs<P>& terrain, const LearnedTerms<P>& learned) {
+  return StateDerivativeFromForces(p, opt, x, u, terrain, learned, ParametricForces(p, opt, x, u, terrain));
 }
 
 /// One forward-Euler step x+ = x + dt dx/dt (the paper integrates with forward Euler).
