@@ -4,8 +4,13 @@ target_link_libraries(beliefdrive PRIVATE beliefdrive_vehicle beliefdrive_sim be
 target_compile_definitions(beliefdrive PRIVATE BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 if(TARGET beliefdrive_learn)
   # train / eval / ablate need LibTorch (BELIEFDRIVE_WITH_TORCH).
-  target_sources(beliefdrive PRIVATE train_command.cc eval_command.cc ablate_command.cc learn_common.cc)
-  target_link_libraries(beliefdrive PRIVATE beliefdrive_learn)
+  # The LibTorch units of the CLI, compiled with beliefdrive_learn's precompiled torch/torch.h.
+  add_library(beliefdrive_app_learn OBJECT train_command.cc eval_command.cc ablate_command.cc learn_common.cc)
+  target_link_libraries(beliefdrive_app_learn PRIVATE beliefdrive_learn beliefdrive_sim CLI11::CLI11 fmt::fmt)
+  target_compile_definitions(beliefdrive_app_learn PRIVATE BELIEFDRIVE_HAVE_LEARN=1
+                             BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  target_precompile_headers(beliefdrive_app_learn REUSE_FROM beliefdrive_learn)
+  target_link_libraries(beliefdrive PRIVATE beliefdrive_app_learn beliefdrive_learn)
   target_compile_definitions(beliefdrive PRIVATE BELIEFDRIVE_HAVE_LEARN=1)
   if(BELIEFDRIVE_BUILD_TESTS)
     add_test(NAME learn_cli_test COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/learn_cli_test.sh $<TARGET_FILE:beliefdrive>

@@ -9,7 +9,7 @@
 #include "beliefdrive/runtime/benchmark.h"
 #include "commands.h"
 #ifdef BELIEFDRIVE_HAVE_LEARN
-#include "beliefdrive/learn/hybrid_model.h"
+#include "beliefdrive/learn/torch_timing.h"
 #endif
 
 namespace beliefdrive::app {

@@ -5,11 +5,15 @@ beliefdrive_add_module(learn
           ${CMAKE_CURRENT_LIST_DIR}/pipeline.cc ${CMAKE_CURRENT_LIST_DIR}/ablation.cc
           ${CMAKE_CURRENT_LIST_DIR}/delay_training.cc
   DEPS beliefdrive_vehicle beliefdrive_belief beliefdrive_learn_data ${TORCH_LIBRARIES} yaml-cpp fmt::fmt)
+# torch/torch.h dominates every LibTorch unit's compile time (30-80 s each); one precompiled header,
+# reused by the LibTorch tests and CLI units (apps/beliefdrive), parses it once per build.
+target_precompile_headers(beliefdrive_learn PRIVATE <torch/torch.h>)
 beliefdrive_add_test(learn_test
   SOURCES ${CMAKE_CURRENT_LIST_DIR}/torch_model_test.cc ${CMAKE_CURRENT_LIST_DIR}/hybrid_model_test.cc
           ${CMAKE_CURRENT_LIST_DIR}/delay_training_test.cc ${CMAKE_CURRENT_LIST_DIR}/runtime_parity_test.cc
   DEPS beliefdrive_learn beliefdrive_runtime)
 if(TARGET learn_test)
+  target_precompile_headers(learn_test REUSE_FROM beliefdrive_learn)
   target_compile_definitions(learn_test PRIVATE BELIEFDRIVE_MODEL_CONFIG_DIR="${PROJECT_SOURCE_DIR}/configs/models"
                              BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endif()
@@ -20,5 +24,6 @@ beliefdrive_add_test(learn_pipeline_test
   SOURCES ${CMAKE_CURRENT_LIST_DIR}/pipeline_test.cc ${CMAKE_CURRENT_LIST_DIR}/ablation_test.cc
   DEPS beliefdrive_learn)
 if(TARGET learn_pipeline_test)
+  target_precompile_headers(learn_pipeline_test REUSE_FROM beliefdrive_learn)
   target_compile_definitions(learn_pipeline_test PRIVATE BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endif()

@@ -27,6 +27,7 @@
 
 #include <torch/torch.h>
 
+#include "beliefdrive/learn/torch_timing.h"
 #include "beliefdrive/learn_data/belief_step.h"
 #include "beliefdrive/learn_data/model_config.h"
 #include "beliefdrive/learn_data/model_file.h"
@@ -164,13 +165,6 @@ class HybridBeliefModelImpl : public torch::nn::Module {
   torch::Tensor meta_p0_;           ///< [4] or [10] for init.p0 = meta
 };
 TORCH_MODULE(HybridBeliefModel);
-
-/// Median wall time [s] of one rollout of `file`'s model as batched LibTorch tensor ops (forward()
-/// without autograd, float32, `threads` intra-op threads): N samples from x0 = (v_x = 5 m/s, 3000
-/// RPM) on flat ground, controls [N][T][3]. The baseline `beliefdrive bench model` compares the
-/// runtime with, on the same work.
-double TimeTorchRollout(const ModelFile& file, const std::vector<float>& controls, int samples, int horizon, int threads,
-                        int repeats);
 
 /// A model rebuilt from an export file (float64, CPU).
 /// @throws std::invalid_argument when an array is missing, extra or of the wrong shape.
