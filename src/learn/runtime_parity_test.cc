@@ -3,7 +3,6 @@
 // hold, the mean and the covariance over 250 steps agree to 1e-9 (double) and 1e-4 (float),
 // relative to each quantity's magnitude over the rollout.
 #include <cmath>
-#include <random>
 #include <string>
 #include <vector>
 
@@ -12,6 +11,7 @@
 
 #include "ablation_variants.h"
 #include "beliefdrive/learn/hybrid_model.h"
+#include "beliefdrive/math/rng.h"
 #include "beliefdrive/runtime/belief_model.h"
 
 namespace beliefdrive::learn {
@@ -34,8 +34,8 @@ struct Scenario {
 };
 
 Scenario MakeScenario(int history_frames, uint64_t seed) {
-  std::mt19937_64 rng(seed);
-  std::normal_distribution<double> d(0.0, 1.0);
+  math::Rng rng(seed);
+  auto d = [](math::Rng& r) { return r.Normal(); };
   Scenario s;
   s.x0[kVx] = 6.0;
   s.x0[kVy] = 0.2;

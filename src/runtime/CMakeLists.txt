@@ -6,11 +6,11 @@ beliefdrive_add_module(runtime
   SOURCES belief_model.cc benchmark.cc rollout_sse2.cc rollout_avx2.cc rollout_avx512.cc
   DEPS beliefdrive_learn_data beliefdrive_vehicle beliefdrive_belief beliefdrive_terrain TBB::tbb fmt::fmt)
 if(NOT BELIEFDRIVE_NATIVE)
-  set_source_files_properties(rollout_avx2.cc PROPERTIES COMPILE_OPTIONS "-mavx2;-mfma")
+  set_source_files_properties(rollout_avx2.cc PROPERTIES COMPILE_OPTIONS "-mavx2;-mfma;-ffp-contract=fast")
   # GCC 12 reports a false maybe-uninitialized inside its AVX-512 intrinsics headers (see
   # cmake/BeliefdriveOptions.cmake); it is not in our code.
   set_source_files_properties(rollout_avx512.cc PROPERTIES COMPILE_OPTIONS
-    "-mavx512f;-mavx512cd;-mavx512dq;-mavx512bw;-mavx512vl;-mavx2;-mfma;-Wno-maybe-uninitialized;-Wno-uninitialized")
+    "-mavx512f;-mavx512cd;-mavx512dq;-mavx512bw;-mavx512vl;-mavx2;-mfma;-ffp-contract=fast;-Wno-maybe-uninitialized;-Wno-uninitialized")
 endif()
 
 beliefdrive_add_test(runtime_test SOURCES runtime_test.cc DEPS beliefdrive_runtime)

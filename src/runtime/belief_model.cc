@@ -526,19 +526,19 @@ void RolloutEngine::RolloutImpl(const RolloutRequest<S>& req, RolloutResult<S>* 
   for (double v : req.history)
     if (!std::isfinite(v)) throw std::invalid_argument("Rollout: the history holds a non-finite value");
 
-  RolloutRequest<S> r = req;
+  State<double> x0 = req.x0;
   if (model_.spec().vehicle() && model_.spec().engine == learn::EngineDelay::kNone)
-    r.x0[kRpm] = model_.config().delay.rpm_reference;  // the log has no RPM: frozen (as in training)
+    x0[kRpm] = model_.config().delay.rpm_reference;  // the log has no RPM: frozen (as in training)
   // The init network's t0 frame sees the terrain normal at x0.
   Vec3<double> eta0{0.0, 0.0, 1.0};
   if (!req.normals.empty()) {
     eta0 = {req.normals[0], req.normals[1], req.normals[2]};
   } else {
     TerrainInputs<double> t0;
-    TerrainAt(req.terrain, model_.params(), r.x0, &t0);
+    TerrainAt(req.terrain, model_.params(), x0, &t0);
     eta0 = t0.normal;
   }
-  const BeliefModel::InitialBelief init = model_.Initialize(req.history, r.x0, req.init_control, eta0);
+  const BeliefModel::InitialBelief init = model_.Initialize(req.history, x0, req.init_control, eta0);
 
   res->samples = N;
   res->horizon = T;
@@ -557,7 +557,8 @@ void RolloutEngine::RolloutImpl(const RolloutRequest<S>& req, RolloutResult<S>* 
     auto& buf = impl_->scratch[static_cast<std::size_t>(slot)];
     detail::KernelJob<S> job;
     job.model = &model_;
-    job.request = &r;
+    job.request = &req;
+    job.x0 = &x0;
     job.result = res;
     job.init = &init;
     job.param_values = impl_->param_values.data();

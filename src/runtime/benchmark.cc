@@ -3,13 +3,31 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <random>
 #include <stdexcept>
 
+#include "beliefdrive/math/rng.h"
 #include "beliefdrive/terrain/layers.h"
 #include "beliefdrive/terrain/normals.h"
 
 namespace beliefdrive::runtime {
+
+std::vector<double> RandomWalkControls(int N, int T, uint64_t seed) {
+  std::vector<double> u(static_cast<std::size_t>(N) * T * 3);
+  for (int n = 0; n < N; ++n) {
+    math::Rng rng(seed, static_cast<uint64_t>(n));
+    double th = 0.4, br = 0.0, st = 0.0;
+    for (int t = 0; t < T; ++t) {
+      th = std::clamp(th + 0.04 * rng.Normal(), 0.0, 1.0);
+      br = std::clamp(br + 0.02 * rng.Normal() - 0.005, 0.0, 1.0);
+      st = std::clamp(st + 0.05 * rng.Normal(), -1.0, 1.0);
+      double* p = u.data() + (static_cast<std::size_t>(n) * T + t) * 3;
+      p[0] = th;
+      p[1] = br;
+      p[2] = st;
+    }
+  }
+  return u;
+}
 
 terrain::GridMap BenchmarkMap() {
   terrain::GridMap map("world", Eigen::Vector2d(0.0, 0.0), Eigen::Vector2d(200.0, 200.0), 0.2);
@@ -25,26 +43,6 @@ terrain::GridMap BenchmarkMap() {
 }
 
 namespace {
-
-/// Smooth random controls (a random walk per channel, clamped to the control limits), seeded.
-std::vector<float> BenchControls(int N, int T, uint64_t seed) {
-  std::mt19937_64 rng(seed);
-  std::normal_distribution<double> d(0.0, 1.0);
-  std::vector<float> u(static_cast<std::size_t>(N) * T * 3);
-  for (int n = 0; n < N; ++n) {
-    double th = 0.4, br = 0.0, st = 0.0;
-    for (int t = 0; t < T; ++t) {
-      th = std::clamp(th + 0.04 * d(rng), 0.0, 1.0);
-      br = std::clamp(br + 0.02 * d(rng) - 0.005, 0.0, 1.0);
-      st = std::clamp(st + 0.05 * d(rng), -1.0, 1.0);
-      float* p = u.data() + (static_cast<std::size_t>(n) * T + t) * 3;
-      p[0] = static_cast<float>(th);
-      p[1] = static_cast<float>(br);
-      p[2] = static_cast<float>(st);
-    }
-  }
-  return u;
-}
 
 double MedianMs(RolloutEngine& engine, const RolloutRequest<float>& req, int repeats) {
   RolloutResult<float> res;
@@ -71,7 +69,8 @@ ModelBenchResult BenchmarkModel(const BeliefModel& model, const ModelBenchOption
   r.seed = o.seed;
   RolloutEngine engine(model, {o.threads, o.isa});
   r.isa = std::string(IsaName(engine.isa()));
-  r.controls = BenchControls(o.samples, o.horizon, o.seed);
+  const std::vector<double> controls = RandomWalkControls(o.samples, o.horizon, o.seed);
+  r.controls.assign(controls.begin(), controls.end());
   const terrain::GridMap map = BenchmarkMap();
   const TerrainView view(map);
   const vehicle::FeedbackGains gains = vehicle::FeedbackGains::SpeedAndSteer(1.0, 0.3, 1.0);

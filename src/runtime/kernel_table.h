@@ -16,6 +16,7 @@ struct KernelJob {
   const RolloutRequest<S>* request = nullptr;
   RolloutResult<S>* result = nullptr;
   const BeliefModel::InitialBelief* init = nullptr;
+  const vehicle::State<double>* x0 = nullptr;   ///< request x0 after model adjustments (frozen rpm)
   const double* param_values = nullptr;  ///< vehicle::Params fields in ForEachParam order
   void* scratch = nullptr;               ///< KernelScratchBytes(model, horizon), 64-byte aligned
   int64_t* unknown_terrain_queries = nullptr;  ///< this thread's counter

@@ -192,7 +192,7 @@ struct ArchKernel {
           }
         }
       State<T> x;
-      for (int k = 0; k < kStateSize; ++k) x[k] = T(static_cast<S>(req.x0[k]));
+      for (int k = 0; k < kStateSize; ++k) x[k] = T(static_cast<S>((*job.x0)[k]));
       belief::SquareMat<T, 4> P;
       for (int r = 0; r < 4; ++r)
         for (int c = 0; c < 4; ++c) P[r][c] = T(static_cast<S>(init.P0[r][c]));

@@ -7,11 +7,12 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
-#include <random>
 #include <sstream>
 
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/math/rng.h"
 #include "beliefdrive/runtime/belief_model.h"
+#include "beliefdrive/runtime/benchmark.h"
 #include "beliefdrive/terrain/layers.h"
 #include "beliefdrive/terrain/normals.h"
 
@@ -32,8 +33,8 @@ fs::path UniqueTempDir() {
 
 // ---- networks ----------------------------------------------------------------------------------
 
-DenseLayer<float> RandomLayer(int in, int out, std::mt19937_64& rng) {
-  std::uniform_real_distribution<float> d(-1.0f, 1.0f);
+DenseLayer<float> RandomLayer(int in, int out, math::Rng& rng) {
+  auto d = [](math::Rng& r) { return static_cast<float>(r.Uniform(-1.0, 1.0)); };
   DenseLayer<float> l;
   l.in = in;
   l.out = out;
@@ -43,8 +44,8 @@ DenseLayer<float> RandomLayer(int in, int out, std::mt19937_64& rng) {
 }
 
 TEST(Network, DenseMlpAndLstmMatchPlainDoubleLoops) {
-  std::mt19937_64 rng(7);
-  std::uniform_real_distribution<float> d(-1.0f, 1.0f);
+  math::Rng rng(7);
+  auto d = [](math::Rng& r) { return static_cast<float>(r.Uniform(-1.0, 1.0)); };
   using B = xsimd::batch<float>;
   constexpr int W = static_cast<int>(B::size);
   Mlp<float> mlp;
@@ -178,25 +179,11 @@ void ReferenceRollout(const BeliefModel& model, const RolloutRequest<double>& re
   }
 }
 
-/// N samples of smooth random controls around a gentle drive.
+/// Benchmark controls (a seeded random walk per channel) as S.
 template <class S>
 std::vector<S> RandomControls(int N, int T, uint64_t seed) {
-  std::mt19937_64 rng(seed);
-  std::normal_distribution<double> d(0.0, 1.0);
-  std::vector<S> u(static_cast<std::size_t>(N) * T * 3);
-  for (int n = 0; n < N; ++n) {
-    double th = 0.4, br = 0.0, st = 0.0;
-    for (int t = 0; t < T; ++t) {
-      th = std::clamp(th + 0.05 * d(rng), 0.0, 1.0);
-      br = std::clamp(br + 0.03 * d(rng), 0.0, 1.0);
-      st = std::clamp(st + 0.05 * d(rng), -1.0, 1.0);
-      S* p = u.data() + (static_cast<std::size_t>(n) * T + t) * 3;
-      p[0] = static_cast<S>(th);
-      p[1] = static_cast<S>(br);
-      p[2] = static_cast<S>(st);
-    }
-  }
-  return u;
+  const std::vector<double> u = RandomWalkControls(N, T, seed);
+  return std::vector<S>(u.begin(), u.end());
 }
 
 State<double> MovingState() {
@@ -359,8 +346,9 @@ INSTANTIATE_TEST_SUITE_P(ShippedModels, RolloutModels,
 TEST(Terrain, ViewQueriesMatchTheGridMapsBilinearInterpolation) {
   const terrain::GridMap map = HillMap();
   const TerrainView view(map);
-  std::mt19937_64 rng(1);
-  std::uniform_real_distribution<double> x(-25.0, 65.0), y(-35.0, 35.0);
+  math::Rng rng(1);
+  auto x = [](math::Rng& r) { return r.Uniform(-25.0, 65.0); };
+  auto y = [](math::Rng& r) { return r.Uniform(-35.0, 35.0); };
   int inside = 0;
   for (int k = 0; k < 2000; ++k) {
     const double px = x(rng), py = y(rng);

@@ -235,34 +235,42 @@ belief::SquareMat<T, 4> ConstantVelocityA(const vehicle::State<T>& x, double dt)
   return A;
 }
 
-/// A (4 x 4) and G (4 x M, M = spec.pi_count <= MaxPi) by forward-mode duals with 4 + MaxPi
-/// directions (directions of unused pi slots stay zero): the generic form of
-/// vehicle::ComputeBeliefJacobians for a pi list known only at run time.
+/// A (4 x 4) and G (4 x M, M = spec.pi_count <= MaxPi) by forward-mode duals: the generic form of
+/// vehicle::ComputeBeliefJacobians for a pi list known only at run time. The positions p_x, p_y
+/// enter no rate (the terrain inputs are given, not functions of the state), so their columns of A
+/// are the identity's and only yaw, v_x and the pi inputs are seeded: 2 + MaxPi directions instead
+/// of 4 + MaxPi (directions of unused pi slots stay zero).
 template <int MaxPi, class T>
 void DualBeliefJacobians(const StepSpec& spec, const vehicle::Params<T>& p, const vehicle::State<T>& x,
                          const vehicle::Controls<T>& u, const vehicle::TerrainInputs<T>& terrain,
                          const vehicle::LearnedTerms<T>& learned, belief::SquareMat<T, 4>* A,
                          std::array<std::array<T, kMaxPi>, 4>* G) {
   using namespace vehicle;
-  constexpr int kDirs = kBeliefSize + MaxPi;
+  constexpr int kSeeded = 2;  // yaw, v_x: the belief states the rates depend on
+  constexpr int kDirs = kSeeded + MaxPi;
   using D = math::Dual<T, kDirs>;
   State<D> xd;
   for (int k = 0; k < kStateSize; ++k) xd[k] = D(x[k]);
-  for (int b = 0; b < kBeliefSize; ++b) xd[kBeliefStateIndex[b]] = D::Seed(x[kBeliefStateIndex[b]], b);
+  xd[kYaw] = D::Seed(x[kYaw], 0);
+  xd[kVx] = D::Seed(x[kVx], 1);
   for (int m = 0; m < spec.pi_count; ++m)
-    if (spec.pi[m].kind == PiVariable::Kind::kState) xd[spec.pi[m].index] = D::Seed(x[spec.pi[m].index], kBeliefSize + m);
+    if (spec.pi[m].kind == PiVariable::Kind::kState) xd[spec.pi[m].index] = D::Seed(x[spec.pi[m].index], kSeeded + m);
   Forces<D> f = ParametricForces(p, spec.options, xd, u, terrain);
   for (int k = 0; k < kForceSize; ++k) f[k] = f[k] + D(learned.force[k]);
   for (int m = 0; m < spec.pi_count; ++m)
     if (spec.pi[m].kind == PiVariable::Kind::kForce)
-      f[spec.pi[m].index] = f[spec.pi[m].index] + D::Seed(math::constant(x[0], 0.0), kBeliefSize + m);
+      f[spec.pi[m].index] = f[spec.pi[m].index] + D::Seed(math::constant(x[0], 0.0), kSeeded + m);
   const std::array<D, 6> body = BodyTransform(p, xd, f, terrain, spec.dt);
   const T dt = math::constant(x[0], spec.dt);
+  const T zero = math::constant(x[0], 0.0);
   const T one = math::constant(x[0], 1.0);
   for (int r = 0; r < kBeliefSize; ++r) {
     const D& row = body[kBeliefStateIndex[r]];
-    for (int c = 0; c < kBeliefSize; ++c) (*A)[r][c] = r == c ? row.d[c] * dt + one : row.d[c] * dt;
-    for (int m = 0; m < spec.pi_count; ++m) (*G)[r][m] = row.d[kBeliefSize + m] * dt;
+    (*A)[r][kBelPx] = r == kBelPx ? one : zero;
+    (*A)[r][kBelPy] = r == kBelPy ? one : zero;
+    (*A)[r][kBelYaw] = r == kBelYaw ? row.d[0] * dt + one : row.d[0] * dt;
+    (*A)[r][kBelVx] = r == kBelVx ? row.d[1] * dt + one : row.d[1] * dt;
+    for (int m = 0; m < spec.pi_count; ++m) (*G)[r][m] = row.d[kSeeded + m] * dt;
   }
 }
 

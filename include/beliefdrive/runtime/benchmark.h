@@ -5,6 +5,7 @@
 
 #include <cstdint>
 #include <string>
+#include <vector>
 
 #include "beliefdrive/runtime/belief_model.h"
 
@@ -41,6 +42,11 @@ ModelBenchResult BenchmarkModel(const BeliefModel& model, const ModelBenchOption
 
 /// Network and Jacobian flops of one sample-step (subsets of CountStepFlops).
 void CountStepFlopShares(const BeliefModel& model, bool with_gains, StepFlops* networks, StepFlops* jacobians);
+
+/// N smooth random control sequences [N][T][3]: a random walk per channel from (0.4, 0, 0),
+/// clamped to the control limits, with a slight brake release; sample n draws from stream n of
+/// `seed` (math/rng.h), so the sequences do not depend on N.
+std::vector<double> RandomWalkControls(int N, int T, uint64_t seed);
 
 /// The built-in benchmark map: 200 m x 200 m at 0.2 m of rolling hills, normals computed.
 terrain::GridMap BenchmarkMap();
