@@ -86,7 +86,7 @@ void RegisterBenchCommands(CLI::App& app) {
   cmd->add_option("--model", o->model, "Model file (.bdm)")->capture_default_str();
   cmd->add_option("--samples", o->bench.samples, "Samples N")->capture_default_str()->check(CLI::PositiveNumber);
   cmd->add_option("--horizon", o->bench.horizon, "Steps T")->capture_default_str()->check(CLI::PositiveNumber);
-  cmd->add_option("--threads", o->bench.threads, "Worker threads")->capture_default_str()->check(CLI::PositiveNumber);
+  cmd->add_option("--threads", o->bench.threads, "Worker threads (runtime and LibTorch)")->capture_default_str()->check(CLI::PositiveNumber);
   cmd->add_option("--repeats", o->bench.repeats, "Timed rollouts (median)")->capture_default_str()->check(CLI::PositiveNumber);
   cmd->add_option("--isa", o->isa, "Kernel: auto, sse2, avx2, avx512")->capture_default_str();
   cmd->add_option("--seed", o->bench.seed, "Seed of the random controls")->capture_default_str();

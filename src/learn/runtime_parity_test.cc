@@ -2,6 +2,7 @@
 // (learn/hybrid_model.h): for the shipped models and every ablation variant the model file can
 // hold, the mean and the covariance over 250 steps agree to 1e-9 (double) and 1e-4 (float),
 // relative to each quantity's magnitude over the rollout.
+#include <cctype>
 #include <cmath>
 #include <string>
 #include <vector>
@@ -174,7 +175,9 @@ TEST(RuntimeParity, ShippedModels) {
   }
 }
 
-TEST(RuntimeParity, EveryAblationVariantAndDelayMode) {
+/// Every ablation variant (ablation_variants.h) plus the delay modes, constant velocity and the
+/// network-free model: one test each, so ctest runs them in parallel.
+std::vector<std::pair<std::string, ModelConfig>> ParityVariants() {
   std::vector<std::pair<std::string, ModelConfig>> variants = AblationVariants();
   auto add = [&](const std::string& name, auto f) {
     ModelConfig c;
@@ -203,14 +206,29 @@ TEST(RuntimeParity, EveryAblationVariantAndDelayMode) {
     c.architecture.mean = c.architecture.uncertainty = NetKind::kNone;
     c.init.tau = -1.0;
   });
-  uint64_t seed = 100;
-  for (const auto& [name, config] : variants) {
-    SCOPED_TRACE(name);
-    HybridBeliefModel model(config, DefaultParams());
-    Perturb(model, seed);
-    ExpectParity(model->Export(), name, seed++);
-  }
+  return variants;
 }
+
+class RuntimeParityVariant : public ::testing::TestWithParam<int> {};
+
+TEST_P(RuntimeParityVariant, MatchesLibTorch) {
+  const auto variants = ParityVariants();
+  const auto& [name, config] = variants.at(static_cast<std::size_t>(GetParam()));
+  SCOPED_TRACE(name);
+  HybridBeliefModel model(config, DefaultParams());
+  const uint64_t seed = 100 + static_cast<uint64_t>(GetParam());
+  Perturb(model, seed);
+  ExpectParity(model->Export(), name, seed);
+}
+
+INSTANTIATE_TEST_SUITE_P(EveryAblationVariantAndDelayMode, RuntimeParityVariant,
+                         ::testing::Range(0, static_cast<int>(ParityVariants().size())),
+                         [](const ::testing::TestParamInfo<int>& param) {
+                           std::string n = ParityVariants()[static_cast<std::size_t>(param.param)].first;
+                           for (char& ch : n)
+                             if (!std::isalnum(static_cast<unsigned char>(ch))) ch = '_';
+                           return n;
+                         });
 
 TEST(RuntimeParity, EveryIsaMatchesLibTorch) {
   const ModelFile file = LoadModelFile(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");

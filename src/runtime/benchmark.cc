@@ -4,12 +4,15 @@
 #include <chrono>
 #include <cmath>
 #include <stdexcept>
+#include <thread>
 
 #include "beliefdrive/math/rng.h"
 #include "beliefdrive/terrain/layers.h"
 #include "beliefdrive/terrain/normals.h"
 
 namespace beliefdrive::runtime {
+
+int DefaultThreads() { return std::max(1, static_cast<int>(std::thread::hardware_concurrency())); }
 
 std::vector<double> RandomWalkControls(int N, int T, uint64_t seed) {
   std::vector<double> u(static_cast<std::size_t>(N) * T * 3);

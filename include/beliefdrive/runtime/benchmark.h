@@ -11,10 +11,13 @@
 
 namespace beliefdrive::runtime {
 
+/// std::thread::hardware_concurrency(), at least 1.
+int DefaultThreads();
+
 struct ModelBenchOptions {
   int samples = 2048;
   int horizon = 250;
-  int threads = 1;
+  int threads = DefaultThreads();  ///< worker threads (default: the machine's hardware threads)
   Isa isa = Isa::kAuto;
   int repeats = 5;          ///< timed rollouts (after one warm-up); the median is reported
   bool closed_loop = true;  ///< closed-loop gains (the controller's configuration)
