@@ -35,11 +35,13 @@ test-long: build
 	ctest --test-dir build/release -L long --output-on-failure
 
 # Benchmarks in the opt-in `native` preset (-march=native; see README "Benchmarks").
-bench: deps
+bench: build
 	cmake --preset native
 	cmake --build --preset native -j $(JOBS)
 	build/native/bench/vehicle_bench --benchmark_counters_tabular=true
 	@if [ -x build/native/bench/terrain_bench ]; then build/native/bench/terrain_bench --benchmark_counters_tabular=true; fi
+	@if [ -x build/native/bench/plant_bench ]; then build/native/bench/plant_bench --benchmark_counters_tabular=true; fi
+	build/release/apps/beliefdrive/beliefdrive bench model --samples 2048 --horizon 250
 
 format:
 	find include src apps bench -name '*.h' -o -name '*.cc' | xargs clang-format -i

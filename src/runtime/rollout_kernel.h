@@ -58,6 +58,31 @@ struct BlockNets {
   vehicle::ModelOptions options;
 };
 
+/// Records (z, nx, ny, nz) of 16 cells (float offsets `index`, multiples of 4) into four 16-lane
+/// registers, one per component: four 128-bit loads and a 4 x 4 transpose per group of lanes.
+template <class T, class I>
+inline void LoadCells16(const float* cells, const I& index, T out[4]) {
+  alignas(64) int32_t idx[16];
+  index.store_aligned(idx);
+  __m128 q[4][4];  // [component][lane group]
+  for (int g = 0; g < 4; ++g) {
+    __m128 r0 = _mm_loadu_ps(cells + idx[4 * g]), r1 = _mm_loadu_ps(cells + idx[4 * g + 1]);
+    __m128 r2 = _mm_loadu_ps(cells + idx[4 * g + 2]), r3 = _mm_loadu_ps(cells + idx[4 * g + 3]);
+    _MM_TRANSPOSE4_PS(r0, r1, r2, r3);
+    q[0][g] = r0;
+    q[1][g] = r1;
+    q[2][g] = r2;
+    q[3][g] = r3;
+  }
+  for (int c = 0; c < 4; ++c) {
+    __m512 v = _mm512_castps128_ps512(q[c][0]);
+    v = _mm512_insertf32x4(v, q[c][1], 1);
+    v = _mm512_insertf32x4(v, q[c][2], 2);
+    v = _mm512_insertf32x4(v, q[c][3], 3);
+    out[c] = T(v);
+  }
+}
+
 /// Terrain under the four wheels for one register of samples: per-wheel elevation and normals
 /// (bilinear on the packed view, the arithmetic of TerrainView::Query, gathered per lane), rotated
 /// into the yaw-aligned body frame, and their normalised mean. Unknown or out-of-map wheels fall
@@ -93,13 +118,21 @@ int QueryTerrain(const TerrainView& view, const vehicle::Params<T>& p, const veh
     const I base = (xsimd::to_int(i0) + xsimd::to_int(j0) * I(sx)) * I(IS(4));
     const T w00 = (one - a) * (one - b), w10 = a * (one - b), w01 = (one - a) * b, w11 = a * b;
     T comp[4];
+    if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::avx512f>>) {
+      // The four 16-byte records (z, nx, ny, nz) of each corner, loaded per lane and transposed:
+      // fewer instructions than 16 single-component gathers.
+      T c00[4], c10[4], c01[4], c11[4];
+      LoadCells16(cells, base, c00);
+      LoadCells16(cells, base + di, c10);
+      LoadCells16(cells, base + dj, c01);
+      LoadCells16(cells, base + di + dj, c11);
+      for (int c = 0; c < 4; ++c) comp[c] = w00 * c00[c] + w10 * c10[c] + w01 * c01[c] + w11 * c11[c];
+    } else {
     for (int c = 0; c < 4; ++c) {
       // Gathers of float cells, widened to S (exact), blended in S in TerrainView::Query's order.
       const auto g = [&](const I& index) {
         // xsimd 8.1's gather takes a generic lane-by-lane path; use the instructions directly.
-        if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::avx512f>>) {
-          return T(_mm512_i32gather_ps(index, cells + c, 4));
-        } else if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::fma3<xsimd::avx2>>>) {
+        if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::fma3<xsimd::avx2>>>) {
           return T(_mm256_i32gather_ps(cells + c, index, 4));
         }
         alignas(64) IS idx[T::size];
@@ -109,6 +142,7 @@ int QueryTerrain(const TerrainView& view, const vehicle::Params<T>& p, const veh
         return T::load_aligned(vals);
       };
       comp[c] = w00 * g(base) + w10 * g(base + di) + w01 * g(base + dj) + w11 * g(base + di + dj);
+    }
     }
     auto known = inside;
     for (int c = 0; c < 4; ++c) known = known && ((comp[c] - comp[c]) == zero);  // false for NaN and inf

@@ -294,7 +294,10 @@ TEST_P(RolloutModels, EveryIsaAndThreadCountGivesTheSameResult) {
   const BeliefModel model = BeliefModel::Load(ModelPath(GetParam()));
   const int N = 100, T = 60;
   const std::vector<float> u = RandomControls<float>(N, T, 5);
-  const RolloutRequest<float> req = MakeRequest(model, u, N, T);
+  const terrain::GridMap map = HillMap();
+  const TerrainView view(map);  // every kernel's terrain path (gathers, record loads, lane loops)
+  RolloutRequest<float> req = MakeRequest(model, u, N, T);
+  req.terrain = &view;
   RolloutResult<float> ref;
   RolloutEngine(model, {1, Isa::kSse2}).Rollout(req, &ref);
   for (Isa isa : {Isa::kSse2, Isa::kAvx2, Isa::kAvx512}) {
