@@ -2,7 +2,6 @@
 // (learn/hybrid_model.h): for the shipped models and every ablation variant the model file can
 // hold, the mean and the covariance over 250 steps agree to 1e-9 (double) and 1e-4 (float),
 // relative to each quantity's magnitude over the rollout.
-#include <cctype>
 #include <cmath>
 #include <string>
 #include <vector>
@@ -176,7 +175,7 @@ TEST(RuntimeParity, ShippedModels) {
 }
 
 /// Every ablation variant (ablation_variants.h) plus the delay modes, constant velocity and the
-/// network-free model: one test each, so ctest runs them in parallel.
+/// network-free model.
 std::vector<std::pair<std::string, ModelConfig>> ParityVariants() {
   std::vector<std::pair<std::string, ModelConfig>> variants = AblationVariants();
   auto add = [&](const std::string& name, auto f) {
@@ -209,26 +208,24 @@ std::vector<std::pair<std::string, ModelConfig>> ParityVariants() {
   return variants;
 }
 
-class RuntimeParityVariant : public ::testing::TestWithParam<int> {};
+/// Two shards (even and odd variants), so ctest -j2 runs them side by side without paying a
+/// LibTorch process start per variant (seconds under the sanitizers).
+class RuntimeParityVariants : public ::testing::TestWithParam<int> {};
 
-TEST_P(RuntimeParityVariant, MatchesLibTorch) {
+TEST_P(RuntimeParityVariants, MatchLibTorch) {
   const auto variants = ParityVariants();
-  const auto& [name, config] = variants.at(static_cast<std::size_t>(GetParam()));
-  SCOPED_TRACE(name);
-  HybridBeliefModel model(config, DefaultParams());
-  const uint64_t seed = 100 + static_cast<uint64_t>(GetParam());
-  Perturb(model, seed);
-  ExpectParity(model->Export(), name, seed);
+  for (std::size_t i = static_cast<std::size_t>(GetParam()); i < variants.size(); i += 2) {
+    const auto& [name, config] = variants[i];
+    SCOPED_TRACE(name);
+    const uint64_t seed = 100 + i;
+    torch::manual_seed(static_cast<int64_t>(seed));  // the initial weights do not depend on the shard
+    HybridBeliefModel model(config, DefaultParams());
+    Perturb(model, seed);
+    ExpectParity(model->Export(), name, seed);
+  }
 }
 
-INSTANTIATE_TEST_SUITE_P(EveryAblationVariantAndDelayMode, RuntimeParityVariant,
-                         ::testing::Range(0, static_cast<int>(ParityVariants().size())),
-                         [](const ::testing::TestParamInfo<int>& param) {
-                           std::string n = ParityVariants()[static_cast<std::size_t>(param.param)].first;
-                           for (char& ch : n)
-                             if (!std::isalnum(static_cast<unsigned char>(ch))) ch = '_';
-                           return n;
-                         });
+INSTANTIATE_TEST_SUITE_P(EveryAblationVariantAndDelayMode, RuntimeParityVariants, ::testing::Values(0, 1));
 
 TEST(RuntimeParity, EveryIsaMatchesLibTorch) {
   const ModelFile file = LoadModelFile(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
