@@ -2,10 +2,12 @@
 // same rollout as batched LibTorch tensor ops, measured in the same run (docs/runtime.md).
 #include <cstdio>
 #include <memory>
+#include <stdexcept>
 #include <string>
 
 #include <fmt/format.h>
 
+#include "beliefdrive/control/benchmark.h"
 #include "beliefdrive/runtime/benchmark.h"
 #include "commands.h"
 #ifdef BELIEFDRIVE_HAVE_LEARN
@@ -76,6 +78,60 @@ void RunBenchModel(BenchModelOptions& o) {
                 torch_rate * 1e-6, r.sample_steps_per_s / torch_rate);
 }
 
+struct BenchControlOptions {
+  std::string model = std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm";
+  std::string controller;  ///< YAML; empty: the built-in defaults (configs/controllers/default.yaml)
+  std::string dynamics = "belief";
+  std::string isa = "auto";
+  control::ControlBenchOptions bench;
+  bool json = false;
+};
+
+void RunBenchControl(BenchControlOptions& o) {
+  o.bench.config = o.controller.empty() ? control::ControllerConfig{} : control::LoadControllerConfig(o.controller);
+  if (o.dynamics == "bicycle") {
+    o.bench.config.dynamics = control::DynamicsKind::kBicycle;
+  } else if (o.dynamics != "belief") {
+    throw std::invalid_argument("--dynamics: '" + o.dynamics + "' is not one of: belief, bicycle");
+  }
+  if (o.bench.threads <= 0) o.bench.threads = runtime::DefaultThreads();
+  o.bench.isa = runtime::ParseIsa(o.isa);
+  o.bench.model_path = o.model;
+  const control::ControlBenchReport r = control::RunControlBenchmark(o.bench);
+  const double peak_fraction = r.dynamics_gflops / r.peak_gflops;
+  if (o.json) {
+    std::printf("%s\n",
+                fmt::format("{{\"dynamics\": \"{}\", \"model\": \"{}\", \"samples\": {}, \"horizon\": {}, "
+                            "\"threads\": {}, \"isa\": \"{}\", \"seed\": {}, \"iterations\": {}, "
+                            "\"median_iteration_ms\": {:.6g}, \"p99_iteration_ms\": {:.6g}, \"mean_iteration_ms\": {:.6g}, "
+                            "\"sample_steps_per_s\": {:.6g}, \"sampling_ms\": {:.6g}, \"rollout_ms\": {:.6g}, "
+                            "\"cost_ms\": {:.6g}, \"update_ms\": {:.6g}, \"dynamics_flops_per_sample_step\": {}, "
+                            "\"dynamics_gflops\": {:.6g}, \"peak_gflops\": {:.6g}, \"peak_fraction\": {:.6g}, "
+                            "\"safe_stops\": {}}}",
+                            r.dynamics, r.model, r.samples, r.horizon, r.threads, r.isa, r.seed, r.iterations,
+                            r.median_iteration_ms, r.p99_iteration_ms, r.mean_iteration_ms, r.sample_steps_per_s,
+                            r.sampling_ms, r.rollout_ms, r.cost_ms, r.update_ms, r.dynamics_flops_per_sample_step,
+                            r.dynamics_gflops, r.peak_gflops, peak_fraction, r.safe_stops)
+                    .c_str());
+    return;
+  }
+  std::printf("controller (%s dynamics%s%s): %d samples x %d steps, %d thread(s), %s, %d timed iterations\n",
+              r.dynamics.c_str(), r.model.empty() ? "" : ", model ", r.model.c_str(), r.samples, r.horizon, r.threads,
+              r.isa.c_str(), r.iterations);
+  std::printf("  iteration: median %.2f ms, p99 %.2f ms, mean %.2f ms; %.2f M sample-steps/s\n", r.median_iteration_ms,
+              r.p99_iteration_ms, r.mean_iteration_ms, r.sample_steps_per_s * 1e-6);
+  const double parts = r.sampling_ms + r.rollout_ms + r.cost_ms + r.update_ms;
+  std::printf("  split (medians): sampling %.2f ms (%.0f%%), rollout %.2f ms (%.0f%%), costing %.2f ms (%.0f%%), "
+              "update %.2f ms (%.0f%%)\n",
+              r.sampling_ms, 100.0 * r.sampling_ms / parts, r.rollout_ms, 100.0 * r.rollout_ms / parts, r.cost_ms,
+              100.0 * r.cost_ms / parts, r.update_ms, 100.0 * r.update_ms / parts);
+  std::printf("  dynamics: %llu counted flops per sample-step, %.1f GFLOP/s during the rollout; FMA peak %.1f GFLOP/s "
+              "(same threads, same run): %.1f%%\n",
+              static_cast<unsigned long long>(r.dynamics_flops_per_sample_step), r.dynamics_gflops, r.peak_gflops,
+              100.0 * peak_fraction);
+  if (r.safe_stops > 0) std::printf("  %d safe stop(s) during the run\n", r.safe_stops);
+}
+
 }  // namespace
 
 void RegisterBenchCommands(CLI::App& app) {
@@ -96,6 +152,20 @@ void RegisterBenchCommands(CLI::App& app) {
   cmd->add_option("--libtorch-repeats", o->libtorch_repeats, "Timed LibTorch rollouts")->capture_default_str();
   cmd->add_flag("--json", o->json, "One JSON object on stdout");
   cmd->callback([o] { RunBenchModel(*o); });
+
+  auto c = std::make_shared<BenchControlOptions>();
+  auto* ctl = bench->add_subcommand("control", "Full MPPI iterations: latency (median, p99), sample-steps/s, phase split");
+  ctl->add_option("--model", c->model, "Model file (.bdm) of the belief dynamics")->capture_default_str();
+  ctl->add_option("--dynamics", c->dynamics, "belief or bicycle")->capture_default_str();
+  ctl->add_option("--controller", c->controller, "Controller YAML (default: built-in defaults)");
+  ctl->add_option("--samples", c->bench.samples, "Samples N (default: the controller's)")->check(CLI::PositiveNumber);
+  ctl->add_option("--horizon", c->bench.horizon, "Steps T (default: the controller's)")->check(CLI::PositiveNumber);
+  ctl->add_option("--threads", c->bench.threads, "Worker threads (default: hardware threads)")->check(CLI::PositiveNumber);
+  ctl->add_option("--iterations", c->bench.iterations, "Timed controller calls")->capture_default_str()->check(CLI::PositiveNumber);
+  ctl->add_option("--isa", c->isa, "Rollout kernel: auto, sse2, avx2, avx512")->capture_default_str();
+  ctl->add_option("--seed", c->bench.seed, "Scene and sampling seed")->capture_default_str();
+  ctl->add_flag("--json", c->json, "One JSON object on stdout");
+  ctl->callback([c] { RunBenchControl(*c); });
 }
 
 }  // namespace beliefdrive::app

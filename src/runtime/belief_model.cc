@@ -504,6 +504,24 @@ RolloutEngine::RolloutEngine(const BeliefModel& model, RolloutOptions options)
 
 RolloutEngine::~RolloutEngine() = default;
 
+std::vector<double> SteadyHistory(const BeliefModel& model, const vehicle::State<double>& x0,
+                                  const vehicle::Controls<double>& u) {
+  const int frames = model.history_frames();
+  const double dt = model.config().dt;
+  std::vector<double> h(static_cast<std::size_t>(frames) * 22, 0.0);
+  const double c = std::cos(x0[vehicle::kYaw]), s = std::sin(x0[vehicle::kYaw]);
+  for (int k = 0; k < frames; ++k) {
+    double* row = h.data() + static_cast<std::size_t>(k) * 22;
+    for (int i = 0; i < 16; ++i) row[i] = x0[i];
+    const double back = x0[vehicle::kVx] * dt * (frames - k);  // [m] behind x0
+    row[vehicle::kPx] = x0[vehicle::kPx] - back * c;
+    row[vehicle::kPy] = x0[vehicle::kPy] - back * s;
+    for (int i = 0; i < 3; ++i) row[16 + i] = u[i];
+    row[21] = 1.0;  // normal z
+  }
+  return h;
+}
+
 void RolloutEngine::Rollout(const RolloutRequest<float>& request, RolloutResult<float>* result) {
   RolloutImpl(request, result);
 }
@@ -545,6 +563,7 @@ void RolloutEngine::RolloutImpl(const RolloutRequest<S>& req, RolloutResult<S>* 
   res->mean.resize(static_cast<std::size_t>(T + 1) * 16 * N);
   res->cov.resize(static_cast<std::size_t>(T + 1) * 10 * N);
   res->forces.resize(static_cast<std::size_t>(T) * 4 * N);
+  res->wheel_forces.resize(req.wheel_forces ? static_cast<std::size_t>(T) * 12 * N : 0);
   const detail::KernelTable& k = impl_->kernels;
   const int lanes = std::is_same_v<S, float> ? k.float_lanes : k.double_lanes;
   const int blocks = (N + lanes - 1) / lanes;

@@ -279,6 +279,15 @@ struct ArchKernel {
         } else {
           unknown += QueryTerrain(*req.terrain, p, x, valid, &terrain);
         }
+        if (req.wheel_forces) {
+          const WheelForces<T> wf = ComputeWheelForces(p, x, terrain, Suspension(p, x, terrain));
+          S* dst = res.wheel_forces.data() + static_cast<std::size_t>(t) * 12 * N + n0;
+          for (int w = 0; w < kWheelCount; ++w) {
+            store(dst + static_cast<std::size_t>(w) * N, wf.up[w]);
+            store(dst + static_cast<std::size_t>(4 + w) * N, wf.front[w]);
+            store(dst + static_cast<std::size_t>(8 + w) * N, wf.side[w]);
+          }
+        }
         const learn::StepOutputs<T> out = learn::BeliefStep(spec, p, noise, policy, u, terrain, &x, &P);
         S* f = res.forces.data() + static_cast<std::size_t>(t) * 4 * N + n0;
         for (int k = 0; k < kForceSize; ++k)

@@ -341,6 +341,44 @@ TEST_P(RolloutModels, ClosedLoopGainsKeepTheMeanAndShrinkTheCovariance) {
   }
 }
 
+TEST_P(RolloutModels, WheelForcesAreThoseOfTheMeanOnTheMap) {
+  const BeliefModel model = BeliefModel::Load(ModelPath(GetParam()));
+  const terrain::GridMap map = HillMap();
+  const TerrainView view(map);
+  const int N = 9, T = 80;
+  const std::vector<double> u = RandomControls<double>(N, T, 21);
+  RolloutRequest<double> req = MakeRequest(model, u, N, T);
+  req.terrain = &view;
+  req.wheel_forces = true;
+  RolloutEngine engine(model);
+  RolloutResult<double> res;
+  engine.Rollout(req, &res);
+  ASSERT_EQ(res.wheel_forces.size(), static_cast<std::size_t>(T) * 12 * N);
+  double largest = 0.0;
+  for (int n : {0, 4, N - 1})
+    for (int t = 0; t < T; t += 7) {
+      // The reference: the state at t from the result, the terrain from the double query.
+      State<double> x;
+      for (int k = 0; k < 16; ++k) x[k] = res.Mean(t, k, n);
+      TerrainInputs<double> terrain;
+      TerrainAt(&view, model.params(), x, &terrain);
+      const WheelForces<double> ref = ComputeWheelForces(model.params(), x, terrain, Suspension(model.params(), x, terrain));
+      for (int w = 0; w < kWheelCount; ++w) {
+        const double tol = 1e-6 * (1.0 + std::abs(ref.up[w]));
+        EXPECT_NEAR(res.WheelForce(t, 0, w, n), ref.up[w], tol) << "t " << t << " wheel " << w;
+        EXPECT_NEAR(res.WheelForce(t, 1, w, n), ref.front[w], tol) << "t " << t << " wheel " << w;
+        EXPECT_NEAR(res.WheelForce(t, 2, w, n), ref.side[w], tol) << "t " << t << " wheel " << w;
+        largest = std::max(largest, std::abs(ref.up[w]));
+      }
+    }
+  if (model.spec().vehicle()) {
+    EXPECT_GT(largest, 1.0) << "the hill map loads the springs";
+  }
+  req.wheel_forces = false;
+  engine.Rollout(req, &res);
+  EXPECT_TRUE(res.wheel_forces.empty());
+}
+
 INSTANTIATE_TEST_SUITE_P(ShippedModels, RolloutModels,
                          ::testing::Values("bline.bdm", "parametric.bdm", "constant_velocity.bdm"));
 

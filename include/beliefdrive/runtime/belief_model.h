@@ -149,6 +149,12 @@ class TerrainView {
 bool TerrainAt(const TerrainView* terrain, const vehicle::Params<double>& geometry, const vehicle::State<double>& x,
                vehicle::TerrainInputs<double>* out);
 
+/// A history for the init network (learn's 22-channel layout, oldest first) of the vehicle having
+/// driven straight at x0's speed and heading up to x0 with control u on level ground (normal up):
+/// what a controller uses before it has a logged history.
+std::vector<double> SteadyHistory(const BeliefModel& model, const vehicle::State<double>& x0,
+                                  const vehicle::Controls<double>& u);
+
 /// One rollout's inputs.
 template <class S>
 struct RolloutRequest {
@@ -163,6 +169,9 @@ struct RolloutRequest {
   /// Optional normals [samples][horizon][3] (yaw-aligned body frame) used instead of the map, with
   /// ground at the body height (the training-time terrain inputs; parity tests and replays).
   std::span<const S> normals;
+  /// Also write the wheel-frame suspension forces of the mean at every step (the cost function's
+  /// Force terms; RolloutResult::wheel_forces).
+  bool wheel_forces = false;
 };
 
 /// An allocator for the large rollout buffers: 2 MiB-aligned and marked for transparent huge pages
@@ -201,6 +210,10 @@ struct RolloutResult {
   RolloutBuffer<S> mean;    ///< [T+1][16][N]
   RolloutBuffer<S> cov;     ///< [T+1][10][N]
   RolloutBuffer<S> forces;  ///< [T][4][N]
+  /// [T][12][N] when requested, else empty: vehicle::ComputeWheelForces of the state at t on the
+  /// terrain the step used, row k * 4 + w for k = 0 up (F_w,u), 1 front (F_w,f), 2 side (F_w,s)
+  /// and wheel w (vehicle::WheelIndex) [N].
+  RolloutBuffer<S> wheel_forces;
   int64_t unknown_terrain_queries = 0;  ///< wheel queries that fell back to flat ground
 
   S Mean(int t, int state, int n) const { return mean[(static_cast<std::size_t>(t) * 16 + state) * samples + n]; }
@@ -209,6 +222,10 @@ struct RolloutResult {
     return cov[(static_cast<std::size_t>(t) * 10 + belief::PackedIndex<4>(lo, hi)) * samples + n];
   }
   S Force(int t, int k, int n) const { return forces[(static_cast<std::size_t>(t) * 4 + k) * samples + n]; }
+  /// kind: 0 up, 1 front, 2 side; wheel: vehicle::WheelIndex.
+  S WheelForce(int t, int kind, int wheel, int n) const {
+    return wheel_forces[(static_cast<std::size_t>(t) * 12 + kind * 4 + wheel) * samples + n];
+  }
 };
 
 struct RolloutOptions {

@@ -1,0 +1,84 @@
+// The terminal cost's lattice (paper section "Cost Function Design": "CostToGo is computed as an
+// optimal cost to the waypoint based on a lattice planner using Dijkstra's").
+//
+// Lattice: nodes at the centres of blocks of `stride` x `stride` map cells (stride = round(
+// lattice_resolution / map resolution), at least 1), 8-connected (4-connected if
+// eight_connected = false). A node's traversal cost per metre is
+//     c = 1 + risk_weight * risk + (unknown ? unknown_cost : 0),
+// with risk the largest `risk` value in its block (0 where the layer is absent; NaN and negative
+// values count as 0, so c >= 1), unknown when every cell of its block is unknown (NaN in the
+// `lethal` layer, or in `elevation` when the map has no `lethal` layer), and the node blocked when
+// any cell of the block has lethal > 0. Blocks at the map's -x/-y edges may be partial (they hold
+// the cells that exist; their centres still follow the formula below). An edge from node a to
+// node b costs |a - b| (c_a + c_b) / 2 [m-equivalent]; edges into or out of a blocked node do not
+// exist, and a diagonal edge also needs both of the nodes it cuts past to be unblocked (no cutting
+// past a blocked node's corner, hence none between two diagonally touching blocked nodes).
+//
+// The goal: Dijkstra runs from the goal node (the node whose block holds the goal's cell, V = 0)
+// when the goal is on the map; if that node is blocked, from the unblocked node(s) whose centres
+// are nearest to the goal, each starting at that straight-line distance. When the goal is outside
+// the map, Dijkstra runs from every unblocked border node, each starting at its straight-line
+// distance to the goal (the unknown world beyond the map costs its length). The result V(node) is
+// the cost from the node to the goal; blocked and unreachable nodes hold +infinity.
+//
+// Query At(x, y): bilinear interpolation of V between the four surrounding node centres where all
+// four are finite, otherwise V of the nearest node; outside the lattice (the rectangle spanned by
+// the node centres, so also within half a spacing of the map border), V of the nearest border node
+// plus the straight-line distance to it (+infinity if that node's V is). +infinity inside a blocked
+// node's block (the block's cells on the map), and for non-finite x, y.
+#pragma once
+
+#include <limits>
+#include <span>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "beliefdrive/terrain/grid_map.h"
+
+namespace beliefdrive::control {
+
+struct CostToGoOptions {
+  double lattice_resolution = 1.0;  ///< [m] node spacing (rounded to a whole number of map cells)
+  double risk_weight = 4.0;         ///< [-] extra cost per metre per unit of `risk`
+  double unknown_cost = 2.0;        ///< [-] extra cost per metre through unknown space
+  bool eight_connected = true;
+
+  /// False with a reason naming the field unless lattice_resolution > 0, risk_weight >= 0 and
+  /// unknown_cost >= 0, all finite.
+  bool IsValid(std::string* error) const;
+};
+
+class CostToGo {
+ public:
+  /// Replaces any previous lattice; on a throw the previous one is kept.
+  /// @throws std::invalid_argument for invalid options, a non-finite goal, or a map with neither a
+  ///         `lethal` nor an `elevation` layer; std::logic_error if a layer was resized.
+  void Build(const terrain::GridMap& map, const Eigen::Vector2d& goal, const CostToGoOptions& options);
+
+  bool built() const { return !values_.empty(); }
+  /// Cost from (x, y) [m, map frame] to the goal; see the file comment. Never throws; +infinity
+  /// before Build.
+  float At(double x, double y) const noexcept;
+
+  /// Lattice geometry and values (column-major like the grid map: node (a, b) at a + b * nodes_x,
+  /// a towards -x, b towards -y; node centre = top - (index + 0.5) * node spacing).
+  int nodes_x() const { return nodes_x_; }
+  int nodes_y() const { return nodes_y_; }
+  double spacing() const { return spacing_; }  ///< [m]
+  std::span<const float> values() const { return values_; }
+  bool Blocked(int a, int b) const { return blocked_[static_cast<std::size_t>(a + b * nodes_x_)] != 0; }
+  /// Traversal cost per metre c of a node (file comment).
+  float NodeCost(int a, int b) const { return node_cost_[static_cast<std::size_t>(a + b * nodes_x_)]; }
+  const Eigen::Vector2d& goal() const { return goal_; }
+
+ private:
+  std::vector<float> values_, node_cost_;
+  std::vector<unsigned char> blocked_;
+  int nodes_x_ = 0, nodes_y_ = 0;
+  double spacing_ = 1.0, top_x_ = 0.0, top_y_ = 0.0;  // [m]; top = map centre + length / 2
+  Eigen::Vector2d goal_{0.0, 0.0};
+};
+
+}  // namespace beliefdrive::control

@@ -1,0 +1,213 @@
+// The belief RZR instance of the controller (mppi.h): the learned belief model through the
+// batched runtime as the dynamics, and the paper's cost function (section "Cost Function Design")
+// evaluated on unscented-transform sigma points with a per-step risk measure.
+//
+// Running cost of step t (states t = 1..T of the rollout; F and the acceleration of the step that
+// led there):
+//     l_t = Force(mean) + Accel(mean) + d_t * Risk_i[ Body_i + Wheel_i + Speed_i + Rollover_i + Slip_i
+//                                                  + Centering_i + Heading_i ]
+//     d_t = sqrt(v_x^2 + v_y^2) dt        (mean body velocities; eq. distance_scaling)
+// with i over the 2N + 1 = 9 sigma points of x~ = (p_x, p_y, yaw, v_x) (belief/sigma_points.h, the
+// Cholesky in the paper's order p_x, p_y, yaw, v_x, scaled by sigma_point_scale; a non-PD P gives
+// zero spread), the other 12 states from the mean, and Risk one of belief::RiskMeasure (CVaR by
+// default). The terminal cost is Phi = cost_to_go_weight * min_t CostToGo(mean p_t), the best time
+// point at which the trajectory joins the lattice (cost_to_go.h).
+//
+// Terms, each a CostTerm (value v -> 0 below min, weight * ((v - min) / (max - min))^k between,
+// k = 2 for quadratic terms (slip, roll/pitch speed limits, forces, speed) and 1 otherwise, and
+// weight + above_max at or above max):
+//   Force      max over the wheels of |F_w,u|, |F_w,f|, |F_w,s| (runtime wheel_forces; mean only)
+//   Accel      dv_x/dt of the mean: `accelerate` on its positive part, `decelerate` on its negative
+//   Body       `lethal_cost` in a lethal (> 0) or unknown cell at the body centre, else `body_risk`
+//              on the risk layer; times the speed scale max(|v|, speed_scale_floor) (|v| of the point)
+//   Wheel      the same at each wheel's query point (front of the wheel, full 6-DOF pose), summed
+//   Speed      `speed` on the excess v_x - v_lim (> 0), with negative v_x counted
+//              negative_speed_factor times: excess = max(v_x - v_lim, 0) + f max(-v_x, 0); v_lim is
+//              the minimum of the map's max_speed over the wheels and the roll and pitch limits
+//              (linear in |roll| from 0.15 to 0.3 rad: 6 -> 2 m/s; uphill pitch 0.3 -> 0.8 rad:
+//              8 -> 4 m/s; downhill 0.2 -> 0.4 rad: 4 -> 2 m/s; no limit below a ramp's start,
+//              its end speed beyond its end)
+//   Rollover   `rollover` on 1 - vehicle::Rollover (0 level at rest, 1 at the tip-over point)
+//   Slip       `slip` on min(|atan(v_y / (|v_x| + eps))|, |v_y|)
+//   Centering  `road_centering` on the trail layer at the body (0 at the centre line; optional)
+//   Heading    `trail_heading` on 1 - cos(yaw - h), h the trail heading (layer user.trail_heading,
+//              undirected) or h + pi, whichever lies within 90 degrees of the direction to the
+//              goal; only where the trail layer is > 0 (optional)
+// Pitch sign: positive pitch lowers the front (vehicle/model.h), so uphill is pitch < 0.
+//
+// Lethal: unknown space is lethal (the paper). A trajectory whose mean (sigma point 0) has its
+// body or a wheel in a lethal or unknown cell while moving (|v_x| > 0.1 m/s) costs +infinity when
+// mean_lethal_is_infinite (the default): it crashes for certain, and when every sample does, the
+// controller stops safely. Any NaN state, covariance or force of a sample makes its cost +infinity.
+#pragma once
+
+#include <memory>
+#include <span>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "beliefdrive/belief/risk.h"
+#include "beliefdrive/belief/sigma_points.h"
+#include "beliefdrive/control/cost_to_go.h"
+#include "beliefdrive/math/scalar.h"
+#include "beliefdrive/runtime/belief_model.h"
+#include "beliefdrive/terrain/grid_map.h"
+#include "beliefdrive/vehicle/jacobians.h"
+
+namespace beliefdrive::control {
+
+/// A thresholded penalty (file comment).
+struct CostTerm {
+  double weight = 0.0;
+  double min = 0.0;
+  double max = 1.0;
+  bool quadratic = false;
+  double above_max = 0.0;  ///< added to weight at or above max
+
+  /// The penalty of value v (templated for the SIMD cost kernel; NaN gives NaN).
+  template <class T>
+  T operator()(const T& v) const;
+  /// False with a reason naming `name` unless weight, above_max >= 0, min < max, all finite.
+  bool IsValid(const std::string& name, std::string* error) const;
+};
+
+template <class T>
+T CostTerm::operator()(const T& v) const {
+  const T zero = math::constant(v, 0.0);
+  T s = math::max(v - math::constant(v, min), zero) / math::constant(v, max - min);
+  if (quadratic) s = s * s;
+  const T penalty = math::select(math::less(v, math::constant(v, max)), math::constant(v, weight) * s,
+                                 math::constant(v, weight + above_max));
+  return penalty + (v - v);  // NaN (and inf) values stay NaN: the sample becomes invalid
+}
+
+/// Linear speed limit between two points: speed_start at angle_start, speed_end at angle_end [rad,
+/// m/s]; no limit below angle_start, speed_end beyond angle_end.
+struct SpeedRamp {
+  double angle_start, angle_end, speed_start, speed_end;
+};
+
+struct RzrCostOptions {
+  CostTerm force_up{1.0, 6000.0, 14000.0, true, 100.0};      ///< [N]
+  CostTerm force_front{1.0, 3000.0, 8000.0, true, 100.0};    ///< [N]
+  CostTerm force_side{1.0, 3000.0, 8000.0, true, 100.0};     ///< [N]
+  CostTerm accelerate{0.5, 2.0, 5.0, true, 10.0};            ///< [m/s^2]
+  CostTerm decelerate{0.2, 4.0, 8.0, true, 10.0};            ///< [m/s^2]
+  CostTerm body_risk{20.0, 0.0, 1.0, false, 0.0};            ///< risk layer [-]
+  CostTerm wheel_risk{10.0, 0.0, 1.0, false, 0.0};           ///< risk layer [-]
+  double lethal_cost = 1000.0;        ///< per lethal or unknown query (body or wheel), per m/s of speed scale
+  double speed_scale_floor = 1.0;     ///< [m/s] the map costs' |v| factor is at least this
+  bool mean_lethal_is_infinite = true;
+  CostTerm speed{5.0, 0.0, 3.0, true, 50.0};                 ///< excess speed [m/s]
+  double negative_speed_factor = 5.0;
+  SpeedRamp roll_limit{0.15, 0.3, 6.0, 2.0};
+  SpeedRamp pitch_uphill_limit{0.3, 0.8, 8.0, 4.0};
+  SpeedRamp pitch_downhill_limit{0.2, 0.4, 4.0, 2.0};
+  double max_speed = 13.4;            ///< [m/s] limit where the map has no max_speed (the limiter)
+  CostTerm rollover{20.0, 0.3, 0.8, false, 500.0};           ///< 1 - rollover metric [-]
+  CostTerm slip{10.0, 0.05, 0.5, true, 50.0};                ///< [rad or m/s]
+  double slip_epsilon = 1e-3;         ///< [m/s]
+  CostTerm road_centering{0.0, 0.0, 1.0, false, 0.0};        ///< trail layer [-]
+  CostTerm trail_heading{0.0, 0.0, 2.0, false, 0.0};         ///< 1 - cos(heading error) [-]
+  double cost_to_go_weight = 1.0;     ///< per metre-equivalent of the lattice cost
+  CostToGoOptions cost_to_go;
+  belief::SigmaPointOptions sigma_points;
+  belief::RiskOptions risk;           ///< CVaR at alpha = 1 (the maximum) as in the paper
+  double wheel_query_ahead = 0.32;    ///< [m] along the wheel heading (the wheel radius)
+  // Layers of the perceived map.
+  std::string body_lethal_layer = "lethal", body_risk_layer = "risk";
+  std::string wheel_lethal_layer = "lethal", wheel_risk_layer = "risk";
+  std::string max_speed_layer = "max_speed", trail_layer = "trail", trail_heading_layer = "user.trail_heading";
+
+  /// False with a reason naming the field (e.g. "cost.slip.max: must be > min") otherwise.
+  bool IsValid(std::string* error) const;
+};
+
+/// The belief state the controller starts from: x0 and the history the init network reads.
+struct BeliefRzrState {
+  vehicle::State<double> x{};
+  std::vector<double> history;               ///< runtime::BeliefModel::history_frames() x 22
+  vehicle::Controls<double> init_control{};  ///< the control of the t0 frame
+};
+
+/// Dynamics: the learned belief model, batched (runtime::RolloutEngine), float.
+class BeliefRzrDynamics {
+ public:
+  using State = BeliefRzrState;
+  using Trajectory = runtime::RolloutResult<float>;
+  static constexpr int kControls = 3;
+
+  /// @param gains closed-loop covariance gains (A - B K E), or null for open loop. The model and
+  ///        gains must outlive the dynamics.
+  BeliefRzrDynamics(const runtime::BeliefModel& model, runtime::RolloutOptions options,
+                    const vehicle::FeedbackGains* gains = nullptr);
+  double dt() const { return model_.config().dt; }
+  const runtime::BeliefModel& model() const { return model_; }
+  /// The perceived terrain (elevation and normals); null: flat ground. Must outlive its use.
+  void set_terrain(const runtime::TerrainView* terrain) { terrain_ = terrain; }
+  void set_gains(const vehicle::FeedbackGains* gains) { gains_ = gains; }
+  /// Finite x and history of the right size.
+  bool Valid(const State& x) const;
+  void Rollout(const State& x0, std::span<const float> controls, int N, int T, Trajectory* out);
+
+ private:
+  const runtime::BeliefModel& model_;
+  runtime::RolloutEngine engine_;
+  const runtime::TerrainView* terrain_ = nullptr;
+  const vehicle::FeedbackGains* gains_ = nullptr;
+};
+
+/// Every term of one step of one sample, after the risk measure where the term is distributional
+/// (the per-term risk is reported for inspection; the cost uses the risk of the sum).
+struct RzrStepTerms {
+  double force = 0.0, accel = 0.0;
+  double body = 0.0, wheel = 0.0, speed = 0.0, rollover = 0.0, slip = 0.0, centering = 0.0, heading = 0.0;
+  double risk = 0.0;      ///< Risk_i of the sum over the distributional terms
+  double distance = 0.0;  ///< d_t [m]
+  double total = 0.0;     ///< l_t
+  bool mean_lethal = false;
+  std::array<double, 9> sigma_costs{};  ///< the per-point sums the risk is taken over
+};
+
+class RzrCost {
+ public:
+  /// @param geometry vehicle geometry (wheel positions, CG height, track) for the query points and
+  ///        the rollover metric; usually the model's params().
+  /// @param dt the model's step [s] (d_t and the acceleration).
+  /// @throws std::invalid_argument (IsValid's message) for invalid options, dt <= 0, threads < 1.
+  RzrCost(const vehicle::Params<double>& geometry, double dt, RzrCostOptions options, int threads = 1);
+  ~RzrCost();
+
+  const RzrCostOptions& options() const { return options_; }
+  /// Packs the perceived map's cost layers (copied; the map need not outlive the call) and
+  /// rebuilds the cost-to-go lattice when a goal is set. Missing layers: no lethal/risk/max-speed
+  /// from them; a map without `lethal` and `elevation` is all unknown.
+  void SetMap(const terrain::GridMap& map);
+  /// The goal waypoint [m, map frame]; rebuilds the lattice (Dijkstra) on the current map.
+  void SetGoal(const Eigen::Vector2d& goal);
+  const CostToGo& cost_to_go() const { return cost_to_go_; }
+
+  /// costs[n] = sum_t l_t + Phi for every sample (+inf where invalid or lethal). Parallel over
+  /// samples; results independent of the thread count. Needs a rollout with wheel forces.
+  void Evaluate(const BeliefRzrState& x0, const runtime::RolloutResult<float>& traj, std::span<const float> controls,
+                std::span<float> costs);
+  /// The terms of step t (1..T) of sample n, computed by the same code as Evaluate (scalar lane).
+  RzrStepTerms ExplainStep(const runtime::RolloutResult<float>& traj, int n, int t) const;
+  /// Phi of sample n.
+  double TerminalCost(const runtime::RolloutResult<float>& traj, int n) const;
+
+  struct Impl;
+
+ private:
+  vehicle::Params<double> geometry_;
+  RzrCostOptions options_;
+  CostToGo cost_to_go_;
+  std::unique_ptr<terrain::GridMap> lattice_map_;  ///< the layers the lattice needs, kept for SetGoal
+  std::unique_ptr<Impl> impl_;
+  bool has_goal_ = false;
+  Eigen::Vector2d goal_{0.0, 0.0};
+};
+
+}  // namespace beliefdrive::control

@@ -1,0 +1,110 @@
+// Control-noise sampling for MPPI (paper section "Control Architecture": Colored MPPI, Vlahov et
+// al. 2023): Gaussian white noise or colored noise drawn in frequency space, so that a sample keeps
+// the sign of a turn for longer and complex manoeuvres become likely.
+//
+// Layouts: a control sequence is [T][U] row-major (time major, control minor); a batch of
+// sequences is [N][T][U] (sample major), the layout runtime::RolloutRequest::controls reads.
+//
+// Colored noise of control k (power-law exponent beta_k): the one-sided spectrum of the T-step
+// sequence at the rfft frequencies f_j = j / (T dt), j = 0..T/2, is given the amplitude
+// f_j^(-beta_k / 2), with f_j raised to f_min where it is below (f_min defaults to the lowest
+// non-zero frequency 1 / (T dt), and f_0 = 0 is always raised), random Gaussian real and imaginary
+// parts (the imaginary parts at f = 0 and, for even T, at the Nyquist frequency are zero, as a real
+// signal requires, and their real parts are scaled by sqrt(2) so that every bin has the same expected
+// power), transformed back by an inverse real FFT (Eigen's FFT module, kissfft backend,
+// MPL-2.0), and normalised by the analytic standard deviation of that process, so that every time
+// step has unit variance before the scaling by std_dev[k]. beta = 0 is white noise, 1 pink, 2 brown.
+// (The method of Timmer & Koenig 1995 as the `colorednoise` package implements it.)
+//
+// Offset removal (remove_initial_offset, decay d = offset_decay in [0, 1]): each sample's noise is
+// reduced by e_0 d^t (e_0 its own value at t = 0), so the first command stays at the nominal and
+// the deviation grows along the horizon (d = 1 removes the constant offset e_0 from every step).
+// Our reading of MPPI-Generic's colored-noise offset decay; off by default.
+//
+// Samples:
+//   sample 0                 the nominal sequence itself (no noise)
+//   samples 1 .. N_z         zero-mean samples: the noise alone, v = clamp(e) (N_z = floor(
+//                            zero_mean_fraction * (N - 1)))
+//   the others               v = clamp(nominal + e)
+// clamp() applies the control limits u_min[k] <= v <= u_max[k] (compared in float). A non-finite
+// nominal entry is not clamped: it stays non-finite in the samples built on it (the controller
+// gives such samples infinite cost).
+//
+// Determinism: sample n of iteration i draws from the stream math::StreamSeed(seed, i, n), so the
+// result is the same bit for bit for a (seed, iteration), whatever the thread count.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <span>
+#include <string>
+#include <vector>
+
+namespace beliefdrive::control {
+
+enum class NoiseKind { kGaussian, kColored };
+
+struct SamplingOptions {
+  NoiseKind kind = NoiseKind::kColored;
+  /// Per control (U entries each): standard deviation of the noise, power-law exponent (colored
+  /// only; >= 0), and the control limits (u_min <= u_max).
+  std::vector<double> std_dev = {0.3, 0.3, 0.35};
+  std::vector<double> exponent = {1.0, 1.0, 1.5};
+  std::vector<double> u_min = {0.0, 0.0, -1.0};
+  std::vector<double> u_max = {1.0, 1.0, 1.0};
+  /// Lowest frequency of the colored spectrum [Hz]; <= 0 means 1 / (T dt).
+  double f_min = 0.0;
+  /// Offset removal (file comment): when remove_initial_offset, e_t -= e_0 offset_decay^t.
+  bool remove_initial_offset = false;
+  double offset_decay = 0.9;
+  /// Fraction of the samples 1..N-1 that are zero-mean (noise only), in [0, 1].
+  double zero_mean_fraction = 0.1;
+  double dt = 0.02;  ///< [s] control step
+
+  int controls() const { return static_cast<int>(std_dev.size()); }
+  /// False with a reason naming the field (e.g. "std_dev[2]: must be >= 0") unless every vector has
+  /// the same size >= 1, std_dev >= 0, exponent >= 0 and finite, u_min <= u_max, all finite,
+  /// 0 <= offset_decay <= 1, 0 <= zero_mean_fraction <= 1, dt > 0, f_min finite.
+  bool IsValid(std::string* error) const;
+};
+
+/// Draws [N][T][U] control batches around a nominal sequence. Holds precomputed spectra and FFT
+/// plans for one horizon; Sample() allocates nothing once the horizon and thread count are stable (per-thread FFT
+/// buffers are reused). Not thread-safe itself (one sampler per controller); Sample() runs its own
+/// parallel loop.
+class ControlSampler {
+ public:
+  /// @throws std::invalid_argument (IsValid's message) for invalid options.
+  explicit ControlSampler(SamplingOptions options);
+  ~ControlSampler();
+  ControlSampler(ControlSampler&&) noexcept;
+  ControlSampler& operator=(ControlSampler&&) noexcept;
+
+  const SamplingOptions& options() const { return options_; }
+
+  /// Number of zero-mean samples for N samples (file comment).
+  int ZeroMeanSamples(int samples) const;
+
+  /// Fills out [samples][horizon][U] (see the file comment) for iteration `iteration` of stream
+  /// `seed`. Parallel over samples (TBB, at most `threads` threads); results independent of it.
+  /// @param nominal [horizon][U]
+  /// @throws std::invalid_argument if nominal.size() != horizon * U, out.size() !=
+  ///         samples * horizon * U, samples < 1, horizon < 1 or threads < 1.
+  void Sample(std::span<const float> nominal, int samples, int horizon, uint64_t seed, uint64_t iteration,
+              std::span<float> out, int threads = 1);
+
+  /// The unit-variance noise of one sample and control before scaling, clamping and offset removal
+  /// (the colored or white sequence of length horizon), from the stream `key`: exactly the e that
+  /// Sample() uses for this control in the sample whose stream key is `key` (every control takes
+  /// horizon Normal() draws, controls in order 0..U-1). For tests of the spectrum and for users who
+  /// want the raw noise.
+  /// @throws std::invalid_argument if control is not in [0, U), horizon < 1 or out.size() != horizon.
+  void UnitNoise(int control, int horizon, uint64_t key, std::span<double> out);
+
+ private:
+  struct Impl;
+  SamplingOptions options_;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace beliefdrive::control

@@ -1,0 +1,13 @@
+# The risk-aware controller (include/beliefdrive/control/, docs/control.md): sampling, MPPI over a
+# dynamics concept and a cost concept, the paper's cost function on unscented-transform sigma
+# points, the cost-to-go lattice. Uses runtime, belief, vehicle and terrain; never sim or learn.
+beliefdrive_add_module(control
+  SOURCES sampling.cc cost_to_go.cc smoothing.cc mppi.cc bicycle.cc rzr.cc config.cc benchmark.cc
+  DEPS beliefdrive_runtime beliefdrive_belief beliefdrive_vehicle beliefdrive_terrain beliefdrive_io Eigen3::Eigen TBB::tbb fmt::fmt)
+
+beliefdrive_add_test(control_sampling_test SOURCES sampling_test.cc DEPS beliefdrive_control)
+beliefdrive_add_test(control_cost_to_go_test SOURCES cost_to_go_test.cc DEPS beliefdrive_control)
+beliefdrive_add_test(control_test SOURCES control_test.cc DEPS beliefdrive_control)
+if(TARGET control_test)
+  target_compile_definitions(control_test PRIVATE BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+endif()

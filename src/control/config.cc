@@ -1,0 +1,207 @@
+#include "beliefdrive/control/config.h"
+
+#include <cmath>
+#include <fstream>
+#include <sstream>
+#include <limits>
+
+#include "beliefdrive/io/yaml.h"
+
+namespace beliefdrive::control {
+namespace {
+
+void ReadVector(io::YamlMap& m, std::string_view key, std::vector<double>& out) {
+  if (auto n = m.Find(key)) {
+    out.clear();
+    for (const io::YamlNode& e : n->Sequence()) out.push_back(e.Number());
+  }
+}
+
+void ReadTerm(io::YamlMap& terms, std::string_view key, CostTerm& t) {
+  if (!terms.Has(key)) return;
+  io::YamlMap m = terms.Section(key);
+  m.Get("weight", t.weight);
+  m.Get("min", t.min);
+  m.Get("max", t.max);
+  m.Get("quadratic", t.quadratic);
+  m.Get("above_max", t.above_max);
+  m.Finish();
+}
+
+void ReadRamp(io::YamlMap& limits, std::string_view key, SpeedRamp& r) {
+  if (!limits.Has(key)) return;
+  io::YamlMap m = limits.Section(key);
+  m.Get("angle_start", r.angle_start);
+  m.Get("angle_end", r.angle_end);
+  m.Get("speed_start", r.speed_start);
+  m.Get("speed_end", r.speed_end);
+  m.Finish();
+}
+
+}  // namespace
+
+std::string_view DynamicsKindName(DynamicsKind kind) { return kind == DynamicsKind::kBelief ? "belief" : "bicycle"; }
+
+bool ControllerConfig::IsValid(std::string* error) const {
+  if (!mppi.IsValid(error)) return false;
+  if (!cost.IsValid(error)) return false;
+  if (!bicycle.IsValid(error)) return false;
+  if (!bicycle_cost.IsValid(error)) return false;
+  const std::pair<const char*, double> gains[] = {{"closed_loop.k_speed", closed_loop.k_speed},
+                                                  {"closed_loop.k_lateral", closed_loop.k_lateral},
+                                                  {"closed_loop.k_yaw", closed_loop.k_yaw}};
+  for (const auto& [name, v] : gains)
+    if (!std::isfinite(v) || v < 0.0) {
+      if (error != nullptr) *error = std::string(name) + ": must be finite and >= 0";
+      return false;
+    }
+  return true;
+}
+
+ControllerConfig ParseControllerConfig(std::string_view text, const std::string& source) {
+  const io::YamlNode root = io::ParseYaml(text, source);
+  ControllerConfig c;
+  if (root.IsNull()) return c;
+  io::YamlMap top = root.Map();
+  if (auto n = top.Find("dynamics"))
+    c.dynamics = n->Enum<DynamicsKind>({{"belief", DynamicsKind::kBelief}, {"bicycle", DynamicsKind::kBicycle}});
+
+  io::YamlMap m = top.Section("mppi");
+  m.Get("samples", c.mppi.samples);
+  m.Get("horizon", c.mppi.horizon);
+  m.Get("iterations", c.mppi.iterations);
+  m.Get("lambda", c.mppi.lambda);
+  m.Get("seed", c.mppi.seed);
+  m.Get("threads", c.mppi.threads);
+  ReadVector(m, "initial_control", c.mppi.initial_control);
+  if (auto n = m.Find("safe_stop_action")) {
+    c.mppi.safe_stop_action.clear();
+    for (const io::YamlNode& e : n->Sequence())
+      c.mppi.safe_stop_action.push_back(e.IsScalar() && e.Scalar() == "hold" ? std::numeric_limits<double>::quiet_NaN()
+                                                                             : e.Number());
+  }
+  m.Finish();
+
+  io::YamlMap s = top.Section("sampling");
+  SamplingOptions& so = c.mppi.sampling;
+  if (auto n = s.Find("kind")) so.kind = n->Enum<NoiseKind>({{"colored", NoiseKind::kColored}, {"gaussian", NoiseKind::kGaussian}});
+  ReadVector(s, "std_dev", so.std_dev);
+  ReadVector(s, "exponent", so.exponent);
+  ReadVector(s, "u_min", so.u_min);
+  ReadVector(s, "u_max", so.u_max);
+  s.Get("f_min", so.f_min);
+  s.Get("remove_initial_offset", so.remove_initial_offset);
+  s.Get("offset_decay", so.offset_decay);
+  s.Get("zero_mean_fraction", so.zero_mean_fraction);
+  s.Finish();
+
+  io::YamlMap sm = top.Section("smoothing");
+  sm.Get("enabled", c.mppi.smoothing.enabled);
+  sm.Get("window", c.mppi.smoothing.window);
+  sm.Get("order", c.mppi.smoothing.order);
+  sm.Finish();
+
+  io::YamlMap cl = top.Section("closed_loop");
+  cl.Get("enabled", c.closed_loop.enabled);
+  cl.Get("k_speed", c.closed_loop.k_speed);
+  cl.Get("k_lateral", c.closed_loop.k_lateral);
+  cl.Get("k_yaw", c.closed_loop.k_yaw);
+  cl.Finish();
+
+  io::YamlMap co = top.Section("cost");
+  RzrCostOptions& o = c.cost;
+  {
+    io::YamlMap r = co.Section("risk");
+    if (auto n = r.Find("measure"))
+      o.risk.measure = n->Enum<belief::RiskMeasure>({{"mean", belief::RiskMeasure::kMean},
+                                                     {"max", belief::RiskMeasure::kMax},
+                                                     {"min", belief::RiskMeasure::kMin},
+                                                     {"median", belief::RiskMeasure::kMedian},
+                                                     {"var", belief::RiskMeasure::kVaR},
+                                                     {"cvar", belief::RiskMeasure::kCVaR},
+                                                     {"cvar_exact", belief::RiskMeasure::kCVaRExact}});
+    r.Get("alpha", o.risk.alpha);
+    r.Finish();
+  }
+  co.Get("sigma_point_scale", o.sigma_points.sigma_point_scale);
+  co.Get("lethal_cost", o.lethal_cost);
+  co.Get("speed_scale_floor", o.speed_scale_floor);
+  co.Get("mean_lethal_is_infinite", o.mean_lethal_is_infinite);
+  co.Get("negative_speed_factor", o.negative_speed_factor);
+  co.Get("max_speed", o.max_speed);
+  co.Get("slip_epsilon", o.slip_epsilon);
+  co.Get("cost_to_go_weight", o.cost_to_go_weight);
+  co.Get("wheel_query_ahead", o.wheel_query_ahead);
+  io::YamlMap terms = co.Section("terms");
+  ReadTerm(terms, "force_up", o.force_up);
+  ReadTerm(terms, "force_front", o.force_front);
+  ReadTerm(terms, "force_side", o.force_side);
+  ReadTerm(terms, "accelerate", o.accelerate);
+  ReadTerm(terms, "decelerate", o.decelerate);
+  ReadTerm(terms, "body_risk", o.body_risk);
+  ReadTerm(terms, "wheel_risk", o.wheel_risk);
+  ReadTerm(terms, "speed", o.speed);
+  ReadTerm(terms, "rollover", o.rollover);
+  ReadTerm(terms, "slip", o.slip);
+  ReadTerm(terms, "road_centering", o.road_centering);
+  ReadTerm(terms, "trail_heading", o.trail_heading);
+  terms.Finish();
+  io::YamlMap limits = co.Section("speed_limits");
+  ReadRamp(limits, "roll", o.roll_limit);
+  ReadRamp(limits, "pitch_uphill", o.pitch_uphill_limit);
+  ReadRamp(limits, "pitch_downhill", o.pitch_downhill_limit);
+  limits.Finish();
+  io::YamlMap ctg = co.Section("cost_to_go");
+  ctg.Get("lattice_resolution", o.cost_to_go.lattice_resolution);
+  ctg.Get("risk_weight", o.cost_to_go.risk_weight);
+  ctg.Get("unknown_cost", o.cost_to_go.unknown_cost);
+  ctg.Get("eight_connected", o.cost_to_go.eight_connected);
+  ctg.Finish();
+  io::YamlMap layers = co.Section("layers");
+  layers.Get("body_lethal", o.body_lethal_layer);
+  layers.Get("body_risk", o.body_risk_layer);
+  layers.Get("wheel_lethal", o.wheel_lethal_layer);
+  layers.Get("wheel_risk", o.wheel_risk_layer);
+  layers.Get("max_speed", o.max_speed_layer);
+  layers.Get("trail", o.trail_layer);
+  layers.Get("trail_heading", o.trail_heading_layer);
+  layers.Finish();
+  co.Finish();
+
+  io::YamlMap b = top.Section("bicycle");
+  b.Get("wheel_base", c.bicycle.wheel_base);
+  b.Get("max_accel", c.bicycle.max_accel);
+  b.Get("max_decel", c.bicycle.max_decel);
+  b.Get("drag", c.bicycle.drag);
+  b.Get("max_steer", c.bicycle.max_steer);
+  b.Get("max_speed", c.bicycle.max_speed);
+  b.Get("dt", c.bicycle.dt);
+  io::YamlMap bc = b.Section("cost");
+  if (auto n = bc.Find("goal")) {
+    const std::vector<io::YamlNode> g = n->Sequence(2);
+    c.bicycle_cost.goal = {g[0].Number(), g[1].Number()};
+  }
+  bc.Get("target_speed", c.bicycle_cost.target_speed);
+  bc.Get("speed_weight", c.bicycle_cost.speed_weight);
+  bc.Get("steer_weight", c.bicycle_cost.steer_weight);
+  bc.Get("lethal_cost", c.bicycle_cost.lethal_cost);
+  bc.Get("goal_weight", c.bicycle_cost.goal_weight);
+  bc.Finish();
+  b.Finish();
+  top.Finish();
+
+  std::string error;
+  if (!c.IsValid(&error)) throw io::InputError(source, "", error);
+  return c;
+}
+
+ControllerConfig LoadControllerConfig(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw io::InputError(path, "", "cannot open file");
+  std::ostringstream text;
+  text << in.rdbuf();
+  if (in.bad()) throw io::InputError(path, "", "read error");
+  return ParseControllerConfig(text.str(), path);
+}
+
+}  // namespace beliefdrive::control

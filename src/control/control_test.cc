@@ -1,0 +1,530 @@
+// Controller tests: the MPPI update against closed forms, Savitzky-Golay, warm start, safety
+// (NaN state, map and model output), the bicycle on known problems, the paper's cost terms against
+// hand-computed values, the risk measure's limits through the cost, the sigma-point scale's effect
+// on the plan, thread independence, and the controller YAML.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <fstream>
+#include <limits>
+#include <numeric>
+
+#include "beliefdrive/control/benchmark.h"
+#include "beliefdrive/control/bicycle.h"
+#include "beliefdrive/control/config.h"
+#include "beliefdrive/control/mppi.h"
+#include "beliefdrive/control/rzr.h"
+#include "beliefdrive/io/error.h"
+#include "beliefdrive/io/temp_dir.h"
+#include "beliefdrive/terrain/layers.h"
+#include "beliefdrive/terrain/normals.h"
+#include "beliefdrive/vehicle/model.h"
+
+namespace beliefdrive::control {
+namespace {
+
+namespace L = terrain::layers;
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+
+std::string ModelPath(const std::string& name) { return std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/" + name; }
+
+/// A flat map with a lethal layer (0 everywhere) and elevation 0.
+terrain::GridMap OpenMap(double length = 80.0) {
+  terrain::GridMap map("world", Eigen::Vector2d(length / 2 - 10.0, 0.0), Eigen::Vector2d(length, 40.0), 0.25);
+  map.Add(L::kElevation, 0.0f);
+  map.Add(L::kLethal, 0.0f);
+  map.Add(L::kRisk, 0.0f);
+  terrain::ComputeNormals(map, {});
+  return map;
+}
+
+void AddDisc(terrain::GridMap& map, double cx, double cy, double r, std::string_view layer = L::kLethal, float v = 1.0f) {
+  auto& data = map.Get(layer);
+  for (int i = 0; i < map.size()(0); ++i)
+    for (int j = 0; j < map.size()(1); ++j) {
+      const Eigen::Vector2d p = map.PositionOf(terrain::Index(i, j));
+      if (std::hypot(p.x() - cx, p.y() - cy) < r) data(i, j) = v;
+    }
+}
+
+MppiOptions BicycleMppi(int samples, int horizon, int threads = 1) {
+  MppiOptions o;
+  o.samples = samples;
+  o.horizon = horizon;
+  o.iterations = 2;
+  o.lambda = 5.0;
+  o.threads = threads;
+  o.seed = 7;
+  return o;
+}
+
+/// Closed loop of the bicycle under the controller: returns the visited positions.
+std::vector<Eigen::Vector2d> DriveBicycle(Mppi<BicycleDynamics, MapGoalCost>& mppi, BicycleDynamics& plant,
+                                          BicycleState x, int steps, const Eigen::Vector2d& goal, double accept = 1.5) {
+  std::vector<Eigen::Vector2d> path;
+  for (int k = 0; k < steps; ++k) {
+    mppi.SetState(x, k * plant.dt() * 5);
+    mppi.Optimize();
+    // Apply the first five planned steps (a 10 Hz controller on a 50 Hz plant).
+    std::vector<float> u(mppi.Nominal().begin(), mppi.Nominal().begin() + 15);
+    BicycleTrajectory tr;
+    plant.Rollout(x, u, 1, 5, &tr);
+    for (int i = 0; i < 4; ++i) x.x[i] = tr.At(5, i, 0);
+    path.emplace_back(x.x[kBx], x.x[kBy]);
+    if ((path.back() - goal).norm() < accept) break;
+  }
+  return path;
+}
+
+// ---------------------------------------------------------------------------------------------
+// MPPI core
+
+TEST(Weights, MatchTheClosedForm) {
+  const std::vector<float> costs = {3.0f, 1.0f, std::numeric_limits<float>::infinity(), 2.0f, NAN};
+  std::vector<double> w(costs.size());
+  const double lambda = 0.5;
+  const auto s = mppi_detail::ComputeWeights(costs, lambda, w);
+  const double e1 = std::exp(-2.0 / lambda), e3 = std::exp(-1.0 / lambda);  // relative to min 1
+  const double eta = 1.0 + e1 + e3;
+  EXPECT_NEAR(w[0], e1 / eta, 1e-12);
+  EXPECT_NEAR(w[1], 1.0 / eta, 1e-12);
+  EXPECT_EQ(w[2], 0.0);
+  EXPECT_NEAR(w[3], e3 / eta, 1e-12);
+  EXPECT_EQ(w[4], 0.0);
+  EXPECT_EQ(s.valid, 3);
+  EXPECT_DOUBLE_EQ(s.min_cost, 1.0);
+  EXPECT_DOUBLE_EQ(s.mean_cost, 2.0);
+  const double sum_sq = (e1 * e1 + 1.0 + e3 * e3) / (eta * eta);
+  EXPECT_NEAR(s.effective_sample_size, 1.0 / sum_sq, 1e-9);
+  // F = -lambda log(mean exp(-S / lambda)) over all five samples.
+  const double direct = -lambda * std::log((std::exp(-3.0 / lambda) + std::exp(-1.0 / lambda) + std::exp(-2.0 / lambda)) / 5.0);
+  EXPECT_NEAR(s.free_energy, direct, 1e-9);
+  std::vector<float> none = {NAN, std::numeric_limits<float>::infinity()};
+  std::vector<double> w2(2, 1.0);
+  EXPECT_EQ(mppi_detail::ComputeWeights(none, 1.0, w2).valid, 0);
+  EXPECT_EQ(w2[0] + w2[1], 0.0);
+}
+
+TEST(SavitzkyGolay, KeepsPolynomialsAndMatchesTheTabulatedWeights) {
+  SmoothingOptions o;
+  o.enabled = true;
+  o.window = 5;
+  o.order = 2;
+  SavitzkyGolay sg(o);
+  std::vector<double> w;
+  const int first = sg.Weights(20, 10, &w);
+  EXPECT_EQ(first, 8);
+  const double tab[5] = {-3.0 / 35, 12.0 / 35, 17.0 / 35, 12.0 / 35, -3.0 / 35};  // Savitzky & Golay 1964
+  for (int i = 0; i < 5; ++i) EXPECT_NEAR(w[i], tab[i], 1e-12);
+  // A quadratic passes unchanged everywhere, the ends included; noise is reduced.
+  const int T = 30, U = 2;
+  std::vector<double> v(T * U), ref(T * U);
+  for (int t = 0; t < T; ++t) {
+    v[t * U] = ref[t * U] = 0.3 + 0.1 * t - 0.004 * t * t;
+    v[t * U + 1] = (t % 2 == 0 ? 1.0 : -1.0);
+  }
+  sg.Apply(v, T, U);
+  double rough = 0.0;
+  for (int t = 0; t < T; ++t) {
+    EXPECT_NEAR(v[t * U], ref[t * U], 1e-9) << t;
+    if (t >= 2 && t < T - 2) rough = std::max(rough, std::abs(v[t * U + 1]));
+  }
+  EXPECT_NEAR(rough, 13.0 / 35.0, 1e-12) << "the alternating sequence through the central weights";
+  SmoothingOptions bad = o;
+  bad.window = 4;
+  std::string error;
+  EXPECT_FALSE(bad.IsValid(&error));
+  EXPECT_NE(error.find("smoothing.window"), std::string::npos);
+}
+
+TEST(Mppi, WarmStartShiftsThePlanByTheElapsedSteps) {
+  terrain::GridMap map = OpenMap();
+  BicycleDynamics dyn;
+  MapGoalCost cost(map, {.goal = {40.0, 10.0}});
+  Mppi<BicycleDynamics, MapGoalCost> mppi(&dyn, &cost, BicycleMppi(128, 60));
+  BicycleState x;
+  x.x = {0.0, 0.0, 0.0, 3.0};
+  mppi.SetState(x, 0.0);
+  mppi.Optimize();
+  const std::vector<float> before(mppi.Nominal().begin(), mppi.Nominal().end());
+  mppi.SetState(x, 3 * dyn.dt());  // three steps later
+  const std::vector<float> after(mppi.Nominal().begin(), mppi.Nominal().end());
+  for (int t = 0; t < 60; ++t)
+    for (int k = 0; k < 3; ++k) EXPECT_EQ(after[t * 3 + k], before[std::min(t + 3, 59) * 3 + k]) << t << " " << k;
+}
+
+TEST(Mppi, TheBicycleReachesAGoal) {
+  terrain::GridMap map = OpenMap();
+  BicycleDynamics dyn, plant;
+  const Eigen::Vector2d goal(30.0, 8.0);
+  MapGoalCost cost(map, {.goal = goal, .target_speed = 4.0});
+  Mppi<BicycleDynamics, MapGoalCost> mppi(&dyn, &cost, BicycleMppi(256, 100));
+  BicycleState x;
+  x.x = {0.0, 0.0, 0.0, 0.0};
+  const auto path = DriveBicycle(mppi, plant, x, 200, goal);
+  ASSERT_FALSE(path.empty());
+  EXPECT_LT((path.back() - goal).norm(), 1.5);
+}
+
+TEST(Mppi, TheBicycleGoesAroundALethalDisc) {
+  terrain::GridMap map = OpenMap();
+  const Eigen::Vector2d centre(15.0, 0.0), goal(32.0, 0.0);
+  AddDisc(map, centre.x(), centre.y(), 3.0);
+  BicycleDynamics dyn, plant;
+  MapGoalCost cost(map, {.goal = goal, .target_speed = 4.0});
+  Mppi<BicycleDynamics, MapGoalCost> mppi(&dyn, &cost, BicycleMppi(512, 125));
+  BicycleState x;
+  x.x = {0.0, 0.0, 0.0, 2.0};
+  const auto path = DriveBicycle(mppi, plant, x, 300, goal);
+  ASSERT_FALSE(path.empty());
+  EXPECT_LT((path.back() - goal).norm(), 1.5);
+  double closest = 1e9;
+  for (const auto& p : path) closest = std::min(closest, (p - centre).norm());
+  EXPECT_GT(closest, 3.0) << "the path entered the disc";
+}
+
+TEST(Mppi, ResultsDoNotDependOnTheThreadCount) {
+  terrain::GridMap map = OpenMap();
+  AddDisc(map, 12.0, 1.0, 2.0);
+  BicycleState x;
+  x.x = {0.0, 0.0, 0.1, 3.0};
+  std::vector<float> reference;
+  for (int threads : {1, 2, 3}) {
+    BicycleDynamics dyn({}, threads);
+    MapGoalCost cost(map, {.goal = {30.0, 0.0}}, threads);
+    Mppi<BicycleDynamics, MapGoalCost> mppi(&dyn, &cost, BicycleMppi(300, 80, threads));
+    mppi.SetState(x, 0.0);
+    mppi.Optimize();
+    mppi.Optimize();
+    const std::vector<float> plan(mppi.Nominal().begin(), mppi.Nominal().end());
+    if (reference.empty()) {
+      reference = plan;
+    } else {
+      EXPECT_EQ(plan, reference) << threads << " threads";
+    }
+  }
+}
+
+TEST(Safety, ANonFiniteStateGivesTheSafeStop) {
+  terrain::GridMap map = OpenMap();
+  BicycleDynamics dyn;
+  MapGoalCost cost(map, {.goal = {30.0, 0.0}});
+  Mppi<BicycleDynamics, MapGoalCost> mppi(&dyn, &cost, BicycleMppi(64, 40));
+  BicycleState x;
+  x.x = {0.0, 0.0, 0.0, 3.0};
+  mppi.SetState(x, 0.0);
+  ASSERT_FALSE(mppi.Optimize().safe_stop);
+  const float steer = mppi.Action()[2];
+  x.x[kBy] = kNaN;
+  mppi.SetState(x, 0.1);
+  const MppiStatus& s = mppi.Optimize();
+  EXPECT_TRUE(s.safe_stop);
+  EXPECT_FALSE(s.reason.empty());
+  ASSERT_EQ(mppi.Action().size(), 3u);
+  EXPECT_EQ(mppi.Action()[0], 0.0f);
+  EXPECT_EQ(mppi.Action()[1], 1.0f);
+  EXPECT_EQ(mppi.Action()[2], steer) << "steering held";
+}
+
+// ---------------------------------------------------------------------------------------------
+// Belief RZR: safety with NaN in the map and in the model output
+
+/// Dynamics that corrupt the rollout of the wrapped model (NaN in every sample's mean).
+struct CorruptedDynamics {
+  using State = BeliefRzrState;
+  using Trajectory = runtime::RolloutResult<float>;
+  static constexpr int kControls = 3;
+  BeliefRzrDynamics* inner;
+  bool corrupt = true;
+  double dt() const { return inner->dt(); }
+  bool Valid(const State& x) const { return inner->Valid(x); }
+  void Rollout(const State& x, std::span<const float> u, int N, int T, Trajectory* out) {
+    inner->Rollout(x, u, N, T, out);
+    if (corrupt)
+      for (int n = 0; n < N; ++n) out->mean[(static_cast<std::size_t>(T / 2) * 16 + vehicle::kVy) * N + n] = NAN;
+  }
+};
+
+BeliefRzrState MovingBeliefState(const runtime::BeliefModel& model, double vx = 5.0) {
+  BeliefRzrState x;
+  x.x[vehicle::kVx] = vx;
+  x.x[vehicle::kRpm] = 3000.0;
+  x.init_control = {0.3, 0.0, 0.0};
+  x.history = runtime::SteadyHistory(model, x.x, x.init_control);
+  return x;
+}
+
+MppiOptions BeliefMppi(int samples, int horizon) {
+  MppiOptions o;
+  o.samples = samples;
+  o.horizon = horizon;
+  o.iterations = 1;
+  o.lambda = 10.0;
+  o.seed = 3;
+  return o;
+}
+
+TEST(Safety, NaNInTheModelOutputOrAnUnknownMapGivesAFiniteSafeStop) {
+  const runtime::BeliefModel model = runtime::BeliefModel::Load(ModelPath("bline.bdm"));
+  BeliefRzrDynamics inner(model, {1, runtime::Isa::kAuto});
+  CorruptedDynamics dyn{&inner};
+  terrain::GridMap map = OpenMap();
+  RzrCost cost(model.params(), model.config().dt, {});
+  cost.SetMap(map);
+  Mppi<CorruptedDynamics, RzrCost> mppi(&dyn, &cost, BeliefMppi(64, 50));
+  const BeliefRzrState x = MovingBeliefState(model);
+  mppi.SetState(x, 0.0);
+  const MppiStatus& s = mppi.Optimize();
+  EXPECT_TRUE(s.safe_stop);
+  EXPECT_EQ(s.valid_samples, 0);
+  for (float a : mppi.Action()) EXPECT_TRUE(std::isfinite(a));
+  EXPECT_EQ(mppi.Action()[1], 1.0f) << "full brake";
+  // The same controller on clean output plans normally ...
+  dyn.corrupt = false;
+  mppi.SetState(x, 0.1);
+  EXPECT_FALSE(mppi.Optimize().safe_stop);
+  // ... and stops when the map is unknown (NaN) everywhere: unknown space is lethal.
+  map.Get(L::kLethal).setConstant(NAN);
+  cost.SetMap(map);
+  mppi.SetState(x, 0.2);
+  EXPECT_TRUE(mppi.Optimize().safe_stop);
+  for (float a : mppi.Action()) EXPECT_TRUE(std::isfinite(a));
+}
+
+// ---------------------------------------------------------------------------------------------
+// The paper's cost terms against hand-computed values
+
+/// A one-sample, one-step trajectory: mean states at t = 0 and 1, zero covariance, given forces.
+runtime::RolloutResult<float> OneStep(const vehicle::State<double>& x0, const vehicle::State<double>& x1,
+                                      const std::array<double, 12>& wheel_forces = {}) {
+  runtime::RolloutResult<float> r;
+  r.samples = 1;
+  r.horizon = 1;
+  r.mean.resize(32);
+  r.cov.assign(20, 0.0f);
+  r.forces.assign(4, 0.0f);
+  r.wheel_forces.assign(12, 0.0f);
+  for (int k = 0; k < 16; ++k) {
+    r.mean[k] = static_cast<float>(x0[k]);
+    r.mean[16 + k] = static_cast<float>(x1[k]);
+  }
+  for (int k = 0; k < 12; ++k) r.wheel_forces[k] = static_cast<float>(wheel_forces[k]);
+  return r;
+}
+
+RzrCostOptions OnlyTerms() {
+  RzrCostOptions o;
+  o.cost_to_go_weight = 0.0;
+  return o;
+}
+
+TEST(CostTerms, ThresholdsAndScalingMatchTheDefinition) {
+  const CostTerm lin{2.0, 1.0, 3.0, false, 10.0};
+  EXPECT_DOUBLE_EQ(lin(0.5), 0.0);
+  EXPECT_DOUBLE_EQ(lin(2.0), 1.0);   // 2 * (1 / 2)
+  EXPECT_DOUBLE_EQ(lin(3.0), 12.0);  // weight + above_max
+  const CostTerm quad{2.0, 1.0, 3.0, true, 10.0};
+  EXPECT_DOUBLE_EQ(quad(2.0), 0.5);  // 2 * (1 / 2)^2
+  EXPECT_TRUE(std::isnan(quad(kNaN)));
+}
+
+TEST(CostTerms, SlipSpeedRolloverAndDistanceOnTheMean) {
+  const vehicle::Params<double> p = vehicle::DefaultParams();
+  RzrCostOptions o = OnlyTerms();
+  o.force_up.weight = o.force_front.weight = o.force_side.weight = 0.0;
+  o.accelerate.weight = o.decelerate.weight = 0.0;
+  RzrCost cost(p, 0.02, o);
+  terrain::GridMap map = OpenMap();
+  cost.SetMap(map);
+  vehicle::State<double> x{};
+  x[vehicle::kVx] = 7.0;
+  x[vehicle::kVy] = 0.4;
+  x[vehicle::kRoll] = 0.2;  // roll limit 6 - 4 * (0.05 / 0.15) = 4.667 m/s
+  x[vehicle::kSteer] = 40.0;
+  const runtime::RolloutResult<float> r = OneStep(x, x);
+  const RzrStepTerms s = cost.ExplainStep(r, 0, 1);
+  // Slip: min(|atan(0.4 / (7 + 1e-3))|, 0.4), quadratic between 0.05 and 0.5, weight 10.
+  const double slip_v = std::min(std::atan(0.4 / 7.001), 0.4);
+  EXPECT_NEAR(s.slip, 10.0 * std::pow((slip_v - 0.05) / 0.45, 2), 1e-4);
+  // Speed: excess 7 - 4.667 over [0, 3], quadratic, weight 5.
+  const double limit = 6.0 - 4.0 * (0.05 / 0.15);
+  EXPECT_NEAR(s.speed, 5.0 * std::pow((7.0 - limit) / 3.0, 2), 1e-3);
+  // Rollover: 1 - metric between 0.3 and 0.8, linear, weight 20.
+  const double metric = vehicle::Rollover(p, x);
+  const double rv = 1.0 - metric;
+  const double expect_roll = rv < 0.3 ? 0.0 : rv >= 0.8 ? 520.0 : 20.0 * (rv - 0.3) / 0.5;
+  EXPECT_NEAR(s.rollover, expect_roll, 1e-3);
+  EXPECT_NEAR(s.distance, std::hypot(7.0, 0.4) * 0.02, 1e-6);
+  EXPECT_NEAR(s.body, 0.0, 1e-9);
+  EXPECT_NEAR(s.total, s.distance * s.risk, 1e-4 * (1.0 + s.total));
+  EXPECT_NEAR(s.risk, s.slip + s.speed + s.rollover, 1e-3) << "zero covariance: every sigma point is the mean";
+  // Negative speed counts five times: v_x = -1 gives excess 5.
+  vehicle::State<double> back{};
+  back[vehicle::kVx] = -1.0;
+  const RzrStepTerms b = cost.ExplainStep(OneStep(back, back), 0, 1);
+  EXPECT_NEAR(b.speed, 5.0 + 50.0, 1e-4) << "excess 5 is at the term's max: weight + above_max";
+  // Uphill pitch (< 0) of 0.55 rad: 8 - 4 * 0.5 = 6 m/s.
+  vehicle::State<double> up{};
+  up[vehicle::kVx] = 7.0;
+  up[vehicle::kPitch] = -0.55;
+  const RzrStepTerms u = cost.ExplainStep(OneStep(up, up), 0, 1);
+  EXPECT_NEAR(u.speed, 5.0 * std::pow(1.0 / 3.0, 2), 1e-3);
+}
+
+TEST(CostTerms, ForceAccelAndMapTerms) {
+  const vehicle::Params<double> p = vehicle::DefaultParams();
+  RzrCost cost(p, 0.02, OnlyTerms());
+  terrain::GridMap map = OpenMap();
+  map.Add(L::kMaxSpeed, 3.0f);
+  AddDisc(map, 0.0, 0.0, 0.6, L::kRisk, 0.5f);  // under the body, not under the wheels
+  cost.SetMap(map);
+  vehicle::State<double> x0{}, x1{};
+  x0[vehicle::kVx] = 2.0;
+  x1[vehicle::kVx] = 2.2;  // 10 m/s^2 over 0.02 s
+  std::array<double, 12> f{};
+  f[2] = 10000.0;   // up, rear-left: (10000 - 6000) / 8000 -> quadratic 0.25
+  f[4 + 1] = -5500.0;  // front, front-right: |F| 5500 -> (2500 / 5000)^2 = 0.25
+  const RzrStepTerms s = cost.ExplainStep(OneStep(x0, x1, f), 0, 1);
+  EXPECT_NEAR(s.force, 0.25 + 0.25, 1e-4);
+  EXPECT_NEAR(s.accel, 0.5 + 10.0, 1e-3) << "10 m/s^2 is above accelerate.max";
+  // Body risk 0.5 (linear over [0, 1], weight 20) times max(|v|, 1) = 2.2.
+  EXPECT_NEAR(s.body, 20.0 * 0.5 * 2.2, 1e-3);
+  EXPECT_NEAR(s.wheel, 0.0, 1e-9);
+  // Map max speed 3 m/s: 2.2 is below it.
+  EXPECT_NEAR(s.speed, 0.0, 1e-9);
+  // A lethal cell under a wheel: lethal_cost * speed scale; the mean hits it, so the sample's cost
+  // is infinite under mean_lethal_is_infinite.
+  const auto wheels = vehicle::WheelQueryPoints(p, x1, 0.32);
+  AddDisc(map, wheels[vehicle::kFrontLeft][0], wheels[vehicle::kFrontLeft][1], 0.2);
+  cost.SetMap(map);
+  const runtime::RolloutResult<float> r = OneStep(x0, x1, f);
+  const RzrStepTerms l = cost.ExplainStep(r, 0, 1);
+  EXPECT_NEAR(l.wheel, 1000.0 * 2.2, 1e-2);
+  EXPECT_TRUE(l.mean_lethal);
+  std::vector<float> costs(1);
+  const std::vector<float> u(3, 0.0f);
+  cost.Evaluate({}, r, u, costs);
+  EXPECT_TRUE(std::isinf(costs[0]));
+  // Outside the map is unknown, hence lethal at the body too.
+  vehicle::State<double> far = x1;
+  far[vehicle::kPx] = 500.0;
+  EXPECT_NEAR(cost.ExplainStep(OneStep(far, far), 0, 1).body, 1000.0 * 2.2, 1e-2);
+}
+
+TEST(CostTerms, RiskMeasureLimitsThroughTheCost) {
+  const vehicle::Params<double> p = vehicle::DefaultParams();
+  terrain::GridMap map = OpenMap();
+  AddDisc(map, 1.0, 0.6, 1.0, L::kRisk, 1.0f);
+  vehicle::State<double> x{};
+  x[vehicle::kVx] = 4.0;
+  runtime::RolloutResult<float> r = OneStep(x, x);
+  // Spread in position and yaw so that the sigma points see different risk.
+  const float P[10] = {0.3f, 0.05f, 0.0f, 0.0f, 0.3f, 0.0f, 0.0f, 0.02f, 0.0f, 0.5f};
+  for (int k = 0; k < 10; ++k) r.cov[10 + k] = P[k];
+  auto explain = [&](belief::RiskMeasure m, double alpha) {
+    RzrCostOptions o = OnlyTerms();
+    o.risk = {m, alpha};
+    RzrCost cost(p, 0.02, o);
+    cost.SetMap(map);
+    return cost.ExplainStep(r, 0, 1);
+  };
+  const RzrStepTerms at1 = explain(belief::RiskMeasure::kCVaR, 1.0);
+  const RzrStepTerms at0 = explain(belief::RiskMeasure::kCVaR, 0.0);
+  const double max = *std::max_element(at1.sigma_costs.begin(), at1.sigma_costs.end());
+  const double mean = std::accumulate(at1.sigma_costs.begin(), at1.sigma_costs.end(), 0.0) / 9.0;
+  ASSERT_GT(max - mean, 1.0) << "the sigma points must disagree for the test to mean anything";
+  EXPECT_NEAR(at1.risk, max, 1e-4 * max);
+  EXPECT_NEAR(at0.risk, mean, 1e-4 * max);
+  EXPECT_NEAR(explain(belief::RiskMeasure::kMean, 0.5).risk, mean, 1e-4 * max);
+  EXPECT_NEAR(explain(belief::RiskMeasure::kMax, 0.5).risk, max, 1e-4 * max);
+  // A larger sigma_point_scale spreads the points further into the risk.
+  RzrCostOptions wide = OnlyTerms();
+  wide.sigma_points.sigma_point_scale = 1.0;
+  RzrCost narrow_cost(p, 0.02, wide);
+  narrow_cost.SetMap(map);
+  EXPECT_NE(narrow_cost.ExplainStep(r, 0, 1).sigma_costs, at1.sigma_costs);
+}
+
+TEST(CostToGoTerminal, IsTheBestTimePointOfTheMean) {
+  const vehicle::Params<double> p = vehicle::DefaultParams();
+  RzrCostOptions o;
+  RzrCost cost(p, 0.02, o);
+  terrain::GridMap map = OpenMap();
+  cost.SetMap(map);
+  cost.SetGoal({40.0, 0.0});
+  vehicle::State<double> a{}, b{};
+  a[vehicle::kPx] = 10.0;
+  b[vehicle::kPx] = 20.0;
+  const runtime::RolloutResult<float> r = OneStep(a, b);
+  EXPECT_NEAR(cost.TerminalCost(r, 0), cost.cost_to_go().At(20.0, 0.0), 1e-4);
+  EXPECT_NEAR(cost.TerminalCost(r, 0), 20.0, 0.6) << "straight-line lattice cost on open ground";
+}
+
+// ---------------------------------------------------------------------------------------------
+// The sigma-point scale and the plan
+
+TEST(BeliefMppi, ALargerSigmaPointScaleKeepsThePlanFartherFromALethalCell) {
+  const runtime::BeliefModel model = runtime::BeliefModel::Load(ModelPath("bline.bdm"));
+  terrain::GridMap map = OpenMap();
+  const Eigen::Vector2d tree(10.0, 0.6);
+  AddDisc(map, tree.x(), tree.y(), 0.6);
+  const BeliefRzrState x = MovingBeliefState(model, 5.0);
+  auto closest = [&](double scale) {
+    BeliefRzrDynamics dyn(model, {2, runtime::Isa::kAuto});
+    RzrCostOptions o;
+    o.sigma_points.sigma_point_scale = scale;
+    RzrCost cost(model.params(), model.config().dt, o, 2);
+    cost.SetMap(map);
+    cost.SetGoal({45.0, 0.0});
+    MppiOptions mo = BeliefMppi(512, 150);
+    mo.threads = 2;
+    mo.lambda = 1.0;
+    mo.initial_control = {0.3, 0.0, 0.0};
+    Mppi<BeliefRzrDynamics, RzrCost> mppi(&dyn, &cost, mo);
+    mppi.SetState(x, 0.0);
+    for (int k = 0; k < 8; ++k) EXPECT_FALSE(mppi.Optimize().safe_stop);
+    const auto& nominal = mppi.NominalTrajectory();
+    double d = 1e9;
+    for (int t = 0; t <= nominal.horizon; ++t)
+      d = std::min(d, std::hypot(nominal.Mean(t, vehicle::kPx, 0) - tree.x(), nominal.Mean(t, vehicle::kPy, 0) - tree.y()));
+    return d;
+  };
+  const double near = closest(0.5), far = closest(3.0);
+  EXPECT_GT(far, near + 0.2) << "scale 0.5: " << near << " m, scale 3: " << far << " m";
+}
+
+// ---------------------------------------------------------------------------------------------
+// Configuration
+
+TEST(Config, TheShippedControllersLoadAndBadFieldsAreNamed) {
+  for (const char* name : {"default.yaml", "bicycle.yaml"}) {
+    const std::string path = std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/controllers/" + name;
+    EXPECT_NO_THROW(LoadControllerConfig(path)) << path;
+  }
+  auto error_of = [](const std::string& text) {
+    try {
+      ParseControllerConfig(text, "bad.yaml");
+    } catch (const io::InputError& e) {
+      return std::string(e.what());
+    }
+    return std::string("no error");
+  };
+  EXPECT_NE(error_of("mppi:\n  lambda: -1\n").find("mppi.lambda"), std::string::npos);
+  EXPECT_NE(error_of("cost:\n  risk:\n    measure: cvarr\n").find("cost.risk.measure"), std::string::npos);
+  EXPECT_NE(error_of("cost:\n  terms:\n    slip: {min: 2, max: 1}\n").find("cost.slip.max"), std::string::npos);
+  EXPECT_NE(error_of("sampling:\n  std_dev: [0.1, -0.2, 0.3]\n").find("std_dev[1]"), std::string::npos);
+  EXPECT_NE(error_of("mppi:\n  lamda: 2\n").find("lamda"), std::string::npos);
+  EXPECT_NE(error_of("cost:\n  sigma_point_scale: 0\n").find("sigma_point_scale"), std::string::npos);
+  // Unreadable files are named.
+  io::TempDir dir("control_test");
+  const std::string missing = (dir.path() / "none.yaml").string();
+  try {
+    LoadControllerConfig(missing);
+    ADD_FAILURE() << "no error";
+  } catch (const io::InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("none.yaml"), std::string::npos);
+  }
+}
+
+}  // namespace
+}  // namespace beliefdrive::control

@@ -1,0 +1,286 @@
+#include "beliefdrive/control/sampling.h"
+
+#include <algorithm>
+#include <cmath>
+#include <complex>
+#include <cstddef>
+#include <numbers>
+#include <stdexcept>
+#include <utility>
+
+#include <fmt/format.h>
+#include <tbb/blocked_range.h>
+#include <tbb/enumerable_thread_specific.h>
+#include <tbb/info.h>
+#include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
+#include <unsupported/Eigen/FFT>
+
+#include "beliefdrive/math/rng.h"
+
+namespace beliefdrive::control {
+
+// Stream layout of one sample (key StreamSeed(seed, iteration, n)): the controls k = 0..U-1 in
+// order, each consuming exactly T Normal() draws (2T stream values), so control k starts at
+// stream value 2kT + 1 whatever the kind:
+//   white:   e_0, ..., e_{T-1};
+//   colored: Re X_0, then (Re X_j, Im X_j) for j = 1 .. ceil(T/2) - 1, then Re X_{T/2} for even T
+//            (1 + 2 (ceil(T/2) - 1) + [T even] = T draws).
+
+namespace {
+
+/// Per thread: the FFT object (kissfft caches its plans per size in it, so it is not shareable),
+/// the half spectrum [T/2 + 1] and one control's unit noise [T].
+struct Workspace {
+  Workspace() {
+    fft.SetFlag(Eigen::FFT<double>::HalfSpectrum);
+    fft.SetFlag(Eigen::FFT<double>::Unscaled);  // the 1/T of the inverse is folded into the amplitudes
+  }
+  Eigen::FFT<double> fft;
+  std::vector<std::complex<double>> spectrum;
+  std::vector<double> noise;
+
+  void Resize(int horizon) {
+    // resize() to the same size keeps the storage: no allocation once the horizon is stable.
+    spectrum.resize(static_cast<std::size_t>(horizon / 2 + 1));
+    noise.resize(static_cast<std::size_t>(horizon));
+  }
+};
+
+/// Limits compared in float, the type of the output, so that every output lies within
+/// [float(u_min), float(u_max)]. NaN stays NaN (both comparisons are false).
+inline float Clamp(float v, float lo, float hi) { return v < lo ? lo : (v > hi ? hi : v); }
+
+}  // namespace
+
+bool SamplingOptions::IsValid(std::string* error) const {
+  auto fail = [&](std::string message) {
+    if (error) *error = std::move(message);
+    return false;
+  };
+  const std::size_t u = std_dev.size();
+  if (u < 1) return fail("std_dev: must hold at least one control (it is empty)");
+  const std::pair<const char*, const std::vector<double>*> others[] = {
+      {"exponent", &exponent}, {"u_min", &u_min}, {"u_max", &u_max}};
+  for (const auto& [name, values] : others)
+    if (values->size() != u)
+      return fail(fmt::format("{}: holds {} entries, std_dev holds {} (one per control)", name, values->size(), u));
+  for (std::size_t k = 0; k < u; ++k) {
+    if (!std::isfinite(std_dev[k]) || std_dev[k] < 0.0)
+      return fail(fmt::format("std_dev[{}]: must be finite and >= 0, got {}", k, std_dev[k]));
+    if (!std::isfinite(exponent[k]) || exponent[k] < 0.0)
+      return fail(fmt::format("exponent[{}]: must be finite and >= 0, got {}", k, exponent[k]));
+    if (!std::isfinite(u_min[k])) return fail(fmt::format("u_min[{}]: must be finite, got {}", k, u_min[k]));
+    if (!std::isfinite(u_max[k])) return fail(fmt::format("u_max[{}]: must be finite, got {}", k, u_max[k]));
+    if (u_min[k] > u_max[k])
+      return fail(fmt::format("u_min[{}]: must be <= u_max[{}], got {} > {}", k, k, u_min[k], u_max[k]));
+  }
+  if (!std::isfinite(f_min)) return fail(fmt::format("f_min: must be finite, got {}", f_min));
+  if (!(offset_decay >= 0.0 && offset_decay <= 1.0))
+    return fail(fmt::format("offset_decay: must be in [0, 1], got {}", offset_decay));
+  if (!(zero_mean_fraction >= 0.0 && zero_mean_fraction <= 1.0))
+    return fail(fmt::format("zero_mean_fraction: must be in [0, 1], got {}", zero_mean_fraction));
+  if (!std::isfinite(dt) || dt <= 0.0) return fail(fmt::format("dt: must be finite and > 0, got {}", dt));
+  return true;
+}
+
+struct ControlSampler::Impl {
+  /// Horizon the amplitudes were built for (0: none yet).
+  int horizon = 0;
+  /// [U][T/2 + 1]: amplitude of bin j of control k, with the sqrt(2) of the real-only bins and the
+  /// normalisation to unit variance folded in (Build). Empty for white noise.
+  std::vector<std::vector<double>> amplitude;
+  tbb::enumerable_thread_specific<Workspace> workspaces;
+  std::unique_ptr<tbb::task_arena> arena;
+  int arena_threads = 0;
+
+  /// Builds the amplitudes for horizon T (only when T changes; allocates then).
+  ///
+  /// Bin j (f_j = j / (T dt)) has the power-law amplitude a_j = r_j^(-beta/2), r_j = max(1, f_j /
+  /// f_lo), f_lo = f_min or 1/(T dt), r_0 = 1 (f = 0 is always raised); scaling all a_j by f_lo^(-beta/2)
+  /// changes nothing after normalisation and keeps a_j <= 1 with a_0 = 1, so the sum below can
+  /// neither overflow nor vanish. The real-only bins (f = 0 and, for even T, Nyquist) get X_j =
+  /// sqrt(2) a_j z and the others a_j (z1 + i z2), so E|X_j|^2 = 2 a_j^2 for every j (the
+  /// `colorednoise` convention). The unscaled inverse x_t = sum over the full Hermitian spectrum of
+  /// X_j e^(2 pi i j t / T) then has, at every t, the variance 2 S with S = a_0^2 + 2 sum_interior
+  /// a_j^2 + a_Nyq^2 (each bin counted as often as it occurs in the full spectrum). That is the
+  /// python package's sqrt(2 S) / T for the 1/T-scaled inverse, with f = 0 and Nyquist weighted
+  /// correctly; multiplying every X_j by 1 / sqrt(2 S) gives unit variance.
+  void Build(const SamplingOptions& o, int T) {
+    if (T == horizon) return;
+    horizon = T;
+    amplitude.clear();
+    if (o.kind != NoiseKind::kColored) return;
+    const int bins = T / 2 + 1;
+    const bool even = T % 2 == 0;
+    // T dt f_lo, so that f_j / f_lo = j / tf (exactly j for the default f_lo = 1 / (T dt)).
+    const double tf = o.f_min > 0.0 ? static_cast<double>(T) * o.dt * o.f_min : 1.0;
+    amplitude.assign(static_cast<std::size_t>(o.controls()), std::vector<double>(static_cast<std::size_t>(bins)));
+    for (int k = 0; k < o.controls(); ++k) {
+      std::vector<double>& a = amplitude[static_cast<std::size_t>(k)];
+      const double beta = o.exponent[static_cast<std::size_t>(k)];
+      double sum = 0.0;
+      for (int j = 0; j < bins; ++j) {
+        const double r = j == 0 ? 1.0 : std::max(1.0, j / tf);
+        a[static_cast<std::size_t>(j)] = std::pow(r, -0.5 * beta);
+        const bool real_only = j == 0 || (even && j == T / 2);
+        sum += (real_only ? 1.0 : 2.0) * a[static_cast<std::size_t>(j)] * a[static_cast<std::size_t>(j)];
+      }
+      const double c = 1.0 / std::sqrt(2.0 * sum);
+      for (int j = 0; j < bins; ++j) {
+        const bool real_only = j == 0 || (even && j == T / 2);
+        a[static_cast<std::size_t>(j)] *= real_only ? std::numbers::sqrt2 * c : c;
+      }
+    }
+  }
+
+  /// The unit noise of control k (horizon T, Build(T) done) from the rng's current position into
+  /// ws.noise, consuming T Normal() draws (the stream layout at the top of the file).
+  void Draw(const SamplingOptions& o, int k, int T, math::Rng& rng, Workspace& ws) const {
+    ws.Resize(T);
+    double* e = ws.noise.data();
+    if (o.kind == NoiseKind::kGaussian) {
+      for (int t = 0; t < T; ++t) e[t] = rng.Normal();
+      return;
+    }
+    const std::vector<double>& a = amplitude[static_cast<std::size_t>(k)];
+    const int bins = T / 2 + 1;
+    const bool even = T % 2 == 0;
+    std::complex<double>* x = ws.spectrum.data();
+    x[0] = {a[0] * rng.Normal(), 0.0};
+    for (int j = 1; j < bins; ++j) {
+      const double aj = a[static_cast<std::size_t>(j)];
+      if (even && j == T / 2) {
+        x[j] = {aj * rng.Normal(), 0.0};
+      } else {
+        const double re = aj * rng.Normal();
+        x[j] = {re, aj * rng.Normal()};
+      }
+    }
+    if (T == 1) {
+      e[0] = x[0].real();  // the DC bin alone: no FFT for the trivial size
+      return;
+    }
+    ws.fft.inv(e, x, T);
+  }
+
+  /// An arena of min(threads, the machine's default concurrency) (more only oversubscribes, and
+  /// TBB warns about it); made again only when that changes.
+  tbb::task_arena& Arena(int threads) {
+    threads = std::min(threads, tbb::info::default_concurrency());
+    if (!arena || arena_threads != threads) {
+      arena = std::make_unique<tbb::task_arena>(threads);
+      arena_threads = threads;
+    }
+    return *arena;
+  }
+};
+
+ControlSampler::ControlSampler(SamplingOptions options) : options_(std::move(options)) {
+  std::string error;
+  if (!options_.IsValid(&error)) throw std::invalid_argument(error);
+  impl_ = std::make_unique<Impl>();
+}
+
+ControlSampler::~ControlSampler() = default;
+ControlSampler::ControlSampler(ControlSampler&&) noexcept = default;
+ControlSampler& ControlSampler::operator=(ControlSampler&&) noexcept = default;
+
+int ControlSampler::ZeroMeanSamples(int samples) const {
+  if (samples <= 1) return 0;
+  // The 1e-9 absorbs the rounding of products such as 0.29 * 100 = 28.999999999999996.
+  const double n = std::floor(options_.zero_mean_fraction * (samples - 1) + 1e-9);
+  return std::clamp(static_cast<int>(n), 0, samples - 1);
+}
+
+void ControlSampler::Sample(std::span<const float> nominal, int samples, int horizon, uint64_t seed, uint64_t iteration,
+                            std::span<float> out, int threads) {
+  const int U = options_.controls();
+  if (samples < 1 || horizon < 1)
+    throw std::invalid_argument(
+        fmt::format("ControlSampler::Sample: samples ({}) and horizon ({}) must be >= 1", samples, horizon));
+  if (threads < 1)
+    throw std::invalid_argument(fmt::format("ControlSampler::Sample: threads ({}) must be >= 1", threads));
+  const std::size_t step = static_cast<std::size_t>(horizon) * U;  // values per sample
+  if (nominal.size() != step)
+    throw std::invalid_argument(
+        fmt::format("ControlSampler::Sample: nominal holds {} values, [horizon {}][{}] needs {}", nominal.size(),
+                    horizon, U, step));
+  if (out.size() != step * static_cast<std::size_t>(samples))
+    throw std::invalid_argument(
+        fmt::format("ControlSampler::Sample: out holds {} values, [samples {}][horizon {}][{}] needs {}", out.size(),
+                    samples, horizon, U, step * static_cast<std::size_t>(samples)));
+
+  Impl& impl = *impl_;
+  impl.Build(options_, horizon);
+  const SamplingOptions& o = options_;
+  const int zero_mean = ZeroMeanSamples(samples);
+  const double decay = o.remove_initial_offset ? o.offset_decay : 0.0;
+
+  auto run = [&](int n0, int n1) {
+    Workspace& ws = impl.workspaces.local();
+    for (int n = n0; n < n1; ++n) {
+      float* v = out.data() + static_cast<std::size_t>(n) * step;
+      if (n == 0) {
+        std::copy(nominal.begin(), nominal.end(), v);
+        continue;
+      }
+      const bool noise_only = n <= zero_mean;
+      math::Rng rng(math::StreamSeed(seed, iteration, static_cast<uint64_t>(n)));
+      for (int k = 0; k < U; ++k) {
+        impl.Draw(o, k, horizon, rng, ws);
+        const double* e = ws.noise.data();
+        const double sd = o.std_dev[static_cast<std::size_t>(k)];
+        const float lo = static_cast<float>(o.u_min[static_cast<std::size_t>(k)]);
+        const float hi = static_cast<float>(o.u_max[static_cast<std::size_t>(k)]);
+        const double e0 = o.remove_initial_offset ? e[0] : 0.0;
+        double p = 1.0;  // decay^t
+        for (int t = 0; t < horizon; ++t) {
+          const std::size_t i = static_cast<std::size_t>(t) * U + k;
+          const double noise = sd * (e[t] - e0 * p);
+          p *= decay;
+          if (noise_only) {
+            v[i] = Clamp(static_cast<float>(noise), lo, hi);
+          } else {
+            const double base = nominal[i];
+            const float value = static_cast<float>(base + noise);
+            // A non-finite nominal entry stays non-finite (NaN stays NaN, +-Inf is not clamped), so
+            // the controller's non-finite check sees it.
+            v[i] = std::isfinite(base) ? Clamp(value, lo, hi) : value;
+          }
+        }
+      }
+    }
+  };
+  if (threads == 1) {
+    run(0, samples);
+  } else {
+    impl.Arena(threads).execute([&] {
+      tbb::parallel_for(tbb::blocked_range<int>(0, samples, 8),
+                        [&](const tbb::blocked_range<int>& range) { run(range.begin(), range.end()); });
+    });
+  }
+}
+
+void ControlSampler::UnitNoise(int control, int horizon, uint64_t key, std::span<double> out) {
+  if (control < 0 || control >= options_.controls())
+    throw std::invalid_argument(
+        fmt::format("ControlSampler::UnitNoise: control {} is not in [0, {})", control, options_.controls()));
+  if (horizon < 1)
+    throw std::invalid_argument(fmt::format("ControlSampler::UnitNoise: horizon ({}) must be >= 1", horizon));
+  if (out.size() != static_cast<std::size_t>(horizon))
+    throw std::invalid_argument(
+        fmt::format("ControlSampler::UnitNoise: out holds {} values, the horizon is {}", out.size(), horizon));
+  Impl& impl = *impl_;
+  impl.Build(options_, horizon);
+  math::Rng rng(key);
+  // Skip the draws of controls 0..control-1 (T Normal() draws = 2T stream values each), so this is
+  // exactly the noise Sample() uses for this control in the sample whose stream key is `key`.
+  const uint64_t skip = 2ull * static_cast<uint64_t>(horizon) * static_cast<uint64_t>(control);
+  for (uint64_t i = 0; i < skip; ++i) rng();
+  Workspace& ws = impl.workspaces.local();
+  impl.Draw(options_, control, horizon, rng, ws);
+  std::copy(ws.noise.begin(), ws.noise.end(), out.begin());
+}
+
+}  // namespace beliefdrive::control
