@@ -42,6 +42,8 @@ bench: build
 	@if [ -x build/native/bench/terrain_bench ]; then build/native/bench/terrain_bench --benchmark_counters_tabular=true; fi
 	@if [ -x build/native/bench/plant_bench ]; then build/native/bench/plant_bench --benchmark_counters_tabular=true; fi
 	build/release/apps/beliefdrive/beliefdrive bench model --samples 2048 --horizon 250
+	build/release/apps/beliefdrive/beliefdrive bench control --samples 2048 --horizon 250
+	build/release/apps/beliefdrive/beliefdrive bench control --dynamics bicycle --samples 4096 --horizon 250
 
 format:
 	find include src apps bench -name '*.h' -o -name '*.cc' | xargs clang-format -i

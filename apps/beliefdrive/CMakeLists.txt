@@ -24,6 +24,8 @@ if(BELIEFDRIVE_BUILD_TESTS)
            ${CMAKE_CURRENT_BINARY_DIR}/cli_test_work)
   add_test(NAME runtime_cli_test COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/runtime_cli_test.sh $<TARGET_FILE:beliefdrive>
            ${CMAKE_CURRENT_BINARY_DIR}/runtime_cli_test_work ${PROJECT_SOURCE_DIR})
+  add_test(NAME control_cli_test COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/control_cli_test.sh $<TARGET_FILE:beliefdrive>
+           ${CMAKE_CURRENT_BINARY_DIR}/control_cli_test_work ${PROJECT_SOURCE_DIR})
   add_test(NAME world_cli_test COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/world_cli_test.sh $<TARGET_FILE:beliefdrive>
            ${CMAKE_CURRENT_BINARY_DIR}/world_cli_test_work)
 endif()

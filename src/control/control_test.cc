@@ -460,6 +460,67 @@ TEST(CostToGoTerminal, IsTheBestTimePointOfTheMean) {
   EXPECT_NEAR(cost.TerminalCost(r, 0), 20.0, 0.6) << "straight-line lattice cost on open ground";
 }
 
+TEST(CostKernel, EveryIsaAndThreadCountMatchTheScalarTerms) {
+  const runtime::BeliefModel model = runtime::BeliefModel::Load(ModelPath("bline.bdm"));
+  const terrain::GridMap scene = BenchmarkScene(4);
+  const runtime::TerrainView view(scene);
+  BeliefRzrDynamics dyn(model, {1, runtime::Isa::kAuto});
+  dyn.set_terrain(&view);
+  BeliefRzrState x = MovingBeliefState(model, 6.0);
+  x.x[vehicle::kPx] = kSceneStartX + 30.0;  // into the grove: trees, bushes, the speed limit
+  x.history = runtime::SteadyHistory(model, x.x, x.init_control);
+  const int N = 37, T = 120;  // not a multiple of any register width
+  SamplingOptions so;
+  ControlSampler sampler(so);
+  std::vector<float> nominal(T * 3, 0.0f), controls(static_cast<std::size_t>(N) * T * 3);
+  for (int t = 0; t < T; ++t) nominal[t * 3] = 0.4f;
+  sampler.Sample(nominal, N, T, 11, 0, controls);
+  runtime::RolloutResult<float> traj;
+  dyn.Rollout(x, controls, N, T, &traj);
+  std::vector<float> reference;
+  for (runtime::Isa isa : {runtime::Isa::kSse2, runtime::Isa::kAvx2, runtime::Isa::kAvx512}) {
+    if (!runtime::IsaSupported(isa)) continue;
+    for (int threads : {1, 2}) {
+      RzrCost cost(model.params(), model.config().dt, {}, threads, isa);
+      cost.SetMap(scene);
+      cost.SetGoal({kSceneGoalX, 0.0});
+      std::vector<float> costs(N);
+      cost.Evaluate(x, traj, controls, costs);
+      if (reference.empty()) {
+        // The scalar path (ExplainStep) summed over the steps, plus the terminal cost.
+        int finite = 0;
+        for (int n = 0; n < N; ++n) {
+          double sum = 0.0;
+          bool crashed = false;
+          for (int t = 1; t <= T; ++t) {
+            const RzrStepTerms s = cost.ExplainStep(traj, n, t);
+            sum += s.total;
+            crashed = crashed || s.mean_lethal;
+          }
+          const double expect = crashed ? std::numeric_limits<double>::infinity() : sum + cost.TerminalCost(traj, n);
+          if (std::isinf(expect)) {
+            EXPECT_TRUE(std::isinf(costs[n])) << n;
+          } else {
+            ++finite;
+            EXPECT_NEAR(costs[n], expect, 1e-4 * (1.0 + std::abs(expect))) << "sample " << n;
+          }
+        }
+        EXPECT_GT(finite, N / 2);
+        reference = costs;
+      } else {
+        for (int n = 0; n < N; ++n) {
+          if (std::isinf(reference[n])) {
+            EXPECT_TRUE(std::isinf(costs[n])) << runtime::IsaName(isa) << " sample " << n;
+          } else {
+            EXPECT_NEAR(costs[n], reference[n], 1e-4 * (1.0 + std::abs(reference[n])))
+                << runtime::IsaName(isa) << " threads " << threads << " sample " << n;
+          }
+        }
+      }
+    }
+  }
+}
+
 // ---------------------------------------------------------------------------------------------
 // The sigma-point scale and the plan
 

@@ -17,12 +17,17 @@
 #include <unsupported/Eigen/FFT>
 
 #include "beliefdrive/math/rng.h"
+#include "beliefdrive/runtime/belief_model.h"
+#include "normal_kernel.h"
 
 namespace beliefdrive::control {
 
 // Stream layout of one sample (key StreamSeed(seed, iteration, n)): the controls k = 0..U-1 in
-// order, each consuming exactly T Normal() draws (2T stream values), so control k starts at
-// stream value 2kT + 1 whatever the kind:
+// order, each drawing T standard normals z_0 .. z_{T-1} from P = ceil(T/2) stream-value pairs
+// (2P values), so control k starts at stream value 2kP + 1 whatever the kind. Pair p gives both
+// Box-Muller outputs in float (normal_kernel.h: half the transcendental calls of
+// math::Rng::Normal, vectorised, on the widest ISA the CPU has; results are bit-identical for a
+// seed on one machine, and agree across ISAs to float rounding). The normals are used in the order:
 //   white:   e_0, ..., e_{T-1};
 //   colored: Re X_0, then (Re X_j, Im X_j) for j = 1 .. ceil(T/2) - 1, then Re X_{T/2} for even T
 //            (1 + 2 (ceil(T/2) - 1) + [T even] = T draws).
@@ -38,12 +43,13 @@ struct Workspace {
   }
   Eigen::FFT<double> fft;
   std::vector<std::complex<double>> spectrum;
-  std::vector<double> noise;
+  std::vector<double> noise, normals;
 
   void Resize(int horizon) {
     // resize() to the same size keeps the storage: no allocation once the horizon is stable.
     spectrum.resize(static_cast<std::size_t>(horizon / 2 + 1));
     noise.resize(static_cast<std::size_t>(horizon));
+    normals.resize(static_cast<std::size_t>(horizon));
   }
 };
 
@@ -90,6 +96,10 @@ struct ControlSampler::Impl {
   /// [U][T/2 + 1]: amplitude of bin j of control k, with the sqrt(2) of the real-only bins and the
   /// normalisation to unit variance folded in (Build). Empty for white noise.
   std::vector<std::vector<double>> amplitude;
+  /// The normals kernel of the widest ISA this CPU runs.
+  detail::NormalFillFn normals = runtime::BestIsa() == runtime::Isa::kAvx512 ? detail::NormalsAvx512()
+                                 : runtime::BestIsa() == runtime::Isa::kAvx2 ? detail::NormalsAvx2()
+                                                                             : detail::NormalsSse2();
   tbb::enumerable_thread_specific<Workspace> workspaces;
   std::unique_ptr<tbb::task_arena> arena;
   int arena_threads = 0;
@@ -140,21 +150,24 @@ struct ControlSampler::Impl {
     ws.Resize(T);
     double* e = ws.noise.data();
     if (o.kind == NoiseKind::kGaussian) {
-      for (int t = 0; t < T; ++t) e[t] = rng.Normal();
+      normals(rng, e, T);
       return;
     }
+    double* z = ws.normals.data();
+    normals(rng, z, T);
     const std::vector<double>& a = amplitude[static_cast<std::size_t>(k)];
     const int bins = T / 2 + 1;
     const bool even = T % 2 == 0;
     std::complex<double>* x = ws.spectrum.data();
-    x[0] = {a[0] * rng.Normal(), 0.0};
+    int next = 0;
+    x[0] = {a[0] * z[next++], 0.0};
     for (int j = 1; j < bins; ++j) {
       const double aj = a[static_cast<std::size_t>(j)];
       if (even && j == T / 2) {
-        x[j] = {aj * rng.Normal(), 0.0};
+        x[j] = {aj * z[next++], 0.0};
       } else {
-        const double re = aj * rng.Normal();
-        x[j] = {re, aj * rng.Normal()};
+        const double re = aj * z[next++];
+        x[j] = {re, aj * z[next++]};
       }
     }
     if (T == 1) {
@@ -274,9 +287,9 @@ void ControlSampler::UnitNoise(int control, int horizon, uint64_t key, std::span
   Impl& impl = *impl_;
   impl.Build(options_, horizon);
   math::Rng rng(key);
-  // Skip the draws of controls 0..control-1 (T Normal() draws = 2T stream values each), so this is
-  // exactly the noise Sample() uses for this control in the sample whose stream key is `key`.
-  const uint64_t skip = 2ull * static_cast<uint64_t>(horizon) * static_cast<uint64_t>(control);
+  // Skip the draws of controls 0..control-1 (2 ceil(T/2) stream values each), so this is exactly
+  // the noise Sample() uses for this control in the sample whose stream key is `key`.
+  const uint64_t skip = 2ull * static_cast<uint64_t>((horizon + 1) / 2) * static_cast<uint64_t>(control);
   for (uint64_t i = 0; i < skip; ++i) rng();
   Workspace& ws = impl.workspaces.local();
   impl.Draw(options_, control, horizon, rng, ws);

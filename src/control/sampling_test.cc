@@ -52,13 +52,46 @@ float At(const std::vector<float>& out, int T, int n, int t, int k) {
   return out[(static_cast<std::size_t>(n) * T + t) * 3 + k];
 }
 
+/// The stream's normals as normal_kernel.h documents them: pair p of stream values gives the 24-bit
+/// uniforms u1 in (0, 1], u2 in [0, 1) and r cos(2 pi u2), r sin(2 pi u2), r = sqrt(-2 log u1), in
+/// double here (the kernel computes in float: agreement to float rounding, ~1e-6).
+class ReferenceNormals {
+ public:
+  ReferenceNormals(uint64_t key, int T, int skip_controls) : rng_(key), T_(T) {
+    for (int i = 0; i < skip_controls * 2 * ((T + 1) / 2); ++i) rng_();
+  }
+  /// The next normal of the current control; a control of odd T discards its last sine.
+  double Next() {
+    if (used_ == T_) {  // a new control starts on a fresh pair
+      used_ = 0;
+      have_ = false;
+    }
+    ++used_;
+    if (have_) {
+      have_ = false;
+      return sine_;
+    }
+    const double u1 = 1.0 - static_cast<double>(rng_() >> 40) * 0x1p-24, u2 = static_cast<double>(rng_() >> 40) * 0x1p-24;
+    const double r = std::sqrt(-2.0 * std::log(u1));
+    sine_ = r * std::sin(2.0 * kPi * u2);
+    have_ = true;
+    return r * std::cos(2.0 * kPi * u2);
+  }
+
+ private:
+  math::Rng rng_;
+  int T_;
+  int used_ = 0;
+  bool have_ = false;
+  double sine_ = 0.0;
+};
+
 /// The spec of the file comment written out with a direct O(T^2) inverse DFT: amplitudes
 /// max(1, f_j / f_lo)^(-beta/2), X_0 and X_Nyquist = sqrt(2) a z (real), X_j = a (z1 + i z2), drawn
-/// in that order from Rng(key) after skipping `control` * T normals, x_t = sum over the full
+/// in that order from the stream's normals (ReferenceNormals) after `control` controls, x_t = sum over the full
 /// Hermitian spectrum of X_j e^(2 pi i j t / T), divided by its analytic standard deviation.
 std::vector<double> ReferenceColored(double beta, double f_min, double dt, int control, int T, uint64_t key) {
-  math::Rng rng(key);
-  for (int i = 0; i < control * T; ++i) rng.Normal();
+  ReferenceNormals rng(key, T, control);
   const int bins = T / 2 + 1;
   const bool even = T % 2 == 0;
   const double f_lo = f_min > 0.0 ? f_min : 1.0 / (T * dt);
@@ -69,11 +102,11 @@ std::vector<double> ReferenceColored(double beta, double f_min, double dt, int c
     const double a = std::pow(f / f_lo, -beta / 2.0);
     const bool real_only = j == 0 || (even && j == T / 2);
     if (real_only) {
-      X[j] = std::numbers::sqrt2 * a * rng.Normal();
+      X[j] = std::numbers::sqrt2 * a * rng.Next();
       var += 2.0 * a * a;
     } else {
-      const double re = a * rng.Normal();
-      X[j] = {re, a * rng.Normal()};
+      const double re = a * rng.Next();
+      X[j] = {re, a * rng.Next()};
       X[T - j] = std::conj(X[j]);
       var += 4.0 * a * a;
     }
@@ -101,23 +134,24 @@ TEST(ControlSampler, ColoredNoiseMatchesTheDirectInverseDft) {
         s.UnitNoise(k, T, key, e);
         const std::vector<double> ref = ReferenceColored(o.exponent[k], f_min, o.dt, k, T, key);
         for (int t = 0; t < T; ++t)
-          ASSERT_NEAR(e[t], ref[t], 1e-10) << "T " << T << " control " << k << " t " << t << " f_min " << f_min;
+          ASSERT_NEAR(e[t], ref[t], 2e-5) << "T " << T << " control " << k << " t " << t << " f_min " << f_min;
       }
     }
   }
 }
 
 TEST(ControlSampler, WhiteNoiseIsTheStreamsNormals) {
-  // kGaussian: control k of the sample with key K is Normal() draws k*T .. k*T + T - 1 of Rng(K).
+  // kGaussian: control k of the sample with key K is the stream's normals of that control (both
+  // Box-Muller outputs of each pair), to the accuracy of xsimd's log/sin/cos against libm's.
   ControlSampler s(Unclamped(NoiseKind::kGaussian));
-  const int T = 37;
-  const uint64_t key = math::StreamSeed(3, 4, 5);
-  for (int k = 0; k < 3; ++k) {
-    math::Rng rng(key);
-    for (int i = 0; i < k * T; ++i) rng.Normal();
-    std::vector<double> e(T);
-    s.UnitNoise(k, T, key, e);
-    for (int t = 0; t < T; ++t) EXPECT_EQ(e[t], rng.Normal()) << k << " " << t;
+  for (int T : {37, 40}) {
+    const uint64_t key = math::StreamSeed(3, 4, 5);
+    for (int k = 0; k < 3; ++k) {
+      ReferenceNormals rng(key, T, k);
+      std::vector<double> e(T);
+      s.UnitNoise(k, T, key, e);
+      for (int t = 0; t < T; ++t) EXPECT_NEAR(e[t], rng.Next(), 4e-6) << k << " " << t;
+    }
   }
 }
 

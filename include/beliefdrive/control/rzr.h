@@ -176,8 +176,13 @@ class RzrCost {
   /// @param geometry vehicle geometry (wheel positions, CG height, track) for the query points and
   ///        the rollover metric; usually the model's params().
   /// @param dt the model's step [s] (d_t and the acceleration).
-  /// @throws std::invalid_argument (IsValid's message) for invalid options, dt <= 0, threads < 1.
-  RzrCost(const vehicle::Params<double>& geometry, double dt, RzrCostOptions options, int threads = 1);
+  /// @param isa the cost kernel's instruction set (kAuto: the widest the CPU has); the same ISA
+  ///        choice as the rollout's, compiled per ISA and chosen at run time.
+  /// @throws std::invalid_argument (IsValid's message) for invalid options, dt <= 0, threads < 1,
+  ///         or an ISA the CPU lacks.
+  RzrCost(const vehicle::Params<double>& geometry, double dt, RzrCostOptions options, int threads = 1,
+          runtime::Isa isa = runtime::Isa::kAuto);
+  runtime::Isa isa() const { return isa_; }
   ~RzrCost();
 
   const RzrCostOptions& options() const { return options_; }
@@ -208,6 +213,7 @@ class RzrCost {
   std::unique_ptr<Impl> impl_;
   bool has_goal_ = false;
   Eigen::Vector2d goal_{0.0, 0.0};
+  runtime::Isa isa_ = runtime::Isa::kSse2;
 };
 
 }  // namespace beliefdrive::control

@@ -31,7 +31,9 @@
 // gives such samples infinite cost).
 //
 // Determinism: sample n of iteration i draws from the stream math::StreamSeed(seed, i, n), so the
-// result is the same bit for bit for a (seed, iteration), whatever the thread count.
+// result is the same bit for bit for a (seed, iteration), whatever the thread count. The normals
+// are both outputs of a float Box-Muller pair, computed by the widest kernel the CPU runs
+// (normal_kernel.h): machines with different instruction sets agree to float rounding.
 #pragma once
 
 #include <cstdint>

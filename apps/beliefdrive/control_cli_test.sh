@@ -1,0 +1,60 @@
+#!/usr/bin/env bash
+# End-to-end checks of `beliefdrive bench control`: the JSON contract on small runs of both
+# dynamics, and controller files with a bad field rejected with a non-zero exit naming the field.
+# Usage: control_cli_test.sh BELIEFDRIVE_BINARY WORK_DIR SOURCE_DIR
+set -euo pipefail
+BIN=$1
+WORK=$2
+SRC=$3
+rm -rf "$WORK" && mkdir -p "$WORK" && cd "$WORK"
+PY=/usr/bin/python3
+failures=0
+fail() { echo "FAIL: $*"; failures=$((failures + 1)); }
+
+check_json() {  # file samples horizon dynamics
+  $PY - "$@" <<'PYEOF'
+import json, sys
+path, samples, horizon, dynamics = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+d = json.load(open(path))
+for key in ["samples", "horizon", "median_iteration_ms", "p99_iteration_ms", "sample_steps_per_s", "sampling_ms",
+            "rollout_ms", "cost_ms", "update_ms", "peak_gflops", "seed", "dynamics"]:
+    assert key in d, key
+assert d["samples"] == samples and d["horizon"] == horizon and d["dynamics"] == dynamics, d
+assert 0 < d["median_iteration_ms"] <= d["p99_iteration_ms"], d
+assert d["sample_steps_per_s"] > 0 and d["peak_gflops"] > 0, d
+assert d["safe_stops"] == 0, d
+PYEOF
+}
+
+"$BIN" bench control --samples 64 --horizon 40 --iterations 2 --threads 1 --json > belief.json || fail "bench control --json"
+check_json belief.json 64 40 belief || fail "belief JSON fields"
+"$BIN" bench control --dynamics bicycle --samples 128 --horizon 50 --iterations 2 --json > bicycle.json \
+  || fail "bench control --dynamics bicycle"
+check_json bicycle.json 128 50 bicycle || fail "bicycle JSON fields"
+"$BIN" bench control --controller "$SRC/configs/controllers/default.yaml" --samples 32 --horizon 20 --iterations 1 \
+  > text.txt || fail "shipped controller"
+grep -q "median" text.txt || fail "text report"
+
+# Bad controller files: each exits non-zero and names the field.
+printf 'mppi:\n  lambda: -2.0\n' > negative_lambda.yaml
+printf 'cost:\n  risk:\n    measure: cvarr\n' > unknown_risk.yaml
+printf 'sampling:\n  std_dev: [0.1, 0.2]\n' > short_std.yaml
+printf 'mppi:\n  lamda: 2.0\n' > misspelt.yaml
+for case in "negative_lambda.yaml:mppi.lambda" "unknown_risk.yaml:cost.risk.measure" "short_std.yaml:std_dev" \
+            "misspelt.yaml:lamda"; do
+  file=${case%%:*}
+  field=${case#*:}
+  set +e; "$BIN" bench control --controller "$file" --samples 8 --horizon 5 --iterations 1 2> err.txt > /dev/null; rc=$?; set -e
+  [ "$rc" -ne 0 ] || fail "$file accepted"
+  grep -q "$field" err.txt || fail "$file: message does not name $field: $(cat err.txt)"
+  grep -q "$file" err.txt || fail "$file: message does not name the file: $(cat err.txt)"
+done
+set +e; "$BIN" bench control --dynamics tank --samples 8 --horizon 5 2> err.txt > /dev/null; rc=$?; set -e
+[ "$rc" -ne 0 ] || fail "unknown --dynamics accepted"
+grep -q "tank" err.txt || fail "unknown --dynamics not named"
+
+if [ "$failures" -ne 0 ]; then
+  echo "control_cli_test: $failures failure(s)"
+  exit 1
+fi
+echo "control_cli_test: all checks passed"

@@ -1,0 +1,9 @@
+// The control kernels for sse2: the RzrCost block costs (rzr_kernel.h) and the sampler's normals
+// (normal_kernel.h). The compile flags are set in CMakeLists.txt.
+#include "normal_kernel.h"
+#include "rzr_kernel.h"
+
+namespace beliefdrive::control::detail {
+BlockCostFn BlockCostsSse2() { return &BlockCosts<xsimd::sse2>; }
+NormalFillFn NormalsSse2() { return &FillNormals<xsimd::sse2>; }
+}  // namespace beliefdrive::control::detail

@@ -1,0 +1,333 @@
+// The per-sample-block cost kernel of RzrCost (rzr.h), compiled once per instruction set
+// (rzr_sse2.cc, rzr_avx2.cc, rzr_avx512.cc) and chosen at run time like the rollout kernels, and
+// once for float (rzr.cc: ExplainStep). Everything templated lives in an anonymous namespace, so
+// each translation unit keeps its own copy compiled with its own flags (no ODR mixing of ISAs).
+#pragma once
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <type_traits>
+#include <vector>
+
+#include <xsimd/xsimd.hpp>
+
+#include "beliefdrive/belief/risk.h"
+#include "beliefdrive/belief/sigma_points.h"
+#include "beliefdrive/control/rzr.h"
+#include "beliefdrive/vehicle/model.h"
+
+namespace beliefdrive::control::detail {
+
+inline constexpr int kSigma = static_cast<int>(belief::kNumSigmaPoints<4>);
+
+/// One packed map cell (16 bytes): what the cost reads at a query point. The lethal flags and the
+/// risk share one code, -1 for lethal or unknown, else the risk (>= 0), so a query is one gather.
+struct CostCell {
+  float body_code, wheel_code, max_speed, trail;
+};
+constexpr int kCellFloats = 4;
+enum CellField : int { kBodyCode = 0, kWheelCode, kCellMaxSpeed, kCellTrail };
+
+/// The packed perceived map and the cost's constants, shared read-only by the kernels.
+struct CostMapData {
+  std::vector<CostCell> cells;  ///< column-major (i + j * size_x), as the grid map
+  std::vector<float> heading;   ///< trail heading per cell [rad] (NaN: none); empty without the layer
+  int size_x = 0, size_y = 0;
+  double top_x = 0.0, top_y = 0.0, inv_res = 1.0;  ///< +x,+y corner [m], 1 / resolution [1/m]
+  float default_max_speed = 13.4f;  ///< [m/s] where the map has no limit
+  float dt = 0.02f;                 ///< [s]
+  RzrCostOptions options;
+  vehicle::Params<double> geometry;
+  bool has_goal = false;
+  Eigen::Vector2d goal{0.0, 0.0};
+};
+
+/// Cost of the running terms (sum over t, +inf for a lethal mean when configured) of samples
+/// [n_begin, n_end) into costs[n]; the terminal cost is added by the caller.
+using BlockCostFn = void (*)(const CostMapData&, const runtime::RolloutResult<float>&, int n_begin, int n_end,
+                             float* costs);
+BlockCostFn BlockCostsSse2();
+BlockCostFn BlockCostsAvx2();
+BlockCostFn BlockCostsAvx512();
+
+namespace {
+
+constexpr float kInf = std::numeric_limits<float>::infinity();
+
+inline CostCell UnknownCell(const CostMapData& d) { return CostCell{-1.0f, -1.0f, d.default_max_speed, 0.0f}; }
+
+/// The speed limit of a ramp at `angle`: none below angle_start (+inf), then linear from
+/// speed_start to speed_end, speed_end beyond angle_end.
+inline float RampLimit(const SpeedRamp& r, float angle) {
+  const float a0 = static_cast<float>(r.angle_start), a1 = static_cast<float>(r.angle_end);
+  if (angle < a0) return kInf;
+  const float f = std::min((angle - a0) / (a1 - a0), 1.0f);
+  return static_cast<float>(r.speed_start) + f * static_cast<float>(r.speed_end - r.speed_start);
+}
+template <class T>
+T RampLimit(const SpeedRamp& r, const T& angle) {
+  if constexpr (std::is_floating_point_v<T>) {
+    return RampLimit(r, static_cast<float>(angle));
+  } else {
+    const T a0(static_cast<float>(r.angle_start)), inv(static_cast<float>(1.0 / (r.angle_end - r.angle_start)));
+    const T f = xsimd::min((angle - a0) * inv, T(1.0f));
+    const T limit = T(static_cast<float>(r.speed_start)) + f * T(static_cast<float>(r.speed_end - r.speed_start));
+    return xsimd::select(angle < a0, T(kInf), limit);
+  }
+}
+
+/// The cost of one sample block; T = float (one lane) or an xsimd batch.
+struct Kernel {
+  const CostMapData& d;
+
+  /// The cells at (x, y) per lane: their index (0 where outside) and whether they are on the map.
+  /// Float arithmetic relative to the +x,+y corner (the map is at most 2^20 cells, so the cell
+  /// coordinate is exact to ~1e-7 of a cell within a few hundred metres of the map).
+  template <class T>
+  struct Query {
+    xsimd::as_integer_t<T> index;
+    math::MaskOf<T> inside;
+  };
+  template <class T>
+  Query<T> Locate(const T& x, const T& y) const {
+    if constexpr (std::is_floating_point_v<T>) {
+      const float u = (static_cast<float>(d.top_x) - x) * static_cast<float>(d.inv_res);
+      const float v = (static_cast<float>(d.top_y) - y) * static_cast<float>(d.inv_res);
+      const bool inside = u >= 0.0f && v >= 0.0f && u < static_cast<float>(d.size_x) && v < static_cast<float>(d.size_y);
+      return {inside ? static_cast<int32_t>(u) + static_cast<int32_t>(v) * d.size_x : 0, inside};
+    } else {
+    const T u = (T(static_cast<float>(d.top_x)) - x) * T(static_cast<float>(d.inv_res));
+    const T v = (T(static_cast<float>(d.top_y)) - y) * T(static_cast<float>(d.inv_res));
+    const T zero(0.0f);
+    const auto inside = (u >= zero) && (v >= zero) && (u < T(static_cast<float>(d.size_x))) && (v < T(static_cast<float>(d.size_y)));
+    using I = xsimd::as_integer_t<T>;
+    const I ui = xsimd::batch_cast<int32_t>(xsimd::select(inside, u, zero));
+    const I vi = xsimd::batch_cast<int32_t>(xsimd::select(inside, v, zero));
+    return {ui + vi * I(d.size_x), inside};
+    }
+  }
+  /// Field `field` of the located cells; `outside` where off the map.
+  template <class T>
+  T Field(const Query<T>& q, int field, float outside) const {
+    if constexpr (std::is_floating_point_v<T>) {
+      return q.inside ? reinterpret_cast<const float*>(d.cells.data())[q.index * kCellFloats + field] : outside;
+    } else {
+      using I = xsimd::as_integer_t<T>;
+      const T v = T::gather(reinterpret_cast<const float*>(d.cells.data()) + field, q.index * I(kCellFloats));
+      return xsimd::select(q.inside, v, T(outside));
+    }
+  }
+  template <class T>
+  T Heading(const Query<T>& q) const {
+    if (d.heading.empty()) return T(NAN);
+    if constexpr (std::is_floating_point_v<T>) {
+      return q.inside ? d.heading[static_cast<std::size_t>(q.index)] : NAN;
+    } else {
+      return xsimd::select(q.inside, T::gather(d.heading.data(), q.index), T(NAN));
+    }
+  }
+
+  /// Quantities of the mean at one step that every sigma point shares (roll, pitch and steering
+  /// come from the mean; only p_x, p_y, yaw and v_x vary across the points).
+  template <class T>
+  struct Shared {
+    T vy, rp_limit, tan_wheel, roll_level, roll_offset;
+    std::array<T, vehicle::kWheelCount> rx, ry;  ///< wheel query points in the yaw frame [m]
+  };
+  template <class T>
+  Shared<T> Share(const vehicle::State<T>& x) const {
+    using namespace vehicle;
+    const RzrCostOptions& o = d.options;
+    const vehicle::Params<double>& g = d.geometry;
+    Shared<T> s;
+    s.vy = x[kVy];
+    const T sr = math::sin(x[kRoll]), cr = math::cos(x[kRoll]);
+    const T sp = math::sin(x[kPitch]), cp = math::cos(x[kPitch]);
+    const T wheel = x[kSteer] * math::constant(x[0], 1.0 / g.steer_can_per_rad);
+    const T cw = math::cos(wheel), sw = math::sin(wheel);
+    s.tan_wheel = math::tan(wheel);
+    // The roll and pitch speed limits (uphill is pitch < 0).
+    const T zero = math::constant(x[0], 0.0);
+    T limit = RampLimit(o.roll_limit, math::abs(x[kRoll]));
+    limit = math::min(limit, RampLimit(o.pitch_uphill_limit, math::max(-x[kPitch], zero)));
+    s.rp_limit = math::min(limit, RampLimit(o.pitch_downhill_limit, math::max(x[kPitch], zero)));
+    // vehicle::Rollover = level - |shift|, shift = (v_x^2 tan(delta) / (L g) + cos(theta) sin(phi)) h / w.
+    s.roll_level = cp * cr;
+    s.roll_offset = cp * sr;
+    // vehicle::WheelQueryPoints before the yaw rotation: R_y(pitch) R_x(roll) (b_x, b_y, 0).
+    const auto offsets = WheelOffsets(g);
+    const T ahead = math::constant(x[0], o.wheel_query_ahead);
+    for (int w = 0; w < kWheelCount; ++w) {
+      const bool front = w == kFrontLeft || w == kFrontRight;
+      const T bx = math::constant(x[0], offsets[w][0]) + (front ? cw * ahead : ahead);
+      const T by = math::constant(x[0], offsets[w][1]) + (front ? sw * ahead : zero);
+      s.rx[w] = cp * bx + (sp * sr) * by;
+      s.ry[w] = cr * by;
+    }
+    return s;
+  }
+
+  /// The distributional terms of one sigma point (its p_x, p_y, yaw, v_x; the rest the mean's).
+  template <class T>
+  struct PointTerms {
+    T body, wheel, speed, rollover, slip, centering, heading;
+    math::MaskOf<T> lethal;  ///< body or a wheel in a lethal or unknown cell
+    T Sum() const { return body + wheel + speed + rollover + slip + centering + heading; }
+  };
+
+  template <class T>
+  PointTerms<T> Point(const Shared<T>& sh, const T& px, const T& py, const T& yaw, const T& vx) const {
+    using namespace vehicle;
+    const RzrCostOptions& o = d.options;
+    const vehicle::Params<double>& g = d.geometry;
+    const T zero = math::constant(px, 0.0), one = math::constant(px, 1.0);
+    const T speed = math::sqrt(vx * vx + sh.vy * sh.vy);
+    const T scale = math::max(speed, math::constant(px, o.speed_scale_floor));
+    const T lethal_cost = math::constant(px, o.lethal_cost);
+    PointTerms<T> out;
+
+    const Query<T> body = Locate(px, py);
+    const T body_code = Field(body, kBodyCode, -1.0f);
+    math::MaskOf<T> lethal = math::less(body_code, zero);
+    out.body = math::select(lethal, lethal_cost, o.body_risk(math::max(body_code, zero))) * scale;
+
+    const T cy = math::cos(yaw), sy = math::sin(yaw);
+    T wheel_sum = zero;
+    T limit = sh.rp_limit;
+    for (int w = 0; w < kWheelCount; ++w) {
+      const Query<T> c = Locate(px + cy * sh.rx[w] - sy * sh.ry[w], py + sy * sh.rx[w] + cy * sh.ry[w]);
+      const T code = Field(c, kWheelCode, -1.0f);
+      const auto hit = math::less(code, zero);
+      lethal = math::ScalarOps<T>::logical_or(lethal, hit);
+      wheel_sum = wheel_sum + math::select(hit, lethal_cost, o.wheel_risk(math::max(code, zero)));
+      limit = math::min(limit, Field(c, kCellMaxSpeed, d.default_max_speed));
+    }
+    out.wheel = wheel_sum * scale;
+    out.lethal = lethal;
+
+    const T excess = math::max(vx - limit, zero) + math::constant(px, o.negative_speed_factor) * math::max(-vx, zero);
+    out.speed = o.speed(excess);
+
+    const T shift = (vx * vx * sh.tan_wheel * math::constant(px, 1.0 / (g.wheel_base * g.gravity)) + sh.roll_offset) *
+                    math::constant(px, g.cg_height / g.half_track);
+    out.rollover = o.rollover(one - (sh.roll_level - math::abs(shift)));
+    const T slip_angle = math::abs(math::atan(sh.vy / (math::abs(vx) + math::constant(px, o.slip_epsilon))));
+    out.slip = o.slip(math::min(slip_angle, math::abs(sh.vy)));
+
+    out.centering = o.road_centering.weight > 0.0 ? o.road_centering(Field(body, kCellTrail, 0.0f)) : zero;
+    out.heading = zero;
+    if (o.trail_heading.weight > 0.0 && d.has_goal) {
+      const T gx = math::constant(px, d.goal.x()) - px, gy = math::constant(px, d.goal.y()) - py;
+      const T h = Heading(body);
+      const T ch = math::cos(h), sh_ = math::sin(h);
+      // The direction of the undirected trail heading that lies within 90 degrees of the d.goal.
+      const auto flip = math::less(ch * gx + sh_ * gy, zero);
+      const T hx = math::select(flip, -ch, ch), hy = math::select(flip, -sh_, sh_);
+      const T err = one - (cy * hx + sy * hy);
+      const auto on_trail = math::logical_and<T>(math::less(zero, Field(body, kCellTrail, 0.0f)),
+                                                 math::less(math::abs(h), math::constant(px, 1e3)));  // NaN: none
+      out.heading = math::select(on_trail, o.trail_heading(err), zero);
+    }
+    return out;
+  }
+
+  /// Step t (1..T) of the lanes starting at n0 (`valid` of them; the rest repeat the last).
+  template <class T>
+  struct StepResult {
+    T force, accel, risk, distance, total;
+    math::MaskOf<T> mean_lethal;
+    std::array<T, kSigma> sigma;
+    std::array<PointTerms<T>, kSigma> points;
+  };
+
+  template <class T>
+  static T Load(const float* p, int valid) {
+    if constexpr (std::is_floating_point_v<T>) {
+      (void)valid;
+      return *p;
+    } else {
+      if (valid == static_cast<int>(T::size)) return T::load_unaligned(p);
+      alignas(64) float lane[T::size];
+      for (int l = 0; l < static_cast<int>(T::size); ++l) lane[l] = p[std::min(l, valid - 1)];
+      return T::load_aligned(lane);
+    }
+  }
+
+  template <class T>
+  StepResult<T> Step(const runtime::RolloutResult<float>& r, int n0, int valid, int t) const {
+    using namespace vehicle;
+    const std::size_t N = static_cast<std::size_t>(r.samples);
+    const float* m = r.mean.data() + static_cast<std::size_t>(t) * 16 * N + n0;
+    const float* cv = r.cov.data() + static_cast<std::size_t>(t) * 10 * N + n0;
+    const float* wf = r.wheel_forces.data() + static_cast<std::size_t>(t - 1) * 12 * N + n0;
+    State<T> x;
+    for (int k = 0; k < kStateSize; ++k) x[k] = Load<T>(m + k * N, valid);
+    const T zero = math::constant(x[0], 0.0);
+    const RzrCostOptions& o = d.options;
+    StepResult<T> s;
+    // Force (mean): the largest magnitude over the wheels of each kind; NaN carried explicitly
+    // (max() may drop it).
+    std::array<T, 3> largest = {zero, zero, zero};
+    T nan_guard = zero;
+    for (int kind = 0; kind < 3; ++kind)
+      for (int w = 0; w < kWheelCount; ++w) {
+        const T v = Load<T>(wf + (kind * 4 + w) * N, valid);
+        largest[kind] = math::max(largest[kind], math::abs(v));
+        nan_guard = nan_guard + (v - v);
+      }
+    s.force = o.force_up(largest[0]) + o.force_front(largest[1]) + o.force_side(largest[2]) + nan_guard;
+    // Accel (mean) over the step that led to t.
+    const T vx_prev = Load<T>(r.mean.data() + (static_cast<std::size_t>(t - 1) * 16 + kVx) * N + n0, valid);
+    const T a = (x[kVx] - vx_prev) * math::constant(x[0], 1.0 / d.dt);
+    s.accel = o.accelerate(math::max(a, zero)) + o.decelerate(math::max(-a, zero)) + (a - a);
+    // Sigma points over x~ in the paper's order (p_x, p_y, yaw, v_x: the identity order here).
+    const belief::Vec<T, 4> mean4 = {x[kPx], x[kPy], x[kYaw], x[kVx]};
+    belief::SquareMat<T, 4> P;
+    for (int i = 0; i < 4; ++i)
+      for (int j = i; j < 4; ++j) P[i][j] = P[j][i] = Load<T>(cv + belief::PackedIndex<4>(i, j) * N, valid);
+    const belief::SigmaPointResult<T, 4> pts = belief::ComputeSigmaPoints<T, 4>(mean4, P, o.sigma_points);
+    const Shared<T> shared = Share(x);
+    for (int i = 0; i < kSigma; ++i) {
+      const auto& q = pts.points[i];
+      s.points[i] = Point(shared, q[0], q[1], q[2], q[3]);
+      s.sigma[i] = s.points[i].Sum();
+    }
+    // NaN in a state the points do not carry (v_y, roll, ...) reaches every point through the
+    // shared terms; NaN in the mean or P reaches them through the points.
+    std::array<T, kSigma> scratch;
+    s.risk = belief::EvaluateRisk<T>(std::span<const T>(s.sigma), o.risk, std::span<T>(scratch));
+    s.distance = math::sqrt(x[kVx] * x[kVx] + x[kVy] * x[kVy]) * math::constant(x[0], d.dt);
+    s.total = s.force + s.accel + s.distance * s.risk;
+    s.mean_lethal = math::logical_and<T>(s.points[0].lethal, math::less(math::constant(x[0], 0.1), math::abs(x[kVx])));
+    return s;
+  }
+
+};
+
+/// Kernel over blocks of one register of samples (a partial block repeats its last sample).
+template <class Arch>
+void BlockCosts(const CostMapData& d, const runtime::RolloutResult<float>& traj, int n_begin, int n_end, float* costs) {
+  using B = xsimd::batch<float, Arch>;
+  constexpr int W = static_cast<int>(B::size);
+  const Kernel k{d};
+  alignas(64) float lane[W];
+  for (int n0 = n_begin; n0 < n_end; n0 += W) {
+    const int valid = std::min(W, n_end - n0);
+    B sum(0.0f);
+    xsimd::batch_bool<float, Arch> crashed(false);
+    for (int t = 1; t <= traj.horizon; ++t) {
+      const Kernel::StepResult<B> s = k.Step<B>(traj, n0, valid, t);
+      sum += s.total;
+      crashed = crashed || s.mean_lethal;
+    }
+    if (d.options.mean_lethal_is_infinite) sum = xsimd::select(crashed, B(kInf), sum);
+    sum.store_aligned(lane);
+    for (int l = 0; l < valid; ++l) costs[n0 + l] = lane[l];
+  }
+}
+
+}  // namespace
+}  // namespace beliefdrive::control::detail
