@@ -40,6 +40,7 @@ cost:
   max_speed: 13.4
   slip_epsilon: 0.001
   cost_to_go_weight: 1.0
+  terminal_stride: 5                    # the terminal's candidate time points: every 5th step and the last
   wheel_query_ahead: 0.32
   terms:                                # weight, thresholds [min, max), quadratic, penalty above max
     force_up:       {weight: 1.0,  min: 6000.0, max: 14000.0, quadratic: true,  above_max: 100.0}

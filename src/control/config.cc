@@ -131,6 +131,7 @@ ControllerConfig ParseControllerConfig(std::string_view text, const std::string&
   co.Get("max_speed", o.max_speed);
   co.Get("slip_epsilon", o.slip_epsilon);
   co.Get("cost_to_go_weight", o.cost_to_go_weight);
+  co.Get("terminal_stride", o.terminal_stride);
   co.Get("wheel_query_ahead", o.wheel_query_ahead);
   io::YamlMap terms = co.Section("terms");
   ReadTerm(terms, "force_up", o.force_up);

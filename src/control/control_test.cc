@@ -7,6 +7,7 @@
 #include <cmath>
 #include <fstream>
 #include <limits>
+#include <numbers>
 #include <numeric>
 
 #include "beliefdrive/control/benchmark.h"
@@ -409,6 +410,29 @@ TEST(CostTerms, ForceAccelAndMapTerms) {
   vehicle::State<double> far = x1;
   far[vehicle::kPx] = 500.0;
   EXPECT_NEAR(cost.ExplainStep(OneStep(far, far), 0, 1).body, 1000.0 * 2.2, 1e-2);
+}
+
+TEST(CostTerms, RoadCenteringAndTrailHeading) {
+  const vehicle::Params<double> p = vehicle::DefaultParams();
+  RzrCostOptions o = OnlyTerms();
+  o.road_centering = {3.0, 0.0, 1.0, false, 0.0};
+  o.trail_heading = {2.0, 0.0, 2.0, false, 0.0};
+  RzrCost cost(p, 0.02, o);
+  terrain::GridMap map = OpenMap();
+  map.Add(L::kTrail, 0.4f);                 // centring cost 0.4 everywhere: on a trail
+  map.Add("user.trail_heading", static_cast<float>(std::numbers::pi + 0.3));  // undirected: 0.3 or 0.3 + pi
+  cost.SetMap(map);
+  cost.SetGoal({40.0, 0.0});                // ahead along +x: the trail direction 0.3 is within 90 degrees
+  vehicle::State<double> x{};
+  x[vehicle::kVx] = 3.0;
+  x[vehicle::kYaw] = -0.2;                  // heading error 0.5 rad from the chosen direction 0.3
+  const RzrStepTerms s = cost.ExplainStep(OneStep(x, x), 0, 1);
+  EXPECT_NEAR(s.centering, 3.0 * 0.4, 1e-5);
+  EXPECT_NEAR(s.heading, 2.0 * (1.0 - std::cos(0.5)) / 2.0, 1e-5);
+  // Off the trail (trail layer 0) the heading term vanishes.
+  map.Get(L::kTrail).setZero();
+  cost.SetMap(map);
+  EXPECT_NEAR(cost.ExplainStep(OneStep(x, x), 0, 1).heading, 0.0, 1e-9);
 }
 
 TEST(CostTerms, RiskMeasureLimitsThroughTheCost) {

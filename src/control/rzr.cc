@@ -18,7 +18,7 @@ namespace beliefdrive::control {
 namespace {
 
 using detail::kSigma;
-constexpr int kChunk = 64;  ///< samples per parallel task (whole registers of every ISA)
+constexpr int kChunk = detail::kMaxBlockSamples;  ///< samples per parallel task (whole registers of every ISA)
 constexpr float kInf = std::numeric_limits<float>::infinity();
 
 bool Fail(std::string* error, const std::string& m) {
@@ -52,6 +52,7 @@ bool RzrCostOptions::IsValid(std::string* error) const {
   for (const auto& [name, v] : nonneg)
     if (!std::isfinite(v) || v < 0.0) return Fail(error, std::string(name) + ": must be finite and >= 0");
   if (!std::isfinite(max_speed) || max_speed <= 0.0) return Fail(error, "cost.max_speed: must be finite and > 0");
+  if (terminal_stride < 1) return Fail(error, "cost.terminal_stride: must be >= 1, got " + std::to_string(terminal_stride));
   if (!std::isfinite(slip_epsilon) || slip_epsilon <= 0.0) return Fail(error, "cost.slip_epsilon: must be finite and > 0");
   const std::pair<const char*, const SpeedRamp*> ramps[] = {{"cost.roll_limit", &roll_limit},
                                                             {"cost.pitch_uphill_limit", &pitch_uphill_limit},
@@ -119,7 +120,9 @@ struct RzrCost::Impl {
   double Terminal(const runtime::RolloutResult<float>& r, int n) const {
     if (!data.has_goal || cost_to_go == nullptr || !cost_to_go->built() || data.options.cost_to_go_weight == 0.0) return 0.0;
     float best = kInf;
-    for (int t = 0; t <= r.horizon; ++t) best = std::min(best, cost_to_go->At(r.Mean(t, vehicle::kPx, n), r.Mean(t, vehicle::kPy, n)));
+    const int stride = data.options.terminal_stride;
+    for (int t = 0; t <= r.horizon; t = t < r.horizon && t + stride > r.horizon ? r.horizon : t + stride)
+      best = std::min(best, cost_to_go->At(r.Mean(t, vehicle::kPx, n), r.Mean(t, vehicle::kPy, n)));
     return data.options.cost_to_go_weight * static_cast<double>(best);
   }
 };
@@ -134,6 +137,7 @@ RzrCost::RzrCost(const vehicle::Params<double>& geometry, double dt, RzrCostOpti
   impl_ = std::make_unique<Impl>(threads);
   detail::CostMapData& d = impl_->data;
   d.options = options_;
+  d.terms = detail::FloatTerms(options_);
   d.geometry = geometry_;
   d.default_max_speed = static_cast<float>(options_.max_speed);
   d.dt = static_cast<float>(dt);
@@ -235,7 +239,7 @@ RzrStepTerms RzrCost::ExplainStep(const runtime::RolloutResult<float>& traj, int
       traj.wheel_forces.size() != static_cast<std::size_t>(traj.horizon) * 12 * traj.samples)
     throw std::invalid_argument("RzrCost::ExplainStep: sample or step out of range, or no wheel forces");
   const detail::Kernel kernel{impl_->data};
-  const detail::Kernel::StepResult<float> s = kernel.Step<float>(traj, n, 1, t);
+  const detail::Kernel::StepResult<float> s = kernel.Step<float, true>(traj, n, 1, t);
   RzrStepTerms out;
   out.force = s.force;
   out.accel = s.accel;

@@ -31,6 +31,36 @@ struct CostCell {
 constexpr int kCellFloats = 4;
 enum CellField : int { kBodyCode = 0, kWheelCode, kCellMaxSpeed, kCellTrail };
 
+/// A CostTerm with its constants in float, precomputed (the kernel evaluates ~100 terms per
+/// sample-step; converting the double options on every call was a tenth of its time).
+struct FloatTerm {
+  float lo = 0.0f, inv_span = 1.0f, weight = 0.0f, saturated = 0.0f, hi = 1.0f;
+  bool quadratic = false;
+  FloatTerm() = default;
+  explicit FloatTerm(const CostTerm& t)
+      : lo(static_cast<float>(t.min)), inv_span(static_cast<float>(1.0 / (t.max - t.min))),
+        weight(static_cast<float>(t.weight)), saturated(static_cast<float>(t.weight + t.above_max)),
+        hi(static_cast<float>(t.max)), quadratic(t.quadratic) {}
+  template <class T>
+  T operator()(const T& v) const {
+    T s = math::max(v - math::constant(v, lo), math::constant(v, 0.0)) * math::constant(v, inv_span);
+    if (quadratic) s = s * s;
+    const T penalty = math::select(math::less(v, math::constant(v, hi)), math::constant(v, weight) * s,
+                                   math::constant(v, saturated));
+    return penalty + (v - v);  // NaN (and inf) values stay NaN, as CostTerm
+  }
+};
+
+struct FloatTerms {
+  FloatTerm force_up, force_front, force_side, accelerate, decelerate, body_risk, wheel_risk, speed, rollover, slip,
+      road_centering, trail_heading;
+  FloatTerms() = default;
+  explicit FloatTerms(const RzrCostOptions& o)
+      : force_up(o.force_up), force_front(o.force_front), force_side(o.force_side), accelerate(o.accelerate),
+        decelerate(o.decelerate), body_risk(o.body_risk), wheel_risk(o.wheel_risk), speed(o.speed),
+        rollover(o.rollover), slip(o.slip), road_centering(o.road_centering), trail_heading(o.trail_heading) {}
+};
+
 /// The packed perceived map and the cost's constants, shared read-only by the kernels.
 struct CostMapData {
   std::vector<CostCell> cells;  ///< column-major (i + j * size_x), as the grid map
@@ -40,6 +70,7 @@ struct CostMapData {
   float default_max_speed = 13.4f;  ///< [m/s] where the map has no limit
   float dt = 0.02f;                 ///< [s]
   RzrCostOptions options;
+  FloatTerms terms;  ///< options' terms in float
   vehicle::Params<double> geometry;
   bool has_goal = false;
   Eigen::Vector2d goal{0.0, 0.0};
@@ -79,6 +110,19 @@ T RampLimit(const SpeedRamp& r, const T& angle) {
   }
 }
 
+/// base[index] per lane: the native gathers of AVX2 and AVX-512 (xsimd 8 emulates them lane by
+/// lane), xsimd's elsewhere.
+template <class T>
+T Gather(const float* base, const xsimd::as_integer_t<T>& index) {
+#if defined(__AVX512F__)
+  if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::avx512f>>) return _mm512_i32gather_ps(index, base, 4);
+#endif
+#if defined(__AVX2__)
+  if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::fma3<xsimd::avx2>>>) return _mm256_i32gather_ps(base, index, 4);
+#endif
+  return T::gather(base, index);
+}
+
 /// The cost of one sample block; T = float (one lane) or an xsimd batch.
 struct Kernel {
   const CostMapData& d;
@@ -116,7 +160,7 @@ struct Kernel {
       return q.inside ? reinterpret_cast<const float*>(d.cells.data())[q.index * kCellFloats + field] : outside;
     } else {
       using I = xsimd::as_integer_t<T>;
-      const T v = T::gather(reinterpret_cast<const float*>(d.cells.data()) + field, q.index * I(kCellFloats));
+      const T v = Gather<T>(reinterpret_cast<const float*>(d.cells.data()) + field, q.index * I(kCellFloats));
       return xsimd::select(q.inside, v, T(outside));
     }
   }
@@ -126,7 +170,7 @@ struct Kernel {
     if constexpr (std::is_floating_point_v<T>) {
       return q.inside ? d.heading[static_cast<std::size_t>(q.index)] : NAN;
     } else {
-      return xsimd::select(q.inside, T::gather(d.heading.data(), q.index), T(NAN));
+      return xsimd::select(q.inside, Gather<T>(d.heading.data(), q.index), T(NAN));
     }
   }
 
@@ -192,7 +236,7 @@ struct Kernel {
     const Query<T> body = Locate(px, py);
     const T body_code = Field(body, kBodyCode, -1.0f);
     math::MaskOf<T> lethal = math::less(body_code, zero);
-    out.body = math::select(lethal, lethal_cost, o.body_risk(math::max(body_code, zero))) * scale;
+    out.body = math::select(lethal, lethal_cost, d.terms.body_risk(math::max(body_code, zero))) * scale;
 
     const T cy = math::cos(yaw), sy = math::sin(yaw);
     T wheel_sum = zero;
@@ -202,22 +246,22 @@ struct Kernel {
       const T code = Field(c, kWheelCode, -1.0f);
       const auto hit = math::less(code, zero);
       lethal = math::ScalarOps<T>::logical_or(lethal, hit);
-      wheel_sum = wheel_sum + math::select(hit, lethal_cost, o.wheel_risk(math::max(code, zero)));
+      wheel_sum = wheel_sum + math::select(hit, lethal_cost, d.terms.wheel_risk(math::max(code, zero)));
       limit = math::min(limit, Field(c, kCellMaxSpeed, d.default_max_speed));
     }
     out.wheel = wheel_sum * scale;
     out.lethal = lethal;
 
     const T excess = math::max(vx - limit, zero) + math::constant(px, o.negative_speed_factor) * math::max(-vx, zero);
-    out.speed = o.speed(excess);
+    out.speed = d.terms.speed(excess);
 
     const T shift = (vx * vx * sh.tan_wheel * math::constant(px, 1.0 / (g.wheel_base * g.gravity)) + sh.roll_offset) *
                     math::constant(px, g.cg_height / g.half_track);
-    out.rollover = o.rollover(one - (sh.roll_level - math::abs(shift)));
+    out.rollover = d.terms.rollover(one - (sh.roll_level - math::abs(shift)));
     const T slip_angle = math::abs(math::atan(sh.vy / (math::abs(vx) + math::constant(px, o.slip_epsilon))));
-    out.slip = o.slip(math::min(slip_angle, math::abs(sh.vy)));
+    out.slip = d.terms.slip(math::min(slip_angle, math::abs(sh.vy)));
 
-    out.centering = o.road_centering.weight > 0.0 ? o.road_centering(Field(body, kCellTrail, 0.0f)) : zero;
+    out.centering = o.road_centering.weight > 0.0 ? d.terms.road_centering(Field(body, kCellTrail, 0.0f)) : zero;
     out.heading = zero;
     if (o.trail_heading.weight > 0.0 && d.has_goal) {
       const T gx = math::constant(px, d.goal.x()) - px, gy = math::constant(px, d.goal.y()) - py;
@@ -229,7 +273,7 @@ struct Kernel {
       const T err = one - (cy * hx + sy * hy);
       const auto on_trail = math::logical_and<T>(math::less(zero, Field(body, kCellTrail, 0.0f)),
                                                  math::less(math::abs(h), math::constant(px, 1e3)));  // NaN: none
-      out.heading = math::select(on_trail, o.trail_heading(err), zero);
+      out.heading = math::select(on_trail, d.terms.trail_heading(err), zero);
     }
     return out;
   }
@@ -256,7 +300,8 @@ struct Kernel {
     }
   }
 
-  template <class T>
+  /// kKeepPoints: also keep every point's terms (ExplainStep); the kernel needs only their sums.
+  template <class T, bool kKeepPoints>
   StepResult<T> Step(const runtime::RolloutResult<float>& r, int n0, int valid, int t) const {
     using namespace vehicle;
     const std::size_t N = static_cast<std::size_t>(r.samples);
@@ -278,11 +323,11 @@ struct Kernel {
         largest[kind] = math::max(largest[kind], math::abs(v));
         nan_guard = nan_guard + (v - v);
       }
-    s.force = o.force_up(largest[0]) + o.force_front(largest[1]) + o.force_side(largest[2]) + nan_guard;
+    s.force = d.terms.force_up(largest[0]) + d.terms.force_front(largest[1]) + d.terms.force_side(largest[2]) + nan_guard;
     // Accel (mean) over the step that led to t.
     const T vx_prev = Load<T>(r.mean.data() + (static_cast<std::size_t>(t - 1) * 16 + kVx) * N + n0, valid);
     const T a = (x[kVx] - vx_prev) * math::constant(x[0], 1.0 / d.dt);
-    s.accel = o.accelerate(math::max(a, zero)) + o.decelerate(math::max(-a, zero)) + (a - a);
+    s.accel = d.terms.accelerate(math::max(a, zero)) + d.terms.decelerate(math::max(-a, zero)) + (a - a);
     // Sigma points over x~ in the paper's order (p_x, p_y, yaw, v_x: the identity order here).
     const belief::Vec<T, 4> mean4 = {x[kPx], x[kPy], x[kYaw], x[kVx]};
     belief::SquareMat<T, 4> P;
@@ -292,8 +337,10 @@ struct Kernel {
     const Shared<T> shared = Share(x);
     for (int i = 0; i < kSigma; ++i) {
       const auto& q = pts.points[i];
-      s.points[i] = Point(shared, q[0], q[1], q[2], q[3]);
-      s.sigma[i] = s.points[i].Sum();
+      const PointTerms<T> terms = Point(shared, q[0], q[1], q[2], q[3]);
+      s.sigma[i] = terms.Sum();
+      if (i == 0) s.mean_lethal = terms.lethal;
+      if constexpr (kKeepPoints) s.points[i] = terms;
     }
     // NaN in a state the points do not carry (v_y, roll, ...) reaches every point through the
     // shared terms; NaN in the mean or P reaches them through the points.
@@ -301,31 +348,47 @@ struct Kernel {
     s.risk = belief::EvaluateRisk<T>(std::span<const T>(s.sigma), o.risk, std::span<T>(scratch));
     s.distance = math::sqrt(x[kVx] * x[kVx] + x[kVy] * x[kVy]) * math::constant(x[0], d.dt);
     s.total = s.force + s.accel + s.distance * s.risk;
-    s.mean_lethal = math::logical_and<T>(s.points[0].lethal, math::less(math::constant(x[0], 0.1), math::abs(x[kVx])));
+    s.mean_lethal = math::logical_and<T>(s.mean_lethal, math::less(math::constant(x[0], 0.1), math::abs(x[kVx])));
     return s;
   }
 
 };
 
-/// Kernel over blocks of one register of samples (a partial block repeats its last sample).
+/// Most samples one BlockCosts call takes (its per-block accumulators live on the stack).
+inline constexpr int kMaxBlockSamples = 256;
+
+/// Kernel over blocks of one register of samples (a partial block repeats its last sample), at
+/// most kMaxBlockSamples samples. Time is the outer loop: at each step the blocks read adjacent
+/// 64-byte pieces of each [t][component][N] row, so the hardware prefetcher streams the rows
+/// (block-outer order jumped 16 N floats per step and missed on every load).
 template <class Arch>
 void BlockCosts(const CostMapData& d, const runtime::RolloutResult<float>& traj, int n_begin, int n_end, float* costs) {
   using B = xsimd::batch<float, Arch>;
+  using M = xsimd::batch_bool<float, Arch>;
   constexpr int W = static_cast<int>(B::size);
+  constexpr int kMaxBlocks = kMaxBlockSamples / W;
   const Kernel k{d};
-  alignas(64) float lane[W];
-  for (int n0 = n_begin; n0 < n_end; n0 += W) {
-    const int valid = std::min(W, n_end - n0);
-    B sum(0.0f);
-    xsimd::batch_bool<float, Arch> crashed(false);
-    for (int t = 1; t <= traj.horizon; ++t) {
-      const Kernel::StepResult<B> s = k.Step<B>(traj, n0, valid, t);
-      sum += s.total;
-      crashed = crashed || s.mean_lethal;
+  const int blocks = (n_end - n_begin + W - 1) / W;
+  std::array<B, kMaxBlocks> sum;
+  std::array<M, kMaxBlocks> crashed;
+  for (int b = 0; b < blocks; ++b) {
+    sum[b] = B(0.0f);
+    crashed[b] = M(false);
+  }
+  for (int t = 1; t <= traj.horizon; ++t)
+    for (int b = 0; b < blocks; ++b) {
+      const int n0 = n_begin + b * W;
+      const Kernel::StepResult<B> s = k.Step<B, false>(traj, n0, std::min(W, n_end - n0), t);
+      sum[b] += s.total;
+      crashed[b] = crashed[b] || s.mean_lethal;
     }
-    if (d.options.mean_lethal_is_infinite) sum = xsimd::select(crashed, B(kInf), sum);
-    sum.store_aligned(lane);
-    for (int l = 0; l < valid; ++l) costs[n0 + l] = lane[l];
+  alignas(64) float lane[W];
+  for (int b = 0; b < blocks; ++b) {
+    const int n0 = n_begin + b * W;
+    B total = sum[b];
+    if (d.options.mean_lethal_is_infinite) total = xsimd::select(crashed[b], B(kInf), total);
+    total.store_aligned(lane);
+    for (int l = 0; l < std::min(W, n_end - n0); ++l) costs[n0 + l] = lane[l];
   }
 }
 

@@ -11,7 +11,8 @@
 // Cholesky in the paper's order p_x, p_y, yaw, v_x, scaled by sigma_point_scale; a non-PD P gives
 // zero spread), the other 12 states from the mean, and Risk one of belief::RiskMeasure (CVaR by
 // default). The terminal cost is Phi = cost_to_go_weight * min_t CostToGo(mean p_t), the best time
-// point at which the trajectory joins the lattice (cost_to_go.h).
+// point at which the trajectory joins the lattice (cost_to_go.h), over t = 0, k, 2k, ... and T
+// (k = terminal_stride; 0.1 s by default, about the lattice spacing at speed).
 //
 // Terms, each a CostTerm (value v -> 0 below min, weight * ((v - min) / (max - min))^k between,
 // k = 2 for quadratic terms (slip, roll/pitch speed limits, forces, speed) and 1 otherwise, and
@@ -112,6 +113,7 @@ struct RzrCostOptions {
   CostTerm road_centering{0.0, 0.0, 1.0, false, 0.0};        ///< trail layer [-]
   CostTerm trail_heading{0.0, 0.0, 2.0, false, 0.0};         ///< 1 - cos(heading error) [-]
   double cost_to_go_weight = 1.0;     ///< per metre-equivalent of the lattice cost
+  int terminal_stride = 5;            ///< the terminal's candidate time points: every k-th step and the last
   CostToGoOptions cost_to_go;
   belief::SigmaPointOptions sigma_points;
   belief::RiskOptions risk;           ///< CVaR at alpha = 1 (the maximum) as in the paper
