@@ -4,19 +4,17 @@
 #include <stdexcept>
 
 #include <tbb/blocked_range.h>
-#include <tbb/enumerable_thread_specific.h>
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
-#include <xsimd/xsimd.hpp>
 
+#include "beliefdrive/runtime/belief_model.h"
 #include "beliefdrive/terrain/layers.h"
+#include "bicycle_kernel.h"
 
 namespace beliefdrive::control {
 namespace {
 
-using Batch = xsimd::batch<float>;
-constexpr int kLanes = static_cast<int>(Batch::size);
-// Samples per parallel task: whole registers, large enough to amortise the task.
+// Samples per parallel task: whole registers of every ISA, large enough to amortise the task.
 constexpr int kChunk = 256;
 
 bool Fail(std::string* error, const std::string& m) {
@@ -39,7 +37,12 @@ bool BicycleParams::IsValid(std::string* error) const {
 
 struct BicycleDynamics::Impl {
   tbb::task_arena arena;
-  explicit Impl(int threads) : arena(threads) {}
+  detail::BicycleRolloutFn rollout;
+  explicit Impl(int threads)
+      : arena(threads),
+        rollout(runtime::BestIsa() == runtime::Isa::kAvx512 ? detail::BicycleRolloutAvx512()
+                : runtime::BestIsa() == runtime::Isa::kAvx2 ? detail::BicycleRolloutAvx2()
+                                                            : detail::BicycleRolloutSse2()) {}
 };
 
 BicycleDynamics::BicycleDynamics(BicycleParams params, int threads) : params_(params) {
@@ -60,56 +63,10 @@ void BicycleDynamics::Rollout(const State& x0, std::span<const float> controls, 
   out->samples = N;
   out->horizon = T;
   out->states.resize(static_cast<std::size_t>(T + 1) * kBicycleStateSize * N);
-  const float dt = static_cast<float>(params_.dt);
-  const Batch vdt(dt), accel(static_cast<float>(params_.max_accel)), decel(static_cast<float>(params_.max_decel * params_.dt)),
-      drag(static_cast<float>(params_.drag)), steer_gain(static_cast<float>(params_.max_steer)),
-      inv_l(static_cast<float>(1.0 / params_.wheel_base)), vmax(static_cast<float>(params_.max_speed)), zero(0.0f);
-  float* states = out->states.data();
-  const std::size_t row = static_cast<std::size_t>(N);
-  auto block = [&](int n0) {
-    const int valid = std::min(kLanes, N - n0);
-    alignas(64) float lane[kLanes];
-    Batch x(static_cast<float>(x0.x[kBx])), y(static_cast<float>(x0.x[kBy])), yaw(static_cast<float>(x0.x[kByaw])),
-        v(static_cast<float>(x0.x[kBv]));
-    auto store = [&](float* dst, const Batch& b) {
-      if (valid == kLanes) {
-        b.store_unaligned(dst);
-      } else {
-        b.store_aligned(lane);
-        std::copy(lane, lane + valid, dst);
-      }
-    };
-    auto load_control = [&](int t, int k) {
-      for (int l = 0; l < kLanes; ++l) {
-        const int n = n0 + std::min(l, valid - 1);
-        lane[l] = controls[(static_cast<std::size_t>(n) * T + t) * kControls + k];
-      }
-      return Batch::load_aligned(lane);
-    };
-    for (int t = 0; t <= T; ++t) {
-      float* s = states + static_cast<std::size_t>(t) * kBicycleStateSize * row + n0;
-      store(s, x);
-      store(s + row, y);
-      store(s + 2 * row, yaw);
-      store(s + 3 * row, v);
-      if (t == T) break;
-      const Batch throttle = load_control(t, 0), brake = load_control(t, 1), steer = load_control(t, 2);
-      const Batch c = xsimd::cos(yaw), sn = xsimd::sin(yaw);
-      const Batch yaw_rate = v * xsimd::tan(steer_gain * steer) * inv_l;
-      x = xsimd::fma(v * c, vdt, x);
-      y = xsimd::fma(v * sn, vdt, y);
-      yaw = xsimd::fma(yaw_rate, vdt, yaw);
-      Batch vn = xsimd::fma(accel * throttle - drag * v, vdt, v);
-      // Braking towards zero, never through it.
-      const Batch stop = decel * brake;
-      vn = xsimd::select(vn > zero, xsimd::max(vn - stop, zero), xsimd::min(vn + stop, zero));
-      v = xsimd::clip(vn, -vmax, vmax);
-    }
-  };
   impl_->arena.execute([&] {
     tbb::parallel_for(tbb::blocked_range<int>(0, (N + kChunk - 1) / kChunk), [&](const tbb::blocked_range<int>& r) {
       for (int c = r.begin(); c != r.end(); ++c)
-        for (int n0 = c * kChunk; n0 < std::min(N, (c + 1) * kChunk); n0 += kLanes) block(n0);
+        impl_->rollout(params_, x0, controls.data(), N, T, c * kChunk, std::min(N, (c + 1) * kChunk), out->states.data());
     });
   });
 }
@@ -126,9 +83,13 @@ bool MapGoalCostOptions::IsValid(std::string* error) const {
 
 struct MapGoalCost::Impl {
   tbb::task_arena arena;
-  terrain::LayerSampler lethal;
-  tbb::enumerable_thread_specific<std::vector<float>> scratch;
-  Impl(int threads, terrain::LayerSampler s) : arena(threads), lethal(s) {}
+  detail::BicycleCostMap map;
+  detail::BicycleCostFn cost;
+  explicit Impl(int threads)
+      : arena(threads),
+        cost(runtime::BestIsa() == runtime::Isa::kAvx512 ? detail::BicycleCostAvx512()
+             : runtime::BestIsa() == runtime::Isa::kAvx2 ? detail::BicycleCostAvx2()
+                                                         : detail::BicycleCostSse2()) {}
 };
 
 MapGoalCost::MapGoalCost(const terrain::GridMap& map, MapGoalCostOptions options, int threads)
@@ -137,7 +98,14 @@ MapGoalCost::MapGoalCost(const terrain::GridMap& map, MapGoalCostOptions options
   if (!options_.IsValid(&error)) throw std::invalid_argument(error);
   if (!map.Has(terrain::layers::kLethal)) throw std::invalid_argument("map: needs a 'lethal' layer");
   if (threads < 1) throw std::invalid_argument("threads: must be >= 1");
-  impl_ = std::make_unique<Impl>(threads, map.Sampler(terrain::layers::kLethal));
+  impl_ = std::make_unique<Impl>(threads);
+  (void)map.Sampler(terrain::layers::kLethal);  // throws if the layer was resized
+  impl_->map.lethal = map.Get(terrain::layers::kLethal).data();
+  impl_->map.size_x = map.size()(0);
+  impl_->map.size_y = map.size()(1);
+  impl_->map.top_x = map.position().x() + 0.5 * map.length().x();
+  impl_->map.top_y = map.position().y() + 0.5 * map.length().y();
+  impl_->map.inv_res = 1.0 / map.resolution();
 }
 MapGoalCost::~MapGoalCost() = default;
 
@@ -146,39 +114,11 @@ void MapGoalCost::Evaluate(const BicycleState&, const BicycleTrajectory& traj, s
   const int N = traj.samples, T = traj.horizon;
   if (costs.size() != static_cast<std::size_t>(N) || controls.size() != static_cast<std::size_t>(N) * T * 3)
     throw std::invalid_argument("MapGoalCost::Evaluate: sizes disagree with the trajectory");
-  const std::size_t row = static_cast<std::size_t>(N);
-  const float* states = traj.states.data();
-  const MapGoalCostOptions& o = options_;
   impl_->arena.execute([&] {
     tbb::parallel_for(tbb::blocked_range<int>(0, (N + kChunk - 1) / kChunk), [&](const tbb::blocked_range<int>& r) {
-      std::vector<float>& lethal = impl_->scratch.local();
-      lethal.resize(kChunk);
-      for (int c = r.begin(); c != r.end(); ++c) {
-        const int n0 = c * kChunk, n1 = std::min(N, n0 + kChunk), m = n1 - n0;
-        std::span<float> out = costs.subspan(static_cast<std::size_t>(n0), static_cast<std::size_t>(m));
-        std::fill(out.begin(), out.end(), 0.0f);
-        for (int t = 1; t <= T; ++t) {
-          const float* s = states + static_cast<std::size_t>(t) * kBicycleStateSize * row;
-          const std::span<const float> xs(s + n0, static_cast<std::size_t>(m)), ys(s + row + n0, static_cast<std::size_t>(m));
-          impl_->lethal.NearestBatch(xs, ys, std::span<float>(lethal.data(), static_cast<std::size_t>(m)));
-          const float* v = s + 3 * row + n0;
-          for (int i = 0; i < m; ++i) {
-            const float steer = controls[(static_cast<std::size_t>(n0 + i) * T + (t - 1)) * 3 + 2];
-            const float dv = v[i] - static_cast<float>(o.target_speed);
-            // NaN lethal (unknown) fails the > 0 test the wrong way: count it explicitly.
-            const bool hit = !(lethal[static_cast<std::size_t>(i)] <= 0.0f);
-            out[static_cast<std::size_t>(i)] += static_cast<float>(o.speed_weight) * dv * dv +
-                                                static_cast<float>(o.steer_weight) * steer * steer +
-                                                (hit ? static_cast<float>(o.lethal_cost) : 0.0f);
-          }
-        }
-        const float* s = states + static_cast<std::size_t>(T) * kBicycleStateSize * row;
-        for (int i = 0; i < m; ++i) {
-          const float dx = s[n0 + i] - static_cast<float>(o.goal.x()), dy = s[row + n0 + i] - static_cast<float>(o.goal.y());
-          const float total = out[static_cast<std::size_t>(i)] + static_cast<float>(o.goal_weight) * std::sqrt(dx * dx + dy * dy);
-          out[static_cast<std::size_t>(i)] = std::isfinite(total) ? total : std::numeric_limits<float>::infinity();
-        }
-      }
+      for (int c = r.begin(); c != r.end(); ++c)
+        impl_->cost(options_, impl_->map, traj.states.data(), controls.data(), N, T, c * kChunk,
+                    std::min(N, (c + 1) * kChunk), costs.data());
     });
   });
 }

@@ -1,9 +1,12 @@
-// The control kernels for avx512: the RzrCost block costs (rzr_kernel.h) and the sampler's normals
-// (normal_kernel.h). The compile flags are set in CMakeLists.txt.
+// The control kernels for avx512: the RzrCost block costs (rzr_kernel.h), the sampler's normals
+// (normal_kernel.h) and the bicycle's rollout and cost (bicycle_kernel.h). The compile flags are set in CMakeLists.txt.
+#include "bicycle_kernel.h"
 #include "normal_kernel.h"
 #include "rzr_kernel.h"
 
 namespace beliefdrive::control::detail {
 BlockCostFn BlockCostsAvx512() { return &BlockCosts<xsimd::avx512f>; }
 NormalFillFn NormalsAvx512() { return &FillNormals<xsimd::avx512f>; }
+BicycleRolloutFn BicycleRolloutAvx512() { return &BicycleRolloutBlocks<xsimd::avx512f>; }
+BicycleCostFn BicycleCostAvx512() { return &BicycleCostBlocks<xsimd::avx512f>; }
 }  // namespace beliefdrive::control::detail

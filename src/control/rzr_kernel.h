@@ -18,6 +18,7 @@
 #include "beliefdrive/belief/sigma_points.h"
 #include "beliefdrive/control/rzr.h"
 #include "beliefdrive/vehicle/model.h"
+#include "simd_gather.h"
 
 namespace beliefdrive::control::detail {
 
@@ -108,19 +109,6 @@ T RampLimit(const SpeedRamp& r, const T& angle) {
     const T limit = T(static_cast<float>(r.speed_start)) + f * T(static_cast<float>(r.speed_end - r.speed_start));
     return xsimd::select(angle < a0, T(kInf), limit);
   }
-}
-
-/// base[index] per lane: the native gathers of AVX2 and AVX-512 (xsimd 8 emulates them lane by
-/// lane), xsimd's elsewhere.
-template <class T>
-T Gather(const float* base, const xsimd::as_integer_t<T>& index) {
-#if defined(__AVX512F__)
-  if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::avx512f>>) return _mm512_i32gather_ps(index, base, 4);
-#endif
-#if defined(__AVX2__)
-  if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::fma3<xsimd::avx2>>>) return _mm256_i32gather_ps(base, index, 4);
-#endif
-  return T::gather(base, index);
 }
 
 /// The cost of one sample block; T = float (one lane) or an xsimd batch.

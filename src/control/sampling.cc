@@ -44,6 +44,7 @@ struct Workspace {
   Eigen::FFT<double> fft;
   std::vector<std::complex<double>> spectrum;
   std::vector<double> noise, normals;
+  std::vector<float> scaled;  ///< one sample's scaled noise [T][U]
 
   void Resize(int horizon) {
     // resize() to the same size keeps the storage: no allocation once the horizon is stable.
@@ -101,6 +102,8 @@ struct ControlSampler::Impl {
                                  : runtime::BestIsa() == runtime::Isa::kAvx2 ? detail::NormalsAvx2()
                                                                              : detail::NormalsSse2();
   tbb::enumerable_thread_specific<Workspace> workspaces;
+  std::vector<double> decay_pow;  ///< [T] decay^t of the offset removal (0 when off)
+  std::vector<float> lo, hi;      ///< control limits in float [U]
   std::unique_ptr<tbb::task_arena> arena;
   int arena_threads = 0;
 
@@ -193,6 +196,10 @@ ControlSampler::ControlSampler(SamplingOptions options) : options_(std::move(opt
   std::string error;
   if (!options_.IsValid(&error)) throw std::invalid_argument(error);
   impl_ = std::make_unique<Impl>();
+  for (int k = 0; k < options_.controls(); ++k) {
+    impl_->lo.push_back(static_cast<float>(options_.u_min[static_cast<std::size_t>(k)]));
+    impl_->hi.push_back(static_cast<float>(options_.u_max[static_cast<std::size_t>(k)]));
+  }
 }
 
 ControlSampler::~ControlSampler() = default;
@@ -230,8 +237,21 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
   const int zero_mean = ZeroMeanSamples(samples);
   const double decay = o.remove_initial_offset ? o.offset_decay : 0.0;
 
+  // Per control: std dev, limits in float, and the offset-removal factors decay^t (0 when off).
+  // The nominal's finiteness is checked once: a non-finite entry stays non-finite (not clamped),
+  // so the controller's check sees it.
+  bool nominal_finite = true;
+  for (float v : nominal) nominal_finite = nominal_finite && std::isfinite(v);
+  std::vector<double>& decay_pow = impl.decay_pow;
+  decay_pow.resize(static_cast<std::size_t>(horizon));
+  {
+    double p = 1.0;
+    for (int t = 0; t < horizon; ++t, p *= decay) decay_pow[static_cast<std::size_t>(t)] = o.remove_initial_offset ? p : 0.0;
+  }
+
   auto run = [&](int n0, int n1) {
     Workspace& ws = impl.workspaces.local();
+    ws.scaled.resize(static_cast<std::size_t>(horizon) * U);
     for (int n = n0; n < n1; ++n) {
       float* v = out.data() + static_cast<std::size_t>(n) * step;
       if (n == 0) {
@@ -240,28 +260,37 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
       }
       const bool noise_only = n <= zero_mean;
       math::Rng rng(math::StreamSeed(seed, iteration, static_cast<uint64_t>(n)));
+      // The scaled noise of every control, time-major like the output: [t][k].
+      float* scaled = ws.scaled.data();
       for (int k = 0; k < U; ++k) {
         impl.Draw(o, k, horizon, rng, ws);
         const double* e = ws.noise.data();
         const double sd = o.std_dev[static_cast<std::size_t>(k)];
-        const float lo = static_cast<float>(o.u_min[static_cast<std::size_t>(k)]);
-        const float hi = static_cast<float>(o.u_max[static_cast<std::size_t>(k)]);
-        const double e0 = o.remove_initial_offset ? e[0] : 0.0;
-        double p = 1.0;  // decay^t
-        for (int t = 0; t < horizon; ++t) {
-          const std::size_t i = static_cast<std::size_t>(t) * U + k;
-          const double noise = sd * (e[t] - e0 * p);
-          p *= decay;
-          if (noise_only) {
-            v[i] = Clamp(static_cast<float>(noise), lo, hi);
-          } else {
-            const double base = nominal[i];
-            const float value = static_cast<float>(base + noise);
-            // A non-finite nominal entry stays non-finite (NaN stays NaN, +-Inf is not clamped), so
-            // the controller's non-finite check sees it.
-            v[i] = std::isfinite(base) ? Clamp(value, lo, hi) : value;
+        const double e0 = e[0];
+        for (int t = 0; t < horizon; ++t)
+          scaled[static_cast<std::size_t>(t) * U + k] = static_cast<float>(sd * (e[t] - e0 * decay_pow[static_cast<std::size_t>(t)]));
+      }
+      const float* lo = impl.lo.data();
+      const float* hi = impl.hi.data();
+      if (noise_only) {
+        for (int t = 0; t < horizon; ++t)
+          for (int k = 0; k < U; ++k) {
+            const std::size_t i = static_cast<std::size_t>(t) * U + k;
+            v[i] = Clamp(scaled[i], lo[k], hi[k]);
           }
-        }
+      } else if (nominal_finite) {
+        for (int t = 0; t < horizon; ++t)
+          for (int k = 0; k < U; ++k) {
+            const std::size_t i = static_cast<std::size_t>(t) * U + k;
+            v[i] = Clamp(nominal[i] + scaled[i], lo[k], hi[k]);
+          }
+      } else {
+        for (int t = 0; t < horizon; ++t)
+          for (int k = 0; k < U; ++k) {
+            const std::size_t i = static_cast<std::size_t>(t) * U + k;
+            const float value = nominal[i] + scaled[i];
+            v[i] = std::isfinite(nominal[i]) ? Clamp(value, lo[k], hi[k]) : value;
+          }
       }
     }
   };
