@@ -130,12 +130,13 @@ ControlBenchReport RunControlBenchmark(const ControlBenchOptions& o) {
     BicycleState x;
     x.x = {kSceneStartX, 0.0, 0.0, 5.0};
     Drive(mppi, x, o.iterations, &timing, &r.safe_stops);
-    r.isa = "baseline";  // the bicycle kernel is compiled for the build's baseline ISA
+    const runtime::Isa isa = runtime::BestIsa();  // the bicycle kernels follow the CPU (kernels_*.cc)
+    r.isa = std::string(runtime::IsaName(isa));
     // Per sample-step: yaw-rate (mul, tan argument, mul), 3 FMAs, 2 muls, the speed update
     // (fma, 2 mul, sub), braking (2 selects, max/min, sub/add), clip: about 20 flops plus the
     // three transcendental calls (sin, cos, tan), which are not counted.
     r.dynamics_flops_per_sample_step = 20;
-    r.peak_gflops = runtime::MeasurePeakGflops(runtime::Isa::kSse2, threads);
+    r.peak_gflops = runtime::MeasurePeakGflops(isa, threads);
     const auto& nominal = mppi.NominalTrajectory();
     r.final_speed_mps = nominal.At(nominal.horizon, kBv, 0);
   }

@@ -106,6 +106,44 @@ TEST(Weights, MatchTheClosedForm) {
   EXPECT_EQ(w2[0] + w2[1], 0.0);
 }
 
+/// Dynamics and cost that ignore the controls: every sample costs the same.
+struct IndifferentDynamics {
+  struct State {};
+  struct Trajectory {};
+  static constexpr int kControls = 3;
+  double dt() const { return 0.02; }
+  bool Valid(const State&) const { return true; }
+  void Rollout(const State&, std::span<const float>, int, int, Trajectory*) {}
+};
+struct FlatCost {
+  void Evaluate(const IndifferentDynamics::State&, const IndifferentDynamics::Trajectory&, std::span<const float>,
+                std::span<float> costs) {
+    std::fill(costs.begin(), costs.end(), 1.0f);
+  }
+};
+
+TEST(Mppi, TheUpdateIsNotBiasedByAControlLimit) {
+  // With equal weights the plan must stay where it is; averaging the clamped samples would push a
+  // brake at its lower limit 0 up to about E[max(0, e)] = 0.4 sigma.
+  IndifferentDynamics dyn;
+  FlatCost cost;
+  MppiOptions o;
+  o.samples = 4000;
+  o.horizon = 20;
+  o.iterations = 3;
+  o.initial_control = {0.5, 0.0, 0.0};
+  Mppi<IndifferentDynamics, FlatCost> mppi(&dyn, &cost, o);
+  mppi.SetState({}, 0.0);
+  mppi.Optimize();
+  double brake = 0.0, throttle = 0.0;
+  for (int t = 0; t < o.horizon; ++t) {
+    brake += mppi.Nominal()[t * 3 + 1] / o.horizon;
+    throttle += mppi.Nominal()[t * 3] / o.horizon;
+  }
+  EXPECT_LT(brake, 0.03) << "clamped averaging gives ~0.4 * 0.3 = 0.12";
+  EXPECT_NEAR(throttle, 0.5 * std::pow(0.9, 3), 0.02) << "each iteration the zero-mean tenth pulls 10 % towards 0";
+}
+
 TEST(SavitzkyGolay, KeepsPolynomialsAndMatchesTheTabulatedWeights) {
   SmoothingOptions o;
   o.enabled = true;

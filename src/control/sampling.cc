@@ -214,7 +214,7 @@ int ControlSampler::ZeroMeanSamples(int samples) const {
 }
 
 void ControlSampler::Sample(std::span<const float> nominal, int samples, int horizon, uint64_t seed, uint64_t iteration,
-                            std::span<float> out, int threads) {
+                            std::span<float> out, int threads, std::span<float> unclamped) {
   const int U = options_.controls();
   if (samples < 1 || horizon < 1)
     throw std::invalid_argument(
@@ -231,6 +231,9 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
         fmt::format("ControlSampler::Sample: out holds {} values, [samples {}][horizon {}][{}] needs {}", out.size(),
                     samples, horizon, U, step * static_cast<std::size_t>(samples)));
 
+  if (!unclamped.empty() && unclamped.size() != out.size())
+    throw std::invalid_argument(fmt::format("ControlSampler::Sample: unclamped holds {} values, out {}",
+                                            unclamped.size(), out.size()));
   Impl& impl = *impl_;
   impl.Build(options_, horizon);
   const SamplingOptions& o = options_;
@@ -254,8 +257,10 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
     ws.scaled.resize(static_cast<std::size_t>(horizon) * U);
     for (int n = n0; n < n1; ++n) {
       float* v = out.data() + static_cast<std::size_t>(n) * step;
+      float* raw = unclamped.empty() ? nullptr : unclamped.data() + static_cast<std::size_t>(n) * step;
       if (n == 0) {
         std::copy(nominal.begin(), nominal.end(), v);
+        if (raw != nullptr) std::copy(nominal.begin(), nominal.end(), raw);
         continue;
       }
       const bool noise_only = n <= zero_mean;
@@ -272,6 +277,13 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
       }
       const float* lo = impl.lo.data();
       const float* hi = impl.hi.data();
+      if (raw != nullptr) {
+        if (noise_only) {
+          std::copy(scaled, scaled + step, raw);
+        } else {
+          for (std::size_t i = 0; i < step; ++i) raw[i] = nominal[i] + scaled[i];
+        }
+      }
       if (noise_only) {
         for (int t = 0; t < horizon; ++t)
           for (int k = 0; k < U; ++k) {

@@ -9,8 +9,11 @@
 //   3. costing:   the cost gives S_n per sample (non-finite: the sample is invalid);
 //   4. update:    w_n = exp(-(S_n - min S) / lambda) / eta (DESIGN.md 4: the paper's sign is a typo;
 //                 subtracting the minimum is the baseline that keeps exp() in range), invalid
-//                 samples weigh 0, u*_t = sum_n w_n v_{n,t}, optionally Savitzky-Golay smoothed
-//                 along t (smoothing.h), clamped to the control limits.
+//                 samples weigh 0, u*_t = sum_n w_n v~_{n,t}, optionally Savitzky-Golay smoothed
+//                 along t (smoothing.h), then clamped to the control limits. v~ is the sample
+//                 before the limits (the rollout sees the clamped one): averaging clamped samples
+//                 is biased at a limit (a nominal brake of 0 with noise clamped to [0, 1] averages
+//                 to a positive brake however the weights fall), averaging the unclamped ones is not.
 // Status: free energy F = min S - lambda log(mean_n exp(-(S_n - min S) / lambda)), effective sample
 // size 1 / sum w_n^2, the min and mean of the valid costs, and the time of each phase.
 //
@@ -127,6 +130,7 @@ class Mppi {
     last_action_.assign(options_.initial_control.begin(), options_.initial_control.end());
     const std::size_t N = static_cast<std::size_t>(options_.samples), T = static_cast<std::size_t>(options_.horizon);
     controls_.resize(N * T * kU);
+    unclamped_.resize(N * T * kU);
     costs_.resize(N);
     weights_.resize(N);
     update_.resize(T * kU);
@@ -169,7 +173,7 @@ class Mppi {
     const int N = options_.samples, T = options_.horizon;
     for (int it = 0; it < options_.iterations; ++it) {
       const auto t0 = Clock::now();
-      sampler_.Sample(nominal_, N, T, options_.seed, iteration_++, controls_, options_.threads);
+      sampler_.Sample(nominal_, N, T, options_.seed, iteration_++, controls_, options_.threads, unclamped_);
       const auto t1 = Clock::now();
       dynamics_->Rollout(state_, controls_, N, T, &trajectory_);
       const auto t2 = Clock::now();
@@ -245,7 +249,7 @@ class Mppi {
     for (int n = 0; n < N; ++n) {
       const double w = weights_[static_cast<std::size_t>(n)];
       if (w == 0.0) continue;
-      const float* v = controls_.data() + static_cast<std::size_t>(n) * stride;
+      const float* v = unclamped_.data() + static_cast<std::size_t>(n) * stride;
       for (std::size_t i = 0; i < stride; ++i) update_[i] += w * static_cast<double>(v[i]);
     }
     smoother_.Apply(update_, T, kU);
@@ -281,7 +285,7 @@ class Mppi {
   double time_s_ = 0.0;
   bool has_time_ = false;
   uint64_t iteration_ = 0;
-  std::vector<float> nominal_, controls_, costs_, action_, last_action_;
+  std::vector<float> nominal_, controls_, unclamped_, costs_, action_, last_action_;
   std::vector<double> weights_, update_;
   Trajectory trajectory_{}, nominal_trajectory_{};
   MppiStatus status_;

@@ -90,10 +90,13 @@ class ControlSampler {
   /// Fills out [samples][horizon][U] (see the file comment) for iteration `iteration` of stream
   /// `seed`. Parallel over samples (TBB, at most `threads` threads); results independent of it.
   /// @param nominal [horizon][U]
-  /// @throws std::invalid_argument if nominal.size() != horizon * U, out.size() !=
-  ///         samples * horizon * U, samples < 1, horizon < 1 or threads < 1.
+  /// @param unclamped optional (empty or the size of out): the same samples before the control
+  ///        limits (nominal + e, or e for zero-mean samples), for an MPPI update whose average is
+  ///        not biased by the clamp (mppi.h).
+  /// @throws std::invalid_argument if nominal.size() != horizon * U, out.size() (or a non-empty
+  ///         unclamped.size()) != samples * horizon * U, samples < 1, horizon < 1 or threads < 1.
   void Sample(std::span<const float> nominal, int samples, int horizon, uint64_t seed, uint64_t iteration,
-              std::span<float> out, int threads = 1);
+              std::span<float> out, int threads = 1, std::span<float> unclamped = {});
 
   /// The unit-variance noise of one sample and control before scaling, clamping and offset removal
   /// (the colored or white sequence of length horizon), from the stream `key`: exactly the e that
