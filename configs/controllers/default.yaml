@@ -39,7 +39,7 @@ cost:
   negative_speed_factor: 5.0
   max_speed: 13.4
   slip_epsilon: 0.001
-  cost_to_go_weight: 1.0
+  cost_to_go_weight: 5.0
   terminal_stride: 5                    # the terminal's candidate time points: every 5th step and the last
   wheel_query_ahead: 0.32
   terms:                                # weight, thresholds [min, max), quadratic, penalty above max

@@ -518,8 +518,9 @@ TEST(CostToGoTerminal, IsTheBestTimePointOfTheMean) {
   a[vehicle::kPx] = 10.0;
   b[vehicle::kPx] = 20.0;
   const runtime::RolloutResult<float> r = OneStep(a, b);
-  EXPECT_NEAR(cost.TerminalCost(r, 0), cost.cost_to_go().At(20.0, 0.0), 1e-4);
-  EXPECT_NEAR(cost.TerminalCost(r, 0), 20.0, 0.6) << "straight-line lattice cost on open ground";
+  const double w = o.cost_to_go_weight;
+  EXPECT_NEAR(cost.TerminalCost(r, 0), w * cost.cost_to_go().At(20.0, 0.0), 1e-4 * w);
+  EXPECT_NEAR(cost.TerminalCost(r, 0), w * 20.0, w * 0.6) << "straight-line lattice cost on open ground";
 }
 
 TEST(CostKernel, EveryIsaAndThreadCountMatchTheScalarTerms) {

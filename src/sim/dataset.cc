@@ -143,6 +143,28 @@ std::string WorldYaml(const WorldInfo& w, const std::string& indent) {
                      WorldTypeName(w.type), w.seed, w.size_m);
 }
 
+}  // namespace
+
+std::vector<double> DatasetRow(const Measurement& m, const Controls<double>& u, const PlantState& state) {
+  const auto& e = m.estimate;
+  std::vector<double> row = {m.t, e[kPx], e[kPy], e[kPz], e[kYaw], e[kRoll], e[kPitch], e[kVx], e[kVy],
+                             e[kVz], e[kYawRate], e[kRollRate], e[kPitchRate], m.steer_can, m.brake_pressure_kpa,
+                             m.rpm, u[kThrottle], u[kBrakeCommand], u[kSteerCommand], m.normal[0], m.normal[1],
+                             m.normal[2]};
+  for (int w = 0; w < 4; ++w) row.push_back(m.wheel_ground_z[w]);
+  for (int w = 0; w < 4; ++w)
+    for (int a = 0; a < 3; ++a) row.push_back(m.wheel_normal[w][a]);
+  for (int w = 0; w < 4; ++w) row.push_back(state.wheel_speed[w]);
+  const auto& x = state.x;
+  for (double v : {x[kPx], x[kPy], x[kPz], x[kYaw], x[kRoll], x[kPitch], x[kVx], x[kVy], x[kYawRate],
+                   x[kBrake], state.steer_can, state.rpm})
+    row.push_back(v);
+  row.push_back(static_cast<double>(state.terrain_class_under));
+  return row;
+}
+
+namespace {
+
 // Runs one stream of episodes in one world until its time budget is used; writes each episode.
 std::vector<EpisodeRecord> RunStream(const GenerateOptions& opt, const World& world, const WorldInfo& info,
                                      const Task& task, const ProgressFn& progress) {
@@ -187,20 +209,7 @@ std::vector<EpisodeRecord> RunStream(const GenerateOptions& opt, const World& wo
       Measurement m = sensors.Measure(state);
       m.t = step * opt.plant.control_dt;  // exact 50 Hz stamps (no accumulated rounding)
       const Controls<double> u = driver.Act(m, opt.plant.control_dt);
-      const auto& e = m.estimate;
-      std::vector<double> row = {m.t, e[kPx], e[kPy], e[kPz], e[kYaw], e[kRoll], e[kPitch], e[kVx], e[kVy],
-                                 e[kVz], e[kYawRate], e[kRollRate], e[kPitchRate], m.steer_can, m.brake_pressure_kpa,
-                                 m.rpm, u[kThrottle], u[kBrakeCommand], u[kSteerCommand], m.normal[0], m.normal[1],
-                                 m.normal[2]};
-      for (int w = 0; w < 4; ++w) row.push_back(m.wheel_ground_z[w]);
-      for (int w = 0; w < 4; ++w)
-        for (int a = 0; a < 3; ++a) row.push_back(m.wheel_normal[w][a]);
-      for (int w = 0; w < 4; ++w) row.push_back(state.wheel_speed[w]);
-      const auto& x = state.x;
-      for (double v : {x[kPx], x[kPy], x[kPz], x[kYaw], x[kRoll], x[kPitch], x[kVx], x[kVy], x[kYawRate],
-                       x[kBrake], state.steer_can, state.rpm})
-        row.push_back(v);
-      row.push_back(static_cast<double>(state.terrain_class_under));
+      std::vector<double> row = DatasetRow(m, u, state);
       rows.push_back(std::move(row));
       if (state.event != PlantEvent::kNone) {
         rec.termination = PlantEventName(state.event);

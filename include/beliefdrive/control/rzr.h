@@ -112,7 +112,7 @@ struct RzrCostOptions {
   double slip_epsilon = 1e-3;         ///< [m/s]
   CostTerm road_centering{0.0, 0.0, 1.0, false, 0.0};        ///< trail layer [-]
   CostTerm trail_heading{0.0, 0.0, 2.0, false, 0.0};         ///< 1 - cos(heading error) [-]
-  double cost_to_go_weight = 1.0;     ///< per metre-equivalent of the lattice cost
+  double cost_to_go_weight = 5.0;     ///< per metre-equivalent of the lattice cost (closed-loop runs: 1 passed the goal by 3 m)
   int terminal_stride = 5;            ///< the terminal's candidate time points: every k-th step and the last
   CostToGoOptions cost_to_go;
   belief::SigmaPointOptions sigma_points;

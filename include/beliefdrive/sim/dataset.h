@@ -52,6 +52,10 @@ struct Channel {
 };
 const std::vector<Channel>& DatasetChannels();
 
+/// One CSV row in DatasetChannels() order: the measurement, the applied controls and the plant's
+/// ground truth (the closed loop writes its log with it, so a run can be trained on).
+std::vector<double> DatasetRow(const Measurement& m, const vehicle::Controls<double>& u, const PlantState& state);
+
 struct EpisodeRecord {
   std::string file;        ///< CSV file name inside the dataset directory
   int world = 0, stream = 0, index = 0;

@@ -1,0 +1,21 @@
+# A short drive: 60 m across an open desert world to one waypoint (the demo and the tests).
+name: short
+seed: 1
+world: {type: desert, seed: 3, size_m: 160}
+start: {x: 0.0, y: 0.0, yaw: 0.0}
+waypoints:
+  - [60.0, 0.0]
+acceptance_m: 2.0
+waypoint_noise_m: 0.0
+time_limit_s: 40.0
+loop:
+  control_hz: 10.0
+  compute_time: fixed      # fixed: deterministic; measured: the controller's real wall time
+  fixed_compute_s: 0.05
+perception:
+  range_m: 45.0
+  local_size_m: 100.0
+  update_hz: 10.0
+  latency_s: 0.1
+  occlusion: true
+  rays_per_turn: 2048

@@ -1,0 +1,203 @@
+#include "beliefdrive/drive/closed_loop.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <deque>
+#include <memory>
+#include <stdexcept>
+
+#include <fmt/format.h>
+
+#include "beliefdrive/control/mppi.h"
+#include "beliefdrive/control/rzr.h"
+#include "beliefdrive/math/rng.h"
+#include "beliefdrive/sim/dataset.h"
+
+namespace beliefdrive::drive {
+namespace {
+
+// Sub-streams of the scenario seed.
+enum : uint64_t { kSensorStream = 1, kPerceptionStream = 2, kGpsStream = 3, kSamplingStream = 4 };
+constexpr int kHistoryChannels = 22;  // learn's history frame: 16 states, 3 controls, 3 normal
+
+double Median(std::vector<double> v) {
+  if (v.empty()) return 0.0;
+  std::sort(v.begin(), v.end());
+  const std::size_t n = v.size();
+  return n % 2 == 1 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+}
+
+}  // namespace
+
+std::string DriveSummary::ToJson() const {
+  return fmt::format(
+      "{{\n  \"scenario\": \"{}\",\n  \"goal_reached\": {},\n  \"waypoints_reached\": {},\n  \"collisions\": {},\n"
+      "  \"rollovers\": {},\n  \"safe_stops\": {},\n  \"distance_m\": {:.3f},\n  \"duration_s\": {:.3f},\n"
+      "  \"mean_speed_mps\": {:.4f},\n  \"median_speed_mps\": {:.4f},\n  \"max_speed_mps\": {:.4f},\n"
+      "  \"limiter_fraction\": {:.4f},\n  \"max_abs_vy_mps\": {:.4f},\n  \"max_roll_rad\": {:.4f},\n"
+      "  \"max_pitch_rad\": {:.4f},\n  \"mean_iteration_ms\": {:.3f},\n  \"termination\": \"{}\",\n"
+      "  \"detail\": \"{}\",\n  \"seed\": {}\n}}\n",
+      scenario, goal_reached, waypoints_reached, collisions, rollovers, safe_stops, distance_m, duration_s,
+      mean_speed_mps, median_speed_mps, max_speed_mps, limiter_fraction, max_abs_vy_mps, max_roll_rad, max_pitch_rad,
+      mean_iteration_ms, termination, detail, seed);
+}
+
+DriveResult RunDrive(const Scenario& sc, const runtime::BeliefModel& model, const control::ControllerConfig& config_in,
+                     const DriveProgress& progress) {
+  std::string error;
+  if (!sc.IsValid(&error)) throw std::invalid_argument(error);
+  if (config_in.dynamics != control::DynamicsKind::kBelief)
+    throw std::invalid_argument("controller: drive needs the belief dynamics (dynamics: belief)");
+  using vehicle::kPx;
+  using vehicle::kPy;
+  const sim::World world = sc.world_dir.empty() ? sim::GenerateWorld(sc.world) : sim::LoadWorld(sc.world_dir);
+  sim::PlantParams plant_params;
+  sim::Plant plant(world, plant_params);
+  plant.Reset(sc.start.x(), sc.start.y(), sc.start.z());
+  sim::SensorOptions sensor_options = sc.sensors;
+  sensor_options.brake_full_scale_kpa = plant_params.max_brake_pressure_kpa;
+  sim::Sensors sensors(world, sensor_options, math::StreamSeed(sc.seed, kSensorStream));
+  Perception perception(world, sc.perception, sensor_options, math::StreamSeed(sc.seed, kPerceptionStream));
+
+  // Waypoints as the GPS gives them (optionally degraded).
+  std::vector<Eigen::Vector2d> waypoints = sc.waypoints;
+  math::Rng gps(sc.seed, kGpsStream);
+  if (sc.waypoint_noise_m > 0.0)
+    for (auto& w : waypoints) w += sc.waypoint_noise_m * Eigen::Vector2d(gps.Normal(), gps.Normal());
+
+  control::ControllerConfig config = config_in;
+  config.mppi.seed = math::StreamSeed(sc.seed, kSamplingStream);
+  config.mppi.sampling.dt = model.config().dt;
+  const vehicle::FeedbackGains gains = config.closed_loop.Gains();
+  control::BeliefRzrDynamics dynamics(model, {config.mppi.threads, runtime::Isa::kAuto},
+                                      config.closed_loop.enabled ? &gains : nullptr);
+  control::RzrCost cost(model.params(), model.config().dt, config.cost, config.mppi.threads);
+  control::Mppi<control::BeliefRzrDynamics, control::RzrCost> mppi(&dynamics, &cost, config.mppi);
+  std::unique_ptr<runtime::TerrainView> view;
+
+  const double dt = plant_params.control_dt;
+  const int frames = model.history_frames();
+  const int control_every = std::max(1, static_cast<int>(std::lround(1.0 / (sc.control_hz * dt))));
+  const int map_every = std::max(1, static_cast<int>(std::lround(1.0 / (sc.perception.update_hz * dt))));
+  const int latency_steps = static_cast<int>(std::lround(sc.perception.latency_s / dt));
+  const int steps = static_cast<int>(std::lround(sc.time_limit_s / dt));
+
+  DriveResult result;
+  DriveSummary& s = result.summary;
+  s.scenario = sc.name;
+  s.seed = sc.seed;
+  s.termination = "time_limit";
+  std::deque<std::vector<double>> history;           // frames before now, oldest first
+  std::deque<Eigen::Vector2d> estimated_positions;   // for the perception latency
+  vehicle::Controls<double> applied{0.0, 0.0, 0.0};
+  vehicle::Controls<double> pending{0.0, 0.0, 0.0};
+  int pending_step = -1;
+  std::size_t next_waypoint = 0;
+  bool goal_set = false;
+  std::vector<double> speeds;
+  double iteration_ms = 0.0;
+  int iterations = 0, limiter_steps = 0;
+  Eigen::Vector2d last_true = plant.state().x[kPx] * Eigen::Vector2d::UnitX() + plant.state().x[kPy] * Eigen::Vector2d::UnitY();
+
+  for (int k = 0; k <= steps; ++k) {
+    const double t = k * dt;
+    const sim::PlantState& truth = plant.state();
+    sim::Measurement m = sensors.Measure(truth);
+    m.t = t;
+    const Eigen::Vector2d est(m.estimate[kPx], m.estimate[kPy]);
+    estimated_positions.push_back(est);
+    if (static_cast<int>(estimated_positions.size()) > latency_steps + 1) estimated_positions.pop_front();
+
+    // Waypoints: reached within the acceptance radius of the estimate.
+    while (next_waypoint < waypoints.size() && (est - waypoints[next_waypoint]).norm() < sc.acceptance_m) {
+      ++next_waypoint;
+      ++s.waypoints_reached;
+      goal_set = false;
+    }
+    if (next_waypoint == waypoints.size()) {
+      s.goal_reached = true;
+      s.termination = "goal";
+      s.duration_s = t;
+      result.log.push_back(sim::DatasetRow(m, applied, truth));
+      break;
+    }
+    // Perception at its rate, from the pose latency_s ago.
+    if (k % map_every == 0) {
+      const Eigen::Vector2d& seen_from = estimated_positions.front();
+      const terrain::GridMap& map = perception.Update(seen_from.x(), seen_from.y());
+      view = std::make_unique<runtime::TerrainView>(map);
+      dynamics.set_terrain(view.get());
+      cost.SetMap(map);
+      goal_set = false;
+    }
+    if (!goal_set) {
+      cost.SetGoal(waypoints[next_waypoint]);
+      goal_set = true;
+    }
+    // The controller at its rate; its command acts after its compute time.
+    if (k % control_every == 0 && static_cast<int>(history.size()) >= frames) {
+      control::BeliefRzrState state;
+      state.x = m.estimate;
+      state.init_control = applied;
+      state.history.reserve(static_cast<std::size_t>(frames) * kHistoryChannels);
+      for (std::size_t f = history.size() - static_cast<std::size_t>(frames); f < history.size(); ++f)
+        state.history.insert(state.history.end(), history[f].begin(), history[f].end());
+      const auto t0 = std::chrono::steady_clock::now();
+      mppi.SetState(state, t);
+      const control::MppiStatus& status = mppi.Optimize();
+      const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+      iteration_ms += ms;
+      ++iterations;
+      if (status.safe_stop) ++s.safe_stops;
+      const auto a = mppi.Action();
+      pending = {a[0], a[1], a[2]};
+      const double compute_s = sc.compute_time == ComputeTimeModel::kFixed ? sc.fixed_compute_s : ms * 1e-3;
+      pending_step = k + static_cast<int>(std::ceil(compute_s / dt - 1e-9));
+    }
+    if (pending_step >= 0 && k >= pending_step) {
+      applied = pending;
+      pending_step = -1;
+    }
+    // This frame enters the history the next call sees.
+    std::vector<double> frame(kHistoryChannels);
+    for (int i = 0; i < 16; ++i) frame[static_cast<std::size_t>(i)] = m.estimate[i];
+    for (int i = 0; i < 3; ++i) frame[static_cast<std::size_t>(16 + i)] = applied[i];
+    for (int i = 0; i < 3; ++i) frame[static_cast<std::size_t>(19 + i)] = m.normal[i];
+    history.push_back(std::move(frame));
+    if (static_cast<int>(history.size()) > frames) history.pop_front();
+
+    result.log.push_back(sim::DatasetRow(m, applied, truth));
+    const double vx = truth.x[vehicle::kVx];
+    speeds.push_back(vx);
+    s.max_speed_mps = std::max(s.max_speed_mps, vx);
+    s.max_abs_vy_mps = std::max(s.max_abs_vy_mps, std::abs(truth.x[vehicle::kVy]));
+    s.max_roll_rad = std::max(s.max_roll_rad, std::abs(truth.x[vehicle::kRoll]));
+    s.max_pitch_rad = std::max(s.max_pitch_rad, std::abs(truth.x[vehicle::kPitch]));
+    if (vx > plant_params.speed_limit - plant_params.limiter_band) ++limiter_steps;
+    s.duration_s = t;
+    if (progress && k % 50 == 0) progress(t, (est - waypoints.back()).norm());
+    if (k == steps) break;
+    const sim::PlantState& next = plant.Step(applied);
+    const Eigen::Vector2d now(next.x[kPx], next.x[kPy]);
+    s.distance_m += (now - last_true).norm();
+    last_true = now;
+    if (next.event != sim::PlantEvent::kNone) {
+      s.termination = sim::PlantEventName(next.event);
+      s.detail = next.event_detail;
+      if (next.event == sim::PlantEvent::kCrash) ++s.collisions;
+      if (next.event == sim::PlantEvent::kRollover) ++s.rollovers;
+      s.duration_s = t + dt;
+      break;
+    }
+  }
+  double sum = 0.0;
+  for (double v : speeds) sum += v;
+  s.mean_speed_mps = speeds.empty() ? 0.0 : sum / static_cast<double>(speeds.size());
+  s.median_speed_mps = Median(speeds);
+  s.limiter_fraction = speeds.empty() ? 0.0 : static_cast<double>(limiter_steps) / static_cast<double>(speeds.size());
+  s.mean_iteration_ms = iterations > 0 ? iteration_ms / iterations : 0.0;
+  return result;
+}
+
+}  // namespace beliefdrive::drive
