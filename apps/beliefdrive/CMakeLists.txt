@@ -1,6 +1,6 @@
 add_executable(beliefdrive main.cc vehicle_command.cc demo_command.cc world_command.cc generate_command.cc progress.cc
-  bench_command.cc)
-target_link_libraries(beliefdrive PRIVATE beliefdrive_vehicle beliefdrive_sim beliefdrive_runtime beliefdrive_control CLI11::CLI11 fmt::fmt)
+  bench_command.cc drive_command.cc)
+target_link_libraries(beliefdrive PRIVATE beliefdrive_vehicle beliefdrive_sim beliefdrive_runtime beliefdrive_control beliefdrive_drive CLI11::CLI11 fmt::fmt)
 target_compile_definitions(beliefdrive PRIVATE BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 if(TARGET beliefdrive_learn)
   # train / eval / ablate need LibTorch (BELIEFDRIVE_WITH_TORCH).

@@ -2,6 +2,9 @@
 // callback runs library code; the app holds no model logic (DESIGN.md 1, "app").
 #pragma once
 
+#include <cstdint>
+#include <string>
+
 #include <CLI/CLI.hpp>
 
 namespace beliefdrive::app {
@@ -11,6 +14,10 @@ void RegisterDemoCommand(CLI::App& app);
 void RegisterWorldCommands(CLI::App& app);
 void RegisterGenerateCommand(CLI::App& app);
 void RegisterBenchCommands(CLI::App& app);
+void RegisterDriveCommand(CLI::App& app);
+/// One closed-loop run with a report (the drive command and the demo).
+void RunDriveCommand(const std::string& scenario_path, const std::string& model_path, const std::string& controller_path,
+                     const std::string& out, int64_t seed);
 #ifdef BELIEFDRIVE_HAVE_LEARN
 void RegisterTrainCommand(CLI::App& app);
 void RegisterEvalCommand(CLI::App& app);

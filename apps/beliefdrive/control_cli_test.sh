@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# End-to-end checks of `beliefdrive bench control`: the JSON contract on small runs of both
-# dynamics, and controller files with a bad field rejected with a non-zero exit naming the field.
+# End-to-end checks of `beliefdrive bench control` and `beliefdrive drive`: the JSON contract on
+# small runs of both dynamics, a short closed-loop run and its report, and controller and scenario
+# files with a bad field rejected with a non-zero exit naming the field.
 # Usage: control_cli_test.sh BELIEFDRIVE_BINARY WORK_DIR SOURCE_DIR
 set -euo pipefail
 BIN=$1
@@ -52,6 +53,27 @@ done
 set +e; "$BIN" bench control --dynamics tank --samples 8 --horizon 5 2> err.txt > /dev/null; rc=$?; set -e
 [ "$rc" -ne 0 ] || fail "unknown --dynamics accepted"
 grep -q "tank" err.txt || fail "unknown --dynamics not named"
+
+# drive: a short scenario with a small controller writes the report; bad scenarios are named.
+sed -e 's/samples: 2048/samples: 256/' -e 's/horizon: 250 /horizon: 120 /' "$SRC/configs/controllers/default.yaml" > small.yaml
+grep -q "samples: 256" small.yaml || fail "small controller"
+sed -e 's/\[60.0, 0.0\]/[25.0, 0.0]/' -e 's/time_limit_s: 40.0/time_limit_s: 20.0/' "$SRC/configs/scenarios/short.yaml" > near.yaml
+"$BIN" drive --scenario near.yaml --controller small.yaml --out run > drive.txt 2>&1 || fail "drive: $(cat drive.txt)"
+$PY - run/summary.json run/log.csv <<'PYEOF' || fail "drive report"
+import json, sys
+d = json.load(open(sys.argv[1]))
+for key in ["goal_reached", "collisions", "rollovers", "distance_m", "duration_s", "mean_speed_mps", "median_speed_mps",
+            "limiter_fraction", "max_abs_vy_mps", "max_roll_rad", "max_pitch_rad", "mean_iteration_ms", "seed"]:
+    assert key in d, key
+assert d["goal_reached"] and d["collisions"] == 0 and d["distance_m"] > 20, d
+header = open(sys.argv[2]).readline().strip().split(",")
+assert header[:4] == ["t", "p_x", "p_y", "p_z"] and "true_v_x" in header, header[:8]
+PYEOF
+printf 'waypoints: [[10, 0]]\nacceptance_m: -1\n' > bad_scenario.yaml
+set +e; "$BIN" drive --scenario bad_scenario.yaml --out bad_run 2> err.txt > /dev/null; rc=$?; set -e
+[ "$rc" -ne 0 ] || fail "bad scenario accepted"
+grep -q "acceptance_m" err.txt || fail "bad scenario field not named: $(cat err.txt)"
+grep -q "bad_scenario.yaml" err.txt || fail "bad scenario file not named: $(cat err.txt)"
 
 if [ "$failures" -ne 0 ]; then
   echo "control_cli_test: $failures failure(s)"

@@ -2,8 +2,8 @@
 // what it ran. Today: the parametric vehicle model with belief propagation over a built-in
 // manoeuvre, a procedural world driven by the MuJoCo plant and a data-collection driver (a small
 // dataset), and the shipped learned model (models/bline.bdm) evaluated on that fresh data against
-// the parametric and constant-velocity baselines. The closed-loop MPPI demo joins when the control
-// module lands.
+// the parametric and constant-velocity baselines, then the risk-aware controller driving the
+// plant closed loop through a short scenario.
 #include <cstdio>
 #include <filesystem>
 
@@ -58,10 +58,17 @@ void RegisterDemoCommand(CLI::App& app) {
     eval.stride_s = 1.0;
     std::printf("  learned belief dynamics: shipped models on this new data, 5 s horizons -> %s\n", eval.out.c_str());
     RunEval(eval);
-    std::printf("not yet in the demo: Colored MPPI closed loop (see README, Status)\n");
 #else
-    std::printf("not yet in the demo: learned models (build with LibTorch), Colored MPPI closed loop\n");
+    std::printf("not in this build: the learned models' evaluation (build with LibTorch)\n");
 #endif
+    // The risk-aware controller driving the plant: Colored MPPI on the learned belief model with
+    // the paper's cost on sigma points, through a short scenario (configs/scenarios/short.yaml).
+    std::printf("  closed loop: risk-aware Colored MPPI (models/bline.bdm, configs/controllers/default.yaml) on the "
+                "MuJoCo plant, scenario configs/scenarios/short.yaml\n");
+    RunDriveCommand(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/scenarios/short.yaml",
+                    std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm",
+                    std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/controllers/default.yaml", *out_dir + "/drive", -1);
+    std::printf("not yet in the demo: the run report's figures, baselines and the long scenarios (see README, Status)\n");
   });
 }
 

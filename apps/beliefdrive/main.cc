@@ -19,6 +19,7 @@ int main(int argc, char** argv) {
   beliefdrive::app::RegisterWorldCommands(app);
   beliefdrive::app::RegisterGenerateCommand(app);
   beliefdrive::app::RegisterBenchCommands(app);
+  beliefdrive::app::RegisterDriveCommand(app);
 #ifdef BELIEFDRIVE_HAVE_LEARN
   beliefdrive::app::RegisterTrainCommand(app);
   beliefdrive::app::RegisterEvalCommand(app);

@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cmath>
 #include <deque>
+#include <filesystem>
 #include <memory>
 #include <stdexcept>
 
@@ -11,6 +12,8 @@
 
 #include "beliefdrive/control/mppi.h"
 #include "beliefdrive/control/rzr.h"
+#include "beliefdrive/io/atomic_file.h"
+#include "beliefdrive/io/csv.h"
 #include "beliefdrive/math/rng.h"
 #include "beliefdrive/sim/dataset.h"
 
@@ -198,6 +201,18 @@ DriveResult RunDrive(const Scenario& sc, const runtime::BeliefModel& model, cons
   s.limiter_fraction = speeds.empty() ? 0.0 : static_cast<double>(limiter_steps) / static_cast<double>(speeds.size());
   s.mean_iteration_ms = iterations > 0 ? iteration_ms / iterations : 0.0;
   return result;
+}
+
+void WriteRunReport(const DriveResult& result, const std::string& dir) {
+  std::filesystem::create_directories(dir);
+  io::WriteFileAtomically((std::filesystem::path(dir) / "summary.json").string(), result.summary.ToJson());
+  std::vector<std::string> header;
+  for (const sim::Channel& c : sim::DatasetChannels()) header.emplace_back(c.name);
+  std::vector<std::vector<double>> columns(header.size());
+  for (auto& c : columns) c.reserve(result.log.size());
+  for (const std::vector<double>& row : result.log)
+    for (std::size_t k = 0; k < columns.size(); ++k) columns[k].push_back(row[k]);
+  io::WriteCsv((std::filesystem::path(dir) / "log.csv").string(), header, columns);
 }
 
 }  // namespace beliefdrive::drive

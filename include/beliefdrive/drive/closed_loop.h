@@ -83,4 +83,8 @@ using DriveProgress = std::function<void(double t, double distance_to_go_m)>;
 DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model, const control::ControllerConfig& config,
                      const DriveProgress& progress = {});
 
+/// Writes RUN/summary.json (DriveSummary::ToJson) and RUN/log.csv (the dataset format,
+/// sim::DatasetChannels(), so a run can be trained on). Creates RUN; files are written atomically.
+void WriteRunReport(const DriveResult& result, const std::string& dir);
+
 }  // namespace beliefdrive::drive

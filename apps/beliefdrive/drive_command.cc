@@ -1,0 +1,62 @@
+// `beliefdrive drive`: one closed-loop run of the risk-aware controller on the MuJoCo plant
+// (docs/drive.md): a scenario, a model and a controller in, a run report out.
+#include <cstdio>
+#include <memory>
+#include <string>
+
+#include <fmt/format.h>
+
+#include "beliefdrive/drive/closed_loop.h"
+#include "commands.h"
+#include "progress.h"
+
+namespace beliefdrive::app {
+namespace {
+
+struct DriveOptions {
+  std::string scenario = std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/scenarios/short.yaml";
+  std::string model = std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm";
+  std::string controller = std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/controllers/default.yaml";
+  std::string out = "out/drive";
+  int64_t seed = -1;  ///< -1: the scenario's
+};
+
+}  // namespace
+
+void RunDriveCommand(const std::string& scenario_path, const std::string& model_path, const std::string& controller_path,
+                     const std::string& out, int64_t seed) {
+  drive::Scenario scenario = drive::LoadScenario(scenario_path);
+  if (seed >= 0) scenario.seed = static_cast<uint64_t>(seed);
+  const runtime::BeliefModel model = runtime::BeliefModel::Load(model_path);
+  const control::ControllerConfig controller = control::LoadControllerConfig(controller_path);
+  std::printf("drive: scenario %s (seed %llu), model %s, controller %s\n", scenario.name.c_str(),
+              static_cast<unsigned long long>(scenario.seed), model_path.c_str(), controller_path.c_str());
+  ProgressBar bar;
+  double start_distance = -1.0;
+  const drive::DriveResult r = drive::RunDrive(scenario, model, controller, [&](double t, double to_go) {
+    if (start_distance < 0.0) start_distance = std::max(to_go, 1e-3);
+    bar.Update(std::max(0.0, start_distance - to_go), start_distance, fmt::format("t {:.0f} s, {:.1f} m to go", t, to_go));
+  });
+  bar.Finish();
+  drive::WriteRunReport(r, out);
+  const drive::DriveSummary& s = r.summary;
+  std::printf("  %s after %.1f s: %.1f m at %.2f m/s mean (%.2f median, %.2f max), %d collision(s), %d rollover(s), "
+              "%d safe stop(s), controller %.1f ms per call\n",
+              s.goal_reached ? "goal reached" : ("ended: " + s.termination).c_str(), s.duration_s, s.distance_m,
+              s.mean_speed_mps, s.median_speed_mps, s.max_speed_mps, s.collisions, s.rollovers, s.safe_stops,
+              s.mean_iteration_ms);
+  std::printf("  report: %s/summary.json, %s/log.csv\n", out.c_str(), out.c_str());
+}
+
+void RegisterDriveCommand(CLI::App& app) {
+  auto o = std::make_shared<DriveOptions>();
+  auto* cmd = app.add_subcommand("drive", "Drive a scenario closed loop with the risk-aware controller on the MuJoCo plant");
+  cmd->add_option("--scenario", o->scenario, "Scenario YAML (configs/scenarios/)")->capture_default_str();
+  cmd->add_option("--model", o->model, "Model file (.bdm)")->capture_default_str();
+  cmd->add_option("--controller", o->controller, "Controller YAML (configs/controllers/)")->capture_default_str();
+  cmd->add_option("--seed", o->seed, "Seed (default: the scenario's)");
+  cmd->add_option("--out", o->out, "Run report directory")->capture_default_str();
+  cmd->callback([o] { RunDriveCommand(o->scenario, o->model, o->controller, o->out, o->seed); });
+}
+
+}  // namespace beliefdrive::app
