@@ -4,6 +4,7 @@
 #include <stdexcept>
 
 #include <tbb/blocked_range.h>
+#include <tbb/info.h>
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
 
@@ -39,7 +40,7 @@ struct BicycleDynamics::Impl {
   tbb::task_arena arena;
   detail::BicycleRolloutFn rollout;
   explicit Impl(int threads)
-      : arena(threads),
+      : arena(std::min(threads, tbb::info::default_concurrency())),
         rollout(runtime::BestIsa() == runtime::Isa::kAvx512 ? detail::BicycleRolloutAvx512()
                 : runtime::BestIsa() == runtime::Isa::kAvx2 ? detail::BicycleRolloutAvx2()
                                                             : detail::BicycleRolloutSse2()) {}
@@ -86,7 +87,7 @@ struct MapGoalCost::Impl {
   detail::BicycleCostMap map;
   detail::BicycleCostFn cost;
   explicit Impl(int threads)
-      : arena(threads),
+      : arena(std::min(threads, tbb::info::default_concurrency())),
         cost(runtime::BestIsa() == runtime::Isa::kAvx512 ? detail::BicycleCostAvx512()
              : runtime::BestIsa() == runtime::Isa::kAvx2 ? detail::BicycleCostAvx2()
                                                          : detail::BicycleCostSse2()) {}

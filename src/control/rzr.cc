@@ -7,6 +7,7 @@
 #include <stdexcept>
 
 #include <tbb/blocked_range.h>
+#include <tbb/info.h>
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
 
@@ -114,7 +115,7 @@ struct RzrCost::Impl {
   detail::BlockCostFn block_costs = nullptr;
   const CostToGo* cost_to_go = nullptr;
 
-  explicit Impl(int threads) : arena(threads) {}
+  explicit Impl(int threads) : arena(std::min(threads, tbb::info::default_concurrency())) {}
 
   /// Phi of one sample: min over t of the lattice cost at the mean position.
   double Terminal(const runtime::RolloutResult<float>& r, int n) const {

@@ -12,6 +12,7 @@
 
 #include <fmt/format.h>
 #include <tbb/blocked_range.h>
+#include <tbb/info.h>
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
 
@@ -481,7 +482,7 @@ bool TerrainAt(const TerrainView* terrain, const vehicle::Params<double>& geomet
 // Engine
 
 struct RolloutEngine::Impl {
-  explicit Impl(int threads) : arena(threads) {}
+  explicit Impl(int threads) : arena(std::min(threads, tbb::info::default_concurrency())) {}  // more only oversubscribes
   tbb::task_arena arena;
   detail::KernelTable kernels;
   std::vector<double> param_values;
