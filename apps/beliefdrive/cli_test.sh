@@ -111,8 +111,9 @@ grep -q "row 3" <("$BIN" vehicle rollout --controls nan.csv --out x.csv 2>&1 || 
 grep -q "row 4" <("$BIN" vehicle rollout --controls time.csv --out x.csv 2>&1 || true) || fail "time row not named"
 
 # Demo runs and writes its files.
-"$BIN" demo --out demo > demo.txt || fail "demo"
+"$BIN" demo --quick --out demo > demo.txt || fail "demo"  # --quick: a small closed-loop controller (sanitizer build)
 [ -s demo/rollout_open_loop.csv ] || fail "demo output"
+grep -q "\"goal_reached\": true" demo/drive/summary.json || fail "demo closed loop: $(cat demo/drive/summary.json 2>&1)"
 
 if [ "$failures" -ne 0 ]; then
   echo "cli_test: $failures failure(s)"

@@ -55,9 +55,9 @@ set +e; "$BIN" bench control --dynamics tank --samples 8 --horizon 5 2> err.txt 
 grep -q "tank" err.txt || fail "unknown --dynamics not named"
 
 # drive: a short scenario with a small controller writes the report; bad scenarios are named.
-sed -e 's/samples: 2048/samples: 256/' -e 's/horizon: 250 /horizon: 120 /' "$SRC/configs/controllers/default.yaml" > small.yaml
-grep -q "samples: 256" small.yaml || fail "small controller"
-sed -e 's/\[60.0, 0.0\]/[25.0, 0.0]/' -e 's/time_limit_s: 40.0/time_limit_s: 20.0/' "$SRC/configs/scenarios/short.yaml" > near.yaml
+sed -e 's/samples: 2048/samples: 128/' -e 's/horizon: 250 /horizon: 100 /' "$SRC/configs/controllers/default.yaml" > small.yaml
+grep -q "samples: 128" small.yaml || fail "small controller"
+sed -e 's/\[60.0, 0.0\]/[15.0, 0.0]/' -e 's/time_limit_s: 40.0/time_limit_s: 15.0/' "$SRC/configs/scenarios/short.yaml" > near.yaml
 "$BIN" drive --scenario near.yaml --controller small.yaml --out run > drive.txt 2>&1 || fail "drive: $(cat drive.txt)"
 $PY - run/summary.json run/log.csv <<'PYEOF' || fail "drive report"
 import json, sys
@@ -65,7 +65,7 @@ d = json.load(open(sys.argv[1]))
 for key in ["goal_reached", "collisions", "rollovers", "distance_m", "duration_s", "mean_speed_mps", "median_speed_mps",
             "limiter_fraction", "max_abs_vy_mps", "max_roll_rad", "max_pitch_rad", "mean_iteration_ms", "seed"]:
     assert key in d, key
-assert d["goal_reached"] and d["collisions"] == 0 and d["distance_m"] > 20, d
+assert d["goal_reached"] and d["collisions"] == 0 and d["distance_m"] > 10, d
 header = open(sys.argv[2]).readline().strip().split(",")
 assert header[:4] == ["t", "p_x", "p_y", "p_z"] and "true_v_x" in header, header[:8]
 PYEOF

@@ -19,9 +19,12 @@ namespace beliefdrive::app {
 
 void RegisterDemoCommand(CLI::App& app) {
   auto out_dir = std::make_shared<std::string>("out/demo");
+  auto quick = std::make_shared<bool>(false);
   auto* demo = app.add_subcommand("demo", "Run the main job on embedded defaults");
   demo->add_option("--out", *out_dir, "Output directory")->capture_default_str();
-  demo->callback([out_dir] {
+  demo->add_flag("--quick", *quick,
+                 "Closed loop with a small controller (256 samples x 100 steps; for the sanitizer tests)");
+  demo->callback([out_dir, quick] {
     std::filesystem::create_directories(*out_dir);
     const auto params = vehicle::DefaultParams();
     const auto controls = vehicle::DemoManeuver(12.0);
@@ -67,7 +70,8 @@ void RegisterDemoCommand(CLI::App& app) {
                 "MuJoCo plant, scenario configs/scenarios/short.yaml\n");
     RunDriveCommand(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/scenarios/short.yaml",
                     std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm",
-                    std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/controllers/default.yaml", *out_dir + "/drive", -1);
+                    std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/controllers/default.yaml", *out_dir + "/drive", -1,
+                    *quick ? 256 : 0, *quick ? 100 : 0);
     std::printf("not yet in the demo: the run report's figures, baselines and the long scenarios (see README, Status)\n");
   });
 }

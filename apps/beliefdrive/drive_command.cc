@@ -24,13 +24,16 @@ struct DriveOptions {
 }  // namespace
 
 void RunDriveCommand(const std::string& scenario_path, const std::string& model_path, const std::string& controller_path,
-                     const std::string& out, int64_t seed) {
+                     const std::string& out, int64_t seed, int samples, int horizon) {
   drive::Scenario scenario = drive::LoadScenario(scenario_path);
   if (seed >= 0) scenario.seed = static_cast<uint64_t>(seed);
   const runtime::BeliefModel model = runtime::BeliefModel::Load(model_path);
-  const control::ControllerConfig controller = control::LoadControllerConfig(controller_path);
-  std::printf("drive: scenario %s (seed %llu), model %s, controller %s\n", scenario.name.c_str(),
-              static_cast<unsigned long long>(scenario.seed), model_path.c_str(), controller_path.c_str());
+  control::ControllerConfig controller = control::LoadControllerConfig(controller_path);
+  if (samples > 0) controller.mppi.samples = samples;
+  if (horizon > 0) controller.mppi.horizon = horizon;
+  std::printf("drive: scenario %s (seed %llu), model %s, controller %s (%d samples x %d steps)\n", scenario.name.c_str(),
+              static_cast<unsigned long long>(scenario.seed), model_path.c_str(), controller_path.c_str(),
+              controller.mppi.samples, controller.mppi.horizon);
   ProgressBar bar;
   double start_distance = -1.0;
   const drive::DriveResult r = drive::RunDrive(scenario, model, controller, [&](double t, double to_go) {

@@ -59,8 +59,8 @@ TEST(Perception, RangeAndOcclusionLeaveUnknownSpace) {
 
 control::ControllerConfig TestController() {
   control::ControllerConfig c = control::LoadControllerConfig(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/controllers/default.yaml");
-  c.mppi.samples = 512;  // smaller than the default 2048 x 250, so the test drives in seconds
-  c.mppi.horizon = 150;
+  c.mppi.samples = 256;  // smaller than the default 2048 x 250, so the test drives in seconds (also under ASan)
+  c.mppi.horizon = 100;
   return c;
 }
 
@@ -69,10 +69,12 @@ Scenario ShortScenario() {
   s.name = "short";
   s.world.type = sim::WorldType::kDesert;
   s.world.seed = 3;
-  s.world.size_m = 160.0;
-  s.waypoints = {Eigen::Vector2d(40.0, 0.0)};
+  s.world.size_m = 100.0;
+  s.perception.local_size_m = 70.0;  // the vehicle's 5 s horizon at up to 7 m/s stays inside
+  s.perception.range_m = 35.0;
+  s.waypoints = {Eigen::Vector2d(25.0, 0.0)};
   s.acceptance_m = 2.0;
-  s.time_limit_s = 25.0;
+  s.time_limit_s = 20.0;
   s.seed = 11;
   return s;
 }
@@ -84,7 +86,7 @@ TEST(Drive, AShortScenarioReachesItsGoalWithoutCollision) {
   EXPECT_TRUE(s.goal_reached) << s.ToJson();
   EXPECT_EQ(s.collisions, 0);
   EXPECT_EQ(s.rollovers, 0);
-  EXPECT_GT(s.distance_m, 35.0);
+  EXPECT_GT(s.distance_m, 20.0);
   EXPECT_GT(s.mean_speed_mps, 1.5);
   EXPECT_GT(r.log.size(), 100u);
 }
@@ -92,14 +94,15 @@ TEST(Drive, AShortScenarioReachesItsGoalWithoutCollision) {
 TEST(Drive, TheFixedComputeTimeModelIsDeterministic) {
   const runtime::BeliefModel model = runtime::BeliefModel::Load(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
   Scenario s = ShortScenario();
-  s.time_limit_s = 4.0;
+  s.time_limit_s = 2.5;
   control::ControllerConfig c = TestController();
-  c.mppi.samples = 128;
+  c.mppi.samples = 64;
+  c.mppi.horizon = 60;
   const DriveResult a = RunDrive(s, model, c);
   const DriveResult b = RunDrive(s, model, c);
   ASSERT_EQ(a.log.size(), b.log.size());
   EXPECT_EQ(a.log, b.log);
-  EXPECT_GT(a.summary.distance_m, 1.0) << "the vehicle moved";
+  EXPECT_GT(a.summary.distance_m, 0.5) << "the vehicle moved";
   s.seed = 12;  // another seed: other sensor noise and samples
   EXPECT_NE(RunDrive(s, model, c).log, a.log);
 }
