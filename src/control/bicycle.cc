@@ -11,6 +11,7 @@
 #include "beliefdrive/runtime/belief_model.h"
 #include "beliefdrive/terrain/layers.h"
 #include "bicycle_kernel.h"
+#include "kernel_choice.h"
 
 namespace beliefdrive::control {
 namespace {
@@ -41,9 +42,8 @@ struct BicycleDynamics::Impl {
   detail::BicycleRolloutFn rollout;
   explicit Impl(int threads)
       : arena(std::min(threads, tbb::info::default_concurrency())),
-        rollout(runtime::BestIsa() == runtime::Isa::kAvx512 ? detail::BicycleRolloutAvx512()
-                : runtime::BestIsa() == runtime::Isa::kAvx2 ? detail::BicycleRolloutAvx2()
-                                                            : detail::BicycleRolloutSse2()) {}
+        rollout(detail::ChooseKernel(runtime::Isa::kAuto, detail::BicycleRolloutSse2, detail::BicycleRolloutAvx2,
+                                     detail::BicycleRolloutAvx512)) {}
 };
 
 BicycleDynamics::BicycleDynamics(BicycleParams params, int threads) : params_(params) {
@@ -88,13 +88,12 @@ struct MapGoalCost::Impl {
   detail::BicycleCostFn cost;
   explicit Impl(int threads)
       : arena(std::min(threads, tbb::info::default_concurrency())),
-        cost(runtime::BestIsa() == runtime::Isa::kAvx512 ? detail::BicycleCostAvx512()
-             : runtime::BestIsa() == runtime::Isa::kAvx2 ? detail::BicycleCostAvx2()
-                                                         : detail::BicycleCostSse2()) {}
+        cost(detail::ChooseKernel(runtime::Isa::kAuto, detail::BicycleCostSse2, detail::BicycleCostAvx2,
+                                  detail::BicycleCostAvx512)) {}
 };
 
 MapGoalCost::MapGoalCost(const terrain::GridMap& map, MapGoalCostOptions options, int threads)
-    : map_(&map), options_(std::move(options)) {
+    : options_(std::move(options)) {
   std::string error;
   if (!options_.IsValid(&error)) throw std::invalid_argument(error);
   if (!map.Has(terrain::layers::kLethal)) throw std::invalid_argument("map: needs a 'lethal' layer");

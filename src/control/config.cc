@@ -1,8 +1,6 @@
 #include "beliefdrive/control/config.h"
 
 #include <cmath>
-#include <fstream>
-#include <sstream>
 #include <limits>
 
 #include "beliefdrive/io/yaml.h"
@@ -59,7 +57,10 @@ bool ControllerConfig::IsValid(std::string* error) const {
 }
 
 ControllerConfig ParseControllerConfig(std::string_view text, const std::string& source) {
-  const io::YamlNode root = io::ParseYaml(text, source);
+  return ParseControllerConfig(io::ParseYaml(text, source), source);
+}
+
+ControllerConfig ParseControllerConfig(const io::YamlNode& root, const std::string& source) {
   ControllerConfig c;
   if (root.IsNull()) return c;
   io::YamlMap top = root.Map();
@@ -196,13 +197,6 @@ ControllerConfig ParseControllerConfig(std::string_view text, const std::string&
   return c;
 }
 
-ControllerConfig LoadControllerConfig(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw io::InputError(path, "", "cannot open file");
-  std::ostringstream text;
-  text << in.rdbuf();
-  if (in.bad()) throw io::InputError(path, "", "read error");
-  return ParseControllerConfig(text.str(), path);
-}
+ControllerConfig LoadControllerConfig(const std::string& path) { return ParseControllerConfig(io::LoadYamlFile(path), path); }
 
 }  // namespace beliefdrive::control

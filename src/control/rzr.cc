@@ -13,6 +13,7 @@
 
 #include "beliefdrive/terrain/layers.h"
 #include "beliefdrive/vehicle/model.h"
+#include "kernel_choice.h"
 #include "rzr_kernel.h"
 
 namespace beliefdrive::control {
@@ -146,9 +147,8 @@ RzrCost::RzrCost(const vehicle::Params<double>& geometry, double dt, RzrCostOpti
   impl_->cost_to_go = &cost_to_go_;
   const runtime::Isa chosen = isa == runtime::Isa::kAuto ? runtime::BestIsa() : isa;
   if (!runtime::IsaSupported(chosen)) throw std::invalid_argument("isa: this CPU cannot run " + std::string(runtime::IsaName(chosen)));
-  impl_->block_costs = chosen == runtime::Isa::kAvx512 ? detail::BlockCostsAvx512()
-                       : chosen == runtime::Isa::kAvx2 ? detail::BlockCostsAvx2()
-                                                       : detail::BlockCostsSse2();
+  impl_->block_costs =
+      detail::ChooseKernel(chosen, detail::BlockCostsSse2, detail::BlockCostsAvx2, detail::BlockCostsAvx512);
   isa_ = chosen;
 }
 

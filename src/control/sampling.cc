@@ -18,6 +18,7 @@
 
 #include "beliefdrive/math/rng.h"
 #include "beliefdrive/runtime/belief_model.h"
+#include "kernel_choice.h"
 #include "normal_kernel.h"
 
 namespace beliefdrive::control {
@@ -98,9 +99,8 @@ struct ControlSampler::Impl {
   /// normalisation to unit variance folded in (Build). Empty for white noise.
   std::vector<std::vector<double>> amplitude;
   /// The normals kernel of the widest ISA this CPU runs.
-  detail::NormalFillFn normals = runtime::BestIsa() == runtime::Isa::kAvx512 ? detail::NormalsAvx512()
-                                 : runtime::BestIsa() == runtime::Isa::kAvx2 ? detail::NormalsAvx2()
-                                                                             : detail::NormalsSse2();
+  detail::NormalFillFn normals =
+      detail::ChooseKernel(runtime::Isa::kAuto, detail::NormalsSse2, detail::NormalsAvx2, detail::NormalsAvx512);
   tbb::enumerable_thread_specific<Workspace> workspaces;
   std::vector<double> decay_pow;  ///< [T] decay^t of the offset removal (0 when off)
   std::vector<float> lo, hi;      ///< control limits in float [U]

@@ -101,7 +101,7 @@ DriveResult RunDrive(const Scenario& sc, const runtime::BeliefModel& model, cons
   std::vector<double> speeds;
   double iteration_ms = 0.0;
   int iterations = 0, limiter_steps = 0;
-  Eigen::Vector2d last_true = plant.state().x[kPx] * Eigen::Vector2d::UnitX() + plant.state().x[kPy] * Eigen::Vector2d::UnitY();
+  Eigen::Vector2d last_true(plant.state().x[kPx], plant.state().x[kPy]);
 
   for (int k = 0; k <= steps; ++k) {
     const double t = k * dt;

@@ -1,7 +1,5 @@
 // Scenario files (configs/scenarios/*.yaml; docs/drive.md lists the fields).
 #include <cmath>
-#include <fstream>
-#include <sstream>
 #include <stdexcept>
 
 #include "beliefdrive/drive/closed_loop.h"
@@ -32,7 +30,10 @@ bool Scenario::IsValid(std::string* error) const {
 }
 
 Scenario ParseScenario(std::string_view text, const std::string& source) {
-  const io::YamlNode root = io::ParseYaml(text, source);
+  return ParseScenario(io::ParseYaml(text, source), source);
+}
+
+Scenario ParseScenario(const io::YamlNode& root, const std::string& source) {
   io::YamlMap top = root.Map();
   Scenario s;
   top.Get("name", s.name);
@@ -83,12 +84,6 @@ Scenario ParseScenario(std::string_view text, const std::string& source) {
   return s;
 }
 
-Scenario LoadScenario(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw io::InputError(path, "", "cannot open file");
-  std::ostringstream text;
-  text << in.rdbuf();
-  return ParseScenario(text.str(), path);
-}
+Scenario LoadScenario(const std::string& path) { return ParseScenario(io::LoadYamlFile(path), path); }
 
 }  // namespace beliefdrive::drive

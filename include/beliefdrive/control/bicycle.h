@@ -97,7 +97,6 @@ class MapGoalCost {
 
  private:
   struct Impl;
-  const terrain::GridMap* map_;
   MapGoalCostOptions options_;
   std::unique_ptr<Impl> impl_;
 };

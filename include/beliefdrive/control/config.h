@@ -12,6 +12,7 @@
 #include "beliefdrive/control/bicycle.h"
 #include "beliefdrive/control/mppi.h"
 #include "beliefdrive/control/rzr.h"
+#include "beliefdrive/io/yaml.h"
 #include "beliefdrive/vehicle/jacobians.h"
 
 namespace beliefdrive::control {
@@ -44,5 +45,7 @@ struct ControllerConfig {
 ControllerConfig LoadControllerConfig(const std::string& path);
 /// @param source names the text in errors.
 ControllerConfig ParseControllerConfig(std::string_view text, const std::string& source);
+/// From a parsed document (io::LoadYamlFile / io::ParseYaml); `source` names it in errors.
+ControllerConfig ParseControllerConfig(const io::YamlNode& root, const std::string& source);
 
 }  // namespace beliefdrive::control

@@ -18,6 +18,7 @@
 
 #include "beliefdrive/control/config.h"
 #include "beliefdrive/drive/perception.h"
+#include "beliefdrive/io/yaml.h"
 #include "beliefdrive/runtime/belief_model.h"
 #include "beliefdrive/sim/plant.h"
 #include "beliefdrive/sim/sensors.h"
@@ -53,6 +54,8 @@ struct Scenario {
 ///         values.
 Scenario LoadScenario(const std::string& path);
 Scenario ParseScenario(std::string_view text, const std::string& source);
+/// From a parsed document (io::LoadYamlFile / io::ParseYaml); `source` names it in errors.
+Scenario ParseScenario(const io::YamlNode& root, const std::string& source);
 
 struct DriveSummary {
   std::string scenario;
