@@ -61,3 +61,10 @@ add_subdirectory(apps/beliefdrive)
 if(BELIEFDRIVE_BUILD_BENCH)
   add_subdirectory(bench)
 endif()
+
+# The figure scripts (tools/plots, matplotlib): plain Python, so only in the non-sanitizer builds;
+# skipped (77) where Debian's python3-matplotlib is missing.
+if(BELIEFDRIVE_BUILD_TESTS AND NOT BELIEFDRIVE_SANITIZE)
+  add_test(NAME plots_test COMMAND /usr/bin/python3 ${PROJECT_SOURCE_DIR}/tools/plots/plots_test.py)
+  set_tests_properties(plots_test PROPERTIES SKIP_RETURN_CODE 77)
+endif()

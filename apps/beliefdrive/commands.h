@@ -15,10 +15,11 @@ void RegisterWorldCommands(CLI::App& app);
 void RegisterGenerateCommand(CLI::App& app);
 void RegisterBenchCommands(CLI::App& app);
 void RegisterDriveCommand(CLI::App& app);
+void RegisterCompareCommand(CLI::App& app);
 /// One closed-loop run with a report (the drive command and the demo); samples / horizon > 0
 /// override the controller file's.
 void RunDriveCommand(const std::string& scenario_path, const std::string& model_path, const std::string& controller_path,
-                     const std::string& out, int64_t seed, int samples = 0, int horizon = 0);
+                     const std::string& out, int64_t seed, int samples = 0, int horizon = 0, bool figures = true);
 #ifdef BELIEFDRIVE_HAVE_LEARN
 void RegisterTrainCommand(CLI::App& app);
 void RegisterEvalCommand(CLI::App& app);

@@ -72,7 +72,7 @@ void RegisterDemoCommand(CLI::App& app) {
                     std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm",
                     std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/controllers/default.yaml", *out_dir + "/drive", -1,
                     *quick ? 256 : 0, *quick ? 100 : 0);
-    std::printf("not yet in the demo: the run report's figures, baselines and the long scenarios (see README, Status)\n");
+    std::printf("not in the demo (long): the paper's scenarios against the baselines, `make closed-loop` (docs/closed-loop.md)\n");
   });
 }
 

@@ -20,6 +20,7 @@ int main(int argc, char** argv) {
   beliefdrive::app::RegisterGenerateCommand(app);
   beliefdrive::app::RegisterBenchCommands(app);
   beliefdrive::app::RegisterDriveCommand(app);
+  beliefdrive::app::RegisterCompareCommand(app);
 #ifdef BELIEFDRIVE_HAVE_LEARN
   beliefdrive::app::RegisterTrainCommand(app);
   beliefdrive::app::RegisterEvalCommand(app);

@@ -125,6 +125,22 @@ ControllerConfig ParseControllerConfig(const io::YamlNode& root, const std::stri
     r.Finish();
   }
   co.Get("sigma_point_scale", o.sigma_points.sigma_point_scale);
+  co.Get("unscented", o.unscented);
+  {
+    io::YamlMap h = co.Section("hazard_speed_rules");
+    HazardSpeedRules& r = o.hazard_speed_rules;
+    h.Get("enabled", r.enabled);
+    h.Get("risk_threshold", r.risk_threshold);
+    h.Get("near_m", r.near_m);
+    h.Get("far_m", r.far_m);
+    h.Get("near_speed", r.near_speed);
+    h.Get("far_speed", r.far_speed);
+    h.Get("density_radius_m", r.density_radius_m);
+    h.Get("density_low", r.density_low);
+    h.Get("density_high", r.density_high);
+    h.Get("dense_speed", r.dense_speed);
+    h.Finish();
+  }
   co.Get("lethal_cost", o.lethal_cost);
   co.Get("speed_scale_floor", o.speed_scale_floor);
   co.Get("mean_lethal_is_infinite", o.mean_lethal_is_infinite);

@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <filesystem>
 #include <fstream>
 #include <limits>
 #include <numbers>
@@ -507,6 +508,87 @@ TEST(CostTerms, RiskMeasureLimitsThroughTheCost) {
   EXPECT_NE(narrow_cost.ExplainStep(r, 0, 1).sigma_costs, at1.sigma_costs);
 }
 
+TEST(CostTerms, MeanOnlyCostingIgnoresTheSpreadButNotItsNaN) {
+  const vehicle::Params<double> p = vehicle::DefaultParams();
+  terrain::GridMap map = OpenMap();
+  AddDisc(map, 1.0, 0.6, 1.0, L::kRisk, 1.0f);
+  vehicle::State<double> x{};
+  x[vehicle::kVx] = 4.0;
+  runtime::RolloutResult<float> spread = OneStep(x, x), none = OneStep(x, x);
+  const float P[10] = {0.3f, 0.05f, 0.0f, 0.0f, 0.3f, 0.0f, 0.0f, 0.02f, 0.0f, 0.5f};
+  for (int k = 0; k < 10; ++k) spread.cov[10 + k] = P[k];
+  RzrCostOptions o = OnlyTerms();
+  RzrCost unscented(p, 0.02, o);
+  o.unscented = false;
+  RzrCost mean_only(p, 0.02, o);
+  unscented.SetMap(map);
+  mean_only.SetMap(map);
+  const RzrStepTerms a = mean_only.ExplainStep(spread, 0, 1);
+  // The mean-only cost of a spread belief is the unscented cost of the same mean without spread.
+  EXPECT_NEAR(a.risk, unscented.ExplainStep(none, 0, 1).risk, 1e-5 * (1.0 + a.risk));
+  EXPECT_GT(unscented.ExplainStep(spread, 0, 1).risk, a.risk + 1.0) << "the spread reaches the risk (CVaR at 1)";
+  for (double c : a.sigma_costs) EXPECT_EQ(c, a.sigma_costs[0]);
+  spread.cov[10] = kNaN;
+  EXPECT_TRUE(std::isnan(mean_only.ExplainStep(spread, 0, 1).risk));
+}
+
+TEST(HazardSpeedRules, MatchABruteForceDistanceAndDensity) {
+  HazardSpeedRules rules;
+  rules.enabled = true;
+  rules.density_radius_m = 1.0;  // 4 cells at 0.25 m
+  const int sx = 40, sy = 30;
+  const double res = 0.25;
+  Eigen::MatrixXf lethal = Eigen::MatrixXf::Zero(sx, sy), risk = Eigen::MatrixXf::Zero(sx, sy);
+  lethal(5, 7) = 1.0f;
+  lethal(30, 20) = 1.0f;
+  lethal(31, 20) = std::numeric_limits<float>::quiet_NaN();  // unknown: not a hazard
+  risk(12, 25) = 0.8f;   // a hazard (>= 0.5)
+  risk(35, 3) = 0.3f;    // not
+  Eigen::MatrixXf limited = Eigen::MatrixXf::Constant(sx, sy, 9.0f);
+  limited(0, 0) = std::numeric_limits<float>::quiet_NaN();  // no max_speed there: takes the limit
+  ApplyHazardSpeedRules(rules, lethal, &risk, res, &limited);
+  const std::vector<std::pair<int, int>> hazards = {{5, 7}, {30, 20}, {12, 25}};
+  auto ramp = [](double x, double x0, double x1, double y0, double y1) {
+    return y0 + std::clamp((x - x0) / (x1 - x0), 0.0, 1.0) * (y1 - y0);
+  };
+  for (int j = 0; j < sy; ++j)
+    for (int i = 0; i < sx; ++i) {
+      double d = 1e9;
+      int count = 0, cells = 0;
+      for (const auto& [hi, hj] : hazards) d = std::min(d, res * std::hypot(i - hi, j - hj));
+      for (int b = std::max(0, j - 4); b <= std::min(sy - 1, j + 4); ++b)
+        for (int a = std::max(0, i - 4); a <= std::min(sx - 1, i + 4); ++a) {
+          ++cells;
+          for (const auto& [hi, hj] : hazards) count += (a == hi && b == hj) ? 1 : 0;
+        }
+      double expect = i == 0 && j == 0 ? 1e9 : 9.0;
+      if (d < rules.far_m) expect = std::min(expect, ramp(d, rules.near_m, rules.far_m, rules.near_speed, rules.far_speed));
+      const double f = static_cast<double>(count) / cells;
+      if (f > rules.density_low)
+        expect = std::min(expect, ramp(f, rules.density_low, rules.density_high, rules.far_speed, rules.dense_speed));
+      ASSERT_NEAR(limited(i, j), expect, 1e-4) << i << ", " << j;
+    }
+}
+
+TEST(HazardSpeedRules, SlowTheCostNearHazardsOnlyWhenEnabled) {
+  const vehicle::Params<double> p = vehicle::DefaultParams();
+  terrain::GridMap map = OpenMap();
+  AddDisc(map, 8.0, 3.0, 0.5);  // a tree 3 m to the left of the path
+  vehicle::State<double> x{};
+  x[vehicle::kPx] = 8.0;
+  x[vehicle::kVx] = 6.0;
+  RzrCostOptions o = OnlyTerms();
+  RzrCost plain(p, 0.02, o);
+  o.hazard_speed_rules.enabled = true;
+  RzrCost rules(p, 0.02, o);
+  plain.SetMap(map);
+  rules.SetMap(map);
+  const runtime::RolloutResult<float> r = OneStep(x, x);
+  EXPECT_NEAR(plain.ExplainStep(r, 0, 1).speed, 0.0, 1e-9);
+  // The nearest wheel is ~2 m from the trunk's cells: about near_speed, so 6 m/s exceeds it.
+  EXPECT_GT(rules.ExplainStep(r, 0, 1).speed, 1.0);
+}
+
 TEST(CostToGoTerminal, IsTheBestTimePointOfTheMean) {
   const vehicle::Params<double> p = vehicle::DefaultParams();
   RzrCostOptions o;
@@ -621,10 +703,20 @@ TEST(BeliefMppi, ALargerSigmaPointScaleKeepsThePlanFartherFromALethalCell) {
 // Configuration
 
 TEST(Config, TheShippedControllersLoadAndBadFieldsAreNamed) {
-  for (const char* name : {"default.yaml", "bicycle.yaml"}) {
-    const std::string path = std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/controllers/" + name;
-    EXPECT_NO_THROW(LoadControllerConfig(path)) << path;
+  int shipped = 0;
+  for (const auto& entry : std::filesystem::directory_iterator(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/controllers")) {
+    EXPECT_NO_THROW(LoadControllerConfig(entry.path().string())) << entry.path();
+    ++shipped;
   }
+  EXPECT_GE(shipped, 5);
+  // The baselines differ from the default where they say.
+  const std::string shipped_dir = std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/controllers/";
+  const ControllerConfig def = LoadControllerConfig(shipped_dir + "default.yaml");
+  EXPECT_TRUE(def.cost.unscented && !def.cost.hazard_speed_rules.enabled && def.closed_loop.enabled);
+  const ControllerConfig a = LoadControllerConfig(shipped_dir + "baseline_speed_rules.yaml");
+  EXPECT_TRUE(!a.cost.unscented && a.cost.hazard_speed_rules.enabled);
+  EXPECT_FALSE(LoadControllerConfig(shipped_dir + "no_gains.yaml").closed_loop.enabled);
+  EXPECT_EQ(LoadControllerConfig(shipped_dir + "sigma1.yaml").cost.sigma_points.sigma_point_scale, 1.0);
   auto error_of = [](const std::string& text) {
     try {
       ParseControllerConfig(text, "bad.yaml");
@@ -639,6 +731,9 @@ TEST(Config, TheShippedControllersLoadAndBadFieldsAreNamed) {
   EXPECT_NE(error_of("sampling:\n  std_dev: [0.1, -0.2, 0.3]\n").find("std_dev[1]"), std::string::npos);
   EXPECT_NE(error_of("mppi:\n  lamda: 2\n").find("lamda"), std::string::npos);
   EXPECT_NE(error_of("cost:\n  sigma_point_scale: 0\n").find("sigma_point_scale"), std::string::npos);
+  EXPECT_NE(error_of("cost:\n  hazard_speed_rules: {near_m: 5, far_m: 2}\n").find("cost.hazard_speed_rules.far_m"),
+            std::string::npos);
+  EXPECT_NE(error_of("cost:\n  hazard_speed_rules: {enable: true}\n").find("enable"), std::string::npos);
   // Unreadable files are named.
   io::TempDir dir("control_test");
   const std::string missing = (dir.path() / "none.yaml").string();

@@ -38,6 +38,122 @@ bool CostTerm::IsValid(const std::string& name, std::string* error) const {
   return true;
 }
 
+bool HazardSpeedRules::IsValid(std::string* error) const {
+  const std::pair<const char*, double> finite[] = {
+      {"risk_threshold", risk_threshold}, {"near_m", near_m}, {"far_m", far_m}, {"near_speed", near_speed},
+      {"far_speed", far_speed}, {"density_radius_m", density_radius_m}, {"density_low", density_low},
+      {"density_high", density_high}, {"dense_speed", dense_speed}};
+  for (const auto& [name, v] : finite)
+    if (!std::isfinite(v) || v < 0.0) return Fail(error, std::string("cost.hazard_speed_rules.") + name + ": must be finite and >= 0");
+  if (!(near_m < far_m)) return Fail(error, "cost.hazard_speed_rules.far_m: must be > near_m");
+  if (!(density_low < density_high) || density_high > 1.0)
+    return Fail(error, "cost.hazard_speed_rules.density_high: must be > density_low and <= 1");
+  if (risk_threshold > 1.0 || risk_threshold <= 0.0) return Fail(error, "cost.hazard_speed_rules.risk_threshold: must be in (0, 1]");
+  return true;
+}
+
+namespace {
+
+// Exact squared Euclidean distance transform along one line (Felzenszwalb and Huttenlocher 2012):
+// d[q] = min_p (q - p)^2 + f[p], f = 0 at hazards and +inf elsewhere (then the column pass).
+void DistanceTransform1d(const std::vector<double>& f, std::vector<double>& d, std::vector<int>& v, std::vector<double>& z) {
+  const int n = static_cast<int>(f.size());
+  constexpr double kInfD = std::numeric_limits<double>::infinity();
+  int k = -1;
+  for (int q = 0; q < n; ++q) {
+    if (f[q] == kInfD) continue;
+    while (k >= 0) {
+      const int p = v[k];
+      const double s = ((f[q] + q * static_cast<double>(q)) - (f[p] + p * static_cast<double>(p))) / (2.0 * (q - p));
+      if (s <= z[k]) {
+        --k;
+        continue;
+      }
+      break;
+    }
+    ++k;
+    v[k] = q;
+    if (k == 0) {
+      z[0] = -kInfD;
+    } else {
+      const int p = v[k - 1];
+      z[k] = ((f[q] + q * static_cast<double>(q)) - (f[p] + p * static_cast<double>(p))) / (2.0 * (q - p));
+    }
+    z[k + 1] = kInfD;
+  }
+  if (k < 0) {
+    std::fill(d.begin(), d.end(), kInfD);
+    return;
+  }
+  int j = 0;
+  for (int q = 0; q < n; ++q) {
+    while (z[j + 1] < q) ++j;
+    const double dq = q - v[j];
+    d[q] = dq * dq + f[v[j]];
+  }
+}
+
+double Ramp(double x, double x0, double x1, double y0, double y1) {
+  const double u = std::clamp((x - x0) / (x1 - x0), 0.0, 1.0);
+  return y0 + u * (y1 - y0);
+}
+
+}  // namespace
+
+void ApplyHazardSpeedRules(const HazardSpeedRules& rules, const Eigen::MatrixXf& lethal, const Eigen::MatrixXf* risk,
+                           double resolution, Eigen::MatrixXf* max_speed) {
+  const int sx = static_cast<int>(lethal.rows()), sy = static_cast<int>(lethal.cols());
+  if (max_speed->rows() != sx || max_speed->cols() != sy || (risk != nullptr && (risk->rows() != sx || risk->cols() != sy)))
+    throw std::invalid_argument("ApplyHazardSpeedRules: layer sizes disagree");
+  constexpr double kInfD = std::numeric_limits<double>::infinity();
+  Eigen::MatrixXd f(sx, sy);
+  Eigen::MatrixXi hazard(sx, sy);
+  for (int j = 0; j < sy; ++j)
+    for (int i = 0; i < sx; ++i) {
+      const float l = lethal(i, j);
+      const float r = risk != nullptr ? (*risk)(i, j) : 0.0f;
+      const bool h = (!std::isnan(l) && l > 0.0f) || (!std::isnan(r) && r >= rules.risk_threshold);
+      hazard(i, j) = h ? 1 : 0;
+      f(i, j) = h ? 0.0 : kInfD;
+    }
+  // Squared distance in cells: rows then columns.
+  const int n = std::max(sx, sy);
+  std::vector<double> line, out;
+  std::vector<int> v(static_cast<std::size_t>(n));
+  std::vector<double> z(static_cast<std::size_t>(n) + 1);
+  for (int j = 0; j < sy; ++j) {
+    line.assign(f.col(j).data(), f.col(j).data() + sx);
+    out.resize(static_cast<std::size_t>(sx));
+    DistanceTransform1d(line, out, v, z);
+    for (int i = 0; i < sx; ++i) f(i, j) = out[static_cast<std::size_t>(i)];
+  }
+  for (int i = 0; i < sx; ++i) {
+    line.resize(static_cast<std::size_t>(sy));
+    for (int j = 0; j < sy; ++j) line[static_cast<std::size_t>(j)] = f(i, j);
+    out.resize(static_cast<std::size_t>(sy));
+    DistanceTransform1d(line, out, v, z);
+    for (int j = 0; j < sy; ++j) f(i, j) = out[static_cast<std::size_t>(j)];
+  }
+  // Hazard counts in the square by a summed-area table (sx+1 x sy+1).
+  const int R = std::max(0, static_cast<int>(std::lround(rules.density_radius_m / resolution)));
+  Eigen::MatrixXi sat = Eigen::MatrixXi::Zero(sx + 1, sy + 1);
+  for (int j = 0; j < sy; ++j)
+    for (int i = 0; i < sx; ++i) sat(i + 1, j + 1) = hazard(i, j) + sat(i, j + 1) + sat(i + 1, j) - sat(i, j);
+  for (int j = 0; j < sy; ++j)
+    for (int i = 0; i < sx; ++i) {
+      const int i0 = std::max(0, i - R), i1 = std::min(sx, i + R + 1), j0 = std::max(0, j - R), j1 = std::min(sy, j + R + 1);
+      const int count = sat(i1, j1) - sat(i0, j1) - sat(i1, j0) + sat(i0, j0);
+      const double fraction = static_cast<double>(count) / static_cast<double>((i1 - i0) * (j1 - j0));
+      const double d = std::sqrt(f(i, j)) * resolution;
+      double limit = kInfD;
+      if (d < rules.far_m) limit = Ramp(d, rules.near_m, rules.far_m, rules.near_speed, rules.far_speed);
+      if (fraction > rules.density_low)
+        limit = std::min(limit, Ramp(fraction, rules.density_low, rules.density_high, rules.far_speed, rules.dense_speed));
+      float& m = (*max_speed)(i, j);
+      if (limit < kInfD && !(m <= limit)) m = static_cast<float>(limit);  // NaN (no max_speed) takes the limit
+    }
+}
+
 bool RzrCostOptions::IsValid(std::string* error) const {
   const std::pair<const char*, const CostTerm*> terms[] = {
       {"cost.force_up", &force_up},     {"cost.force_front", &force_front},     {"cost.force_side", &force_side},
@@ -66,6 +182,7 @@ bool RzrCostOptions::IsValid(std::string* error) const {
       return Fail(error, std::string(name) + ": speeds must be finite and >= 0");
   }
   std::string sub;
+  if (!hazard_speed_rules.IsValid(error)) return false;
   if (!sigma_points.IsValid(&sub)) return Fail(error, "cost.sigma_points." + sub);
   if (!risk.IsValid(&sub)) return Fail(error, "cost.risk." + sub);
   if (!cost_to_go.IsValid(&sub)) return Fail(error, "cost." + sub);
@@ -169,6 +286,14 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
   const Eigen::MatrixXf* body_risk = layer(options_.body_risk_layer);
   const Eigen::MatrixXf* wheel_risk = layer(options_.wheel_risk_layer);
   const Eigen::MatrixXf* max_speed = layer(options_.max_speed_layer);
+  Eigen::MatrixXf limited_speed;  // max_speed after the hazard speed rules (baseline (a))
+  if (options_.hazard_speed_rules.enabled && map.Has(options_.body_lethal_layer)) {
+    limited_speed = max_speed != nullptr ? *max_speed
+                                         : Eigen::MatrixXf::Constant(sx, sy, std::numeric_limits<float>::quiet_NaN());
+    ApplyHazardSpeedRules(options_.hazard_speed_rules, map.Get(options_.body_lethal_layer), layer(options_.body_risk_layer),
+                          map.resolution(), &limited_speed);
+    max_speed = &limited_speed;
+  }
   const Eigen::MatrixXf* trail = layer(options_.trail_layer);
   const Eigen::MatrixXf* heading = layer(options_.trail_heading_layer);
   const Eigen::MatrixXf* elevation = layer(std::string(terrain::layers::kElevation));

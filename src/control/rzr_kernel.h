@@ -323,17 +323,26 @@ struct Kernel {
       for (int j = i; j < 4; ++j) P[i][j] = P[j][i] = Load<T>(cv + belief::PackedIndex<4>(i, j) * N, valid);
     const belief::SigmaPointResult<T, 4> pts = belief::ComputeSigmaPoints<T, 4>(mean4, P, o.sigma_points);
     const Shared<T> shared = Share(x);
-    for (int i = 0; i < kSigma; ++i) {
+    // Mean-only costing (unscented: false) evaluates point 0 and gives it to every point.
+    const int points = o.unscented ? kSigma : 1;
+    for (int i = 0; i < points; ++i) {
       const auto& q = pts.points[i];
       const PointTerms<T> terms = Point(shared, q[0], q[1], q[2], q[3]);
       s.sigma[i] = terms.Sum();
       if (i == 0) s.mean_lethal = terms.lethal;
       if constexpr (kKeepPoints) s.points[i] = terms;
     }
+    if (!o.unscented) {
+      for (int i = 1; i < kSigma; ++i) s.sigma[i] = s.sigma[0];
+      if constexpr (kKeepPoints)
+        for (int i = 1; i < kSigma; ++i) s.points[i] = s.points[0];
+    }
     // NaN in a state the points do not carry (v_y, roll, ...) reaches every point through the
-    // shared terms; NaN in the mean or P reaches them through the points.
+    // shared terms; NaN in the mean or P reaches them through the points. P's NaN reaches the
+    // mean-only cost through the guard below.
     std::array<T, kSigma> scratch;
-    s.risk = belief::EvaluateRisk<T>(std::span<const T>(s.sigma), o.risk, std::span<T>(scratch));
+    s.risk = o.unscented ? belief::EvaluateRisk<T>(std::span<const T>(s.sigma), o.risk, std::span<T>(scratch))
+                         : s.sigma[0] + (P[0][0] + P[1][1] + P[2][2] + P[3][3]) * zero;
     s.distance = math::sqrt(x[kVx] * x[kVx] + x[kVy] * x[kVy]) * math::constant(x[0], d.dt);
     s.total = s.force + s.accel + s.distance * s.risk;
     s.mean_lethal = math::logical_and<T>(s.mean_lethal, math::less(math::constant(x[0], 0.1), math::abs(x[kVx])));

@@ -10,6 +10,7 @@
 
 #include <fmt/format.h>
 
+#include "beliefdrive/belief/sigma_points.h"
 #include "beliefdrive/control/mppi.h"
 #include "beliefdrive/control/rzr.h"
 #include "beliefdrive/io/atomic_file.h"
@@ -24,6 +25,31 @@ namespace {
 enum : uint64_t { kSensorStream = 1, kPerceptionStream = 2, kGpsStream = 3, kSamplingStream = 4 };
 constexpr int kHistoryChannels = 22;  // learn's history frame: 16 states, 3 controls, 3 normal
 
+// The nominal trajectory's belief over x~ = (p_x, p_y, yaw, v_x) and its sigma points.
+Prediction MakePrediction(const runtime::RolloutResult<float>& r, double t, double dt, const control::RzrCostOptions& cost) {
+  Prediction p;
+  p.t_s = t;
+  p.dt = dt;
+  const int x_index[4] = {vehicle::kPx, vehicle::kPy, vehicle::kYaw, vehicle::kVx};
+  for (int k = 0; k <= r.horizon; ++k) {
+    Eigen::Vector4d mean;
+    Eigen::Matrix4d cov;
+    belief::Vec<double, 4> m4;
+    belief::SquareMat<double, 4> P;
+    for (int i = 0; i < 4; ++i) {
+      mean[i] = m4[i] = r.Mean(k, x_index[i], 0);
+      for (int j = 0; j < 4; ++j) cov(i, j) = P[i][j] = r.Cov(k, i, j, 0);
+    }
+    const auto pts = belief::ComputeSigmaPoints<double, 4>(m4, P, cost.sigma_points);
+    std::array<Eigen::Vector2d, 9> xy;
+    for (int i = 0; i < 9; ++i) xy[static_cast<std::size_t>(i)] = Eigen::Vector2d(pts.points[i][0], pts.points[i][1]);
+    p.mean.push_back(mean);
+    p.covariance.push_back(cov);
+    p.sigma_points.push_back(xy);
+  }
+  return p;
+}
+
 double Median(std::vector<double> v) {
   if (v.empty()) return 0.0;
   std::sort(v.begin(), v.end());
@@ -33,23 +59,46 @@ double Median(std::vector<double> v) {
 
 }  // namespace
 
+namespace {
+std::string JsonString(std::string_view text) {
+  std::string out = "\"";
+  for (const char c : text) {
+    if (c == '"' || c == '\\') {
+      out += '\\';
+      out += c;
+    } else if (static_cast<unsigned char>(c) < 0x20) {
+      out += fmt::format("\\u{:04x}", static_cast<int>(c));
+    } else {
+      out += c;
+    }
+  }
+  return out + "\"";
+}
+}  // namespace
+
 std::string DriveSummary::ToJson() const {
+  std::string zone_list;
+  for (const ZoneSummary& z : zones)
+    zone_list += fmt::format("{}\n    {{\"name\": {}, \"mean_speed_mps\": {:.4f}, \"time_s\": {:.3f}}}",
+                             zone_list.empty() ? "" : ",", JsonString(z.name), z.mean_speed_mps, z.time_s);
   return fmt::format(
-      "{{\n  \"scenario\": \"{}\",\n  \"goal_reached\": {},\n  \"waypoints_reached\": {},\n  \"collisions\": {},\n"
+      "{{\n  \"scenario\": {},\n  \"controller\": {},\n  \"goal_reached\": {},\n  \"waypoints_reached\": {},\n  \"collisions\": {},\n"
       "  \"rollovers\": {},\n  \"safe_stops\": {},\n  \"distance_m\": {:.3f},\n  \"duration_s\": {:.3f},\n"
       "  \"mean_speed_mps\": {:.4f},\n  \"median_speed_mps\": {:.4f},\n  \"max_speed_mps\": {:.4f},\n"
       "  \"limiter_fraction\": {:.4f},\n  \"max_abs_vy_mps\": {:.4f},\n  \"max_roll_rad\": {:.4f},\n"
-      "  \"max_pitch_rad\": {:.4f},\n  \"mean_iteration_ms\": {:.3f},\n  \"termination\": \"{}\",\n"
-      "  \"detail\": \"{}\",\n  \"seed\": {}\n}}\n",
-      scenario, goal_reached, waypoints_reached, collisions, rollovers, safe_stops, distance_m, duration_s,
-      mean_speed_mps, median_speed_mps, max_speed_mps, limiter_fraction, max_abs_vy_mps, max_roll_rad, max_pitch_rad,
-      mean_iteration_ms, termination, detail, seed);
+      "  \"max_pitch_rad\": {:.4f},\n  \"mean_iteration_ms\": {:.3f},\n  \"open_mean_speed_mps\": {:.4f},\n"
+      "  \"zones\": [{}{}],\n  \"termination\": {},\n  \"detail\": {},\n  \"seed\": {}\n}}\n",
+      JsonString(scenario), JsonString(controller), goal_reached, waypoints_reached, collisions, rollovers, safe_stops,
+      distance_m, duration_s, mean_speed_mps, median_speed_mps, max_speed_mps, limiter_fraction, max_abs_vy_mps,
+      max_roll_rad, max_pitch_rad, mean_iteration_ms, open_mean_speed_mps, zone_list, zones.empty() ? "" : "\n  ",
+      JsonString(termination), JsonString(detail), seed);
 }
 
-DriveResult RunDrive(const Scenario& sc, const runtime::BeliefModel& model, const control::ControllerConfig& config_in,
+DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model, const control::ControllerConfig& config_in,
                      const DriveProgress& progress) {
   std::string error;
-  if (!sc.IsValid(&error)) throw std::invalid_argument(error);
+  if (!scenario.IsValid(&error)) throw std::invalid_argument(error);
+  const Scenario sc = ResolveScenario(scenario);
   if (config_in.dynamics != control::DynamicsKind::kBelief)
     throw std::invalid_argument("controller: drive needs the belief dynamics (dynamics: belief)");
   using vehicle::kPx;
@@ -87,6 +136,11 @@ DriveResult RunDrive(const Scenario& sc, const runtime::BeliefModel& model, cons
   const int steps = static_cast<int>(std::lround(sc.time_limit_s / dt));
 
   DriveResult result;
+  result.scenario = sc;
+  result.world_preview_png = sim::EncodePreviewPng(world);
+  result.world_half_size_m = 0.5 * world.map.length().x();
+  result.cost = config.cost;
+  result.speed_limit_mps = plant_params.speed_limit;
   DriveSummary& s = result.summary;
   s.scenario = sc.name;
   s.seed = sc.seed;
@@ -101,6 +155,14 @@ DriveResult RunDrive(const Scenario& sc, const runtime::BeliefModel& model, cons
   std::vector<double> speeds;
   double iteration_ms = 0.0;
   int iterations = 0, limiter_steps = 0;
+  std::size_t next_prediction = 0;  // index into the sorted prediction times
+  std::vector<double> prediction_times = sc.prediction_times_s;
+  std::sort(prediction_times.begin(), prediction_times.end());
+  // Speeds by zone: sum of v_x and steps inside each zone, and outside all of them.
+  std::vector<double> zone_speed_sum(sc.zones.size(), 0.0);
+  std::vector<int> zone_steps(sc.zones.size(), 0);
+  double open_speed_sum = 0.0;
+  int open_steps = 0;
   Eigen::Vector2d last_true(plant.state().x[kPx], plant.state().x[kPy]);
 
   for (int k = 0; k <= steps; ++k) {
@@ -153,6 +215,10 @@ DriveResult RunDrive(const Scenario& sc, const runtime::BeliefModel& model, cons
       iteration_ms += ms;
       ++iterations;
       if (status.safe_stop) ++s.safe_stops;
+      if (next_prediction < prediction_times.size() && t + 1e-9 >= prediction_times[next_prediction]) {
+        result.predictions.push_back(MakePrediction(mppi.NominalTrajectory(), t, model.config().dt, config.cost));
+        while (next_prediction < prediction_times.size() && t + 1e-9 >= prediction_times[next_prediction]) ++next_prediction;
+      }
       const auto a = mppi.Action();
       pending = {a[0], a[1], a[2]};
       const double compute_s = sc.compute_time == ComputeTimeModel::kFixed ? sc.fixed_compute_s : ms * 1e-3;
@@ -173,6 +239,17 @@ DriveResult RunDrive(const Scenario& sc, const runtime::BeliefModel& model, cons
     result.log.push_back(sim::DatasetRow(m, applied, truth));
     const double vx = truth.x[vehicle::kVx];
     speeds.push_back(vx);
+    {
+      const Eigen::Vector2d here(truth.x[kPx], truth.x[kPy]);
+      bool in_zone = false;
+      for (std::size_t z = 0; z < sc.zones.size(); ++z)
+        if ((here - sc.zones[z].center).norm() <= sc.zones[z].radius_m) {
+          zone_speed_sum[z] += vx;
+          ++zone_steps[z];
+          in_zone = true;
+        }
+      if (!in_zone) open_speed_sum += vx, ++open_steps;
+    }
     s.max_speed_mps = std::max(s.max_speed_mps, vx);
     s.max_abs_vy_mps = std::max(s.max_abs_vy_mps, std::abs(truth.x[vehicle::kVy]));
     s.max_roll_rad = std::max(s.max_roll_rad, std::abs(truth.x[vehicle::kRoll]));
@@ -200,12 +277,71 @@ DriveResult RunDrive(const Scenario& sc, const runtime::BeliefModel& model, cons
   s.median_speed_mps = Median(speeds);
   s.limiter_fraction = speeds.empty() ? 0.0 : static_cast<double>(limiter_steps) / static_cast<double>(speeds.size());
   s.mean_iteration_ms = iterations > 0 ? iteration_ms / iterations : 0.0;
+  s.open_mean_speed_mps = open_steps > 0 ? open_speed_sum / open_steps : 0.0;
+  for (std::size_t z = 0; z < sc.zones.size(); ++z)
+    s.zones.push_back({sc.zones[z].name, zone_steps[z] > 0 ? zone_speed_sum[z] / zone_steps[z] : 0.0, zone_steps[z] * dt});
   return result;
 }
 
+namespace {
+
+std::string ReportJson(const DriveResult& r) {
+  const Scenario& sc = r.scenario;
+  std::string waypoints, zones;
+  for (const Eigen::Vector2d& w : sc.waypoints) waypoints += fmt::format("{}[{:.3f}, {:.3f}]", waypoints.empty() ? "" : ", ", w.x(), w.y());
+  for (const Zone& z : sc.zones)
+    zones += fmt::format("{}{{\"name\": {}, \"center\": [{:.3f}, {:.3f}], \"radius_m\": {:.3f}}}", zones.empty() ? "" : ", ",
+                         JsonString(z.name), z.center.x(), z.center.y(), z.radius_m);
+  const control::RzrCostOptions& c = r.cost;
+  const double h = r.world_half_size_m;
+  return fmt::format(
+      "{{\n  \"scenario\": {},\n  \"seed\": {},\n"
+      "  \"world\": {{\"preview\": \"world_preview.png\", \"x_min\": {:.3f}, \"x_max\": {:.3f}, \"y_min\": {:.3f}, \"y_max\": {:.3f}}},\n"
+      "  \"start\": [{:.3f}, {:.3f}, {:.4f}],\n  \"waypoints\": [{}],\n  \"zones\": [{}],\n"
+      "  \"limits\": {{\"speed_max_mps\": {:.3f}, \"roll_rad\": [{}, {}], \"roll_speed_mps\": [{}, {}], "
+      "\"pitch_up_rad\": [{}, {}], \"pitch_up_speed_mps\": [{}, {}], \"pitch_down_rad\": [{}, {}], \"pitch_down_speed_mps\": [{}, {}]}},\n"
+      "  \"sigma_point_scale\": {},\n  \"unscented\": {},\n  \"predictions\": \"predictions.csv\"\n}}\n",
+      JsonString(sc.name), sc.seed, -h, h, -h, h, sc.start.x(), sc.start.y(), sc.start.z(), waypoints, zones,
+      r.speed_limit_mps, c.roll_limit.angle_start, c.roll_limit.angle_end, c.roll_limit.speed_start, c.roll_limit.speed_end,
+      c.pitch_uphill_limit.angle_start, c.pitch_uphill_limit.angle_end, c.pitch_uphill_limit.speed_start,
+      c.pitch_uphill_limit.speed_end, c.pitch_downhill_limit.angle_start, c.pitch_downhill_limit.angle_end,
+      c.pitch_downhill_limit.speed_start, c.pitch_downhill_limit.speed_end, c.sigma_points.sigma_point_scale, c.unscented);
+}
+
+void WritePredictions(const std::vector<Prediction>& predictions, const std::string& path) {
+  std::vector<std::string> header = {"t_s", "step", "t_pred_s", "x", "y", "yaw", "v_x", "P_xx", "P_xy", "P_xyaw", "P_xv",
+                                     "P_yy", "P_yyaw", "P_yv", "P_yawyaw", "P_yawv", "P_vv"};
+  for (int i = 0; i < 9; ++i) {
+    header.push_back(fmt::format("s{}_x", i));
+    header.push_back(fmt::format("s{}_y", i));
+  }
+  std::vector<std::vector<double>> columns(header.size());
+  for (const Prediction& p : predictions)
+    for (std::size_t k = 0; k < p.mean.size(); ++k) {
+      std::size_t c = 0;
+      columns[c++].push_back(p.t_s);
+      columns[c++].push_back(static_cast<double>(k));
+      columns[c++].push_back(p.t_s + static_cast<double>(k) * p.dt);
+      for (int i = 0; i < 4; ++i) columns[c++].push_back(p.mean[k][i]);
+      for (int i = 0; i < 4; ++i)
+        for (int j = i; j < 4; ++j) columns[c++].push_back(p.covariance[k](i, j));
+      for (const Eigen::Vector2d& q : p.sigma_points[k]) {
+        columns[c++].push_back(q.x());
+        columns[c++].push_back(q.y());
+      }
+    }
+  io::WriteCsv(path, header, columns);
+}
+
+}  // namespace
+
 void WriteRunReport(const DriveResult& result, const std::string& dir) {
   std::filesystem::create_directories(dir);
-  io::WriteFileAtomically((std::filesystem::path(dir) / "summary.json").string(), result.summary.ToJson());
+  const std::filesystem::path d(dir);
+  io::WriteFileAtomically((d / "summary.json").string(), result.summary.ToJson());
+  io::WriteFileAtomically((d / "report.json").string(), ReportJson(result));
+  if (!result.world_preview_png.empty()) io::WriteFileAtomically((d / "world_preview.png").string(), result.world_preview_png);
+  WritePredictions(result.predictions, (d / "predictions.csv").string());
   std::vector<std::string> header;
   for (const sim::Channel& c : sim::DatasetChannels()) header.emplace_back(c.name);
   std::vector<std::vector<double>> columns(header.size());

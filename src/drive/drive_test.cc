@@ -3,9 +3,14 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <filesystem>
 
 #include "beliefdrive/drive/closed_loop.h"
+#include "beliefdrive/io/atomic_file.h"
+#include "beliefdrive/io/csv.h"
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/io/temp_dir.h"
+#include "beliefdrive/sim/world.h"
 #include "beliefdrive/terrain/layers.h"
 #include "beliefdrive/terrain/normals.h"
 
@@ -107,8 +112,45 @@ TEST(Drive, TheFixedComputeTimeModelIsDeterministic) {
   EXPECT_NE(RunDrive(s, model, c).log, a.log);
 }
 
+TEST(Drive, TheRiskAwareControllerSlowsInTheNarrowGap) {
+  const runtime::BeliefModel model = runtime::BeliefModel::Load(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
+  Scenario s = LoadScenario(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/scenarios/narrow_gap.yaml");
+  s.waypoints.resize(1);  // up to the gap and through it: a point past the gap is the goal
+  s.waypoints[0].x() += 6.0;
+  s.perception.local_size_m = 70.0;
+  const DriveResult r = RunDrive(s, model, TestController());
+  const DriveSummary& sum = r.summary;
+  ASSERT_EQ(sum.zones.size(), 2u);
+  ASSERT_EQ(sum.zones[0].name, "open");
+  ASSERT_EQ(sum.zones[1].name, "gap");
+  EXPECT_TRUE(sum.goal_reached) << sum.ToJson();
+  EXPECT_EQ(sum.collisions, 0) << sum.ToJson();
+  EXPECT_GT(sum.zones[1].time_s, 0.5) << "the vehicle drove through the gap";
+  EXPECT_LT(sum.zones[1].mean_speed_mps, 0.8 * sum.zones[0].mean_speed_mps) << sum.ToJson();
+}
+
 TEST(Scenario, ShippedScenariosLoadAndABadFieldIsNamed) {
-  EXPECT_NO_THROW(LoadScenario(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/scenarios/short.yaml"));
+  int shipped = 0;
+  for (const auto& entry : std::filesystem::directory_iterator(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/scenarios")) {
+    Scenario s;
+    ASSERT_NO_THROW(s = LoadScenario(entry.path().string())) << entry.path();
+    const Scenario resolved = ResolveScenario(s);
+    EXPECT_FALSE(resolved.waypoints.empty()) << entry.path();
+    ++shipped;
+  }
+  EXPECT_GE(shipped, 6);
+  const Scenario traverse = LoadScenario(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/scenarios/long_traverse.yaml");
+  double length = (traverse.waypoints.front() - traverse.start.head<2>()).norm();
+  for (std::size_t k = 0; k + 1 < traverse.waypoints.size(); ++k) length += (traverse.waypoints[k + 1] - traverse.waypoints[k]).norm();
+  EXPECT_GE(length, 3000.0) << "the long traverse is at least 3 km";
+  Scenario outside = ShortScenario();
+  outside.waypoints.push_back(Eigen::Vector2d(500.0, 0.0));
+  try {
+    ResolveScenario(outside);
+    ADD_FAILURE() << "no error";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("waypoints[1]"), std::string::npos) << e.what();
+  }
   auto error_of = [](const std::string& text) {
     try {
       ParseScenario(text, "bad.yaml");
@@ -123,6 +165,93 @@ TEST(Scenario, ShippedScenariosLoadAndABadFieldIsNamed) {
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nwaypionts: 3\n").find("waypionts"), std::string::npos);
   EXPECT_NE(error_of("start: {x: 1}\n").find("waypoints"), std::string::npos);
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {type: moon}\n").find("moon"), std::string::npos);
+  EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {trees: [{x: 1, y: 20, radius: -1}]}\n").find("features.trees[0].radius"),
+            std::string::npos);
+  EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {ditches: [{start: [0, 5], end: [9, 5], widht: 2}]}\n").find("widht"),
+            std::string::npos);
+  EXPECT_NE(error_of("waypoints: [[10, 0]]\nzones: [{name: gap, center: [1, 2], radius_m: 0}]\n").find("zones[0].radius_m"),
+            std::string::npos);
+  EXPECT_NE(error_of("procedural: {types: [moon]}\n").find("moon"), std::string::npos);
+  EXPECT_NE(error_of("procedural: {leg_m: [50, 10]}\n").find("procedural.leg_m"), std::string::npos);
+  EXPECT_NE(error_of("waypoints: [[10, 0]]\nreport: {prediction_times_s: [-1]}\n").find("report.prediction_times_s[0]"),
+            std::string::npos);
+}
+
+TEST(Scenario, AProceduralCourseIsDrawnFromTheSeed) {
+  const Scenario base = LoadScenario(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/scenarios/procedural.yaml");
+  ASSERT_TRUE(base.procedural.has_value());
+  Scenario a = base, b = base;
+  a.seed = 101;
+  b.seed = 102;
+  const Scenario ra = ResolveScenario(a), ra2 = ResolveScenario(a), rb = ResolveScenario(b);
+  ASSERT_EQ(ra.waypoints.size(), 5u);
+  EXPECT_EQ(ra.waypoints, ra2.waypoints);
+  EXPECT_EQ(ra.world.seed, ra2.world.seed);
+  EXPECT_NE(ra.waypoints, rb.waypoints);
+  EXPECT_NE(ra.world.seed, rb.world.seed);
+  Eigen::Vector2d previous = ra.start.head<2>();
+  for (const Eigen::Vector2d& w : ra.waypoints) {
+    const double leg = (w - previous).norm();
+    EXPECT_GE(leg, 40.0 - 1e-9);
+    EXPECT_LE(leg, 80.0 + 1e-9);
+    EXPECT_LE(w.cwiseAbs().maxCoeff(), 0.5 * ra.world.size_m - 20.0 + 1e-9);
+    previous = w;
+  }
+  // The route is kept clear of the world's random objects: a corridor through start and waypoints.
+  ASSERT_EQ(ra.world.features.corridors.size(), 1u);
+  EXPECT_EQ(ra.world.features.corridors[0].points.size(), 6u);
+  const sim::World world = sim::GenerateWorld(ra.world);
+  for (const sim::Tree& t : world.trees)
+    for (const Eigen::Vector2d& w : ra.waypoints) EXPECT_GT((t.position - w).norm(), 3.0);
+}
+
+TEST(RunReport, WritesWhatTheFiguresAndCompareRead) {
+  const runtime::BeliefModel model = runtime::BeliefModel::Load(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
+  Scenario s = ShortScenario();
+  s.time_limit_s = 2.0;
+  s.prediction_times_s = {0.4, 1.0};
+  s.zones = {{"near", Eigen::Vector2d(0.0, 0.0), 3.0}};
+  control::ControllerConfig c = TestController();
+  c.mppi.samples = 32;
+  c.mppi.horizon = 40;
+  DriveResult r = RunDrive(s, model, c);
+  ASSERT_EQ(r.predictions.size(), 2u);
+  EXPECT_EQ(r.predictions[0].mean.size(), 41u);
+  // Sigma points: the mean and mean +/- c S_j, so the points' mean is the mean (in x, y).
+  const Prediction& p = r.predictions[1];
+  Eigen::Vector2d centre = Eigen::Vector2d::Zero();
+  for (const Eigen::Vector2d& q : p.sigma_points[20]) centre += q / 9.0;
+  EXPECT_NEAR((centre - p.mean[20].head<2>()).norm(), 0.0, 1e-9);
+  EXPECT_GT(p.covariance[40](0, 0), p.covariance[1](0, 0)) << "the position uncertainty grows along the horizon";
+  io::TempDir dir("drive_report");
+  const std::string a = (dir.path() / "run_a").string(), b = (dir.path() / "run_b").string();
+  r.summary.controller = "default";
+  WriteRunReport(r, a);
+  r.summary.controller = "other";
+  r.summary.mean_speed_mps = 4.25;
+  WriteRunReport(r, b);
+  for (const char* f : {"summary.json", "log.csv", "report.json", "predictions.csv", "world_preview.png"})
+    EXPECT_TRUE(std::filesystem::exists(std::filesystem::path(a) / f)) << f;
+  const io::CsvTable predictions = io::ReadCsv((std::filesystem::path(a) / "predictions.csv").string());
+  EXPECT_EQ(predictions.rows(), 82u);
+  const CompareResult cmp = CompareRuns({a, b}, {}, (dir.path() / "cmp").string());
+  EXPECT_NE(cmp.markdown.find("| run_a |"), std::string::npos) << cmp.markdown;
+  EXPECT_NE(cmp.markdown.find("| other |"), std::string::npos) << cmp.markdown;
+  EXPECT_NE(cmp.markdown.find("| 4.25 |"), std::string::npos) << cmp.markdown;
+  EXPECT_NE(cmp.markdown.find("zone_near_mean_speed_mps"), std::string::npos) << cmp.markdown;
+  EXPECT_TRUE(std::filesystem::exists(dir.path() / "cmp" / "compare.csv"));
+  // A run whose summary lacks a field is named with the field.
+  const std::string broken = (dir.path() / "broken").string();
+  std::filesystem::create_directories(broken);
+  io::WriteFileAtomically(broken + "/summary.json", "{\"scenario\": \"x\", \"goal_reached\": true}\n");
+  try {
+    CompareRuns({a, broken}, {}, (dir.path() / "cmp2").string());
+    ADD_FAILURE() << "no error";
+  } catch (const io::InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("collisions"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("broken"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(CompareRuns({a}, {"x", "y"}, (dir.path() / "cmp3").string()), std::invalid_argument);
 }
 
 }  // namespace

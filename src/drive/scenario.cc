@@ -2,17 +2,107 @@
 #include <cmath>
 #include <stdexcept>
 
+#include <fmt/format.h>
+
 #include "beliefdrive/drive/closed_loop.h"
 #include "beliefdrive/io/yaml.h"
+#include "beliefdrive/math/rng.h"
 
 namespace beliefdrive::drive {
+namespace {
+
+Eigen::Vector2d Point(const io::YamlNode& node) {
+  const std::vector<io::YamlNode> xy = node.Sequence(2);
+  return {xy[0].Number(), xy[1].Number()};
+}
+std::vector<Eigen::Vector2d> Points(const io::YamlNode& node) {
+  std::vector<Eigen::Vector2d> pts;
+  for (const io::YamlNode& p : node.Sequence()) pts.push_back(Point(p));
+  return pts;
+}
+
+// world: the designed features (sim::WorldFeatures); docs/drive.md lists them.
+void ParseFeatures(io::YamlMap& w, sim::WorldFeatures& f) {
+  w.Get("object_density", f.object_density);
+  if (auto n = w.Find("side_slope")) f.side_slope = Point(*n);
+  if (auto n = w.Find("trees"))
+    for (const io::YamlNode& t : n->Sequence()) {
+      io::YamlMap m = t.Map();
+      sim::Tree tree{{m.Require<double>("x"), m.Require<double>("y")}, 0.3, 8.0};
+      m.Get("radius", tree.radius);
+      m.Get("height", tree.height);
+      m.Finish();
+      f.trees.push_back(tree);
+    }
+  if (auto n = w.Find("bushes"))
+    for (const io::YamlNode& t : n->Sequence()) {
+      io::YamlMap m = t.Map();
+      sim::Bush bush{{m.Require<double>("x"), m.Require<double>("y")}, 1.0, 0.6};
+      m.Get("radius", bush.radius);
+      m.Get("risk", bush.risk);
+      m.Finish();
+      f.bushes.push_back(bush);
+    }
+  if (auto n = w.Find("ditches"))
+    for (const io::YamlNode& t : n->Sequence()) {
+      io::YamlMap m = t.Map();
+      sim::Ditch ditch{Point(m.Required("start")), Point(m.Required("end")), 2.5, 1.0};
+      m.Get("width", ditch.width);
+      m.Get("depth", ditch.depth);
+      m.Finish();
+      f.ditches.push_back(ditch);
+    }
+  if (auto n = w.Find("mud"))
+    for (const io::YamlNode& t : n->Sequence()) {
+      io::YamlMap m = t.Map();
+      f.mud.push_back({{m.Require<double>("x"), m.Require<double>("y")}, m.Require<double>("radius")});
+      m.Finish();
+    }
+  for (const auto& [key, list] : {std::pair{"groves", &f.groves}, std::pair{"thickets", &f.thickets}})
+    if (auto n = w.Find(key))
+      for (const io::YamlNode& t : n->Sequence()) {
+        io::YamlMap m = t.Map();
+        list->push_back({{m.Require<double>("x"), m.Require<double>("y")}, m.Require<double>("radius"), m.Require<int>("count")});
+        m.Finish();
+      }
+  if (auto n = w.Find("trail")) f.trail = Points(*n);
+  if (auto n = w.Find("corridors"))
+    for (const io::YamlNode& t : n->Sequence()) {
+      io::YamlMap m = t.Map();
+      sim::Corridor c;
+      c.points = Points(m.Required("points"));
+      m.Get("half_width_m", c.half_width_m);
+      m.Finish();
+      f.corridors.push_back(std::move(c));
+    }
+}
+
+}  // namespace
 
 bool Scenario::IsValid(std::string* error) const {
   auto fail = [&](const std::string& m) {
     if (error != nullptr) *error = m;
     return false;
   };
-  if (waypoints.empty()) return fail("waypoints: at least one waypoint is needed");
+  if (waypoints.empty() && !procedural) return fail("waypoints: at least one waypoint is needed (or a procedural course)");
+  if (!std::isfinite(keep_route_clear_m) || keep_route_clear_m < 0.0) return fail("world.keep_route_clear_m: must be finite and >= 0");
+  for (std::size_t i = 0; i < zones.size(); ++i) {
+    if (zones[i].name.empty()) return fail("zones[" + std::to_string(i) + "].name: must not be empty");
+    if (!zones[i].center.allFinite()) return fail("zones[" + std::to_string(i) + "].center: must be finite");
+    if (!std::isfinite(zones[i].radius_m) || zones[i].radius_m <= 0.0) return fail("zones[" + std::to_string(i) + "].radius_m: must be > 0");
+  }
+  if (procedural) {
+    const ProceduralCourse& c = *procedural;
+    if (c.types.empty()) return fail("procedural.types: at least one world type");
+    if (c.waypoints < 1 || c.waypoints > 1000) return fail("procedural.waypoints: must be in [1, 1000]");
+    if (!std::isfinite(c.leg_min_m) || !std::isfinite(c.leg_max_m) || c.leg_min_m <= 0.0 || c.leg_max_m < c.leg_min_m)
+      return fail("procedural.leg_m: must be [min, max] with 0 < min <= max");
+    if (!std::isfinite(c.max_turn_rad) || c.max_turn_rad < 0.0 || c.max_turn_rad > 3.15) return fail("procedural.max_turn_rad: must be in [0, pi]");
+    if (!world_dir.empty()) return fail("procedural: generates its world; world_dir must not be set");
+  }
+  for (std::size_t i = 0; i < prediction_times_s.size(); ++i)
+    if (!std::isfinite(prediction_times_s[i]) || prediction_times_s[i] < 0.0)
+      return fail("report.prediction_times_s[" + std::to_string(i) + "]: must be finite and >= 0");
   for (std::size_t i = 0; i < waypoints.size(); ++i)
     if (!waypoints[i].allFinite()) return fail("waypoints[" + std::to_string(i) + "]: must be finite");
   if (!start.allFinite()) return fail("start: must be finite");
@@ -50,17 +140,17 @@ Scenario ParseScenario(const io::YamlNode& root, const std::string& source) {
   w.Get("seed", s.world.seed);
   w.Get("size_m", s.world.size_m);
   w.Get("resolution_m", s.world.resolution_m);
+  ParseFeatures(w, s.world.features);
+  w.Get("keep_route_clear_m", s.keep_route_clear_m);
   w.Finish();
   io::YamlMap st = top.Section("start");
   st.Get("x", s.start.x());
   st.Get("y", s.start.y());
   st.Get("yaw", s.start.z());
   st.Finish();
-  const io::YamlNode wps = top.Required("waypoints");
-  for (const io::YamlNode& p : wps.Sequence()) {
-    const std::vector<io::YamlNode> xy = p.Sequence(2);
-    s.waypoints.emplace_back(xy[0].Number(), xy[1].Number());
-  }
+  // A procedural scenario draws its waypoints; others list them.
+  if (auto wps = top.Find("waypoints"))
+    for (const io::YamlNode& p : wps->Sequence()) s.waypoints.push_back(Point(p));
   top.Get("acceptance_m", s.acceptance_m);
   top.Get("waypoint_noise_m", s.waypoint_noise_m);
   top.Get("time_limit_s", s.time_limit_s);
@@ -78,9 +168,106 @@ Scenario ParseScenario(const io::YamlNode& root, const std::string& source) {
   p.Get("occlusion", s.perception.occlusion);
   p.Get("rays_per_turn", s.perception.rays_per_turn);
   p.Finish();
+  if (auto zones = top.Find("zones"))
+    for (const io::YamlNode& z : zones->Sequence()) {
+      io::YamlMap m = z.Map();
+      Zone zone;
+      zone.name = m.Require<std::string>("name");
+      zone.center = Point(m.Required("center"));
+      m.Get("radius_m", zone.radius_m);
+      m.Finish();
+      s.zones.push_back(std::move(zone));
+    }
+  if (auto proc = top.Find("procedural")) {
+    io::YamlMap m = proc->Map();
+    ProceduralCourse c;
+    if (auto types = m.Find("types")) {
+      c.types.clear();
+      for (const io::YamlNode& t : types->Sequence()) {
+        try {
+          c.types.push_back(sim::ParseWorldType(t.String()));
+        } catch (const std::invalid_argument& e) {
+          t.Fail(e.what());
+        }
+      }
+    }
+    m.Get("waypoints", c.waypoints);
+    if (auto leg = m.Find("leg_m")) {
+      const std::vector<io::YamlNode> lh = leg->Sequence(2);
+      c.leg_min_m = lh[0].Number();
+      c.leg_max_m = lh[1].Number();
+    }
+    m.Get("max_turn_rad", c.max_turn_rad);
+    m.Finish();
+    s.procedural = c;
+  }
+  io::YamlMap report = top.Section("report");
+  if (auto times = report.Find("prediction_times_s")) {
+    s.prediction_times_s.clear();
+    for (const io::YamlNode& t : times->Sequence()) s.prediction_times_s.push_back(t.Number());
+  }
+  report.Finish();
   top.Finish();
   std::string error;
   if (!s.IsValid(&error)) throw io::InputError(source, "", error);
+  return s;
+}
+
+Scenario ResolveScenario(const Scenario& in) {
+  Scenario s = in;
+  if (s.procedural) {
+    // Streams of the scenario seed for the course (the loop's own streams are 1..4).
+    enum : uint64_t { kCourseTypeStream = 21, kCourseWorldStream = 22, kCourseRouteStream = 23 };
+    const ProceduralCourse& c = *s.procedural;
+    math::Rng type_rng(s.seed, kCourseTypeStream);
+    s.world.type = c.types[static_cast<std::size_t>(type_rng.Int(0, static_cast<int>(c.types.size()) - 1))];
+    s.world.seed = math::StreamSeed(s.seed, kCourseWorldStream);
+    // A random walk of legs from the start, turning at most max_turn_rad, kept a margin inside the
+    // world so that the perceived map around each waypoint is in the world.
+    math::Rng rng(s.seed, kCourseRouteStream);
+    const double margin = std::min(20.0, 0.2 * s.world.size_m), half = 0.5 * s.world.size_m - margin;
+    Eigen::Vector2d p = s.start.head<2>();
+    double heading = s.start.z();
+    s.waypoints.clear();
+    for (int k = 0; k < c.waypoints; ++k) {
+      Eigen::Vector2d q = p;
+      for (int attempt = 0; attempt < 200; ++attempt) {
+        const double h = heading + (attempt < 100 ? rng.Uniform(-c.max_turn_rad, c.max_turn_rad) : rng.Uniform(-3.14159, 3.14159));
+        const double leg = rng.Uniform(c.leg_min_m, c.leg_max_m);
+        q = p + leg * Eigen::Vector2d(std::cos(h), std::sin(h));
+        if (std::abs(q.x()) <= half && std::abs(q.y()) <= half) {
+          heading = h;
+          break;
+        }
+        q = p;
+      }
+      if (q == p) throw std::invalid_argument("procedural: no room for leg " + std::to_string(k) + " in a " +
+                                              std::to_string(s.world.size_m) + " m world (shorter legs or a larger world)");
+      s.waypoints.push_back(q);
+      p = q;
+    }
+    if (s.keep_route_clear_m == 0.0) s.keep_route_clear_m = 3.0;
+    s.name = s.name + "_" + sim::WorldTypeName(s.world.type) + "_seed" + std::to_string(s.seed);
+  }
+  if (s.keep_route_clear_m > 0.0 && s.world_dir.empty()) {
+    sim::Corridor route;
+    route.points.push_back(s.start.head<2>());
+    route.points.insert(route.points.end(), s.waypoints.begin(), s.waypoints.end());
+    route.half_width_m = s.keep_route_clear_m;
+    s.world.features.corridors.push_back(std::move(route));
+  }
+  if (s.world_dir.empty()) {
+    // Unknown space is lethal: a waypoint outside the world can never be reached.
+    const double half = 0.5 * s.world.size_m;
+    for (std::size_t k = 0; k < s.waypoints.size(); ++k)
+      if (std::abs(s.waypoints[k].x()) >= half || std::abs(s.waypoints[k].y()) >= half)
+        throw std::invalid_argument(fmt::format("waypoints[{}]: ({}, {}) lies outside the {} m world", k,
+                                                s.waypoints[k].x(), s.waypoints[k].y(), s.world.size_m));
+    if (std::abs(s.start.x()) >= half || std::abs(s.start.y()) >= half)
+      throw std::invalid_argument(fmt::format("start: ({}, {}) lies outside the {} m world", s.start.x(), s.start.y(), s.world.size_m));
+  }
+  std::string error;
+  if (!s.IsValid(&error)) throw std::invalid_argument(error);
   return s;
 }
 

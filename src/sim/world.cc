@@ -43,7 +43,7 @@ constexpr double ToUnit(uint64_t h) { return math::UnitFromBits(h); }
 // Independent streams of one seed; adding a stream never changes the others.
 enum class Stream : uint64_t {
   kHills = 1, kTilt, kBands, kDunes, kBumpNoise, kBumps, kTrail, kDitches, kPonds, kMud,
-  kTrees, kBushes, kClassNoise, kRockNoise, kMudNoise,
+  kTrees, kBushes, kClassNoise, kRockNoise, kMudNoise, kGroves, kThickets,
 };
 
 // A math::Rng whose key is math::StreamSeed(seed, stream) mixed with the world type (so that two
@@ -326,7 +326,11 @@ TypeParams ParamsFor(WorldType t) {
   return p;
 }
 
-int CountFor(double density, double amount) { return std::max(1, static_cast<int>(std::lround(density * amount))); }
+// At least 1 at full density (the type's character); `scale` is WorldFeatures::object_density.
+int CountFor(double density, double amount, double scale = 1.0) {
+  if (scale <= 0.0) return 0;
+  return std::max(1, static_cast<int>(std::lround(density * amount * scale)));
+}
 
 // Max speed of a class on level, clear ground [m/s].
 double ClassSpeed(TerrainClass c) {
@@ -355,7 +359,7 @@ struct Pond {
 class Generator {
  public:
   explicit Generator(const WorldOptions& o)
-      : o_(o), p_(ParamsFor(o.type)),
+      : o_(o), f_(o.features), p_(ParamsFor(o.type)),
         r_{MakeRaster(o)},
         area_ha_(o.size_m * o.size_m / 1e4), trail_clear_(r_), ditch_clear_(r_), pond_clear_(r_),
         buckets_per_side_(std::max(1, static_cast<int>(std::ceil(o.size_m / kBucket)))),
@@ -428,7 +432,7 @@ class Generator {
     for (int j = 0; j < r_.n; ++j)
       for (int i = 0; i < r_.n; ++i) {
         const Vector2d q = r_.P(i, j);
-        double z = p_.hill_amplitude * hills(q.x(), q.y()) + g.dot(q);
+        double z = p_.hill_amplitude * hills(q.x(), q.y()) + g.dot(q) + f_.side_slope.dot(q);
         for (const Band& b : bands) {
           const double d0 = (q - b.c).dot(b.nrm);
           if (std::abs(d0) > 1.5 * b.w) {  // the warp (|Noise1| <= 1, so <= 0.3 w) cannot reach the band
@@ -452,6 +456,20 @@ class Generator {
 
   // 2. Trail: a smooth polyline across the map near its centre, 2 m vertices.
   void Trail() {
+    if (!f_.trail.empty()) {
+      trail_pts_ = f_.trail;
+    } else {
+      GeneratedTrail();
+    }
+    // trail = 1 within 0.5 m of the centre line, smoothstep down to 0 at kTrailHalfWidth.
+    for (std::size_t k = 0; k + 1 < trail_pts_.size(); ++k) trail_clear_.AddSegment(trail_pts_[k], trail_pts_[k + 1], 0.0);
+    if (trail_pts_.size() == 1) trail_clear_.AddDisc(trail_pts_[0], 0.0);
+    const MatrixXd& dist = trail_clear_.at_cells();
+    constexpr double kCore = 0.5;  // [m]
+    for (Eigen::Index c = 0; c < dist.size(); ++c)
+      trail_.data()[c] = 1.0 - SmoothStep((dist.data()[c] - kCore) / (kTrailHalfWidth - kCore));
+  }
+  void GeneratedTrail() {
     Rng rng = R(Stream::kTrail);
     const double a = rng.Uniform(0.0, 2.0 * kPi);
     const Vector2d dir(std::cos(a), std::sin(a)), perp(-dir.y(), dir.x());
@@ -467,13 +485,21 @@ class Generator {
     while (lo > -half_steps && r_.InsideWithMargin(at(lo - 1), kMargin)) --lo;
     while (hi < half_steps && r_.InsideWithMargin(at(hi + 1), kMargin)) ++hi;
     for (int k = lo; k <= hi; ++k) trail_pts_.push_back(at(k));
+  }
 
-    // trail = 1 within 0.5 m of the centre line, smoothstep down to 0 at kTrailHalfWidth.
-    for (std::size_t k = 0; k + 1 < trail_pts_.size(); ++k) trail_clear_.AddSegment(trail_pts_[k], trail_pts_[k + 1], 0.0);
-    const MatrixXd& dist = trail_clear_.at_cells();
-    constexpr double kCore = 0.5;  // [m]
-    for (Eigen::Index c = 0; c < dist.size(); ++c)
-      trail_.data()[c] = 1.0 - SmoothStep((dist.data()[c] - kCore) / (kTrailHalfWidth - kCore));
+  // Is the disc (q, rad) clear of every corridor of the features?
+  bool ClearOfCorridors(const Vector2d& q, double rad) const {
+    for (const Corridor& c : f_.corridors)
+      if (DistanceToPolyline(q, c.points) < c.half_width_m + rad) return false;
+    return true;
+  }
+  bool SegmentClearOfCorridors(const Vector2d& a, const Vector2d& b, double rad) const {
+    for (const Corridor& c : f_.corridors) {
+      if (c.points.size() == 1 && DistanceToSegment(c.points[0], a, b) < c.half_width_m + rad) return false;
+      for (std::size_t k = 0; k + 1 < c.points.size(); ++k)
+        if (SegmentDistance(a, b, c.points[k], c.points[k + 1]) < c.half_width_m + rad) return false;
+    }
+    return true;
   }
 
   double TrailDistance(const Vector2d& q) const { return DistanceToPolyline(q, trail_pts_); }
@@ -494,8 +520,9 @@ class Generator {
 
   // 3. Ditches: chains of straight segments (washes, drainage ditches) sharing width and depth.
   void DitchGeometry() {
+    ditches_ = f_.ditches;
     Rng rng = R(Stream::kDitches);
-    const int chains = CountFor(p_.ditches_per_ha, area_ha_);
+    const int chains = CountFor(p_.ditches_per_ha, area_ha_, f_.object_density);
     for (int c = 0; c < chains; ++c) {
       const double w = rng.Uniform(p_.ditch_width.lo, p_.ditch_width.hi);
       const double depth = std::min(rng.Uniform(p_.ditch_depth.lo, p_.ditch_depth.hi), 0.5 * w);  // walls <= ~57 deg
@@ -515,6 +542,7 @@ class Generator {
           if (!r_.InsideWithMargin(start, margin) || !r_.InsideWithMargin(end, margin)) continue;
           if (DistanceToSegment(Vector2d::Zero(), start, end) < kStartClearRadius + 0.5 * w) continue;
           if (TrailDistance(start, end) < kTrailHalfWidth + 0.5 * w + 1.0) continue;
+          if (!SegmentClearOfCorridors(start, end, 0.5 * w + 1.0)) continue;
           ditches_.push_back({start, end, w, depth});
           start = end;
           heading = h;
@@ -536,7 +564,7 @@ class Generator {
     for (int j = 0; j < r_.n; ++j)
       for (int i = 0; i < r_.n; ++i) elev_(i, j) += p_.bump_noise * bumps(r_.X(i), r_.Y(j));
     Rng rng = R(Stream::kBumps);
-    const int count = CountFor(p_.bumps_per_ha, area_ha_);
+    const int count = CountFor(p_.bumps_per_ha, area_ha_, f_.object_density);
     for (int k = 0; k < count; ++k) {
       const Vector2d c(rng.Uniform(-r_.half, r_.half), rng.Uniform(-r_.half, r_.half));
       const double rad = rng.Uniform(0.4, 1.2), h = rng.Uniform(0.05, p_.bump_height_max);
@@ -587,7 +615,7 @@ class Generator {
   // within 2 R was above the level before, so the ring R..2R dams the pond.
   void Ponds() {
     Rng rng = R(Stream::kPonds);
-    const int count = CountFor(p_.ponds_per_ha, area_ha_);
+    const int count = CountFor(p_.ponds_per_ha, area_ha_, f_.object_density);
     for (int k = 0; k < count; ++k) {
       const double rad = rng.Uniform(p_.pond_radius.lo, p_.pond_radius.hi);
       const double depth = rng.Uniform(0.5 * kMaxWaterDepth, kMaxWaterDepth);
@@ -644,7 +672,8 @@ class Generator {
   // Is a disc of radius `rad` at q clear of the start zone, the trail, ditches and the border?
   bool Admissible(const Vector2d& q, double rad, double trail_gap) const {
     return r_.InsideWithMargin(q, rad) && q.norm() >= kStartClearRadius + rad &&
-           TrailDistance(q) >= kTrailHalfWidth + rad + trail_gap && DitchClearance(q) >= rad + 1.0;
+           TrailDistance(q) >= kTrailHalfWidth + rad + trail_gap && DitchClearance(q) >= rad + 1.0 &&
+           ClearOfCorridors(q, rad);
   }
   // Flood-fills (4-connected) from the lowest cell near c every cell below level - 1 mm; false
   // (and nothing written) if the water would reach the disc of radius `rad`.
@@ -685,7 +714,13 @@ class Generator {
     Rng rng = R(Stream::kMud);
     Rng nr = R(Stream::kMudNoise);
     const Fbm edge(nr, 3.0, 2);
-    const int count = CountFor(p_.mud_per_ha, area_ha_);
+    auto stamp = [&](const Vector2d& c, double rad) {
+      r_.ForBox(c, 1.35 * rad, [&](int i, int j, const Vector2d& q) {
+        if ((q - c).norm() / rad + 0.35 * edge(q.x(), q.y()) < 1.0) mud_(i, j) = 1;
+      });
+    };
+    for (const MudPatch& m : f_.mud) stamp(m.position, m.radius);
+    const int count = CountFor(p_.mud_per_ha, area_ha_, f_.object_density);
     for (int k = 0; k < count; ++k) {
       const double rad = rng.Uniform(p_.mud_radius.lo, p_.mud_radius.hi);
       Vector2d best;
@@ -693,15 +728,13 @@ class Generator {
       for (int c = 0; c < 8; ++c) {
         const Vector2d q(rng.Uniform(-r_.half, r_.half), rng.Uniform(-r_.half, r_.half));
         if (!r_.InsideWithMargin(q, 1.35 * rad) || q.norm() < kStartClearRadius + 1.35 * rad ||
-            TrailDistance(q) < 1.35 * rad)
+            TrailDistance(q) < 1.35 * rad || !ClearOfCorridors(q, 1.35 * rad))
           continue;
         const double low = At(Lowness(), q);
         if (low < best_low) best_low = low, best = q;
       }
       if (best_low == kInf) continue;
-      r_.ForBox(best, 1.35 * rad, [&](int i, int j, const Vector2d& q) {
-        if ((q - best).norm() / rad + 0.35 * edge(q.x(), q.y()) < 1.0) mud_(i, j) = 1;
-      });
+      stamp(best, rad);
     }
   }
 
@@ -729,8 +762,12 @@ class Generator {
   // 8a. Trees: groves of tree_group around random anchors; trunks clear of the start zone, the
   // trail (so no lethal cell has trail > 0), ditches, ponds and each other.
   void Trees() {
+    for (const Tree& t : f_.trees) {
+      tree_buckets_[Bucket(t.position, 0, 0)].push_back(static_cast<int>(trees_.size()));
+      trees_.push_back(t);
+    }
     Rng rng = R(Stream::kTrees);
-    const int count = CountFor(p_.trees_per_ha, area_ha_);
+    const int count = CountFor(p_.trees_per_ha, area_ha_, f_.object_density);
     Vector2d anchor = Vector2d::Zero();
     for (int k = 0; k < count; ++k) {
       if (k % p_.tree_group == 0) anchor = Vector2d(rng.Uniform(-r_.half, r_.half), rng.Uniform(-r_.half, r_.half));
@@ -749,17 +786,31 @@ class Generator {
         break;
       }
     }
+    Rng gr = R(Stream::kGroves);
+    for (const ObjectCluster& g : f_.groves)
+      for (int k = 0; k < g.count; ++k) {
+        const double rad = gr.Uniform(p_.tree_radius.lo, p_.tree_radius.hi);
+        const double height = gr.Uniform(p_.tree_height.lo, p_.tree_height.hi);
+        for (int attempt = 0; attempt < 40; ++attempt) {
+          const Vector2d q = g.position + gr.InDisc(g.radius);
+          if (!ObjectAdmissible(q, rad) || !ClearOfTrees(q, rad, 2.0)) continue;
+          tree_buckets_[Bucket(q, 0, 0)].push_back(static_cast<int>(trees_.size()));
+          trees_.push_back({q, rad, height});
+          break;
+        }
+      }
   }
   bool ObjectAdmissible(const Vector2d& q, double rad) const {
     return r_.InsideWithMargin(q, rad + 0.5) && q.norm() >= kStartClearRadius + rad &&
            TrailClearance(q) >= kTrailHalfWidth + rad + r_.res && BankClearance(q) >= rad + 0.5 &&
-           ClearOfWater(q, rad);
+           ClearOfWater(q, rad) && ClearOfCorridors(q, rad);
   }
 
   // 8b. Bushes: clusters around random anchors; may overlap each other, never a trunk's cells.
   void Bushes() {
+    bushes_ = f_.bushes;
     Rng rng = R(Stream::kBushes);
-    const int clusters = CountFor(p_.bush_clusters_per_ha, area_ha_);
+    const int clusters = CountFor(p_.bush_clusters_per_ha, area_ha_, f_.object_density);
     for (int c = 0; c < clusters; ++c) {
       Vector2d anchor(rng.Uniform(-r_.half, r_.half), rng.Uniform(-r_.half, r_.half));
       for (int k = 0; k < p_.bushes_per_cluster; ++k) {
@@ -777,6 +828,18 @@ class Generator {
         }
       }
     }
+    Rng tr = R(Stream::kThickets);
+    for (const ObjectCluster& t : f_.thickets)
+      for (int k = 0; k < t.count; ++k) {
+        const double rad = tr.Uniform(p_.bush_radius.lo, p_.bush_radius.hi);
+        const double risk = tr.Uniform(p_.bush_risk.lo, p_.bush_risk.hi);
+        for (int attempt = 0; attempt < 20; ++attempt) {
+          const Vector2d q = t.position + tr.InDisc(t.radius);
+          if (!ObjectAdmissible(q, rad) || !ClearOfTrees(q, rad, 0.5 + 1.5 * r_.res)) continue;
+          bushes_.push_back({q, rad, risk});
+          break;
+        }
+      }
   }
 
   // 9-10. Layers.
@@ -861,6 +924,7 @@ class Generator {
   }
 
   const WorldOptions o_;
+  const WorldFeatures& f_;
   const TypeParams p_;
   const Raster r_;
   const double area_ha_;
@@ -919,6 +983,58 @@ double TerrainFriction(TerrainClass c) {
   return 0.8;
 }
 
+// The first problem of the designed features, named by field ("features.trees[2].radius: ..."),
+// or empty. `half` is half the map side [m].
+static std::string FeaturesError(const WorldFeatures& f, double half) {
+  auto inside = [&](const Eigen::Vector2d& p) { return p.allFinite() && std::abs(p.x()) < half && std::abs(p.y()) < half; };
+  auto in = [](double v, double lo, double hi) { return std::isfinite(v) && v > lo && v <= hi; };
+  if (!std::isfinite(f.object_density) || f.object_density < 0.0 || f.object_density > 10.0)
+    return fmt::format("features.object_density: must be in [0, 10], got {}", f.object_density);
+  if (!f.side_slope.allFinite() || f.side_slope.norm() > 0.6)
+    return "features.side_slope: must be finite with a norm <= 0.6";
+  for (std::size_t k = 0; k < f.trees.size(); ++k) {
+    const Tree& t = f.trees[k];
+    if (!inside(t.position)) return fmt::format("features.trees[{}]: outside the map", k);
+    if (!in(t.radius, 0.0, 2.0)) return fmt::format("features.trees[{}].radius: must be in (0, 2] m", k);
+    if (!in(t.height, 0.0, 50.0)) return fmt::format("features.trees[{}].height: must be in (0, 50] m", k);
+  }
+  for (std::size_t k = 0; k < f.bushes.size(); ++k) {
+    const Bush& b = f.bushes[k];
+    if (!inside(b.position)) return fmt::format("features.bushes[{}]: outside the map", k);
+    if (!in(b.radius, 0.0, 10.0)) return fmt::format("features.bushes[{}].radius: must be in (0, 10] m", k);
+    if (!in(b.risk, 0.0, 1.0)) return fmt::format("features.bushes[{}].risk: must be in (0, 1]", k);
+  }
+  for (std::size_t k = 0; k < f.ditches.size(); ++k) {
+    const Ditch& d = f.ditches[k];
+    if (!inside(d.start) || !inside(d.end)) return fmt::format("features.ditches[{}]: outside the map", k);
+    if (!in(d.width, 0.0, kMaxDitchWidth)) return fmt::format("features.ditches[{}].width: must be in (0, {}] m", k, kMaxDitchWidth);
+    if (!in(d.depth, 0.0, kMaxDitchDepth)) return fmt::format("features.ditches[{}].depth: must be in (0, {}] m", k, kMaxDitchDepth);
+  }
+  for (const auto* clusters : {&f.groves, &f.thickets})
+    for (std::size_t k = 0; k < clusters->size(); ++k) {
+      const ObjectCluster& c = (*clusters)[k];
+      const char* name = clusters == &f.groves ? "groves" : "thickets";
+      if (!inside(c.position)) return fmt::format("features.{}[{}]: outside the map", name, k);
+      if (!in(c.radius, 0.0, 500.0)) return fmt::format("features.{}[{}].radius: must be in (0, 500] m", name, k);
+      if (c.count < 1 || c.count > 100000) return fmt::format("features.{}[{}].count: must be in [1, 100000]", name, k);
+    }
+  for (std::size_t k = 0; k < f.mud.size(); ++k) {
+    if (!inside(f.mud[k].position)) return fmt::format("features.mud[{}]: outside the map", k);
+    if (!in(f.mud[k].radius, 0.0, 100.0)) return fmt::format("features.mud[{}].radius: must be in (0, 100] m", k);
+  }
+  if (f.trail.size() == 1) return "features.trail: needs at least two points";
+  for (std::size_t k = 0; k < f.trail.size(); ++k)
+    if (!inside(f.trail[k])) return fmt::format("features.trail[{}]: outside the map", k);
+  for (std::size_t k = 0; k < f.corridors.size(); ++k) {
+    const Corridor& c = f.corridors[k];
+    if (c.points.empty()) return fmt::format("features.corridors[{}].points: at least one point", k);
+    for (const Eigen::Vector2d& p : c.points)
+      if (!p.allFinite()) return fmt::format("features.corridors[{}].points: must be finite", k);
+    if (!in(c.half_width_m, 0.0, 100.0)) return fmt::format("features.corridors[{}].half_width_m: must be in (0, 100] m", k);
+  }
+  return {};
+}
+
 std::span<const std::string_view> RequiredWorldLayers() {
   static constexpr std::string_view kLayers[] = {
       L::kElevation, L::kNormalX, L::kNormalY, L::kNormalZ, L::kSlope, L::kRoughness, L::kTerrainClass,
@@ -940,9 +1056,15 @@ bool WorldOptions::IsValid(std::string* error) const {
     why = fmt::format("size_m {} must be a whole multiple of resolution_m {}", size_m, resolution_m);
   else if (std::round(cells) < 16 || std::round(cells) > 4096)
     why = fmt::format("size_m / resolution_m must be 16 .. 4096 cells, got {}", std::round(cells));
+  if (why.empty()) why = FeaturesError(features, 0.5 * size_m);
   if (why.empty()) return true;
   if (error != nullptr) *error = why;
   return false;
+}
+
+bool WorldFeatures::empty() const {
+  return object_density == 1.0 && side_slope.isZero() && trees.empty() && bushes.empty() && ditches.empty() &&
+         mud.empty() && groves.empty() && thickets.empty() && trail.empty() && corridors.empty();
 }
 
 double World::TrailLength() const {

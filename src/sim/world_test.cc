@@ -434,7 +434,10 @@ TEST(WorldContent, FrictionAndSpeedFollowTheClass) {
 }
 
 TEST(WorldContent, DefaultSizeWorld) {
-  const World w = GenerateWorld(WorldOptions{.seed = 5, .type = WorldType::kRanch});
+  WorldOptions o;
+  o.seed = 5;
+  o.type = WorldType::kRanch;
+  const World w = GenerateWorld(o);
   EXPECT_EQ(w.map.size().x(), 800);
   EXPECT_EQ(w.map.resolution(), 0.25);
   // 4 ha of ranch: 12 trees/ha, 8 bush clusters/ha x 5, 1 ditch chain/ha, 1 pond/ha.
@@ -712,6 +715,125 @@ TEST(WorldSummary, CountsAndReport) {
   const std::string b = s.BriefReport();
   EXPECT_EQ(b.find('\n'), std::string::npos);
   EXPECT_NE(b.find("desert world, seed 1"), std::string::npos) << b;
+}
+
+
+// --- designed features (WorldFeatures) --------------------------------------------------------
+
+TEST(WorldFeatures, ObjectDensityScalesTheRandomObjects) {
+  WorldOptions o = Small(WorldType::kRanch, 2);
+  const World full = GenerateWorld(o);
+  o.features.object_density = 0.0;
+  const World none = GenerateWorld(o);
+  EXPECT_GT(full.trees.size(), 0u);
+  EXPECT_TRUE(none.trees.empty());
+  EXPECT_TRUE(none.bushes.empty());
+  EXPECT_TRUE(none.ditches.empty());
+  EXPECT_EQ(none.map.Get(L::kWater).maxCoeff(), 0.0f);
+  EXPECT_EQ(none.map.Get(L::kLethal).maxCoeff(), 0.0f);
+  o.features.object_density = 3.0;
+  EXPECT_GT(GenerateWorld(o).trees.size(), full.trees.size());
+}
+
+TEST(WorldFeatures, ExplicitObjectsArePlacedAndMarked) {
+  WorldOptions o = Small(WorldType::kDesert, 1);
+  o.features.object_density = 0.0;
+  o.features.trees.push_back({Vector2d(12.0, 5.0), 0.4, 6.0});
+  o.features.mud.push_back({Vector2d(-15.0, -10.0), 5.0});
+  o.features.ditches.push_back({Vector2d(-20.0, 15.0), Vector2d(-5.0, 15.0), 3.0, 1.2});
+  o.features.bushes.push_back({Vector2d(15.0, -15.0), 2.0, 0.7});
+  const World w = GenerateWorld(o);
+  ASSERT_EQ(w.trees.size(), 1u);
+  EXPECT_EQ(w.map.AtPosition(L::kLethal, 12.0, 5.0), 1.0f);
+  EXPECT_EQ(w.map.AtPosition(L::kLethal, 12.0, 7.0), 0.0f);
+  EXPECT_EQ(w.map.AtPosition(L::kTerrainClass, -15.0, -10.0), static_cast<float>(static_cast<int>(TerrainClass::kMud)));
+  EXPECT_FLOAT_EQ(w.map.AtPosition(L::kFriction, -15.0, -10.0), static_cast<float>(TerrainFriction(TerrainClass::kMud)));
+  EXPECT_NEAR(w.map.AtPosition(L::kRisk, 15.0, -15.0), 0.7f, 1e-6);
+  ASSERT_EQ(w.ditches.size(), 1u);
+  // The ditch floor lies its depth below the banks 3 m to either side.
+  const double floor = w.map.AtPosition(L::kElevation, -12.5, 15.0);
+  const double bank = 0.5 * (w.map.AtPosition(L::kElevation, -12.5, 18.0) + w.map.AtPosition(L::kElevation, -12.5, 12.0));
+  EXPECT_NEAR(bank - floor, 1.2, 0.15);
+}
+
+TEST(WorldFeatures, GrovesAndThicketsFillTheirDiscs) {
+  WorldOptions o = Small(WorldType::kRanch, 5);
+  o.features.object_density = 0.0;
+  o.features.groves.push_back({Vector2d(15.0, 15.0), 10.0, 6});
+  o.features.thickets.push_back({Vector2d(-15.0, -15.0), 8.0, 10});
+  const World w = GenerateWorld(o);
+  EXPECT_GE(w.trees.size(), 3u);
+  EXPECT_LE(w.trees.size(), 6u);
+  for (const Tree& t : w.trees) EXPECT_LE((t.position - Vector2d(15.0, 15.0)).norm(), 10.0);
+  EXPECT_GE(w.bushes.size(), 5u);
+  for (const Bush& b : w.bushes) EXPECT_LE((b.position - Vector2d(-15.0, -15.0)).norm(), 8.0);
+}
+
+TEST(WorldFeatures, SideSlopeAddsAPlaneToTheElevation) {
+  WorldOptions o = Small(WorldType::kDesert, 4);
+  o.features.object_density = 0.0;
+  const World flat = GenerateWorld(o);
+  o.features.side_slope = Vector2d(0.05, -0.12);
+  const World tilted = GenerateWorld(o);
+  // Away from the border (the trail smoothing's box mean clamps there), the difference is g . q.
+  for (const Vector2d& q : {Vector2d(10.0, 3.0), Vector2d(-17.0, 12.0), Vector2d(4.0, -20.0)}) {
+    const double dz = tilted.map.AtPosition(L::kElevation, q.x(), q.y()) - flat.map.AtPosition(L::kElevation, q.x(), q.y());
+    // Cell centre of q, where the plane is evaluated.
+    const auto index = flat.map.IndexOf(q);
+    ASSERT_TRUE(index.has_value());
+    const Vector2d c = flat.map.PositionOf(*index);
+    EXPECT_NEAR(dz, 0.05 * c.x() - 0.12 * c.y(), 2e-5 * (1.0 + std::abs(dz))) << q.transpose();
+  }
+}
+
+TEST(WorldFeatures, RandomObjectsKeepClearOfCorridorsAndTheTrailCanBeGiven) {
+  WorldOptions o = Small(WorldType::kRanch, 3);
+  o.features.object_density = 3.0;
+  Corridor c;
+  c.points = {Vector2d(-25.0, -20.0), Vector2d(0.0, 0.0), Vector2d(25.0, 20.0)};
+  c.half_width_m = 4.0;
+  o.features.corridors.push_back(c);
+  o.features.trail = {Vector2d(-28.0, 20.0), Vector2d(28.0, 22.0)};
+  const World w = GenerateWorld(o);
+  ASSERT_GT(w.trees.size(), 0u);
+  auto corridor_distance = [&](const Vector2d& q) {
+    double d = std::numeric_limits<double>::infinity();
+    for (std::size_t k = 0; k + 1 < c.points.size(); ++k) {
+      const Vector2d ab = c.points[k + 1] - c.points[k];
+      const double u = std::clamp((q - c.points[k]).dot(ab) / ab.squaredNorm(), 0.0, 1.0);
+      d = std::min(d, (q - c.points[k] - u * ab).norm());
+    }
+    return d;
+  };
+  for (const Tree& t : w.trees) EXPECT_GE(corridor_distance(t.position), c.half_width_m + t.radius) << t.position.transpose();
+  for (const Bush& b : w.bushes) EXPECT_GE(corridor_distance(b.position), c.half_width_m + b.radius) << b.position.transpose();
+  ASSERT_EQ(w.trail.size(), 2u);
+  EXPECT_EQ(w.map.AtPosition(L::kTrail, 0.0, 21.0), 1.0f);
+  EXPECT_EQ(w.map.AtPosition(L::kTrail, 0.0, 10.0), 0.0f);
+}
+
+TEST(WorldFeatures, InvalidFeaturesAreNamed) {
+  auto error_of = [](const WorldOptions& o) {
+    std::string e;
+    EXPECT_FALSE(o.IsValid(&e));
+    return e;
+  };
+  WorldOptions o = Small(WorldType::kDesert, 1);
+  o.features.trees.push_back({Vector2d(100.0, 0.0), 0.3, 5.0});
+  EXPECT_NE(error_of(o).find("features.trees[0]: outside the map"), std::string::npos);
+  o.features.trees[0].position = Vector2d(5.0, 5.0);
+  o.features.trees[0].radius = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_NE(error_of(o).find("features.trees[0].radius"), std::string::npos);
+  o.features.trees.clear();
+  o.features.ditches.push_back({Vector2d(0.0, 5.0), Vector2d(5.0, 5.0), 2.0, 3.0});
+  EXPECT_NE(error_of(o).find("features.ditches[0].depth"), std::string::npos);
+  o.features.ditches.clear();
+  o.features.object_density = -1.0;
+  EXPECT_NE(error_of(o).find("features.object_density"), std::string::npos);
+  o.features.object_density = 1.0;
+  o.features.trail = {Vector2d(1.0, 1.0)};
+  EXPECT_NE(error_of(o).find("features.trail"), std::string::npos);
+  EXPECT_THROW(GenerateWorld(o), std::invalid_argument);
 }
 
 }  // namespace

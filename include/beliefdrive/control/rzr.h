@@ -90,6 +90,30 @@ struct SpeedRamp {
   double angle_start, angle_end, speed_start, speed_end;
 };
 
+/// The older stack's speed heuristics (the closed-loop baseline (a), docs/closed-loop.md): a speed
+/// limit from the distance to the nearest hazard and from the density of hazards nearby, applied to
+/// the perceived map's max_speed when the map is set. A hazard is a known lethal cell or one with
+/// risk >= risk_threshold; unknown space is not (the cost treats it as lethal already).
+///   v_dist(d)    = near_speed at d <= near_m, rising linearly to far_speed at far_m, no limit beyond
+///   v_density(f) = no limit at f <= density_low, falling linearly to dense_speed at density_high
+/// with d the exact Euclidean distance to the nearest hazard cell centre [m] and f the fraction
+/// of hazard cells in the (2 R + 1)-cell square around the cell, R = density_radius_m / resolution.
+struct HazardSpeedRules {
+  bool enabled = false;
+  double risk_threshold = 0.5;
+  double near_m = 2.0, far_m = 10.0;           ///< [m]
+  double near_speed = 2.5, far_speed = 10.0;   ///< [m/s]
+  double density_radius_m = 8.0;               ///< [m]
+  double density_low = 0.02, density_high = 0.15;
+  double dense_speed = 4.0;                    ///< [m/s]
+  bool IsValid(std::string* error) const;      ///< names the field (cost.hazard_speed_rules.near_m, ...)
+};
+
+/// min(max_speed, v_dist, v_density) in place (HazardSpeedRules). `lethal` and `risk` (may be
+/// null) are the map's layers (NaN: unknown), `max_speed` the same size; resolution [m].
+void ApplyHazardSpeedRules(const HazardSpeedRules& rules, const Eigen::MatrixXf& lethal, const Eigen::MatrixXf* risk,
+                           double resolution, Eigen::MatrixXf* max_speed);
+
 struct RzrCostOptions {
   CostTerm force_up{1.0, 6000.0, 14000.0, true, 100.0};      ///< [N]
   CostTerm force_front{1.0, 3000.0, 8000.0, true, 100.0};    ///< [N]
@@ -116,6 +140,8 @@ struct RzrCostOptions {
   int terminal_stride = 5;            ///< the terminal's candidate time points: every k-th step and the last
   CostToGoOptions cost_to_go;
   belief::SigmaPointOptions sigma_points;
+  bool unscented = true;              ///< false: the distributional terms on the mean only (baseline (a))
+  HazardSpeedRules hazard_speed_rules;
   belief::RiskOptions risk;           ///< CVaR at alpha = 1 (the maximum) as in the paper
   double wheel_query_ahead = 0.32;    ///< [m] along the wheel heading (the wheel radius)
   // Layers of the perceived map.

@@ -8,7 +8,9 @@
 // the same scenario and seed give the same run bit for bit).
 #pragma once
 
+#include <array>
 #include <cstdint>
+#include <optional>
 #include <functional>
 #include <string>
 #include <string_view>
@@ -28,11 +30,29 @@ namespace beliefdrive::drive {
 
 enum class ComputeTimeModel { kFixed, kMeasured };
 
+/// A named disc of the course whose speeds the summary reports separately (the narrow gap).
+struct Zone {
+  std::string name;
+  Eigen::Vector2d center{0.0, 0.0};
+  double radius_m = 5.0;
+};
+
+/// A course generated from the scenario seed (configs/scenarios/procedural.yaml): the world type
+/// and seed and the waypoints are drawn, the route is kept clear of random objects
+/// (keep_route_clear_m), so every seed gives a drivable course never seen before.
+struct ProceduralCourse {
+  std::vector<sim::WorldType> types{sim::WorldType::kDesert, sim::WorldType::kRanch, sim::WorldType::kSage};
+  int waypoints = 4;
+  double leg_min_m = 40.0, leg_max_m = 80.0;  ///< waypoint spacing [m]
+  double max_turn_rad = 1.6;                  ///< heading change between legs [rad]
+};
+
 /// A scenario (configs/scenarios/*.yaml): the world, the start, the waypoints and the loop's
 /// settings.
 struct Scenario {
   std::string name = "scenario";
-  sim::WorldOptions world;       ///< generated world (world_dir empty)
+  sim::WorldOptions world;       ///< generated world (world_dir empty), with its designed features
+  double keep_route_clear_m = 0.0;  ///< > 0: a corridor of this half width along start and waypoints (world.features)
   std::string world_dir;         ///< or a saved world (sim::LoadWorld)
   Eigen::Vector3d start{0.0, 0.0, 0.0};  ///< x [m], y [m], yaw [rad]
   std::vector<Eigen::Vector2d> waypoints;
@@ -44,11 +64,18 @@ struct Scenario {
   double fixed_compute_s = 0.05; ///< the fixed model's compute time [s]
   PerceptionOptions perception;
   sim::SensorOptions sensors;
-  uint64_t seed = 1;             ///< sensors, perception error, sampling, GPS error
+  uint64_t seed = 1;             ///< sensors, perception error, sampling, GPS error (and a procedural course)
+  std::vector<Zone> zones;
+  std::optional<ProceduralCourse> procedural;
+  std::vector<double> prediction_times_s{2.0, 6.0, 12.0};  ///< controller calls whose prediction the report keeps [s]
 
   /// False with a reason naming the field ("waypoints: at least one", ...).
   bool IsValid(std::string* error) const;
 };
+
+/// The scenario as driven: a procedural course drawn from its seed (world type, world seed and
+/// waypoints), and the route corridor added to the world's features. Deterministic in the seed.
+Scenario ResolveScenario(const Scenario& scenario);
 
 /// @throws io::InputError naming the file and field for unknown fields, wrong types and invalid
 ///         values.
@@ -57,8 +84,15 @@ Scenario ParseScenario(std::string_view text, const std::string& source);
 /// From a parsed document (io::LoadYamlFile / io::ParseYaml); `source` names it in errors.
 Scenario ParseScenario(const io::YamlNode& root, const std::string& source);
 
+struct ZoneSummary {
+  std::string name;
+  double mean_speed_mps = 0.0;  ///< mean v_x inside the zone (0 if never entered)
+  double time_s = 0.0;          ///< time spent inside [s]
+};
+
 struct DriveSummary {
   std::string scenario;
+  std::string controller;  ///< the controller file's name (or "default")
   bool goal_reached = false;
   int waypoints_reached = 0;
   int collisions = 0, rollovers = 0, safe_stops = 0;
@@ -67,15 +101,33 @@ struct DriveSummary {
   double limiter_fraction = 0.0;  ///< time within the limiter band below the speed limit
   double max_abs_vy_mps = 0.0, max_roll_rad = 0.0, max_pitch_rad = 0.0;
   double mean_iteration_ms = 0.0;  ///< measured controller time per call
+  double open_mean_speed_mps = 0.0;  ///< mean v_x outside every zone
+  std::vector<ZoneSummary> zones;
   std::string termination;         ///< goal | time_limit | crash | rollover | simulation_failure
   std::string detail;
   uint64_t seed = 0;
   std::string ToJson() const;
 };
 
+/// The controller's prediction at one call: the nominal trajectory's mean and the covariance of
+/// x~ = (p_x, p_y, yaw, v_x) at every step, and the unscented sigma points' positions.
+struct Prediction {
+  double t_s = 0.0;
+  double dt = 0.02;
+  std::vector<Eigen::Vector4d> mean;             ///< per step: p_x, p_y, yaw, v_x
+  std::vector<Eigen::Matrix4d> covariance;       ///< per step
+  std::vector<std::array<Eigen::Vector2d, 9>> sigma_points;  ///< per step
+};
+
 struct DriveResult {
   DriveSummary summary;
   std::vector<std::vector<double>> log;  ///< rows in sim::DatasetChannels() order, 50 Hz
+  Scenario scenario;                     ///< as driven (ResolveScenario)
+  std::string world_preview_png;         ///< sim::EncodePreviewPng of the world
+  double world_half_size_m = 0.0;        ///< the world covers [-h, h]^2
+  std::vector<Prediction> predictions;
+  control::RzrCostOptions cost;          ///< the cost's limits, for the figures
+  double speed_limit_mps = 0.0;          ///< the plant's speed limiter
 };
 
 /// Progress: simulated time and distance to the goal [m], called once per simulated second.
@@ -86,8 +138,34 @@ using DriveProgress = std::function<void(double t, double distance_to_go_m)>;
 DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model, const control::ControllerConfig& config,
                      const DriveProgress& progress = {});
 
-/// Writes RUN/summary.json (DriveSummary::ToJson) and RUN/log.csv (the dataset format,
-/// sim::DatasetChannels(), so a run can be trained on). Creates RUN; files are written atomically.
+/// Writes RUN/summary.json (DriveSummary::ToJson), RUN/log.csv (the dataset format,
+/// sim::DatasetChannels(), so a run can be trained on), RUN/report.json (world extent, route,
+/// zones, limits), RUN/predictions.csv and RUN/world_preview.png: what tools/plots/drive_report.py
+/// draws (docs/drive.md, "Run report"). Creates RUN; files are written atomically.
 void WriteRunReport(const DriveResult& result, const std::string& dir);
+
+/// Runs tools/plots/drive_report.py on RUN (Debian's /usr/bin/python3 with matplotlib). The
+/// script is looked up in $BELIEFDRIVE_PLOTS_DIR, then the source tree this binary was built
+/// from. Returns false with *error (the reason; nothing thrown) when python, matplotlib or the
+/// script is missing or the script fails: the figures are optional, the run report is not.
+bool DrawRunFigures(const std::string& dir, std::string* error);
+
+/// The tools/plots directory (see DrawRunFigures), or empty if not found.
+std::string PlotsDirectory();
+
+/// Runs `script args...` with /usr/bin/python3; false with *error (its exit status and stderr's
+/// last line) on failure.
+bool RunPlotScript(const std::string& script, const std::vector<std::string>& args, std::string* error);
+
+/// `beliefdrive compare`: reads RUN/summary.json of each run and writes DIR/compare.md and
+/// DIR/compare.csv (one row per run: the summary's headline numbers) and, when python and
+/// matplotlib are present, DIR/speed_profiles.png (tools/plots/compare_runs.py).
+/// @throws io::InputError naming the run and field for a missing or malformed summary.
+struct CompareResult {
+  std::string markdown;
+  bool figure = false;
+  std::string figure_error;
+};
+CompareResult CompareRuns(const std::vector<std::string>& runs, const std::vector<std::string>& labels, const std::string& dir);
 
 }  // namespace beliefdrive::drive

@@ -46,11 +46,48 @@ struct Ditch {
   double depth;                ///< [m], up to vehicle size (~1.5 m)
 };
 
+/// A mud patch: a disc of class mud (friction 0.3) with a noisy edge [m].
+struct MudPatch {
+  Eigen::Vector2d position;
+  double radius;
+};
+/// A disc [m] filled with `count` random trees (a grove) or bushes (a thicket) of the world type's
+/// sizes, drawn from the world's seed, clear of corridors and of each other.
+struct ObjectCluster {
+  Eigen::Vector2d position;
+  double radius;
+  int count;
+};
+/// A polyline and a half width [m] that the random objects keep clear of (a designed course's
+/// route); the explicit features of WorldFeatures are placed regardless.
+struct Corridor {
+  std::vector<Eigen::Vector2d> points;
+  double half_width_m = 3.0;
+};
+
+/// Designed features added to a generated world (the scenarios of configs/scenarios/): the
+/// random background of the type stays (scaled by object_density), the explicit objects are
+/// placed as given. The defaults change nothing: GenerateWorld gives the same world as without.
+struct WorldFeatures {
+  double object_density = 1.0;                  ///< scales every random object count; 0: none
+  Eigen::Vector2d side_slope{0.0, 0.0};         ///< plane gradient (dz/dx, dz/dy) added to the elevation [-]
+  std::vector<Tree> trees;
+  std::vector<Bush> bushes;
+  std::vector<Ditch> ditches;
+  std::vector<MudPatch> mud;
+  std::vector<ObjectCluster> groves, thickets;
+  std::vector<Eigen::Vector2d> trail;           ///< replaces the generated trail when non-empty
+  std::vector<Corridor> corridors;
+  bool empty() const;
+};
+
 struct WorldOptions {
   uint64_t seed = 0;
   WorldType type = WorldType::kDesert;
   double size_m = 200.0;       ///< square side [m]
   double resolution_m = 0.25;  ///< cell size [m]
+  WorldFeatures features;
+  /// False with a reason (naming the feature: "features.trees[2]: outside the map") otherwise.
   bool IsValid(std::string* error) const;
 };
 

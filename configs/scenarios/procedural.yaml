@@ -1,0 +1,29 @@
+# A procedural course set: each seed (`beliefdrive drive --scenario procedural.yaml --seed N`)
+# draws a world type, a world and a five-leg route of 40-80 m legs, so that courses never seen
+# before can be driven. The route is kept 3 m clear of random objects; everything else is the
+# world type's own (trees, bushes, ditches, ponds, mud, slopes).
+name: procedural
+seed: 1
+world:
+  size_m: 320
+procedural:
+  types: [desert, ranch, sage]
+  waypoints: 5
+  leg_m: [40.0, 80.0]
+  max_turn_rad: 1.2
+start: {x: 0.0, y: 0.0, yaw: 0.0}
+acceptance_m: 2.0
+time_limit_s: 120.0
+loop:
+  control_hz: 10.0
+  compute_time: fixed
+  fixed_compute_s: 0.05
+perception:
+  range_m: 45.0
+  local_size_m: 100.0
+  update_hz: 10.0
+  latency_s: 0.1
+  occlusion: true
+  rays_per_turn: 2048
+report:
+  prediction_times_s: [3.0, 10.0, 20.0]

@@ -1,0 +1,298 @@
+#!/usr/bin/python3
+"""Tests of drive_report.py and compare_runs.py on a synthetic run directory.
+
+Run: /usr/bin/python3 tools/plots/plots_test.py   (exit 77, ctest's skip code, without matplotlib)
+"""
+import csv
+import importlib.util
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import unittest
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+DRIVE_REPORT = os.path.join(HERE, "drive_report.py")
+COMPARE_RUNS = os.path.join(HERE, "compare_runs.py")
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+DRIVE_PNGS = ["speed_vx.png", "speed_vy.png", "uncertainty.png", "profiles.png"]
+
+try:
+    import numpy as np
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.image as mpimg
+except ImportError as e:
+    np = None
+    IMPORT_ERROR = e
+else:
+    IMPORT_ERROR = None
+
+
+def load_module(name, path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+# ---------------------------------------------------------------- synthetic run
+
+LOG_HEADER = ["t", "terrain_class", "p_x", "p_y", "yaw", "roll", "pitch", "v_x", "v_y", "throttle", "brake",
+              "steering", "true_v_y", "true_p_x", "true_p_y", "true_v_x", "true_roll", "true_pitch"]
+
+
+def log_rows(n=600, dt=0.02):
+    """A curved path (arc of radius 40 m, 60 m long) with a speed that rises and falls: rows as dicts."""
+    rows = []
+    s = 0.0
+    for i in range(n):
+        t = i * dt
+        v = 4.0 + 6.0 * math.sin(math.pi * i / (n - 1))          # [m/s]
+        theta = s / 40.0                                           # [rad] along the arc
+        x, y = 40.0 * math.sin(theta), 40.0 * (1.0 - math.cos(theta))
+        vy = 0.8 * math.sin(2.0 * math.pi * t / 4.0)
+        rows.append({"t": t, "terrain_class": "grass" if i % 100 < 50 else "dirt",
+                     "p_x": x + 0.1, "p_y": y - 0.1, "yaw": theta, "roll": 0.2 * math.sin(t), "pitch": 0.1 * math.cos(t),
+                     "v_x": v - 0.1, "v_y": vy, "throttle": 0.3, "brake": 0.0, "steering": 0.1,
+                     "true_p_x": x, "true_p_y": y, "true_v_x": v, "true_v_y": vy,
+                     "true_roll": 0.25 * math.sin(t), "true_pitch": 0.3 * math.cos(0.7 * t)})
+        s += v * dt
+    return rows
+
+
+def write_log(run, rows, header=LOG_HEADER):
+    with open(os.path.join(run, "log.csv"), "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(header)
+        for r in rows:
+            w.writerow([r[c] if isinstance(r[c], str) else f"{r[c]:.6f}" for c in header])
+
+
+def write_predictions(run, rows):
+    """Two controller calls (t_s = 2 s and 6 s), 40 steps each, growing PD covariances and 9 sigma points."""
+    header = ["t_s", "step", "t_pred_s", "x", "y", "yaw", "v_x", "P_xx", "P_xy", "P_xyaw", "P_xv", "P_yy",
+              "P_yyaw", "P_yv", "P_yawyaw", "P_yawv", "P_vv"] + [f"s{k}_{a}" for k in range(9) for a in "xy"]
+    dt = 0.02 * 5
+    with open(os.path.join(run, "predictions.csv"), "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(header)
+        for t_s in (2.0, 6.0):
+            r0 = rows[int(t_s / 0.02)]
+            x, y, yaw, v = r0["true_p_x"], r0["true_p_y"], r0["yaw"], r0["true_v_x"]
+            for step in range(40):
+                g = 0.05 + 0.1 * step                            # variance growth [m^2]
+                a = np.array([[g, 0.3 * g, 0.0, 0.0], [0.0, 0.5 * g, 0.0, 0.0],
+                              [0.01 * g, 0.0, 0.1, 0.0], [0.0, 0.02, 0.0, 0.2]])
+                p = a @ a.T + 1e-3 * np.eye(4)                  # symmetric positive definite
+                mean = np.array([x, y, yaw, v])
+                chol = np.linalg.cholesky(2.0 ** 2 * p)         # sigma_point_scale 2
+                sigma = [mean] + [mean + chol[:, i] for i in range(4)] + [mean - chol[:, i] for i in range(4)]
+                cov = [p[0, 0], p[0, 1], p[0, 2], p[0, 3], p[1, 1], p[1, 2], p[1, 3], p[2, 2], p[2, 3], p[3, 3]]
+                w.writerow([t_s, step, t_s + step * dt, x, y, yaw, v] + cov + [c for s in sigma for c in s[:2]])
+                x += v * dt * math.cos(yaw)
+                y += v * dt * math.sin(yaw)
+                yaw += 0.01
+
+
+def make_run(root, name="run_a"):
+    run = os.path.join(root, name)
+    os.makedirs(run)
+    yy, xx = np.mgrid[0:64, 0:64] / 63.0
+    mpimg.imsave(os.path.join(run, "world_preview.png"),
+                 np.dstack([0.4 + 0.3 * xx, 0.5 + 0.2 * yy, 0.3 + 0.1 * xx * yy]), origin="upper")
+    rows = log_rows()
+    write_log(run, rows)
+    write_predictions(run, rows)
+    report = {"scenario": "narrow_gap", "seed": 1,
+              "world": {"preview": "world_preview.png", "x_min": -80.0, "x_max": 80.0, "y_min": -80.0, "y_max": 80.0},
+              "start": [0.0, 0.0, 0.0], "waypoints": [[30.0, 15.0], [50.0, 40.0]],
+              "zones": [{"name": "gap", "center": [30.0, 12.0], "radius_m": 8.0}],
+              "limits": {"speed_max_mps": 15.0, "roll_rad": [0.15, 0.3], "roll_speed_mps": [6.0, 2.0],
+                         "pitch_up_rad": [0.3, 0.8], "pitch_up_speed_mps": [8.0, 4.0],
+                         "pitch_down_rad": [0.2, 0.4], "pitch_down_speed_mps": [4.0, 2.0]},
+              "sigma_point_scale": 2.0, "predictions": "predictions.csv"}
+    with open(os.path.join(run, "report.json"), "w", encoding="utf-8") as f:
+        json.dump(report, f)
+    summary = {"scenario": "narrow_gap", "goal_reached": True, "collisions": 0, "rollovers": 0, "distance_m": 60.0,
+               "duration_s": 12.0, "mean_speed_mps": 7.8, "seed": 1, "termination": "goal", "extra_key": [1, 2]}
+    with open(os.path.join(run, "summary.json"), "w", encoding="utf-8") as f:
+        json.dump(summary, f)
+    return run, rows
+
+
+def run_script(*args):
+    return subprocess.run([sys.executable] + list(args), capture_output=True, text=True, timeout=300)
+
+
+# ---------------------------------------------------------------- tests
+
+class PlotsTest(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.root = tempfile.mkdtemp(prefix="plots_test_")
+        cls.run_dir, cls.rows = make_run(cls.root)
+        cls.dr = load_module("drive_report_under_test", DRIVE_REPORT)
+
+    @classmethod
+    def tearDownClass(cls):
+        shutil.rmtree(cls.root, ignore_errors=True)
+
+    def out(self, name):
+        path = os.path.join(self.root, name)
+        os.makedirs(path, exist_ok=True)
+        return path
+
+    def copy_run(self, name):
+        path = os.path.join(self.root, name)
+        shutil.copytree(self.run_dir, path)
+        return path
+
+    def assert_png(self, path, figsize, dpi):
+        self.assertTrue(os.path.isfile(path), path)
+        with open(path, "rb") as f:
+            self.assertEqual(f.read(8), PNG_SIGNATURE, path)
+        height, width = mpimg.imread(path).shape[:2]
+        self.assertEqual((width, height), (round(figsize[0] * dpi), round(figsize[1] * dpi)), path)
+
+    def assert_input_error(self, result, prog, *needles):
+        self.assertEqual(result.returncode, 2, result.stderr)
+        self.assertNotIn("Traceback", result.stderr)
+        lines = [l for l in result.stderr.splitlines() if l.startswith(prog + ": error:")]
+        self.assertEqual(len(lines), 1, result.stderr)
+        for needle in needles:
+            self.assertIn(needle, lines[0])
+
+    def test_drive_report_writes_deterministic_pngs(self):
+        outs = [self.out("det1"), self.out("det2")]
+        for out in outs:
+            r = run_script(DRIVE_REPORT, self.run_dir, "--out", out)
+            self.assertEqual(r.returncode, 0, r.stderr)
+            self.assertEqual(r.stdout.split(), [os.path.join(out, p) for p in DRIVE_PNGS])
+        for name in DRIVE_PNGS:
+            self.assert_png(os.path.join(outs[0], name), self.dr.FIGSIZE[name[:-4]], self.dr.DPI)
+            with open(os.path.join(outs[0], name), "rb") as a, open(os.path.join(outs[1], name), "rb") as b:
+                self.assertEqual(a.read(), b.read(), f"{name} differs between two runs")
+
+    def test_default_out_is_the_run_dir(self):
+        run = self.copy_run("default_out")
+        r = run_script(DRIVE_REPORT, run)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        for name in DRIVE_PNGS:
+            self.assertTrue(os.path.isfile(os.path.join(run, name)))
+
+    def test_speed_colouring_depends_on_v_x(self):
+        run = self.copy_run("reversed_vx")
+        rows = [dict(r) for r in self.rows]
+        for i, r in enumerate(rows):  # a ramp instead of the rise and fall; same path
+            r["v_x"] = r["true_v_x"] = 2.0 + 10.0 * i / (len(rows) - 1)
+        write_log(run, rows)
+        out_a, out_b = self.out("vx_a"), self.out("vx_b")
+        self.assertEqual(run_script(DRIVE_REPORT, self.run_dir, "--out", out_a).returncode, 0)
+        self.assertEqual(run_script(DRIVE_REPORT, run, "--out", out_b).returncode, 0)
+        a = mpimg.imread(os.path.join(out_a, "speed_vx.png"))
+        b = mpimg.imread(os.path.join(out_b, "speed_vx.png"))
+        self.assertGreater(np.abs(a - b).sum(), 100.0, "speed_vx.png does not depend on v_x")
+
+    def test_missing_predictions_still_draws(self):
+        run = self.copy_run("no_predictions")
+        os.remove(os.path.join(run, "predictions.csv"))
+        r = run_script(DRIVE_REPORT, run)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        self.assert_png(os.path.join(run, "uncertainty.png"), self.dr.FIGSIZE["uncertainty"], self.dr.DPI)
+        open(os.path.join(run, "predictions.csv"), "w").close()  # empty file
+        self.assertEqual(run_script(DRIVE_REPORT, run).returncode, 0)
+
+    def test_missing_v_x_column(self):
+        run = self.copy_run("no_vx")
+        write_log(run, self.rows, [c for c in LOG_HEADER if c not in ("v_x", "true_v_x")])
+        self.assert_input_error(run_script(DRIVE_REPORT, run), "drive_report.py", "v_x", "log.csv")
+
+    def test_non_numeric_cell_names_line_and_column(self):
+        run = self.copy_run("non_numeric")
+        rows = [dict(r) for r in self.rows]
+        rows[9]["true_roll"] = "abc"  # data row 10 = line 11 of the file
+        write_log(run, rows)
+        self.assert_input_error(run_script(DRIVE_REPORT, run), "drive_report.py", "line 11", "true_roll", "log.csv")
+
+    def test_nan_position(self):
+        run = self.copy_run("nan_position")
+        rows = [dict(r) for r in self.rows]
+        rows[4]["true_p_y"] = float("nan")
+        write_log(run, rows)
+        self.assert_input_error(run_script(DRIVE_REPORT, run), "drive_report.py", "line 6", "true_p_y")
+
+    def test_missing_files(self):
+        run = self.copy_run("missing_files")
+        os.remove(os.path.join(run, "world_preview.png"))
+        self.assert_input_error(run_script(DRIVE_REPORT, run), "drive_report.py", "world_preview.png")
+        os.remove(os.path.join(run, "report.json"))
+        self.assert_input_error(run_script(DRIVE_REPORT, run), "drive_report.py", "report.json")
+        os.remove(os.path.join(run, "log.csv"))
+        self.assert_input_error(run_script(DRIVE_REPORT, run), "drive_report.py", "log.csv")
+
+    def test_bad_prediction_column(self):
+        run = self.copy_run("bad_predictions")
+        path = os.path.join(run, "predictions.csv")
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+        with open(path, "w", encoding="utf-8") as f:
+            f.write(text.replace("P_xy,", "P_xy_typo,", 1))
+        self.assert_input_error(run_script(DRIVE_REPORT, run), "drive_report.py", "P_xy", "predictions.csv")
+
+    def test_compare_runs(self):
+        run_b = self.copy_run("run_b")
+        rows = [dict(r) for r in self.rows]
+        for r in rows:
+            r["true_v_x"] *= 0.7
+        write_log(run_b, rows)
+        out = self.out("compare")
+        r = run_script(COMPARE_RUNS, "--out", out, "--labels", "CVaR,mean", self.run_dir, run_b)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        path = os.path.join(out, "speed_profiles.png")
+        self.assertEqual(r.stdout.split(), [path])
+        cr = load_module("compare_runs_under_test", COMPARE_RUNS)
+        self.assert_png(path, cr.FIGSIZE, self.dr.DPI)
+        with open(path, "rb") as f:
+            first = f.read()
+        self.assertEqual(run_script(COMPARE_RUNS, "--out", out, "--labels", "CVaR,mean", self.run_dir, run_b).returncode, 0)
+        with open(path, "rb") as f:
+            self.assertEqual(f.read(), first)
+        self.assertEqual(run_script(COMPARE_RUNS, "--out", self.out("compare_default"), self.run_dir).returncode, 0)
+
+    def test_compare_runs_errors(self):
+        out = self.out("compare_err")
+        self.assert_input_error(run_script(COMPARE_RUNS, "--out", out, "--labels", "A,B,C", self.run_dir),
+                                "compare_runs.py", "--labels")
+        run = self.copy_run("compare_no_vy")
+        write_log(run, self.rows, [c for c in LOG_HEADER if c not in ("v_y", "true_v_y")])
+        self.assert_input_error(run_script(COMPARE_RUNS, "--out", out, self.run_dir, run), "compare_runs.py", "v_y")
+
+    def test_ellipse_axes(self):
+        a, b, angle = self.dr.ellipse_axes([[4.0, 0.0], [0.0, 1.0]])   # 2-sigma
+        self.assertAlmostEqual(a, 4.0)
+        self.assertAlmostEqual(b, 2.0)
+        self.assertAlmostEqual(math.sin(angle), 0.0)                     # major axis along x (either sign)
+        # rotated by 30 deg: variances 9 and 0.25 along the rotated axes
+        c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
+        r = np.array([[c, -s], [s, c]])
+        cov = r @ np.diag([9.0, 0.25]) @ r.T
+        a, b, angle = self.dr.ellipse_axes(cov, 1.0)
+        self.assertAlmostEqual(a, 3.0)
+        self.assertAlmostEqual(b, 0.5)
+        self.assertAlmostEqual(math.tan(angle), math.tan(math.radians(30)))
+
+    def test_ellipse_steps(self):
+        self.assertEqual(self.dr.ellipse_steps(12), [0, 5, 10, 11])
+        self.assertEqual(self.dr.ellipse_steps(11), [0, 5, 10])
+        self.assertEqual(self.dr.ellipse_steps(0), [])
+
+
+if __name__ == "__main__":
+    if IMPORT_ERROR is not None:
+        print(f"plots_test.py: skipped: matplotlib/numpy not importable ({IMPORT_ERROR})")
+        sys.exit(77)
+    unittest.main()
