@@ -3,7 +3,7 @@
 JOBS ?= 2
 BIN := build/release/apps/beliefdrive/beliefdrive
 
-.PHONY: all deps build demo test test-release test-sanitize test-long bench format clean
+.PHONY: all deps build demo test test-release test-sanitize test-long closed-loop bench format clean
 
 all: build
 
@@ -33,6 +33,11 @@ test-sanitize:
 # Long experiments registered as ctest tests with the label `long` (outside `make test`).
 test-long: build
 	ctest --test-dir build/release -L long --output-on-failure
+
+# The closed-loop comparison: every scenario x the risk-aware controller and the baselines,
+# tabulated by `beliefdrive compare` (docs/closed-loop.md). About an hour on 2 cores.
+closed-loop: build
+	scripts/closed-loop out/closed-loop
 
 # Benchmarks in the opt-in `native` preset (-march=native; see README "Benchmarks").
 bench: build

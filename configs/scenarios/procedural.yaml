@@ -10,9 +10,9 @@ procedural:
   types: [desert, ranch, sage]
   waypoints: 5
   leg_m: [40.0, 80.0]
-  max_turn_rad: 1.2
+  max_turn_rad: 0.9
 start: {x: 0.0, y: 0.0, yaw: 0.0}
-acceptance_m: 2.0
+acceptance_m: 3.0
 time_limit_s: 120.0
 loop:
   control_hz: 10.0

@@ -589,6 +589,41 @@ TEST(HazardSpeedRules, SlowTheCostNearHazardsOnlyWhenEnabled) {
   EXPECT_GT(rules.ExplainStep(r, 0, 1).speed, 1.0);
 }
 
+TEST(CostToGoTerminal, ANextWaypointMakesThePlanDriveThroughTheGoal) {
+  const vehicle::Params<double> p = vehicle::DefaultParams();
+  RzrCostOptions o;
+  o.terminal_stride = 1;
+  RzrCost cost(p, 0.02, o);
+  terrain::GridMap map = OpenMap();
+  cost.SetMap(map);
+  cost.SetGoal({20.0, 0.0});
+  // Two samples over 10 steps: `stop` ends on the goal, `through` passes it at step 5 and goes on.
+  runtime::RolloutResult<float> r;
+  r.samples = 2;
+  r.horizon = 10;
+  r.mean.assign(11 * 16 * 2, 0.0f);
+  r.cov.assign(11 * 10 * 2, 0.0f);
+  for (int t = 0; t <= 10; ++t) {
+    r.mean[(t * 16 + vehicle::kPx) * 2 + 0] = static_cast<float>(10.0 + t);
+    r.mean[(t * 16 + vehicle::kPx) * 2 + 1] = static_cast<float>(10.0 + 2.0 * t);
+  }
+  const double w = o.cost_to_go_weight;  // lattice values are within a node (1 m) of the distance
+  EXPECT_LT(cost.TerminalCost(r, 0), w * 1.0) << "without a next waypoint, stopping on the goal is (nearly) free";
+  EXPECT_LT(cost.TerminalCost(r, 1), w * 1.0);
+  cost.SetNextGoal({40.0, 0.0}, 1.0);
+  // C_next(goal) = 20 (open ground, 1 per m), so stopping costs w * 20; passing the goal and
+  // ending at x = 30 costs w * C_next(30) = w * 10 (w = cost_to_go_weight).
+  EXPECT_NEAR(cost.TerminalCost(r, 0), w * 20.0, w * 1.5);
+  EXPECT_NEAR(cost.TerminalCost(r, 1), w * 10.0, w * 1.5);
+  EXPECT_LT(cost.TerminalCost(r, 1), cost.TerminalCost(r, 0));
+  // A new map keeps both lattices; SetGoal forgets the next waypoint.
+  cost.SetMap(map);
+  EXPECT_NEAR(cost.TerminalCost(r, 1), w * 10.0, w * 1.5);
+  cost.SetGoal({20.0, 0.0});
+  EXPECT_LT(cost.TerminalCost(r, 0), w * 1.0);
+  EXPECT_THROW(cost.SetNextGoal({40.0, 0.0}, 0.0), std::invalid_argument);
+}
+
 TEST(CostToGoTerminal, IsTheBestTimePointOfTheMean) {
   const vehicle::Params<double> p = vehicle::DefaultParams();
   RzrCostOptions o;

@@ -232,6 +232,10 @@ struct RzrCost::Impl {
   detail::CostMapData data;
   detail::BlockCostFn block_costs = nullptr;
   const CostToGo* cost_to_go = nullptr;
+  const CostToGo* cost_to_go_next = nullptr;  ///< to the waypoint after the goal (SetNextGoal)
+  bool use_next = false;
+  float next_offset = 0.0f;                   ///< C_next(goal)
+  double acceptance = 1.0;                    ///< [m]
 
   explicit Impl(int threads) : arena(std::min(threads, tbb::info::default_concurrency())) {}
 
@@ -240,8 +244,21 @@ struct RzrCost::Impl {
     if (!data.has_goal || cost_to_go == nullptr || !cost_to_go->built() || data.options.cost_to_go_weight == 0.0) return 0.0;
     float best = kInf;
     const int stride = data.options.terminal_stride;
-    for (int t = 0; t <= r.horizon; t = t < r.horizon && t + stride > r.horizon ? r.horizon : t + stride)
-      best = std::min(best, cost_to_go->At(r.Mean(t, vehicle::kPx, n), r.Mean(t, vehicle::kPy, n)));
+    if (!use_next) {
+      for (int t = 0; t <= r.horizon; t = t < r.horizon && t + stride > r.horizon ? r.horizon : t + stride)
+        best = std::min(best, cost_to_go->At(r.Mean(t, vehicle::kPx, n), r.Mean(t, vehicle::kPy, n)));
+      return data.options.cost_to_go_weight * static_cast<double>(best);
+    }
+    // Through the goal to the next waypoint (SetNextGoal): visited is checked at every step.
+    bool visited = false;
+    const float r2 = static_cast<float>(acceptance * acceptance);
+    for (int t = 0; t <= r.horizon; ++t) {
+      const float x = r.Mean(t, vehicle::kPx, n), y = r.Mean(t, vehicle::kPy, n);
+      const float dx = x - static_cast<float>(data.goal.x()), dy = y - static_cast<float>(data.goal.y());
+      visited = visited || dx * dx + dy * dy < r2;
+      if (t % stride != 0 && t != r.horizon) continue;
+      best = std::min(best, visited ? cost_to_go_next->At(x, y) : cost_to_go->At(x, y) + next_offset);
+    }
     return data.options.cost_to_go_weight * static_cast<double>(best);
   }
 };
@@ -262,6 +279,7 @@ RzrCost::RzrCost(const vehicle::Params<double>& geometry, double dt, RzrCostOpti
   d.dt = static_cast<float>(dt);
   d.cells.assign(1, detail::UnknownCell(d));  // an empty map until SetMap: all unknown
   impl_->cost_to_go = &cost_to_go_;
+  impl_->cost_to_go_next = &cost_to_go_next_;
   const runtime::Isa chosen = isa == runtime::Isa::kAuto ? runtime::BestIsa() : isa;
   if (!runtime::IsaSupported(chosen)) throw std::invalid_argument("isa: this CPU cannot run " + std::string(runtime::IsaName(chosen)));
   impl_->block_costs =
@@ -326,17 +344,44 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
   if (body_lethal != nullptr) lattice_map_->Add(terrain::layers::kLethal, *body_lethal);
   if (body_risk != nullptr) lattice_map_->Add(terrain::layers::kRisk, *body_risk);
   if (elevation != nullptr) lattice_map_->Add(terrain::layers::kElevation, *elevation);
-  if (has_goal_ && (body_lethal != nullptr || elevation != nullptr)) cost_to_go_.Build(*lattice_map_, goal_, options_.cost_to_go);
+  BuildLattices(true, true);
+}
+
+void RzrCost::BuildLattices(bool goal, bool next) {
+  impl_->use_next = false;
+  if (lattice_map_ == nullptr || !(lattice_map_->Has(terrain::layers::kLethal) || lattice_map_->Has(terrain::layers::kElevation)))
+    return;
+  if (has_goal_ && goal) cost_to_go_.Build(*lattice_map_, goal_, options_.cost_to_go);
+  if (has_goal_ && has_next_) {
+    if (next) cost_to_go_next_.Build(*lattice_map_, next_, options_.cost_to_go);
+    // The route through the goal only where the goal can reach the next waypoint.
+    const float offset = cost_to_go_next_.At(goal_.x(), goal_.y());
+    if (std::isfinite(offset)) {
+      impl_->use_next = true;
+      impl_->next_offset = offset;
+      impl_->acceptance = acceptance_m_;
+    }
+  }
 }
 
 void RzrCost::SetGoal(const Eigen::Vector2d& goal) {
   if (!goal.allFinite()) throw std::invalid_argument("goal: must be finite");
   goal_ = goal;
   has_goal_ = true;
+  has_next_ = false;
   impl_->data.has_goal = true;
   impl_->data.goal = goal;
-  if (lattice_map_ != nullptr && (lattice_map_->Has(terrain::layers::kLethal) || lattice_map_->Has(terrain::layers::kElevation)))
-    cost_to_go_.Build(*lattice_map_, goal_, options_.cost_to_go);
+  BuildLattices(true, false);
+}
+
+void RzrCost::SetNextGoal(const Eigen::Vector2d& next, double acceptance_m) {
+  if (!next.allFinite()) throw std::invalid_argument("next goal: must be finite");
+  if (!std::isfinite(acceptance_m) || acceptance_m <= 0.0) throw std::invalid_argument("acceptance_m: must be finite and > 0");
+  if (!has_goal_) throw std::logic_error("SetNextGoal: set the goal first");
+  next_ = next;
+  has_next_ = true;
+  acceptance_m_ = acceptance_m;
+  BuildLattices(false, true);
 }
 
 void RzrCost::Evaluate(const BeliefRzrState&, const runtime::RolloutResult<float>& traj, std::span<const float> controls,

@@ -193,11 +193,11 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
       const terrain::GridMap& map = perception.Update(seen_from.x(), seen_from.y());
       view = std::make_unique<runtime::TerrainView>(map);
       dynamics.set_terrain(view.get());
-      cost.SetMap(map);
-      goal_set = false;
+      cost.SetMap(map);  // rebuilds the goal's lattices on the new map
     }
     if (!goal_set) {
       cost.SetGoal(waypoints[next_waypoint]);
+      if (next_waypoint + 1 < waypoints.size()) cost.SetNextGoal(waypoints[next_waypoint + 1], sc.acceptance_m);
       goal_set = true;
     }
     // The controller at its rate; its command acts after its compute time.

@@ -218,8 +218,16 @@ class RzrCost {
   /// rebuilds the cost-to-go lattice when a goal is set. Missing layers: no lethal/risk/max-speed
   /// from them; a map without `lethal` and `elevation` is all unknown.
   void SetMap(const terrain::GridMap& map);
-  /// The goal waypoint [m, map frame]; rebuilds the lattice (Dijkstra) on the current map.
+  /// The goal waypoint [m, map frame]; rebuilds the lattice (Dijkstra) on the current map. Clears
+  /// the next waypoint.
   void SetGoal(const Eigen::Vector2d& goal);
+  /// The waypoint after the goal, so that a plan drives through the goal instead of stopping on
+  /// it: a second lattice to `next`, and the terminal cost of a trajectory becomes
+  ///   Phi = w * min_t ( visited_t ? C_next(p_t) : C_goal(p_t) + C_next(goal) ),
+  /// visited_t = the mean has come within acceptance_m of the goal at some step <= t. Without it,
+  /// stopping at an intermediate waypoint is the cheapest plan and the vehicle stalls there
+  /// (docs/control.md, "Decisions"). Call after SetGoal.
+  void SetNextGoal(const Eigen::Vector2d& next, double acceptance_m);
   const CostToGo& cost_to_go() const { return cost_to_go_; }
 
   /// costs[n] = sum_t l_t + Phi for every sample (+inf where invalid or lethal). Parallel over
@@ -241,6 +249,11 @@ class RzrCost {
   std::unique_ptr<Impl> impl_;
   bool has_goal_ = false;
   Eigen::Vector2d goal_{0.0, 0.0};
+  CostToGo cost_to_go_next_;
+  bool has_next_ = false;
+  Eigen::Vector2d next_{0.0, 0.0};
+  double acceptance_m_ = 1.0;
+  void BuildLattices(bool goal, bool next);  ///< rebuilds the named lattices on the current map
   runtime::Isa isa_ = runtime::Isa::kSse2;
 };
 
