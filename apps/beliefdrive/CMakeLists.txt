@@ -10,6 +10,8 @@ if(TARGET beliefdrive_learn)
   target_compile_definitions(beliefdrive_app_learn PRIVATE BELIEFDRIVE_HAVE_LEARN=1
                              BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   target_precompile_headers(beliefdrive_app_learn REUSE_FROM beliefdrive_learn)
+  # One unity source (src/learn/torch.cmake says why).
+  set_target_properties(beliefdrive_app_learn PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
   target_link_libraries(beliefdrive PRIVATE beliefdrive_app_learn beliefdrive_learn)
   target_compile_definitions(beliefdrive PRIVATE BELIEFDRIVE_HAVE_LEARN=1)
   if(BELIEFDRIVE_BUILD_TESTS)

@@ -1,7 +1,7 @@
 # bline fast (paper, "Recommendations", speed): bline+ with
 #  1. a shorter history, tau = 0.1 s
 #  2. every output network reduced to a linear layer  -> output_depth 0 (init_output 0 as in bline+)
-#  3. a smaller predictor hidden / cell state         -> predictor_hidden 2 (the paper gives no number)
+#  3. smaller networks, the paper's sizes             -> init_hidden 4, predictor_hidden 2
 name: bline_fast
 structure:
   use_G: true
@@ -15,7 +15,7 @@ loss:
 sizes:
   predictor_hidden: 2
   output_depth: 0
-  init_hidden: 8
+  init_hidden: 4
   init_output: 0
 # Delay models as bline; trained through the loss here (loss.mode: ta).
 delay:

@@ -178,12 +178,14 @@ void FinalSuite(SuiteBuilder& s) {
     c.structure.use_Qprime = true;
     c.structure.prior_inputs = false;
   });
-  // bline fast = bline+ with tau 0.1 s, every output network linear, predictor hidden 2 (our number).
+  // bline fast = bline+ with tau 0.1 s, every output network linear, and the paper's sizes: init
+  // network hidden 4, predictor hidden 2.
   s.Add("bline fast", [](ModelConfig& c) {
     BlinePlus(c);
     c.init.tau = 0.1;
     c.sizes.output_depth = 0;
     c.sizes.init_output = 0;
+    c.sizes.init_hidden = 4;
     c.sizes.predictor_hidden = 2;
   });
   // bline without networks: trained fit constants, a constant q through G, P0 fixed as bline.

@@ -12,7 +12,12 @@ beliefdrive_add_test(learn_test
   SOURCES ${CMAKE_CURRENT_LIST_DIR}/torch_model_test.cc ${CMAKE_CURRENT_LIST_DIR}/hybrid_model_test.cc
           ${CMAKE_CURRENT_LIST_DIR}/delay_training_test.cc ${CMAKE_CURRENT_LIST_DIR}/runtime_parity_test.cc
   DEPS beliefdrive_learn beliefdrive_runtime)
+# The LibTorch test and CLI units are compiled as one unity source per target: their template
+# instantiations of LibTorch are shared, which halves their compile time (measured: learn_test's
+# four units 130 s of CPU apart, 58 s as one, ASan + UBSan build). The library itself stays one
+# unit per file (its anonymous-namespace types cannot share a unit).
 if(TARGET learn_test)
+  set_target_properties(learn_test PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
   target_precompile_headers(learn_test REUSE_FROM beliefdrive_learn)
   target_compile_definitions(learn_test PRIVATE BELIEFDRIVE_MODEL_CONFIG_DIR="${PROJECT_SOURCE_DIR}/configs/models"
                              BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
@@ -24,6 +29,7 @@ beliefdrive_add_test(learn_pipeline_test
   SOURCES ${CMAKE_CURRENT_LIST_DIR}/pipeline_test.cc ${CMAKE_CURRENT_LIST_DIR}/ablation_test.cc
   DEPS beliefdrive_learn)
 if(TARGET learn_pipeline_test)
+  set_target_properties(learn_pipeline_test PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
   target_precompile_headers(learn_pipeline_test REUSE_FROM beliefdrive_learn)
   target_compile_definitions(learn_pipeline_test PRIVATE BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endif()

@@ -44,20 +44,7 @@ except ImportError as e:  # reported by main()
     IMPORT_ERROR = e
 
 
-class InputError(Exception):
-    pass
-
-
-# ---------------------------------------------------------------- reading
-
-def read_json(path):
-    try:
-        with open(path, encoding="utf-8") as f:
-            return json.load(f)
-    except FileNotFoundError:
-        raise InputError(f"{path}: file not found")
-    except (OSError, ValueError) as e:
-        raise InputError(f"{path}: not valid JSON ({e})")
+from plot_io import InputError, read_json  # noqa: E402
 
 
 def read_rows(path):

@@ -35,18 +35,7 @@ FINAL_ERRORS = [
 COLUMNS = ["trajectory", "source", "t0_s", "nll"] + [c for c, _, _ in FINAL_ERRORS] + ["inside_68", "inside_95"]
 
 
-class InputError(Exception):
-    pass
-
-
-def read_json(path):
-    try:
-        with open(path, encoding="utf-8") as f:
-            return json.load(f)
-    except FileNotFoundError:
-        raise InputError(f"{path}: file not found")
-    except (OSError, ValueError) as e:
-        raise InputError(f"{path}: not valid JSON ({e})")
+from plot_io import InputError, read_json  # noqa: E402
 
 
 def model_names(summary, path):
