@@ -30,4 +30,13 @@ if(BELIEFDRIVE_BUILD_TESTS)
            ${CMAKE_CURRENT_BINARY_DIR}/control_cli_test_work ${PROJECT_SOURCE_DIR})
   add_test(NAME world_cli_test COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/world_cli_test.sh $<TARGET_FILE:beliefdrive>
            ${CMAKE_CURRENT_BINARY_DIR}/world_cli_test_work)
+  # The longest tests first (ctest runs higher COST earlier; a fresh clone has no timing data), so
+  # that `ctest -j 2` does not end on one of them alone. Relative run times of the sanitizer build.
+  set_tests_properties(cli_test PROPERTIES COST 200)
+  set_tests_properties(control_cli_test PROPERTIES COST 90)
+  set_tests_properties(world_cli_test PROPERTIES COST 60)
+  set_tests_properties(runtime_cli_test PROPERTIES COST 40)
+  if(TEST learn_cli_test)
+    set_tests_properties(learn_cli_test PROPERTIES COST 70)
+  endif()
 endif()
