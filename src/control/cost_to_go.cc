@@ -50,6 +50,9 @@ bool CostToGoOptions::IsValid(std::string* error) const {
     return fail("lattice_resolution", "> 0", lattice_resolution);
   if (!std::isfinite(risk_weight) || !(risk_weight >= 0.0)) return fail("risk_weight", ">= 0", risk_weight);
   if (!std::isfinite(unknown_cost) || !(unknown_cost >= 0.0)) return fail("unknown_cost", ">= 0", unknown_cost);
+  if (!std::isfinite(slope_weight) || !(slope_weight >= 0.0)) return fail("slope_weight", ">= 0", slope_weight);
+  if (!std::isfinite(max_slope) || !(max_slope >= 0.0) || max_slope > 1.5707963267948966)
+    return fail("max_slope", "in [0, pi/2]", max_slope);
   return true;
 }
 
@@ -77,31 +80,38 @@ void CostToGo::Build(const terrain::GridMap& map, const Eigen::Vector2d& goal, c
   const float* lethal = has_lethal ? LayerData(map, tl::kLethal) : nullptr;
   const float* unknown_src = has_lethal ? lethal : LayerData(map, tl::kElevation);
   const float* risk_src = map.Has(tl::kRisk) ? LayerData(map, tl::kRisk) : nullptr;
+  const bool use_slope = options.slope_weight > 0.0 || options.max_slope > 0.0;
+  const float* normal_z = use_slope && map.Has(tl::kNormalZ) ? LayerData(map, tl::kNormalZ) : nullptr;
   std::vector<unsigned char> blocked(n, 0), known(n, 0);
-  std::vector<float> risk(n, 0.0f);  // max(0, finite risk values): NaN compares false
+  std::vector<float> risk(n, 0.0f);   // max(0, finite risk values): NaN compares false
+  std::vector<float> slope(n, 0.0f);  // steepest finite slope [rad]
   for (int j = 0; j < sy; ++j) {
     const std::size_t row = static_cast<std::size_t>(j / stride) * static_cast<std::size_t>(nx);
     const std::size_t col = static_cast<std::size_t>(j) * static_cast<std::size_t>(sx);
     for (int a = 0, i0 = 0; a < nx; ++a, i0 += stride) {
       const int i1 = std::min(i0 + stride, sx);
       bool blk = false, kn = false;
-      float rk = risk[row + a];
+      float rk = risk[row + a], sl = slope[row + a];
       for (int i = i0; i < i1; ++i) {
         const std::size_t k = col + static_cast<std::size_t>(i);
         if (lethal != nullptr && lethal[k] > 0.0f) blk = true;
         if (!std::isnan(unknown_src[k])) kn = true;
         if (risk_src != nullptr && risk_src[k] > rk) rk = risk_src[k];
+        if (normal_z != nullptr && !std::isnan(normal_z[k])) sl = std::max(sl, std::acos(std::clamp(normal_z[k], -1.0f, 1.0f)));
       }
       if (blk) blocked[row + a] = 1;
       if (kn) known[row + a] = 1;
       risk[row + a] = rk;
+      slope[row + a] = sl;
     }
   }
   std::vector<float> cost(n);
   for (std::size_t k = 0; k < n; ++k) {
     // risk_weight == 0 skips the term so that an infinite risk does not give 0 * inf = NaN.
     const double risk_term = options.risk_weight > 0.0 ? options.risk_weight * static_cast<double>(risk[k]) : 0.0;
-    cost[k] = ToFloat(1.0 + risk_term + (known[k] != 0 ? 0.0 : options.unknown_cost));
+    const double slope_term = options.slope_weight * static_cast<double>(slope[k]);
+    cost[k] = ToFloat(1.0 + risk_term + slope_term + (known[k] != 0 ? 0.0 : options.unknown_cost));
+    if (options.max_slope > 0.0 && static_cast<double>(slope[k]) > options.max_slope) blocked[k] = 1;
   }
 
   // --- seeds ------------------------------------------------------------------------------------

@@ -407,6 +407,46 @@ TEST(CostToGo, RiskAndUnknownCostOnCorridor) {
   }
 }
 
+TEST(CostToGo, SlopeCostsAndBlocksSteepGround) {
+  // 30 x 3 cells at 1 m: the corridor j = 1 (walls at j = 0, 2), with a bank at i = 10..12 of
+  // slope 0.4 rad and a wall at i = 20 of 1.0 rad (normal_z = cos(slope)); NaN counts as flat.
+  GridMap map = OpenMap(30, 3, 1.0);
+  map.Add(tl::kNormalZ, 1.0f);
+  for (int i = 0; i < 30; ++i) {
+    map.At(tl::kLethal, Index(i, 0)) = 1.0f;
+    map.At(tl::kLethal, Index(i, 2)) = 1.0f;
+  }
+  for (int i = 10; i < 13; ++i) map.At(tl::kNormalZ, Index(i, 1)) = std::cos(0.4f);
+  map.At(tl::kNormalZ, Index(20, 1)) = std::cos(1.0f);
+  map.At(tl::kNormalZ, Index(5, 1)) = NAN;
+  const Eigen::Vector2d goal = map.PositionOf(Index(0, 1));
+  CostToGoOptions o = Options(1.0, true, 0.0, 0.0);
+  CostToGo flat;
+  flat.Build(map, goal, o);  // both slope options 0: the normals are not read
+  EXPECT_NEAR(V(flat, 29, 1), 29.0, 1e-4);
+  o.slope_weight = 5.0;
+  CostToGo weighted;
+  weighted.Build(map, goal, o);
+  auto c = [](int i) { return 1.0 + 5.0 * (i >= 10 && i < 13 ? 0.4 : i == 20 ? 1.0 : 0.0); };
+  double expected = 0.0;
+  for (int i = 1; i < 30; ++i) expected += (c(i - 1) + c(i)) / 2;
+  EXPECT_NEAR(weighted.NodeCost(11, 1), c(11), 1e-5);
+  EXPECT_NEAR(V(weighted, 29, 1), expected, 1e-4 * expected);
+  o.max_slope = 0.6;  // the 1.0 rad wall is impassable, the 0.4 rad bank is not
+  CostToGo limited;
+  limited.Build(map, goal, o);
+  EXPECT_TRUE(std::isfinite(V(limited, 19, 1)));
+  EXPECT_EQ(V(limited, 21, 1), std::numeric_limits<double>::infinity());
+  std::string error;
+  o.max_slope = 2.0;
+  EXPECT_FALSE(o.IsValid(&error));
+  EXPECT_NE(error.find("cost_to_go.max_slope"), std::string::npos) << error;
+  o.max_slope = 0.0;
+  o.slope_weight = -1.0;
+  EXPECT_FALSE(o.IsValid(&error));
+  EXPECT_NE(error.find("cost_to_go.slope_weight"), std::string::npos) << error;
+}
+
 // --- 6. Queries ------------------------------------------------------------------------------------
 
 TEST(CostToGo, AtInterpolatesAndExtends) {

@@ -344,6 +344,8 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
   if (body_lethal != nullptr) lattice_map_->Add(terrain::layers::kLethal, *body_lethal);
   if (body_risk != nullptr) lattice_map_->Add(terrain::layers::kRisk, *body_risk);
   if (elevation != nullptr) lattice_map_->Add(terrain::layers::kElevation, *elevation);
+  // Normals for the lattice's slope terms (cost_to_go.slope_weight, max_slope).
+  if (map.Has(terrain::layers::kNormalZ)) lattice_map_->Add(terrain::layers::kNormalZ, map.Get(terrain::layers::kNormalZ));
   BuildLattices(true, true);
 }
 

@@ -15,6 +15,7 @@
 #include "beliefdrive/control/rzr.h"
 #include "beliefdrive/io/atomic_file.h"
 #include "beliefdrive/io/csv.h"
+#include "beliefdrive/io/json.h"
 #include "beliefdrive/math/rng.h"
 #include "beliefdrive/sim/dataset.h"
 
@@ -59,22 +60,7 @@ double Median(std::vector<double> v) {
 
 }  // namespace
 
-namespace {
-std::string JsonString(std::string_view text) {
-  std::string out = "\"";
-  for (const char c : text) {
-    if (c == '"' || c == '\\') {
-      out += '\\';
-      out += c;
-    } else if (static_cast<unsigned char>(c) < 0x20) {
-      out += fmt::format("\\u{:04x}", static_cast<int>(c));
-    } else {
-      out += c;
-    }
-  }
-  return out + "\"";
-}
-}  // namespace
+using io::JsonString;
 
 std::string DriveSummary::ToJson() const {
   std::string zone_list;

@@ -12,6 +12,7 @@
 #include <fmt/format.h>
 
 #include "beliefdrive/io/atomic_file.h"
+#include "beliefdrive/io/json.h"
 #include "beliefdrive/io/error.h"
 #include "beliefdrive/math/rng.h"
 
@@ -44,23 +45,8 @@ double Mean(const std::vector<double>& v) {
   return v.empty() ? 0.0 : std::accumulate(v.begin(), v.end(), 0.0) / static_cast<double>(v.size());
 }
 
-/// JSON number: finite values with round-trip precision, non-finite as null.
-std::string JsonNumber(double v) { return std::isfinite(v) ? fmt::format("{}", v) : "null"; }
-
-std::string JsonString(const std::string& s) {
-  std::string out = "\"";
-  for (char ch : s) {
-    if (ch == '"' || ch == '\\') {
-      out += '\\';
-      out += ch;
-    } else if (static_cast<unsigned char>(ch) < 0x20) {
-      out += fmt::format("\\u{:04x}", static_cast<int>(ch));
-    } else {
-      out += ch;
-    }
-  }
-  return out + "\"";
-}
+using io::JsonNumber;
+using io::JsonString;
 
 std::string SummaryObject(const EvalSummary& s, const std::string& indent) {
   std::string o = "{\n";

@@ -4,11 +4,13 @@
 // Lattice: nodes at the centres of blocks of `stride` x `stride` map cells (stride = round(
 // lattice_resolution / map resolution), at least 1), 8-connected (4-connected if
 // eight_connected = false). A node's traversal cost per metre is
-//     c = 1 + risk_weight * risk + (unknown ? unknown_cost : 0),
-// with risk the largest `risk` value in its block (0 where the layer is absent; NaN and negative
+//     c = 1 + risk_weight * risk + slope_weight * slope + (unknown ? unknown_cost : 0),
+// with slope the steepest ground in its block [rad] (acos of the `normal_vectors_z` layer; 0 where
+// the layer is absent or NaN), risk the largest `risk` value in its block (0 where the layer is absent; NaN and negative
 // values count as 0, so c >= 1), unknown when every cell of its block is unknown (NaN in the
 // `lethal` layer, or in `elevation` when the map has no `lethal` layer), and the node blocked when
-// any cell of the block has lethal > 0. Blocks at the map's -x/-y edges may be partial (they hold
+// any cell of the block has lethal > 0 or, with max_slope > 0, a slope above max_slope (a ditch
+// wall or a bank the vehicle cannot take: without it the lattice leads straight through a ditch). Blocks at the map's -x/-y edges may be partial (they hold
 // the cells that exist; their centres still follow the formula below). An edge from node a to
 // node b costs |a - b| (c_a + c_b) / 2 [m-equivalent]; edges into or out of a blocked node do not
 // exist, and a diagonal edge also needs both of the nodes it cuts past to be unblocked (no cutting
@@ -43,10 +45,12 @@ struct CostToGoOptions {
   double lattice_resolution = 1.0;  ///< [m] node spacing (rounded to a whole number of map cells)
   double risk_weight = 4.0;         ///< [-] extra cost per metre per unit of `risk`
   double unknown_cost = 2.0;        ///< [-] extra cost per metre through unknown space
+  double slope_weight = 0.0;        ///< [1/rad] extra cost per metre per radian of the block's steepest slope
+  double max_slope = 0.0;           ///< [rad] blocks steeper than this are impassable; 0: no limit
   bool eight_connected = true;
 
-  /// False with a reason naming the field unless lattice_resolution > 0, risk_weight >= 0 and
-  /// unknown_cost >= 0, all finite.
+  /// False with a reason naming the field unless lattice_resolution > 0, risk_weight >= 0,
+  /// unknown_cost >= 0, slope_weight >= 0 and 0 <= max_slope <= pi/2, all finite.
   bool IsValid(std::string* error) const;
 };
 
