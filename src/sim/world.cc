@@ -780,10 +780,7 @@ class Generator {
             anchor = Vector2d(rng.Uniform(-r_.half, r_.half), rng.Uniform(-r_.half, r_.half));
           continue;
         }
-        if (!ClearOfTrees(q, rad, 2.0)) continue;
-        tree_buckets_[Bucket(q, 0, 0)].push_back(static_cast<int>(trees_.size()));
-        trees_.push_back({q, rad, height});
-        break;
+        if (PlaceTree(q, rad, height)) break;
       }
     }
     Rng gr = R(Stream::kGroves);
@@ -793,12 +790,22 @@ class Generator {
         const double height = gr.Uniform(p_.tree_height.lo, p_.tree_height.hi);
         for (int attempt = 0; attempt < 40; ++attempt) {
           const Vector2d q = g.position + gr.InDisc(g.radius);
-          if (!ObjectAdmissible(q, rad) || !ClearOfTrees(q, rad, 2.0)) continue;
-          tree_buckets_[Bucket(q, 0, 0)].push_back(static_cast<int>(trees_.size()));
-          trees_.push_back({q, rad, height});
-          break;
+          if (ObjectAdmissible(q, rad) && PlaceTree(q, rad, height)) break;
         }
       }
+  }
+  // A trunk at q if it keeps 2 m from every other; true if placed.
+  bool PlaceTree(const Vector2d& q, double rad, double height) {
+    if (!ClearOfTrees(q, rad, 2.0)) return false;
+    tree_buckets_[Bucket(q, 0, 0)].push_back(static_cast<int>(trees_.size()));
+    trees_.push_back({q, rad, height});
+    return true;
+  }
+  // A bush at q if no cell of it is a trunk's (no cell both lethal and risky); true if placed.
+  bool PlaceBush(const Vector2d& q, double rad, double risk) {
+    if (!ClearOfTrees(q, rad, 0.5 + 1.5 * r_.res)) return false;
+    bushes_.push_back({q, rad, risk});
+    return true;
   }
   bool ObjectAdmissible(const Vector2d& q, double rad) const {
     return r_.InsideWithMargin(q, rad + 0.5) && q.norm() >= kStartClearRadius + rad &&
@@ -822,9 +829,7 @@ class Generator {
             if (attempt % 5 == 4) anchor = Vector2d(rng.Uniform(-r_.half, r_.half), rng.Uniform(-r_.half, r_.half));
             continue;
           }
-          if (!ClearOfTrees(q, rad, 0.5 + 1.5 * r_.res)) continue;  // no cell both lethal and risky
-          bushes_.push_back({q, rad, risk});
-          break;
+          if (PlaceBush(q, rad, risk)) break;
         }
       }
     }
@@ -835,9 +840,7 @@ class Generator {
         const double risk = tr.Uniform(p_.bush_risk.lo, p_.bush_risk.hi);
         for (int attempt = 0; attempt < 20; ++attempt) {
           const Vector2d q = t.position + tr.InDisc(t.radius);
-          if (!ObjectAdmissible(q, rad) || !ClearOfTrees(q, rad, 0.5 + 1.5 * r_.res)) continue;
-          bushes_.push_back({q, rad, risk});
-          break;
+          if (ObjectAdmissible(q, rad) && PlaceBush(q, rad, risk)) break;
         }
       }
   }
