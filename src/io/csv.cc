@@ -45,12 +45,43 @@ bool IsMissingText(const std::string& f) {
          lower == "+inf" || lower == "infinity" || lower == "-infinity";
 }
 
+bool IsNumberText(const std::string& f) {
+  double v = 0.0;
+  const char* end = f.data() + f.size();
+  const auto res = std::from_chars(f.data(), end, v);
+  return res.ec == std::errc() && res.ptr == end;
+}
+
+// numpy.savetxt and similar tools write the header as a comment: a numeric first row after a
+// comment line of as many non-numeric names is data, and the comment is the header.
+bool LooksLikeCommentedHeader(const std::vector<std::string>& comment_fields, const std::vector<std::string>& row) {
+  if (comment_fields.size() != row.size() || row.empty()) return false;
+  bool any_number = false;
+  for (const auto& f : row) {
+    if (IsNumberText(f)) any_number = true;
+    else if (!IsMissingText(f)) return false;
+  }
+  if (!any_number) return false;
+  for (const auto& f : comment_fields)
+    if (f.empty() || IsNumberText(f)) return false;
+  return true;
+}
+
 }  // namespace
+
+std::string CsvTable::HeaderDescription() const {
+  std::string text = header_text.size() > 80 ? header_text.substr(0, 77) + "..." : header_text;
+  std::string out = fmt::format("header read from {}line {}: '{}'", header_commented ? "comment " : "", header_line, text);
+  if (header_numeric)
+    out += "; that row is numbers: if the file's header is a '#' comment line, set `csv: {header: commented}` in "
+           "the column mapping";
+  return out;
+}
 
 size_t CsvTable::ColumnIndex(const std::string& name) const {
   for (size_t i = 0; i < header.size(); ++i)
     if (header[i] == name) return i;
-  throw InputError(source, "header", fmt::format("missing column '{}'", name));
+  throw InputError(source, "header", fmt::format("missing column '{}' ({})", name, HeaderDescription()));
 }
 
 bool CsvTable::HasColumn(const std::string& name) const {
@@ -71,17 +102,48 @@ CsvTable ParseCsv(const std::string& text, const std::string& source, const CsvO
   std::string line;
   size_t line_no = 0;
   bool have_header = false;
+  std::string last_comment;  // the last '#' line before the header, without the '#'
+  size_t last_comment_line = 0;
   while (std::getline(in, line)) {
     ++line_no;
     const std::string trimmed = Trim(line, delimiter);
-    if (trimmed.empty() || trimmed[0] == '#') continue;
-    const auto fields = SplitFields(trimmed, delimiter);
+    if (trimmed.empty()) continue;
+    if (trimmed[0] == '#') {
+      if (!have_header) {
+        last_comment = Trim(trimmed.substr(1), delimiter);
+        last_comment_line = line_no;
+      }
+      continue;
+    }
+    auto fields = SplitFields(trimmed, delimiter);
     if (!have_header) {
+      bool from_comment = options.header == CsvHeader::kCommented;
+      if (from_comment && last_comment_line == 0)
+        throw InputError(source, fmt::format("row {}", line_no),
+                         "the header is set to be a comment line (csv header: commented), but no '#' line "
+                         "precedes the first row");
+      if (options.header == CsvHeader::kAuto && last_comment_line != 0)
+        from_comment = LooksLikeCommentedHeader(SplitFields(last_comment, delimiter), fields);
+      const auto data_fields = fields;
+      const size_t data_line = line_no;
+      if (from_comment) {
+        fields = SplitFields(last_comment, delimiter);
+        line_no = last_comment_line;
+        t.header_text = last_comment;
+      } else {
+        t.header_text = trimmed;
+      }
+      t.header_line = line_no;
+      t.header_commented = from_comment;
+      t.header_numeric = true;
+      for (const auto& f : fields) t.header_numeric = t.header_numeric && IsNumberText(f);
       std::set<std::string> seen;
       for (const auto& f : fields) {
-        if (f.empty()) throw InputError(source, fmt::format("row {}", line_no), "empty column name in header");
+        if (f.empty())
+          throw InputError(source, fmt::format("row {}", line_no), "empty column name in header (" + t.HeaderDescription() + ")");
         if (!seen.insert(f).second)
-          throw InputError(source, fmt::format("row {}", line_no), fmt::format("duplicate column '{}'", f));
+          throw InputError(source, fmt::format("row {}", line_no),
+                           fmt::format("duplicate column '{}' ({})", f, t.HeaderDescription()));
       }
       header_fields = fields.size();
       for (size_t c = 0; c < fields.size(); ++c) {
@@ -93,7 +155,9 @@ CsvTable ParseCsv(const std::string& text, const std::string& source, const CsvO
       }
       t.columns.assign(t.header.size(), {});
       have_header = true;
-      continue;
+      line_no = data_line;
+      if (!from_comment) continue;
+      fields = data_fields;  // the first row is data
     }
     if (fields.size() != header_fields)
       throw InputError(source, fmt::format("row {}", line_no),

@@ -46,6 +46,68 @@ TEST(Csv, RejectsBadInputNamingRowAndColumn) {
   EXPECT_THROW(t.ColumnIndex("b"), InputError);
 }
 
+// numpy.savetxt(..., header="time(s),x(m)") writes "# time(s),x(m)" and then numbers.
+TEST(Csv, ReadsACommentedHeaderAsNumpySavetxtWritesIt) {
+  const std::string text = "# log of run 4\n# time(s),x(m)\n0.0,1.5\n0.04,2.5\n";
+  const CsvTable t = ParseCsv(text, "np.csv");
+  ASSERT_EQ(t.header, (std::vector<std::string>{"time(s)", "x(m)"}));
+  ASSERT_EQ(t.rows(), 2u);  // the first numeric row is data, not the header
+  EXPECT_DOUBLE_EQ(t.Column("x(m)")[0], 1.5);
+  EXPECT_EQ(t.line, (std::vector<size_t>{3, 4}));
+  EXPECT_TRUE(t.header_commented);
+  EXPECT_EQ(t.header_line, 2u);
+
+  // A comment whose field count differs from the data, or a non-numeric first row: not a header.
+  const CsvTable other = ParseCsv("# a,b,c\nt,x\n0,1\n", "x.csv");
+  EXPECT_EQ(other.header, (std::vector<std::string>{"t", "x"}));
+  EXPECT_FALSE(other.header_commented);
+  EXPECT_EQ(other.header_line, 2u);
+
+  // Forced modes.
+  CsvOptions first_row;
+  first_row.header = CsvHeader::kFirstRow;
+  const CsvTable forced = ParseCsv(text, "np.csv", first_row);
+  EXPECT_EQ(forced.header, (std::vector<std::string>{"0.0", "1.5"}));
+  EXPECT_EQ(forced.rows(), 1u);
+  CsvOptions commented;
+  commented.header = CsvHeader::kCommented;
+  // kCommented takes the last comment line, with the file's delimiter; without one it is an error.
+  const CsvTable c = ParseCsv("# t;x\n0;1\n", "semi.csv", [] {
+    CsvOptions o;
+    o.delimiter = ';';
+    o.header = CsvHeader::kCommented;
+    return o;
+  }());
+  EXPECT_EQ(c.header, (std::vector<std::string>{"t", "x"}));
+  EXPECT_EQ(c.rows(), 1u);
+  EXPECT_THROW(ParseCsv("t,x\n0,1\n", "none.csv", commented), InputError);
+}
+
+TEST(Csv, MissingColumnErrorNamesTheHeaderLineRead) {
+  // A header that is not commented and a numeric first row taken for the header.
+  CsvOptions first_row;
+  first_row.header = CsvHeader::kFirstRow;
+  const CsvTable t = ParseCsv("# t,x\n0,1\n2,3\n", "in.csv", first_row);
+  try {
+    t.ColumnIndex("t");
+    FAIL() << "found";
+  } catch (const InputError& e) {
+    const std::string m = e.what();
+    EXPECT_NE(m.find("missing column 't'"), std::string::npos) << m;
+    EXPECT_NE(m.find("line 2: '0,1'"), std::string::npos) << m;
+    EXPECT_NE(m.find("header: commented"), std::string::npos) << m;  // the hint for numeric headers
+  }
+  const CsvTable c = ParseCsv("# t,x\n0,1\n", "in.csv");
+  try {
+    c.ColumnIndex("y");
+    FAIL() << "found";
+  } catch (const InputError& e) {
+    const std::string m = e.what();
+    EXPECT_NE(m.find("comment line 1: 't,x'"), std::string::npos) << m;
+    EXPECT_EQ(m.find("header: commented"), std::string::npos) << m;
+  }
+}
+
 TEST(Csv, WriteThenReadRoundTripsExactly) {
   const TempDir dir("csv_test");
   const std::string path = dir.File("t.csv");

@@ -450,6 +450,8 @@ std::string ColumnMapping::Summary() const {
   if (!description.empty()) out += ": " + description;
   out += "\n";
   if (delimiter != ',') out += fmt::format("  delimiter '{}'\n", delimiter == '\t' ? std::string("\\t") : std::string(1, delimiter));
+  if (header == io::CsvHeader::kFirstRow) out += "  header: the first row\n";
+  if (header == io::CsvHeader::kCommented) out += "  header: the last '#' comment line before the data\n";
   if (time.sample_rate_hz)
     out += fmt::format("  time <- sample rate {} Hz\n", *time.sample_rate_hz);
   else
@@ -509,7 +511,14 @@ ColumnMapping ColumnMappingFromYaml(const io::YamlNode& document) {
   root.Get("description", m.description);
   {
     io::YamlMap csv = root.Section("csv");
-    csv.CheckKeys({"delimiter"});
+    csv.CheckKeys({"delimiter", "header"});
+    if (const auto v = csv.Find("header")) {
+      const std::string h = v->String();
+      if (h == "auto") m.header = io::CsvHeader::kAuto;
+      else if (h == "first_row") m.header = io::CsvHeader::kFirstRow;
+      else if (h == "commented") m.header = io::CsvHeader::kCommented;
+      else v->Fail(fmt::format("'{}': expected auto, first_row or commented", h));
+    }
     if (const auto v = csv.Find("delimiter")) {
       const std::string d = v->String();
       if (d == "tab" || d == "\t") m.delimiter = '\t';

@@ -353,6 +353,7 @@ Log ParseLog(const std::string& text, const std::string& source, const ColumnMap
   io::CsvOptions csv;
   csv.delimiter = mapping.delimiter;
   csv.missing_as_nan = true;
+  csv.header = mapping.header;
   if (!mapping.time.sample_rate_hz) csv.columns.push_back(mapping.time.column);
   for (size_t i = 0; i < kChannelCount; ++i)
     if (want[i] && mapping.channels[i] && mapping.channels[i]->kind == SourceKind::kColumn)
@@ -388,8 +389,8 @@ Log ParseLog(const std::string& text, const std::string& source, const ColumnMap
   } else {
     if (!table.HasColumn(mapping.time.column))
       throw io::InputError(source, "header",
-                           fmt::format("missing time column '{}' (time.column of column mapping {})", mapping.time.column,
-                                       mapping_name));
+                           fmt::format("missing time column '{}' (time.column of column mapping {}; {})",
+                                       mapping.time.column, mapping_name, table.HeaderDescription()));
     // Relative to the first time stamp, subtracted in the file's unit: epoch stamps (e.g. 1.7e15 us)
     // would lose their sub-microsecond digits if converted to seconds first.
     log.t = table.Column(mapping.time.column);
@@ -419,9 +420,9 @@ Log ParseLog(const std::string& text, const std::string& source, const ColumnMap
           log.status[i] = s->default_value ? ChannelStatus::kDefault : ChannelStatus::kAbsent;
         } else {
           throw io::InputError(source, "header",
-                               fmt::format("missing column '{}' for channel '{}' (column mapping {}); if the log does "
-                                           "not have it, declare the channel `absent: true` in the mapping",
-                                           s->column, ChannelName(c), mapping_name));
+                               fmt::format("missing column '{}' for channel '{}' (column mapping {}; {}); if the "
+                                           "log does not have it, declare the channel `absent: true` in the mapping",
+                                           s->column, ChannelName(c), mapping_name, table.HeaderDescription()));
         }
         break;
       case SourceKind::kAbsent:

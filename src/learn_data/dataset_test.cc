@@ -259,6 +259,29 @@ Log Simple(const std::vector<double>& t, const std::vector<double>& v) {
   return ParseLog(SimpleLog(t, v), "simple.csv", ParseColumnMapping(kSimpleMapping, "simple.yaml"));
 }
 
+// A log written by numpy.savetxt(..., header="t,v,s,c"): the header is a comment line.
+TEST(LoadLog, CommentedHeaderLineIsReadAndTheMappingCanForceTheHeaderMode) {
+  const std::vector<double> t = {0.0, 0.04, 0.08, 0.12}, v = {1.0, 2.0, 3.0, 4.0};
+  const std::string plain = SimpleLog(t, v);
+  const std::string commented = "# " + plain;  // "# t,v,s,c\n0,1,..."
+  const ColumnMapping m = ParseColumnMapping(kSimpleMapping, "simple.yaml");
+  const Log a = ParseLog(plain, "plain.csv", m), b = ParseLog(commented, "np.csv", m);
+  ASSERT_EQ(b.rows(), t.size());  // the first data row is not lost to the header
+  EXPECT_EQ(b.columns[kChVx], a.columns[kChVx]);
+  EXPECT_EQ(b.t, a.t);
+
+  // csv.header: first_row reproduces the old behaviour, and the error says which line was read.
+  const ColumnMapping first_row = ParseColumnMapping(std::string(kSimpleMapping) + "csv: {header: first_row}\n", "fr.yaml");
+  ExpectInputError([&] { ParseLog(commented, "np.csv", first_row); },
+                   {"np.csv", "line 2: '0,1,0,0'", "header: commented"});
+  // csv.header: commented on a file without a comment line.
+  const ColumnMapping forced = ParseColumnMapping(std::string(kSimpleMapping) + "csv: {header: commented}\n", "c.yaml");
+  ExpectInputError([&] { ParseLog(plain, "plain.csv", forced); }, {"plain.csv", "row 1", "no '#' line"});
+  EXPECT_EQ(ParseLog(commented, "np.csv", forced).columns[kChVx], a.columns[kChVx]);
+  ExpectInputError([&] { ParseColumnMapping(std::string(kSimpleMapping) + "csv: {header: second}\n", "bad.yaml"); },
+                   {"bad.yaml", "csv.header", "first_row"});
+}
+
 TEST(Resample, From25HzTo50HzMatchesAnalyticLinearInterpolation) {
   std::vector<double> t, v;
   for (int i = 0; i <= 50; ++i) {

@@ -12,12 +12,29 @@ struct CsvTable {
   std::vector<std::string> header;         ///< column names, in file order
   std::vector<std::vector<double>> columns;
   std::vector<size_t> line;                ///< 1-based file line of each data row, for messages
+  size_t header_line = 0;                  ///< 1-based file line the header was read from
+  bool header_commented = false;           ///< the header came from a '#' comment line
+  std::string header_text;                 ///< that line as read (trimmed, without the '#')
+  bool header_numeric = false;             ///< every header name reads as a number (likely data)
+
+  /// "line 3" or "comment line 3" and the header's text, for messages about missing columns.
+  std::string HeaderDescription() const;
 
   size_t rows() const { return columns.empty() ? 0 : columns.front().size(); }
   /// Index of a column; throws InputError naming the file and the missing column.
   size_t ColumnIndex(const std::string& name) const;
   bool HasColumn(const std::string& name) const;
   const std::vector<double>& Column(const std::string& name) const { return columns[ColumnIndex(name)]; }
+};
+
+/// Where the header row is.
+enum class CsvHeader {
+  /// The first non-comment line, unless that line is all numbers and the last comment line before
+  /// it has as many fields, none of them a number (numpy.savetxt's `# time(s),x(m),...`): then
+  /// that comment line. The default.
+  kAuto,
+  kFirstRow,   ///< always the first non-comment line
+  kCommented,  ///< always the last '#' comment line before the first non-comment line
 };
 
 /// Options of ReadCsv/ParseCsv. The defaults give the strict behaviour documented below; every
@@ -33,10 +50,13 @@ struct CsvOptions {
   /// so e.g. text columns of a foreign log do not stop it loading. Every row must still have as
   /// many fields as the header.
   std::vector<std::string> columns;
+  CsvHeader header = CsvHeader::kAuto;
 };
 
-/// Reads a CSV file. Empty lines and lines starting with '#' are skipped.
+/// Reads a CSV file. Empty lines and lines starting with '#' are skipped (a commented header is
+/// read as CsvOptions::header says).
 /// @throws InputError (file, "row N" / "row N, column NAME") for an unreadable file, an empty file,
+///         kCommented without a comment line before the data,
 ///         duplicate or empty column names, a row with the wrong number of fields, a field that is
 ///         not a number, or a non-finite value (NaN/Inf). Row numbers are 1-based file lines.
 CsvTable ReadCsv(const std::string& path);

@@ -20,6 +20,7 @@
 #include <string>
 #include <vector>
 
+#include "beliefdrive/io/csv.h"
 #include "beliefdrive/learn_data/channels.h"
 
 namespace beliefdrive::learn {
@@ -73,6 +74,7 @@ struct ColumnMapping {
   std::string name;
   std::string description;
   char delimiter = ',';
+  io::CsvHeader header = io::CsvHeader::kAuto;  ///< csv.header: auto, first_row or commented
   TimeSource time;
   PositionFrame position_frame = PositionFrame::kLocal;
   std::optional<std::array<double, 2>> geodetic_origin;  ///< (latitude, longitude) [deg]
