@@ -120,8 +120,8 @@ void RunTrain(const TrainCommandOptions& o) {
   topt.on_epoch = [&](const learn::EpochSummary& e) {
     // One permanent line per epoch (the bar above is redrawn in place on a terminal).
     bar.Finish();
-    std::fprintf(stderr, "epoch %d/%d  lr %.3g  train loss %.3f  validation NLL mean %.3f median %.3f  %.1f s\n",
-                 e.epoch + 1, epochs, e.lr, e.train_loss, e.val_loss, e.val_median, e.seconds);
+    std::fprintf(stderr, "epoch %d/%d  lr %.3g  train loss %.3f  validation loss mean %.3f median %.3f (NLL alone %.3f)  %.1f s\n",
+                 e.epoch + 1, epochs, e.lr, e.train_loss, e.val_loss, e.val_median, e.val_nll, e.seconds);
   };
   const learn::TrainSummary summary = learn::Train(model, train, val, topt);
   bar.Finish();
@@ -133,7 +133,7 @@ void RunTrain(const TrainCommandOptions& o) {
   for (const auto& d : o.data) data_list += (data_list.empty() ? "" : ", ") + fmt::format("\"{}\"", d);
   file.provenance = fmt::format(
       "trainer: beliefdrive {}\ncommand: \"{}\"\ndata: [{}]\nmapping: \"{}\"\nseed: {}\nepochs: {}\nbest_epoch: {}\n"
-      "best_validation_mean_nll: {}\nfinal_train_loss: {}\ntrain_trajectories: {}\nvalidation_trajectories: {}\n"
+      "best_validation_mean_loss: {}\nfinal_train_loss: {}\ntrain_trajectories: {}\nvalidation_trajectories: {}\n"
       "horizon_steps: {}\ndata_kept_s: {}\nnoise_calibration_offset: {}\n",
       BELIEFDRIVE_VERSION, TrainCommandLine(o, config), data_list, o.mapping.empty() ? "built-in simulator mapping" : o.mapping,
       config.training.seed, summary.epochs.size(), summary.best_epoch, summary.best_val_loss,

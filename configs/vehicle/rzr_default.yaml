@@ -41,6 +41,8 @@ tire_b: 8
 tire_c: 1.4
 tire_d: -5200
 slip_min_speed: 3
+slip_arm_front: 1.4
+slip_arm_rear: 1.581
 yaw_gain: 1
 yaw_damping: 0
 drag_x: 0.012

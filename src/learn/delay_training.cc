@@ -127,6 +127,7 @@ struct FitConstant {
   Tensor z;       ///< 0-d, requires grad
   Tensor target;  ///< the model's tensor (written back)
   double min_value = -std::numeric_limits<double>::infinity();
+  double max_value = std::numeric_limits<double>::infinity();
 };
 
 /// Restores requires_grad of tensors on scope exit.
@@ -198,7 +199,10 @@ DelayFitSummary FitDelayModels(HybridBeliefModel& model, const TrajectoryBatch& 
     c.scale = std::max(std::abs(c.start), ScaleFloor(c.name));
     c.z = torch::zeros({}, zopt).requires_grad_(true);
     c.target = t;
-    if (c.name == "steer_damping") c.min_value = 0.0;
+    if (const vehicle::ParamBound* b = vehicle::FindParamBound(c.name)) {
+      c.min_value = vehicle::ProjectIntoBound(*b, -std::numeric_limits<double>::infinity());
+      c.max_value = vehicle::ProjectIntoBound(*b, std::numeric_limits<double>::infinity());
+    }
     constants.push_back(std::move(c));
   });
   auto current_params = [&]() {
@@ -253,7 +257,7 @@ DelayFitSummary FitDelayModels(HybridBeliefModel& model, const TrajectoryBatch& 
       {
         torch::NoGradGuard guard;
         for (auto& c : constants)
-          if (std::isfinite(c.min_value)) c.z.clamp_min_((c.min_value - c.start) / c.scale);
+          c.z.clamp_((c.min_value - c.start) / c.scale, (c.max_value - c.start) / c.scale);
       }
       sum += l * static_cast<double>(mb.size());
     }

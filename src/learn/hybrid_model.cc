@@ -56,17 +56,17 @@ bool TrajectoryBatch::IsValid(std::string* error) const {
 
 TrajectoryBatch TrajectoryBatch::To(torch::Device device, torch::Dtype dtype) const {
   auto c = [&](const Tensor& t) { return t.to(device, dtype); };
-  return {c(history), c(x0), c(controls), c(normal), c(targets)};
+  return {c(history), c(x0), c(controls), c(normal), c(targets), rpm_measured};
 }
 
 TrajectoryBatch TrajectoryBatch::Slice(int64_t begin, int64_t end) const {
   auto s = [&](const Tensor& t) { return t.slice(0, begin, end); };
-  return {s(history), s(x0), s(controls), s(normal), s(targets)};
+  return {s(history), s(x0), s(controls), s(normal), s(targets), rpm_measured};
 }
 
 TrajectoryBatch TrajectoryBatch::Index(const Tensor& rows) const {
   auto s = [&](const Tensor& t) { return t.index_select(0, rows.to(t.device())); };
-  return {s(history), s(x0), s(controls), s(normal), s(targets)};
+  return {s(history), s(x0), s(controls), s(normal), s(targets), rpm_measured};
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -118,7 +118,7 @@ bool IsDelayConstant(std::string_view name) {
 }
 
 bool IsForceConstant(std::string_view name) {
-  for (std::string_view p : {"engine_poly", "throttle_poly", "brake_poly", "rolling_", "tire_", "yaw_", "drag_"})
+  for (std::string_view p : {"engine_poly", "throttle_poly", "brake_poly", "rolling_", "tire_", "slip_", "yaw_", "drag_"})
     if (StartsWith(name, p)) return true;
   return name == "gravity_x" || name == "gravity_y";
 }
@@ -417,6 +417,20 @@ Params<double> HybridBeliefModelImpl::FitConstants() const {
   return out;
 }
 
+int HybridBeliefModelImpl::ProjectFitConstants() {
+  torch::NoGradGuard guard;
+  int moved = 0;
+  ForEachParam(params_, [&](std::string_view name, Tensor& t) {
+    const vehicle::ParamBound* b = vehicle::FindParamBound(name);
+    if (b == nullptr || !t.requires_grad()) return;  // buffers are fixed and were valid at load
+    const double v = t.item<double>(), projected = vehicle::ProjectIntoBound(*b, v);
+    if (projected == v) return;
+    t.fill_(projected);
+    ++moved;
+  });
+  return moved;
+}
+
 int64_t HybridBeliefModelImpl::NetworkParameterCount() const {
   int64_t count = 0;
   for (const auto& item : named_parameters(true)) {
@@ -482,7 +496,8 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
       if (c.size(-1) > kRpm) c.select(-1, kRpm).fill_(config_.delay.rpm_reference);
       return c;
     };
-    frozen = {set_rpm(batch.history), set_rpm(batch.x0), batch.controls, batch.normal, set_rpm(batch.targets)};
+    frozen = {set_rpm(batch.history), set_rpm(batch.x0), batch.controls, batch.normal, set_rpm(batch.targets),
+              batch.rpm_measured};
   }
   const TrajectoryBatch& bt = frozen_rpm ? frozen : batch;
 

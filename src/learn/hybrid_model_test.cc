@@ -328,7 +328,12 @@ TEST(Trainer, BestEpochAndDeterministicResume) {
   EXPECT_LT(sa.epochs.back().val_loss, sa.epochs.front().val_loss) << sa.FullReport();
   {
     torch::NoGradGuard g;
-    EXPECT_NEAR(straight->forward(val).nll.mean().item<double>(), sa.best_val_loss, 1e-9 * std::abs(sa.best_val_loss));
+    // Selected by the paper's metric, NLL + c_pi term; the NLL alone is reported beside it.
+    const ForwardResult r = straight->forward(val);
+    EXPECT_NEAR(r.loss.mean().item<double>(), sa.best_val_loss, 1e-9 * std::abs(sa.best_val_loss));
+    const double nll = sa.epochs[static_cast<size_t>(sa.best_epoch)].val_nll;
+    EXPECT_NEAR(r.nll.mean().item<double>(), nll, 1e-9 * std::abs(nll));
+    EXPECT_GT(sa.best_val_loss, nll);  // parametric trains with a c_pi term
   }
   ModelConfig c2 = c;
   c2.training.epochs = 2;
@@ -352,6 +357,59 @@ TEST(Trainer, BestEpochAndDeterministicResume) {
   bad.resume = true;
   EXPECT_THROW(Train(resumed, train, val, bad), std::runtime_error);
   std::filesystem::remove_all(root);
+}
+
+// A trainable constant stays inside the interval ParamsValid accepts: with a learning rate of 5,
+// Adam's first steps move every force constant by about 5, which would throw |yaw_damping| < 1 and
+// rolling_speed_scale > 0 out of their domains; projection keeps them at the bound, and the
+// exported file loads.
+TEST(Trainer, TrainableConstantsStayInsideTheirDomainAndTheModelFileLoads) {
+  torch::set_num_threads(1);
+  ModelConfig c = LoadModelConfigYaml(std::string(BELIEFDRIVE_MODEL_CONFIG_DIR) + "/parametric.yaml");
+  ASSERT_TRUE(c.training.train_fit_constants);
+  c.training.epochs = 2;
+  c.training.batch = 4;
+  c.training.lr = 5.0;
+  c.training.clip = 0.0;
+  const TrajectoryBatch train = SyntheticBatch(8, 0, 10, 31, 0.05);
+  const TrajectoryBatch val = SyntheticBatch(4, 0, 10, 32, 0.05);
+  torch::manual_seed(2);
+  HybridBeliefModel model(c, DefaultParams());
+  const auto names = TrainableFitConstants(c);
+  for (const char* learned : {"slip_min_speed", "slip_arm_front", "slip_arm_rear", "rolling_speed_scale", "yaw_damping"})
+    EXPECT_EQ(std::count(names.begin(), names.end(), learned), 1) << learned;
+  try {
+    Train(model, train, val, {});
+  } catch (const std::runtime_error&) {
+    // a diverged loss is allowed at this learning rate; the constants must still be valid
+  }
+  const Params<double> p = model->FitConstants();
+  std::string error;
+  EXPECT_TRUE(ParamsValid(p, &error)) << error;
+  int at_bound = 0;
+  Params<double> copy = p;
+  ForEachParam(copy, [&](std::string_view name, double& v) {
+    const ParamBound* b = FindParamBound(name);
+    if (b != nullptr && (v == ProjectIntoBound(*b, -1e300) || v == ProjectIntoBound(*b, 1e300))) ++at_bound;
+  });
+  EXPECT_GT(at_bound, 0) << "no constant reached its bound: the test does not exercise the projection";
+  const auto dir = std::filesystem::temp_directory_path() / ("beliefdrive_domain_" + std::to_string(::getpid()));
+  std::filesystem::create_directories(dir);
+  const std::string path = (dir / "m.bdm").string();
+  SaveModelFile(model->Export(), path);
+  EXPECT_NO_THROW(LoadModelFile(path));
+  // Writing a constant outside its domain is refused before anything reaches the disk.
+  ModelFile bad = model->Export();
+  bad.params.rolling_speed_scale = -0.0084;
+  const std::string bad_path = (dir / "bad.bdm").string();
+  try {
+    SaveModelFile(bad, bad_path);
+    ADD_FAILURE() << "wrote a model its loader rejects";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("rolling_speed_scale must be > 0"), std::string::npos) << e.what();
+  }
+  EXPECT_FALSE(std::filesystem::exists(bad_path));
+  std::filesystem::remove_all(dir);
 }
 
 // Export -> text -> import reproduces the model's outputs exactly; corruption and version

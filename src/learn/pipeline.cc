@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -45,6 +46,12 @@ double Mean(const std::vector<double>& v) {
   return v.empty() ? 0.0 : std::accumulate(v.begin(), v.end(), 0.0) / static_cast<double>(v.size());
 }
 
+// "distance_error_m", "rpm_error".
+std::string FinalErrorKey(size_t k) {
+  const FinalErrorName& n = kFinalErrorNames[k];
+  return fmt::format("{}_error{}{}", n.variable, *n.unit ? "_" : "", n.unit);
+}
+
 using io::JsonNumber;
 using io::JsonString;
 
@@ -65,17 +72,18 @@ std::string SummaryObject(const EvalSummary& s, const std::string& indent) {
   field("mean_nll", JsonNumber(s.mean_nll));
   field("p25_nll", JsonNumber(s.p25_nll));
   field("p75_nll", JsonNumber(s.p75_nll));
+  field("median_loss", JsonNumber(s.median_loss));
+  field("mean_loss", JsonNumber(s.mean_loss));
   field("coverage_68", JsonNumber(s.coverage_68));
   field("coverage_95", JsonNumber(s.coverage_95));
   field("marginal_variables", "[\"p_x\", \"p_y\", \"yaw\", \"v_x\"]");
   field("marginal_coverage_1sigma", array(s.marginal_1sigma));
   field("marginal_coverage_2sigma", array(s.marginal_2sigma));
+  // median_final_distance_error_m, ...; null for a channel the logs do not have (rpm).
   for (size_t k = 0; k < kFinalErrorNames.size(); ++k) {
-    field(fmt::format("median_final_{}_error", kFinalErrorNames[k]), JsonNumber(s.median_final_error[k]));
-    field(fmt::format("mean_final_{}_error", kFinalErrorNames[k]), JsonNumber(s.mean_final_error[k]));
+    field(fmt::format("median_final_{}", FinalErrorKey(k)), JsonNumber(s.median_final_error[k]));
+    field(fmt::format("mean_final_{}", FinalErrorKey(k)), JsonNumber(s.mean_final_error[k]));
   }
-  // The name the acceptance checks use (distance in metres).
-  field("median_final_distance_error_m", JsonNumber(s.median_final_error[0]));
   field("jittered_covariances", fmt::format("{}", s.jittered), true);
   return o + indent + "}";
 }
@@ -180,6 +188,7 @@ TrajectoryBatch MakeBatch(const Dataset& dataset, const ModelConfig& config, int
     raw = torch::cat({raw.slice(2, 0, at), torch::zeros({N, L, 1}, torch::kFloat64), raw.slice(2, at)}, 2);
   }
   TrajectoryBatch b;
+  b.rpm_measured = has_rpm;
   b.history = raw.slice(1, Hd - H, Hd).contiguous();
   b.x0 = raw.select(1, Hd).slice(1, 0, vehicle::kStateSize).contiguous();
   b.controls = raw.slice(1, Hd, Hd + T).slice(2, kHistControl, kHistControl + vehicle::kControlSize).contiguous();
@@ -304,13 +313,15 @@ EvalResult Evaluate(HybridBeliefModel& model, const TrajectoryBatch& batch, cons
     const Tensor yaw = WrapAngle(fin.select(1, vehicle::kYaw) - mfin.select(1, vehicle::kYaw)).abs();
     const std::array<Tensor, 7> finals = {dist, yaw, d(vehicle::kVx), d(vehicle::kVy), d(vehicle::kYawRate),
                                           d(vehicle::kSteer), d(vehicle::kRpm)};
-    const Tensor nll = out.nll.to(torch::kFloat64);
+    const Tensor nll = out.nll.to(torch::kFloat64), loss = out.loss.to(torch::kFloat64);
     const Tensor f68 = in68.mean(1), f95 = in95.mean(1);
     for (int64_t i = 0; i < end - begin; ++i) {
       TrajectoryMetrics m;
       if (!origins.empty()) m.origin = origins[static_cast<size_t>(begin + i)];
       m.nll = nll[i].item<double>();
+      m.loss = loss[i].item<double>();
       for (size_t k = 0; k < finals.size(); ++k) m.final_error[k] = finals[k][i].item<double>();
+      if (!batch.rpm_measured) m.final_error[kFinalRpm] = std::numeric_limits<double>::quiet_NaN();  // no channel, no error
       m.inside_68 = f68[i].item<double>();
       m.inside_95 = f95[i].item<double>();
       result.trajectories.push_back(std::move(m));
@@ -324,6 +335,10 @@ EvalResult Evaluate(HybridBeliefModel& model, const TrajectoryBatch& batch, cons
   s.p25_nll = Quantile(nlls, 0.25);
   s.p75_nll = Quantile(nlls, 0.75);
   s.mean_nll = Mean(nlls);
+  std::vector<double> losses;
+  for (const auto& m : result.trajectories) losses.push_back(m.loss);
+  s.median_loss = Quantile(losses, 0.5);
+  s.mean_loss = Mean(losses);
   const double steps = static_cast<double>(N) * static_cast<double>(T);
   s.coverage_68 = inside68 / steps;
   s.coverage_95 = inside95 / steps;
@@ -334,8 +349,9 @@ EvalResult Evaluate(HybridBeliefModel& model, const TrajectoryBatch& batch, cons
   for (size_t k = 0; k < kFinalErrorNames.size(); ++k) {
     std::vector<double> v;
     for (const auto& m : result.trajectories) v.push_back(m.final_error[k]);
-    s.median_final_error[k] = Quantile(v, 0.5);
-    s.mean_final_error[k] = Mean(v);
+    const bool absent = k == kFinalRpm && !batch.rpm_measured;
+    s.median_final_error[k] = absent ? std::numeric_limits<double>::quiet_NaN() : Quantile(v, 0.5);
+    s.mean_final_error[k] = absent ? std::numeric_limits<double>::quiet_NaN() : Mean(v);
   }
   return result;
 }
@@ -353,14 +369,14 @@ std::string SummaryJson(const std::vector<EvalResult>& results) {
 }
 
 std::string TrajectoryCsv(const EvalResult& r) {
-  std::string o = "trajectory,source,t0_s,nll";
-  for (const char* n : kFinalErrorNames) o += fmt::format(",final_{}", n);
+  std::string o = "trajectory,source,t0_s,nll,loss";
+  for (const FinalErrorName& n : kFinalErrorNames) o += fmt::format(",final_{}{}{}", n.variable, *n.unit ? "_" : "", n.unit);
   o += ",inside_68,inside_95\n";
   for (size_t i = 0; i < r.trajectories.size(); ++i) {
     const TrajectoryMetrics& m = r.trajectories[i];
     std::string source = m.origin.source;
     std::replace(source.begin(), source.end(), ',', ';');
-    o += fmt::format("{},{},{},{}", i, source, m.origin.t0, m.nll);
+    o += fmt::format("{},{},{},{},{}", i, source, m.origin.t0, m.nll, m.loss);
     for (double v : m.final_error) o += fmt::format(",{}", v);
     o += fmt::format(",{},{}\n", m.inside_68, m.inside_95);
   }

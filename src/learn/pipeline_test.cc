@@ -232,6 +232,46 @@ TEST(Evaluate, MatchesAnIndependentDoublePrecisionComputation) {
   std::sort(nll.begin(), nll.end());
   EXPECT_NEAR(r.summary.median_nll, 0.5 * (nll[2] + nll[3]), 1e-9);
   EXPECT_NEAR(r.summary.p75_nll, nll[3] + 0.75 * (nll[4] - nll[3]), 1e-9);
+  EXPECT_TRUE(std::isfinite(r.summary.median_final_error[kFinalRpm]));
+}
+
+// The paper's reported value (NLL + c_pi term) next to the NLL, and no rpm error without rpm.
+TEST(Evaluate, ReportsTheLossWithItsRegularisationAndNoErrorForAnAbsentChannel) {
+  ModelConfig c = LoadPreset("bline");
+  ASSERT_NE(c.loss.mode, LossMode::kLess);  // a c_pi term to report
+  torch::manual_seed(4);
+  HybridBeliefModel model(c, vehicle::DefaultParams());
+  TrajectoryBatch b = CvBatch(4, 10, 3);
+  b.x0.select(1, vehicle::kRpm).fill_(3000.0);
+  b.targets = b.x0.unsqueeze(1).repeat({1, 11, 1});
+  const int64_t H = c.HasInitNetwork() ? std::llround(c.init.tau / c.dt) : 0;
+  b.history = torch::cat({b.x0.unsqueeze(1).repeat({1, H, 1}),
+                          torch::zeros({4, H, kHistoryChannels - vehicle::kStateSize}, torch::kFloat64)},
+                         2);
+  b.history.select(2, kHistNormal + 2).fill_(1.0);
+  b.targets = b.targets + 0.05 * torch::randn_like(b.targets);
+  b.targets.select(1, 0).copy_(b.x0);
+  ForwardResult ref;
+  {
+    torch::NoGradGuard g;
+    ref = model->forward(b);
+  }
+  const EvalResult r = Evaluate(model, b, {});
+  double reg_sum = 0.0;
+  for (int64_t i = 0; i < 4; ++i) {
+    const auto& m = r.trajectories[static_cast<size_t>(i)];
+    EXPECT_NEAR(m.loss, ref.nll[i].item<double>() + ref.reg[i].item<double>(), 1e-9);
+    reg_sum += ref.reg[i].item<double>();
+  }
+  EXPECT_GT(reg_sum, 0.0);  // the two metrics differ here
+  EXPECT_GT(r.summary.mean_loss, r.summary.mean_nll);
+  b.rpm_measured = false;
+  const EvalResult no_rpm = Evaluate(model, b, {}, 3);
+  EXPECT_TRUE(std::isnan(no_rpm.summary.median_final_error[kFinalRpm]));
+  EXPECT_TRUE(std::isnan(no_rpm.trajectories[0].final_error[kFinalRpm]));
+  EXPECT_EQ(no_rpm.summary.median_final_error[0], r.summary.median_final_error[0]);
+  const std::string json = SummaryJson({no_rpm});
+  EXPECT_NE(json.find("\"median_final_rpm_error\": null"), std::string::npos) << json;
 }
 
 TEST(Evaluate, CoverageMatchesNominalOnSamplesFromThePredictedGaussians) {
@@ -303,7 +343,7 @@ TEST(WriteEvalReport, WritesSummaryJsonAndCsvPerModel) {
   a.summary.model = "bline";
   a.summary.median_nll = -12.5;
   a.summary.coverage_95 = 0.93;
-  a.trajectories.push_back({{"x.csv", 1.5}, -12.5, {1, 2, 3, 4, 5, 6, 7}, 0.7, 0.9});
+  a.trajectories.push_back({{"x.csv", 1.5}, -12.5, -10.25, {1, 2, 3, 4, 5, 6, 7}, 0.7, 0.9});
   b = a;
   b.summary.model = "parametric";
   b.summary.median_nll = 40.0;
@@ -319,12 +359,16 @@ TEST(WriteEvalReport, WritesSummaryJsonAndCsvPerModel) {
   EXPECT_NE(json.find("\"models\": [\"bline\", \"parametric\"]"), std::string::npos) << json;
   EXPECT_NE(json.find("\"parametric\": {"), std::string::npos);
   EXPECT_NE(json.find("\"median_nll\": 40"), std::string::npos);
-  EXPECT_NE(json.find("\"median_final_distance_error_m\""), std::string::npos);
+  // One key per error, variable then unit; the distance error only once.
+  for (const char* key : {"\"median_final_distance_error_m\"", "\"mean_final_yaw_rate_error_radps\"",
+                          "\"median_final_rpm_error\"", "\"median_loss\""})
+    EXPECT_NE(json.find(key), std::string::npos) << key << " in " << json;
+  EXPECT_EQ(json.find("distance_m_error"), std::string::npos) << json;
   const std::string csv = ReadFile(dir / "bline" / "trajectories.csv");
   EXPECT_EQ(csv.substr(0, csv.find('\n')),
-            "trajectory,source,t0_s,nll,final_distance_m,final_yaw_rad,final_v_x_mps,final_v_y_mps,"
+            "trajectory,source,t0_s,nll,loss,final_distance_m,final_yaw_rad,final_v_x_mps,final_v_y_mps,"
             "final_yaw_rate_radps,final_steer_deg,final_rpm,inside_68,inside_95");
-  EXPECT_NE(csv.find("0,x.csv,1.5,-12.5,1,2,3,4,5,6,7,0.7,0.9"), std::string::npos) << csv;
+  EXPECT_NE(csv.find("0,x.csv,1.5,-12.5,-10.25,1,2,3,4,5,6,7,0.7,0.9"), std::string::npos) << csv;
   EXPECT_THROW(WriteEvalReport(dir.string(), {a, a}, false), std::invalid_argument);  // duplicate names
   a.summary.model = "../up";
   EXPECT_THROW(WriteEvalReport(dir.string(), {a}, false), std::invalid_argument);

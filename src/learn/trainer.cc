@@ -31,10 +31,10 @@ std::string TrainSummary::BriefReport() const {
 }
 
 std::string TrainSummary::FullReport() const {
-  std::string out = "epoch lr train_loss val_loss val_median jittered seconds\n";
+  std::string out = "epoch lr train_loss val_loss val_median val_nll jittered seconds\n";
   for (const auto& e : epochs)
-    out += fmt::format("{} {:.3g} {:.4f} {:.4f} {:.4f} {} {:.2f}\n", e.epoch, e.lr, e.train_loss, e.val_loss,
-                       e.val_median, e.jittered, e.seconds);
+    out += fmt::format("{} {:.3g} {:.4f} {:.4f} {:.4f} {:.4f} {} {:.2f}\n", e.epoch, e.lr, e.train_loss, e.val_loss,
+                       e.val_median, e.val_nll, e.jittered, e.seconds);
   return out + BriefReport() + "\n";
 }
 
@@ -55,10 +55,10 @@ void RestoreParameters(torch::nn::Module& m, const std::vector<Tensor>& values) 
 void WriteProgress(const std::string& path, const TrainSummary& s) {
   std::ofstream f(path);
   f.precision(17);
-  f << "beliefdrive-train-progress 1\n" << s.best_epoch << " " << s.best_val_loss << "\n";
+  f << "beliefdrive-train-progress 2\n" << s.best_epoch << " " << s.best_val_loss << "\n";
   for (const auto& e : s.epochs)
-    f << e.epoch << " " << e.lr << " " << e.train_loss << " " << e.val_loss << " " << e.val_median << " " << e.jittered
-      << " " << e.seconds << "\n";
+    f << e.epoch << " " << e.lr << " " << e.train_loss << " " << e.val_loss << " " << e.val_median << " " << e.val_nll
+      << " " << e.jittered << " " << e.seconds << "\n";
 }
 
 TrainSummary ReadProgress(const std::string& path) {
@@ -67,11 +67,14 @@ TrainSummary ReadProgress(const std::string& path) {
   std::string magic;
   int version = 0;
   TrainSummary s;
-  if (!(f >> magic >> version) || magic != "beliefdrive-train-progress" || version != 1 ||
+  // Version 1 (before val_nll) selected by the NLL alone; its checkpoints cannot be continued
+  // under the current selection without mixing the two metrics.
+  if (!(f >> magic >> version) || magic != "beliefdrive-train-progress" || version != 2 ||
       !(f >> s.best_epoch >> s.best_val_loss))
-    throw std::runtime_error(path + ": not a beliefdrive training progress file (version 1)");
+    throw std::runtime_error(path + ": not a beliefdrive training progress file (version 2)");
   EpochSummary e;
-  while (f >> e.epoch >> e.lr >> e.train_loss >> e.val_loss >> e.val_median >> e.jittered >> e.seconds) s.epochs.push_back(e);
+  while (f >> e.epoch >> e.lr >> e.train_loss >> e.val_loss >> e.val_median >> e.val_nll >> e.jittered >> e.seconds)
+    s.epochs.push_back(e);
   if (!f.eof()) throw std::runtime_error(path + ": corrupt epoch line");
   return s;
 }
@@ -126,6 +129,7 @@ TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const
       loss.backward();
       if (cfg.clip > 0.0) torch::nn::utils::clip_grad_norm_(model->parameters(), cfg.clip);
       opt.step();
+      model->ProjectFitConstants();
       loss_sum += l * static_cast<double>(mb.batch());
       es.jittered += r.jittered;
       const int64_t done = std::min(N, b + bs);
@@ -135,11 +139,16 @@ TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const
     {
       torch::NoGradGuard guard;
       model->eval();
-      std::vector<Tensor> losses;
-      for (int64_t b = 0; b < val.batch(); b += bs) losses.push_back(model->forward(val.Slice(b, std::min(val.batch(), b + bs))).nll);
+      std::vector<Tensor> losses, nlls;
+      for (int64_t b = 0; b < val.batch(); b += bs) {
+        const ForwardResult r = model->forward(val.Slice(b, std::min(val.batch(), b + bs)));
+        losses.push_back(r.loss);
+        nlls.push_back(r.nll);
+      }
       const Tensor all = torch::cat(losses);
       es.val_loss = all.mean().item<double>();
       es.val_median = all.median().item<double>();
+      es.val_nll = torch::cat(nlls).mean().item<double>();
     }
     es.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     summary.epochs.push_back(es);

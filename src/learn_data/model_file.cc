@@ -3,6 +3,7 @@
 #include <cmath>
 #include <fstream>
 #include <sstream>
+#include <stdexcept>
 
 #include <fmt/format.h>
 
@@ -134,7 +135,15 @@ ModelFile ParseModelFile(const std::string& text, const std::string& source) {
 }
 
 void SaveModelFile(const ModelFile& file, const std::string& path) {
-  io::WriteFileAtomically(path, SerializeModelFile(file));
+  const std::string text = SerializeModelFile(file);
+  // What we write, we can read back: the loader's checks run before the file exists, so a
+  // trainer never leaves a model behind that `eval` or the runtime would refuse.
+  try {
+    ParseModelFile(text, path);
+  } catch (const io::InputError& e) {
+    throw std::runtime_error(fmt::format("refusing to write {}: the loader would reject it: {}", path, e.what()));
+  }
+  io::WriteFileAtomically(path, text);
 }
 
 ModelFile LoadModelFile(const std::string& path) {

@@ -1,6 +1,8 @@
 #include "beliefdrive/vehicle/params.h"
 
+#include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include <fmt/format.h>
 
@@ -63,6 +65,8 @@ Params<double> DefaultParams() {
   p.tire_c = 1.4;
   p.tire_d = -5200.0;
   p.slip_min_speed = 3.0;
+  p.slip_arm_front = g::kCgToFront;
+  p.slip_arm_rear = g::kCgToRear;
   // Yaw: psi-dot = F_r = c_r v delta~ / L - c_rd psi-dot_prev; c_r = 1, c_rd = 0 is the kinematic
   // yaw rate (the networks learn the deviation).
   p.yaw_gain = 1.0;
@@ -87,6 +91,36 @@ int ParamCount() {
   return n;
 }
 
+const std::vector<ParamBound>& ParamBounds() {
+  constexpr double kInf = std::numeric_limits<double>::infinity();
+  static const std::vector<ParamBound> bounds = [] {
+    std::vector<ParamBound> b;
+    // Lengths, masses, inertias, time constants, speed scales: > 0.
+    for (std::string_view name :
+         {"mass", "wheel_base", "cg_to_front", "cg_to_rear", "half_track", "cg_height", "wheel_radius", "gravity",
+          "steer_can_per_rad", "steer_command_can", "rpm_time_constant", "rolling_speed_scale", "slip_min_speed",
+          "slip_arm_front", "slip_arm_rear", "sprung_mass", "roll_inertia", "pitch_inertia"})
+      b.push_back({name, 0.0, kInf, true});
+    b.push_back({"brake_stiffness", 1.0, kInf, false});  // below 1 the brake damper overshoots
+    for (std::string_view name : {"spring_k", "damper_c", "steer_damping"}) b.push_back({name, 0.0, kInf, false});
+    b.push_back({"yaw_damping", -1.0, 1.0, true});  // a stable yaw-rate recursion
+    return b;
+  }();
+  return bounds;
+}
+
+const ParamBound* FindParamBound(std::string_view name) {
+  for (const ParamBound& b : ParamBounds())
+    if (b.name == name) return &b;
+  return nullptr;
+}
+
+double ProjectIntoBound(const ParamBound& b, double v) {
+  auto margin = [&](double end) { return b.strict ? 1e-3 * std::max(1.0, std::abs(end)) : 0.0; };
+  const double lo = b.lo + (std::isinf(b.lo) ? 0.0 : margin(b.lo)), hi = b.hi - (std::isinf(b.hi) ? 0.0 : margin(b.hi));
+  return std::clamp(v, lo, hi);
+}
+
 bool ParamsValid(const Params<double>& p, std::string* error) {
   auto fail = [&](const std::string& m) {
     if (error) *error = m;
@@ -98,24 +132,20 @@ bool ParamsValid(const Params<double>& p, std::string* error) {
     if (bad.empty() && !std::isfinite(v)) bad = fmt::format("{} is not finite", name);
   });
   if (!bad.empty()) return fail(bad);
-  const std::pair<const char*, double> positive[] = {
-      {"mass", p.mass}, {"wheel_base", p.wheel_base}, {"cg_to_front", p.cg_to_front},
-      {"cg_to_rear", p.cg_to_rear}, {"half_track", p.half_track}, {"cg_height", p.cg_height},
-      {"wheel_radius", p.wheel_radius}, {"gravity", p.gravity}, {"steer_can_per_rad", p.steer_can_per_rad},
-      {"steer_command_can", p.steer_command_can}, {"rpm_time_constant", p.rpm_time_constant},
-      {"rolling_speed_scale", p.rolling_speed_scale}, {"slip_min_speed", p.slip_min_speed},
-      {"sprung_mass", p.sprung_mass}, {"roll_inertia", p.roll_inertia}, {"pitch_inertia", p.pitch_inertia}};
-  for (const auto& [name, v] : positive)
-    if (!(v > 0.0)) return fail(fmt::format("{} must be > 0 (got {})", name, v));
+  Params<double> values = p;
+  ForEachParam(values, [&](std::string_view name, double& v) {
+    const ParamBound* b = bad.empty() ? FindParamBound(name) : nullptr;
+    if (b == nullptr) return;
+    const bool below = b->strict ? !(v > b->lo) : !(v >= b->lo), above = b->strict ? !(v < b->hi) : !(v <= b->hi);
+    if (!below && !above) return;
+    if (std::isinf(b->hi)) bad = fmt::format("{} must be {} {} (got {})", name, b->strict ? ">" : ">=", b->lo, v);
+    else bad = fmt::format("{} must lie in {}{}, {}{} (got {})", name, b->strict ? "(" : "[", b->lo, b->hi, b->strict ? ")" : "]", v);
+  });
+  if (!bad.empty()) return fail(bad);
   if (std::abs(p.cg_to_front + p.cg_to_rear - p.wheel_base) > 1e-3 * p.wheel_base)
     return fail(fmt::format("cg_to_front + cg_to_rear ({}) must equal wheel_base ({})",
                             p.cg_to_front + p.cg_to_rear, p.wheel_base));
-  if (p.brake_stiffness < 1.0) return fail(fmt::format("brake_stiffness must be >= 1 (got {})", p.brake_stiffness));
   if (p.rpm_max <= p.rpm_idle) return fail("rpm_max must exceed rpm_idle");
-  if (p.spring_k < 0.0 || p.damper_c < 0.0 || p.steer_damping < 0.0)
-    return fail("spring_k, damper_c and steer_damping must be >= 0");
-  if (!(std::abs(p.yaw_damping) < 1.0))
-    return fail(fmt::format("|yaw_damping| must be < 1 for a stable yaw-rate recursion (got {})", p.yaw_damping));
   return true;
 }
 

@@ -6,7 +6,8 @@ Usage: eval_boxplots.py REPORT_DIR
 Reads REPORT_DIR/summary.json (one model: its summary at the top level with a "model" key; several:
 {"models": [names in order], "<name>": {...}}) and REPORT_DIR/<name>/trajectories.csv per model, and
 writes
-  REPORT_DIR/nll_boxplot.png           summed NLL over the horizon per trajectory, one box per model
+  REPORT_DIR/nll_boxplot.png           summed NLL + c_pi term (column `loss`; `nll` in older reports)
+                                       over the horizon per trajectory, one box per model
   REPORT_DIR/final_errors_boxplot.png  one panel per end-of-horizon error (distance, yaw, v_x, ...)
 Boxes: quartiles; whiskers at the fences Q1 - 1.5 IQR and Q3 + 1.5 IQR (drawn to the furthest datum
 inside them, as matplotlib's default); green line = median, orange triangle = mean (over all
@@ -73,6 +74,9 @@ def read_trajectories(path):
     index = {c: header.index(c) for c in COLUMNS}
     data = {c: [] for c, _, _ in FINAL_ERRORS}
     data["nll"] = []
+    if "loss" in header:  # NLL + c_pi term (the paper's reported value); absent in older reports
+        index["loss"] = header.index("loss")
+        data["loss"] = []
     for line, row in enumerate(rows[1:], start=2):
         if not row or all(not x.strip() for x in row):
             continue
@@ -173,8 +177,11 @@ def main(argv):
 
     width = max(5.0, 1.0 + 0.7 * len(names))
     fig, ax = plt.subplots(figsize=(width, 4.5))
-    draw(ax, [d["nll"] for d in data], labels, "summed NLL over the horizon [nats]")
-    fig.suptitle("NLL per trajectory\n(whiskers 1.5 IQR, green median, orange mean)", fontsize=10)
+    paper = all("loss" in d for d in data)
+    draw(ax, [d["loss" if paper else "nll"] for d in data], labels,
+         "summed NLL + c_pi term over the horizon [nats]" if paper else "summed NLL over the horizon [nats]")
+    fig.suptitle(("NLL + c_pi regularisation (as the paper reports it)" if paper else "NLL") +
+                 " per trajectory\n(whiskers 1.5 IQR, green median, orange mean)", fontsize=10)
     fig.tight_layout()
     nll_png = os.path.join(report_dir, "nll_boxplot.png")
     fig.savefig(nll_png, dpi=120)

@@ -60,6 +60,9 @@ inline constexpr int kHistNormal = int{vehicle::kStateSize} + int{vehicle::kCont
 /// All tensors share one dtype (float32 or float64) and device.
 struct TrajectoryBatch {
   torch::Tensor history, x0, controls, normal, targets;
+  /// False when the logs have no engine RPM (the rpm columns are a placeholder): evaluation then
+  /// reports no rpm error. Slice/Index/To keep it.
+  bool rpm_measured = true;
 
   int64_t batch() const { return x0.size(0); }
   int64_t horizon() const { return controls.size(1); }
@@ -128,6 +131,10 @@ class HybridBeliefModelImpl : public torch::nn::Module {
   const ModelConfig& config() const { return config_; }
   /// Current fit constants (detached, as doubles).
   vehicle::Params<double> FitConstants() const;
+  /// Clamps every trainable fit constant into its vehicle::ParamBound (projected gradient descent:
+  /// Train() calls it after each optimiser step, so the exported constants pass the loader).
+  /// Returns how many constants it moved.
+  int ProjectFitConstants();
   /// Number of scalar entries in network (non-"fit_", non-"noise_") parameters.
   int64_t NetworkParameterCount() const;
   /// The trained model as an export file (model_file.h): config, fit constants, every other

@@ -68,14 +68,26 @@ double CalibrateNoiseScale(HybridBeliefModel& model, const TrajectoryBatch& batc
 // ---------------------------------------------------------------------------------------------
 // Evaluation
 
-/// State variables whose end-of-horizon error is reported, in this order.
-inline constexpr std::array<const char*, 7> kFinalErrorNames = {
-    "distance_m", "yaw_rad", "v_x_mps", "v_y_mps", "yaw_rate_radps", "steer_deg", "rpm"};
+/// State variables whose end-of-horizon error is reported, in this order, with their units:
+/// trajectories.csv column final_<variable>[_<unit>], summary.json key median_final_<variable>_error[_<unit>].
+struct FinalErrorName {
+  const char* variable;
+  const char* unit;  ///< "" for rpm
+};
+inline constexpr std::array<FinalErrorName, 7> kFinalErrorNames = {{{"distance", "m"},
+                                                                    {"yaw", "rad"},
+                                                                    {"v_x", "mps"},
+                                                                    {"v_y", "mps"},
+                                                                    {"yaw_rate", "radps"},
+                                                                    {"steer", "deg"},
+                                                                    {"rpm", ""}}};
+inline constexpr size_t kFinalRpm = 6;  ///< index of rpm
 
 /// Metrics of one trajectory.
 struct TrajectoryMetrics {
   TrajectoryOrigin origin;
   double nll = 0.0;                        ///< summed NLL over t = 0..T (eq. loss_function without reg)
+  double loss = 0.0;                       ///< nll + the c_pi regularisation (the paper's reported value)
   std::array<double, 7> final_error{};     ///< |x_T - x^_T| per kFinalErrorNames (distance: Euclidean p_x, p_y)
   double inside_68 = 0.0, inside_95 = 0.0; ///< fraction of steps t = 1..T with x~ inside the 68 / 95 % ellipsoid
 };
@@ -86,11 +98,14 @@ struct EvalSummary {
   size_t trajectories = 0;
   int horizon_steps = 0;
   double median_nll = 0.0, mean_nll = 0.0, p25_nll = 0.0, p75_nll = 0.0;
+  /// NLL + c_pi regularisation per trajectory (what the paper reports for every variant).
+  double median_loss = 0.0, mean_loss = 0.0;
   /// Fraction of all (trajectory, step t = 1..T) pairs whose x~ lies inside the predicted
   /// Gaussian's 68 % / 95 % ellipsoid: Mahalanobis^2 <= chi^2_4 quantile (4.7189, 9.4877).
   double coverage_68 = 0.0, coverage_95 = 0.0;
   /// Per x~ variable (p_x, p_y, yaw, v_x): fraction with |e| <= 1 sigma / 2 sigma (marginals).
   std::array<double, 4> marginal_1sigma{}, marginal_2sigma{};
+  /// NaN for a channel the batch does not measure (rpm when !TrajectoryBatch::rpm_measured).
   std::array<double, 7> median_final_error{}, mean_final_error{};
   int64_t jittered = 0;                    ///< covariances that needed a diagonal jitter
 };
@@ -114,7 +129,8 @@ EvalResult Evaluate(HybridBeliefModel& model, const TrajectoryBatch& batch, cons
 /// warning on stderr, not an error). Names must be unique. Returns the files written.
 std::vector<std::string> WriteEvalReport(const std::string& dir, const std::vector<EvalResult>& results, bool plot);
 
-/// <name>/trajectories.csv text: trajectory,source,t0_s,nll,final_<kFinalErrorNames...>,inside_68,inside_95.
+/// <name>/trajectories.csv text: trajectory,source,t0_s,nll,loss,final_<kFinalErrorNames...>,inside_68,inside_95
+/// (final_rpm is nan when the logs have no rpm).
 std::string TrajectoryCsv(const EvalResult& result);
 
 /// summary.json text for the results (as WriteEvalReport writes it).

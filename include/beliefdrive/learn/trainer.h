@@ -15,8 +15,11 @@ struct EpochSummary {
   int epoch = 0;            ///< 0-based
   double lr = 0.0;
   double train_loss = 0.0;  ///< mean per-trajectory loss over the epoch's minibatches
-  double val_loss = 0.0;    ///< mean per-trajectory NLL on the validation set (the selection metric)
-  double val_median = 0.0;  ///< median per-trajectory validation NLL
+  /// Mean per-trajectory validation loss, NLL + the c_pi regularisation (eq. loss_function; the
+  /// paper reports this for every variant "for consistency"): the selection metric.
+  double val_loss = 0.0;
+  double val_median = 0.0;  ///< median per-trajectory validation loss (NLL + c_pi term)
+  double val_nll = 0.0;     ///< mean per-trajectory validation NLL alone
   int64_t jittered = 0;     ///< covariances that needed jitter in this epoch's training batches
   double seconds = 0.0;
 };
@@ -37,7 +40,7 @@ struct TrainOptions {
 struct TrainSummary {
   std::vector<EpochSummary> epochs;  ///< every epoch run (including those before a resume)
   int best_epoch = -1;
-  double best_val_loss = 0.0;
+  double best_val_loss = 0.0;  ///< the best epoch's val_loss (NLL + c_pi term)
   /// One line: epochs, best epoch and its validation loss.
   std::string BriefReport() const;
   /// One line per epoch.

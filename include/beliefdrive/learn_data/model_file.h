@@ -50,6 +50,8 @@ std::string SerializeModelFile(const ModelFile& file);
 ///         checksum mismatch, truncation, shape/value count mismatch, non-finite values,
 ///         invalid config or params.
 ModelFile ParseModelFile(const std::string& text, const std::string& source);
+/// Writes atomically after parsing the text back: @throws std::runtime_error ("refusing to write
+/// PATH: ...") when ParseModelFile would reject it (e.g. a fit constant outside its bound).
 void SaveModelFile(const ModelFile& file, const std::string& path);
 ModelFile LoadModelFile(const std::string& path);
 

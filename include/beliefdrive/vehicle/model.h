@@ -139,13 +139,13 @@ S RollingResistance(const Params<P>& p, const S& vx) {
   return math::tanh(vx / p.rolling_speed_scale) * p.rolling_coulomb + vx * p.rolling_viscous;
 }
 
-/// Slip angles (DESIGN.md 4: alpha_F with the CG-to-front distance and the steering angle, alpha_R
-/// with the CG-to-rear distance) [rad].
+/// Slip angles (DESIGN.md 4: alpha_F with the front lever arm c_F and the steering angle, alpha_R
+/// with the rear lever arm c_R) [rad].
 template <class S, class P>
 std::array<S, 2> SlipAngles(const Params<P>& p, const State<S>& x, const S& wheel_angle) {
   const S speed = math::max(x[kVx], math::constant(x[kVx], 0.0) + p.slip_min_speed);
-  const S front = math::atan((x[kVy] + x[kYawRate] * p.cg_to_front) / speed) - wheel_angle;
-  const S rear = math::atan((x[kVy] - x[kYawRate] * p.cg_to_rear) / speed);
+  const S front = math::atan((x[kVy] + x[kYawRate] * p.slip_arm_front) / speed) - wheel_angle;
+  const S rear = math::atan((x[kVy] - x[kYawRate] * p.slip_arm_rear) / speed);
   return {front, rear};
 }
 

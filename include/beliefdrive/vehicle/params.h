@@ -51,6 +51,11 @@ struct Params {
   T tire_c;             ///< c_C [1]
   T tire_d;             ///< c_D [N]; negative so that the force opposes the slip angle
   T slip_min_speed;     ///< c_max: slip angles use max(c_max, v_x) in the denominator [m/s]
+  /// c_F, c_R: the lever arms of the yaw rate in the slip angles alpha_F, alpha_R [m]. Learned in
+  /// the paper, so kept apart from the geometry (cg_to_front/rear place the wheels on the map);
+  /// both default to the geometry's values.
+  T slip_arm_front;
+  T slip_arm_rear;
   // --- yaw: yaw rate psi-dot = F_r = (v_x / c_L) delta~ c_r - c_rd psi-dot_prev ---
   T yaw_gain;           ///< c_r [1]
   T yaw_damping;        ///< c_rd [1], |c_rd| < 1
@@ -88,6 +93,7 @@ void ForEachParam(P& p, F&& f) {
   f("brake_stiffness", p.brake_stiffness); f("rolling_coulomb", p.rolling_coulomb);
   f("rolling_speed_scale", p.rolling_speed_scale); f("rolling_viscous", p.rolling_viscous);
   f("tire_b", p.tire_b); f("tire_c", p.tire_c); f("tire_d", p.tire_d); f("slip_min_speed", p.slip_min_speed);
+  f("slip_arm_front", p.slip_arm_front); f("slip_arm_rear", p.slip_arm_rear);
   f("yaw_gain", p.yaw_gain); f("yaw_damping", p.yaw_damping);
   f("drag_x", p.drag_x); f("drag_y", p.drag_y); f("gravity_x", p.gravity_x); f("gravity_y", p.gravity_y);
   f("spring_k", p.spring_k); f("damper_c", p.damper_c); f("sprung_mass", p.sprung_mass);
@@ -112,6 +118,22 @@ Params<T> ParamsAs(const Params<double>& src, const T& like) {
 
 /// Number of fields in Params.
 int ParamCount();
+
+/// The interval a constant must lie in: ParamsValid checks it (strict: lo < v < hi, else
+/// lo <= v <= hi; infinite ends are open), and training keeps every trainable constant inside it by
+/// projection after each optimiser step (ProjectIntoBound). Constants without a bound are not listed.
+struct ParamBound {
+  std::string_view name;
+  double lo;
+  double hi;
+  bool strict;
+};
+const std::vector<ParamBound>& ParamBounds();
+/// nullptr when the constant has no bound.
+const ParamBound* FindParamBound(std::string_view name);
+/// The nearest value to v that the bound accepts; a strict end is approached to within
+/// 1e-3 max(1, |end|), so that the result passes ParamsValid.
+double ProjectIntoBound(const ParamBound& bound, double v);
 
 /// Checks physical sanity (positive masses, lengths, time constants; finite values; signs the
 /// model relies on). Returns false and writes the first problem, naming the field, to *error.
