@@ -39,8 +39,10 @@ class SuiteBuilder {
 };
 
 // "No PAG": no parametric forces, A = I, Q' only (the paper only shows No P together with No A, No G).
+// Without a parametric component there are no parametric forces F' to feed the networks either.
 void NoPag(ModelConfig& c) {
   c.structure.parametric = false;
+  c.structure.prior_inputs = false;
   c.structure.use_A = false;
   c.structure.use_G = false;
   c.structure.use_Qprime = true;

@@ -94,7 +94,8 @@ TEST(Ablation, VariantsDifferFromBlineInTheDocumentedFields) {
   });
   ExpectOnlyDiffers(Find(structure, "No PAG").config, base, [](ModelConfig& c) {
     EXPECT_FALSE(c.structure.parametric);
-    c.structure.parametric = c.structure.use_A = c.structure.use_G = true;
+    EXPECT_FALSE(c.structure.prior_inputs);
+    c.structure.parametric = c.structure.use_A = c.structure.use_G = c.structure.prior_inputs = true;
     c.structure.use_Qprime = false;
   });
   ExpectOnlyDiffers(Find(structure, "HQ").config, base, [](ModelConfig& c) { c.structure.use_Qprime = false; });

@@ -28,6 +28,7 @@ inline std::vector<std::pair<std::string, ModelConfig>> AblationVariants() {
   add("D", [](ModelConfig& c) { c.structure.force_space = false; });
   add("No PAG", [](ModelConfig& c) {
     c.structure.parametric = false;
+    c.structure.prior_inputs = false;
     c.structure.use_A = false;
     c.structure.use_G = false;
     c.structure.use_Qprime = true;
@@ -35,6 +36,7 @@ inline std::vector<std::pair<std::string, ModelConfig>> AblationVariants() {
   add("D No PAG", [](ModelConfig& c) {
     c.structure.force_space = false;
     c.structure.parametric = false;
+    c.structure.prior_inputs = false;
     c.structure.use_A = false;
     c.structure.use_G = false;
     c.structure.use_Qprime = true;

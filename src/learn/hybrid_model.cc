@@ -627,7 +627,10 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
   std::vector<std::pair<int, double>> reg_states;  // (state, unit scale)
   if (config_.loss.mode != LossMode::kLess) {
     if (config_.FullRegularisation()) {
-      for (int k = 0; k < kStateSize; ++k) {
+      // Every state outside x~ except the six suspension states: training propagates those on
+      // flat ground at p_z (terrain above), so their errors say nothing about the model, and
+      // their gradients would reach v_x and delta through the load transfer.
+      for (int k = 0; k < kPz; ++k) {
         if (k == kPx || k == kPy || k == kYaw || k == kVx) continue;
         const double unit = k == kRpm ? kRpmScale : (k == kSteer || k == kSteerRate) ? kSteerScale : 1.0;
         reg_states.emplace_back(k, unit);

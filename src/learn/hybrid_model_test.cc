@@ -250,6 +250,222 @@ TEST(HybridModel, NetworkFreePresetsHaveNoNetworkParameters) {
   EXPECT_EQ(std::count(ta_names.begin(), ta_names.end(), "steer_gamma_c0"), 1);
 }
 
+// ------------------------------------------------------------------------------------------------
+// The ablation switches change the forward pass as the paper's variants do (review findings).
+
+const ModelConfig& Variant(const std::string& name) {
+  static const auto variants = AblationVariants();
+  for (const auto& [n, c] : variants)
+    if (n == name) return c;
+  throw std::invalid_argument("no variant " + name);
+}
+
+// The force-model constants moved well away from their defaults: F' changes, nothing else does.
+Params<double> PerturbedForceConstants() {
+  Params<double> p = DefaultParams();
+  p.tire_d *= 1.3;
+  p.tire_b *= 0.8;
+  p.throttle_poly_c1 *= 1.4;
+  p.rolling_coulomb *= 2.0;
+  return p;
+}
+
+// Network stand-ins for the shared belief step that record every feature vector they are given
+// and output zeros.
+struct RecordingNets {
+  std::vector<std::vector<double>> mean_in, unc_in;
+  int mean_features = 0, unc_features = 0;
+  void Mean(const StepFeatures<double>& f, double* out) {
+    mean_in.emplace_back(f.begin(), f.begin() + mean_features);
+    std::fill(out, out + 6 + kMaxPi + kPacked4, 0.0);
+  }
+  void Uncertainty(const StepFeatures<double>& f, double* out) {
+    unc_in.emplace_back(f.begin(), f.begin() + unc_features);
+    std::fill(out, out + kMaxPi + kPacked4, 0.0);
+  }
+  double Engine(const std::array<double, 3>&) { return 0.0; }
+  double Steer(const std::array<double, 4>&) { return 0.0; }
+  void Jacobians(const StepSpec& spec, const Params<double>& p, const State<double>& x, const Controls<double>& u,
+                 const TerrainInputs<double>& terrain, const LearnedTerms<double>& learned, belief::SquareMat<double, 4>* A,
+                 std::array<std::array<double, kMaxPi>, 4>* G) {
+    DualBeliefJacobians<kMaxPi>(spec, p, x, u, terrain, learned, A, G);
+  }
+  void ClosedLoop(const State<double>&, belief::SquareMat<double, 4>*) {}
+};
+
+// The inputs the networks see in one step of the shared belief step (the one the torch model calls).
+RecordingNets StepInputs(const ModelConfig& c, const Params<double>& p) {
+  const StepSpec spec = MakeStepSpec(c);
+  RecordingNets nets;
+  nets.mean_features = spec.feature_count();
+  nets.unc_features = spec.feature_count() + (spec.prior_inputs ? kForceSize : 0);
+  NoiseConstants<double> noise;
+  noise.c_sigma.fill(1.0);
+  noise.const_q.fill(0.0);
+  noise.const_qprime.fill(0.0);
+  noise.c_kappa = belief::FilledMat<4, 4>(0.0, 1.0);
+  State<double> x{};
+  x[kVx] = 7.0;
+  x[kVy] = 0.3;
+  x[kYawRate] = 0.2;
+  x[kRpm] = 3200.0;
+  x[kSteer] = 90.0;
+  x[kBrake] = 0.1;
+  belief::SquareMat<double, 4> P = FixedP0(0.0, 1e-3);
+  const Controls<double> u = {0.6, 0.1, 0.3};
+  BeliefStep(spec, p, noise, nets, u, TerrainInputs<double>::Flat(0.0), &x, &P);
+  return nets;
+}
+
+// No Prior, No PAG and D No PAG: the parametric forces F' never reach a network (perturbing the
+// force constants leaves every network input unchanged); bline, the control, feeds them.
+TEST(HybridModel, NoPriorAndNoPKeepTheParametricForcesFromTheNetworks) {
+  const Params<double> p0 = DefaultParams(), p1 = PerturbedForceConstants();
+  {
+    const RecordingNets a = StepInputs(Bline(), p0), b = StepInputs(Bline(), p1);
+    ASSERT_EQ(a.mean_in.size(), 1u);
+    EXPECT_NE(a.mean_in, b.mean_in) << "bline must see F'";
+  }
+  for (const char* name : {"No Prior", "No PAG", "D No PAG"}) {
+    const ModelConfig& c = Variant(name);
+    const RecordingNets a = StepInputs(c, p0), b = StepInputs(c, p1);
+    ASSERT_EQ(a.mean_in.size(), 1u) << name;
+    EXPECT_EQ(a.mean_in, b.mean_in) << name;
+    EXPECT_EQ(a.unc_in, b.unc_in) << name;
+  }
+  // A config that asks for prior inputs without a parametric component is refused, naming the field.
+  ModelConfig bad = Variant("No PAG");
+  bad.structure.prior_inputs = true;
+  std::string error;
+  EXPECT_FALSE(bad.IsValid(&error));
+  EXPECT_NE(error.find("prior_inputs"), std::string::npos) << error;
+}
+
+// Under No P the whole forward pass (real networks, every step) ignores the force constants:
+// F = zeta_mu exactly, and no network sees F'.
+TEST(HybridModel, NoPForwardPassDoesNotDependOnTheParametricForces) {
+  torch::set_num_threads(1);
+  const TrajectoryBatch b = SyntheticBatch(3, HistorySteps(Bline()), 12, 41, 0.05);
+  for (const char* name : {"No PAG", "D No PAG"}) {
+    const ModelConfig& c = Variant(name);
+    torch::manual_seed(3);
+    HybridBeliefModel a(c, DefaultParams());
+    torch::manual_seed(3);
+    HybridBeliefModel m(c, PerturbedForceConstants());
+    torch::NoGradGuard guard;
+    const ForwardResult ra = a->forward(b), rm = m->forward(b);
+    const double scale = ra.means.abs().max().item<double>();
+    EXPECT_LT((ra.means - rm.means).abs().max().item<double>(), 1e-9 * scale) << name;
+    EXPECT_LT((ra.covariances - rm.covariances).abs().max().item<double>(),
+              1e-9 * ra.covariances.abs().max().item<double>())
+        << name;
+  }
+  // The control: with its parametric part, bline's prediction moves with the constants.
+  torch::manual_seed(3);
+  HybridBeliefModel a(Bline(), DefaultParams());
+  torch::manual_seed(3);
+  HybridBeliefModel m(Bline(), PerturbedForceConstants());
+  torch::NoGradGuard guard;
+  EXPECT_GT((a->forward(b).means - m->forward(b).means).abs().max().item<double>(), 1e-3);
+}
+
+// use_A false: P+ = P + Q dt. With the process noise scales driven to zero (Q = 0) the covariance
+// stays exactly P0 over the horizon, while with use_A the same model's P moves (A != I).
+TEST(HybridModel, NoAPropagatesTheCovarianceWithTheIdentity) {
+  torch::set_num_threads(1);
+  const TrajectoryBatch b = SyntheticBatch(3, HistorySteps(Bline()), 15, 43, 0.05);
+  for (const bool use_A : {false, true}) {
+    ModelConfig c = Bline();
+    c.structure.use_A = use_A;
+    c.structure.use_Qprime = false;
+    torch::manual_seed(5);
+    HybridBeliefModel model(c, DefaultParams());
+    torch::NoGradGuard guard;
+    for (auto& item : model->named_parameters())
+      if (item.key() == "noise_log_c_sigma") item.value().fill_(-800.0);  // c_sigma = exp(-800) = 0
+    const ForwardResult r = model->forward(b);
+    const Tensor P0 = r.covariances.select(1, 0).unsqueeze(1).expand_as(r.covariances);
+    const double change = (r.covariances - P0).abs().max().item<double>();
+    if (use_A)
+      EXPECT_GT(change, 1e-6);
+    else
+      EXPECT_EQ(change, 0.0);
+  }
+}
+
+// tau: the history initialises the networks' h0/c0 (and P0 under Pred) when the init network
+// reads it; with tau none it is ignored.
+TEST(HybridModel, HistoryReachesTheInitialStateOnlyWhenTauReadsIt) {
+  torch::set_num_threads(1);
+  struct Case {
+    const char* variant;
+    double tau;  ///< overrides the variant's when >= 0.1
+    bool reads_history, predicts_p0;
+  };
+  // (tau 0 initialises from the t0 frame alone: it has no history to perturb.)
+  for (const Case& k : {Case{"bline", 0.0, true, false}, Case{"bline", 0.1, true, false}, Case{"bline", 1.0, true, false},
+                        Case{"Pred D", 0.0, true, true}, Case{"Pred ND", 0.0, true, true}, Case{"Meta D", 0.0, true, false},
+                        Case{"tau None", 0.0, false, false}}) {
+    ModelConfig c = Variant(k.variant);
+    if (k.tau >= 0.1) c.init.tau = k.tau;
+    const int64_t H = HistorySteps(c);
+    const TrajectoryBatch b = SyntheticBatch(3, std::max<int64_t>(H, 1), 10, 47, 0.05);
+    TrajectoryBatch shifted = b;
+    shifted.history = b.history.clone();
+    shifted.history.select(2, kVx).add_(1.5);  // a different past at the same x0
+    shifted.history.select(2, kYawRate).add_(0.2);
+    if (H < b.history.size(1)) {  // the model reads the last H frames
+      shifted.history = shifted.history.slice(1, b.history.size(1) - H);
+    }
+    TrajectoryBatch same = b;
+    same.history = b.history.slice(1, b.history.size(1) - H);
+    torch::manual_seed(9);
+    HybridBeliefModel model(c, DefaultParams());
+    torch::NoGradGuard guard;
+    const ForwardResult r0 = model->forward(same), r1 = model->forward(shifted);
+    const double dmean = (r0.means - r1.means).abs().max().item<double>();
+    const double dp0 = (r0.covariances.select(1, 0) - r1.covariances.select(1, 0)).abs().max().item<double>();
+    if (k.reads_history)
+      EXPECT_GT(dmean, 1e-9) << k.variant << " tau " << c.init.tau;
+    else
+      EXPECT_EQ(dmean, 0.0) << k.variant;
+    if (k.predicts_p0)
+      EXPECT_GT(dp0, 0.0) << k.variant;
+    else
+      EXPECT_EQ(dp0, 0.0) << k.variant << " tau " << c.init.tau;
+  }
+}
+
+// Full and TA Full regularise the states outside x~ but not the six suspension states (training
+// propagates those on flat ground): perturbing the suspension targets leaves the loss unchanged,
+// perturbing the other targets changes it; the baseline mode regularises v_y and yaw rate only.
+TEST(HybridModel, FullRegularisationLeavesTheSuspensionStatesOut) {
+  torch::set_num_threads(1);
+  const TrajectoryBatch b = SyntheticBatch(3, HistorySteps(Bline()), 10, 53, 0.05);
+  auto reg_with = [&](const ModelConfig& c, int state, double delta) {
+    torch::manual_seed(6);
+    HybridBeliefModel model(c, DefaultParams());
+    TrajectoryBatch t = b;
+    t.targets = b.targets.clone();
+    t.targets.slice(1, 1).select(2, state).add_(delta);
+    torch::NoGradGuard guard;
+    return model->forward(t).reg.sum().item<double>();
+  };
+  for (const char* name : {"Full", "TA Full"}) {
+    const ModelConfig& c = Variant(name);
+    const double base = reg_with(c, kPz, 0.0);
+    for (int k : {kPz, kRoll, kPitch, kVz, kRollRate, kPitchRate}) EXPECT_EQ(reg_with(c, k, 0.5), base) << name << " " << k;
+    for (int k : {kVy, kYawRate, kBrake, kRpm, kSteer, kSteerRate}) {
+      // rpm enters x1e-3, steering x1e-2 (CAN degrees)
+      const double delta = k == kRpm ? 500.0 : k == kSteer || k == kSteerRate ? 50.0 : 0.5;
+      EXPECT_GT(std::abs(reg_with(c, k, delta) - base), 1e-3) << name << " " << k;
+    }
+  }
+  const double base = reg_with(Bline(), kPz, 0.0);
+  EXPECT_GT(reg_with(Bline(), kVy, 0.5), base + 1e-6);
+  EXPECT_EQ(reg_with(Bline(), kBrake, 0.5), base);
+}
+
 // A tiny synthetic set overfits: 8 trajectories of 0.3 s generated with perturbed constants
 // (throttle gain x1.5, tyre force x0.7, yaw gain x0.8) and process noise. Within 200 Adam steps on
 // the baseline model the loss falls by 1.5 times its initial magnitude (halving takes ~2 steps, so

@@ -40,6 +40,9 @@ bool ModelConfig::IsValid(std::string* error) const {
     return Fail(error, "structure: at least one of use_G and use_Qprime must be true (Q would be zero)");
   if (!s.parametric && (s.use_A || s.use_G))
     return Fail(error, "structure: parametric = false (No P) has no parametric Jacobians: set use_A and use_G to false");
+  if (!s.parametric && s.prior_inputs && s.dynamics == Dynamics::kVehicle)
+    return Fail(error, "structure.prior_inputs: without a parametric component (parametric = false, No P) nothing "
+                       "parametric may reach the networks: set prior_inputs to false");
   if (s.dynamics == Dynamics::kConstantVelocity) {
     if (a.mean != NetKind::kNone) return Fail(error, "constant_velocity dynamics takes no mean network (architecture.mean: none)");
     if (s.use_G) return Fail(error, "constant_velocity dynamics has no force model: set use_G false (use_Qprime true)");
