@@ -52,7 +52,7 @@ void RegisterDemoCommand(CLI::App& app) {
 #ifdef BELIEFDRIVE_HAVE_LEARN
     // The shipped models, trained by the pipeline on simulator data (docs/learning.md, "Shipped
     // models"), predicting 5 s ahead on data they have never seen.
-    EvalCommandOptions eval;
+    learn::EvalRecipeOptions eval;
     for (const char* m : {"bline", "parametric", "constant_velocity"})
       eval.models.push_back(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/" + m + ".bdm");
     eval.data = {data.out_dir};

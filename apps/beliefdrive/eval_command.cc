@@ -11,7 +11,10 @@
 namespace beliefdrive::app {
 
 void RegisterEvalCommand(CLI::App& app) {
-  auto opt = std::make_shared<EvalCommandOptions>();
+  struct Options : learn::EvalRecipeOptions {
+    bool no_plots = false;
+  };
+  auto opt = std::make_shared<Options>();
   auto* cmd = app.add_subcommand("eval", "Evaluate model files on driving logs (NLL, errors, calibration)");
   cmd->add_option("--model", opt->models, "Model file (from 'train'); repeat to compare models side by side")->required();
   cmd->add_option("--data", opt->data, "Dataset directory or CSV log; repeatable")->required();
@@ -22,7 +25,11 @@ void RegisterEvalCommand(CLI::App& app) {
   cmd->add_option("--max-trajectories", opt->max_trajectories, "Evaluate at most this many trajectories (evenly spaced)");
   cmd->add_option("--threads", opt->threads, "LibTorch threads")->capture_default_str()->check(CLI::PositiveNumber);
   cmd->add_flag("--no-plots", opt->no_plots, "Skip the matplotlib box plots");
-  cmd->callback([opt] { RunEval(*opt); });
+  cmd->callback([opt] {
+    learn::EvalRecipeOptions o = *opt;
+    o.plots = !opt->no_plots;
+    RunEval(o);
+  });
 }
 
 }  // namespace beliefdrive::app

@@ -99,9 +99,52 @@ grep -q "delay.engine set to none" user.err || fail "train did not say that the 
 grep -q "engine: none" m/user.bdm || fail "the model file's config lacks engine: none"
 "$BIN" eval --model m/user.bdm --data user.csv --mapping user_mapping.yaml --out r4 --horizon 1 --no-plots \
   > /dev/null 2> e4.err || fail "eval through the mapping: $(cat e4.err)"
+# An absent channel has no error to report; the distance error is reported once.
+grep -q '"median_final_rpm_error": null' r4/summary.json || fail "the rpm error of a log without rpm is not null"
+[ "$(grep -c 'final_distance' r4/summary.json)" -eq 2 ] || fail "summary.json should hold the median and mean distance error once each"
+# The same log with its header as a comment line (numpy.savetxt): read, and the same model results.
+sed '1s/^/# /' user.csv > user_np.csv
+"$BIN" eval --model m/user.bdm --data user_np.csv --mapping user_mapping.yaml --out r6 --horizon 1 --no-plots \
+  > /dev/null 2> e6.err || fail "eval of a log with a commented header: $(cat e6.err)"
+[ "$(grep median_nll r6/summary.json)" = "$(grep median_nll r4/summary.json)" ] ||
+  fail "the commented-header log gives other results: $(grep median_nll r4/summary.json r6/summary.json)"
 # A model that reads rpm, on a log without it: the error names the channel.
 expect_fail "rpm-reading model on a log without rpm" "rpm" "$BIN" eval --model m/param.bdm --data user.csv \
   --mapping user_mapping.yaml --out r5 --horizon 1 --no-plots
+
+# Data-parallel training: two ranks on localhost give the model of one process with the same
+# global batch (Gloo over TCP); rank 0 alone writes it.
+port=0
+for p in $(seq $((20000 + $$ % 20000)) $((20050 + $$ % 20000))); do
+  if ! (echo > "/dev/tcp/127.0.0.1/$p") 2> /dev/null; then port=$p; break; fi
+done
+common=(--data data --model "$SRC/configs/models/parametric.yaml" --epochs 1 --horizon 1 --stride 1 --batch 4
+        --max-trajectories 8 --val-fraction 0.3 --delay-epochs 1 --threads 1)
+"$BIN" train "${common[@]}" --out m/one.bdm > /dev/null 2> one.err || fail "train (1 process): $(cat one.err)"
+"$BIN" train "${common[@]}" --out m/ddp.bdm --world-size 2 --rank 1 --master "127.0.0.1:$port" > rank1.txt 2> rank1.err &
+rank1=$!
+"$BIN" train "${common[@]}" --out m/ddp.bdm --world-size 2 --rank 0 --master "127.0.0.1:$port" > /dev/null 2> rank0.err ||
+  fail "train rank 0: $(cat rank0.err)"
+wait "$rank1" || fail "train rank 1: $(cat rank1.err)"
+grep -q "rank 1 of 2 done" rank1.txt || fail "rank 1 did not report: $(cat rank1.txt)"
+# Every trained number (fit constants and arrays) agrees to 1e-6 relative (float64; only the
+# summation order of the gradients differs).
+numbers() { sed -n -e '/^params /,/^provenance /p' -e '/^arrays /,/^checksum /p' "$1" | grep -v '^params \|^provenance \|^checksum ' |
+  tr ' :' '\n\n' | grep -E '^-?[0-9.]+(e[-+]?[0-9]+)?$'; }
+numbers m/one.bdm > one.num
+numbers m/ddp.bdm > ddp.num
+[ "$(wc -l < one.num)" -gt 100 ] || fail "too few numbers read from the model file ($(wc -l < one.num))"
+paste one.num ddp.num | awk '{ d = $1 - $2; if (d < 0) d = -d; s = ($1 < 0 ? -$1 : $1); if (d > 1e-6 * s + 1e-12) { print; bad++ } }
+  END { exit bad > 0 }' > differ.txt || fail "2 ranks and 1 process train different parameters: $(head -3 differ.txt)"
+[ "$(wc -l < one.num)" -eq "$(wc -l < ddp.num)" ] || fail "the two model files hold different numbers of values"
+"$BIN" eval --model m/one.bdm --model m/ddp.bdm --data data --out r7 --horizon 1 --stride 1 --max-trajectories 6 \
+  --no-plots > /dev/null 2> e7.err || fail "eval of the distributed model: $(cat e7.err)"
+a=$(grep -m1 '"median_nll"' r7/summary.json | sed 's/.*: \([-0-9.e]*\),/\1/')
+b=$(grep '"median_nll"' r7/summary.json | tail -1 | sed 's/.*: \([-0-9.e]*\),/\1/')
+awk -v a="$a" -v b="$b" 'BEGIN { d = a - b; if (d < 0) d = -d; s = (a < 0 ? -a : a); exit !(d <= 1e-6 * s + 1e-9) }' ||
+  fail "2 ranks and 1 process differ: median NLL $a vs $b"
+expect_fail "a rank outside the world" "--rank must lie in 0..1" "$BIN" train "${common[@]}" --out m/bad.bdm \
+  --world-size 2 --rank 2
 
 if [ "$failures" -ne 0 ]; then
   echo "$failures failure(s)"

@@ -1,22 +1,17 @@
 // `beliefdrive train`: trains one model variant on driving logs and exports the model file
 // (docs/learning.md, "Pipeline").
-#include <cstdio>
-#include <filesystem>
+#include <memory>
 
-#include <fmt/format.h>
-#include <torch/torch.h>
-
-#include "beliefdrive/learn_data/model_file.h"
-#include "beliefdrive/learn/pipeline.h"
-#include "beliefdrive/learn/trainer.h"
-#include "beliefdrive/vehicle/params.h"
 #include "commands.h"
 #include "learn_common.h"
 
 namespace beliefdrive::app {
 
 void RegisterTrainCommand(CLI::App& app) {
-  auto opt = std::make_shared<TrainCommandOptions>();
+  struct Options : learn::TrainRecipeOptions {
+    bool no_calibrate = false;
+  };
+  auto opt = std::make_shared<Options>();
   auto* cmd = app.add_subcommand("train", "Train a belief-dynamics model on driving logs");
   cmd->add_option("--data", opt->data, "Dataset directory (from 'generate') or CSV log; repeatable")->required();
   cmd->add_option("--model", opt->model_config, "Model variant YAML (configs/models/*.yaml)")->required();
@@ -38,7 +33,25 @@ void RegisterTrainCommand(CLI::App& app) {
       ->capture_default_str();
   cmd->add_flag("--no-calibrate", opt->no_calibrate, "Start from the config's noise scales (no noise calibration)");
   cmd->add_flag("--float32", opt->float32, "Train in float32 (default float64)");
-  cmd->callback([opt] { RunTrain(*opt); });
+  cmd->add_option("--world-size", opt->distributed.world_size,
+                  "Data-parallel processes (docs/learning.md, \"Distributed training\")")
+      ->capture_default_str()
+      ->check(CLI::PositiveNumber);
+  cmd->add_option("--rank", opt->distributed.rank, "This process's rank, 0 .. world size - 1 (rank 0 writes the model)")
+      ->capture_default_str()
+      ->check(CLI::NonNegativeNumber);
+  cmd->add_option("--master", opt->distributed.master, "HOST:PORT where rank 0 serves the rendezvous")->capture_default_str();
+  cmd->add_option("--address", opt->distributed.address,
+                  "This machine's address the other ranks reach (default: the master's host for localhost, else "
+                  "this host's name)");
+  cmd->add_option("--dist-timeout", opt->distributed.timeout_s, "Rendezvous and collective timeout [s]")
+      ->capture_default_str()
+      ->check(CLI::PositiveNumber);
+  cmd->callback([opt] {
+    learn::TrainRecipeOptions o = *opt;
+    o.calibrate = !opt->no_calibrate;
+    RunTrain(o);
+  });
 }
 
 }  // namespace beliefdrive::app

@@ -3,7 +3,8 @@
 beliefdrive_add_module(learn
   SOURCES ${CMAKE_CURRENT_LIST_DIR}/hybrid_model.cc ${CMAKE_CURRENT_LIST_DIR}/trainer.cc
           ${CMAKE_CURRENT_LIST_DIR}/pipeline.cc ${CMAKE_CURRENT_LIST_DIR}/ablation.cc
-          ${CMAKE_CURRENT_LIST_DIR}/delay_training.cc
+          ${CMAKE_CURRENT_LIST_DIR}/delay_training.cc ${CMAKE_CURRENT_LIST_DIR}/recipes.cc
+          ${CMAKE_CURRENT_LIST_DIR}/distributed.cc
   DEPS beliefdrive_vehicle beliefdrive_belief beliefdrive_learn_data ${TORCH_LIBRARIES} yaml-cpp fmt::fmt)
 # torch/torch.h dominates every LibTorch unit's compile time (30-80 s each); one precompiled header,
 # reused by the LibTorch tests and CLI units (apps/beliefdrive), parses it once per build.

@@ -109,6 +109,13 @@ TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const
   }
   const int64_t N = train.batch();
   const int64_t bs = std::min<int64_t>(cfg.batch, N);
+  Communicator* comm = options.communicator.get();
+  const int64_t W = comm != nullptr ? comm->world_size() : 1, R = comm != nullptr ? comm->rank() : 0;
+  // This rank's contiguous share [lo, hi) of n rows.
+  auto share = [&](int64_t n) { return std::pair<int64_t, int64_t>{R * n / W, (R + 1) * n / W}; };
+  std::vector<Tensor> trainable;
+  for (const auto& p : model->parameters())
+    if (p.requires_grad()) trainable.push_back(p);
   for (int epoch = static_cast<int>(summary.epochs.size()); epoch < cfg.epochs; ++epoch) {
     const auto start = std::chrono::steady_clock::now();
     EpochSummary es;
@@ -120,35 +127,85 @@ TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const
     double loss_sum = 0.0;
     model->train();
     for (int64_t b = 0; b < N; b += bs) {
-      const TrajectoryBatch mb = train.Index(order.slice(0, b, std::min(N, b + bs)));
+      const int64_t count = std::min(N, b + bs) - b;
       opt.zero_grad();
-      const ForwardResult r = model->forward(mb);
-      const Tensor loss = r.loss.mean();
-      const double l = loss.item<double>();
-      if (!std::isfinite(l)) throw std::runtime_error(fmt::format("epoch {}: non-finite training loss", epoch));
-      loss.backward();
+      double l = 0.0;
+      int64_t jittered = 0;
+      if (comm == nullptr) {
+        const ForwardResult r = model->forward(train.Index(order.slice(0, b, b + count)));
+        const Tensor loss = r.loss.mean();
+        l = loss.item<double>();
+        if (!std::isfinite(l)) throw std::runtime_error(fmt::format("epoch {}: non-finite training loss", epoch));
+        loss.backward();
+        jittered = r.jittered;
+      } else {
+        // The global minibatch's mean loss = sum over ranks of (this rank's summed loss) / count.
+        const auto [lo, hi] = share(count);
+        double local = 0.0;
+        if (hi > lo) {
+          const ForwardResult r = model->forward(train.Index(order.slice(0, b + lo, b + hi)));
+          const Tensor loss = r.loss.sum() / static_cast<double>(count);
+          local = r.loss.sum().item<double>();
+          jittered = r.jittered;
+          if (std::isfinite(local)) loss.backward();
+        }
+        // Gradients, a defined-flag per parameter (a parameter the loss does not reach keeps no
+        // gradient, as in one process), the loss and the jitter count, in one collective.
+        std::vector<Tensor> buffers;
+        Tensor defined = torch::zeros({static_cast<int64_t>(trainable.size())}, torch::kFloat64);
+        for (std::size_t i = 0; i < trainable.size(); ++i) {
+          const Tensor& g = trainable[i].grad();
+          buffers.push_back(g.defined() ? g.detach().clone() : torch::zeros_like(trainable[i]));
+          if (g.defined()) defined[static_cast<int64_t>(i)] = 1.0;
+        }
+        buffers.push_back(defined);
+        buffers.push_back(torch::tensor({local, static_cast<double>(jittered)}, torch::kFloat64));
+        comm->AllReduceSum(buffers);
+        const Tensor totals = buffers.back();
+        l = totals[0].item<double>() / static_cast<double>(count);
+        jittered = static_cast<int64_t>(totals[1].item<double>());
+        if (!std::isfinite(l)) throw std::runtime_error(fmt::format("epoch {}: non-finite training loss", epoch));
+        const Tensor any = buffers[trainable.size()];
+        torch::NoGradGuard guard;
+        for (std::size_t i = 0; i < trainable.size(); ++i) {
+          if (any[static_cast<int64_t>(i)].item<double>() == 0.0) continue;
+          Tensor& g = trainable[i].mutable_grad();
+          if (g.defined()) g.copy_(buffers[i]);
+          else g = buffers[i];
+        }
+      }
       if (cfg.clip > 0.0) torch::nn::utils::clip_grad_norm_(model->parameters(), cfg.clip);
       opt.step();
       model->ProjectFitConstants();
-      loss_sum += l * static_cast<double>(mb.batch());
-      es.jittered += r.jittered;
-      const int64_t done = std::min(N, b + bs);
+      loss_sum += l * static_cast<double>(count);
+      es.jittered += jittered;
+      const int64_t done = b + count;
       if (options.on_batch) options.on_batch(epoch, done, N, loss_sum / static_cast<double>(done));
     }
     es.train_loss = loss_sum / static_cast<double>(N);
     {
       torch::NoGradGuard guard;
       model->eval();
-      std::vector<Tensor> losses, nlls;
-      for (int64_t b = 0; b < val.batch(); b += bs) {
-        const ForwardResult r = model->forward(val.Slice(b, std::min(val.batch(), b + bs)));
-        losses.push_back(r.loss);
-        nlls.push_back(r.nll);
+      // Per-trajectory validation loss and NLL; with several ranks each fills its share and the
+      // sum across ranks gives every rank the whole vectors.
+      const int64_t Nv = val.batch();
+      const auto [lo, hi] = comm != nullptr ? share(Nv) : std::pair<int64_t, int64_t>{0, Nv};
+      Tensor per = torch::zeros({2, Nv}, torch::kFloat64);
+      for (int64_t b = lo; b < hi; b += bs) {
+        const int64_t e = std::min(hi, b + bs);
+        const ForwardResult r = model->forward(val.Slice(b, e));
+        per[0].slice(0, b, e).copy_(r.loss.to(torch::kFloat64));
+        per[1].slice(0, b, e).copy_(r.nll.to(torch::kFloat64));
       }
-      const Tensor all = torch::cat(losses);
+      if (comm != nullptr) {
+        std::vector<Tensor> buffers = {per};
+        comm->AllReduceSum(buffers);
+        per = buffers[0];
+      }
+      const Tensor all = per[0];
       es.val_loss = all.mean().item<double>();
       es.val_median = all.median().item<double>();
-      es.val_nll = torch::cat(nlls).mean().item<double>();
+      es.val_nll = per[1].mean().item<double>();
     }
     es.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     summary.epochs.push_back(es);
@@ -157,7 +214,7 @@ TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const
       summary.best_val_loss = es.val_loss;
       best_params = CloneParameters(*model);
     }
-    if (!options.checkpoint_dir.empty()) {
+    if (!options.checkpoint_dir.empty() && R == 0) {
       torch::save(model, model_path);
       torch::save(opt, opt_path);
       torch::save(best_params, best_path);

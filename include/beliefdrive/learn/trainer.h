@@ -7,6 +7,7 @@
 #include <string>
 #include <vector>
 
+#include "beliefdrive/learn/distributed.h"
 #include "beliefdrive/learn/hybrid_model.h"
 
 namespace beliefdrive::learn {
@@ -35,6 +36,12 @@ struct TrainOptions {
   /// Called after every minibatch with the trajectories done so far in the epoch, the epoch's
   /// size and the running mean training loss (a progress bar); may be empty.
   std::function<void(int epoch, int64_t done, int64_t total, double running_loss)> on_batch;
+  /// Data-parallel training (distributed.h): every rank passes the same model, batches and
+  /// options; each evaluates its share of every global minibatch (rows [r n / W, (r+1) n / W) of
+  /// the shuffled minibatch of n), the gradients of the global mean loss are summed across ranks
+  /// and every rank takes the same step. Validation is shared the same way. Only rank 0 writes
+  /// checkpoints. nullptr: one process.
+  std::shared_ptr<Communicator> communicator;
 };
 
 struct TrainSummary {
