@@ -628,6 +628,56 @@ TEST(Trainer, TrainableConstantsStayInsideTheirDomainAndTheModelFileLoads) {
   std::filesystem::remove_all(dir);
 }
 
+// training.ema_decay: training itself is unchanged (the same raw parameters after every step), and
+// the model is left at the bias-corrected average of the per-step parameters, computed here
+// independently from the on_batch snapshots.
+TEST(Trainer, EmaValidatesAndExportsTheParameterAverage) {
+  torch::set_num_threads(1);
+  ModelConfig c = LoadModelConfigYaml(std::string(BELIEFDRIVE_MODEL_CONFIG_DIR) + "/parametric.yaml");
+  c.training.epochs = 1;
+  c.training.batch = 2;
+  c.training.lr = 2e-2;
+  const TrajectoryBatch train = SyntheticBatch(8, 0, 10, 61, 0.05);
+  const TrajectoryBatch val = SyntheticBatch(4, 0, 10, 62, 0.05);
+  auto run = [&](double decay, std::vector<std::vector<Tensor>>* steps) {
+    ModelConfig ce = c;
+    ce.training.ema_decay = decay;
+    torch::manual_seed(4);
+    HybridBeliefModel model(ce, DefaultParams());
+    TrainOptions o;
+    o.on_batch = [&](int, int64_t, int64_t, double) {
+      std::vector<Tensor> snap;
+      for (const auto& p : model->parameters()) snap.push_back(p.detach().clone());
+      steps->push_back(snap);
+    };
+    Train(model, train, val, o);
+    std::vector<Tensor> out;
+    for (const auto& p : model->parameters()) out.push_back(p.detach().clone());
+    return out;
+  };
+  std::vector<std::vector<Tensor>> plain_steps, ema_steps;
+  const std::vector<Tensor> plain = run(0.0, &plain_steps);
+  const double d = 0.7;
+  const std::vector<Tensor> averaged = run(d, &ema_steps);
+  ASSERT_EQ(ema_steps.size(), 4u);  // 8 trajectories in minibatches of 2
+  for (std::size_t k = 0; k < ema_steps.size(); ++k)
+    for (std::size_t i = 0; i < plain.size(); ++i) EXPECT_TRUE(torch::equal(ema_steps[k][i], plain_steps[k][i])) << k;
+  double max_moved = 0.0;
+  for (std::size_t i = 0; i < plain.size(); ++i) {
+    Tensor expect = torch::zeros_like(plain[i]);
+    for (const auto& step : ema_steps) expect = d * expect + (1.0 - d) * step[i];
+    expect = expect / (1.0 - std::pow(d, 4.0));
+    EXPECT_LT((averaged[i] - expect).abs().max().item<double>(), 1e-12 * (1.0 + expect.abs().max().item<double>())) << i;
+    max_moved = std::max(max_moved, (averaged[i] - plain[i]).abs().max().item<double>());
+  }
+  EXPECT_GT(max_moved, 1e-6);  // the average is not the last step's parameters
+  ModelConfig bad = c;
+  bad.training.ema_decay = 1.0;
+  std::string error;
+  EXPECT_FALSE(bad.IsValid(&error));
+  EXPECT_NE(error.find("ema_decay"), std::string::npos);
+}
+
 // Export -> text -> import reproduces the model's outputs exactly; corruption and version
 // mismatches are rejected.
 TEST(ModelFile, ExportImportRoundTripAndValidation) {

@@ -92,7 +92,14 @@ TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const
   std::vector<Tensor> best_params = CloneParameters(*model);
   const std::filesystem::path dir = options.checkpoint_dir;
   const std::string model_path = (dir / "model.pt").string(), opt_path = (dir / "optimizer.pt").string(),
-                    best_path = (dir / "best.pt").string(), progress_path = (dir / "progress.txt").string();
+                    best_path = (dir / "best.pt").string(), progress_path = (dir / "progress.txt").string(),
+                    ema_path = (dir / "ema.pt").string();
+  const bool use_ema = cfg.ema_decay > 0.0;
+  // The average starts at zero and is divided by 1 - decay^steps when used (bias correction),
+  // so that the initial parameters do not linger in it.
+  std::vector<Tensor> ema;
+  if (use_ema)
+    for (const auto& p : model->parameters()) ema.push_back(torch::zeros_like(p.detach()));
   if (options.resume) {
     if (options.checkpoint_dir.empty()) throw std::runtime_error("resume needs a checkpoint_dir");
     summary = ReadProgress(progress_path);
@@ -101,6 +108,10 @@ TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const
       torch::load(opt, opt_path);
       best_params.clear();
       torch::load(best_params, best_path);
+      if (use_ema) {
+        ema.clear();
+        torch::load(ema, ema_path);
+      }
     } catch (const c10::Error& e) {
       throw std::runtime_error(options.checkpoint_dir + ": cannot load checkpoint: " + e.what_without_backtrace());
     }
@@ -109,6 +120,8 @@ TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const
   }
   const int64_t N = train.batch();
   const int64_t bs = std::min<int64_t>(cfg.batch, N);
+  // Optimiser steps so far (the EMA's bias correction): every completed epoch took ceil(N / bs).
+  int64_t ema_steps = static_cast<int64_t>(summary.epochs.size()) * ((N + bs - 1) / bs);
   Communicator* comm = options.communicator.get();
   const int64_t W = comm != nullptr ? comm->world_size() : 1, R = comm != nullptr ? comm->rank() : 0;
   // This rank's contiguous share [lo, hi) of n rows.
@@ -177,12 +190,28 @@ TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const
       if (cfg.clip > 0.0) torch::nn::utils::clip_grad_norm_(model->parameters(), cfg.clip);
       opt.step();
       model->ProjectFitConstants();
+      if (use_ema) {
+        ++ema_steps;
+        torch::NoGradGuard guard;
+        const auto params = model->parameters();
+        for (std::size_t i = 0; i < params.size(); ++i) ema[i].mul_(cfg.ema_decay).add_(params[i].detach(), 1.0 - cfg.ema_decay);
+      }
       loss_sum += l * static_cast<double>(count);
       es.jittered += jittered;
       const int64_t done = b + count;
       if (options.on_batch) options.on_batch(epoch, done, N, loss_sum / static_cast<double>(done));
     }
     es.train_loss = loss_sum / static_cast<double>(N);
+    // Validation (and the best parameters) on the average when ema_decay > 0; training goes on
+    // from the raw parameters.
+    const std::vector<Tensor> raw = use_ema ? CloneParameters(*model) : std::vector<Tensor>{};
+    if (use_ema) {
+      const double correction = 1.0 - std::pow(cfg.ema_decay, static_cast<double>(ema_steps));
+      std::vector<Tensor> average;
+      for (const auto& e : ema) average.push_back(e / correction);
+      RestoreParameters(*model, average);
+      model->ProjectFitConstants();  // a closed interval holds the average; rounding may not
+    }
     {
       torch::NoGradGuard guard;
       model->eval();
@@ -214,10 +243,12 @@ TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const
       summary.best_val_loss = es.val_loss;
       best_params = CloneParameters(*model);
     }
+    if (use_ema) RestoreParameters(*model, raw);
     if (!options.checkpoint_dir.empty() && R == 0) {
       torch::save(model, model_path);
       torch::save(opt, opt_path);
       torch::save(best_params, best_path);
+      if (use_ema) torch::save(ema, ema_path);
       WriteProgress(progress_path, summary);
     }
     if (options.on_epoch) options.on_epoch(es);

@@ -94,6 +94,7 @@ bool ModelConfig::IsValid(std::string* error) const {
   if (t.step_epochs < 1) return Fail(error, "training.step_epochs must be >= 1");
   if (!(t.step_gamma > 0.0)) return Fail(error, "training.step_gamma must be positive");
   if (!std::isfinite(t.clip)) return Fail(error, "training.clip must be finite");
+  if (!(t.ema_decay >= 0.0 && t.ema_decay < 1.0)) return Fail(error, "training.ema_decay must lie in [0, 1)");
   return true;
 }
 
@@ -274,6 +275,7 @@ ModelConfig ModelConfigFromYaml(const io::YamlNode& document) {
     s.Get("step_epochs", c.training.step_epochs);
     s.Get("step_gamma", c.training.step_gamma);
     s.Get("clip", c.training.clip);
+    s.Get("ema_decay", c.training.ema_decay);
     s.Get("seed", c.training.seed);
     s.Get("train_fit_constants", c.training.train_fit_constants);
     s.Finish();
@@ -352,6 +354,7 @@ std::string ModelConfigToYaml(const ModelConfig& c) {
   out << YAML::Key << "step_epochs" << YAML::Value << c.training.step_epochs;
   out << YAML::Key << "step_gamma" << YAML::Value << c.training.step_gamma;
   out << YAML::Key << "clip" << YAML::Value << c.training.clip;
+  out << YAML::Key << "ema_decay" << YAML::Value << c.training.ema_decay;
   out << YAML::Key << "seed" << YAML::Value << c.training.seed;
   out << YAML::Key << "train_fit_constants" << YAML::Value << c.training.train_fit_constants;
   out << YAML::EndMap;

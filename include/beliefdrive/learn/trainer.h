@@ -27,7 +27,8 @@ struct EpochSummary {
 
 struct TrainOptions {
   /// When non-empty: after every epoch the model, the optimiser and the progress are written to
-  /// <checkpoint_dir>/{model.pt, optimizer.pt, best.pt (best epoch's parameters), progress.txt} (the directory must exist).
+  /// <checkpoint_dir>/{model.pt, optimizer.pt, best.pt (best epoch's parameters), progress.txt,
+  /// ema.pt (the parameter average, with training.ema_decay > 0)} (the directory must exist).
   std::string checkpoint_dir;
   /// Continue from the checkpoint in checkpoint_dir (fails when none is there).
   bool resume = false;

@@ -122,6 +122,10 @@ struct ModelConfig {
     int step_epochs = 10;       ///< kStep: multiply lr by step_gamma every step_epochs
     double step_gamma = 0.5;
     double clip = 1.0;          ///< global gradient-norm clip; <= 0 disables
+    /// Polyak (exponential moving) average of the parameters, updated after every step with this
+    /// decay: validation, the best-epoch selection and the exported model use the average, which
+    /// smooths the epoch-to-epoch jumps of the validation loss. 0: off; else in (0, 1).
+    double ema_decay = 0.0;
     uint64_t seed = 0;
     bool train_fit_constants = true;  ///< force-model and transform constants are trainable
   } training;
