@@ -13,6 +13,7 @@
 #include <gtest/gtest.h>
 
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/io/temp_dir.h"
 #include "beliefdrive/learn/hybrid_model.h"
 #include "beliefdrive/learn_data/model_config.h"
 #include "beliefdrive/learn/tensor_dual.h"
@@ -298,7 +299,7 @@ RecordingNets StepInputs(const ModelConfig& c, const Params<double>& p) {
   const StepSpec spec = MakeStepSpec(c);
   RecordingNets nets;
   nets.mean_features = spec.feature_count();
-  nets.unc_features = spec.feature_count() + (spec.prior_inputs ? kForceSize : 0);
+  nets.unc_features = spec.feature_count();  // the uncertainty network sees F in the slots of F'
   NoiseConstants<double> noise;
   noise.c_sigma.fill(1.0);
   noise.const_q.fill(0.0);
@@ -609,15 +610,14 @@ TEST(Trainer, TrainableConstantsStayInsideTheirDomainAndTheModelFileLoads) {
     if (b != nullptr && (v == ProjectIntoBound(*b, -1e300) || v == ProjectIntoBound(*b, 1e300))) ++at_bound;
   });
   EXPECT_GT(at_bound, 0) << "no constant reached its bound: the test does not exercise the projection";
-  const auto dir = std::filesystem::temp_directory_path() / ("beliefdrive_domain_" + std::to_string(::getpid()));
-  std::filesystem::create_directories(dir);
-  const std::string path = (dir / "m.bdm").string();
+  const io::TempDir dir("domain_test");  // unique: concurrent test runs never share it
+  const std::string path = dir.File("m.bdm");
   SaveModelFile(model->Export(), path);
   EXPECT_NO_THROW(LoadModelFile(path));
   // Writing a constant outside its domain is refused before anything reaches the disk.
   ModelFile bad = model->Export();
   bad.params.rolling_speed_scale = -0.0084;
-  const std::string bad_path = (dir / "bad.bdm").string();
+  const std::string bad_path = dir.File("bad.bdm");
   try {
     SaveModelFile(bad, bad_path);
     ADD_FAILURE() << "wrote a model its loader rejects";
@@ -625,7 +625,6 @@ TEST(Trainer, TrainableConstantsStayInsideTheirDomainAndTheModelFileLoads) {
     EXPECT_NE(std::string(e.what()).find("rolling_speed_scale must be > 0"), std::string::npos) << e.what();
   }
   EXPECT_FALSE(std::filesystem::exists(bad_path));
-  std::filesystem::remove_all(dir);
 }
 
 // training.ema_decay: training itself is unchanged (the same raw parameters after every step), and
