@@ -137,6 +137,9 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
   vehicle::Controls<double> pending{0.0, 0.0, 0.0};
   int pending_step = -1;
   std::size_t next_waypoint = 0;
+  // legs_after[k]: route length from waypoint k to the last one [m] (the progress display).
+  std::vector<double> legs_after(waypoints.size(), 0.0);
+  for (std::size_t k = waypoints.size() - 1; k-- > 0;) legs_after[k] = legs_after[k + 1] + (waypoints[k + 1] - waypoints[k]).norm();
   bool goal_set = false;
   std::vector<double> speeds;
   double iteration_ms = 0.0;
@@ -242,7 +245,12 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
     s.max_pitch_rad = std::max(s.max_pitch_rad, std::abs(truth.x[vehicle::kPitch]));
     if (vx > plant_params.speed_limit - plant_params.limiter_band) ++limiter_steps;
     s.duration_s = t;
-    if (progress && k % 50 == 0) progress(t, (est - waypoints.back()).norm());
+    if (progress && k % 50 == 0) {
+      // Along the route: to the next waypoint, then the remaining legs (a straight line to the
+      // last waypoint says nothing on a route that doubles back).
+      const std::size_t n = std::min(next_waypoint, waypoints.size() - 1);
+      progress(t, (est - waypoints[n]).norm() + legs_after[n]);
+    }
     if (k == steps) break;
     const sim::PlantState& next = plant.Step(applied);
     const Eigen::Vector2d now(next.x[kPx], next.x[kPy]);

@@ -130,7 +130,8 @@ struct DriveResult {
   double speed_limit_mps = 0.0;          ///< the plant's speed limiter
 };
 
-/// Progress: simulated time and distance to the goal [m], called once per simulated second.
+/// Progress: simulated time and the distance to go along the route (to the next waypoint, then
+/// the remaining legs) [m], called once per simulated second.
 using DriveProgress = std::function<void(double t, double distance_to_go_m)>;
 
 /// Drives the scenario with the belief RZR controller of `config` (its dynamics must be belief).
