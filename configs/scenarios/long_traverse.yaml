@@ -84,6 +84,7 @@ waypoints:
   - [-165.0, 210.0]
   - [-220.0, 210.0]
 acceptance_m: 3.0
+pass_radius_m: 10.0          # a waypoint missed by 3..10 m counts as passed (docs/drive.md); the last must be reached
 time_limit_s: 1200.0
 loop:
   control_hz: 10.0

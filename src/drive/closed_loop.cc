@@ -5,6 +5,7 @@
 #include <cmath>
 #include <deque>
 #include <filesystem>
+#include <limits>
 #include <memory>
 #include <stdexcept>
 
@@ -60,6 +61,32 @@ double Median(std::vector<double> v) {
 
 }  // namespace
 
+WaypointTracker::WaypointTracker(std::vector<Eigen::Vector2d> waypoints, double acceptance_m, double pass_radius_m)
+    : waypoints_(std::move(waypoints)), acceptance_m_(acceptance_m), pass_radius_m_(pass_radius_m),
+      closest_m_(std::numeric_limits<double>::infinity()) {}
+
+WaypointTracker::Event WaypointTracker::Update(const Eigen::Vector2d& estimate) {
+  // Hysteresis of the passed rule [m]: the closest approach must lie this far behind.
+  constexpr double kPassHysteresisM = 1.0;
+  Event event = Event::kNone;
+  while (next_ < waypoints_.size()) {
+    const double d = (estimate - waypoints_[next_]).norm();
+    if (d < acceptance_m_) {
+      event = Event::kReached;
+      ++reached_;
+    } else {
+      closest_m_ = std::min(closest_m_, d);
+      const bool last = next_ + 1 == waypoints_.size();
+      if (last || pass_radius_m_ <= 0.0 || !(closest_m_ < pass_radius_m_ && d > closest_m_ + kPassHysteresisM)) break;
+      event = Event::kPassed;
+      ++passed_;
+    }
+    ++next_;
+    closest_m_ = std::numeric_limits<double>::infinity();
+  }
+  return event;
+}
+
 using io::JsonString;
 
 std::string DriveSummary::ToJson() const {
@@ -68,13 +95,14 @@ std::string DriveSummary::ToJson() const {
     zone_list += fmt::format("{}\n    {{\"name\": {}, \"mean_speed_mps\": {:.4f}, \"time_s\": {:.3f}}}",
                              zone_list.empty() ? "" : ",", JsonString(z.name), z.mean_speed_mps, z.time_s);
   return fmt::format(
-      "{{\n  \"scenario\": {},\n  \"controller\": {},\n  \"goal_reached\": {},\n  \"waypoints_reached\": {},\n  \"collisions\": {},\n"
+      "{{\n  \"scenario\": {},\n  \"controller\": {},\n  \"goal_reached\": {},\n  \"waypoints_reached\": {},\n  \"waypoints_passed\": {},\n  \"collisions\": {},\n"
       "  \"rollovers\": {},\n  \"safe_stops\": {},\n  \"distance_m\": {:.3f},\n  \"duration_s\": {:.3f},\n"
       "  \"mean_speed_mps\": {:.4f},\n  \"median_speed_mps\": {:.4f},\n  \"max_speed_mps\": {:.4f},\n"
       "  \"limiter_fraction\": {:.4f},\n  \"max_abs_vy_mps\": {:.4f},\n  \"max_roll_rad\": {:.4f},\n"
       "  \"max_pitch_rad\": {:.4f},\n  \"mean_iteration_ms\": {:.3f},\n  \"open_mean_speed_mps\": {:.4f},\n"
       "  \"zones\": [{}{}],\n  \"termination\": {},\n  \"detail\": {},\n  \"seed\": {}\n}}\n",
-      JsonString(scenario), JsonString(controller), goal_reached, waypoints_reached, collisions, rollovers, safe_stops,
+      JsonString(scenario), JsonString(controller), goal_reached, waypoints_reached, waypoints_passed, collisions,
+      rollovers, safe_stops,
       distance_m, duration_s, mean_speed_mps, median_speed_mps, max_speed_mps, limiter_fraction, max_abs_vy_mps,
       max_roll_rad, max_pitch_rad, mean_iteration_ms, open_mean_speed_mps, zone_list, zones.empty() ? "" : "\n  ",
       JsonString(termination), JsonString(detail), seed);
@@ -137,6 +165,7 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
   vehicle::Controls<double> pending{0.0, 0.0, 0.0};
   int pending_step = -1;
   std::size_t next_waypoint = 0;
+  WaypointTracker tracker(waypoints, sc.acceptance_m, sc.pass_radius_m);
   // legs_after[k]: route length from waypoint k to the last one [m] (the progress display).
   std::vector<double> legs_after(waypoints.size(), 0.0);
   for (std::size_t k = waypoints.size() - 1; k-- > 0;) legs_after[k] = legs_after[k + 1] + (waypoints[k + 1] - waypoints[k]).norm();
@@ -163,12 +192,11 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
     estimated_positions.push_back(est);
     if (static_cast<int>(estimated_positions.size()) > latency_steps + 1) estimated_positions.pop_front();
 
-    // Waypoints: reached within the acceptance radius of the estimate.
-    while (next_waypoint < waypoints.size() && (est - waypoints[next_waypoint]).norm() < sc.acceptance_m) {
-      ++next_waypoint;
-      ++s.waypoints_reached;
-      goal_set = false;
-    }
+    // Waypoints: reached within the acceptance radius of the estimate (or passed, pass_radius_m).
+    if (tracker.Update(est) != WaypointTracker::Event::kNone) goal_set = false;
+    next_waypoint = tracker.next();
+    s.waypoints_reached = tracker.reached();
+    s.waypoints_passed = tracker.passed();
     if (next_waypoint == waypoints.size()) {
       s.goal_reached = true;
       s.termination = "goal";

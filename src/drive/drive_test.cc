@@ -84,6 +84,35 @@ Scenario ShortScenario() {
   return s;
 }
 
+// A straight drive along y = 0 past waypoints at (10, 2) (missed by 2 m), (20, 0) and the last
+// one at (30, 3) (missed by 3 m), with acceptance 1 m.
+TEST(WaypointTracker, ReachedWithinAcceptancePassedOnlyWithARadiusAndNeverTheLast) {
+  const std::vector<Eigen::Vector2d> route = {{10.0, 2.0}, {20.0, 0.0}, {30.0, 3.0}};
+  auto drive = [&](double pass_radius, std::vector<std::pair<double, WaypointTracker::Event>>* events) {
+    WaypointTracker t(route, 1.0, pass_radius);
+    for (double x = 0.0; x <= 40.0; x += 0.1) {
+      const auto e = t.Update({x, 0.0});
+      if (e != WaypointTracker::Event::kNone) events->emplace_back(x, e);
+    }
+    return t;
+  };
+  std::vector<std::pair<double, WaypointTracker::Event>> strict, lenient;
+  const WaypointTracker a = drive(0.0, &strict);
+  EXPECT_TRUE(strict.empty());  // the first waypoint is missed, so the route never advances
+  EXPECT_EQ(a.next(), 0u);
+  const WaypointTracker b = drive(5.0, &lenient);
+  ASSERT_EQ(lenient.size(), 2u);
+  // Passed when 1 m farther than the closest approach (2 m at x = 10): sqrt((x-10)^2 + 4) > 3.
+  EXPECT_EQ(lenient[0].second, WaypointTracker::Event::kPassed);
+  EXPECT_NEAR(lenient[0].first, 10.0 + std::sqrt(5.0), 0.11);
+  EXPECT_EQ(lenient[1].second, WaypointTracker::Event::kReached);
+  EXPECT_NEAR(lenient[1].first, 19.0, 0.11);
+  EXPECT_EQ(b.passed(), 1);
+  EXPECT_EQ(b.reached(), 1);
+  EXPECT_FALSE(b.done());  // the last waypoint, missed by 3 m, is never passed
+  EXPECT_EQ(b.next(), 2u);
+}
+
 TEST(Drive, AShortScenarioReachesItsGoalWithoutCollision) {
   const runtime::BeliefModel model = runtime::BeliefModel::Load(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
   const DriveResult r = RunDrive(ShortScenario(), model, TestController());
@@ -160,6 +189,7 @@ TEST(Scenario, ShippedScenariosLoadAndABadFieldIsNamed) {
     return std::string("no error");
   };
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nacceptance_m: -1\n").find("acceptance_m"), std::string::npos);
+  EXPECT_NE(error_of("waypoints: [[10, 0]]\nacceptance_m: 3\npass_radius_m: 2\n").find("pass_radius_m"), std::string::npos);
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nperception: {range_m: 0}\n").find("perception.range_m"), std::string::npos);
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nloop: {compute_time: sometimes}\n").find("loop.compute_time"), std::string::npos);
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nwaypionts: 3\n").find("waypionts"), std::string::npos);

@@ -9,6 +9,13 @@ beliefdrive_add_module(learn
 # torch/torch.h dominates every LibTorch unit's compile time (30-80 s each); one precompiled header,
 # reused by the LibTorch tests and CLI units (apps/beliefdrive), parses it once per build.
 target_precompile_headers(beliefdrive_learn PRIVATE <torch/torch.h>)
+# The training orchestration (trainer, recipes, process group, ablation suites) compiles as one
+# unit: three LibTorch units fewer to build per configuration (CI builds two). The model and the
+# pipeline stay separate units (their anonymous-namespace types cannot share one).
+set_source_files_properties(${CMAKE_CURRENT_LIST_DIR}/trainer.cc ${CMAKE_CURRENT_LIST_DIR}/recipes.cc
+                            ${CMAKE_CURRENT_LIST_DIR}/distributed.cc ${CMAKE_CURRENT_LIST_DIR}/ablation.cc
+                            PROPERTIES UNITY_GROUP learn_orchestration)
+set_target_properties(beliefdrive_learn PROPERTIES UNITY_BUILD ON UNITY_BUILD_MODE GROUP)
 beliefdrive_add_test(learn_test
   SOURCES ${CMAKE_CURRENT_LIST_DIR}/torch_model_test.cc ${CMAKE_CURRENT_LIST_DIR}/hybrid_model_test.cc
           ${CMAKE_CURRENT_LIST_DIR}/delay_training_test.cc ${CMAKE_CURRENT_LIST_DIR}/runtime_parity_test.cc

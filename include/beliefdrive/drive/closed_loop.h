@@ -57,6 +57,11 @@ struct Scenario {
   Eigen::Vector3d start{0.0, 0.0, 0.0};  ///< x [m], y [m], yaw [rad]
   std::vector<Eigen::Vector2d> waypoints;
   double acceptance_m = 1.0;     ///< a waypoint is reached within this distance [m]
+  /// > 0: an intermediate waypoint that the vehicle misses but comes within this distance of
+  /// counts as passed once the vehicle is 1 m farther from it than at its closest approach (a
+  /// GPS follower's "passed" rule), and the route goes on; 0: only reached waypoints count [m].
+  /// The last waypoint must always be reached.
+  double pass_radius_m = 0.0;
   double waypoint_noise_m = 0.0; ///< std dev of the GPS error added to each waypoint [m] (degraded GPS)
   double time_limit_s = 60.0;
   double control_hz = 10.0;      ///< controller calls per second
@@ -95,6 +100,7 @@ struct DriveSummary {
   std::string controller;  ///< the controller file's name (or "default")
   bool goal_reached = false;
   int waypoints_reached = 0;
+  int waypoints_passed = 0;      ///< missed by more than acceptance_m but passed (pass_radius_m)
   int collisions = 0, rollovers = 0, safe_stops = 0;
   double distance_m = 0.0, duration_s = 0.0;
   double mean_speed_mps = 0.0, median_speed_mps = 0.0, max_speed_mps = 0.0;
@@ -128,6 +134,27 @@ struct DriveResult {
   std::vector<Prediction> predictions;
   control::RzrCostOptions cost;          ///< the cost's limits, for the figures
   double speed_limit_mps = 0.0;          ///< the plant's speed limiter
+};
+
+/// Which waypoint the route is at, from the position estimate: reached within acceptance_m, or
+/// (pass_radius_m > 0, not the last) passed.
+class WaypointTracker {
+ public:
+  enum class Event { kNone, kReached, kPassed };
+  WaypointTracker(std::vector<Eigen::Vector2d> waypoints, double acceptance_m, double pass_radius_m);
+  /// Advances past every waypoint the estimate reaches or passes; returns the last event.
+  Event Update(const Eigen::Vector2d& estimate);
+  std::size_t next() const { return next_; }  ///< index of the waypoint ahead; size() when done
+  bool done() const { return next_ == waypoints_.size(); }
+  int reached() const { return reached_; }
+  int passed() const { return passed_; }
+
+ private:
+  std::vector<Eigen::Vector2d> waypoints_;
+  double acceptance_m_, pass_radius_m_;
+  std::size_t next_ = 0;
+  double closest_m_;  ///< closest approach to waypoint next_ so far
+  int reached_ = 0, passed_ = 0;
 };
 
 /// Progress: simulated time and the distance to go along the route (to the next waypoint, then
