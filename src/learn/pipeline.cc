@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <string_view>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -46,10 +47,10 @@ double Mean(const std::vector<double>& v) {
   return v.empty() ? 0.0 : std::accumulate(v.begin(), v.end(), 0.0) / static_cast<double>(v.size());
 }
 
-// "distance_error_m", "rpm_error".
-std::string FinalErrorKey(size_t k) {
-  const FinalErrorName& n = kFinalErrorNames[k];
-  return fmt::format("{}_error{}{}", n.variable, *n.unit ? "_" : "", n.unit);
+// "distance" + infix + "_m", "rpm" + infix: the summary key (infix "_error") and the CSV column (infix "").
+std::string FinalErrorLabel(size_t k, std::string_view infix) {
+  const auto& n = kFinalErrorNames[k];
+  return fmt::format("{}{}{}{}", n.variable, infix, *n.unit ? "_" : "", n.unit);
 }
 
 using io::JsonNumber;
@@ -81,8 +82,8 @@ std::string SummaryObject(const EvalSummary& s, const std::string& indent) {
   field("marginal_coverage_2sigma", array(s.marginal_2sigma));
   // median_final_distance_error_m, ...; null for a channel the logs do not have (rpm).
   for (size_t k = 0; k < kFinalErrorNames.size(); ++k) {
-    field(fmt::format("median_final_{}", FinalErrorKey(k)), JsonNumber(s.median_final_error[k]));
-    field(fmt::format("mean_final_{}", FinalErrorKey(k)), JsonNumber(s.mean_final_error[k]));
+    field(fmt::format("median_final_{}", FinalErrorLabel(k, "_error")), JsonNumber(s.median_final_error[k]));
+    field(fmt::format("mean_final_{}", FinalErrorLabel(k, "_error")), JsonNumber(s.mean_final_error[k]));
   }
   field("jittered_covariances", fmt::format("{}", s.jittered), true);
   return o + indent + "}";
@@ -370,7 +371,7 @@ std::string SummaryJson(const std::vector<EvalResult>& results) {
 
 std::string TrajectoryCsv(const EvalResult& r) {
   std::string o = "trajectory,source,t0_s,nll,loss";
-  for (const FinalErrorName& n : kFinalErrorNames) o += fmt::format(",final_{}{}{}", n.variable, *n.unit ? "_" : "", n.unit);
+  for (size_t k = 0; k < kFinalErrorNames.size(); ++k) o += ",final_" + FinalErrorLabel(k, "");
   o += ",inside_68,inside_95\n";
   for (size_t i = 0; i < r.trajectories.size(); ++i) {
     const TrajectoryMetrics& m = r.trajectories[i];

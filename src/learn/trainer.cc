@@ -157,8 +157,9 @@ TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const
         double local = 0.0;
         if (hi > lo) {
           const ForwardResult r = model->forward(train.Index(order.slice(0, b + lo, b + hi)));
-          const Tensor loss = r.loss.sum() / static_cast<double>(count);
-          local = r.loss.sum().item<double>();
+          const Tensor summed = r.loss.sum();
+          const Tensor loss = summed / static_cast<double>(count);
+          local = summed.item<double>();
           jittered = r.jittered;
           if (std::isfinite(local)) loss.backward();
         }
@@ -168,7 +169,8 @@ TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const
         Tensor defined = torch::zeros({static_cast<int64_t>(trainable.size())}, torch::kFloat64);
         for (std::size_t i = 0; i < trainable.size(); ++i) {
           const Tensor& g = trainable[i].grad();
-          buffers.push_back(g.defined() ? g.detach().clone() : torch::zeros_like(trainable[i]));
+          // A defined gradient is reduced in place (AllReduceSum writes the sums back into it).
+          buffers.push_back(g.defined() ? g : torch::zeros_like(trainable[i]));
           if (g.defined()) defined[static_cast<int64_t>(i)] = 1.0;
         }
         buffers.push_back(defined);
@@ -178,14 +180,10 @@ TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const
         l = totals[0].item<double>() / static_cast<double>(count);
         jittered = static_cast<int64_t>(totals[1].item<double>());
         if (!std::isfinite(l)) throw std::runtime_error(fmt::format("epoch {}: non-finite training loss", epoch));
-        const Tensor any = buffers[trainable.size()];
-        torch::NoGradGuard guard;
-        for (std::size_t i = 0; i < trainable.size(); ++i) {
-          if (any[static_cast<int64_t>(i)].item<double>() == 0.0) continue;
-          Tensor& g = trainable[i].mutable_grad();
-          if (g.defined()) g.copy_(buffers[i]);
-          else g = buffers[i];
-        }
+        // A parameter with no local gradient takes the sum when another rank had one.
+        const double* any = buffers[trainable.size()].data_ptr<double>();
+        for (std::size_t i = 0; i < trainable.size(); ++i)
+          if (any[i] != 0.0 && !trainable[i].grad().defined()) trainable[i].mutable_grad() = buffers[i];
       }
       if (cfg.clip > 0.0) torch::nn::utils::clip_grad_norm_(model->parameters(), cfg.clip);
       opt.step();

@@ -132,8 +132,7 @@ bool ParamsValid(const Params<double>& p, std::string* error) {
     if (bad.empty() && !std::isfinite(v)) bad = fmt::format("{} is not finite", name);
   });
   if (!bad.empty()) return fail(bad);
-  Params<double> values = p;
-  ForEachParam(values, [&](std::string_view name, double& v) {
+  ForEachParam(copy, [&](std::string_view name, double& v) {
     const ParamBound* b = bad.empty() ? FindParamBound(name) : nullptr;
     if (b == nullptr) return;
     const bool below = b->strict ? !(v > b->lo) : !(v >= b->lo), above = b->strict ? !(v < b->hi) : !(v <= b->hi);
