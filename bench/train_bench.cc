@@ -21,7 +21,12 @@
 #include <string>
 #include <thread>
 #include <tuple>
+#include <vector>
 
+#include <fmt/format.h>
+#include <algorithm>
+
+#include <ATen/record_function.h>
 #include <benchmark/benchmark.h>
 #include <torch/torch.h>
 
@@ -31,8 +36,12 @@
 namespace beliefdrive::learn {
 namespace {
 
-constexpr int64_t kBatch = 64;    // trajectories B
+constexpr int64_t kDefaultBatch = 64;    // trajectories B
 constexpr int64_t kHorizon = 50;  // steps T (1 s at dt = 0.02 s)
+
+void RunTrain(benchmark::State& state, bool versus_current);
+void BM_Train(benchmark::State& state) { RunTrain(state, false); }
+void BM_TrainBatch(benchmark::State& state) { RunTrain(state, true); }
 
 const char* const kVariantNames[] = {"bline", "parametric", "no_A", "mean_net_only"};
 
@@ -62,7 +71,7 @@ ModelConfig VariantConfig(int variant) {
 // Synthetic trajectories: targets are a noisy rollout of the parametric model from varied states
 // (v_x 2..8 m/s, rpm 2500) under slowly varying throttle and steering, so the losses are finite and
 // no covariance needs jitter. History frames copy the t0 frame. Layouts as in TrajectoryBatch.
-TrajectoryBatch SyntheticBatch(int64_t history, torch::Dtype dtype) {
+TrajectoryBatch SyntheticBatch(int64_t kBatch, int64_t history, torch::Dtype dtype) {
   torch::manual_seed(1);
   const auto o = torch::TensorOptions().dtype(torch::kFloat64);
   torch::Tensor x0 = torch::zeros({kBatch, vehicle::kStateSize}, o);
@@ -96,18 +105,19 @@ std::map<std::tuple<int, int, int>, double>& BlineRates() {
   return rates;
 }
 
-void BM_Train(benchmark::State& state) {
+void RunTrain(benchmark::State& state, bool versus_current) {
   const int variant = static_cast<int>(state.range(0));
   const bool backward = state.range(1) != 0;
   const torch::Dtype dtype = state.range(2) == 32 ? torch::kFloat32 : torch::kFloat64;
   const int threads = static_cast<int>(state.range(3));
+  const int64_t kBatch = state.range(4);
   torch::set_num_threads(threads);
   const ModelConfig config = VariantConfig(variant);
   torch::manual_seed(0);  // the same initial weights in every case
   HybridBeliefModel model(config, vehicle::DefaultParams());
   model->to(dtype);
   const int64_t history = config.HasInitNetwork() ? std::llround(config.init.tau / config.dt) : 0;
-  const TrajectoryBatch batch = SyntheticBatch(history, dtype);
+  const TrajectoryBatch batch = SyntheticBatch(kBatch, history, dtype);
   double loss = 0.0;
   const auto t0 = std::chrono::steady_clock::now();
   for (auto _ : state) {
@@ -129,7 +139,12 @@ void BM_Train(benchmark::State& state) {
   state.counters["ms/step"] = 1e3 * seconds / (static_cast<double>(kHorizon) * static_cast<double>(state.iterations()));
   state.counters["loss"] = loss;
   const auto key = std::make_tuple(static_cast<int>(backward), static_cast<int>(state.range(2)), threads);
-  if (variant == 0) BlineRates()[key] = rate;
+  static double current_rate = 0.0;  // the first BM_TrainBatch case: the previous default
+  if (versus_current) {
+    if (current_rate == 0.0) current_rate = rate;
+    state.counters["vs_current"] = rate / current_rate;
+  }
+  if (variant == 0 && kBatch == kDefaultBatch) BlineRates()[key] = rate;
   if (const auto it = BlineRates().find(key); it != BlineRates().end()) state.counters["vs_bline"] = rate / it->second;
   state.SetLabel(std::string(kVariantNames[variant]) + (backward ? " fwd+bwd" : " fwd") +
                  (dtype == torch::kFloat32 ? " f32" : " f64") + " threads=" + std::to_string(threads));
@@ -140,19 +155,39 @@ void Register() {
   benchmark::AddCustomContext("hardware_threads", std::to_string(std::thread::hardware_concurrency()));
   const char* omp = std::getenv("OMP_NUM_THREADS");
   benchmark::AddCustomContext("OMP_NUM_THREADS", omp != nullptr ? omp : "(unset)");
-  benchmark::AddCustomContext("batch_B_x_horizon_T", std::to_string(kBatch) + " x " + std::to_string(kHorizon));
+  benchmark::AddCustomContext("batch_B_x_horizon_T", std::to_string(kDefaultBatch) + " x " + std::to_string(kHorizon));
   for (int threads : {1, 2})
     for (int bits : {64, 32})
       for (int mode : {1, 0})
         for (int variant : {0, 1, 2, 3})  // bline first: vs_bline needs its rate
           benchmark::RegisterBenchmark("BM_Train", BM_Train)
-              ->Args({variant, mode, bits, threads})
-              ->ArgNames({"variant", "bwd", "bits", "threads"})
+              ->Args({variant, mode, bits, threads, kDefaultBatch})
+              ->ArgNames({"variant", "bwd", "bits", "threads", "B"})
               ->UseRealTime()
               ->MinTime(1.0)
               ->Unit(benchmark::kMillisecond);
 }
 
+// BM_TrainBatch: bline fwd + bwd as training runs it before and after the batch/precision change,
+// in one run: first the previous default (B = 64, float64, 2 threads; "current"), then larger
+// float32 batches. Counter vs_current: traj_steps/s over the current default's in this run.
+void RegisterBatchScaling() {
+  benchmark::RegisterBenchmark("BM_TrainBatch", BM_TrainBatch)
+      ->Args({0, 1, 64, 2, kDefaultBatch})
+      ->ArgNames({"variant", "bwd", "bits", "threads", "B"})
+      ->UseRealTime()
+      ->MinTime(2.0)
+      ->Unit(benchmark::kMillisecond);
+  for (int64_t b : {64, 256, 512, 1024, 2048})
+    for (int threads : {1, 2})
+      benchmark::RegisterBenchmark("BM_TrainBatch", BM_TrainBatch)
+          ->Args({0, 1, 32, threads, b})
+          ->ArgNames({"variant", "bwd", "bits", "threads", "B"})
+          ->UseRealTime()
+          ->MinTime(2.0)
+          ->Unit(benchmark::kMillisecond);
+}
+const int kRegisteredBatch = (RegisterBatchScaling(), 0);
 const int kRegistered = (Register(), 0);
 
 }  // namespace

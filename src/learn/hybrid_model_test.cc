@@ -627,6 +627,56 @@ TEST(Trainer, TrainableConstantsStayInsideTheirDomainAndTheModelFileLoads) {
   EXPECT_FALSE(std::filesystem::exists(bad_path));
 }
 
+// training.float32: the passes run in float32 (every parameter the optimiser sees during training
+// is float32), the model is float64 again afterwards, the result is close to a float64 run's but
+// not bit-equal (rounding), and float64 gradients left by an earlier fit (FitDelayModels) do not
+// reach the float32 optimiser.
+TEST(Trainer, Float32TrainsInFloat32AndReturnsAFloat64Model) {
+  torch::set_num_threads(1);
+  ModelConfig c;  // bline: delay, mean, uncertainty and init networks
+  c.training.epochs = 1;
+  c.training.batch = 2;
+  const int64_t history = std::llround(c.init.tau / c.dt);
+  const TrajectoryBatch train = SyntheticBatch(4, history, 8, 71, 0.05);
+  const TrajectoryBatch val = SyntheticBatch(2, history, 8, 72, 0.05);
+  auto run = [&](bool float32) {
+    ModelConfig cf = c;
+    cf.training.float32 = float32;
+    torch::manual_seed(5);
+    HybridBeliefModel model(cf, DefaultParams());
+    model->forward(train).loss.mean().backward();  // stale float64 gradients, as a delay fit leaves
+    std::vector<torch::Dtype> seen;
+    TrainOptions o;
+    o.on_batch = [&](int, int64_t, int64_t, double) {
+      for (const auto& p : model->parameters()) seen.push_back(p.scalar_type());
+    };
+    Train(model, train, val, o);
+    for (const auto& p : model->parameters()) EXPECT_EQ(p.scalar_type(), torch::kFloat64);
+    std::vector<Tensor> out;
+    for (const auto& p : model->parameters()) out.push_back(p.detach().clone());
+    return std::pair{out, seen};
+  };
+  const auto [p64, seen64] = run(false);
+  const auto [p32, seen32] = run(true);
+  ASSERT_FALSE(seen32.empty());
+  EXPECT_EQ(std::count(seen32.begin(), seen32.end(), torch::kFloat32), static_cast<long>(seen32.size()));
+  EXPECT_EQ(std::count(seen64.begin(), seen64.end(), torch::kFloat64), static_cast<long>(seen64.size()));
+  // Adam moves every parameter by about lr per step whatever its gradient's size, so a parameter
+  // whose gradient is near Adam's eps may step differently after rounding: compare the whole
+  // parameter vector (2-norms), not the worst entry.
+  double diff2 = 0.0, step2 = 0.0;
+  torch::manual_seed(5);
+  HybridBeliefModel initial(c, DefaultParams());
+  const auto p0 = initial->parameters();
+  for (std::size_t i = 0; i < p64.size(); ++i) {
+    diff2 += (p32[i] - p64[i]).square().sum().item<double>();
+    step2 += (p64[i] - p0[i]).square().sum().item<double>();
+  }
+  EXPECT_GT(std::sqrt(step2), 1e-3);                    // training moved the parameters
+  EXPECT_GT(diff2, 0.0);                                // the float32 run rounded differently
+  EXPECT_LT(std::sqrt(diff2), 0.05 * std::sqrt(step2)) << std::sqrt(diff2) << " vs step " << std::sqrt(step2);
+}
+
 // training.ema_decay: training itself is unchanged (the same raw parameters after every step), and
 // the model is left at the bias-corrected average of the per-step parameters, computed here
 // independently from the on_batch snapshots.

@@ -85,6 +85,7 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& o) {
   if (o.batch > 0) config.training.batch = o.batch;
   if (o.lr > 0) config.training.lr = o.lr;
   if (o.seed >= 0) config.training.seed = static_cast<uint64_t>(o.seed);
+  if (o.float32) config.training.float32 = true;
   const vehicle::Params<double> params = o.vehicle.empty() ? vehicle::DefaultParams() : vehicle::LoadParamsYaml(o.vehicle);
   // Rendezvous first: a rank that cannot join fails before loading hours of logs.
   std::shared_ptr<Communicator> comm = o.distributed.enabled() ? Communicator::Connect(o.distributed) : nullptr;
@@ -127,11 +128,6 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& o) {
     noise_offset = CalibrateNoiseScale(model, SubsetBatch(train, nullptr, 64, config.training.seed, false));
     Emit(o.log, fmt::format("noise calibration: process noise scaled by exp({:.2f})", noise_offset));
   }
-  if (o.float32) {
-    model->to(torch::kFloat32);
-    train = train.To(torch::kCPU, torch::kFloat32);
-    val = val.To(torch::kCPU, torch::kFloat32);
-  }
   TrainOptions topt;
   topt.checkpoint_dir = o.checkpoint;
   topt.resume = o.resume;
@@ -148,7 +144,6 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& o) {
   Emit(o.log, result.summary.BriefReport());
   if (!writer) return result;
 
-  if (o.float32) model->to(torch::kFloat64);
   ModelFile file = model->Export();
   std::string data_list;
   for (const auto& d : o.data) data_list += (data_list.empty() ? "" : ", ") + JsonString(d);

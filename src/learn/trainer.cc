@@ -79,10 +79,9 @@ TrainSummary ReadProgress(const std::string& path) {
   return s;
 }
 
-}  // namespace
-
-TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const TrajectoryBatch& val,
-                   const TrainOptions& options) {
+// Train in the dtype of the model and the batches (which must agree).
+TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& train, const TrajectoryBatch& val,
+                               const TrainOptions& options) {
   std::string error;
   if (!train.IsValid(&error)) throw std::invalid_argument("training set: " + error);
   if (!val.IsValid(&error)) throw std::invalid_argument("validation set: " + error);
@@ -253,6 +252,26 @@ TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const
   }
   RestoreParameters(*model, best_params);
   return summary;
+}
+
+}  // namespace
+
+TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const TrajectoryBatch& val,
+                   const TrainOptions& options) {
+  auto params = model->parameters();
+  // Gradients left by an earlier fit (the delay models') must not follow the model into float32:
+  // Module::to converts the data, not the gradients, and Adam would mix the dtypes.
+  for (auto& p : params) p.mutable_grad() = Tensor();
+  const bool to_float32 = model->config().training.float32 && !params.empty() &&
+                          params.front().scalar_type() == torch::kFloat64;
+  if (!to_float32) return TrainInModelDtype(model, train, val, options);
+  // float32 for the passes, float64 again afterwards, also when training throws.
+  struct BackToFloat64 {
+    HybridBeliefModel& m;
+    ~BackToFloat64() { m->to(torch::kFloat64); }
+  } restore{model};
+  model->to(torch::kFloat32);
+  return TrainInModelDtype(model, train.To(torch::kCPU, torch::kFloat32), val.To(torch::kCPU, torch::kFloat32), options);
 }
 
 }  // namespace beliefdrive::learn

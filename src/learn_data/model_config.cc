@@ -276,6 +276,7 @@ ModelConfig ModelConfigFromYaml(const io::YamlNode& document) {
     s.Get("step_gamma", c.training.step_gamma);
     s.Get("clip", c.training.clip);
     s.Get("ema_decay", c.training.ema_decay);
+    s.Get("float32", c.training.float32);
     s.Get("seed", c.training.seed);
     s.Get("train_fit_constants", c.training.train_fit_constants);
     s.Finish();
@@ -355,6 +356,7 @@ std::string ModelConfigToYaml(const ModelConfig& c) {
   out << YAML::Key << "step_gamma" << YAML::Value << c.training.step_gamma;
   out << YAML::Key << "clip" << YAML::Value << c.training.clip;
   out << YAML::Key << "ema_decay" << YAML::Value << c.training.ema_decay;
+  out << YAML::Key << "float32" << YAML::Value << c.training.float32;
   out << YAML::Key << "seed" << YAML::Value << c.training.seed;
   out << YAML::Key << "train_fit_constants" << YAML::Value << c.training.train_fit_constants;
   out << YAML::EndMap;

@@ -56,7 +56,9 @@ struct TrainSummary {
 };
 
 /// Trains with the model's config().training (Adam, batch, lr, schedule, clip, seed, epochs) and
-/// leaves the model at the best epoch's parameters.
+/// leaves the model at the best epoch's parameters. With training.float32 a float64 model and
+/// float64 batches are trained in float32 and the model is float64 again on return (the
+/// checkpoints then hold float32 tensors; resume with the same setting).
 /// @throws std::invalid_argument for invalid batches, std::runtime_error for a non-finite loss
 ///         or a missing/corrupt checkpoint when resuming.
 TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const TrajectoryBatch& val,

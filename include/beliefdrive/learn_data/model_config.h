@@ -126,6 +126,9 @@ struct ModelConfig {
     /// decay: validation, the best-epoch selection and the exported model use the average, which
     /// smooths the epoch-to-epoch jumps of the validation loss. 0: off; else in (0, 1).
     double ema_decay = 0.0;
+    /// Train in float32 (validation too); the model returns to float64 afterwards, so the exported
+    /// file and the caller see float64. ~3x faster at large batches (docs/performance.md).
+    bool float32 = false;
     uint64_t seed = 0;
     bool train_fit_constants = true;  ///< force-model and transform constants are trainable
   } training;
