@@ -3,10 +3,12 @@
 // optimiser), on synthetic trajectories, and where the time goes: the same pass for model variants
 // with parts removed.
 //
-// Arguments of BM_Train: {variant, mode, dtype bits, torch threads}
+// Arguments of BM_Train and BM_TrainBatch: {variant, mode, dtype bits, torch threads, batch B, workers}
 //   variant  0 bline, 1 parametric preset (no networks), 2 bline with use_A false (no A P A^T),
 //            3 bline with the mean network only (architecture.uncertainty none: constant q)
 //   mode     0 forward only (under NoGradGuard, as validation), 1 forward + backward
+//   workers  threads that each take a contiguous share of the batch (MinibatchGradients, as Train
+//            runs with TrainOptions::threads), with one intra-op thread
 // Counters:
 //   traj_steps/s  B x T x iterations / wall time
 //   ms/step       wall time of one horizon step of the whole batch [ms]
@@ -31,6 +33,7 @@
 #include <torch/torch.h>
 
 #include "beliefdrive/learn/hybrid_model.h"
+#include "beliefdrive/learn/trainer.h"
 #include "beliefdrive/vehicle/params.h"
 
 namespace beliefdrive::learn {
@@ -111,7 +114,9 @@ void RunTrain(benchmark::State& state, bool versus_current) {
   const torch::Dtype dtype = state.range(2) == 32 ? torch::kFloat32 : torch::kFloat64;
   const int threads = static_cast<int>(state.range(3));
   const int64_t kBatch = state.range(4);
-  torch::set_num_threads(threads);
+  // workers > 1: Train's minibatch split over threads (MinibatchGradients), intra-op threads 1.
+  const int workers = static_cast<int>(state.range(5));
+  torch::set_num_threads(workers > 1 ? 1 : threads);
   const ModelConfig config = VariantConfig(variant);
   torch::manual_seed(0);  // the same initial weights in every case
   HybridBeliefModel model(config, vehicle::DefaultParams());
@@ -123,9 +128,7 @@ void RunTrain(benchmark::State& state, bool versus_current) {
   for (auto _ : state) {
     if (backward) {
       model->zero_grad();
-      const torch::Tensor l = model->forward(batch).loss.mean();
-      l.backward();
-      loss = l.item<double>();
+      loss = MinibatchGradients(model, batch, workers, nullptr);
     } else {
       torch::NoGradGuard guard;
       loss = model->forward(batch).loss.mean().item<double>();
@@ -139,15 +142,18 @@ void RunTrain(benchmark::State& state, bool versus_current) {
   state.counters["ms/step"] = 1e3 * seconds / (static_cast<double>(kHorizon) * static_cast<double>(state.iterations()));
   state.counters["loss"] = loss;
   const auto key = std::make_tuple(static_cast<int>(backward), static_cast<int>(state.range(2)), threads);
-  static double current_rate = 0.0;  // the first BM_TrainBatch case: the previous default
+  // The previous default's rate (B 64, float64, one worker), from its last (measured) run: the
+  // library also calls the function to choose the iteration count.
+  static double current_rate = 0.0;
   if (versus_current) {
-    if (current_rate == 0.0) current_rate = rate;
+    if (kBatch == kDefaultBatch && dtype == torch::kFloat64 && workers == 1) current_rate = rate;
     state.counters["vs_current"] = rate / current_rate;
   }
   if (variant == 0 && kBatch == kDefaultBatch) BlineRates()[key] = rate;
   if (const auto it = BlineRates().find(key); it != BlineRates().end()) state.counters["vs_bline"] = rate / it->second;
   state.SetLabel(std::string(kVariantNames[variant]) + (backward ? " fwd+bwd" : " fwd") +
-                 (dtype == torch::kFloat32 ? " f32" : " f64") + " threads=" + std::to_string(threads));
+                 (dtype == torch::kFloat32 ? " f32" : " f64") + " threads=" + std::to_string(threads) +
+                 " workers=" + std::to_string(workers));
 }
 
 void Register() {
@@ -161,8 +167,8 @@ void Register() {
       for (int mode : {1, 0})
         for (int variant : {0, 1, 2, 3})  // bline first: vs_bline needs its rate
           benchmark::RegisterBenchmark("BM_Train", BM_Train)
-              ->Args({variant, mode, bits, threads, kDefaultBatch})
-              ->ArgNames({"variant", "bwd", "bits", "threads", "B"})
+              ->Args({variant, mode, bits, threads, kDefaultBatch, 1})
+              ->ArgNames({"variant", "bwd", "bits", "threads", "B", "workers"})
               ->UseRealTime()
               ->MinTime(1.0)
               ->Unit(benchmark::kMillisecond);
@@ -172,20 +178,20 @@ void Register() {
 // in one run: first the previous default (B = 64, float64, 2 threads; "current"), then larger
 // float32 batches. Counter vs_current: traj_steps/s over the current default's in this run.
 void RegisterBatchScaling() {
-  benchmark::RegisterBenchmark("BM_TrainBatch", BM_TrainBatch)
-      ->Args({0, 1, 64, 2, kDefaultBatch})
-      ->ArgNames({"variant", "bwd", "bits", "threads", "B"})
-      ->UseRealTime()
-      ->MinTime(2.0)
-      ->Unit(benchmark::kMillisecond);
-  for (int64_t b : {64, 256, 512, 1024, 2048})
-    for (int threads : {1, 2})
-      benchmark::RegisterBenchmark("BM_TrainBatch", BM_TrainBatch)
-          ->Args({0, 1, 32, threads, b})
-          ->ArgNames({"variant", "bwd", "bits", "threads", "B"})
-          ->UseRealTime()
-          ->MinTime(2.0)
-          ->Unit(benchmark::kMillisecond);
+  auto add = [](int bits, int threads, int64_t b, int workers) {
+    benchmark::RegisterBenchmark("BM_TrainBatch", BM_TrainBatch)
+        ->Args({0, 1, bits, threads, b, workers})
+        ->ArgNames({"variant", "bwd", "bits", "threads", "B", "workers"})
+        ->UseRealTime()
+        ->MinTime(2.0)
+        ->Unit(benchmark::kMillisecond);
+  };
+  add(64, 2, kDefaultBatch, 1);  // the previous default: first, vs_current's reference
+  for (int64_t b : {64, 256, 512, 1024, 2048}) {
+    add(32, 1, b, 1);
+    add(32, 2, b, 1);  // two intra-op threads
+    add(32, 1, b, 2);  // two worker threads, each half of the minibatch (the new default)
+  }
 }
 const int kRegisteredBatch = (RegisterBatchScaling(), 0);
 const int kRegistered = (Register(), 0);

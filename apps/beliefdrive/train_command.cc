@@ -19,6 +19,8 @@ void RegisterTrainCommand(CLI::App& app) {
   cmd->add_option("--epochs", opt->epochs, "Override training.epochs")->check(CLI::PositiveNumber);
   cmd->add_option("--batch", opt->batch, "Override training.batch")->check(CLI::PositiveNumber);
   cmd->add_option("--lr", opt->lr, "Override training.lr")->check(CLI::PositiveNumber);
+  cmd->add_option("--schedule", opt->schedule, "Override training.schedule (lr over the epochs)")
+      ->check(CLI::IsMember({"constant", "step", "cosine"}));
   cmd->add_option("--seed", opt->seed, "Override training.seed (also the train/validation split)");
   cmd->add_option("--mapping", opt->mapping, "Column mapping YAML for logs not in the simulator format");
   cmd->add_option("--vehicle", opt->vehicle, "Initial fit constants YAML (default: the built-in RZR constants)");

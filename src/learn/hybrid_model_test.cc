@@ -677,6 +677,63 @@ TEST(Trainer, Float32TrainsInFloat32AndReturnsAFloat64Model) {
   EXPECT_LT(std::sqrt(diff2), 0.05 * std::sqrt(step2)) << std::sqrt(diff2) << " vs step " << std::sqrt(step2);
 }
 
+// TrainOptions::threads: the minibatch split over worker threads gives the gradients of the
+// whole minibatch's mean loss (to rounding), the same training to rounding, and is deterministic
+// for a thread count (bit-equal reruns).
+TEST(Trainer, WorkerThreadsSplitTheMinibatchAndAreDeterministic) {
+  torch::set_num_threads(1);
+  ModelConfig c;  // bline
+  c.training.epochs = 2;
+  c.training.batch = 5;  // shares of 2 and 3 rows
+  const int64_t history = std::llround(c.init.tau / c.dt);
+  const TrajectoryBatch train = SyntheticBatch(10, history, 8, 81, 0.05);
+  const TrajectoryBatch val = SyntheticBatch(3, history, 8, 82, 0.05);
+  auto grads_with = [&](int threads) {
+    torch::manual_seed(6);
+    HybridBeliefModel model(c, DefaultParams());
+    const double l = MinibatchGradients(model, train.Slice(0, 5), threads, nullptr);
+    std::vector<Tensor> g;
+    for (const auto& p : model->parameters())
+      if (p.requires_grad()) g.push_back(p.grad().defined() ? p.grad().clone() : Tensor());
+    return std::pair{l, g};
+  };
+  const auto [l1, g1] = grads_with(1);
+  const auto [l2, g2] = grads_with(2);
+  EXPECT_NEAR(l2, l1, 1e-12 * std::abs(l1));
+  ASSERT_EQ(g1.size(), g2.size());
+  int compared = 0;
+  for (std::size_t i = 0; i < g1.size(); ++i) {
+    ASSERT_EQ(g1[i].defined(), g2[i].defined()) << i;
+    if (!g1[i].defined()) continue;
+    const double scale = 1e-300 + g1[i].abs().max().item<double>();
+    EXPECT_LT((g2[i] - g1[i]).abs().max().item<double>(), 1e-9 * scale) << i;
+    ++compared;
+  }
+  EXPECT_GT(compared, 10);
+  auto train_with = [&](int threads) {
+    torch::manual_seed(6);
+    HybridBeliefModel model(c, DefaultParams());
+    TrainOptions o;
+    o.threads = threads;
+    const TrainSummary s = Train(model, train, val, o);
+    std::vector<Tensor> out;
+    for (const auto& p : model->parameters()) out.push_back(p.detach().clone());
+    return std::pair{s, out};
+  };
+  const auto [s1, p1] = train_with(1);
+  const auto [s3, p3] = train_with(3);
+  const auto [s3b, p3b] = train_with(3);
+  EXPECT_NEAR(s3.epochs.back().val_loss, s1.epochs.back().val_loss, 1e-6 * std::abs(s1.epochs.back().val_loss));
+  double diff2 = 0.0, norm2 = 0.0;
+  for (std::size_t i = 0; i < p1.size(); ++i) {
+    EXPECT_TRUE(torch::equal(p3[i], p3b[i])) << i;
+    diff2 += (p3[i] - p1[i]).square().sum().item<double>();
+    norm2 += p1[i].square().sum().item<double>();
+  }
+  EXPECT_LT(std::sqrt(diff2), 1e-6 * std::sqrt(norm2));
+  EXPECT_EQ(s3.epochs.back().val_loss, s3b.epochs.back().val_loss);
+}
+
 // training.ema_decay: training itself is unchanged (the same raw parameters after every step), and
 // the model is left at the bias-corrected average of the per-step parameters, computed here
 // independently from the on_batch snapshots.

@@ -66,6 +66,7 @@ std::string TrainCommandLine(const TrainRecipeOptions& o, const ModelConfig& c) 
                      " --val-fraction {} --delay-epochs {}",
                      o.model_config, o.out, c.training.epochs, c.training.batch, c.training.lr, c.training.seed,
                      o.horizon_s, o.stride_s, o.val_fraction, o.delay_epochs);
+  if (!o.schedule.empty()) cmd += " --schedule " + o.schedule;
   if (o.max_trajectories > 0) cmd += fmt::format(" --max-trajectories {}", o.max_trajectories);
   if (!o.mapping.empty()) cmd += " --mapping " + o.mapping;
   if (!o.vehicle.empty()) cmd += " --vehicle " + o.vehicle;
@@ -86,6 +87,13 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& o) {
   if (o.lr > 0) config.training.lr = o.lr;
   if (o.seed >= 0) config.training.seed = static_cast<uint64_t>(o.seed);
   if (o.float32) config.training.float32 = true;
+  if (!o.schedule.empty()) {
+    const std::map<std::string, Schedule> names = {
+        {"constant", Schedule::kConstant}, {"step", Schedule::kStep}, {"cosine", Schedule::kCosine}};
+    const auto it = names.find(o.schedule);
+    if (it == names.end()) throw std::invalid_argument("train: --schedule must be constant, step or cosine (got '" + o.schedule + "')");
+    config.training.schedule = it->second;
+  }
   const vehicle::Params<double> params = o.vehicle.empty() ? vehicle::DefaultParams() : vehicle::LoadParamsYaml(o.vehicle);
   // Rendezvous first: a rank that cannot join fails before loading hours of logs.
   std::shared_ptr<Communicator> comm = o.distributed.enabled() ? Communicator::Connect(o.distributed) : nullptr;
@@ -134,6 +142,10 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& o) {
   topt.on_epoch = o.on_epoch;
   topt.on_batch = o.on_batch;
   topt.communicator = comm;
+  // The step is dispatch-bound: the threads split every minibatch (TrainOptions::threads) rather
+  // than each operator (docs/performance.md, "Training throughput").
+  topt.threads = o.threads;
+  torch::set_num_threads(1);
   if (!o.checkpoint.empty() && writer) fs::create_directories(o.checkpoint);
   if (comm) comm->Barrier();  // the checkpoint directory exists before any rank reads it
   TrainRecipeResult result;
@@ -161,8 +173,9 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& o) {
   if (out.has_parent_path()) fs::create_directories(out.parent_path());
   SaveModelFile(file, o.out);
   io::WriteFileAtomically(o.out + ".train.txt",
-                          fmt::format("data: {}\ntrain trajectories {}, validation {}\nseed {}\n{}\n{}",
+                          fmt::format("data: {}\ntrain trajectories {}, validation {}\nseed {}\nhorizon steps {}\n{}\n{}",
                                       data.report.BriefReport(), train.batch(), val.batch(), config.training.seed,
+                                      train.horizon(),
                                       summary.FullReport(), data.report.FullReport(20)));
   result.wrote_model = true;
   return result;
@@ -350,6 +363,7 @@ AblateRecipeResult RunAblateRecipe(const AblateRecipeOptions& o) {
       }
     }
     TrainOptions topt;
+    topt.threads = o.threads;
     topt.on_epoch = [&](const EpochSummary& e) {
       Emit(o.log, fmt::format("  {:<12} epoch {:2}/{}  lr {:.2g}  train {:.3f}  val {:.3f} (median {:.3f}, NLL alone "
                              "{:.3f})  jittered {}  {:.1f} s",
@@ -360,7 +374,9 @@ AblateRecipeResult RunAblateRecipe(const AblateRecipeOptions& o) {
     try {
       // As `train`: the process-noise scales set to the data's noise level first.
       rec.noise_offset = CalibrateNoiseScale(model, SubsetBatch(train, nullptr, 64, config.training.seed, false));
+      torch::set_num_threads(1);  // topt.threads split the minibatches instead
       const TrainSummary summary = Train(model, train, val, topt);
+      torch::set_num_threads(o.threads);
       rec.best_epoch = summary.best_epoch;
       rec.best_val_loss = summary.best_val_loss;
       rec.train_seconds = Seconds(t_train);

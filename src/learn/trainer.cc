@@ -5,7 +5,11 @@
 #include <filesystem>
 #include <fstream>
 #include <numbers>
+#include <algorithm>
+#include <exception>
+#include <functional>
 #include <stdexcept>
+#include <thread>
 
 #include <fmt/format.h>
 
@@ -79,6 +83,25 @@ TrainSummary ReadProgress(const std::string& path) {
   return s;
 }
 
+// Runs work(share) for share = 0 .. n - 1, share 0 on the calling thread and the others on their
+// own threads, and rethrows the first share's exception after all have finished.
+void RunShares(int n, const std::function<void(int)>& work) {
+  std::vector<std::exception_ptr> errors(static_cast<std::size_t>(n));
+  auto guarded = [&](int k) {
+    try {
+      work(k);
+    } catch (...) {
+      errors[static_cast<std::size_t>(k)] = std::current_exception();
+    }
+  };
+  std::vector<std::thread> threads;
+  for (int k = 1; k < n; ++k) threads.emplace_back(guarded, k);
+  guarded(0);
+  for (auto& t : threads) t.join();
+  for (const auto& e : errors)
+    if (e) std::rethrow_exception(e);
+}
+
 // Train in the dtype of the model and the batches (which must agree).
 TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& train, const TrajectoryBatch& val,
                                const TrainOptions& options) {
@@ -122,6 +145,7 @@ TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& 
   // Optimiser steps so far (the EMA's bias correction): every completed epoch took ceil(N / bs).
   int64_t ema_steps = static_cast<int64_t>(summary.epochs.size()) * ((N + bs - 1) / bs);
   Communicator* comm = options.communicator.get();
+  const int workers = comm != nullptr ? 1 : std::max(1, options.threads);
   const int64_t W = comm != nullptr ? comm->world_size() : 1, R = comm != nullptr ? comm->rank() : 0;
   // This rank's contiguous share [lo, hi) of n rows.
   auto share = [&](int64_t n) { return std::pair<int64_t, int64_t>{R * n / W, (R + 1) * n / W}; };
@@ -144,12 +168,8 @@ TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& 
       double l = 0.0;
       int64_t jittered = 0;
       if (comm == nullptr) {
-        const ForwardResult r = model->forward(train.Index(order.slice(0, b, b + count)));
-        const Tensor loss = r.loss.mean();
-        l = loss.item<double>();
+        l = MinibatchGradients(model, train.Index(order.slice(0, b, b + count)), workers, &jittered);
         if (!std::isfinite(l)) throw std::runtime_error(fmt::format("epoch {}: non-finite training loss", epoch));
-        loss.backward();
-        jittered = r.jittered;
       } else {
         // The global minibatch's mean loss = sum over ranks of (this rank's summed loss) / count.
         const auto [lo, hi] = share(count);
@@ -217,12 +237,19 @@ TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& 
       const int64_t Nv = val.batch();
       const auto [lo, hi] = comm != nullptr ? share(Nv) : std::pair<int64_t, int64_t>{0, Nv};
       Tensor per = torch::zeros({2, Nv}, torch::kFloat64);
-      for (int64_t b = lo; b < hi; b += bs) {
-        const int64_t e = std::min(hi, b + bs);
-        const ForwardResult r = model->forward(val.Slice(b, e));
-        per[0].slice(0, b, e).copy_(r.loss.to(torch::kFloat64));
-        per[1].slice(0, b, e).copy_(r.nll.to(torch::kFloat64));
-      }
+      // With worker threads, share k validates rows [lo + k n / W, lo + (k + 1) n / W) (each
+      // writes only its own columns of per).
+      const int shares = static_cast<int>(std::clamp<int64_t>(hi - lo, 1, workers));
+      RunShares(shares, [&](int k) {
+        torch::NoGradGuard thread_guard;  // grad mode is thread-local
+        const int64_t n = hi - lo, slo = lo + k * n / shares, shi = lo + (k + 1) * n / shares;
+        for (int64_t b = slo; b < shi; b += bs) {
+          const int64_t e = std::min(shi, b + bs);
+          const ForwardResult r = model->forward(val.Slice(b, e));
+          per[0].slice(0, b, e).copy_(r.loss.to(torch::kFloat64));
+          per[1].slice(0, b, e).copy_(r.nll.to(torch::kFloat64));
+        }
+      });
       if (comm != nullptr) {
         std::vector<Tensor> buffers = {per};
         comm->AllReduceSum(buffers);
@@ -255,6 +282,52 @@ TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& 
 }
 
 }  // namespace
+
+double MinibatchGradients(HybridBeliefModel& model, const TrajectoryBatch& minibatch, int threads, int64_t* jittered) {
+  const int64_t count = minibatch.batch();
+  if (threads <= 1 || count < 2) {
+    const ForwardResult r = model->forward(minibatch);
+    const Tensor loss = r.loss.mean();
+    const double l = loss.item<double>();
+    if (jittered != nullptr) *jittered = r.jittered;
+    if (std::isfinite(l)) loss.backward();
+    return l;
+  }
+  std::vector<Tensor> trainable;
+  for (const auto& p : model->parameters())
+    if (p.requires_grad()) trainable.push_back(p);
+  // Share k: rows [k count / W, (k + 1) count / W); the gradients of its summed loss / count by
+  // torch::autograd::grad, so that the threads share no gradient buffer.
+  const int shares = static_cast<int>(std::min<int64_t>(threads, count));
+  std::vector<std::vector<Tensor>> grads(static_cast<std::size_t>(shares));
+  std::vector<double> sums(static_cast<std::size_t>(shares), 0.0);
+  std::vector<int64_t> jitters(static_cast<std::size_t>(shares), 0);
+  RunShares(shares, [&](int k) {
+    const auto u = static_cast<std::size_t>(k);
+    const ForwardResult r = model->forward(minibatch.Slice(k * count / shares, (k + 1) * count / shares));
+    const Tensor summed = r.loss.sum();
+    sums[u] = summed.item<double>();
+    jitters[u] = r.jittered;
+    if (std::isfinite(sums[u]))
+      grads[u] = torch::autograd::grad({summed / static_cast<double>(count)}, trainable, {}, false, false, true);
+  });
+  double l = 0.0;
+  int64_t jitter_total = 0;
+  for (int k = 0; k < shares; ++k) {
+    l += sums[static_cast<std::size_t>(k)];
+    jitter_total += jitters[static_cast<std::size_t>(k)];
+  }
+  l /= static_cast<double>(count);
+  if (jittered != nullptr) *jittered = jitter_total;
+  if (!std::isfinite(l)) return l;
+  for (std::size_t i = 0; i < trainable.size(); ++i) {
+    Tensor total;  // summed in share order: deterministic whatever the threads' timing
+    for (const auto& g : grads)
+      if (g[i].defined()) total = total.defined() ? total + g[i] : g[i];
+    trainable[i].mutable_grad() = total;
+  }
+  return l;
+}
 
 TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const TrajectoryBatch& val,
                    const TrainOptions& options) {

@@ -17,6 +17,7 @@ import unittest
 HERE = os.path.dirname(os.path.abspath(__file__))
 DRIVE_REPORT = os.path.join(HERE, "drive_report.py")
 COMPARE_RUNS = os.path.join(HERE, "compare_runs.py")
+TRAINING_CURVES = os.path.join(HERE, "training_curves.py")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 DRIVE_PNGS = ["speed_vx.png", "speed_vy.png", "uncertainty.png", "profiles.png"]
 
@@ -270,6 +271,46 @@ class PlotsTest(unittest.TestCase):
         run = self.copy_run("compare_no_vy")
         write_log(run, self.rows, [c for c in LOG_HEADER if c not in ("v_y", "true_v_y")])
         self.assert_input_error(run_script(COMPARE_RUNS, "--out", out, self.run_dir, run), "compare_runs.py", "v_y")
+
+    def write_train_log(self, name, trajectories, horizon, rows, horizon_line=True):
+        path = os.path.join(self.root, name)
+        with open(path, "w", encoding="utf-8") as f:
+            f.write("data: 3 logs\n")
+            f.write(f"train trajectories {trajectories}, validation 5\nseed 0\n")
+            if horizon_line:
+                f.write(f"horizon steps {horizon}\n")
+            f.write("epoch lr train_loss val_loss val_median val_nll jittered seconds\n")
+            for e, (val, seconds) in enumerate(rows):
+                f.write(f"{e} 0.001 10.0 {val} {val - 1.0} {val - 0.5} 0 {seconds}\n")
+            f.write(f"{len(rows)} epochs, best epoch 0 with mean validation loss {rows[0][0]}\n")
+        return path
+
+    def test_training_curves_put_runs_on_trajectory_steps(self):
+        a = self.write_train_log("a.train.txt", 100, 250, [(5.0, 10.0), (3.0, 12.0)])
+        b = self.write_train_log("b.train.txt", 40, 50, [(7.0, 1.5), (6.0, 2.5), (4.0, 1.0)])
+        png = os.path.join(self.out("curves"), "curves.png")
+        r = run_script(TRAINING_CURVES, "--out", png, "A=" + a, "B=" + b)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(png, "rb") as f:
+            self.assertEqual(f.read(8), PNG_SIGNATURE)
+        with open(os.path.splitext(png)[0] + ".csv", encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+        # One epoch = trajectories x horizon steps; seconds accumulate over the epochs.
+        got = [(r["label"], int(r["trajectory_steps"]), float(r["seconds"]), float(r["val_loss"])) for r in rows]
+        self.assertEqual(got, [("A", 25000, 10.0, 5.0), ("A", 50000, 22.0, 3.0),
+                               ("B", 2000, 1.5, 7.0), ("B", 4000, 4.0, 6.0), ("B", 6000, 5.0, 4.0)])
+
+    def test_training_curves_errors(self):
+        png = os.path.join(self.out("curves_err"), "c.png")
+        old = self.write_train_log("old.train.txt", 10, 0, [(1.0, 1.0)], horizon_line=False)
+        r = run_script(TRAINING_CURVES, "--out", png, "old=" + old)
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("horizon steps", r.stderr)
+        self.assertNotIn("Traceback", r.stderr)
+        r = run_script(TRAINING_CURVES, "--out", png, "x=" + os.path.join(self.root, "missing.train.txt"))
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("missing.train.txt", r.stderr)
+        self.assertEqual(run_script(TRAINING_CURVES, "--out", png, old).returncode, 2)  # no LABEL=
 
     def test_ellipse_axes(self):
         a, b, angle = self.dr.ellipse_axes([[4.0, 0.0], [0.0, 1.0]])   # 2-sigma

@@ -37,6 +37,7 @@ struct TrainRecipeOptions {
   std::string checkpoint;          ///< checkpoint directory; empty: none
   int epochs = 0, batch = 0;       ///< 0: the config's
   double lr = 0.0;                 ///< 0: the config's
+  std::string schedule;            ///< "constant", "step" or "cosine"; empty: the config's
   int64_t seed = -1;               ///< < 0: the config's (also the episode split)
   double horizon_s = 5.0, stride_s = 0.5, val_fraction = 0.2;
   int64_t max_trajectories = 0;    ///< 0: all training trajectories

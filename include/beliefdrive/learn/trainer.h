@@ -43,6 +43,13 @@ struct TrainOptions {
   /// and every rank takes the same step. Validation is shared the same way. Only rank 0 writes
   /// checkpoints. nullptr: one process.
   std::shared_ptr<Communicator> communicator;
+  /// Worker threads in one process (ignored with a communicator): each evaluates a contiguous
+  /// share of every minibatch, forward and backward, and of the validation set; the gradients of
+  /// the shares are summed in share order, so a run is deterministic for a thread count (the
+  /// sums differ from one thread's loss.mean() in the last bits). The step is bound by operator
+  /// dispatch, which LibTorch's intra-op threads do not spread; set torch::set_num_threads(1)
+  /// (as RunTrainRecipe does) so the workers do not also fork OpenMP teams.
+  int threads = 1;
 };
 
 struct TrainSummary {
@@ -63,6 +70,13 @@ struct TrainSummary {
 ///         or a missing/corrupt checkpoint when resuming.
 TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const TrajectoryBatch& val,
                    const TrainOptions& options);
+
+/// One minibatch's gradients of its mean loss, written to the trainable parameters' grad (one
+/// thread: loss.mean().backward(), accumulating into what is there; threads > 1: contiguous row
+/// shares on their own threads, their gradients summed in share order and set as grad). Returns
+/// the mean loss; a non-finite loss computes no gradient. *jittered (may be null): covariances
+/// that needed jitter. What Train runs per step; exposed for bench/train_bench.
+double MinibatchGradients(HybridBeliefModel& model, const TrajectoryBatch& minibatch, int threads, int64_t* jittered);
 
 /// The learning rate of an epoch under a config's schedule.
 double ScheduledLr(const ModelConfig::Training& t, int epoch);
