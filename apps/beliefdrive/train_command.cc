@@ -29,6 +29,10 @@ void RegisterTrainCommand(CLI::App& app) {
   cmd->add_option("--val-fraction", opt->val_fraction, "Episodes held out for validation")->capture_default_str()->check(CLI::Range(0.0, 0.9));
   cmd->add_option("--max-trajectories", opt->max_trajectories, "Use at most this many training trajectories (random subset by seed)");
   cmd->add_option("--threads", opt->threads, "LibTorch threads")->capture_default_str()->check(CLI::PositiveNumber);
+  cmd->add_option("--workers", opt->workers,
+                  "Threads that each take a share of every minibatch (one intra-op thread each)")
+      ->capture_default_str()
+      ->check(CLI::PositiveNumber);
   cmd->add_option("--checkpoint", opt->checkpoint, "Checkpoint directory (written every epoch)");
   cmd->add_flag("--resume", opt->resume, "Continue from --checkpoint");
   cmd->add_option("--delay-epochs", opt->delay_epochs, "Epochs of the delay-model MSE fit before training (0: skip)")

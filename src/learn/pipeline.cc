@@ -77,6 +77,8 @@ std::string SummaryObject(const EvalSummary& s, const std::string& indent) {
   field("mean_loss", JsonNumber(s.mean_loss));
   field("coverage_68", JsonNumber(s.coverage_68));
   field("coverage_95", JsonNumber(s.coverage_95));
+  field("coverage_68_by_step", array(s.coverage_68_by_step));
+  field("coverage_95_by_step", array(s.coverage_95_by_step));
   field("marginal_variables", "[\"p_x\", \"p_y\", \"yaw\", \"v_x\"]");
   field("marginal_coverage_1sigma", array(s.marginal_1sigma));
   field("marginal_coverage_2sigma", array(s.marginal_2sigma));
@@ -276,6 +278,7 @@ EvalResult Evaluate(HybridBeliefModel& model, const TrajectoryBatch& batch, cons
   result.summary.model = model->config().name;
   result.summary.horizon_steps = static_cast<int>(T);
   double inside68 = 0, inside95 = 0;
+  Tensor by_step68 = torch::zeros({T}, torch::kFloat64), by_step95 = torch::zeros({T}, torch::kFloat64);
   std::array<double, 4> m1{}, m2{};
   for (int64_t begin = 0; begin < N; begin += std::max<int64_t>(1, chunk)) {
     const int64_t end = std::min(N, begin + std::max<int64_t>(1, chunk));
@@ -303,6 +306,8 @@ EvalResult Evaluate(HybridBeliefModel& model, const TrajectoryBatch& batch, cons
     const Tensor ae = e.abs();
     inside68 += in68.sum().item<double>();
     inside95 += in95.sum().item<double>();
+    by_step68 += in68.sum(0);
+    by_step95 += in95.sum(0);
     for (int k = 0; k < 4; ++k) {
       m1[static_cast<size_t>(k)] += (ae.select(2, k) <= sigma.select(2, k)).sum().item<double>();
       m2[static_cast<size_t>(k)] += (ae.select(2, k) <= 2.0 * sigma.select(2, k)).sum().item<double>();
@@ -343,6 +348,10 @@ EvalResult Evaluate(HybridBeliefModel& model, const TrajectoryBatch& batch, cons
   const double steps = static_cast<double>(N) * static_cast<double>(T);
   s.coverage_68 = inside68 / steps;
   s.coverage_95 = inside95 / steps;
+  by_step68 /= static_cast<double>(std::max<int64_t>(N, 1));
+  by_step95 /= static_cast<double>(std::max<int64_t>(N, 1));
+  s.coverage_68_by_step.assign(by_step68.data_ptr<double>(), by_step68.data_ptr<double>() + T);
+  s.coverage_95_by_step.assign(by_step95.data_ptr<double>(), by_step95.data_ptr<double>() + T);
   for (size_t k = 0; k < 4; ++k) {
     s.marginal_1sigma[k] = m1[k] / steps;
     s.marginal_2sigma[k] = m2[k] / steps;

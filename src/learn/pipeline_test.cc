@@ -205,6 +205,7 @@ TEST(Evaluate, MatchesAnIndependentDoublePrecisionComputation) {
   ASSERT_EQ(r.trajectories.size(), 6u);
   const double chi95 = ChiSquare4Quantile(0.95);
   double inside_all = 0;
+  std::vector<double> inside_by_step(12, 0.0);
   for (int64_t i = 0; i < 6; ++i) {
     int inside = 0;
     for (int64_t t = 1; t <= 12; ++t) {
@@ -214,7 +215,9 @@ TEST(Evaluate, MatchesAnIndependentDoublePrecisionComputation) {
         for (int c4 = 0; c4 < 4; ++c4) P(r4, c4) = ref.covariances[i][t][r4][c4].item<double>();
       const int idx[4] = {vehicle::kPx, vehicle::kPy, vehicle::kYaw, vehicle::kVx};
       for (int k = 0; k < 4; ++k) e(k) = b.targets[i][t][idx[k]].item<double>() - ref.means[i][t][idx[k]].item<double>();
-      inside += e.dot(P.inverse() * e) <= chi95;
+      const bool in = e.dot(P.inverse() * e) <= chi95;
+      inside += in;
+      inside_by_step[static_cast<size_t>(t - 1)] += in ? 1.0 / 6.0 : 0.0;
     }
     inside_all += inside;
     const auto& m = r.trajectories[static_cast<size_t>(i)];
@@ -227,6 +230,9 @@ TEST(Evaluate, MatchesAnIndependentDoublePrecisionComputation) {
                                            ref.means[i][12][vehicle::kVx].item<double>()), 1e-12);
   }
   EXPECT_NEAR(r.summary.coverage_95, inside_all / 72.0, 1e-12);
+  ASSERT_EQ(r.summary.coverage_95_by_step.size(), 12u);
+  ASSERT_EQ(r.summary.coverage_68_by_step.size(), 12u);
+  for (size_t t = 0; t < 12; ++t) EXPECT_NEAR(r.summary.coverage_95_by_step[t], inside_by_step[t], 1e-12) << t;
   std::vector<double> nll;
   for (int64_t i = 0; i < 6; ++i) nll.push_back(ref.nll[i].item<double>());
   std::sort(nll.begin(), nll.end());

@@ -67,6 +67,7 @@ std::string TrainCommandLine(const TrainRecipeOptions& o, const ModelConfig& c) 
                      o.model_config, o.out, c.training.epochs, c.training.batch, c.training.lr, c.training.seed,
                      o.horizon_s, o.stride_s, o.val_fraction, o.delay_epochs);
   if (!o.schedule.empty()) cmd += " --schedule " + o.schedule;
+  if (o.workers > 1) cmd += fmt::format(" --workers {}", o.workers);
   if (o.max_trajectories > 0) cmd += fmt::format(" --max-trajectories {}", o.max_trajectories);
   if (!o.mapping.empty()) cmd += " --mapping " + o.mapping;
   if (!o.vehicle.empty()) cmd += " --vehicle " + o.vehicle;
@@ -142,10 +143,10 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& o) {
   topt.on_epoch = o.on_epoch;
   topt.on_batch = o.on_batch;
   topt.communicator = comm;
-  // The step is dispatch-bound: the threads split every minibatch (TrainOptions::threads) rather
-  // than each operator (docs/performance.md, "Training throughput").
-  topt.threads = o.threads;
-  torch::set_num_threads(1);
+  // --workers > 1: the minibatch split over threads (TrainOptions::threads), one intra-op thread
+  // each (measured slower than intra-op threads on the 2-core machine; docs/performance.md).
+  topt.threads = o.workers;
+  if (o.workers > 1) torch::set_num_threads(1);
   if (!o.checkpoint.empty() && writer) fs::create_directories(o.checkpoint);
   if (comm) comm->Barrier();  // the checkpoint directory exists before any rank reads it
   TrainRecipeResult result;
@@ -363,7 +364,6 @@ AblateRecipeResult RunAblateRecipe(const AblateRecipeOptions& o) {
       }
     }
     TrainOptions topt;
-    topt.threads = o.threads;
     topt.on_epoch = [&](const EpochSummary& e) {
       Emit(o.log, fmt::format("  {:<12} epoch {:2}/{}  lr {:.2g}  train {:.3f}  val {:.3f} (median {:.3f}, NLL alone "
                              "{:.3f})  jittered {}  {:.1f} s",
@@ -374,9 +374,7 @@ AblateRecipeResult RunAblateRecipe(const AblateRecipeOptions& o) {
     try {
       // As `train`: the process-noise scales set to the data's noise level first.
       rec.noise_offset = CalibrateNoiseScale(model, SubsetBatch(train, nullptr, 64, config.training.seed, false));
-      torch::set_num_threads(1);  // topt.threads split the minibatches instead
       const TrainSummary summary = Train(model, train, val, topt);
-      torch::set_num_threads(o.threads);
       rec.best_epoch = summary.best_epoch;
       rec.best_val_loss = summary.best_val_loss;
       rec.train_seconds = Seconds(t_train);

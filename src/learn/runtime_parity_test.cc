@@ -168,7 +168,7 @@ void ExpectParity(const ModelFile& file, const std::string& label, uint64_t seed
 }
 
 TEST(RuntimeParity, ShippedModels) {
-  for (const char* name : {"bline.bdm", "parametric.bdm", "constant_velocity.bdm"}) {
+  for (const char* name : {"bline.bdm", "bline_plus.bdm", "parametric.bdm", "constant_velocity.bdm"}) {
     const ModelFile file = LoadModelFile(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/" + name);
     ExpectParity(file, name, 11);
   }

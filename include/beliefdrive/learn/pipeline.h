@@ -103,6 +103,10 @@ struct EvalSummary {
   /// Fraction of all (trajectory, step t = 1..T) pairs whose x~ lies inside the predicted
   /// Gaussian's 68 % / 95 % ellipsoid: Mahalanobis^2 <= chi^2_4 quantile (4.7189, 9.4877).
   double coverage_68 = 0.0, coverage_95 = 0.0;
+  /// The same fractions per horizon step (entry t - 1 for t = 1..T, over the trajectories): where
+  /// along the horizon the ellipsoids are too narrow or too wide (P0 dominates the first steps,
+  /// the accumulated Q the last).
+  std::vector<double> coverage_68_by_step, coverage_95_by_step;
   /// Per x~ variable (p_x, p_y, yaw, v_x): fraction with |e| <= 1 sigma / 2 sigma (marginals).
   std::array<double, 4> marginal_1sigma{}, marginal_2sigma{};
   /// NaN for a channel the batch does not measure (rpm when !TrajectoryBatch::rpm_measured).

@@ -43,6 +43,7 @@ struct TrainRecipeOptions {
   int64_t max_trajectories = 0;    ///< 0: all training trajectories
   int delay_epochs = 20;           ///< FitDelayModels epochs before training (0: skip)
   int threads = 2;                 ///< LibTorch intra-op threads
+  int workers = 1;                 ///< > 1: threads that split every minibatch (TrainOptions::threads)
   bool resume = false, float32 = false, calibrate = true;
   DistributedOptions distributed;  ///< world_size > 1: data-parallel (every rank runs this recipe)
   LogSink log;
