@@ -83,6 +83,10 @@ TrainSummary ReadProgress(const std::string& path) {
   return s;
 }
 
+// Share k of n rows split into `shares` contiguous parts: rows [k n / shares, (k + 1) n / shares)
+// (ranks, worker threads and their validation shares all split this way).
+std::pair<int64_t, int64_t> ShareRows(int64_t k, int64_t shares, int64_t n) { return {k * n / shares, (k + 1) * n / shares}; }
+
 // Runs work(share) for share = 0 .. n - 1, share 0 on the calling thread and the others on their
 // own threads, and rethrows the first share's exception after all have finished.
 void RunShares(int n, const std::function<void(int)>& work) {
@@ -148,7 +152,7 @@ TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& 
   const int workers = comm != nullptr ? 1 : std::max(1, options.threads);
   const int64_t W = comm != nullptr ? comm->world_size() : 1, R = comm != nullptr ? comm->rank() : 0;
   // This rank's contiguous share [lo, hi) of n rows.
-  auto share = [&](int64_t n) { return std::pair<int64_t, int64_t>{R * n / W, (R + 1) * n / W}; };
+  auto share = [&](int64_t n) { return ShareRows(R, W, n); };
   std::vector<Tensor> trainable;
   for (const auto& p : model->parameters())
     if (p.requires_grad()) trainable.push_back(p);
@@ -242,7 +246,9 @@ TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& 
       const int shares = static_cast<int>(std::clamp<int64_t>(hi - lo, 1, workers));
       RunShares(shares, [&](int k) {
         torch::NoGradGuard thread_guard;  // grad mode is thread-local
-        const int64_t n = hi - lo, slo = lo + k * n / shares, shi = lo + (k + 1) * n / shares;
+        auto [slo, shi] = ShareRows(k, shares, hi - lo);
+        slo += lo;
+        shi += lo;
         for (int64_t b = slo; b < shi; b += bs) {
           const int64_t e = std::min(shi, b + bs);
           const ForwardResult r = model->forward(val.Slice(b, e));
@@ -304,7 +310,8 @@ double MinibatchGradients(HybridBeliefModel& model, const TrajectoryBatch& minib
   std::vector<int64_t> jitters(static_cast<std::size_t>(shares), 0);
   RunShares(shares, [&](int k) {
     const auto u = static_cast<std::size_t>(k);
-    const ForwardResult r = model->forward(minibatch.Slice(k * count / shares, (k + 1) * count / shares));
+    const auto [lo, hi] = ShareRows(k, shares, count);
+    const ForwardResult r = model->forward(minibatch.Slice(lo, hi));
     const Tensor summed = r.loss.sum();
     sums[u] = summed.item<double>();
     jitters[u] = r.jittered;
