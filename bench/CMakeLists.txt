@@ -14,4 +14,8 @@ endif()
 if(TARGET beliefdrive_learn)
   # Training throughput of the hybrid belief model (LibTorch, CPU); docs/performance.md "Training throughput".
   beliefdrive_add_bench(train_bench SOURCES train_bench.cc DEPS beliefdrive_learn)
+  # beliefdrive_learn's precompiled torch/torch.h (saves ~20 s of compile); GCC uses it only with the
+  # same macro definitions.
+  target_precompile_headers(train_bench REUSE_FROM beliefdrive_learn)
+  target_compile_definitions(train_bench PRIVATE BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endif()

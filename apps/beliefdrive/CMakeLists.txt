@@ -1,12 +1,16 @@
-add_executable(beliefdrive main.cc vehicle_command.cc demo_command.cc world_command.cc generate_command.cc progress.cc
+add_executable(beliefdrive main.cc vehicle_command.cc world_command.cc generate_command.cc progress.cc
   bench_command.cc drive_command.cc)
 target_link_libraries(beliefdrive PRIVATE beliefdrive_vehicle beliefdrive_sim beliefdrive_runtime beliefdrive_control beliefdrive_drive CLI11::CLI11 fmt::fmt)
 target_compile_definitions(beliefdrive PRIVATE BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 if(TARGET beliefdrive_learn)
   # train / eval / ablate need LibTorch (BELIEFDRIVE_WITH_TORCH).
   # The LibTorch units of the CLI, compiled with beliefdrive_learn's precompiled torch/torch.h.
-  add_library(beliefdrive_app_learn OBJECT train_command.cc eval_command.cc ablate_command.cc learn_common.cc)
-  target_link_libraries(beliefdrive_app_learn PRIVATE beliefdrive_learn beliefdrive_sim CLI11::CLI11 fmt::fmt)
+  # demo_command.cc runs the eval recipe, so it includes torch/torch.h too (30-40 s of compile without
+  # the precompiled header).
+  add_library(beliefdrive_app_learn OBJECT train_command.cc eval_command.cc ablate_command.cc learn_common.cc
+              demo_command.cc)
+  target_link_libraries(beliefdrive_app_learn PRIVATE beliefdrive_learn beliefdrive_sim beliefdrive_drive CLI11::CLI11
+                        fmt::fmt)
   target_compile_definitions(beliefdrive_app_learn PRIVATE BELIEFDRIVE_HAVE_LEARN=1
                              BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   target_precompile_headers(beliefdrive_app_learn REUSE_FROM beliefdrive_learn)
@@ -18,6 +22,8 @@ if(TARGET beliefdrive_learn)
     add_test(NAME learn_cli_test COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/learn_cli_test.sh $<TARGET_FILE:beliefdrive>
              ${CMAKE_CURRENT_BINARY_DIR}/learn_cli_test_work ${PROJECT_SOURCE_DIR})
   endif()
+else()
+  target_sources(beliefdrive PRIVATE demo_command.cc)
 endif()
 
 if(BELIEFDRIVE_BUILD_TESTS)

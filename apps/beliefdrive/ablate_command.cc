@@ -23,7 +23,7 @@ void RegisterAblateCommand(CLI::App& app) {
       ->check(CLI::IsMember(learn::AblationSuiteNames()));
   cmd->add_option("--data", opt->data, "Dataset directory (from 'generate') or CSV log; repeatable")->required();
   cmd->add_option("--out", opt->out, "Output directory (models, report, ablation.json)")->required();
-  cmd->add_option("--preset", opt->preset, "Training budget: small (< 45 min per suite on 2 cores) or paper")
+  cmd->add_option("--preset", opt->preset, "Training budget: small (< 45 min per suite on 2 cores), medium (T = 5 s, float32, ~3 min per variant) or paper")
       ->capture_default_str()
       ->check(CLI::IsMember(learn::AblationPresetNames()));
   cmd->add_option("--test-data", opt->test_data, "Held-out test logs (default: 15 % of the --data episodes)");

@@ -215,6 +215,15 @@ constexpr double kSmallLr = 2e-3;
 constexpr int kSmallTrain = 192;
 constexpr int kSmallEval = 64;
 constexpr double kSmallHorizonS = 2.5;
+// Medium preset (docs/ablation.md, "Preset"): a training step costs ~3 s at any batch up to ~512 on
+// 2 cores (dispatch-bound, docs/performance.md), so the budget is counted in Adam steps: 1,024
+// trajectories of 5 s in batches of 256 for 10 epochs = 40 steps, float32, lr scaled with the batch
+// (4e-3) and annealed by the cosine schedule.
+constexpr int kMediumEpochs = 10;
+constexpr int kMediumBatch = 256;
+constexpr double kMediumLr = 4e-3;
+constexpr int kMediumTrain = 1024;
+constexpr int kMediumEval = 256;
 
 }  // namespace
 
@@ -271,11 +280,15 @@ std::vector<AblationVariant> AblationSuite(const std::string& suite, const Model
   return s.Take();
 }
 
-std::vector<std::string> AblationPresetNames() { return {"small", "paper"}; }
+std::vector<std::string> AblationPresetNames() { return {"small", "medium", "paper"}; }
 
 AblationPreset GetAblationPreset(const std::string& name) {
-  if (name == "paper") return {"paper", 50, 64, 1e-3, 0, 0, 5.0};
-  if (name == "small") return {"small", kSmallEpochs, kSmallBatch, kSmallLr, kSmallTrain, kSmallEval, kSmallHorizonS};
+  if (name == "paper") return {"paper", 50, 64, 1e-3, 0, 0, 5.0, std::nullopt, std::nullopt};
+  if (name == "small")
+    return {"small", kSmallEpochs, kSmallBatch, kSmallLr, kSmallTrain, kSmallEval, kSmallHorizonS, std::nullopt,
+            std::nullopt};
+  if (name == "medium")
+    return {"medium", kMediumEpochs, kMediumBatch, kMediumLr, kMediumTrain, kMediumEval, 5.0, true, Schedule::kCosine};
   throw std::invalid_argument(
       fmt::format("unknown ablation preset '{}' (valid: {})", name, fmt::join(AblationPresetNames(), ", ")));
 }
@@ -284,6 +297,8 @@ void ApplyPreset(const AblationPreset& preset, ModelConfig* config) {
   config->training.epochs = preset.epochs;
   config->training.batch = preset.batch;
   config->training.lr = preset.lr;
+  if (preset.float32) config->training.float32 = *preset.float32;
+  if (preset.schedule) config->training.schedule = *preset.schedule;
 }
 
 }  // namespace beliefdrive::learn

@@ -227,6 +227,24 @@ TEST(Ablation, NamesPresetsAndErrors) {
   EXPECT_DOUBLE_EQ(c.training.lr, small.lr);
   std::string error;
   EXPECT_TRUE(c.IsValid(&error)) << error;
+
+  // medium: the paper's horizon on a subset, float32 and the cosine schedule; paper and small keep
+  // the baseline's precision and schedule.
+  const AblationPreset medium = GetAblationPreset("medium");
+  EXPECT_DOUBLE_EQ(medium.horizon_s, paper.horizon_s);
+  EXPECT_GT(medium.max_train_trajectories, small.max_train_trajectories);
+  EXPECT_GT(medium.batch, small.batch);
+  ModelConfig m = Baseline();
+  m.training.schedule = Schedule::kStep;
+  ModelConfig p = m;
+  ApplyPreset(medium, &m);
+  EXPECT_TRUE(m.training.float32);
+  EXPECT_EQ(m.training.schedule, Schedule::kCosine);
+  EXPECT_EQ(m.training.batch, medium.batch);
+  EXPECT_TRUE(m.IsValid(&error)) << error;
+  ApplyPreset(paper, &p);
+  EXPECT_FALSE(p.training.float32);
+  EXPECT_EQ(p.training.schedule, Schedule::kStep);
 }
 
 }  // namespace

@@ -234,9 +234,9 @@ std::string AblationJson(const AblateRecipeOptions& o, const AblateRecipeResult&
   s += fmt::format("  \"suite\": {},\n", JsonString(o.suite));
   s += fmt::format(
       "  \"preset\": {{\"name\": {}, \"epochs\": {}, \"batch\": {}, \"lr\": {}, \"max_train_trajectories\": {}, "
-      "\"max_eval_trajectories\": {}, \"horizon_s\": {}}},\n",
+      "\"max_eval_trajectories\": {}, \"horizon_s\": {}, \"float32\": {}, \"schedule\": {}}},\n",
       JsonString(p.name), p.epochs, p.batch, JsonNumber(p.lr), p.max_train_trajectories, p.max_eval_trajectories,
-      JsonNumber(p.horizon_s));
+      JsonNumber(p.horizon_s), r.float32 ? "true" : "false", JsonString(r.schedule));
   s += fmt::format("  \"seed\": {},\n  \"threads\": {},\n", o.seed, o.threads);
   s += fmt::format("  \"baseline\": {},\n", JsonString(fs::absolute(o.baseline).string()));
   s += fmt::format("  \"data\": {},\n  \"test_data\": {},\n", strings(o.data), strings(o.test_data));
@@ -272,6 +272,8 @@ AblateRecipeResult RunAblateRecipe(const AblateRecipeOptions& o) {
   ModelConfig baseline = LoadModelConfigYaml(o.baseline);
   ApplyPreset(preset, &baseline);
   baseline.training.seed = static_cast<uint64_t>(o.seed);
+  result.float32 = baseline.training.float32;
+  result.schedule = std::string(ScheduleName(baseline.training.schedule));
   const std::vector<AblationVariant> variants = AblationSuite(o.suite, baseline);
 
   // One dataset for the whole suite: the longest history any variant needs, the engine speed when any reads it.

@@ -147,14 +147,6 @@ std::string_view P0Name(P0Mode m) {
   }
   return "unknown";
 }
-std::string_view ScheduleName(Schedule s) {
-  switch (s) {
-    case Schedule::kConstant: return "constant";
-    case Schedule::kStep: return "step";
-    case Schedule::kCosine: return "cosine";
-  }
-  return "unknown";
-}
 
 vehicle::PiVariable ParsePi(const io::YamlNode& node) {
   const std::string name = node.String();
@@ -166,6 +158,15 @@ vehicle::PiVariable ParsePi(const io::YamlNode& node) {
 }
 
 }  // namespace
+
+std::string_view ScheduleName(Schedule s) {
+  switch (s) {
+    case Schedule::kConstant: return "constant";
+    case Schedule::kStep: return "step";
+    case Schedule::kCosine: return "cosine";
+  }
+  return "unknown";
+}
 
 std::string PiName(const vehicle::PiVariable& v) {
   if (v.kind == vehicle::PiVariable::Kind::kState)

@@ -7,6 +7,7 @@
 // This header does not depend on LibTorch.
 #pragma once
 
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -45,17 +46,21 @@ struct AblationPreset {
   int max_train_trajectories = 0;  ///< 0: all; else an evenly spaced subset of the training set
   int max_eval_trajectories = 0;   ///< 0: all; same for the validation and the test sets
   double horizon_s = 5.0;          ///< prediction horizon T [s] (a multiple of dt)
+  std::optional<bool> float32;       ///< training.float32; unset: the baseline's
+  std::optional<Schedule> schedule;  ///< training.schedule; unset: the baseline's
 };
 
-/// "paper" (50 epochs, batch 64, lr 1e-3, all data, T = 5 s) or "small" (sized so that the
-/// largest suite finishes in < 45 min on 2 CPU cores; docs/learning.md, "Ablation").
+/// "paper" (50 epochs, batch 64, lr 1e-3, all data, T = 5 s), "small" (sized so that the
+/// largest suite finishes in < 45 min on 2 CPU cores) or "medium" (the paper's 5 s horizon with
+/// large float32 batches and a cosine schedule, ~3 min per variant on one core; docs/ablation.md).
 /// @throws std::invalid_argument for another name (the message lists the valid ones).
 AblationPreset GetAblationPreset(const std::string& name);
 
 /// Names accepted by GetAblationPreset.
 std::vector<std::string> AblationPresetNames();
 
-/// Sets config->training.epochs, batch and lr from the preset.
+/// Sets config->training.epochs, batch and lr from the preset, and float32 and the schedule
+/// where the preset sets them.
 void ApplyPreset(const AblationPreset& preset, ModelConfig* config);
 
 }  // namespace beliefdrive::learn

@@ -124,6 +124,8 @@ struct AblationSplit {
 
 struct AblateRecipeResult {
   AblationPreset preset;
+  bool float32 = false;  ///< what the variants trained with (the preset's, else the baseline's)
+  std::string schedule;  ///< the same for the learning-rate schedule
   AblationSplit split;
   std::vector<AblationRecord> records;
   std::vector<EvalResult> results;  ///< the variants that trained, on the test set

@@ -49,6 +49,8 @@ enum class LossMode {
 
 /// Learning-rate schedule.
 enum class Schedule { kConstant, kStep, kCosine };
+/// "constant", "step" or "cosine" (the YAML spelling).
+std::string_view ScheduleName(Schedule s);
 
 /// Engine delay model (paper, "Delay Models": de/dt = zeta_e).
 enum class EngineDelay {
