@@ -18,6 +18,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 DRIVE_REPORT = os.path.join(HERE, "drive_report.py")
 COMPARE_RUNS = os.path.join(HERE, "compare_runs.py")
 TRAINING_CURVES = os.path.join(HERE, "training_curves.py")
+ABLATION_FINDINGS = os.path.join(HERE, "ablation_findings.py")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 DRIVE_PNGS = ["speed_vx.png", "speed_vy.png", "uncertainty.png", "profiles.png"]
 
@@ -311,6 +312,93 @@ class PlotsTest(unittest.TestCase):
         self.assertEqual(r.returncode, 1)
         self.assertIn("missing.train.txt", r.stderr)
         self.assertEqual(run_script(TRAINING_CURVES, "--out", png, old).returncode, 2)  # no LABEL=
+
+    def write_suite(self, root, suite, losses, dists=None, failed=()):
+        """An `ablate --out` directory: ablation.json and summary.json with the given median losses."""
+        d = os.path.join(root, suite)
+        os.makedirs(d, exist_ok=True)
+        names = {label: label.lower().replace(" ", "_").replace("+", "_plus") for label in losses}
+        variants, summary = [], {"models": []}
+        for i, (label, value) in enumerate(losses.items()):
+            v = {"label": label, "name": names[label], "epochs": 10, "best_epoch": i, "train_seconds": 12.5}
+            if label in failed:
+                v["error"] = "non-finite loss"
+            else:
+                summary["models"].append(names[label])
+                summary[names[label]] = {"model": names[label], "median_loss": value, "mean_loss": value + 100.0,
+                                         "median_nll": value - 1.0, "coverage_68": 0.7, "coverage_95": 0.94,
+                                         "median_final_distance_error_m": (dists or {}).get(label, 1.0)}
+            variants.append(v)
+        with open(os.path.join(d, "ablation.json"), "w", encoding="utf-8") as f:
+            json.dump({"suite": suite, "preset": {"name": "medium", "epochs": 10}, "seed": 0, "variants": variants}, f)
+        with open(os.path.join(d, "summary.json"), "w", encoding="utf-8") as f:
+            json.dump(summary, f)
+        return d
+
+    def findings(self, root):
+        md = os.path.join(root, "findings.md")
+        r = run_script(ABLATION_FINDINGS, root, "--out", md, "--csv", os.path.join(root, "rows.csv"))
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(md, encoding="utf-8") as f:
+            text = f.read()
+        verdicts = {}
+        for line in text.splitlines():
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            if len(cells) == 3 and cells[2] in ("yes", "no", "-"):
+                verdicts[cells[0]] = cells[2]
+        return text, verdicts
+
+    def test_ablation_findings_follow_the_numbers(self):
+        root = self.out("ablation_a")
+        structure = {"bline": -100.0, "D": -90.0, "No PAG": 50.0, "D No PAG": 60.0, "No AG": 10.0, "No A": 80.0,
+                     "No G": -95.0, "No Prior": -99.0, "C": -50.0, "Large Q": -101.0, "HQ": -120.0}
+        self.write_suite(root, "structure", structure)
+        self.write_suite(root, "final", {"bline": -100.0, "bline+": -110.0, "bline-": -98.0, "bline fast": -90.0,
+                                         "parametric": 0.0, "constant velocity": 500.0},
+                         dists={"bline": 2.0, "bline fast": 2.1})
+        _, v = self.findings(root)
+        self.assertEqual(v["Force space beats direct compensation (bline < D, No PAG < D No PAG)"], "yes")
+        self.assertEqual(v["No A is the worst structure"], "yes")
+        self.assertEqual(v["HQ is the best structure"], "yes")
+        self.assertEqual(v["bline+ beats bline"], "yes")
+        self.assertEqual(v["bline fast is about 5 % worse in distance error"], "yes")    # +5 %
+        self.assertEqual(v["Networks help: bline < parametric < constant velocity"], "yes")
+        self.assertEqual(v["TA is the best loss change"], "-")                            # suite not run
+        with open(os.path.join(root, "rows.csv"), encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+        self.assertEqual(len(rows), len(structure) + 6)
+        self.assertEqual(float(rows[0]["median_loss"]), -100.0)
+
+        # The same suites with the orderings reversed: the verdicts follow.
+        root = self.out("ablation_b")
+        structure.update({"D": -130.0, "No A": 0.0, "HQ": -60.0})
+        self.write_suite(root, "structure", structure)
+        self.write_suite(root, "final", {"bline": -100.0, "bline+": -90.0, "bline-": -98.0, "bline fast": -90.0,
+                                         "parametric": 0.0, "constant velocity": 500.0},
+                         dists={"bline": 2.0, "bline fast": 3.0})
+        text, v = self.findings(root)
+        self.assertEqual(v["Force space beats direct compensation (bline < D, No PAG < D No PAG)"], "no")
+        self.assertEqual(v["No A is the worst structure"], "no")
+        self.assertEqual(v["HQ is the best structure"], "no")
+        self.assertEqual(v["bline+ beats bline"], "no")
+        self.assertEqual(v["bline fast is about 5 % worse in distance error"], "no")     # +50 %
+        self.assertIn("worst: D No PAG", text)
+
+    def test_ablation_findings_errors(self):
+        root = self.out("ablation_err")
+        self.write_suite(root, "final", {"bline": -100.0, "bline+": -90.0}, failed=("bline+",))
+        text, v = self.findings(root)                     # a failed variant is reported, not fatal
+        self.assertIn("failed: non-finite loss", text)
+        self.assertEqual(v["bline+ beats bline"], "-")
+        with open(os.path.join(root, "final", "summary.json"), "w", encoding="utf-8") as f:
+            f.write("{ truncated")
+        r = run_script(ABLATION_FINDINGS, root)
+        self.assertEqual(r.returncode, 1)
+        self.assertIn(os.path.join("final", "summary.json"), r.stderr)
+        self.assertNotIn("Traceback", r.stderr)
+        r = run_script(ABLATION_FINDINGS, os.path.join(root, "nowhere"))
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("nowhere", r.stderr)
 
     def test_ellipse_axes(self):
         a, b, angle = self.dr.ellipse_axes([[4.0, 0.0], [0.0, 1.0]])   # 2-sigma
