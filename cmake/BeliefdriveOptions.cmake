@@ -26,15 +26,27 @@ function(beliefdrive_add_module name)
   target_link_libraries(beliefdrive_${name} PUBLIC beliefdrive_options ${ARG_DEPS})
 endfunction()
 
-# beliefdrive_add_test(NAME SOURCES ... DEPS ... [LABELS ...]): a GoogleTest binary whose tests ctest discovers.
+# beliefdrive_add_test(NAME SOURCES ... DEPS ... [LABELS ...] [ONE_PROCESS COST c]): a GoogleTest binary
+# whose tests ctest discovers, one process per test. ONE_PROCESS registers the binary as one ctest
+# test instead (every GoogleTest case still runs and is reported by gtest): for the LibTorch binaries,
+# whose process start (loading and registering LibTorch: ~1 s in release, more under ASan) costs more
+# than most of their tests; COST orders it among the others (ctest starts higher costs first).
 function(beliefdrive_add_test name)
   if(NOT BELIEFDRIVE_BUILD_TESTS)
     return()
   endif()
-  cmake_parse_arguments(ARG "" "" "SOURCES;DEPS;LABELS" ${ARGN})
+  cmake_parse_arguments(ARG "ONE_PROCESS" "COST" "SOURCES;DEPS;LABELS" ${ARGN})
   add_executable(${name} ${ARG_SOURCES})
   target_link_libraries(${name} PRIVATE ${ARG_DEPS} GTest::gtest GTest::gtest_main)
-  if(ARG_LABELS)
+  if(ARG_ONE_PROCESS)
+    add_test(NAME ${name} COMMAND ${name} --gtest_brief=1)
+    if(ARG_COST)
+      set_tests_properties(${name} PROPERTIES COST ${ARG_COST})
+    endif()
+    if(ARG_LABELS)
+      set_tests_properties(${name} PROPERTIES LABELS "${ARG_LABELS}")
+    endif()
+  elseif(ARG_LABELS)
     gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST PROPERTIES LABELS "${ARG_LABELS}")
   else()
     gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST)

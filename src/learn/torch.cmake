@@ -16,7 +16,7 @@ set_source_files_properties(${CMAKE_CURRENT_LIST_DIR}/trainer.cc ${CMAKE_CURRENT
                             ${CMAKE_CURRENT_LIST_DIR}/distributed.cc ${CMAKE_CURRENT_LIST_DIR}/ablation.cc
                             PROPERTIES UNITY_GROUP learn_orchestration)
 set_target_properties(beliefdrive_learn PROPERTIES UNITY_BUILD ON UNITY_BUILD_MODE GROUP)
-beliefdrive_add_test(learn_test
+beliefdrive_add_test(learn_test ONE_PROCESS COST 300
   SOURCES ${CMAKE_CURRENT_LIST_DIR}/torch_model_test.cc ${CMAKE_CURRENT_LIST_DIR}/hybrid_model_test.cc
           ${CMAKE_CURRENT_LIST_DIR}/delay_training_test.cc ${CMAKE_CURRENT_LIST_DIR}/runtime_parity_test.cc
   DEPS beliefdrive_learn beliefdrive_runtime)
@@ -33,7 +33,7 @@ endif()
 # The report writer finds tools/plots/eval_boxplots.py here (BELIEFDRIVE_PLOT_SCRIPT overrides).
 target_compile_definitions(beliefdrive_learn PRIVATE BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 # Pipeline (batches, evaluation, reports) and ablation suites.
-beliefdrive_add_test(learn_pipeline_test
+beliefdrive_add_test(learn_pipeline_test ONE_PROCESS COST 150
   SOURCES ${CMAKE_CURRENT_LIST_DIR}/pipeline_test.cc ${CMAKE_CURRENT_LIST_DIR}/ablation_test.cc
   DEPS beliefdrive_learn)
 if(TARGET learn_pipeline_test)
