@@ -85,6 +85,7 @@ waypoints:
   - [-220.0, 210.0]
 acceptance_m: 3.0
 pass_radius_m: 10.0          # a waypoint missed by 3..10 m counts as passed (docs/drive.md); the last must be reached
+stall_skip_s: 20.0           # ... and one the vehicle stands near (within 10 m) for 20 s without getting closer is skipped
 time_limit_s: 1200.0
 loop:
   control_hz: 10.0

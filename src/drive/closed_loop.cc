@@ -61,13 +61,17 @@ double Median(std::vector<double> v) {
 
 }  // namespace
 
-WaypointTracker::WaypointTracker(std::vector<Eigen::Vector2d> waypoints, double acceptance_m, double pass_radius_m)
+WaypointTracker::WaypointTracker(std::vector<Eigen::Vector2d> waypoints, double acceptance_m, double pass_radius_m,
+                                 double stall_skip_s)
     : waypoints_(std::move(waypoints)), acceptance_m_(acceptance_m), pass_radius_m_(pass_radius_m),
-      closest_m_(std::numeric_limits<double>::infinity()) {}
+      stall_skip_s_(stall_skip_s), closest_m_(std::numeric_limits<double>::infinity()),
+      progress_m_(std::numeric_limits<double>::infinity()) {}
 
-WaypointTracker::Event WaypointTracker::Update(const Eigen::Vector2d& estimate) {
+WaypointTracker::Event WaypointTracker::Update(const Eigen::Vector2d& estimate, double t) {
   // Hysteresis of the passed rule [m]: the closest approach must lie this far behind.
   constexpr double kPassHysteresisM = 1.0;
+  // Progress towards a waypoint for the skip rule: the closest approach improving by this much [m].
+  constexpr double kProgressStepM = 0.5;
   Event event = Event::kNone;
   while (next_ < waypoints_.size()) {
     const double d = (estimate - waypoints_[next_]).norm();
@@ -76,13 +80,25 @@ WaypointTracker::Event WaypointTracker::Update(const Eigen::Vector2d& estimate) 
       ++reached_;
     } else {
       closest_m_ = std::min(closest_m_, d);
+      if (closest_m_ < progress_m_ - kProgressStepM) {
+        progress_m_ = closest_m_;
+        progress_t_ = t;
+      }
       const bool last = next_ + 1 == waypoints_.size();
-      if (last || pass_radius_m_ <= 0.0 || !(closest_m_ < pass_radius_m_ && d > closest_m_ + kPassHysteresisM)) break;
-      event = Event::kPassed;
-      ++passed_;
+      if (last || pass_radius_m_ <= 0.0 || !(closest_m_ < pass_radius_m_)) break;
+      if (d > closest_m_ + kPassHysteresisM) {
+        event = Event::kPassed;
+        ++passed_;
+      } else if (stall_skip_s_ > 0.0 && t - progress_t_ >= stall_skip_s_) {
+        event = Event::kSkipped;
+        ++skipped_;
+      } else {
+        break;
+      }
     }
     ++next_;
-    closest_m_ = std::numeric_limits<double>::infinity();
+    closest_m_ = progress_m_ = std::numeric_limits<double>::infinity();
+    progress_t_ = t;
   }
   return event;
 }
@@ -95,13 +111,13 @@ std::string DriveSummary::ToJson() const {
     zone_list += fmt::format("{}\n    {{\"name\": {}, \"mean_speed_mps\": {:.4f}, \"time_s\": {:.3f}}}",
                              zone_list.empty() ? "" : ",", JsonString(z.name), z.mean_speed_mps, z.time_s);
   return fmt::format(
-      "{{\n  \"scenario\": {},\n  \"controller\": {},\n  \"goal_reached\": {},\n  \"waypoints_reached\": {},\n  \"waypoints_passed\": {},\n  \"collisions\": {},\n"
+      "{{\n  \"scenario\": {},\n  \"controller\": {},\n  \"goal_reached\": {},\n  \"waypoints_reached\": {},\n  \"waypoints_passed\": {},\n  \"waypoints_skipped\": {},\n  \"collisions\": {},\n"
       "  \"rollovers\": {},\n  \"safe_stops\": {},\n  \"distance_m\": {:.3f},\n  \"duration_s\": {:.3f},\n"
       "  \"mean_speed_mps\": {:.4f},\n  \"median_speed_mps\": {:.4f},\n  \"max_speed_mps\": {:.4f},\n"
       "  \"limiter_fraction\": {:.4f},\n  \"max_abs_vy_mps\": {:.4f},\n  \"max_roll_rad\": {:.4f},\n"
       "  \"max_pitch_rad\": {:.4f},\n  \"mean_iteration_ms\": {:.3f},\n  \"open_mean_speed_mps\": {:.4f},\n"
       "  \"zones\": [{}{}],\n  \"termination\": {},\n  \"detail\": {},\n  \"seed\": {}\n}}\n",
-      JsonString(scenario), JsonString(controller), goal_reached, waypoints_reached, waypoints_passed, collisions,
+      JsonString(scenario), JsonString(controller), goal_reached, waypoints_reached, waypoints_passed, waypoints_skipped, collisions,
       rollovers, safe_stops,
       distance_m, duration_s, mean_speed_mps, median_speed_mps, max_speed_mps, limiter_fraction, max_abs_vy_mps,
       max_roll_rad, max_pitch_rad, mean_iteration_ms, open_mean_speed_mps, zone_list, zones.empty() ? "" : "\n  ",
@@ -165,7 +181,7 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
   vehicle::Controls<double> pending{0.0, 0.0, 0.0};
   int pending_step = -1;
   std::size_t next_waypoint = 0;
-  WaypointTracker tracker(waypoints, sc.acceptance_m, sc.pass_radius_m);
+  WaypointTracker tracker(waypoints, sc.acceptance_m, sc.pass_radius_m, sc.stall_skip_s);
   // legs_after[k]: route length from waypoint k to the last one [m] (the progress display).
   std::vector<double> legs_after(waypoints.size(), 0.0);
   for (std::size_t k = waypoints.size() - 1; k-- > 0;) legs_after[k] = legs_after[k + 1] + (waypoints[k + 1] - waypoints[k]).norm();
@@ -193,10 +209,11 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
     if (static_cast<int>(estimated_positions.size()) > latency_steps + 1) estimated_positions.pop_front();
 
     // Waypoints: reached within the acceptance radius of the estimate (or passed, pass_radius_m).
-    if (tracker.Update(est) != WaypointTracker::Event::kNone) goal_set = false;
+    if (tracker.Update(est, t) != WaypointTracker::Event::kNone) goal_set = false;
     next_waypoint = tracker.next();
     s.waypoints_reached = tracker.reached();
     s.waypoints_passed = tracker.passed();
+    s.waypoints_skipped = tracker.skipped();
     if (next_waypoint == waypoints.size()) {
       s.goal_reached = true;
       s.termination = "goal";

@@ -158,6 +158,43 @@ TEST(Drive, TheRiskAwareControllerSlowsInTheNarrowGap) {
   EXPECT_LT(sum.zones[1].mean_speed_mps, 0.8 * sum.zones[0].mean_speed_mps) << sum.ToJson();
 }
 
+// The vehicle drives along y = 0 towards a waypoint at (10, 5) that it cannot reach, stops at
+// x = 9 (closest approach ~5.1 m, inside the 8 m pass radius) and stands there: without the skip
+// rule the route never advances (standing still never passes it); with stall_skip_s = 10 it is
+// skipped 10 s after the closest approach last improved by 0.5 m, and the next waypoint is reached.
+TEST(WaypointTracker, AnUnreachableWaypointIsSkippedAfterTheStallTime) {
+  const std::vector<Eigen::Vector2d> route = {{10.0, 5.0}, {30.0, 0.0}};
+  auto drive = [&](double stall_skip_s, double* skipped_at) {
+    WaypointTracker tracker(route, 1.0, 8.0, stall_skip_s);
+    *skipped_at = -1.0;
+    double last_progress_t = -1.0, closest = 1e9, progress = 1e9;
+    for (int k = 0; k <= 60 * 50; ++k) {
+      const double t = k * 0.02;
+      const double x = std::min(t * 3.0, 9.0);  // 3 m/s until x = 9 at t = 3 s, then stopped
+      const Eigen::Vector2d p(x, 0.0);
+      closest = std::min(closest, (p - route[0]).norm());
+      if (closest < progress - 0.5) progress = closest, last_progress_t = t;
+      if (tracker.Update(p, t) == WaypointTracker::Event::kSkipped) {
+        *skipped_at = t;
+        EXPECT_GE(t - last_progress_t, stall_skip_s - 1e-9);
+        EXPECT_LT(t - last_progress_t, stall_skip_s + 0.021);
+      }
+    }
+    return tracker;
+  };
+  double at = 0.0;
+  const WaypointTracker without = drive(0.0, &at);
+  EXPECT_EQ(without.next(), 0u);
+  EXPECT_EQ(without.skipped(), 0);
+  EXPECT_LT(at, 0.0);
+  const WaypointTracker with = drive(10.0, &at);
+  EXPECT_EQ(with.skipped(), 1);
+  EXPECT_EQ(with.passed(), 0);
+  EXPECT_EQ(with.next(), 1u);  // on to the last waypoint
+  EXPECT_GT(at, 10.0);         // the approach improved until shortly before t = 3 s
+  EXPECT_LT(at, 13.1);
+}
+
 TEST(Scenario, ShippedScenariosLoadAndABadFieldIsNamed) {
   int shipped = 0;
   for (const auto& entry : std::filesystem::directory_iterator(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/scenarios")) {
@@ -190,6 +227,9 @@ TEST(Scenario, ShippedScenariosLoadAndABadFieldIsNamed) {
   };
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nacceptance_m: -1\n").find("acceptance_m"), std::string::npos);
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nacceptance_m: 3\npass_radius_m: 2\n").find("pass_radius_m"), std::string::npos);
+  EXPECT_NE(error_of("waypoints: [[10, 0]]\nstall_skip_s: 10\n").find("stall_skip_s: needs pass_radius_m"),
+            std::string::npos);
+  EXPECT_NE(error_of("waypoints: [[10, 0]]\npass_radius_m: 5\nstall_skip_s: -1\n").find("stall_skip_s"), std::string::npos);
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nperception: {range_m: 0}\n").find("perception.range_m"), std::string::npos);
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nloop: {compute_time: sometimes}\n").find("loop.compute_time"), std::string::npos);
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nwaypionts: 3\n").find("waypionts"), std::string::npos);

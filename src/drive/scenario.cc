@@ -110,6 +110,8 @@ bool Scenario::IsValid(std::string* error) const {
   if (!std::isfinite(waypoint_noise_m) || waypoint_noise_m < 0.0) return fail("waypoint_noise_m: must be finite and >= 0");
   if (!std::isfinite(pass_radius_m) || pass_radius_m < 0.0 || (pass_radius_m > 0.0 && pass_radius_m < acceptance_m))
     return fail("pass_radius_m: must be 0 (off) or finite and >= acceptance_m");
+  if (!std::isfinite(stall_skip_s) || stall_skip_s < 0.0) return fail("stall_skip_s: must be finite and >= 0");
+  if (stall_skip_s > 0.0 && pass_radius_m <= 0.0) return fail("stall_skip_s: needs pass_radius_m > 0");
   if (!std::isfinite(time_limit_s) || time_limit_s <= 0.0) return fail("time_limit_s: must be finite and > 0");
   if (!std::isfinite(control_hz) || control_hz <= 0.0 || control_hz > 50.0)
     return fail("control_hz: must be in (0, 50] (the 50 Hz state estimate)");
@@ -156,6 +158,7 @@ Scenario ParseScenario(const io::YamlNode& root, const std::string& source) {
   top.Get("acceptance_m", s.acceptance_m);
   top.Get("waypoint_noise_m", s.waypoint_noise_m);
   top.Get("pass_radius_m", s.pass_radius_m);
+  top.Get("stall_skip_s", s.stall_skip_s);
   top.Get("time_limit_s", s.time_limit_s);
   io::YamlMap loop = top.Section("loop");
   loop.Get("control_hz", s.control_hz);

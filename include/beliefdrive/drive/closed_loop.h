@@ -62,6 +62,11 @@ struct Scenario {
   /// GPS follower's "passed" rule), and the route goes on; 0: only reached waypoints count [m].
   /// The last waypoint must always be reached.
   double pass_radius_m = 0.0;
+  /// > 0 (with pass_radius_m): an intermediate waypoint within pass_radius_m whose closest approach
+  /// has not improved by 0.5 m for this long is skipped and the route goes on: a waypoint that
+  /// obstacles make unreachable (the controller stops as close as it can get, so the passed rule,
+  /// which needs the vehicle to move on, never fires). 0: never skipped [s of simulated time].
+  double stall_skip_s = 0.0;
   double waypoint_noise_m = 0.0; ///< std dev of the GPS error added to each waypoint [m] (degraded GPS)
   double time_limit_s = 60.0;
   double control_hz = 10.0;      ///< controller calls per second
@@ -101,6 +106,7 @@ struct DriveSummary {
   bool goal_reached = false;
   int waypoints_reached = 0;
   int waypoints_passed = 0;      ///< missed by more than acceptance_m but passed (pass_radius_m)
+  int waypoints_skipped = 0;     ///< unreachable: stood near for stall_skip_s (pass_radius_m)
   int collisions = 0, rollovers = 0, safe_stops = 0;
   double distance_m = 0.0, duration_s = 0.0;
   double mean_speed_mps = 0.0, median_speed_mps = 0.0, max_speed_mps = 0.0;
@@ -137,24 +143,29 @@ struct DriveResult {
 };
 
 /// Which waypoint the route is at, from the position estimate: reached within acceptance_m, or
-/// (pass_radius_m > 0, not the last) passed.
+/// (pass_radius_m > 0, not the last) passed, or (stall_skip_s > 0 too) skipped as unreachable.
 class WaypointTracker {
  public:
-  enum class Event { kNone, kReached, kPassed };
-  WaypointTracker(std::vector<Eigen::Vector2d> waypoints, double acceptance_m, double pass_radius_m);
-  /// Advances past every waypoint the estimate reaches or passes; returns the last event.
-  Event Update(const Eigen::Vector2d& estimate);
+  enum class Event { kNone, kReached, kPassed, kSkipped };
+  WaypointTracker(std::vector<Eigen::Vector2d> waypoints, double acceptance_m, double pass_radius_m,
+                  double stall_skip_s = 0.0);
+  /// Advances past every waypoint the estimate at time t [s] reaches, passes or skips; returns
+  /// the last event.
+  Event Update(const Eigen::Vector2d& estimate, double t = 0.0);
   std::size_t next() const { return next_; }  ///< index of the waypoint ahead; size() when done
   bool done() const { return next_ == waypoints_.size(); }
   int reached() const { return reached_; }
   int passed() const { return passed_; }
+  int skipped() const { return skipped_; }
 
  private:
   std::vector<Eigen::Vector2d> waypoints_;
-  double acceptance_m_, pass_radius_m_;
+  double acceptance_m_, pass_radius_m_, stall_skip_s_;
   std::size_t next_ = 0;
-  double closest_m_;  ///< closest approach to waypoint next_ so far
-  int reached_ = 0, passed_ = 0;
+  double closest_m_;        ///< closest approach to waypoint next_ so far [m]
+  double progress_m_;       ///< closest approach when it last improved by the progress step [m]
+  double progress_t_ = 0.0; ///< when it did [s]
+  int reached_ = 0, passed_ = 0, skipped_ = 0;
 };
 
 /// Progress: simulated time and the distance to go along the route (to the next waypoint, then
