@@ -1,6 +1,6 @@
 # The risk-aware belief RZR controller (docs/control.md lists every field and its meaning).
 # Paper: Colored MPPI, cost on unscented-transform sigma points (c = 2.0), CVaR at alpha = 1
-# (the maximum sigma point) per step, closed-loop covariance gains.
+# (the maximum sigma point) per step, closed-loop covariance gains, a slope-aware cost-to-go lattice.
 dynamics: belief
 mppi:
   samples: 2048
@@ -63,6 +63,8 @@ cost:
     lattice_resolution: 1.0
     risk_weight: 4.0
     unknown_cost: 2.0
+    slope_weight: 2.0     # per metre per radian of slope; steeper than max_slope [rad] is impassable:
+    max_slope: 0.45       # the lattice leads round a ditch, not into it (docs/closed-loop.md)
     eight_connected: true
   layers:
     body_lethal: lethal

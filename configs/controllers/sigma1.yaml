@@ -62,6 +62,8 @@ cost:
     lattice_resolution: 1.0
     risk_weight: 4.0
     unknown_cost: 2.0
+    slope_weight: 2.0     # per metre per radian of slope; steeper than max_slope [rad] is impassable:
+    max_slope: 0.45       # the lattice leads round a ditch, not into it (docs/closed-loop.md)
     eight_connected: true
   layers:
     body_lethal: lethal

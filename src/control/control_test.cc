@@ -752,6 +752,14 @@ TEST(Config, TheShippedControllersLoadAndBadFieldsAreNamed) {
   EXPECT_TRUE(!a.cost.unscented && a.cost.hazard_speed_rules.enabled);
   EXPECT_FALSE(LoadControllerConfig(shipped_dir + "no_gains.yaml").closed_loop.enabled);
   EXPECT_EQ(LoadControllerConfig(shipped_dir + "sigma1.yaml").cost.sigma_points.sigma_point_scale, 1.0);
+  // ... and share its slope-aware lattice, so that a comparison isolates what each one changes.
+  EXPECT_GT(def.cost.cost_to_go.max_slope, 0.0);
+  for (const char* name : {"baseline_speed_rules.yaml", "no_gains.yaml", "sigma1.yaml"}) {
+    const CostToGoOptions lattice = LoadControllerConfig(shipped_dir + name).cost.cost_to_go;
+    EXPECT_EQ(lattice.slope_weight, def.cost.cost_to_go.slope_weight) << name;
+    EXPECT_EQ(lattice.max_slope, def.cost.cost_to_go.max_slope) << name;
+    EXPECT_EQ(lattice.risk_weight, def.cost.cost_to_go.risk_weight) << name;
+  }
   auto error_of = [](const std::string& text) {
     try {
       ParseControllerConfig(text, "bad.yaml");
