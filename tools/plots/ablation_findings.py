@@ -11,8 +11,8 @@ it rests on, and whether they reproduce). --csv writes every variant as one row.
 only. Exit 1 with a message naming the file for a missing or malformed input, 2 for usage errors.
 
 "Better" is a lower test median of NLL + c_pi (the paper: "the reported statistics for all
-comparisons have the regularization loss for consistency"); the distance findings use the median
-final distance error [m].
+comparisons have the regularization loss for consistency"), by more than LOSS_TIE; the distance
+findings use the median final distance error [m], by more than DIST_TIE relative.
 """
 import argparse
 import csv
@@ -23,6 +23,10 @@ import sys
 
 SUITES = ["structure", "architecture", "init", "loss", "tau", "size", "final"]
 DIST_KEY = "median_final_distance_error_m"
+# Differences smaller than these are ties, not findings: median NLL + c_pi summed over the horizon,
+# and the relative difference of two distance errors.
+LOSS_TIE = 2.0
+DIST_TIE = 0.01
 
 
 class InputError(Exception):
@@ -127,6 +131,15 @@ def dist(suites, suite, label):
     return r["dist"]
 
 
+def lt(a, b):
+    """a is lower than b by more than a tie (median NLL + c_pi)."""
+    return a < b - LOSS_TIE
+
+
+def dist_lt(a, b):
+    return a < b * (1.0 - DIST_TIE)
+
+
 def ranked(suites, suite):
     """Labels of a suite that trained, best (lowest median loss) first."""
     rows = [r for r in suites.get(suite, {}).values() if not r["error"] and not math.isnan(r["median_loss"])]
@@ -138,7 +151,7 @@ def ranked(suites, suite):
 def f_force_space(s):
     a, b = loss(s, "structure", "bline"), loss(s, "structure", "D")
     c, d = loss(s, "structure", "No PAG"), loss(s, "structure", "D No PAG")
-    return a < b and c < d, f"bline {a:.1f} vs D {b:.1f}; No PAG {c:.1f} vs D No PAG {d:.1f}"
+    return lt(a, b) and lt(c, d), f"bline {a:.1f} vs D {b:.1f}; No PAG {c:.1f} vs D No PAG {d:.1f}"
 
 
 def f_no_a_worst(s):
@@ -149,7 +162,7 @@ def f_no_a_worst(s):
 
 def f_no_ag_vs_no_a(s):
     a, b = loss(s, "structure", "No AG"), loss(s, "structure", "No A")
-    return a < b, f"No AG {a:.1f} vs No A {b:.1f}"
+    return lt(a, b), f"No AG {a:.1f} vs No A {b:.1f}"
 
 
 def f_hq_best(s):
@@ -160,23 +173,23 @@ def f_hq_best(s):
 
 def f_c_worse(s):
     a, b = loss(s, "structure", "C"), loss(s, "structure", "bline")
-    return a > b, f"C {a:.1f} vs bline {b:.1f}"
+    return lt(b, a), f"C {a:.1f} vs bline {b:.1f}"
 
 
 def f_mean_net(s):
     b, f, l = loss(s, "architecture", "bline"), loss(s, "architecture", "M FNN"), loss(s, "architecture", "M LSTM")
-    return b < f and b < l, f"bline {b:.1f}, M FNN {f:.1f}, M LSTM {l:.1f}"
+    return lt(b, f) and lt(b, l), f"bline {b:.1f}, M FNN {f:.1f}, M LSTM {l:.1f}"
 
 
 def f_diag_p0(s):
     dp, np_, dm, nm = (loss(s, "init", k) for k in ("D Pred", "ND Pred", "D Meta", "ND Meta"))
-    return dp < np_ and dm < nm, f"D Pred {dp:.1f} vs ND Pred {np_:.1f}; D Meta {dm:.1f} vs ND Meta {nm:.1f}"
+    return lt(dp, np_) and lt(dm, nm), f"D Pred {dp:.1f} vs ND Pred {np_:.1f}; D Meta {dm:.1f} vs ND Meta {nm:.1f}"
 
 
 def f_pred_meta(s):
     p = min(loss(s, "init", "D Pred"), loss(s, "init", "ND Pred"))
     m = min(loss(s, "init", "D Meta"), loss(s, "init", "ND Meta"))
-    return p < m, f"best Pred {p:.1f} vs best Meta {m:.1f}"
+    return lt(p, m), f"best Pred {p:.1f} vs best Meta {m:.1f}"
 
 
 def f_ta_best(s):
@@ -187,28 +200,28 @@ def f_ta_best(s):
 
 def f_tau_init(s):
     a, b = loss(s, "tau", "0.0"), loss(s, "tau", "None")
-    return a < b, f"tau 0.0 {a:.1f} vs None {b:.1f}"
+    return lt(a, b), f"tau 0.0 {a:.1f} vs None {b:.1f}"
 
 
 def f_tau_distance(s):
     a, b = dist(s, "tau", "1.0"), dist(s, "tau", "None")
-    return a < b, f"tau 1.0 {a:.2f} m vs None {b:.2f} m ({(a / b - 1) * 100:+.0f} %; paper -20 %)"
+    return dist_lt(a, b), f"tau 1.0 {a:.2f} m vs None {b:.2f} m ({(a / b - 1) * 100:+.0f} %; paper -20 %)"
 
 
 def f_hidden(s):
     small, big = loss(s, "size", "hidden 2"), loss(s, "size", "hidden 32")
-    return big < small, f"hidden 2 {small:.1f}, bline (4) {loss(s, 'size', 'bline'):.1f}, 8 {loss(s, 'size', 'hidden 8'):.1f}, " \
+    return lt(big, small), f"hidden 2 {small:.1f}, bline (4) {loss(s, 'size', 'bline'):.1f}, 8 {loss(s, 'size', 'hidden 8'):.1f}, " \
                         f"16 {loss(s, 'size', 'hidden 16'):.1f}, 32 {big:.1f}"
 
 
 def f_bline_plus(s):
     a, b = loss(s, "final", "bline+"), loss(s, "final", "bline")
-    return a < b, f"bline+ {a:.1f} vs bline {b:.1f}"
+    return lt(a, b), f"bline+ {a:.1f} vs bline {b:.1f}"
 
 
 def f_bline_minus(s):
     a, b = loss(s, "final", "bline-"), loss(s, "final", "bline")
-    return a >= b, f"bline- {a:.1f} vs bline {b:.1f}"
+    return not lt(a, b), f"bline- {a:.1f} vs bline {b:.1f}"
 
 
 def f_bline_fast(s):
@@ -219,7 +232,7 @@ def f_bline_fast(s):
 
 def f_networks(s):
     b, p, c = loss(s, "final", "bline"), loss(s, "final", "parametric"), loss(s, "final", "constant velocity")
-    return b < p < c, f"bline {b:.1f} < parametric {p:.1f} < constant velocity {c:.1f}"
+    return lt(b, p) and lt(p, c), f"bline {b:.1f} < parametric {p:.1f} < constant velocity {c:.1f}"
 
 
 FINDINGS = [
@@ -236,7 +249,7 @@ FINDINGS = [
     ("A longer history (tau 1.0) lowers the distance error against None", f_tau_distance),
     ("A larger predictor hidden size helps (32 < 2)", f_hidden),
     ("bline+ beats bline", f_bline_plus),
-    ("bline- is slightly worse than bline", f_bline_minus),
+    ("bline- is worse than bline (the paper: slightly)", f_bline_minus),
     ("bline fast is about 5 % worse in distance error", f_bline_fast),
     ("Networks help: bline < parametric < constant velocity", f_networks),
 ]

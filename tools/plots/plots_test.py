@@ -360,6 +360,7 @@ class PlotsTest(unittest.TestCase):
         self.assertEqual(v["Force space beats direct compensation (bline < D, No PAG < D No PAG)"], "yes")
         self.assertEqual(v["No A is the worst structure"], "yes")
         self.assertEqual(v["HQ is the best structure"], "yes")
+        self.assertEqual(v["A combined network (C) is worse than bline"], "yes")
         self.assertEqual(v["bline+ beats bline"], "yes")
         self.assertEqual(v["bline fast is about 5 % worse in distance error"], "yes")    # +5 %
         self.assertEqual(v["Networks help: bline < parametric < constant velocity"], "yes")
@@ -371,7 +372,7 @@ class PlotsTest(unittest.TestCase):
 
         # The same suites with the orderings reversed: the verdicts follow.
         root = self.out("ablation_b")
-        structure.update({"D": -130.0, "No A": 0.0, "HQ": -60.0})
+        structure.update({"D": -130.0, "No A": 0.0, "HQ": -60.0, "C": -99.0})  # C within a tie of bline
         self.write_suite(root, "structure", structure)
         self.write_suite(root, "final", {"bline": -100.0, "bline+": -90.0, "bline-": -98.0, "bline fast": -90.0,
                                          "parametric": 0.0, "constant velocity": 500.0},
@@ -383,6 +384,7 @@ class PlotsTest(unittest.TestCase):
         self.assertEqual(v["bline+ beats bline"], "no")
         self.assertEqual(v["bline fast is about 5 % worse in distance error"], "no")     # +50 %
         self.assertIn("worst: D No PAG", text)
+        self.assertEqual(v["A combined network (C) is worse than bline"], "no")
 
     def test_ablation_findings_errors(self):
         root = self.out("ablation_err")
