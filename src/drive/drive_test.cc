@@ -267,6 +267,31 @@ TEST(Scenario, AProceduralCourseIsDrawnFromTheSeed) {
     EXPECT_LE(w.cwiseAbs().maxCoeff(), 0.5 * ra.world.size_m - 20.0 + 1e-9);
     previous = w;
   }
+  // Every course turns at most max_turn_rad at each waypoint, also where the walk nears the edge of
+  // the world (seeds 101, 202 and 303 did, and had drawn hairpins of 1.7-2.4 rad there).
+  for (uint64_t seed = 1; seed <= 400; ++seed) {
+    Scenario c = base;
+    c.seed = seed;
+    const Scenario r = ResolveScenario(c);
+    double heading = r.start.z();
+    Eigen::Vector2d from = r.start.head<2>();
+    for (const Eigen::Vector2d& w : r.waypoints) {
+      const double h = std::atan2(w.y() - from.y(), w.x() - from.x());
+      EXPECT_LE(std::abs(std::remainder(h - heading, 2.0 * M_PI)), base.procedural->max_turn_rad + 1e-9) << "seed " << seed;
+      EXPECT_LE(w.cwiseAbs().maxCoeff(), 0.5 * r.world.size_m - 20.0 + 1e-9) << "seed " << seed;
+      heading = h;
+      from = w;
+    }
+  }
+  // A world too small for the legs is refused, naming what to change.
+  Scenario tiny = base;
+  tiny.world.size_m = 60.0;
+  try {
+    ResolveScenario(tiny);
+    ADD_FAILURE() << "no error";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("procedural: no route"), std::string::npos) << e.what();
+  }
   // The route is kept clear of the world's random objects: a corridor through start and waypoints.
   ASSERT_EQ(ra.world.features.corridors.size(), 1u);
   EXPECT_EQ(ra.world.features.corridors[0].points.size(), 6u);

@@ -1,5 +1,6 @@
 // Scenario files (configs/scenarios/*.yaml; docs/drive.md lists the fields).
 #include <cmath>
+#include <functional>
 #include <stdexcept>
 
 #include <fmt/format.h>
@@ -232,26 +233,33 @@ Scenario ResolveScenario(const Scenario& in) {
     // world so that the perceived map around each waypoint is in the world.
     math::Rng rng(s.seed, kCourseRouteStream);
     const double margin = std::min(20.0, 0.2 * s.world.size_m), half = 0.5 * s.world.size_m - margin;
-    Eigen::Vector2d p = s.start.head<2>();
-    double heading = s.start.z();
-    s.waypoints.clear();
-    for (int k = 0; k < c.waypoints; ++k) {
-      Eigen::Vector2d q = p;
-      for (int attempt = 0; attempt < 200; ++attempt) {
-        const double h = heading + (attempt < 100 ? rng.Uniform(-c.max_turn_rad, c.max_turn_rad) : rng.Uniform(-3.14159, 3.14159));
+    const auto inside = [&](const Eigen::Vector2d& v) { return std::abs(v.x()) <= half && std::abs(v.y()) <= half; };
+    // Depth-first over the legs, kCandidates draws each, backtracking when a leg leaves no room for
+    // the rest of the route: every turn stays within max_turn_rad (a walk that only looks at the
+    // next leg runs into a corner of the world about every other seed and needs a hairpin there).
+    constexpr int kCandidates = 12;
+    constexpr int kMaxDraws = 20000;
+    int draws = 0;
+    std::vector<Eigen::Vector2d> route;
+    const std::function<bool(const Eigen::Vector2d&, double)> extend = [&](const Eigen::Vector2d& from, double h0) {
+      if (static_cast<int>(route.size()) == c.waypoints) return true;
+      for (int i = 0; i < kCandidates && draws < kMaxDraws; ++i, ++draws) {
+        const double h = h0 + rng.Uniform(-c.max_turn_rad, c.max_turn_rad);
         const double leg = rng.Uniform(c.leg_min_m, c.leg_max_m);
-        q = p + leg * Eigen::Vector2d(std::cos(h), std::sin(h));
-        if (std::abs(q.x()) <= half && std::abs(q.y()) <= half) {
-          heading = h;
-          break;
-        }
-        q = p;
+        const Eigen::Vector2d v = from + leg * Eigen::Vector2d(std::cos(h), std::sin(h));
+        if (!inside(v)) continue;
+        route.push_back(v);
+        if (extend(v, h)) return true;
+        route.pop_back();
       }
-      if (q == p) throw std::invalid_argument("procedural: no room for leg " + std::to_string(k) + " in a " +
-                                              std::to_string(s.world.size_m) + " m world (shorter legs or a larger world)");
-      s.waypoints.push_back(q);
-      p = q;
-    }
+      return false;
+    };
+    if (!extend(s.start.head<2>(), s.start.z()))
+      throw std::invalid_argument("procedural: no route of " + std::to_string(c.waypoints) + " legs of " +
+                                  fmt::format("{}-{} m turning at most {} rad fits a {} m world", c.leg_min_m, c.leg_max_m,
+                                              c.max_turn_rad, s.world.size_m) +
+                                  " (shorter legs, larger turns or a larger world)");
+    s.waypoints = route;
     if (s.keep_route_clear_m == 0.0) s.keep_route_clear_m = 3.0;
     s.name = s.name + "_" + sim::WorldTypeName(s.world.type) + "_seed" + std::to_string(s.seed);
   }
