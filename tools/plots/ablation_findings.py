@@ -16,10 +16,11 @@ findings use the median final distance error [m], by more than DIST_TIE relative
 """
 import argparse
 import csv
-import json
 import math
 import os
 import sys
+
+from plot_io import InputError, read_json
 
 SUITES = ["structure", "architecture", "init", "loss", "tau", "size", "final"]
 DIST_KEY = "median_final_distance_error_m"
@@ -27,20 +28,6 @@ DIST_KEY = "median_final_distance_error_m"
 # and the relative difference of two distance errors.
 LOSS_TIE = 2.0
 DIST_TIE = 0.01
-
-
-class InputError(Exception):
-    pass
-
-
-def read_json(path):
-    try:
-        with open(path, encoding="utf-8") as f:
-            return json.load(f)
-    except FileNotFoundError:
-        raise InputError(f"{path}: not found")
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise InputError(f"{path}: not valid JSON ({e})")
 
 
 def number(value):
