@@ -1,6 +1,7 @@
 // Scenario files (configs/scenarios/*.yaml; docs/drive.md lists the fields).
 #include <cmath>
 #include <functional>
+#include <utility>
 #include <stdexcept>
 
 #include <fmt/format.h>
@@ -229,8 +230,8 @@ Scenario ResolveScenario(const Scenario& in) {
     math::Rng type_rng(s.seed, kCourseTypeStream);
     s.world.type = c.types[static_cast<std::size_t>(type_rng.Int(0, static_cast<int>(c.types.size()) - 1))];
     s.world.seed = math::StreamSeed(s.seed, kCourseWorldStream);
-    // A random walk of legs from the start, turning at most max_turn_rad, kept a margin inside the
-    // world so that the perceived map around each waypoint is in the world.
+    // Legs from the start, each turning at most max_turn_rad, kept a margin inside the world so
+    // that the perceived map around each waypoint is in the world.
     math::Rng rng(s.seed, kCourseRouteStream);
     const double margin = std::min(20.0, 0.2 * s.world.size_m), half = 0.5 * s.world.size_m - margin;
     const auto inside = [&](const Eigen::Vector2d& v) { return std::abs(v.x()) <= half && std::abs(v.y()) <= half; };
@@ -255,11 +256,11 @@ Scenario ResolveScenario(const Scenario& in) {
       return false;
     };
     if (!extend(s.start.head<2>(), s.start.z()))
-      throw std::invalid_argument("procedural: no route of " + std::to_string(c.waypoints) + " legs of " +
-                                  fmt::format("{}-{} m turning at most {} rad fits a {} m world", c.leg_min_m, c.leg_max_m,
-                                              c.max_turn_rad, s.world.size_m) +
-                                  " (shorter legs, larger turns or a larger world)");
-    s.waypoints = route;
+      throw std::invalid_argument(fmt::format(
+          "procedural: no route of {} legs of {}-{} m turning at most {} rad fits a {} m world (shorter legs, larger "
+          "turns or a larger world)",
+          c.waypoints, c.leg_min_m, c.leg_max_m, c.max_turn_rad, s.world.size_m));
+    s.waypoints = std::move(route);
     if (s.keep_route_clear_m == 0.0) s.keep_route_clear_m = 3.0;
     s.name = s.name + "_" + sim::WorldTypeName(s.world.type) + "_seed" + std::to_string(s.seed);
   }

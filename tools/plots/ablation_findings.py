@@ -104,18 +104,20 @@ def suite_table(name, rows, header):
 
 # ---------------------------------------------------------------- findings
 
-def loss(suites, suite, label):
+def metric(suites, suite, label, key):
+    """One trained variant's value of key ("median_loss" or "dist"); KeyError when it is missing."""
     r = suites.get(suite, {}).get(label)
-    if r is None or r["error"] or math.isnan(r["median_loss"]):
+    if r is None or r["error"] or math.isnan(r[key]):
         raise KeyError(f"{suite}/{label}")
-    return r["median_loss"]
+    return r[key]
+
+
+def loss(suites, suite, label):
+    return metric(suites, suite, label, "median_loss")
 
 
 def dist(suites, suite, label):
-    r = suites.get(suite, {}).get(label)
-    if r is None or r["error"] or math.isnan(r["dist"]):
-        raise KeyError(f"{suite}/{label}")
-    return r["dist"]
+    return metric(suites, suite, label, "dist")
 
 
 def lt(a, b):
