@@ -65,6 +65,7 @@ cost:
     unknown_cost: 2.0
     slope_weight: 2.0     # per metre per radian of slope; steeper than max_slope [rad] is impassable:
     max_slope: 0.45       # the lattice leads round a ditch, not into it (docs/closed-loop.md)
+    heading_weight: 6.0   # [m] the cost of facing away from the lattice descent (x (1 - cos)): about pi R / 2
     eight_connected: true
   layers:
     body_lethal: lethal

@@ -175,6 +175,7 @@ ControllerConfig ParseControllerConfig(const io::YamlNode& root, const std::stri
   ctg.Get("unknown_cost", o.cost_to_go.unknown_cost);
   ctg.Get("slope_weight", o.cost_to_go.slope_weight);
   ctg.Get("max_slope", o.cost_to_go.max_slope);
+  ctg.Get("heading_weight", o.cost_to_go.heading_weight);
   ctg.Get("eight_connected", o.cost_to_go.eight_connected);
   ctg.Finish();
   io::YamlMap layers = co.Section("layers");

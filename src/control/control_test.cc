@@ -640,6 +640,33 @@ TEST(CostToGoTerminal, IsTheBestTimePointOfTheMean) {
   EXPECT_NEAR(cost.TerminalCost(r, 0), w * 20.0, w * 0.6) << "straight-line lattice cost on open ground";
 }
 
+// The heading term (cost_to_go.heading_weight): standing still facing away from the goal costs
+// 2 heading_weight more (times w) than facing it; a plan that turns towards the goal pays less at
+// its end; with the weight 0 the heading changes nothing.
+TEST(CostToGoTerminal, TheHeadingTermChargesFacingAwayFromTheRoute) {
+  const vehicle::Params<double> p = vehicle::DefaultParams();
+  const terrain::GridMap map = OpenMap();
+  for (const double heading_weight : {0.0, 6.0}) {
+    RzrCostOptions o;
+    o.cost_to_go.heading_weight = heading_weight;
+    RzrCost cost(p, 0.02, o);
+    cost.SetMap(map);
+    cost.SetGoal({40.5, 0.5});  // node centres of the 1 m lattice: x = 69.5 - a, y = 19.5 - b
+    vehicle::State<double> towards{}, away{}, turned{};
+    towards[vehicle::kPx] = away[vehicle::kPx] = turned[vehicle::kPx] = 10.5;  // on the goal's row of nodes
+    towards[vehicle::kPy] = away[vehicle::kPy] = turned[vehicle::kPy] = 0.5;
+    away[vehicle::kYaw] = std::numbers::pi;
+    turned[vehicle::kYaw] = std::numbers::pi / 2;
+    const double w = o.cost_to_go_weight;
+    const double facing = cost.TerminalCost(OneStep(towards, towards), 0);
+    const double facing_away = cost.TerminalCost(OneStep(away, away), 0);
+    EXPECT_NEAR(facing, w * cost.cost_to_go().At(10.5, 0.5), 1e-3 * w) << heading_weight;
+    EXPECT_NEAR(facing_away - facing, w * 2.0 * heading_weight, 1e-3 * w) << heading_weight;
+    // Standing facing away, then turned by 90 degrees: the best time point is the turned one.
+    EXPECT_NEAR(cost.TerminalCost(OneStep(away, turned), 0) - facing, w * heading_weight, 1e-3 * w) << heading_weight;
+  }
+}
+
 TEST(CostKernel, EveryIsaAndThreadCountMatchTheScalarTerms) {
   const runtime::BeliefModel model = runtime::BeliefModel::Load(ModelPath("bline.bdm"));
   const terrain::GridMap scene = BenchmarkScene(4);
@@ -754,11 +781,13 @@ TEST(Config, TheShippedControllersLoadAndBadFieldsAreNamed) {
   EXPECT_EQ(LoadControllerConfig(shipped_dir + "sigma1.yaml").cost.sigma_points.sigma_point_scale, 1.0);
   // ... and share its slope-aware lattice, so that a comparison isolates what each one changes.
   EXPECT_GT(def.cost.cost_to_go.max_slope, 0.0);
+  EXPECT_GT(def.cost.cost_to_go.heading_weight, 0.0);
   for (const char* name : {"baseline_speed_rules.yaml", "no_gains.yaml", "sigma1.yaml"}) {
     const CostToGoOptions lattice = LoadControllerConfig(shipped_dir + name).cost.cost_to_go;
     EXPECT_EQ(lattice.slope_weight, def.cost.cost_to_go.slope_weight) << name;
     EXPECT_EQ(lattice.max_slope, def.cost.cost_to_go.max_slope) << name;
     EXPECT_EQ(lattice.risk_weight, def.cost.cost_to_go.risk_weight) << name;
+    EXPECT_EQ(lattice.heading_weight, def.cost.cost_to_go.heading_weight) << name;
   }
   auto error_of = [](const std::string& text) {
     try {
@@ -771,6 +800,7 @@ TEST(Config, TheShippedControllersLoadAndBadFieldsAreNamed) {
   EXPECT_NE(error_of("mppi:\n  lambda: -1\n").find("mppi.lambda"), std::string::npos);
   EXPECT_NE(error_of("cost:\n  risk:\n    measure: cvarr\n").find("cost.risk.measure"), std::string::npos);
   EXPECT_NE(error_of("cost:\n  terms:\n    slip: {min: 2, max: 1}\n").find("cost.slip.max"), std::string::npos);
+  EXPECT_NE(error_of("cost:\n  cost_to_go:\n    heading_weight: -1\n").find("cost.cost_to_go.heading_weight"), std::string::npos);
   EXPECT_NE(error_of("sampling:\n  std_dev: [0.1, -0.2, 0.3]\n").find("std_dev[1]"), std::string::npos);
   EXPECT_NE(error_of("mppi:\n  lamda: 2\n").find("lamda"), std::string::npos);
   EXPECT_NE(error_of("cost:\n  sigma_point_scale: 0\n").find("sigma_point_scale"), std::string::npos);

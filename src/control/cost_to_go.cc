@@ -51,6 +51,7 @@ bool CostToGoOptions::IsValid(std::string* error) const {
   if (!std::isfinite(risk_weight) || !(risk_weight >= 0.0)) return fail("risk_weight", ">= 0", risk_weight);
   if (!std::isfinite(unknown_cost) || !(unknown_cost >= 0.0)) return fail("unknown_cost", ">= 0", unknown_cost);
   if (!std::isfinite(slope_weight) || !(slope_weight >= 0.0)) return fail("slope_weight", ">= 0", slope_weight);
+  if (!std::isfinite(heading_weight) || !(heading_weight >= 0.0)) return fail("heading_weight", ">= 0", heading_weight);
   if (!std::isfinite(max_slope) || !(max_slope >= 0.0) || max_slope > 1.5707963267948966)
     return fail("max_slope", "in [0, pi/2]", max_slope);
   return true;
@@ -185,10 +186,33 @@ void CostToGo::Build(const terrain::GridMap& map, const Eigen::Vector2d& goal, c
     }
   }
 
+  // --- gradient of V per node (the heading term) ------------------------------------------------
+  // Node a grows towards -x and b towards -y, so dV/dx = (V(a-1) - V(a+1)) / (2 spacing).
+  std::vector<float> grad_x(n, 0.0f), grad_y(n, 0.0f);
+  auto derivative = [&](std::size_t k, int index, int count, std::ptrdiff_t step) {
+    const double here = dist[k];
+    const bool lower = index > 0 && std::isfinite(dist[k - static_cast<std::size_t>(step)]);   // towards +axis
+    const bool upper = index + 1 < count && std::isfinite(dist[k + static_cast<std::size_t>(step)]);  // towards -axis
+    if (lower && upper) return (dist[k - static_cast<std::size_t>(step)] - dist[k + static_cast<std::size_t>(step)]) / (2.0 * spacing);
+    if (lower) return (dist[k - static_cast<std::size_t>(step)] - here) / spacing;
+    if (upper) return (here - dist[k + static_cast<std::size_t>(step)]) / spacing;
+    return 0.0;
+  };
+  for (int b = 0; b < ny; ++b)
+    for (int a = 0; a < nx; ++a) {
+      const std::size_t k = static_cast<std::size_t>(a + b * nx);
+      if (!std::isfinite(dist[k])) continue;
+      grad_x[k] = static_cast<float>(derivative(k, a, nx, 1));
+      grad_y[k] = static_cast<float>(derivative(k, b, ny, nx));
+    }
+
   // --- commit (nothing above touched the members: a throw keeps the previous lattice) -----------
   std::vector<float> values(n);
   for (std::size_t k = 0; k < n; ++k) values[k] = ToFloat(dist[k]);
   values_ = std::move(values);
+  grad_x_ = std::move(grad_x);
+  grad_y_ = std::move(grad_y);
+  heading_weight_ = options.heading_weight;
   node_cost_ = std::move(cost);
   blocked_ = std::move(blocked);
   nodes_x_ = nx;
@@ -224,6 +248,48 @@ float CostToGo::At(double x, double y) const noexcept {
   const int a = std::min(static_cast<int>(std::clamp(u, 0.0, u_max) + 0.5), nodes_x_ - 1);
   const int b = std::min(static_cast<int>(std::clamp(v, 0.0, v_max) + 0.5), nodes_y_ - 1);
   return ToFloat(static_cast<double>(value(a, b)) + std::hypot((u - a) * spacing_, (v - b) * spacing_));
+}
+
+Eigen::Vector2f CostToGo::Gradient(double x, double y) const noexcept {
+  if (values_.empty() || !std::isfinite(x) || !std::isfinite(y)) return Eigen::Vector2f::Zero();
+  const double tx = top_x_ - x, ty = top_y_ - y;
+  auto finite = [&](int a, int b) { return std::isfinite(values_[static_cast<std::size_t>(a + b * nodes_x_)]); };
+  auto grad = [&](int a, int b) {
+    const std::size_t k = static_cast<std::size_t>(a + b * nodes_x_);
+    return Eigen::Vector2d(grad_x_[k], grad_y_[k]);
+  };
+  // The same stencil and fallbacks as At.
+  const double u = tx / spacing_ - 0.5, v = ty / spacing_ - 0.5;
+  const double u_max = nodes_x_ - 1, v_max = nodes_y_ - 1;
+  if (u >= 0.0 && u <= u_max && v >= 0.0 && v <= v_max) {
+    const int a0 = std::min(static_cast<int>(u), std::max(nodes_x_ - 2, 0));
+    const int b0 = std::min(static_cast<int>(v), std::max(nodes_y_ - 2, 0));
+    const int a1 = std::min(a0 + 1, nodes_x_ - 1), b1 = std::min(b0 + 1, nodes_y_ - 1);
+    if (finite(a0, b0) && finite(a1, b0) && finite(a0, b1) && finite(a1, b1)) {
+      const double fu = u - a0, fv = v - b0;
+      return ((1.0 - fv) * ((1.0 - fu) * grad(a0, b0) + fu * grad(a1, b0)) + fv * ((1.0 - fu) * grad(a0, b1) + fu * grad(a1, b1)))
+          .cast<float>();
+    }
+    return grad(std::min(static_cast<int>(u + 0.5), nodes_x_ - 1), std::min(static_cast<int>(v + 0.5), nodes_y_ - 1))
+        .cast<float>();
+  }
+  // Outside: V = V(node) + |p - node|, whose gradient is the unit vector from the node to p.
+  const int a = std::min(static_cast<int>(std::clamp(u, 0.0, u_max) + 0.5), nodes_x_ - 1);
+  const int b = std::min(static_cast<int>(std::clamp(v, 0.0, v_max) + 0.5), nodes_y_ - 1);
+  const Eigen::Vector2d away(x - (top_x_ - (a + 0.5) * spacing_), y - (top_y_ - (b + 0.5) * spacing_));
+  const double norm = away.norm();
+  if (norm > 0.0) return (away / norm).cast<float>();
+  return grad(a, b).cast<float>();
+}
+
+float CostToGo::HeadingCost(double x, double y, double yaw) const noexcept {
+  if (heading_weight_ == 0.0 || !std::isfinite(yaw)) return 0.0f;
+  const Eigen::Vector2f g = Gradient(x, y);
+  const float norm = g.norm();
+  if (!(norm > 0.0f) || !std::isfinite(norm)) return 0.0f;
+  // 1 - cos(yaw - descent) = 1 + (g . heading) / |g|.
+  const float along = (g.x() * static_cast<float>(std::cos(yaw)) + g.y() * static_cast<float>(std::sin(yaw))) / norm;
+  return static_cast<float>(heading_weight_) * std::min(norm, 1.0f) * (1.0f + along);
 }
 
 }  // namespace beliefdrive::control

@@ -507,6 +507,87 @@ TEST(CostToGo, AtOnCoarseLatticeWithPartialBlocks) {
   EXPECT_NEAR(V(ctg, 2, 1), 2.0 * (2.0 + kSqrt2 - 1.0), 1e-5);  // octile (2, 1) x 2 m
 }
 
+// --- 6b. Gradient and heading term -------------------------------------------------------------------
+
+// grad V against central differences of At over one node spacing: at node centres At returns the
+// node values, so the difference is the definition's own stencil computed through the public query.
+TEST(CostToGo, GradientIsTheCentralDifferenceOfTheLattice) {
+  GridMap map = OpenMap(24, 20, 1.0);  // top = (12, 10); node (a, b) at (11.5 - a, 9.5 - b)
+  for (int j = 0; j < 20; ++j)
+    if (j < 12 || j > 14) map.At(tl::kLethal, Index(9, j)) = 1.0f;  // a wall across x with a gap
+  for (int i = 14; i < 20; ++i)
+    for (int j = 3; j < 8; ++j) map.At(tl::kRisk, Index(i, j)) = 0.6f;
+  const Eigen::Vector2d goal = map.PositionOf(Index(3, 4));
+  CostToGo ctg;
+  ctg.Build(map, goal, Options(1.0, true));
+  const double s = ctg.spacing();
+  int central = 0, one_sided = 0;
+  for (int b = 0; b < ctg.nodes_y(); ++b)
+    for (int a = 0; a < ctg.nodes_x(); ++a) {
+      if (!std::isfinite(V(ctg, a, b))) continue;
+      const double x = 12.0 - (a + 0.5) * s, y = 10.0 - (b + 0.5) * s;
+      auto derivative = [&](double plus, double minus, double here) {  // the values at +s, -s and 0
+        if (std::isfinite(plus) && std::isfinite(minus)) return (plus - minus) / (2.0 * s);
+        if (std::isfinite(plus)) return (plus - here) / s;
+        if (std::isfinite(minus)) return (here - minus) / s;
+        return 0.0;
+      };
+      // Off the lattice (past the border nodes) At extends by distance; the gradient's stencil
+      // only uses nodes, so treat those neighbours as missing.
+      const double here = ctg.At(x, y);
+      const double xp = a > 0 ? ctg.At(x + s, y) : kInf, xm = a + 1 < ctg.nodes_x() ? ctg.At(x - s, y) : kInf;
+      const double yp = b > 0 ? ctg.At(x, y + s) : kInf, ym = b + 1 < ctg.nodes_y() ? ctg.At(x, y - s) : kInf;
+      const Eigen::Vector2f g = ctg.Gradient(x, y);
+      EXPECT_NEAR(g.x(), derivative(xp, xm, here), 1e-4) << a << "," << b;
+      EXPECT_NEAR(g.y(), derivative(yp, ym, here), 1e-4) << a << "," << b;
+      (std::isfinite(xp) && std::isfinite(xm) ? central : one_sided) += 1;
+    }
+  EXPECT_GT(central, 300);
+  EXPECT_GT(one_sided, 20);  // beside the wall and on the border
+  // Between nodes: bilinear in the node gradients (u = 4.25, v = 6.5 from the corner).
+  const Eigen::Vector2f g00 = ctg.Gradient(11.5 - 4, 9.5 - 6), g10 = ctg.Gradient(11.5 - 5, 9.5 - 6);
+  const Eigen::Vector2f g01 = ctg.Gradient(11.5 - 4, 9.5 - 7), g11 = ctg.Gradient(11.5 - 5, 9.5 - 7);
+  const Eigen::Vector2f mid = 0.5f * (0.75f * g00 + 0.25f * g10) + 0.5f * (0.75f * g01 + 0.25f * g11);
+  EXPECT_NEAR((ctg.Gradient(11.5 - 4.25, 9.5 - 6.5) - mid).norm(), 0.0, 1e-5);
+  // Beyond the map: the straight-line extension's gradient, a unit vector away from the border node.
+  const Eigen::Vector2f out = ctg.Gradient(20.0, 9.5 - 3);  // level with node (0, 3)
+  EXPECT_NEAR(out.x(), 1.0, 1e-6);
+  EXPECT_NEAR(out.y(), 0.0, 1e-6);
+  const double h = 1e-3;  // and the finite difference of At there
+  EXPECT_NEAR((ctg.At(20.0 + h, 6.5) - ctg.At(20.0 - h, 6.5)) / (2 * h), 1.0, 2e-2);
+  // Behind the wall (x < 2.5) the descent leads to the gap (y = -2.5..-4.5), not straight at the
+  // goal (8.5, 5.5): from (-9.5, 4.5) the way down has a clear -y part.
+  const Eigen::Vector2f behind = ctg.Gradient(11.5 - 21, 9.5 - 5);
+  EXPECT_GT(behind.y(), 0.25f * behind.norm()) << "V grows towards +y: the way down is to -y, the gap";
+  EXPECT_LT(behind.x(), -0.25f * behind.norm()) << "and towards +x, below the risk patch to the gap";
+  EXPECT_EQ(CostToGo{}.Gradient(0.0, 0.0), Eigen::Vector2f::Zero());
+  EXPECT_EQ(ctg.Gradient(NAN, 0.0), Eigen::Vector2f::Zero());
+}
+
+TEST(CostToGo, HeadingCostIsZeroFacingTheDescentAndTwiceTheWeightFacingAway) {
+  const GridMap map = OpenMap(40, 20, 1.0);  // top = (20, 10)
+  CostToGoOptions o = Options(1.0, true);
+  o.heading_weight = 6.0;
+  CostToGo ctg;
+  EXPECT_EQ(ctg.HeadingCost(0.0, 0.0, 0.0), 0.0f) << "before Build";
+  ctg.Build(map, {-15.5, 0.5}, o);  // the goal node's centre; the point below lies on its row
+  EXPECT_DOUBLE_EQ(ctg.heading_weight(), 6.0);
+  const double x = 10.5, y = 0.5;  // along the axis the octile gradient is exactly (1, 0)
+  EXPECT_NEAR(ctg.HeadingCost(x, y, std::numbers::pi), 0.0, 1e-5) << "facing the goal";
+  EXPECT_NEAR(ctg.HeadingCost(x, y, 0.0), 12.0, 1e-4) << "facing away";
+  EXPECT_NEAR(ctg.HeadingCost(x, y, std::numbers::pi / 2), 6.0, 1e-4);
+  EXPECT_NEAR(ctg.HeadingCost(x, y, -std::numbers::pi / 2), 6.0, 1e-4);
+  EXPECT_NEAR(ctg.HeadingCost(x, y, 2.0), 6.0 * (1.0 - std::cos(2.0 - std::numbers::pi)), 1e-4);
+  // On the goal node V is symmetric, its central difference 0: no heading to pay for.
+  EXPECT_NEAR(ctg.HeadingCost(-15.5, 0.5, 0.3), 0.0, 1e-6);
+  EXPECT_EQ(ctg.HeadingCost(x, y, NAN), 0.0f);
+  // heading_weight 0 (the default) switches it off; At is unchanged by the weight.
+  CostToGo off;
+  off.Build(map, {-15.5, 0.5}, Options(1.0, true));
+  EXPECT_EQ(off.HeadingCost(x, y, 0.0), 0.0f);
+  EXPECT_EQ(off.At(x, y), ctg.At(x, y));
+}
+
 // --- 7. Validation ---------------------------------------------------------------------------------
 
 TEST(CostToGo, RejectsInvalidOptionsNamingTheField) {
@@ -522,6 +603,10 @@ TEST(CostToGo, RejectsInvalidOptionsNamingTheField) {
   for (const double v : {0.0, -1.0, nan, inf}) cases.push_back({Options(v, true), "lattice_resolution"});
   for (const double v : {-0.1, nan, inf}) cases.push_back({Options(1.0, true, v, 2.0), "risk_weight"});
   for (const double v : {-0.1, nan, inf}) cases.push_back({Options(1.0, true, 4.0, v), "unknown_cost"});
+  for (const double v : {-0.1, nan, inf}) {
+    cases.push_back({Options(1.0, true), "heading_weight"});
+    cases.back().options.heading_weight = v;
+  }
   const GridMap map = OpenMap(10, 10, 1.0);
   for (const Case& c : cases) {
     error.clear();

@@ -239,14 +239,20 @@ struct RzrCost::Impl {
 
   explicit Impl(int threads) : arena(std::min(threads, tbb::info::default_concurrency())) {}
 
-  /// Phi of one sample: min over t of the lattice cost at the mean position.
+  /// The lattice cost at step t's mean pose: V(x, y) plus the heading term (CostToGo::HeadingCost).
+  static float PoseCost(const CostToGo& lattice, const runtime::RolloutResult<float>& r, int t, int n, float x, float y) {
+    const float v = lattice.At(x, y);
+    return lattice.heading_weight() > 0.0 ? v + lattice.HeadingCost(x, y, r.Mean(t, vehicle::kYaw, n)) : v;
+  }
+
+  /// Phi of one sample: min over t of the lattice cost at the mean pose.
   double Terminal(const runtime::RolloutResult<float>& r, int n) const {
     if (!data.has_goal || cost_to_go == nullptr || !cost_to_go->built() || data.options.cost_to_go_weight == 0.0) return 0.0;
     float best = kInf;
     const int stride = data.options.terminal_stride;
     if (!use_next) {
       for (int t = 0; t <= r.horizon; t = t < r.horizon && t + stride > r.horizon ? r.horizon : t + stride)
-        best = std::min(best, cost_to_go->At(r.Mean(t, vehicle::kPx, n), r.Mean(t, vehicle::kPy, n)));
+        best = std::min(best, PoseCost(*cost_to_go, r, t, n, r.Mean(t, vehicle::kPx, n), r.Mean(t, vehicle::kPy, n)));
       return data.options.cost_to_go_weight * static_cast<double>(best);
     }
     // Through the goal to the next waypoint (SetNextGoal): visited is checked at every step.
@@ -257,7 +263,7 @@ struct RzrCost::Impl {
       const float dx = x - static_cast<float>(data.goal.x()), dy = y - static_cast<float>(data.goal.y());
       visited = visited || dx * dx + dy * dy < r2;
       if (t % stride != 0 && t != r.horizon) continue;
-      best = std::min(best, visited ? cost_to_go_next->At(x, y) : cost_to_go->At(x, y) + next_offset);
+      best = std::min(best, visited ? PoseCost(*cost_to_go_next, r, t, n, x, y) : PoseCost(*cost_to_go, r, t, n, x, y) + next_offset);
     }
     return data.options.cost_to_go_weight * static_cast<double>(best);
   }

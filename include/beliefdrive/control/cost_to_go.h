@@ -28,6 +28,17 @@
 // the node centres, so also within half a spacing of the map border), V of the nearest border node
 // plus the straight-line distance to it (+infinity if that node's V is). +infinity inside a blocked
 // node's block (the block's cells on the map), and for non-finite x, y.
+//
+// Heading: V says where to go, not which way to face. Gradient(x, y) is grad V [m-equivalent per
+// m, map frame]: per node the central difference of V over its two neighbours along each axis
+// (one-sided where a neighbour is not finite, 0 where neither is), interpolated like At; outside
+// the lattice the gradient of the straight-line distance to the nearest border node. The heading
+// term HeadingCost(x, y, yaw) = heading_weight * min(|g|, 1) * (1 - cos(yaw - descent)), descent
+// the direction of -g, in [0, 2 heading_weight]: about the extra path a vehicle facing away from
+// the descent needs to turn onto it (a U-turn of radius R adds ~ pi R, so heading_weight ~ pi R / 2).
+// Without it, a vehicle standing still facing away from the route pays nothing for its heading,
+// and from standstill no plan within the horizon gains enough V to pay for the turn (the row-end
+// and hairpin stalls, docs/closed-loop.md). The min(|g|, 1) fades the term where V is flat.
 #pragma once
 
 #include <limits>
@@ -47,10 +58,11 @@ struct CostToGoOptions {
   double unknown_cost = 2.0;        ///< [-] extra cost per metre through unknown space
   double slope_weight = 0.0;        ///< [1/rad] extra cost per metre per radian of the block's steepest slope
   double max_slope = 0.0;           ///< [rad] blocks steeper than this are impassable; 0: no limit
+  double heading_weight = 0.0;      ///< [m-equivalent] HeadingCost's scale (file comment); 0: off
   bool eight_connected = true;
 
   /// False with a reason naming the field unless lattice_resolution > 0, risk_weight >= 0,
-  /// unknown_cost >= 0, slope_weight >= 0 and 0 <= max_slope <= pi/2, all finite.
+  /// unknown_cost >= 0, slope_weight >= 0, heading_weight >= 0 and 0 <= max_slope <= pi/2, all finite.
   bool IsValid(std::string* error) const;
 };
 
@@ -65,6 +77,11 @@ class CostToGo {
   /// Cost from (x, y) [m, map frame] to the goal; see the file comment. Never throws; +infinity
   /// before Build.
   float At(double x, double y) const noexcept;
+  /// grad V at (x, y) (file comment); (0, 0) before Build and for non-finite x, y.
+  Eigen::Vector2f Gradient(double x, double y) const noexcept;
+  /// The heading term for a vehicle at (x, y) facing yaw [rad] (file comment), in [0, 2 heading_weight];
+  /// 0 before Build, with heading_weight 0, and for non-finite input.
+  float HeadingCost(double x, double y, double yaw) const noexcept;
 
   /// Lattice geometry and values (column-major like the grid map: node (a, b) at a + b * nodes_x,
   /// a towards -x, b towards -y; node centre = top - (index + 0.5) * node spacing).
@@ -76,9 +93,12 @@ class CostToGo {
   /// Traversal cost per metre c of a node (file comment).
   float NodeCost(int a, int b) const { return node_cost_[static_cast<std::size_t>(a + b * nodes_x_)]; }
   const Eigen::Vector2d& goal() const { return goal_; }
+  double heading_weight() const { return heading_weight_; }  ///< of the last Build
 
  private:
   std::vector<float> values_, node_cost_;
+  std::vector<float> grad_x_, grad_y_;  ///< per node, dV/dx and dV/dy [m-equivalent / m]
+  double heading_weight_ = 0.0;
   std::vector<unsigned char> blocked_;
   int nodes_x_ = 0, nodes_y_ = 0;
   double spacing_ = 1.0, top_x_ = 0.0, top_y_ = 0.0;  // [m]; top = map centre + length / 2

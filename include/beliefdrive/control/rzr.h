@@ -223,7 +223,9 @@ class RzrCost {
   void SetGoal(const Eigen::Vector2d& goal);
   /// The waypoint after the goal, so that a plan drives through the goal instead of stopping on
   /// it: a second lattice to `next`, and the terminal cost of a trajectory becomes
-  ///   Phi = w * min_t ( visited_t ? C_next(p_t) : C_goal(p_t) + C_next(goal) ),
+  ///   Phi = w * min_t ( visited_t ? C_next(p_t, psi_t) : C_goal(p_t, psi_t) + C_next(goal) ),
+  /// C(p, psi) = V(p) + the lattice's heading term (CostToGo::HeadingCost; 0 unless
+  /// cost_to_go.heading_weight > 0),
   /// visited_t = the mean has come within acceptance_m of the goal at some step <= t. Without it,
   /// stopping at an intermediate waypoint is the cheapest plan and the vehicle stalls there
   /// (docs/control.md, "Decisions"). Call after SetGoal.
