@@ -59,7 +59,7 @@ void RunDriveCommand(const std::string& scenario_path, const std::string& model_
     for (const drive::ZoneSummary& z : s.zones) std::printf(", %.2f m/s in %s (%.1f s)", z.mean_speed_mps, z.name.c_str(), z.time_s);
     std::printf("\n");
   }
-  std::printf("  report: %s/ (summary.json, log.csv, report.json, predictions.csv, world_preview.png)\n", out.c_str());
+  std::printf("  report: %s/ (summary.json, log.csv, report.json, predictions.csv, plan_costs.csv, world_preview.png)\n", out.c_str());
   if (figures) {
     std::string error;
     if (drive::DrawRunFigures(out, &error))

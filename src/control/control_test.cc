@@ -705,6 +705,17 @@ TEST(CostKernel, EveryIsaAndThreadCountMatchTheScalarTerms) {
             crashed = crashed || s.mean_lethal;
           }
           const double expect = crashed ? std::numeric_limits<double>::infinity() : sum + cost.TerminalCost(traj, n);
+          // ExplainPlan: the same sum, and the per-term shares bound the distributional part from
+          // above (risk = max over sigma points here: the max of a sum <= the sum of the maxima).
+          const RzrPlanTerms plan = cost.ExplainPlan(traj, n);
+          EXPECT_EQ(plan.mean_lethal_steps > 0, crashed) << n;
+          EXPECT_NEAR(plan.running, sum, 1e-6 * (1.0 + std::abs(sum))) << n;
+          EXPECT_DOUBLE_EQ(plan.terminal, cost.TerminalCost(traj, n)) << n;
+          const double shares = plan.body + plan.wheel + plan.speed + plan.rollover + plan.slip + plan.centering + plan.heading;
+          if (!crashed) {
+            EXPECT_GE(shares, plan.running - plan.force - plan.accel - 1e-3 * (1.0 + plan.running)) << n;
+            EXPECT_GT(plan.distance, 0.0) << n;
+          }
           if (std::isinf(expect)) {
             EXPECT_TRUE(std::isinf(costs[n])) << n;
           } else {

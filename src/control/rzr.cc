@@ -446,4 +446,25 @@ RzrStepTerms RzrCost::ExplainStep(const runtime::RolloutResult<float>& traj, int
 
 double RzrCost::TerminalCost(const runtime::RolloutResult<float>& traj, int n) const { return impl_->Terminal(traj, n); }
 
+RzrPlanTerms RzrCost::ExplainPlan(const runtime::RolloutResult<float>& traj, int n) const {
+  RzrPlanTerms plan;
+  for (int t = 1; t <= traj.horizon; ++t) {
+    const RzrStepTerms s = ExplainStep(traj, n, t);
+    plan.running += s.total;
+    plan.force += s.force;
+    plan.accel += s.accel;
+    plan.body += s.distance * s.body;
+    plan.wheel += s.distance * s.wheel;
+    plan.speed += s.distance * s.speed;
+    plan.rollover += s.distance * s.rollover;
+    plan.slip += s.distance * s.slip;
+    plan.centering += s.distance * s.centering;
+    plan.heading += s.distance * s.heading;
+    plan.distance += s.distance;
+    plan.mean_lethal_steps += s.mean_lethal ? 1 : 0;
+  }
+  plan.terminal = TerminalCost(traj, n);
+  return plan;
+}
+
 }  // namespace beliefdrive::control

@@ -250,7 +250,19 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
       ++iterations;
       if (status.safe_stop) ++s.safe_stops;
       if (next_prediction < prediction_times.size() && t + 1e-9 >= prediction_times[next_prediction]) {
-        result.predictions.push_back(MakePrediction(mppi.NominalTrajectory(), t, model.config().dt, config.cost));
+        const runtime::RolloutResult<float>& planned = mppi.NominalTrajectory();
+        result.predictions.push_back(MakePrediction(planned, t, model.config().dt, config.cost));
+        Prediction& p = result.predictions.back();
+        p.plan = cost.ExplainPlan(planned, 0);
+        std::vector<float> stop(static_cast<std::size_t>(config.mppi.horizon) * 3);
+        for (std::size_t i = 0; i < stop.size(); i += 3)
+          for (int c = 0; c < 3; ++c) {
+            const double v = config.mppi.safe_stop_action[static_cast<std::size_t>(c)];
+            stop[i + static_cast<std::size_t>(c)] = static_cast<float>(std::isnan(v) ? applied[c] : v);  // NaN: hold
+          }
+        runtime::RolloutResult<float> stopped;
+        dynamics.Rollout(state, stop, 1, config.mppi.horizon, &stopped);
+        p.stop = cost.ExplainPlan(stopped, 0);
         while (next_prediction < prediction_times.size() && t + 1e-9 >= prediction_times[next_prediction]) ++next_prediction;
       }
       const auto a = mppi.Action();
@@ -339,7 +351,7 @@ std::string ReportJson(const DriveResult& r) {
       "  \"start\": [{:.3f}, {:.3f}, {:.4f}],\n  \"waypoints\": [{}],\n  \"zones\": [{}],\n"
       "  \"limits\": {{\"speed_max_mps\": {:.3f}, \"roll_rad\": [{}, {}], \"roll_speed_mps\": [{}, {}], "
       "\"pitch_up_rad\": [{}, {}], \"pitch_up_speed_mps\": [{}, {}], \"pitch_down_rad\": [{}, {}], \"pitch_down_speed_mps\": [{}, {}]}},\n"
-      "  \"sigma_point_scale\": {},\n  \"unscented\": {},\n  \"predictions\": \"predictions.csv\"\n}}\n",
+      "  \"sigma_point_scale\": {},\n  \"unscented\": {},\n  \"predictions\": \"predictions.csv\",\n  \"plan_costs\": \"plan_costs.csv\"\n}}\n",
       JsonString(sc.name), sc.seed, -h, h, -h, h, sc.start.x(), sc.start.y(), sc.start.z(), waypoints, zones,
       r.speed_limit_mps, c.roll_limit.angle_start, c.roll_limit.angle_end, c.roll_limit.speed_start, c.roll_limit.speed_end,
       c.pitch_uphill_limit.angle_start, c.pitch_uphill_limit.angle_end, c.pitch_uphill_limit.speed_start,
@@ -372,6 +384,23 @@ void WritePredictions(const std::vector<Prediction>& predictions, const std::str
   io::WriteCsv(path, header, columns);
 }
 
+// One row per prediction time and plan (0: the controller's plan, 1: stopping instead).
+void WritePlanCosts(const std::vector<Prediction>& predictions, const std::string& path) {
+  const std::vector<std::string> header = {"t_s",  "plan",  "total",    "running", "terminal",  "force",
+                                           "accel", "body", "wheel",    "speed",   "rollover",  "slip",
+                                           "centering", "heading", "distance_m", "mean_lethal_steps"};
+  std::vector<std::vector<double>> columns(header.size());
+  for (const Prediction& p : predictions)
+    for (int which = 0; which < 2; ++which) {
+      const control::RzrPlanTerms& c = which == 0 ? p.plan : p.stop;
+      const double row[] = {p.t_s, static_cast<double>(which), c.total(), c.running, c.terminal, c.force, c.accel, c.body,
+                            c.wheel, c.speed, c.rollover, c.slip, c.centering, c.heading, c.distance,
+                            static_cast<double>(c.mean_lethal_steps)};
+      for (std::size_t k = 0; k < header.size(); ++k) columns[k].push_back(row[k]);
+    }
+  io::WriteCsv(path, header, columns);
+}
+
 }  // namespace
 
 void WriteRunReport(const DriveResult& result, const std::string& dir) {
@@ -381,6 +410,7 @@ void WriteRunReport(const DriveResult& result, const std::string& dir) {
   io::WriteFileAtomically((d / "report.json").string(), ReportJson(result));
   if (!result.world_preview_png.empty()) io::WriteFileAtomically((d / "world_preview.png").string(), result.world_preview_png);
   WritePredictions(result.predictions, (d / "predictions.csv").string());
+  WritePlanCosts(result.predictions, (d / "plan_costs.csv").string());
   std::vector<std::string> header;
   for (const sim::Channel& c : sim::DatasetChannels()) header.emplace_back(c.name);
   std::vector<std::vector<double>> columns(header.size());

@@ -325,10 +325,20 @@ TEST(RunReport, WritesWhatTheFiguresAndCompareRead) {
   r.summary.controller = "other";
   r.summary.mean_speed_mps = 4.25;
   WriteRunReport(r, b);
-  for (const char* f : {"summary.json", "log.csv", "report.json", "predictions.csv", "world_preview.png"})
+  for (const char* f : {"summary.json", "log.csv", "report.json", "predictions.csv", "plan_costs.csv", "world_preview.png"})
     EXPECT_TRUE(std::filesystem::exists(std::filesystem::path(a) / f)) << f;
   const io::CsvTable predictions = io::ReadCsv((std::filesystem::path(a) / "predictions.csv").string());
   EXPECT_EQ(predictions.rows(), 82u);
+  // The plan and stopping instead, per prediction time: at 1 s the vehicle is starting to move
+  // (from rest at 0 s), and the plan covers more ground than full brake from the same state.
+  const io::CsvTable plans = io::ReadCsv((std::filesystem::path(a) / "plan_costs.csv").string());
+  ASSERT_EQ(plans.rows(), 4u);
+  const std::vector<double> total = plans.Column("total"), running = plans.Column("running");
+  const std::vector<double> terminal = plans.Column("terminal"), distance = plans.Column("distance_m");
+  for (std::size_t row = 0; row < 4; ++row) EXPECT_NEAR(total[row], running[row] + terminal[row], 1e-6 * (1 + std::abs(total[row])));
+  EXPECT_EQ(plans.Column("plan")[3], 1.0);
+  EXPECT_GT(distance[2], 2.0 * distance[3]) << "plan " << distance[2] << " m, stop " << distance[3] << " m";
+  EXPECT_NEAR(total[2], p.plan.total(), 1e-3 * (1 + std::abs(total[2])));
   const CompareResult cmp = CompareRuns({a, b}, {}, (dir.path() / "cmp").string());
   EXPECT_NE(cmp.markdown.find("| run_a |"), std::string::npos) << cmp.markdown;
   EXPECT_NE(cmp.markdown.find("| other |"), std::string::npos) << cmp.markdown;

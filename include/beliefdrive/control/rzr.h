@@ -199,6 +199,21 @@ struct RzrStepTerms {
   std::array<double, 9> sigma_costs{};  ///< the per-point sums the risk is taken over
 };
 
+/// A whole plan's cost, term by term (RzrCost::ExplainPlan): what a plan pays for, e.g. to see why
+/// the controller prefers stopping (docs/closed-loop.md, plan_costs.csv).
+struct RzrPlanTerms {
+  double running = 0.0;   ///< sum_t l_t (exactly the running part of the cost)
+  double terminal = 0.0;  ///< Phi
+  double force = 0.0, accel = 0.0;  ///< sum_t of the mean terms
+  /// sum_t d_t * (the term's own risk across the sigma points): shares of the distributional part;
+  /// they add up to it only where one term dominates each step (the risk of a sum is not the sum
+  /// of the risks).
+  double body = 0.0, wheel = 0.0, speed = 0.0, rollover = 0.0, slip = 0.0, centering = 0.0, heading = 0.0;
+  double distance = 0.0;      ///< sum_t d_t [m]
+  int mean_lethal_steps = 0;  ///< steps whose mean is lethal while moving (the sample costs +inf)
+  double total() const { return running + terminal; }
+};
+
 class RzrCost {
  public:
   /// @param geometry vehicle geometry (wheel positions, CG height, track) for the query points and
@@ -240,6 +255,8 @@ class RzrCost {
   RzrStepTerms ExplainStep(const runtime::RolloutResult<float>& traj, int n, int t) const;
   /// Phi of sample n.
   double TerminalCost(const runtime::RolloutResult<float>& traj, int n) const;
+  /// Every step of sample n summed (RzrPlanTerms); total() is Evaluate's cost where finite.
+  RzrPlanTerms ExplainPlan(const runtime::RolloutResult<float>& traj, int n) const;
 
   struct Impl;
 

@@ -129,6 +129,10 @@ struct Prediction {
   std::vector<Eigen::Vector4d> mean;             ///< per step: p_x, p_y, yaw, v_x
   std::vector<Eigen::Matrix4d> covariance;       ///< per step
   std::vector<std::array<Eigen::Vector2d, 9>> sigma_points;  ///< per step
+  /// The plan's cost term by term, and that of stopping instead (the safe-stop action held over
+  /// the horizon) from the same state: where `stop` is the cheaper, the vehicle stands
+  /// (plan_costs.csv; docs/closed-loop.md, "Reading a stall").
+  control::RzrPlanTerms plan, stop;
 };
 
 struct DriveResult {
