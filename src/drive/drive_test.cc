@@ -273,6 +273,11 @@ TEST(Scenario, AProceduralCourseIsDrawnFromTheSeed) {
     Scenario c = base;
     c.seed = seed;
     const Scenario r = ResolveScenario(c);
+    // The start faces the first waypoint; the first leg was drawn within max_turn_rad of the
+    // configured yaw.
+    const Eigen::Vector2d first = r.waypoints.front() - r.start.head<2>();
+    EXPECT_NEAR(r.start.z(), std::atan2(first.y(), first.x()), 1e-12) << "seed " << seed;
+    EXPECT_LE(std::abs(std::remainder(r.start.z() - base.start.z(), 2.0 * M_PI)), base.procedural->max_turn_rad + 1e-9);
     double heading = r.start.z();
     Eigen::Vector2d from = r.start.head<2>();
     for (const Eigen::Vector2d& w : r.waypoints) {

@@ -261,6 +261,11 @@ Scenario ResolveScenario(const Scenario& in) {
           "turns or a larger world)",
           c.waypoints, c.leg_min_m, c.leg_max_m, c.max_turn_rad, s.world.size_m));
     s.waypoints = std::move(route);
+    // The course starts facing its first waypoint, along the corridor kept clear below: a start up
+    // to max_turn_rad off the route sent the vehicle out of the corridor into the bushes of a sage
+    // world (seed 303: it stopped 6 m off the route, boxed in; docs/closed-loop.md). The first
+    // leg was drawn from the configured yaw, so every later turn keeps its limit.
+    s.start.z() = std::atan2(s.waypoints.front().y() - s.start.y(), s.waypoints.front().x() - s.start.x());
     if (s.keep_route_clear_m == 0.0) s.keep_route_clear_m = 3.0;
     s.name = s.name + "_" + sim::WorldTypeName(s.world.type) + "_seed" + std::to_string(s.seed);
   }
