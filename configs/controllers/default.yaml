@@ -21,6 +21,8 @@ sampling:
   remove_initial_offset: false
   offset_decay: 0.9
   zero_mean_fraction: 0.1
+  primitives: [[0.3, 0.0, -1.0], [0.3, 0.0, 1.0], [0.4, 0.0, -0.6], [0.4, 0.0, 0.6]]   # turns at the lock and half lock
+  primitive_fraction: 0.05             # of the samples: what a U-turn from standstill needs (docs/control.md)
 smoothing:
   enabled: true
   window: 9
@@ -65,7 +67,7 @@ cost:
     unknown_cost: 2.0
     slope_weight: 2.0     # per metre per radian of slope; steeper than max_slope [rad] is impassable:
     max_slope: 0.45       # the lattice leads round a ditch, not into it (docs/closed-loop.md)
-    heading_weight: 6.0   # [m] the cost of facing away from the lattice descent (x (1 - cos)): about pi R / 2
+    heading_weight: 10.0  # [m] the cost of facing away from the lattice descent (x (1 - cos)), docs/control.md
     eight_connected: true
   layers:
     body_lethal: lethal

@@ -94,6 +94,15 @@ ControllerConfig ParseControllerConfig(const io::YamlNode& root, const std::stri
   s.Get("remove_initial_offset", so.remove_initial_offset);
   s.Get("offset_decay", so.offset_decay);
   s.Get("zero_mean_fraction", so.zero_mean_fraction);
+  if (auto n = s.Find("primitives")) {
+    so.primitives.clear();
+    for (const io::YamlNode& row : n->Sequence()) {
+      std::vector<double> command;
+      for (const io::YamlNode& v : row.Sequence()) command.push_back(v.Number());
+      so.primitives.push_back(std::move(command));
+    }
+  }
+  s.Get("primitive_fraction", so.primitive_fraction);
   s.Finish();
 
   io::YamlMap sm = top.Section("smoothing");

@@ -793,12 +793,16 @@ TEST(Config, TheShippedControllersLoadAndBadFieldsAreNamed) {
   // ... and share its slope-aware lattice, so that a comparison isolates what each one changes.
   EXPECT_GT(def.cost.cost_to_go.max_slope, 0.0);
   EXPECT_GT(def.cost.cost_to_go.heading_weight, 0.0);
+  EXPECT_GT(def.mppi.sampling.primitive_fraction, 0.0);
   for (const char* name : {"baseline_speed_rules.yaml", "no_gains.yaml", "sigma1.yaml"}) {
     const CostToGoOptions lattice = LoadControllerConfig(shipped_dir + name).cost.cost_to_go;
     EXPECT_EQ(lattice.slope_weight, def.cost.cost_to_go.slope_weight) << name;
     EXPECT_EQ(lattice.max_slope, def.cost.cost_to_go.max_slope) << name;
     EXPECT_EQ(lattice.risk_weight, def.cost.cost_to_go.risk_weight) << name;
     EXPECT_EQ(lattice.heading_weight, def.cost.cost_to_go.heading_weight) << name;
+    const SamplingOptions sampling = LoadControllerConfig(shipped_dir + name).mppi.sampling;
+    EXPECT_EQ(sampling.primitives, def.mppi.sampling.primitives) << name;
+    EXPECT_EQ(sampling.primitive_fraction, def.mppi.sampling.primitive_fraction) << name;
   }
   auto error_of = [](const std::string& text) {
     try {
@@ -812,6 +816,20 @@ TEST(Config, TheShippedControllersLoadAndBadFieldsAreNamed) {
   EXPECT_NE(error_of("cost:\n  risk:\n    measure: cvarr\n").find("cost.risk.measure"), std::string::npos);
   EXPECT_NE(error_of("cost:\n  terms:\n    slip: {min: 2, max: 1}\n").find("cost.slip.max"), std::string::npos);
   EXPECT_NE(error_of("cost:\n  cost_to_go:\n    heading_weight: -1\n").find("cost.cost_to_go.heading_weight"), std::string::npos);
+  EXPECT_NE(error_of("sampling:\n  primitives: [[0.3, 0.0, -2.0]]\n  primitive_fraction: 0.1\n").find("primitives[0][2]"),
+            std::string::npos);
+  EXPECT_NE(error_of("sampling:\n  primitive_fraction: 1.0\n").find("primitive_fraction"), std::string::npos);
+  // Parsed primitives reach the sampler: the samples after the zero-mean ones steer at the lock.
+  const ControllerConfig with = ParseControllerConfig(
+      "sampling:\n  primitives: [[0.3, 0.0, -1.0]]\n  primitive_fraction: 0.2\n  std_dev: [0.0, 0.0, 0.0]\n", "p.yaml");
+  ControlSampler primitive_sampler(with.mppi.sampling);
+  const int zero_mean = primitive_sampler.ZeroMeanSamples(11);
+  ASSERT_EQ(primitive_sampler.PrimitiveSamples(11), 2);
+  std::vector<float> nominal(30, 0.5f), samples(11 * 30);
+  primitive_sampler.Sample(nominal, 11, 10, 1, 0, samples);
+  EXPECT_EQ(samples[static_cast<std::size_t>(zero_mean + 1) * 30 + 2], -1.0f);
+  EXPECT_EQ(samples[static_cast<std::size_t>(zero_mean + 1) * 30 + 0], 0.3f);
+  EXPECT_EQ(samples[static_cast<std::size_t>(zero_mean + 3) * 30 + 2], 0.5f) << "after them, the nominal";
   EXPECT_NE(error_of("sampling:\n  std_dev: [0.1, -0.2, 0.3]\n").find("std_dev[1]"), std::string::npos);
   EXPECT_NE(error_of("mppi:\n  lamda: 2\n").find("lamda"), std::string::npos);
   EXPECT_NE(error_of("cost:\n  sigma_point_scale: 0\n").find("sigma_point_scale"), std::string::npos);

@@ -88,6 +88,17 @@ bool SamplingOptions::IsValid(std::string* error) const {
     return fail(fmt::format("offset_decay: must be in [0, 1], got {}", offset_decay));
   if (!(zero_mean_fraction >= 0.0 && zero_mean_fraction <= 1.0))
     return fail(fmt::format("zero_mean_fraction: must be in [0, 1], got {}", zero_mean_fraction));
+  if (!(primitive_fraction >= 0.0 && primitive_fraction <= 1.0 - zero_mean_fraction + 1e-12))
+    return fail(fmt::format("primitive_fraction: must be in [0, 1 - zero_mean_fraction = {}], got {}",
+                            1.0 - zero_mean_fraction, primitive_fraction));
+  for (std::size_t m = 0; m < primitives.size(); ++m) {
+    if (primitives[m].size() != u)
+      return fail(fmt::format("primitives[{}]: holds {} entries, one per control ({}) needed", m, primitives[m].size(), u));
+    for (std::size_t k = 0; k < u; ++k)
+      if (!(primitives[m][k] >= u_min[k] && primitives[m][k] <= u_max[k]))
+        return fail(fmt::format("primitives[{}][{}]: must be within [u_min, u_max] = [{}, {}], got {}", m, k, u_min[k],
+                                u_max[k], primitives[m][k]));
+  }
   if (!std::isfinite(dt) || dt <= 0.0) return fail(fmt::format("dt: must be finite and > 0, got {}", dt));
   return true;
 }
@@ -213,6 +224,12 @@ int ControlSampler::ZeroMeanSamples(int samples) const {
   return std::clamp(static_cast<int>(n), 0, samples - 1);
 }
 
+int ControlSampler::PrimitiveSamples(int samples) const {
+  if (samples <= 1 || options_.primitives.empty()) return 0;
+  const double n = std::floor(options_.primitive_fraction * (samples - 1) + 1e-9);
+  return std::clamp(static_cast<int>(n), 0, samples - 1 - ZeroMeanSamples(samples));
+}
+
 void ControlSampler::Sample(std::span<const float> nominal, int samples, int horizon, uint64_t seed, uint64_t iteration,
                             std::span<float> out, int threads, std::span<float> unclamped) {
   const int U = options_.controls();
@@ -238,6 +255,7 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
   impl.Build(options_, horizon);
   const SamplingOptions& o = options_;
   const int zero_mean = ZeroMeanSamples(samples);
+  const int primitive_end = zero_mean + PrimitiveSamples(samples);  // primitive samples: (zero_mean, primitive_end]
   const double decay = o.remove_initial_offset ? o.offset_decay : 0.0;
 
   // Per control: std dev, limits in float, and the offset-removal factors decay^t (0 when off).
@@ -264,6 +282,9 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
         continue;
       }
       const bool noise_only = n <= zero_mean;
+      // A primitive sample's mean: the constant command c_m (file comment), else the nominal.
+      const std::vector<double>* primitive =
+          !noise_only && n <= primitive_end ? &o.primitives[static_cast<std::size_t>(n - zero_mean - 1) % o.primitives.size()] : nullptr;
       math::Rng rng(math::StreamSeed(seed, iteration, static_cast<uint64_t>(n)));
       // The scaled noise of every control, time-major like the output: [t][k].
       float* scaled = ws.scaled.data();
@@ -277,6 +298,16 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
       }
       const float* lo = impl.lo.data();
       const float* hi = impl.hi.data();
+      if (primitive != nullptr) {
+        for (int t = 0; t < horizon; ++t)
+          for (int k = 0; k < U; ++k) {
+            const std::size_t i = static_cast<std::size_t>(t) * U + k;
+            const float value = static_cast<float>((*primitive)[static_cast<std::size_t>(k)]) + scaled[i];
+            if (raw != nullptr) raw[i] = value;
+            v[i] = Clamp(value, lo[k], hi[k]);
+          }
+        continue;
+      }
       if (raw != nullptr) {
         if (noise_only) {
           std::copy(scaled, scaled + step, raw);

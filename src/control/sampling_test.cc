@@ -334,6 +334,59 @@ TEST(ControlSampler, ZeroMeanSampleCount) {
   EXPECT_EQ(ControlSampler(o).ZeroMeanSamples(50), 0);
 }
 
+// Primitive samples: after the zero-mean ones, cycling through the primitives, each the same noise
+// as that sample index draws without them, around the constant command instead of the nominal;
+// every other sample is unchanged bit for bit.
+TEST(ControlSampler, PrimitiveSamplesAreTheNoiseAroundConstantCommands) {
+  const int T = 30, N = 201;
+  const std::vector<float> nominal = Nominal(T);
+  for (NoiseKind kind : {NoiseKind::kColored, NoiseKind::kGaussian}) {
+    SamplingOptions plain = Unclamped(kind);
+    plain.zero_mean_fraction = 0.1;
+    SamplingOptions with = plain;
+    with.primitives = {{0.3, 0.0, -1.0}, {0.3, 0.0, 1.0}, {0.6, 0.0, 0.0}};
+    with.primitive_fraction = 0.15;
+    ControlSampler a(plain), b(with);
+    ASSERT_EQ(b.ZeroMeanSamples(N), 20);
+    ASSERT_EQ(b.PrimitiveSamples(N), 30);
+    EXPECT_EQ(a.PrimitiveSamples(N), 0);
+    std::vector<float> out_a(static_cast<std::size_t>(N) * T * 3), out_b(out_a.size()), raw_b(out_a.size());
+    a.Sample(nominal, N, T, 7, 2, out_a, 1);
+    b.Sample(nominal, N, T, 7, 2, out_b, 2, raw_b);
+    for (int n = 0; n < N; ++n)
+      for (int t = 0; t < T; ++t)
+        for (int k = 0; k < 3; ++k) {
+          const float va = At(out_a, T, n, t, k), vb = At(out_b, T, n, t, k);
+          if (n <= 20 || n > 50) {
+            ASSERT_EQ(va, vb) << n << " " << t << " " << k;
+            continue;
+          }
+          // Without primitives sample n was nominal + e: the same e around c_m.
+          const double c = with.primitives[static_cast<std::size_t>(n - 21) % 3][static_cast<std::size_t>(k)];
+          const float e = va - nominal[3 * t + k];
+          ASSERT_NEAR(vb, c + e, 2e-6) << n << " " << t << " " << k;
+          ASSERT_EQ(At(raw_b, T, n, t, k), vb);  // unclamped limits here
+        }
+  }
+  // With the default limits the primitive samples are clamped like the others; the fractions
+  // share the N - 1 samples.
+  SamplingOptions o;
+  o.primitives = {{1.0, 0.0, -1.0}};
+  o.zero_mean_fraction = 0.5;
+  o.primitive_fraction = 0.5;
+  ControlSampler s(o);
+  EXPECT_EQ(s.ZeroMeanSamples(101) + s.PrimitiveSamples(101), 100);
+  const std::vector<float> out = SampleBatch(s, nominal, 101, T, 3, 1);
+  for (int n = 51; n <= 100; ++n)
+    for (int t = 0; t < T; ++t) {
+      ASSERT_LE(At(out, T, n, t, 0), 1.0f);
+      ASSERT_GE(At(out, T, n, t, 2), -1.0f);
+    }
+  double steer = 0.0;
+  for (int n = 51; n <= 100; ++n) steer += At(out, T, n, T / 2, 2) / 50.0;
+  EXPECT_LT(steer, -0.6) << "around full left lock, clamped at -1";
+}
+
 // Test 4: offset removal e_t - e_0 d^t, checked against UnitNoise of each sample's stream.
 TEST(ControlSampler, InitialOffsetRemoval) {
   const int T = 30, N = 64;
@@ -422,6 +475,11 @@ TEST(ControlSampler, ValidationNamesTheField) {
       {"zero_mean_fraction", [](SamplingOptions& o) { o.zero_mean_fraction = 1.5; }},
       {"zero_mean_fraction",
        [](SamplingOptions& o) { o.zero_mean_fraction = std::numeric_limits<double>::quiet_NaN(); }},
+      {"primitive_fraction", [](SamplingOptions& o) { o.primitive_fraction = -0.1; }},
+      {"primitive_fraction", [](SamplingOptions& o) { o.primitive_fraction = 0.95; }},  // + zero_mean 0.1 > 1
+      {"primitives[1]", [](SamplingOptions& o) { o.primitives = {{0.0, 0.0, 0.0}, {0.5, 0.0}}; }},
+      {"primitives[0][2]", [](SamplingOptions& o) { o.primitives = {{0.5, 0.0, -1.5}}; }},
+      {"primitives[0][0]", [](SamplingOptions& o) { o.primitives = {{std::numeric_limits<double>::quiet_NaN(), 0.0, 0.0}}; }},
       {"dt", [](SamplingOptions& o) { o.dt = 0.0; }},
       {"dt", [](SamplingOptions& o) { o.dt = -0.02; }},
   };

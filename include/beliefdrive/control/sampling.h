@@ -25,7 +25,13 @@
 //   sample 0                 the nominal sequence itself (no noise)
 //   samples 1 .. N_z         zero-mean samples: the noise alone, v = clamp(e) (N_z = floor(
 //                            zero_mean_fraction * (N - 1)))
+//   the next N_p             primitive samples: noise around a constant command, v = clamp(c_m + e),
+//                            m cycling through `primitives` (N_p = floor(primitive_fraction * (N - 1)),
+//                            at most N - 1 - N_z; 0 without primitives)
 //   the others               v = clamp(nominal + e)
+// Primitives are for manoeuvres that no sample near the nominal reaches: from standstill, a
+// U-turn needs full lock and throttle for seconds, about 3 sigma of the steering noise away from a
+// nominal that stands (docs/control.md, "Sampling").
 // clamp() applies the control limits u_min[k] <= v <= u_max[k] (compared in float). A non-finite
 // nominal entry is not clamped: it stays non-finite in the samples built on it (the controller
 // gives such samples infinite cost).
@@ -61,12 +67,19 @@ struct SamplingOptions {
   double offset_decay = 0.9;
   /// Fraction of the samples 1..N-1 that are zero-mean (noise only), in [0, 1].
   double zero_mean_fraction = 0.1;
+  /// Constant commands [U] that a fraction of the samples are drawn around (file comment); each
+  /// within the control limits. Empty: none.
+  std::vector<std::vector<double>> primitives;
+  /// Fraction of the samples 1..N-1 drawn around the primitives, in [0, 1]; with
+  /// zero_mean_fraction at most 1.
+  double primitive_fraction = 0.0;
   double dt = 0.02;  ///< [s] control step
 
   int controls() const { return static_cast<int>(std_dev.size()); }
   /// False with a reason naming the field (e.g. "std_dev[2]: must be >= 0") unless every vector has
   /// the same size >= 1, std_dev >= 0, exponent >= 0 and finite, u_min <= u_max, all finite,
-  /// 0 <= offset_decay <= 1, 0 <= zero_mean_fraction <= 1, dt > 0, f_min finite.
+  /// 0 <= offset_decay <= 1, 0 <= zero_mean_fraction <= 1, 0 <= primitive_fraction <= 1 -
+  /// zero_mean_fraction, every primitive U finite values within the limits, dt > 0, f_min finite.
   bool IsValid(std::string* error) const;
 };
 
@@ -86,6 +99,8 @@ class ControlSampler {
 
   /// Number of zero-mean samples for N samples (file comment).
   int ZeroMeanSamples(int samples) const;
+  /// Number of primitive samples for N samples (file comment); they follow the zero-mean ones.
+  int PrimitiveSamples(int samples) const;
 
   /// Fills out [samples][horizon][U] (see the file comment) for iteration `iteration` of stream
   /// `seed`. Parallel over samples (TBB, at most `threads` threads); results independent of it.
