@@ -66,7 +66,7 @@ cost:
     unknown_cost: 2.0
     slope_weight: 2.0     # per metre per radian of slope; steeper than max_slope [rad] is impassable:
     max_slope: 0.45       # the lattice leads round a ditch, not into it (docs/closed-loop.md)
-    heading_weight: 10.0  # [m] the cost of facing away from the lattice descent (x (1 - cos)), docs/control.md
+    heading_weight: 20.0  # [m] the cost of facing away from the lattice descent (x (1 - cos)), docs/control.md
     eight_connected: true
   layers:
     body_lethal: lethal

@@ -125,6 +125,28 @@ TEST(Drive, AShortScenarioReachesItsGoalWithoutCollision) {
   EXPECT_GT(r.log.size(), 100u);
 }
 
+// A U-turn from standstill (docs/closed-loop.md, known failure 4): the goal 25 m behind the start.
+// The shipped controller turns (the heading term of the cost-to-go and the sampling primitives);
+// without both it stands: no sample near a standing nominal turns, and facing away costs nothing.
+TEST(Drive, AUTurnFromStandstillReachesTheGoalBehind) {
+  const runtime::BeliefModel model = runtime::BeliefModel::Load(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
+  Scenario s = ShortScenario();
+  s.start.z() = M_PI;
+  s.time_limit_s = 20.0;
+  control::ControllerConfig c = TestController();
+  c.mppi.horizon = 250;  // the shipped 5 s: a 2 s plan cannot turn far enough to pay for itself
+  const DriveResult turned = RunDrive(s, model, c);
+  EXPECT_TRUE(turned.summary.goal_reached) << turned.summary.ToJson();
+  EXPECT_EQ(turned.summary.collisions, 0);
+  control::ControllerConfig plain = c;
+  plain.mppi.sampling.primitive_fraction = 0.0;
+  plain.cost.cost_to_go.heading_weight = 0.0;
+  s.time_limit_s = 8.0;
+  const DriveResult stood = RunDrive(s, model, plain);
+  EXPECT_FALSE(stood.summary.goal_reached) << stood.summary.ToJson();
+  EXPECT_LT(stood.summary.distance_m, 3.0) << stood.summary.ToJson();
+}
+
 TEST(Drive, TheFixedComputeTimeModelIsDeterministic) {
   const runtime::BeliefModel model = runtime::BeliefModel::Load(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
   Scenario s = ShortScenario();
