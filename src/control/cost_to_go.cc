@@ -223,63 +223,68 @@ void CostToGo::Build(const terrain::GridMap& map, const Eigen::Vector2d& goal, c
   goal_ = goal;
 }
 
-float CostToGo::At(double x, double y) const noexcept {
-  if (values_.empty() || !std::isfinite(x) || !std::isfinite(y)) return kInf;
-  const double tx = top_x_ - x, ty = top_y_ - y;  // offset from the +x,+y corner [m]
-  auto value = [&](int a, int b) { return values_[static_cast<std::size_t>(a + b * nodes_x_)]; };
+CostToGo::Cell CostToGo::Locate(double x, double y) const noexcept {
   // Continuous node coordinates: node (a, b) sits at (u, v) = (a, b). A point on the map lies in
   // the block of node (round(u), round(v)), which is both in its bilinear stencil and its nearest
-  // node; a blocked node holds V = +inf, so every branch below returns +inf inside its block.
-  const double u = tx / spacing_ - 0.5, v = ty / spacing_ - 0.5;
+  // node.
+  Cell c;
+  c.u = (top_x_ - x) / spacing_ - 0.5;  // from the +x,+y corner
+  c.v = (top_y_ - y) / spacing_ - 0.5;
   const double u_max = nodes_x_ - 1, v_max = nodes_y_ - 1;
-  if (u >= 0.0 && u <= u_max && v >= 0.0 && v <= v_max) {
-    const int a0 = std::min(static_cast<int>(u), std::max(nodes_x_ - 2, 0));
-    const int b0 = std::min(static_cast<int>(v), std::max(nodes_y_ - 2, 0));
-    const int a1 = std::min(a0 + 1, nodes_x_ - 1), b1 = std::min(b0 + 1, nodes_y_ - 1);
-    const float v00 = value(a0, b0), v10 = value(a1, b0), v01 = value(a0, b1), v11 = value(a1, b1);
-    if (std::isfinite(v00) && std::isfinite(v10) && std::isfinite(v01) && std::isfinite(v11)) {
-      const double fu = u - a0, fv = v - b0;
-      return ToFloat((1.0 - fv) * ((1.0 - fu) * v00 + fu * v10) + fv * ((1.0 - fu) * v01 + fu * v11));
-    }
-    return value(std::min(static_cast<int>(u + 0.5), nodes_x_ - 1), std::min(static_cast<int>(v + 0.5), nodes_y_ - 1));
+  c.inside = c.u >= 0.0 && c.u <= u_max && c.v >= 0.0 && c.v <= v_max;
+  if (c.inside) {
+    c.a0 = std::min(static_cast<int>(c.u), std::max(nodes_x_ - 2, 0));
+    c.b0 = std::min(static_cast<int>(c.v), std::max(nodes_y_ - 2, 0));
+    c.a1 = std::min(c.a0 + 1, nodes_x_ - 1);
+    c.b1 = std::min(c.b0 + 1, nodes_y_ - 1);
+    c.fu = c.u - c.a0;
+    c.fv = c.v - c.b0;
+    c.na = std::min(static_cast<int>(c.u + 0.5), nodes_x_ - 1);
+    c.nb = std::min(static_cast<int>(c.v + 0.5), nodes_y_ - 1);
+    const auto finite = [&](int a, int b) { return std::isfinite(values_[static_cast<std::size_t>(a + b * nodes_x_)]); };
+    c.stencil_finite = finite(c.a0, c.b0) && finite(c.a1, c.b0) && finite(c.a0, c.b1) && finite(c.a1, c.b1);
+  } else {
+    // The nearest node of a product grid is the per-axis nearest (the clamp in double keeps the
+    // casts in range for any finite input).
+    c.na = std::min(static_cast<int>(std::clamp(c.u, 0.0, u_max) + 0.5), nodes_x_ - 1);
+    c.nb = std::min(static_cast<int>(std::clamp(c.v, 0.0, v_max) + 0.5), nodes_y_ - 1);
   }
-  // Outside the node rectangle: the nearest node of a product grid is the per-axis nearest (the
-  // clamp in double keeps the casts in range for any finite input).
-  const int a = std::min(static_cast<int>(std::clamp(u, 0.0, u_max) + 0.5), nodes_x_ - 1);
-  const int b = std::min(static_cast<int>(std::clamp(v, 0.0, v_max) + 0.5), nodes_y_ - 1);
-  return ToFloat(static_cast<double>(value(a, b)) + std::hypot((u - a) * spacing_, (v - b) * spacing_));
+  return c;
+}
+
+float CostToGo::At(double x, double y) const noexcept {
+  if (values_.empty() || !std::isfinite(x) || !std::isfinite(y)) return kInf;
+  auto value = [&](int a, int b) { return values_[static_cast<std::size_t>(a + b * nodes_x_)]; };
+  // A blocked node holds V = +inf, so every branch returns +inf inside its block.
+  const Cell c = Locate(x, y);
+  if (c.inside) {
+    if (!c.stencil_finite) return value(c.na, c.nb);
+    return ToFloat((1.0 - c.fv) * ((1.0 - c.fu) * value(c.a0, c.b0) + c.fu * value(c.a1, c.b0)) +
+                   c.fv * ((1.0 - c.fu) * value(c.a0, c.b1) + c.fu * value(c.a1, c.b1)));
+  }
+  // Outside the node rectangle: the nearest node plus the straight line to it.
+  return ToFloat(static_cast<double>(value(c.na, c.nb)) + std::hypot((c.u - c.na) * spacing_, (c.v - c.nb) * spacing_));
 }
 
 Eigen::Vector2f CostToGo::Gradient(double x, double y) const noexcept {
   if (values_.empty() || !std::isfinite(x) || !std::isfinite(y)) return Eigen::Vector2f::Zero();
-  const double tx = top_x_ - x, ty = top_y_ - y;
-  auto finite = [&](int a, int b) { return std::isfinite(values_[static_cast<std::size_t>(a + b * nodes_x_)]); };
   auto grad = [&](int a, int b) {
     const std::size_t k = static_cast<std::size_t>(a + b * nodes_x_);
     return Eigen::Vector2d(grad_x_[k], grad_y_[k]);
   };
   // The same stencil and fallbacks as At.
-  const double u = tx / spacing_ - 0.5, v = ty / spacing_ - 0.5;
-  const double u_max = nodes_x_ - 1, v_max = nodes_y_ - 1;
-  if (u >= 0.0 && u <= u_max && v >= 0.0 && v <= v_max) {
-    const int a0 = std::min(static_cast<int>(u), std::max(nodes_x_ - 2, 0));
-    const int b0 = std::min(static_cast<int>(v), std::max(nodes_y_ - 2, 0));
-    const int a1 = std::min(a0 + 1, nodes_x_ - 1), b1 = std::min(b0 + 1, nodes_y_ - 1);
-    if (finite(a0, b0) && finite(a1, b0) && finite(a0, b1) && finite(a1, b1)) {
-      const double fu = u - a0, fv = v - b0;
-      return ((1.0 - fv) * ((1.0 - fu) * grad(a0, b0) + fu * grad(a1, b0)) + fv * ((1.0 - fu) * grad(a0, b1) + fu * grad(a1, b1)))
-          .cast<float>();
-    }
-    return grad(std::min(static_cast<int>(u + 0.5), nodes_x_ - 1), std::min(static_cast<int>(v + 0.5), nodes_y_ - 1))
+  const Cell c = Locate(x, y);
+  if (c.inside) {
+    if (!c.stencil_finite) return grad(c.na, c.nb).cast<float>();
+    return ((1.0 - c.fv) * ((1.0 - c.fu) * grad(c.a0, c.b0) + c.fu * grad(c.a1, c.b0)) +
+            c.fv * ((1.0 - c.fu) * grad(c.a0, c.b1) + c.fu * grad(c.a1, c.b1)))
         .cast<float>();
   }
   // Outside: V = V(node) + |p - node|, whose gradient is the unit vector from the node to p.
-  const int a = std::min(static_cast<int>(std::clamp(u, 0.0, u_max) + 0.5), nodes_x_ - 1);
-  const int b = std::min(static_cast<int>(std::clamp(v, 0.0, v_max) + 0.5), nodes_y_ - 1);
-  const Eigen::Vector2d away(x - (top_x_ - (a + 0.5) * spacing_), y - (top_y_ - (b + 0.5) * spacing_));
+  const Eigen::Vector2d away(x - (top_x_ - (c.na + 0.5) * spacing_), y - (top_y_ - (c.nb + 0.5) * spacing_));
   const double norm = away.norm();
   if (norm > 0.0) return (away / norm).cast<float>();
-  return grad(a, b).cast<float>();
+  return grad(c.na, c.nb).cast<float>();
 }
 
 float CostToGo::HeadingCost(double x, double y, double yaw) const noexcept {

@@ -96,6 +96,16 @@ class CostToGo {
   double heading_weight() const { return heading_weight_; }  ///< of the last Build
 
  private:
+  /// Where a point falls (At's file comment): inside the node rectangle, the bilinear stencil
+  /// (a0..a1, b0..b1, weights fu, fv; stencil_finite when all four V are) and the nearest node;
+  /// outside it, the nearest border node (na, nb). u, v: continuous node coordinates.
+  struct Cell {
+    bool inside = false, stencil_finite = false;
+    int a0 = 0, b0 = 0, a1 = 0, b1 = 0, na = 0, nb = 0;
+    double fu = 0.0, fv = 0.0, u = 0.0, v = 0.0;
+  };
+  Cell Locate(double x, double y) const noexcept;
+
   std::vector<float> values_, node_cost_;
   std::vector<float> grad_x_, grad_y_;  ///< per node, dV/dx and dV/dy [m-equivalent / m]
   double heading_weight_ = 0.0;
