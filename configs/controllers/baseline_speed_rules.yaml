@@ -23,6 +23,7 @@ sampling:
   zero_mean_fraction: 0.1
   primitives: [[0.3, 0.0, -1.0], [0.3, 0.0, 1.0], [0.4, 0.0, -0.6], [0.4, 0.0, 0.6]]   # turns at the lock and half lock
   primitive_fraction: 0.05             # of the samples: what a U-turn from standstill needs (docs/control.md)
+  primitive_below_speed: 1.0           # [m/s] only then: near the nominal is where a moving plan improves
 smoothing:
   enabled: true
   window: 9
@@ -79,7 +80,8 @@ cost:
     unknown_cost: 2.0
     slope_weight: 2.0     # per metre per radian of slope; steeper than max_slope [rad] is impassable:
     max_slope: 0.45       # the lattice leads round a ditch, not into it (docs/closed-loop.md)
-    heading_weight: 20.0  # [m] the cost of facing away from the lattice descent (x (1 - cos)), docs/control.md
+    heading_weight: 20.0  # [m] the cost of facing away from the lattice descent, docs/control.md
+    heading_tolerance: 0.785   # [rad] headings within 45 degrees of the descent cost nothing
     eight_connected: true
   layers:
     body_lethal: lethal

@@ -103,6 +103,7 @@ ControllerConfig ParseControllerConfig(const io::YamlNode& root, const std::stri
     }
   }
   s.Get("primitive_fraction", so.primitive_fraction);
+  s.Get("primitive_below_speed", so.primitive_below_speed);
   s.Finish();
 
   io::YamlMap sm = top.Section("smoothing");
@@ -185,6 +186,7 @@ ControllerConfig ParseControllerConfig(const io::YamlNode& root, const std::stri
   ctg.Get("slope_weight", o.cost_to_go.slope_weight);
   ctg.Get("max_slope", o.cost_to_go.max_slope);
   ctg.Get("heading_weight", o.cost_to_go.heading_weight);
+  ctg.Get("heading_tolerance", o.cost_to_go.heading_tolerance);
   ctg.Get("eight_connected", o.cost_to_go.eight_connected);
   ctg.Finish();
   io::YamlMap layers = co.Section("layers");

@@ -803,6 +803,8 @@ TEST(Config, TheShippedControllersLoadAndBadFieldsAreNamed) {
     const SamplingOptions sampling = LoadControllerConfig(shipped_dir + name).mppi.sampling;
     EXPECT_EQ(sampling.primitives, def.mppi.sampling.primitives) << name;
     EXPECT_EQ(sampling.primitive_fraction, def.mppi.sampling.primitive_fraction) << name;
+    EXPECT_EQ(sampling.primitive_below_speed, def.mppi.sampling.primitive_below_speed) << name;
+    EXPECT_EQ(lattice.heading_tolerance, def.cost.cost_to_go.heading_tolerance) << name;
   }
   auto error_of = [](const std::string& text) {
     try {

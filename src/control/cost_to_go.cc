@@ -52,6 +52,8 @@ bool CostToGoOptions::IsValid(std::string* error) const {
   if (!std::isfinite(unknown_cost) || !(unknown_cost >= 0.0)) return fail("unknown_cost", ">= 0", unknown_cost);
   if (!std::isfinite(slope_weight) || !(slope_weight >= 0.0)) return fail("slope_weight", ">= 0", slope_weight);
   if (!std::isfinite(heading_weight) || !(heading_weight >= 0.0)) return fail("heading_weight", ">= 0", heading_weight);
+  if (!std::isfinite(heading_tolerance) || !(heading_tolerance >= 0.0) || !(heading_tolerance < 3.141592653589793))
+    return fail("heading_tolerance", "in [0, pi)", heading_tolerance);
   if (!std::isfinite(max_slope) || !(max_slope >= 0.0) || max_slope > 1.5707963267948966)
     return fail("max_slope", "in [0, pi/2]", max_slope);
   return true;
@@ -213,6 +215,7 @@ void CostToGo::Build(const terrain::GridMap& map, const Eigen::Vector2d& goal, c
   grad_x_ = std::move(grad_x);
   grad_y_ = std::move(grad_y);
   heading_weight_ = options.heading_weight;
+  heading_cos_tolerance_ = std::cos(options.heading_tolerance);
   node_cost_ = std::move(cost);
   blocked_ = std::move(blocked);
   nodes_x_ = nx;
@@ -292,9 +295,10 @@ float CostToGo::HeadingCost(double x, double y, double yaw) const noexcept {
   const Eigen::Vector2f g = Gradient(x, y);
   const float norm = g.norm();
   if (!(norm > 0.0f) || !std::isfinite(norm)) return 0.0f;
-  // 1 - cos(yaw - descent) = 1 + (g . heading) / |g|.
-  const float along = (g.x() * static_cast<float>(std::cos(yaw)) + g.y() * static_cast<float>(std::sin(yaw))) / norm;
-  return static_cast<float>(heading_weight_) * std::min(norm, 1.0f) * (1.0f + along);
+  // cos(yaw - descent) = -(g . heading) / |g|.
+  const float cos_error = -(g.x() * static_cast<float>(std::cos(yaw)) + g.y() * static_cast<float>(std::sin(yaw))) / norm;
+  return static_cast<float>(heading_weight_) * std::min(norm, 1.0f) *
+         std::max(0.0f, static_cast<float>(heading_cos_tolerance_) - cos_error);
 }
 
 }  // namespace beliefdrive::control

@@ -581,6 +581,16 @@ TEST(CostToGo, HeadingCostIsZeroFacingTheDescentAndTwiceTheWeightFacingAway) {
   // On the goal node V is symmetric, its central difference 0: no heading to pay for.
   EXPECT_NEAR(ctg.HeadingCost(-15.5, 0.5, 0.3), 0.0, 1e-6);
   EXPECT_EQ(ctg.HeadingCost(x, y, NAN), 0.0f);
+  // A tolerance: headings within it of the descent cost nothing, the rest cos(tol) - cos(error).
+  CostToGoOptions tolerant = o;
+  tolerant.heading_tolerance = std::numbers::pi / 4;
+  CostToGo tol;
+  tol.Build(map, {-15.5, 0.5}, tolerant);
+  const double c45 = std::cos(std::numbers::pi / 4);
+  EXPECT_NEAR(tol.HeadingCost(x, y, std::numbers::pi - 0.7), 0.0, 1e-6) << "0.7 rad off: inside the tolerance";
+  EXPECT_NEAR(tol.HeadingCost(x, y, std::numbers::pi - 1.2), 6.0 * (c45 - std::cos(1.2)), 1e-4);
+  EXPECT_NEAR(tol.HeadingCost(x, y, 0.0), 6.0 * (1.0 + c45), 1e-4) << "facing away";
+  EXPECT_NEAR(tol.HeadingCost(x, y, std::numbers::pi / 2), 6.0 * c45, 1e-4);
   // heading_weight 0 (the default) switches it off; At is unchanged by the weight.
   CostToGo off;
   off.Build(map, {-15.5, 0.5}, Options(1.0, true));
@@ -606,6 +616,10 @@ TEST(CostToGo, RejectsInvalidOptionsNamingTheField) {
   for (const double v : {-0.1, nan, inf}) {
     cases.push_back({Options(1.0, true), "heading_weight"});
     cases.back().options.heading_weight = v;
+  }
+  for (const double v : {-0.1, nan, 3.2}) {
+    cases.push_back({Options(1.0, true), "heading_tolerance"});
+    cases.back().options.heading_tolerance = v;
   }
   const GridMap map = OpenMap(10, 10, 1.0);
   for (const Case& c : cases) {

@@ -91,6 +91,8 @@ bool SamplingOptions::IsValid(std::string* error) const {
   if (!(primitive_fraction >= 0.0 && primitive_fraction <= 1.0 - zero_mean_fraction + 1e-12))
     return fail(fmt::format("primitive_fraction: must be in [0, 1 - zero_mean_fraction = {}], got {}",
                             1.0 - zero_mean_fraction, primitive_fraction));
+  if (!std::isfinite(primitive_below_speed) || primitive_below_speed < 0.0)
+    return fail(fmt::format("primitive_below_speed: must be finite and >= 0, got {}", primitive_below_speed));
   for (std::size_t m = 0; m < primitives.size(); ++m) {
     if (primitives[m].size() != u)
       return fail(fmt::format("primitives[{}]: holds {} entries, one per control ({}) needed", m, primitives[m].size(), u));
@@ -231,7 +233,7 @@ int ControlSampler::PrimitiveSamples(int samples) const {
 }
 
 void ControlSampler::Sample(std::span<const float> nominal, int samples, int horizon, uint64_t seed, uint64_t iteration,
-                            std::span<float> out, int threads, std::span<float> unclamped) {
+                            std::span<float> out, int threads, std::span<float> unclamped, bool primitives) {
   const int U = options_.controls();
   if (samples < 1 || horizon < 1)
     throw std::invalid_argument(
@@ -255,7 +257,7 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
   impl.Build(options_, horizon);
   const SamplingOptions& o = options_;
   const int zero_mean = ZeroMeanSamples(samples);
-  const int primitive_end = zero_mean + PrimitiveSamples(samples);  // primitive samples: (zero_mean, primitive_end]
+  const int primitive_end = zero_mean + (primitives ? PrimitiveSamples(samples) : 0);  // primitive samples: (zero_mean, primitive_end]
   const double decay = o.remove_initial_offset ? o.offset_decay : 0.0;
 
   // Per control: std dev, limits in float, and the offset-removal factors decay^t (0 when off).

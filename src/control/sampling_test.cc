@@ -352,6 +352,9 @@ TEST(ControlSampler, PrimitiveSamplesAreTheNoiseAroundConstantCommands) {
     EXPECT_EQ(a.PrimitiveSamples(N), 0);
     std::vector<float> out_a(static_cast<std::size_t>(N) * T * 3), out_b(out_a.size()), raw_b(out_a.size());
     a.Sample(nominal, N, T, 7, 2, out_a, 1);
+    // Primitives off for this call (a moving vehicle, primitive_below_speed): the plain samples.
+    b.Sample(nominal, N, T, 7, 2, out_b, 2, raw_b, false);
+    ASSERT_EQ(out_a, out_b);
     b.Sample(nominal, N, T, 7, 2, out_b, 2, raw_b);
     for (int n = 0; n < N; ++n)
       for (int t = 0; t < T; ++t)
@@ -476,6 +479,7 @@ TEST(ControlSampler, ValidationNamesTheField) {
       {"zero_mean_fraction",
        [](SamplingOptions& o) { o.zero_mean_fraction = std::numeric_limits<double>::quiet_NaN(); }},
       {"primitive_fraction", [](SamplingOptions& o) { o.primitive_fraction = -0.1; }},
+      {"primitive_below_speed", [](SamplingOptions& o) { o.primitive_below_speed = -1.0; }},
       {"primitive_fraction", [](SamplingOptions& o) { o.primitive_fraction = 0.95; }},  // + zero_mean 0.1 > 1
       {"primitives[1]", [](SamplingOptions& o) { o.primitives = {{0.0, 0.0, 0.0}, {0.5, 0.0}}; }},
       {"primitives[0][2]", [](SamplingOptions& o) { o.primitives = {{0.5, 0.0, -1.5}}; }},

@@ -244,6 +244,8 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
         state.history.insert(state.history.end(), history[f].begin(), history[f].end());
       const auto t0 = std::chrono::steady_clock::now();
       mppi.SetState(state, t);
+      const double below = config.mppi.sampling.primitive_below_speed;
+      mppi.set_primitives_active(below <= 0.0 || std::abs(m.estimate[vehicle::kVx]) < below);
       const control::MppiStatus& status = mppi.Optimize();
       const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
       iteration_ms += ms;

@@ -33,9 +33,12 @@
 // m, map frame]: per node the central difference of V over its two neighbours along each axis
 // (one-sided where a neighbour is not finite, 0 where neither is), interpolated like At; outside
 // the lattice the gradient of the straight-line distance to the nearest border node. The heading
-// term HeadingCost(x, y, yaw) = heading_weight * min(|g|, 1) * (1 - cos(yaw - descent)), descent
-// the direction of -g, in [0, 2 heading_weight]: about the extra path a vehicle facing away from
-// the descent needs to turn onto it (a U-turn of radius R adds ~ pi R, so heading_weight ~ pi R / 2).
+// term HeadingCost(x, y, yaw) = heading_weight * min(|g|, 1) * max(0, cos(heading_tolerance) -
+// cos(yaw - descent)), descent the direction of -g, in [0, (1 + cos tolerance) heading_weight]:
+// about the extra path a vehicle facing away from the descent needs to turn onto it. Headings
+// within heading_tolerance of the descent cost nothing: the 8-connected lattice's descent is
+// itself only good to ~22.5 degrees, and a term at small angles only pulls the plan's end pose
+// around on a winding course.
 // Without it, a vehicle standing still facing away from the route pays nothing for its heading,
 // and from standstill no plan within the horizon gains enough V to pay for the turn (the row-end
 // and hairpin stalls, docs/closed-loop.md). The min(|g|, 1) fades the term where V is flat.
@@ -59,10 +62,12 @@ struct CostToGoOptions {
   double slope_weight = 0.0;        ///< [1/rad] extra cost per metre per radian of the block's steepest slope
   double max_slope = 0.0;           ///< [rad] blocks steeper than this are impassable; 0: no limit
   double heading_weight = 0.0;      ///< [m-equivalent] HeadingCost's scale (file comment); 0: off
+  double heading_tolerance = 0.0;   ///< [rad] in [0, pi): headings this close to the descent cost nothing
   bool eight_connected = true;
 
   /// False with a reason naming the field unless lattice_resolution > 0, risk_weight >= 0,
-  /// unknown_cost >= 0, slope_weight >= 0, heading_weight >= 0 and 0 <= max_slope <= pi/2, all finite.
+  /// unknown_cost >= 0, slope_weight >= 0, heading_weight >= 0, 0 <= heading_tolerance < pi and
+  /// 0 <= max_slope <= pi/2, all finite.
   bool IsValid(std::string* error) const;
 };
 
@@ -108,7 +113,7 @@ class CostToGo {
 
   std::vector<float> values_, node_cost_;
   std::vector<float> grad_x_, grad_y_;  ///< per node, dV/dx and dV/dy [m-equivalent / m]
-  double heading_weight_ = 0.0;
+  double heading_weight_ = 0.0, heading_cos_tolerance_ = 1.0;
   std::vector<unsigned char> blocked_;
   int nodes_x_ = 0, nodes_y_ = 0;
   double spacing_ = 1.0, top_x_ = 0.0, top_y_ = 0.0;  // [m]; top = map centre + length / 2

@@ -173,7 +173,7 @@ class Mppi {
     const int N = options_.samples, T = options_.horizon;
     for (int it = 0; it < options_.iterations; ++it) {
       const auto t0 = Clock::now();
-      sampler_.Sample(nominal_, N, T, options_.seed, iteration_++, controls_, options_.threads, unclamped_);
+      sampler_.Sample(nominal_, N, T, options_.seed, iteration_++, controls_, options_.threads, unclamped_, primitives_active_);
       const auto t1 = Clock::now();
       dynamics_->Rollout(state_, controls_, N, T, &trajectory_);
       const auto t2 = Clock::now();
@@ -222,6 +222,10 @@ class Mppi {
     dynamics_->Rollout(state_, nominal_, 1, options_.horizon, &nominal_trajectory_);
     return nominal_trajectory_;
   }
+  /// Whether the sampling primitives are drawn (SamplingOptions::primitives; on by default): a
+  /// caller that knows the speed turns them off while moving (primitive_below_speed).
+  void set_primitives_active(bool on) { primitives_active_ = on; }
+  bool primitives_active() const { return primitives_active_; }
   /// Iterations run so far (the sampling stream's iteration counter).
   uint64_t iteration_count() const { return iteration_; }
 
@@ -285,6 +289,7 @@ class Mppi {
   double time_s_ = 0.0;
   bool has_time_ = false;
   uint64_t iteration_ = 0;
+  bool primitives_active_ = true;
   std::vector<float> nominal_, controls_, unclamped_, costs_, action_, last_action_;
   std::vector<double> weights_, update_;
   Trajectory trajectory_{}, nominal_trajectory_{};

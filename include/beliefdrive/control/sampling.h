@@ -73,13 +73,19 @@ struct SamplingOptions {
   /// Fraction of the samples 1..N-1 drawn around the primitives, in [0, 1]; with
   /// zero_mean_fraction at most 1.
   double primitive_fraction = 0.0;
+  /// [m/s] for the caller that knows the speed (drive::RunDrive): the primitives are drawn only
+  /// while |v_x| is below this (Mppi::set_primitives_active); 0: always. Near the nominal is
+  /// where a moving plan improves; the primitive samples cost speed on a winding course
+  /// (docs/control.md, "Sampling").
+  double primitive_below_speed = 0.0;
   double dt = 0.02;  ///< [s] control step
 
   int controls() const { return static_cast<int>(std_dev.size()); }
   /// False with a reason naming the field (e.g. "std_dev[2]: must be >= 0") unless every vector has
   /// the same size >= 1, std_dev >= 0, exponent >= 0 and finite, u_min <= u_max, all finite,
   /// 0 <= offset_decay <= 1, 0 <= zero_mean_fraction <= 1, 0 <= primitive_fraction <= 1 -
-  /// zero_mean_fraction, every primitive U finite values within the limits, dt > 0, f_min finite.
+  /// zero_mean_fraction, every primitive U finite values within the limits, primitive_below_speed
+  /// finite and >= 0, dt > 0, f_min finite.
   bool IsValid(std::string* error) const;
 };
 
@@ -110,8 +116,10 @@ class ControlSampler {
   ///        not biased by the clamp (mppi.h).
   /// @throws std::invalid_argument if nominal.size() != horizon * U, out.size() (or a non-empty
   ///         unclamped.size()) != samples * horizon * U, samples < 1, horizon < 1 or threads < 1.
+  /// @param primitives false: the primitive samples are drawn around the nominal like the rest
+  ///        (the same noise), as without primitives.
   void Sample(std::span<const float> nominal, int samples, int horizon, uint64_t seed, uint64_t iteration,
-              std::span<float> out, int threads = 1, std::span<float> unclamped = {});
+              std::span<float> out, int threads = 1, std::span<float> unclamped = {}, bool primitives = true);
 
   /// The unit-variance noise of one sample and control before scaling, clamping and offset removal
   /// (the colored or white sequence of length horizon), from the stream `key`: exactly the e that
