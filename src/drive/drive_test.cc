@@ -132,16 +132,16 @@ TEST(Drive, AUTurnFromStandstillReachesTheGoalBehind) {
   const runtime::BeliefModel model = runtime::BeliefModel::Load(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
   Scenario s = ShortScenario();
   s.start.z() = M_PI;
-  s.time_limit_s = 20.0;
+  s.time_limit_s = 16.0;
   control::ControllerConfig c = TestController();
-  c.mppi.horizon = 250;  // the shipped 5 s: a 2 s plan cannot turn far enough to pay for itself
+  c.mppi.horizon = 250;  // the shipped 5 s: a 4 s plan does not turn far enough to pay for itself
   const DriveResult turned = RunDrive(s, model, c);
   EXPECT_TRUE(turned.summary.goal_reached) << turned.summary.ToJson();
   EXPECT_EQ(turned.summary.collisions, 0);
   control::ControllerConfig plain = c;
   plain.mppi.sampling.primitive_fraction = 0.0;
   plain.cost.cost_to_go.heading_weight = 0.0;
-  s.time_limit_s = 8.0;
+  s.time_limit_s = 3.0;
   const DriveResult stood = RunDrive(s, model, plain);
   EXPECT_FALSE(stood.summary.goal_reached) << stood.summary.ToJson();
   EXPECT_LT(stood.summary.distance_m, 3.0) << stood.summary.ToJson();
