@@ -129,6 +129,10 @@ TEST(Drive, AShortScenarioReachesItsGoalWithoutCollision) {
 // The shipped controller turns (the heading term of the cost-to-go and the sampling primitives);
 // without both it stands: no sample near a standing nominal turns, and facing away costs nothing.
 TEST(Drive, AUTurnFromStandstillReachesTheGoalBehind) {
+#if defined(__SANITIZE_ADDRESS__)
+  // 5.6 s in release, 316 s under ASan (the 5 s horizon it needs): the release build covers it.
+  GTEST_SKIP() << "too slow under AddressSanitizer; run in the release build";
+#endif
   const runtime::BeliefModel model = runtime::BeliefModel::Load(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
   Scenario s = ShortScenario();
   s.start.z() = M_PI;
