@@ -241,8 +241,7 @@ struct RzrCost::Impl {
 
   /// The lattice cost at step t's mean pose: V(x, y) plus the heading term (CostToGo::HeadingCost).
   static float PoseCost(const CostToGo& lattice, const runtime::RolloutResult<float>& r, int t, int n, float x, float y) {
-    const float v = lattice.At(x, y);
-    return lattice.heading_weight() > 0.0 ? v + lattice.HeadingCost(x, y, r.Mean(t, vehicle::kYaw, n)) : v;
+    return lattice.At(x, y) + lattice.HeadingCost(x, y, r.Mean(t, vehicle::kYaw, n));  // 0 with heading_weight 0
   }
 
   /// Phi of one sample: min over t of the lattice cost at the mean pose.
