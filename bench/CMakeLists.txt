@@ -19,3 +19,5 @@ if(TARGET beliefdrive_learn)
   target_precompile_headers(train_bench REUSE_FROM beliefdrive_learn)
   target_compile_definitions(train_bench PRIVATE BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endif()
+# Control sampling (colored noise through the FFT): sequences per second (docs/performance.md).
+beliefdrive_add_bench(sampling_bench SOURCES sampling_bench.cc DEPS beliefdrive_control)

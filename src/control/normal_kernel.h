@@ -4,7 +4,10 @@
 // Pair p of stream values (u1, u2) gives z_{2p} = r cos(2 pi u2), z_{2p+1} = r sin(2 pi u2),
 // r = sqrt(-2 log u1): both Box-Muller outputs, in float, with u1 = 1 - (top 24 bits) 2^-24 in
 // (0, 1] and u2 = (top 24 bits) 2^-24 (so |z| <= sqrt(-2 log 2^-24) = 5.77). The log, sin and cos
-// are xsimd's own code (no libm), vectorised over pairs.
+// are xsimd's own code (no libm), vectorised over pairs. The stream values themselves
+// (math::Rng: SplitMix64 of key + k gamma, counter-based) are computed W at a time on AVX-512
+// (64-bit multiplies in AVX-512DQ); the other ISAs draw them one by one. Either way the values,
+// and so the normals, are those of the scalar stream.
 #pragma once
 
 #include <algorithm>
@@ -17,41 +20,92 @@
 
 namespace beliefdrive::control::detail {
 
-/// z[0..n) from ceil(n/2) pairs of rng's stream values.
-using NormalFillFn = void (*)(math::Rng& rng, double* z, int n);
+/// z[0..n) from ceil(n/2) pairs of rng's stream values (the rng advances by 2 ceil(n/2)).
+using NormalFillFn = void (*)(math::Rng& rng, float* z, int n);
 NormalFillFn NormalsSse2();
 NormalFillFn NormalsAvx2();
 NormalFillFn NormalsAvx512();
 
 namespace {
 
+#if defined(__AVX512F__) && defined(__AVX512DQ__)
+/// The top 24 bits of stream values first + 1 .. first + 16 of the stream `key` (value k is
+/// SplitMix64(key + k gamma), math::Rng), as 16 int32 lanes in order.
+inline __m512i StreamTop24(uint64_t key, uint64_t first) {
+  const __m512i lane = _mm512_setr_epi64(1, 2, 3, 4, 5, 6, 7, 8);
+  const __m512i gamma = _mm512_set1_epi64(static_cast<long long>(math::kGoldenGamma));
+  const __m512i m1 = _mm512_set1_epi64(static_cast<long long>(0xbf58476d1ce4e5b9ULL));
+  const __m512i m2 = _mm512_set1_epi64(static_cast<long long>(0x94d049bb133111ebULL));
+  __m256i half[2];
+  for (int h = 0; h < 2; ++h) {
+    const __m512i k = _mm512_add_epi64(_mm512_set1_epi64(static_cast<long long>(first + 8 * h)), lane);
+    // SplitMix64(key + k gamma) (math/hash.h), whose first step adds gamma once more.
+    __m512i z = _mm512_add_epi64(_mm512_set1_epi64(static_cast<long long>(key)), _mm512_mullo_epi64(k, gamma));
+    z = _mm512_add_epi64(z, gamma);
+    z = _mm512_mullo_epi64(_mm512_xor_si512(z, _mm512_srli_epi64(z, 30)), m1);
+    z = _mm512_mullo_epi64(_mm512_xor_si512(z, _mm512_srli_epi64(z, 27)), m2);
+    z = _mm512_xor_si512(z, _mm512_srli_epi64(z, 31));
+    half[h] = _mm512_cvtepi64_epi32(_mm512_srli_epi64(z, 40));
+  }
+  return _mm512_inserti64x4(_mm512_castsi256_si512(half[0]), half[1], 1);
+}
+#endif
+
 template <class Arch>
-void FillNormals(math::Rng& rng, double* z, int n) {
+void FillNormals(math::Rng& rng, float* z, int n) {
   using B = xsimd::batch<float, Arch>;
   constexpr int W = static_cast<int>(B::size);
-  constexpr float kUnit = 1.0f / 16777216.0f;  // 2^-24
   const int pairs = (n + 1) / 2;
-  alignas(64) float u1[W], u2[W], c[W], s[W];
-  const B two_pi(static_cast<float>(2.0 * std::numbers::pi)), minus_two(-2.0f);
+  alignas(64) float bits1[W], bits2[W], c[W], s[W];
+  const B two_pi(static_cast<float>(2.0 * std::numbers::pi)), minus_two(-2.0f), unit(1.0f / 16777216.0f), one(1.0f);
   for (int p0 = 0; p0 < pairs; p0 += W) {
     const int m = std::min(W, pairs - p0);
-    for (int l = 0; l < W; ++l) {
-      if (l < m) {
-        u1[l] = 1.0f - static_cast<float>(rng() >> 40) * kUnit;
-        u2[l] = static_cast<float>(rng() >> 40) * kUnit;
-      } else {
-        u1[l] = 1.0f;
-        u2[l] = 0.0f;
+    B top1, top2;  // the top 24 bits of each pair's two stream values, as floats (exact)
+    bool drawn = false;
+#if defined(__AVX512F__) && defined(__AVX512DQ__)
+    if constexpr (W == 16) {
+      if (m == W) {
+        // Values count+1 .. count+32: pair l takes values 2l+1 (u1) and 2l+2 (u2).
+        const __m512i a = StreamTop24(rng.key(), rng.count()), b = StreamTop24(rng.key(), rng.count() + 16);
+        const __m512i even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+        const __m512i odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+        top1 = B(_mm512_cvtepi32_ps(_mm512_permutex2var_epi32(a, even, b)));
+        top2 = B(_mm512_cvtepi32_ps(_mm512_permutex2var_epi32(a, odd, b)));
+        rng.Discard(2 * W);
+        drawn = true;
       }
     }
-    const B r = xsimd::sqrt(minus_two * xsimd::log(B::load_aligned(u1)));
-    const auto [sine, cosine] = xsimd::sincos(two_pi * B::load_aligned(u2));
-    (r * cosine).store_aligned(c);
-    (r * sine).store_aligned(s);
+#endif
+    if (!drawn) {
+      // Lanes past the last pair get u1 = 1, u2 = 0 (finite, discarded).
+      for (int l = 0; l < W; ++l) {
+        bits1[l] = l < m ? static_cast<float>(rng() >> 40) : 0.0f;
+        bits2[l] = l < m ? static_cast<float>(rng() >> 40) : 0.0f;
+      }
+      top1 = B::load_aligned(bits1);
+      top2 = B::load_aligned(bits2);
+    }
+    const B r = xsimd::sqrt(minus_two * xsimd::log(one - top1 * unit));
+    const auto [sine, cosine] = xsimd::sincos(two_pi * (top2 * unit));
+    const B zc = r * cosine, zs = r * sine;
+    float* out = z + 2 * p0;
+#if defined(__AVX512F__)
+    if constexpr (W == 16) {
+      if (2 * (p0 + W) <= n) {  // interleave (c0, s0, c1, s1, ...) in registers
+        const __m512i lo = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+        const __m512i hi = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+        _mm512_storeu_ps(out, _mm512_permutex2var_ps(zc, lo, zs));
+        _mm512_storeu_ps(out + W, _mm512_permutex2var_ps(zc, hi, zs));
+        continue;
+      }
+    }
+#endif
+    zc.store_aligned(c);
+    zs.store_aligned(s);
     for (int l = 0; l < m; ++l) {
       const int i = 2 * (p0 + l);
-      z[i] = c[l];
-      if (i + 1 < n) z[i + 1] = s[l];
+      out[2 * l] = c[l];
+      if (i + 1 < n) out[2 * l + 1] = s[l];
     }
   }
 }

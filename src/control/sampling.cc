@@ -44,8 +44,8 @@ struct Workspace {
   }
   Eigen::FFT<double> fft;
   std::vector<std::complex<double>> spectrum;
-  std::vector<double> noise, normals;
-  std::vector<float> scaled;  ///< one sample's scaled noise [T][U]
+  std::vector<double> noise;
+  std::vector<float> normals;
 
   void Resize(int horizon) {
     // resize() to the same size keeps the storage: no allocation once the horizon is stable.
@@ -165,12 +165,12 @@ struct ControlSampler::Impl {
   void Draw(const SamplingOptions& o, int k, int T, math::Rng& rng, Workspace& ws) const {
     ws.Resize(T);
     double* e = ws.noise.data();
+    const float* z = ws.normals.data();
+    normals(rng, ws.normals.data(), T);
     if (o.kind == NoiseKind::kGaussian) {
-      normals(rng, e, T);
+      std::copy(z, z + T, e);
       return;
     }
-    double* z = ws.normals.data();
-    normals(rng, z, T);
     const std::vector<double>& a = amplitude[static_cast<std::size_t>(k)];
     const int bins = T / 2 + 1;
     const bool even = T % 2 == 0;
@@ -274,7 +274,6 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
 
   auto run = [&](int n0, int n1) {
     Workspace& ws = impl.workspaces.local();
-    ws.scaled.resize(static_cast<std::size_t>(horizon) * U);
     for (int n = n0; n < n1; ++n) {
       float* v = out.data() + static_cast<std::size_t>(n) * step;
       float* raw = unclamped.empty() ? nullptr : unclamped.data() + static_cast<std::size_t>(n) * step;
@@ -288,54 +287,42 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
       const std::vector<double>* primitive =
           !noise_only && n <= primitive_end ? &o.primitives[static_cast<std::size_t>(n - zero_mean - 1) % o.primitives.size()] : nullptr;
       math::Rng rng(math::StreamSeed(seed, iteration, static_cast<uint64_t>(n)));
-      // The scaled noise of every control, time-major like the output: [t][k].
-      float* scaled = ws.scaled.data();
+      // Per control: the sample's mean (the primitive's constant, the nominal, or 0 for noise
+      // only) plus sd (e_t - e_0 d^t), clamped; strided by U in the [t][k] output.
       for (int k = 0; k < U; ++k) {
         impl.Draw(o, k, horizon, rng, ws);
         const double* e = ws.noise.data();
+        const double* dp = decay_pow.data();
         const double sd = o.std_dev[static_cast<std::size_t>(k)];
         const double e0 = e[0];
-        for (int t = 0; t < horizon; ++t)
-          scaled[static_cast<std::size_t>(t) * U + k] = static_cast<float>(sd * (e[t] - e0 * decay_pow[static_cast<std::size_t>(t)]));
-      }
-      const float* lo = impl.lo.data();
-      const float* hi = impl.hi.data();
-      if (primitive != nullptr) {
-        for (int t = 0; t < horizon; ++t)
-          for (int k = 0; k < U; ++k) {
-            const std::size_t i = static_cast<std::size_t>(t) * U + k;
-            const float value = static_cast<float>((*primitive)[static_cast<std::size_t>(k)]) + scaled[i];
-            if (raw != nullptr) raw[i] = value;
-            v[i] = Clamp(value, lo[k], hi[k]);
+        const float lo = impl.lo[static_cast<std::size_t>(k)], hi = impl.hi[static_cast<std::size_t>(k)];
+        float* vk = v + k;
+        float* rk = raw == nullptr ? nullptr : raw + k;
+        const float* mk = nominal.data() + k;
+        auto noise = [&](int t) { return static_cast<float>(sd * (e[t] - e0 * dp[t])); };
+        if (primitive != nullptr || noise_only) {
+          const float mean = primitive != nullptr ? static_cast<float>((*primitive)[static_cast<std::size_t>(k)]) : 0.0f;
+          for (int t = 0; t < horizon; ++t) {
+            const float value = mean + noise(t);
+            if (rk != nullptr) rk[static_cast<std::size_t>(t) * U] = value;
+            vk[static_cast<std::size_t>(t) * U] = Clamp(value, lo, hi);
           }
-        continue;
-      }
-      if (raw != nullptr) {
-        if (noise_only) {
-          std::copy(scaled, scaled + step, raw);
+        } else if (nominal_finite) {
+          for (int t = 0; t < horizon; ++t) {
+            const std::size_t i = static_cast<std::size_t>(t) * U;
+            const float value = mk[i] + noise(t);
+            if (rk != nullptr) rk[i] = value;
+            vk[i] = Clamp(value, lo, hi);
+          }
         } else {
-          for (std::size_t i = 0; i < step; ++i) raw[i] = nominal[i] + scaled[i];
+          // A non-finite nominal entry stays non-finite (not clamped), so the controller sees it.
+          for (int t = 0; t < horizon; ++t) {
+            const std::size_t i = static_cast<std::size_t>(t) * U;
+            const float value = mk[i] + noise(t);
+            if (rk != nullptr) rk[i] = value;
+            vk[i] = std::isfinite(mk[i]) ? Clamp(value, lo, hi) : value;
+          }
         }
-      }
-      if (noise_only) {
-        for (int t = 0; t < horizon; ++t)
-          for (int k = 0; k < U; ++k) {
-            const std::size_t i = static_cast<std::size_t>(t) * U + k;
-            v[i] = Clamp(scaled[i], lo[k], hi[k]);
-          }
-      } else if (nominal_finite) {
-        for (int t = 0; t < horizon; ++t)
-          for (int k = 0; k < U; ++k) {
-            const std::size_t i = static_cast<std::size_t>(t) * U + k;
-            v[i] = Clamp(nominal[i] + scaled[i], lo[k], hi[k]);
-          }
-      } else {
-        for (int t = 0; t < horizon; ++t)
-          for (int k = 0; k < U; ++k) {
-            const std::size_t i = static_cast<std::size_t>(t) * U + k;
-            const float value = nominal[i] + scaled[i];
-            v[i] = std::isfinite(nominal[i]) ? Clamp(value, lo[k], hi[k]) : value;
-          }
       }
     }
   };

@@ -54,7 +54,10 @@ bool IsaSupported(Isa isa) {
     case Isa::kAuto: return true;
     case Isa::kSse2: return a.sse2 != 0;
     case Isa::kAvx2: return a.fma3_avx2 != 0;
-    case Isa::kAvx512: return a.avx512f != 0;
+    // The AVX-512 kernels are compiled with -mavx512f/cd/dq/bw/vl (the Skylake-SP set; xsimd 8.1
+    // does not report VL, which every CPU with BW has): an AVX-512F-only CPU (Xeon Phi) takes
+    // the AVX2 kernels rather than an illegal instruction.
+    case Isa::kAvx512: return a.avx512f != 0 && a.avx512cd != 0 && a.avx512dq != 0 && a.avx512bw != 0;
   }
   return false;
 }

@@ -85,6 +85,8 @@ class Rng {
   uint64_t key() const { return key_; }
   /// Values drawn so far.
   uint64_t count() const { return counter_; }
+  /// Skips the next `values` values (for code that computes them itself from key() and count()).
+  constexpr void Discard(uint64_t values) { counter_ += values; }
 
  private:
   uint64_t key_;
