@@ -33,6 +33,8 @@ list(FILTER _mujoco_includes EXCLUDE REGEX "libqhull_r")
 set_property(TARGET mujoco::mujoco PROPERTY INTERFACE_INCLUDE_DIRECTORIES "${_mujoco_includes}")
 find_package(PNG REQUIRED)
 find_package(TBB REQUIRED)
+# The colored-noise FFT of the control sampler (libkissfft-dev, BSD-3-Clause).
+find_package(kissfft CONFIG REQUIRED COMPONENTS SHARED float)
 if(BELIEFDRIVE_WITH_TORCH)
   find_package(Torch REQUIRED)
 endif()

@@ -4,6 +4,9 @@
 beliefdrive_add_module(control
   SOURCES sampling.cc cost_to_go.cc smoothing.cc mppi.cc bicycle.cc rzr.cc kernels_sse2.cc kernels_avx2.cc kernels_avx512.cc config.cc benchmark.cc
   DEPS beliefdrive_runtime beliefdrive_belief beliefdrive_vehicle beliefdrive_terrain beliefdrive_io Eigen3::Eigen TBB::tbb fmt::fmt)
+# kissfft's float real inverse FFT for the colored noise (sampling.cc); private, its
+# kiss_fft_scalar=float definition stays inside the module.
+target_link_libraries(beliefdrive_control PRIVATE kissfft::kissfft-float)
 
 if(NOT BELIEFDRIVE_NATIVE)
   # The cost and normal-sampling kernels per ISA, chosen at run time (as the runtime's rollout kernels).

@@ -176,11 +176,11 @@ struct Kernel {
     const vehicle::Params<double>& g = d.geometry;
     Shared<T> s;
     s.vy = x[kVy];
-    const T sr = math::sin(x[kRoll]), cr = math::cos(x[kRoll]);
-    const T sp = math::sin(x[kPitch]), cp = math::cos(x[kPitch]);
+    const auto [sr, cr] = math::sincos(x[kRoll]);
+    const auto [sp, cp] = math::sincos(x[kPitch]);
     const T wheel = x[kSteer] * math::constant(x[0], 1.0 / g.steer_can_per_rad);
-    const T cw = math::cos(wheel), sw = math::sin(wheel);
-    s.tan_wheel = math::tan(wheel);
+    const auto [sw, cw] = math::sincos(wheel);
+    s.tan_wheel = sw / cw;
     // The roll and pitch speed limits (uphill is pitch < 0).
     const T zero = math::constant(x[0], 0.0);
     T limit = RampLimit(o.roll_limit, math::abs(x[kRoll]));
@@ -202,7 +202,8 @@ struct Kernel {
     return s;
   }
 
-  /// The distributional terms of one sigma point (its p_x, p_y, yaw, v_x; the rest the mean's).
+  /// The distributional terms of one sigma point (its p_x, p_y, yaw, v_x; the rest the mean's);
+  /// cy, sy: cos and sin of its yaw.
   template <class T>
   struct PointTerms {
     T body, wheel, speed, rollover, slip, centering, heading;
@@ -211,7 +212,7 @@ struct Kernel {
   };
 
   template <class T>
-  PointTerms<T> Point(const Shared<T>& sh, const T& px, const T& py, const T& yaw, const T& vx) const {
+  PointTerms<T> Point(const Shared<T>& sh, const T& px, const T& py, const T& cy, const T& sy, const T& vx) const {
     using namespace vehicle;
     const RzrCostOptions& o = d.options;
     const vehicle::Params<double>& g = d.geometry;
@@ -226,7 +227,6 @@ struct Kernel {
     math::MaskOf<T> lethal = math::less(body_code, zero);
     out.body = math::select(lethal, lethal_cost, d.terms.body_risk(math::max(body_code, zero))) * scale;
 
-    const T cy = math::cos(yaw), sy = math::sin(yaw);
     T wheel_sum = zero;
     T limit = sh.rp_limit;
     for (int w = 0; w < kWheelCount; ++w) {
@@ -325,9 +325,26 @@ struct Kernel {
     const Shared<T> shared = Share(x);
     // Mean-only costing (unscented: false) evaluates point 0 and gives it to every point.
     const int points = o.unscented ? kSigma : 1;
+    // cos and sin of every point's yaw by angle addition: the points are psi +- d_j (j = 0..3), so
+    // one sincos of psi and one of each d_j (5 instead of 9 of each; d_3 is 0 for the
+    // lower-triangular factor, but it is computed as the others).
+    std::array<T, kSigma> cyaw, syaw;
+    const auto [s0, c0] = math::sincos(mean4[2]);
+    cyaw[belief::kSigmaMeanIndex] = c0;
+    syaw[belief::kSigmaMeanIndex] = s0;
+    if (o.unscented) {
+      for (std::size_t j = 0; j < 4; ++j) {
+        const std::size_t plus = belief::SigmaPlusIndex<4>(j), minus = belief::SigmaMinusIndex<4>(j);
+        const auto [sd, cd] = math::sincos(pts.points[plus][2] - mean4[2]);
+        cyaw[plus] = c0 * cd - s0 * sd;
+        syaw[plus] = s0 * cd + c0 * sd;
+        cyaw[minus] = c0 * cd + s0 * sd;
+        syaw[minus] = s0 * cd - c0 * sd;
+      }
+    }
     for (int i = 0; i < points; ++i) {
       const auto& q = pts.points[i];
-      const PointTerms<T> terms = Point(shared, q[0], q[1], q[2], q[3]);
+      const PointTerms<T> terms = Point(shared, q[0], q[1], cyaw[i], syaw[i], q[3]);
       s.sigma[i] = terms.Sum();
       if (i == 0) s.mean_lethal = terms.lethal;
       if constexpr (kKeepPoints) s.points[i] = terms;

@@ -14,7 +14,10 @@
 #include <tbb/info.h>
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
-#include <unsupported/Eigen/FFT>
+#include <kiss_fft.h>
+#include <memory>
+#include <new>
+#include <kiss_fftr.h>
 
 #include "beliefdrive/math/rng.h"
 #include "beliefdrive/runtime/belief_model.h"
@@ -35,23 +38,34 @@ namespace beliefdrive::control {
 
 namespace {
 
-/// Per thread: the FFT object (kissfft caches its plans per size in it, so it is not shareable),
-/// the half spectrum [T/2 + 1] and one control's unit noise [T].
+/// Per thread: the FFT plan for one horizon (kissfft keeps scratch space in it, so it is not
+/// shareable) and its buffers. Even T uses the real inverse transform (kiss_fftri, which needs an
+/// even size) on the half spectrum [T/2 + 1]; odd T the complex one on the full Hermitian
+/// spectrum [T]. kissfft's inverse is unscaled; the 1/T is folded into the amplitudes.
 struct Workspace {
-  Workspace() {
-    fft.SetFlag(Eigen::FFT<double>::HalfSpectrum);
-    fft.SetFlag(Eigen::FFT<double>::Unscaled);  // the 1/T of the inverse is folded into the amplitudes
-  }
-  Eigen::FFT<double> fft;
-  std::vector<std::complex<double>> spectrum;
-  std::vector<double> noise;
-  std::vector<float> normals;
+  struct FreePlan {
+    void operator()(void* plan) const { kiss_fft_free(plan); }
+  };
+  int plan_size = 0;
+  std::unique_ptr<void, FreePlan> plan;
+  std::vector<kiss_fft_cpx> spectrum, complex_out;
+  std::vector<float> noise, normals;
 
   void Resize(int horizon) {
     // resize() to the same size keeps the storage: no allocation once the horizon is stable.
-    spectrum.resize(static_cast<std::size_t>(horizon / 2 + 1));
     noise.resize(static_cast<std::size_t>(horizon));
     normals.resize(static_cast<std::size_t>(horizon));
+    if (plan_size == horizon || horizon < 2) return;
+    plan_size = horizon;
+    if (horizon % 2 == 0) {
+      plan.reset(kiss_fftr_alloc(horizon, 1, nullptr, nullptr));
+      spectrum.resize(static_cast<std::size_t>(horizon / 2 + 1));
+    } else {
+      plan.reset(kiss_fft_alloc(horizon, 1, nullptr, nullptr));
+      spectrum.resize(static_cast<std::size_t>(horizon));
+      complex_out.resize(static_cast<std::size_t>(horizon));
+    }
+    if (!plan) throw std::bad_alloc();
   }
 };
 
@@ -164,7 +178,7 @@ struct ControlSampler::Impl {
   /// ws.noise, consuming T Normal() draws (the stream layout at the top of the file).
   void Draw(const SamplingOptions& o, int k, int T, math::Rng& rng, Workspace& ws) const {
     ws.Resize(T);
-    double* e = ws.noise.data();
+    float* e = ws.noise.data();
     const float* z = ws.normals.data();
     normals(rng, ws.normals.data(), T);
     if (o.kind == NoiseKind::kGaussian) {
@@ -174,23 +188,29 @@ struct ControlSampler::Impl {
     const std::vector<double>& a = amplitude[static_cast<std::size_t>(k)];
     const int bins = T / 2 + 1;
     const bool even = T % 2 == 0;
-    std::complex<double>* x = ws.spectrum.data();
+    if (T == 1) {
+      e[0] = static_cast<float>(a[0] * z[0]);  // the DC bin alone: no FFT for the trivial size
+      return;
+    }
+    kiss_fft_cpx* x = ws.spectrum.data();
     int next = 0;
-    x[0] = {a[0] * z[next++], 0.0};
+    x[0] = {static_cast<float>(a[0] * z[next++]), 0.0f};
     for (int j = 1; j < bins; ++j) {
       const double aj = a[static_cast<std::size_t>(j)];
       if (even && j == T / 2) {
-        x[j] = {aj * z[next++], 0.0};
+        x[j] = {static_cast<float>(aj * z[next++]), 0.0f};
       } else {
-        const double re = aj * z[next++];
-        x[j] = {re, aj * z[next++]};
+        const float re = static_cast<float>(aj * z[next++]);
+        x[j] = {re, static_cast<float>(aj * z[next++])};
+        if (!even) x[T - j] = {x[j].r, -x[j].i};  // the Hermitian half the real transform implies
       }
     }
-    if (T == 1) {
-      e[0] = x[0].real();  // the DC bin alone: no FFT for the trivial size
+    if (even) {
+      kiss_fftri(static_cast<kiss_fftr_cfg>(ws.plan.get()), x, e);
       return;
     }
-    ws.fft.inv(e, x, T);
+    kiss_fft(static_cast<kiss_fft_cfg>(ws.plan.get()), x, ws.complex_out.data());
+    for (int t = 0; t < T; ++t) e[t] = ws.complex_out[static_cast<std::size_t>(t)].r;
   }
 
   /// An arena of min(threads, the machine's default concurrency) (more only oversubscribes, and
@@ -291,15 +311,18 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
       // only) plus sd (e_t - e_0 d^t), clamped; strided by U in the [t][k] output.
       for (int k = 0; k < U; ++k) {
         impl.Draw(o, k, horizon, rng, ws);
-        const double* e = ws.noise.data();
+        // sd (e_t - e_0 d^t) in place, a contiguous loop the compiler vectorises; the strided
+        // [t][k] stores below are then one add, one clamp and two stores per value.
+        float* e = ws.noise.data();
         const double* dp = decay_pow.data();
         const double sd = o.std_dev[static_cast<std::size_t>(k)];
         const double e0 = e[0];
+        for (int t = 0; t < horizon; ++t) e[t] = static_cast<float>(sd * (e[t] - e0 * dp[t]));
         const float lo = impl.lo[static_cast<std::size_t>(k)], hi = impl.hi[static_cast<std::size_t>(k)];
         float* vk = v + k;
         float* rk = raw == nullptr ? nullptr : raw + k;
         const float* mk = nominal.data() + k;
-        auto noise = [&](int t) { return static_cast<float>(sd * (e[t] - e0 * dp[t])); };
+        auto noise = [e](int t) { return e[t]; };
         if (primitive != nullptr || noise_only) {
           const float mean = primitive != nullptr ? static_cast<float>((*primitive)[static_cast<std::size_t>(k)]) : 0.0f;
           for (int t = 0; t < horizon; ++t) {

@@ -19,6 +19,7 @@
 
 #include <cmath>
 #include <type_traits>
+#include <utility>
 
 #include <xsimd/xsimd.hpp>
 
@@ -100,6 +101,17 @@ template <class T> T exp(const T& x) { return ScalarOps<T>::exp(x); }
 template <class T> T log(const T& x) { return ScalarOps<T>::log(x); }
 template <class T> T sin(const T& x) { return ScalarOps<T>::sin(x); }
 template <class T> T cos(const T& x) { return ScalarOps<T>::cos(x); }
+/// {sin x, cos x}: one shared range reduction for xsimd batches (xsimd::sincos), sin and cos
+/// separately for the other types.
+template <class T>
+std::pair<T, T> sincos(const T& x) {
+  if constexpr (requires { xsimd::sincos(x); } && !std::is_floating_point_v<T>) {
+    auto [s, c] = xsimd::sincos(x);
+    return {s, c};
+  } else {
+    return {ScalarOps<T>::sin(x), ScalarOps<T>::cos(x)};
+  }
+}
 template <class T> T tan(const T& x) { return ScalarOps<T>::tan(x); }
 template <class T> T tanh(const T& x) { return ScalarOps<T>::tanh(x); }
 template <class T> T atan(const T& x) { return ScalarOps<T>::atan(x); }
