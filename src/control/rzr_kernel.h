@@ -152,6 +152,20 @@ struct Kernel {
       return xsimd::select(q.inside, v, T(outside));
     }
   }
+  /// {wheel code, max speed} of the located cells (adjacent fields: one paired gather);
+  /// {-1, default_max_speed} where off the map.
+  template <class T>
+  std::pair<T, T> WheelFields(const Query<T>& q) const {
+    static_assert(kCellMaxSpeed == kWheelCode + 1);
+    if constexpr (std::is_floating_point_v<T>) {
+      return {Field(q, kWheelCode, -1.0f), Field(q, kCellMaxSpeed, d.default_max_speed)};
+    } else {
+      using I = xsimd::as_integer_t<T>;
+      const auto [code, limit] =
+          GatherPair<T>(reinterpret_cast<const float*>(d.cells.data()) + kWheelCode, q.index * I(kCellFloats));
+      return {xsimd::select(q.inside, code, T(-1.0f)), xsimd::select(q.inside, limit, T(d.default_max_speed))};
+    }
+  }
   template <class T>
   T Heading(const Query<T>& q) const {
     if (d.heading.empty()) return T(NAN);
@@ -231,11 +245,11 @@ struct Kernel {
     T limit = sh.rp_limit;
     for (int w = 0; w < kWheelCount; ++w) {
       const Query<T> c = Locate(px + cy * sh.rx[w] - sy * sh.ry[w], py + sy * sh.rx[w] + cy * sh.ry[w]);
-      const T code = Field(c, kWheelCode, -1.0f);
+      const auto [code, cell_limit] = WheelFields(c);
       const auto hit = math::less(code, zero);
       lethal = math::ScalarOps<T>::logical_or(lethal, hit);
       wheel_sum = wheel_sum + math::select(hit, lethal_cost, d.terms.wheel_risk(math::max(code, zero)));
-      limit = math::min(limit, Field(c, kCellMaxSpeed, d.default_max_speed));
+      limit = math::min(limit, cell_limit);
     }
     out.wheel = wheel_sum * scale;
     out.lethal = lethal;
@@ -389,9 +403,22 @@ void BlockCosts(const CostMapData& d, const runtime::RolloutResult<float>& traj,
     sum[b] = B(0.0f);
     crashed[b] = M(false);
   }
+  const std::size_t N = static_cast<std::size_t>(traj.samples);
   for (int t = 1; t <= traj.horizon; ++t)
     for (int b = 0; b < blocks; ++b) {
       const int n0 = n_begin + b * W;
+      if (t < traj.horizon) {
+        // The rollout wrote its rows with non-temporal stores, so none is in cache, and the 38
+        // rows a step reads are more streams than the hardware prefetcher follows: fetch this
+        // block's piece of each row of step t + 1 (one 64-byte line per row for W = 16) while
+        // step t is costed.
+        const float* m = traj.mean.data() + static_cast<std::size_t>(t + 1) * 16 * N + n0;
+        const float* cv = traj.cov.data() + static_cast<std::size_t>(t + 1) * 10 * N + n0;
+        const float* wf = traj.wheel_forces.data() + static_cast<std::size_t>(t) * 12 * N + n0;
+        for (std::size_t r = 0; r < 16; ++r) __builtin_prefetch(m + r * N);
+        for (std::size_t r = 0; r < 10; ++r) __builtin_prefetch(cv + r * N);
+        for (std::size_t r = 0; r < 12; ++r) __builtin_prefetch(wf + r * N);
+      }
       const Kernel::StepResult<B> s = k.Step<B, false>(traj, n0, std::min(W, n_end - n0), t);
       sum[b] += s.total;
       crashed[b] = crashed[b] || s.mean_lethal;

@@ -2,6 +2,7 @@
 #pragma once
 
 #include <type_traits>
+#include <utility>
 
 #include <xsimd/xsimd.hpp>
 
@@ -19,6 +20,26 @@ T Gather(const float* base, const xsimd::as_integer_t<T>& index) {
   if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::fma3<xsimd::avx2>>>) return _mm256_i32gather_ps(base, index, 4);
 #endif
   return T::gather(base, index);
+}
+
+/// {base[index], base[index + 1]} per lane: two adjacent floats. On AVX-512 one 64-bit gather per
+/// eight lanes (16 element loads instead of 32) and a permute that splits the pairs; elsewhere two
+/// gathers.
+template <class T>
+std::pair<T, T> GatherPair(const float* base, const xsimd::as_integer_t<T>& index) {
+#if defined(__AVX512F__)
+  if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::avx512f>>) {
+    const __m512i idx = index;
+    // Lanes 0-7 and 8-15: each 64-bit element holds (base[i], base[i + 1]) of one lane.
+    const __m512d lo = _mm512_i32gather_pd(_mm512_castsi512_si256(idx), base, 4);
+    const __m512d hi = _mm512_i32gather_pd(_mm512_extracti64x4_epi64(idx, 1), base, 4);
+    const __m512 a = _mm512_castpd_ps(lo), b = _mm512_castpd_ps(hi);
+    const __m512i even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+    const __m512i odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+    return {T(_mm512_permutex2var_ps(a, even, b)), T(_mm512_permutex2var_ps(a, odd, b))};
+  }
+#endif
+  return {Gather<T>(base, index), Gather<T>(base + 1, index)};
 }
 
 }  // namespace
