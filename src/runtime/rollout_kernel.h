@@ -104,7 +104,7 @@ int QueryTerrain(const TerrainView& view, const vehicle::Params<T>& p, const veh
   const IS sx = view.size_x();
   const I di(IS(view.size_x() > 1 ? 4 : 0)), dj(IS(view.size_y() > 1 ? 4 * sx : 0));
   const float* cells = &view.cells()->z;  // 4 floats per cell: z, nx, ny, nz
-  const T cy = math::cos(x[kYaw]), sy = math::sin(x[kYaw]);
+  const auto [sy, cy] = math::sincos(x[kYaw]);
   Vec3<T> mean{zero, zero, zero};
   int unknown = 0;
   for (int w = 0; w < kWheelCount; ++w) {

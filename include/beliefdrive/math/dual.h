@@ -8,6 +8,7 @@
 #pragma once
 
 #include <array>
+#include <utility>
 
 #include "beliefdrive/math/scalar.h"
 
@@ -152,6 +153,10 @@ struct ScalarOps<Dual<T, N>> {
   static D log(const D& x) { return dual_detail::Chain(x, O::log(x.v), O::constant(x.v, 1.0) / x.v); }
   static D sin(const D& x) { return dual_detail::Chain(x, O::sin(x.v), O::cos(x.v)); }
   static D cos(const D& x) { return dual_detail::Chain(x, O::cos(x.v), -O::sin(x.v)); }
+  static std::pair<D, D> sincos(const D& x) {
+    const auto [s, c] = math::sincos(x.v);
+    return {dual_detail::Chain(x, s, c), dual_detail::Chain(x, c, -s)};
+  }
   static D tan(const D& x) {
     const T t = O::tan(x.v);
     return dual_detail::Chain(x, t, O::constant(t, 1.0) + t * t);

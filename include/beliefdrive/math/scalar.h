@@ -72,6 +72,10 @@ struct ScalarOps<xsimd::batch<T, A>> {
   static B log(const B& x) { return xsimd::log(x); }
   static B sin(const B& x) { return xsimd::sin(x); }
   static B cos(const B& x) { return xsimd::cos(x); }
+  static std::pair<B, B> sincos(const B& x) {
+    const auto r = xsimd::sincos(x);
+    return {r.first, r.second};
+  }
   static B tan(const B& x) { return xsimd::tan(x); }
   static B tanh(const B& x) { return xsimd::tanh(x); }
   static B atan(const B& x) { return xsimd::atan(x); }
@@ -101,13 +105,12 @@ template <class T> T exp(const T& x) { return ScalarOps<T>::exp(x); }
 template <class T> T log(const T& x) { return ScalarOps<T>::log(x); }
 template <class T> T sin(const T& x) { return ScalarOps<T>::sin(x); }
 template <class T> T cos(const T& x) { return ScalarOps<T>::cos(x); }
-/// {sin x, cos x}: one shared range reduction for xsimd batches (xsimd::sincos), sin and cos
-/// separately for the other types.
+/// {sin x, cos x}: ScalarOps<T>::sincos where the type has one (xsimd batches: one shared range
+/// reduction; duals: two evaluations of the value instead of four), sin and cos otherwise.
 template <class T>
 std::pair<T, T> sincos(const T& x) {
-  if constexpr (requires { xsimd::sincos(x); } && !std::is_floating_point_v<T>) {
-    auto [s, c] = xsimd::sincos(x);
-    return {s, c};
+  if constexpr (requires { ScalarOps<T>::sincos(x); }) {
+    return ScalarOps<T>::sincos(x);
   } else {
     return {ScalarOps<T>::sin(x), ScalarOps<T>::cos(x)};
   }

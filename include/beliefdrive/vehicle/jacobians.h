@@ -113,7 +113,7 @@ Mat<T, kBeliefSize> ClosedLoopA(const Params<T>& p, const ModelOptions& opt, con
   B[kBelVx][0] = dt;
   B[kBelYaw][1] = dt * x[kVx] / (p.wheel_base * cw * cw);
   // E (4 x 4): heading-frame error from world-frame error.
-  const T cy = math::cos(x[kYaw]), sy = math::sin(x[kYaw]);
+  const auto [sy, cy] = math::sincos(x[kYaw]);
   Mat<T, kBeliefSize> E;
   for (auto& row : E) row.fill(zero);
   E[0][0] = cy;

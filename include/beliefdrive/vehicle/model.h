@@ -181,10 +181,8 @@ template <class S, class P>
 std::array<S, 6> BodyTransform(const Params<P>& p, const State<S>& x, const Forces<S>& f,
                                const TerrainInputs<P>& terrain, double dt) {
   const S wheel_angle = WheelAngle(p, x[kSteer]);
-  const S c = math::cos(wheel_angle);
-  const S s = math::sin(wheel_angle);
-  const S cy = math::cos(x[kYaw]);
-  const S sy = math::sin(x[kYaw]);
+  const auto [s, c] = math::sincos(wheel_angle);
+  const auto [sy, cy] = math::sincos(x[kYaw]);
   const S one = math::constant(c, 1.0);
   std::array<S, 6> d;
   d[kPx] = cy * x[kVx] - sy * x[kVy];
@@ -219,10 +217,10 @@ struct SuspensionState {
 template <class S, class P>
 SuspensionState<S> Suspension(const Params<P>& p, const State<S>& x, const TerrainInputs<P>& terrain) {
   SuspensionState<S> out;
-  const S sr = math::sin(x[kRoll]), cr = math::cos(x[kRoll]);
-  const S sp = math::sin(x[kPitch]), cp = math::cos(x[kPitch]);
+  const auto [sr, cr] = math::sincos(x[kRoll]);
+  const auto [sp, cp] = math::sincos(x[kPitch]);
   const S wheel_angle = WheelAngle(p, x[kSteer]);
-  const S cw = math::cos(wheel_angle), sw = math::sin(wheel_angle);
+  const auto [sw, cw] = math::sincos(wheel_angle);
   const auto offsets = WheelOffsets(p);
   for (int w = 0; w < kWheelCount; ++w) {
     const P xw = offsets[w][0], yw = offsets[w][1];
@@ -249,11 +247,13 @@ WheelForces<S> ComputeWheelForces(const Params<P>& p, const State<S>& x, const T
                                   const SuspensionState<S>& susp) {
   WheelForces<S> out;
   const S wheel_angle = WheelAngle(p, x[kSteer]);
+  // The front wheels at the wheel angle, the rear ones straight (cos 0 = 1, sin 0 = 0 exactly).
+  const auto [s_front, c_front] = math::sincos(wheel_angle);
+  const S zero = math::constant(wheel_angle, 0.0), one = math::constant(wheel_angle, 1.0);
   for (int w = 0; w < kWheelCount; ++w) {
     const bool front = w == kFrontLeft || w == kFrontRight;
-    const S zero = math::constant(wheel_angle, 0.0);
-    const S angle = front ? wheel_angle : zero;
-    const S c = math::cos(angle), s = math::sin(angle);
+    const S& c = front ? c_front : one;
+    const S& s = front ? s_front : zero;
     const Vec3<P>& n = terrain.wheel_normal[w];
     const S scale = susp.force_up[w] / n[2];
     out.up[w] = susp.force_up[w];
@@ -286,8 +286,9 @@ S Rollover(const Params<P>& p, const State<S>& x) {
   const S wheel_angle = WheelAngle(p, x[kSteer]);
   const S lateral_accel = (x[kVx] * x[kVx]) * math::tan(wheel_angle) / p.wheel_base;
   const S cp = math::cos(x[kPitch]);
-  const S shift = (lateral_accel / p.gravity + cp * math::sin(x[kRoll])) * (p.cg_height / p.half_track);
-  const S level = cp * math::cos(x[kRoll]);
+  const auto [sr, cr] = math::sincos(x[kRoll]);
+  const S shift = (lateral_accel / p.gravity + cp * sr) * (p.cg_height / p.half_track);
+  const S level = cp * cr;
   return math::min(level + shift, level - shift);
 }
 
@@ -346,15 +347,16 @@ State<S> Step(const Params<P>& p, const ModelOptions& opt, const State<S>& x, co
 template <class S, class P>
 std::array<Vec3<S>, kWheelCount> WheelQueryPoints(const Params<P>& p, const State<S>& x, const P& ahead) {
   std::array<Vec3<S>, kWheelCount> out;
-  const S cy = math::cos(x[kYaw]), sy = math::sin(x[kYaw]);
-  const S cr = math::cos(x[kRoll]), sr = math::sin(x[kRoll]);
-  const S cp = math::cos(x[kPitch]), sp = math::sin(x[kPitch]);
+  const auto [sy, cy] = math::sincos(x[kYaw]);
+  const auto [sr, cr] = math::sincos(x[kRoll]);
+  const auto [sp, cp] = math::sincos(x[kPitch]);
   const S wheel_angle = WheelAngle(p, x[kSteer]);
+  const auto [sw, cw] = math::sincos(wheel_angle);
   const auto offsets = WheelOffsets(p);
   for (int w = 0; w < kWheelCount; ++w) {
     const bool front = w == kFrontLeft || w == kFrontRight;
-    const S bx = offsets[w][0] + (front ? math::cos(wheel_angle) * ahead : math::constant(cy, 0.0) + ahead);
-    const S by = offsets[w][1] + (front ? math::sin(wheel_angle) * ahead : math::constant(cy, 0.0));
+    const S bx = offsets[w][0] + (front ? cw * ahead : math::constant(cy, 0.0) + ahead);
+    const S by = offsets[w][1] + (front ? sw * ahead : math::constant(cy, 0.0));
     // R = R_z(yaw) R_y(pitch) R_x(roll) applied to (bx, by, 0).
     const S rx = cp * bx + (sp * sr) * by;
     const S ry = cr * by;
