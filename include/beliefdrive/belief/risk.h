@@ -142,6 +142,12 @@ T EvaluateRisk(std::span<const T> costs, const RiskOptions& options, std::span<T
     case RiskMeasure::kVaR:
     case RiskMeasure::kCVaR:
     case RiskMeasure::kCVaRExact: {
+      if (alpha >= 1.0 && options.measure != RiskMeasure::kMedian) {
+        // VaR and CVaR at alpha = 1 are the maximum (DESIGN.md 4): the last element of the sorted
+        // costs, without the sort (the controller's default; 8 max instead of 72 min/max per step).
+        for (std::size_t i = 1; i < n; ++i) r = math::max(r, costs[i]);
+        break;
+      }
       const std::span<T> l = scratch.first(n);
       std::copy(costs.begin(), costs.end(), l.begin());
       risk_detail::SortAscending(l);
