@@ -47,11 +47,18 @@
 #include <concepts>
 #include <cstdint>
 #include <limits>
+#include <memory>
 #include <span>
 #include <stdexcept>
 #include <string>
 #include <string_view>
 #include <vector>
+
+#include <tbb/blocked_range.h>
+#include <tbb/info.h>
+#include <tbb/parallel_for.h>
+#include <tbb/partitioner.h>
+#include <tbb/task_arena.h>
 
 #include "beliefdrive/control/sampling.h"
 #include "beliefdrive/control/smoothing.h"
@@ -79,7 +86,7 @@ struct MppiOptions {
   int iterations = 1;      ///< per Optimize() call
   double lambda = 1.0;     ///< temperature (> 0)
   uint64_t seed = 1;       ///< sampling stream (recorded in outputs)
-  int threads = 1;         ///< for sampling (dynamics and cost have their own)
+  int threads = 1;         ///< for sampling and the update (dynamics and cost have their own)
   SamplingOptions sampling;
   SmoothingOptions smoothing;
   std::vector<double> initial_control = {0.0, 0.0, 0.0};  ///< the nominal before any plan [U]
@@ -249,12 +256,29 @@ class Mppi {
   void UpdateNominal() {
     const int N = options_.samples, T = options_.horizon;
     const std::size_t stride = static_cast<std::size_t>(T) * kU;
-    std::fill(update_.begin(), update_.end(), 0.0);
-    for (int n = 0; n < N; ++n) {
-      const double w = weights_[static_cast<std::size_t>(n)];
-      if (w == 0.0) continue;
-      const float* v = unclamped_.data() + static_cast<std::size_t>(n) * stride;
-      for (std::size_t i = 0; i < stride; ++i) update_[i] += w * static_cast<double>(v[i]);
+    // u*_i = sum_n w_n v~_{n,i} over a range of i; every element sums its samples in order n = 0..N-1,
+    // so splitting the [T][U] elements between threads changes no bit of the result.
+    auto accumulate = [&](std::size_t i0, std::size_t i1) {
+      std::fill(update_.begin() + static_cast<std::ptrdiff_t>(i0), update_.begin() + static_cast<std::ptrdiff_t>(i1), 0.0);
+      double* u = update_.data();
+      for (int n = 0; n < N; ++n) {
+        const double w = weights_[static_cast<std::size_t>(n)];
+        if (w == 0.0) continue;
+        const float* v = unclamped_.data() + static_cast<std::size_t>(n) * stride;
+        for (std::size_t i = i0; i < i1; ++i) u[i] += w * static_cast<double>(v[i]);
+      }
+    };
+    const int threads = std::min(options_.threads, tbb::info::default_concurrency());
+    if (threads <= 1) {
+      accumulate(0, stride);
+    } else {
+      if (!update_arena_) update_arena_ = std::make_unique<tbb::task_arena>(threads);
+      // Chunks of 64 elements (a 512-byte double line group), split statically: one share per thread.
+      update_arena_->execute([&] {
+        tbb::parallel_for(tbb::blocked_range<std::size_t>(0, stride, 64),
+                          [&](const tbb::blocked_range<std::size_t>& r) { accumulate(r.begin(), r.end()); },
+                          tbb::static_partitioner());
+      });
     }
     smoother_.Apply(update_, T, kU);
     const SamplingOptions& s = options_.sampling;
@@ -285,6 +309,7 @@ class Mppi {
   MppiOptions options_;
   ControlSampler sampler_;
   SavitzkyGolay smoother_;
+  std::unique_ptr<tbb::task_arena> update_arena_;  ///< the update's threads (made on first use)
   State state_{};
   double time_s_ = 0.0;
   bool has_time_ = false;
