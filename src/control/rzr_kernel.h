@@ -9,6 +9,7 @@
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#include <tuple>
 #include <type_traits>
 #include <vector>
 
@@ -225,8 +226,34 @@ struct Kernel {
     T Sum() const { return body + wheel + speed + rollover + slip + centering + heading; }
   };
 
+  /// What one sigma point reads from the map: the body cell's code (and trail value and heading
+  /// when their terms are on), each wheel cell's code and max speed. Fetched for all the points of
+  /// a step before any of their terms (Step), so the gathers of different points overlap instead
+  /// of each point waiting on its own.
   template <class T>
-  PointTerms<T> Point(const Shared<T>& sh, const T& px, const T& py, const T& cy, const T& sy, const T& vx) const {
+  struct PointFields {
+    T body_code, trail, heading;
+    std::array<T, vehicle::kWheelCount> code, limit;
+  };
+  template <class T>
+  PointFields<T> Fetch(const Shared<T>& sh, const T& px, const T& py, const T& cy, const T& sy) const {
+    const RzrCostOptions& o = d.options;
+    PointFields<T> f;
+    const Query<T> body = Locate(px, py);
+    f.body_code = Field(body, kBodyCode, -1.0f);
+    const bool heading_term = o.trail_heading.weight > 0.0 && d.has_goal;
+    f.trail = o.road_centering.weight > 0.0 || heading_term ? Field(body, kCellTrail, 0.0f) : math::constant(px, 0.0);
+    f.heading = heading_term ? Heading(body) : math::constant(px, 0.0);
+    for (int w = 0; w < vehicle::kWheelCount; ++w) {
+      const Query<T> c = Locate(px + cy * sh.rx[w] - sy * sh.ry[w], py + sy * sh.rx[w] + cy * sh.ry[w]);
+      std::tie(f.code[w], f.limit[w]) = WheelFields(c);
+    }
+    return f;
+  }
+
+  template <class T>
+  PointTerms<T> Point(const Shared<T>& sh, const PointFields<T>& f, const T& px, const T& py, const T& cy, const T& sy,
+                      const T& vx) const {
     using namespace vehicle;
     const RzrCostOptions& o = d.options;
     const vehicle::Params<double>& g = d.geometry;
@@ -236,20 +263,16 @@ struct Kernel {
     const T lethal_cost = math::constant(px, o.lethal_cost);
     PointTerms<T> out;
 
-    const Query<T> body = Locate(px, py);
-    const T body_code = Field(body, kBodyCode, -1.0f);
-    math::MaskOf<T> lethal = math::less(body_code, zero);
-    out.body = math::select(lethal, lethal_cost, d.terms.body_risk(math::max(body_code, zero))) * scale;
+    math::MaskOf<T> lethal = math::less(f.body_code, zero);
+    out.body = math::select(lethal, lethal_cost, d.terms.body_risk(math::max(f.body_code, zero))) * scale;
 
     T wheel_sum = zero;
     T limit = sh.rp_limit;
     for (int w = 0; w < kWheelCount; ++w) {
-      const Query<T> c = Locate(px + cy * sh.rx[w] - sy * sh.ry[w], py + sy * sh.rx[w] + cy * sh.ry[w]);
-      const auto [code, cell_limit] = WheelFields(c);
-      const auto hit = math::less(code, zero);
+      const auto hit = math::less(f.code[w], zero);
       lethal = math::ScalarOps<T>::logical_or(lethal, hit);
-      wheel_sum = wheel_sum + math::select(hit, lethal_cost, d.terms.wheel_risk(math::max(code, zero)));
-      limit = math::min(limit, cell_limit);
+      wheel_sum = wheel_sum + math::select(hit, lethal_cost, d.terms.wheel_risk(math::max(f.code[w], zero)));
+      limit = math::min(limit, f.limit[w]);
     }
     out.wheel = wheel_sum * scale;
     out.lethal = lethal;
@@ -263,17 +286,17 @@ struct Kernel {
     const T slip_angle = math::abs(math::atan(sh.vy / (math::abs(vx) + math::constant(px, o.slip_epsilon))));
     out.slip = d.terms.slip(math::min(slip_angle, math::abs(sh.vy)));
 
-    out.centering = o.road_centering.weight > 0.0 ? d.terms.road_centering(Field(body, kCellTrail, 0.0f)) : zero;
+    out.centering = o.road_centering.weight > 0.0 ? d.terms.road_centering(f.trail) : zero;
     out.heading = zero;
     if (o.trail_heading.weight > 0.0 && d.has_goal) {
       const T gx = math::constant(px, d.goal.x()) - px, gy = math::constant(px, d.goal.y()) - py;
-      const T h = Heading(body);
+      const T h = f.heading;
       const T ch = math::cos(h), sh_ = math::sin(h);
       // The direction of the undirected trail heading that lies within 90 degrees of the d.goal.
       const auto flip = math::less(ch * gx + sh_ * gy, zero);
       const T hx = math::select(flip, -ch, ch), hy = math::select(flip, -sh_, sh_);
       const T err = one - (cy * hx + sy * hy);
-      const auto on_trail = math::logical_and<T>(math::less(zero, Field(body, kCellTrail, 0.0f)),
+      const auto on_trail = math::logical_and<T>(math::less(zero, f.trail),
                                                  math::less(math::abs(h), math::constant(px, 1e3)));  // NaN: none
       out.heading = math::select(on_trail, d.terms.trail_heading(err), zero);
     }
@@ -356,9 +379,11 @@ struct Kernel {
         syaw[minus] = s0 * cd - c0 * sd;
       }
     }
+    std::array<PointFields<T>, kSigma> fields;
+    for (int i = 0; i < points; ++i) fields[i] = Fetch(shared, pts.points[i][0], pts.points[i][1], cyaw[i], syaw[i]);
     for (int i = 0; i < points; ++i) {
       const auto& q = pts.points[i];
-      const PointTerms<T> terms = Point(shared, q[0], q[1], cyaw[i], syaw[i], q[3]);
+      const PointTerms<T> terms = Point(shared, fields[i], q[0], q[1], cyaw[i], syaw[i], q[3]);
       s.sigma[i] = terms.Sum();
       if (i == 0) s.mean_lethal = terms.lethal;
       if constexpr (kKeepPoints) s.points[i] = terms;
