@@ -282,7 +282,7 @@ RzrCost::RzrCost(const vehicle::Params<double>& geometry, double dt, RzrCostOpti
   d.geometry = geometry_;
   d.default_max_speed = static_cast<float>(options_.max_speed);
   d.dt = static_cast<float>(dt);
-  d.cells.assign(1, detail::UnknownCell(d));  // an empty map until SetMap: all unknown
+  d.Assign(1, detail::UnknownCell(d));  // an empty map until SetMap: all unknown
   impl_->cost_to_go = &cost_to_go_;
   impl_->cost_to_go_next = &cost_to_go_next_;
   const runtime::Isa chosen = isa == runtime::Isa::kAuto ? runtime::BestIsa() : isa;
@@ -302,7 +302,7 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
   im.top_x = map.position().x() + 0.5 * map.length().x();
   im.top_y = map.position().y() + 0.5 * map.length().y();
   im.inv_res = 1.0 / map.resolution();
-  im.cells.assign(static_cast<std::size_t>(sx) * sy, detail::UnknownCell(im));
+  im.Assign(static_cast<std::size_t>(sx) * sy, detail::UnknownCell(im));
   auto layer = [&](const std::string& name) -> const Eigen::MatrixXf* { return map.Has(name) ? &map.Get(name) : nullptr; };
   const Eigen::MatrixXf* body_lethal = layer(options_.body_lethal_layer);
   const Eigen::MatrixXf* wheel_lethal = layer(options_.wheel_lethal_layer);
@@ -332,7 +332,7 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
   for (int j = 0; j < sy; ++j)
     for (int i = 0; i < sx; ++i) {
       const std::size_t k = static_cast<std::size_t>(i) + static_cast<std::size_t>(j) * sx;
-      detail::CostCell& c = im.cells[k];
+      detail::CostCell c = detail::UnknownCell(im);
       const bool known = known_from != nullptr && !std::isnan((*known_from)(i, j));
       if (!known) continue;  // stays Unknown(): lethal for body and wheels
       const bool body_hit = value(body_lethal, i, j, 0.0f) > 0.0f;
@@ -342,6 +342,7 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
       c.wheel_code = wheel_hit ? -1.0f : std::max(value(wheel_risk, i, j, 0.0f), 0.0f);
       c.max_speed = value(max_speed, i, j, im.default_max_speed);
       c.trail = value(trail, i, j, 0.0f);
+      im.Fill(k, c);
       if (heading != nullptr) im.heading[k] = (*heading)(i, j);
     }
   // The lattice needs only the lethal/risk/elevation layers; keep a copy for SetGoal.

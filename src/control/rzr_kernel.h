@@ -25,13 +25,18 @@ namespace beliefdrive::control::detail {
 
 inline constexpr int kSigma = static_cast<int>(belief::kNumSigmaPoints<4>);
 
-/// One packed map cell (16 bytes): what the cost reads at a query point. The lethal flags and the
-/// risk share one code, -1 for lethal or unknown, else the risk (>= 0), so a query is one gather.
+/// What the cost reads at a query point. The lethal flags and the risk share one code, -1 for
+/// lethal or unknown, else the risk (>= 0), so a query is one gather. CostMapData stores the
+/// fields as separate arrays by who reads them: the body's code (4 bytes a cell), the wheel's
+/// code and max speed side by side (8 bytes: one 64-bit gather), the trail value (only read
+/// when its terms are on). The hot arrays take 12 of the 16 bytes a packed cell took, and a
+/// cache line holds 16 body or 8 wheel cells instead of 4 packed ones.
 struct CostCell {
   float body_code, wheel_code, max_speed, trail;
 };
-constexpr int kCellFloats = 4;
-enum CellField : int { kBodyCode = 0, kWheelCode, kCellMaxSpeed, kCellTrail };
+struct WheelCell {
+  float code, max_speed;
+};
 
 /// A CostTerm with its constants in float, precomputed (the kernel evaluates ~100 terms per
 /// sample-step; converting the double options on every call was a tenth of its time).
@@ -65,7 +70,21 @@ struct FloatTerms {
 
 /// The packed perceived map and the cost's constants, shared read-only by the kernels.
 struct CostMapData {
-  std::vector<CostCell> cells;  ///< column-major (i + j * size_x), as the grid map
+  // Per cell, column-major (i + j * size_x), as the grid map (CostCell's fields, split).
+  std::vector<float> body;        ///< body code
+  std::vector<WheelCell> wheel;   ///< wheel code and max speed
+  std::vector<float> trail;       ///< trail value
+  /// Sizes the arrays to `cells` cells and sets cell k (Fill) or every cell (Assign).
+  void Assign(std::size_t cells, const CostCell& c) {
+    body.assign(cells, c.body_code);
+    wheel.assign(cells, WheelCell{c.wheel_code, c.max_speed});
+    trail.assign(cells, c.trail);
+  }
+  void Fill(std::size_t k, const CostCell& c) {
+    body[k] = c.body_code;
+    wheel[k] = {c.wheel_code, c.max_speed};
+    trail[k] = c.trail;
+  }
   std::vector<float> heading;   ///< trail heading per cell [rad] (NaN: none); empty without the layer
   int size_x = 0, size_y = 0;
   double top_x = 0.0, top_y = 0.0, inv_res = 1.0;  ///< +x,+y corner [m], 1 / resolution [1/m]
@@ -142,28 +161,26 @@ struct Kernel {
     return {ui + vi * I(d.size_x), inside};
     }
   }
-  /// Field `field` of the located cells; `outside` where off the map.
+  /// One float per cell of `layer` at the located cells; `outside` where off the map.
   template <class T>
-  T Field(const Query<T>& q, int field, float outside) const {
+  T Field(const Query<T>& q, const std::vector<float>& layer, float outside) const {
     if constexpr (std::is_floating_point_v<T>) {
-      return q.inside ? reinterpret_cast<const float*>(d.cells.data())[q.index * kCellFloats + field] : outside;
+      return q.inside ? layer[static_cast<std::size_t>(q.index)] : outside;
     } else {
-      using I = xsimd::as_integer_t<T>;
-      const T v = Gather<T>(reinterpret_cast<const float*>(d.cells.data()) + field, q.index * I(kCellFloats));
-      return xsimd::select(q.inside, v, T(outside));
+      return xsimd::select(q.inside, Gather<T>(layer.data(), q.index), T(outside));
     }
   }
-  /// {wheel code, max speed} of the located cells (adjacent fields: one paired gather);
-  /// {-1, default_max_speed} where off the map.
+  /// {wheel code, max speed} of the located cells (one paired gather); {-1, default_max_speed}
+  /// where off the map.
   template <class T>
   std::pair<T, T> WheelFields(const Query<T>& q) const {
-    static_assert(kCellMaxSpeed == kWheelCode + 1);
     if constexpr (std::is_floating_point_v<T>) {
-      return {Field(q, kWheelCode, -1.0f), Field(q, kCellMaxSpeed, d.default_max_speed)};
+      if (!q.inside) return {-1.0f, d.default_max_speed};
+      const WheelCell& c = d.wheel[static_cast<std::size_t>(q.index)];
+      return {c.code, c.max_speed};
     } else {
       using I = xsimd::as_integer_t<T>;
-      const auto [code, limit] =
-          GatherPair<T>(reinterpret_cast<const float*>(d.cells.data()) + kWheelCode, q.index * I(kCellFloats));
+      const auto [code, limit] = GatherPair<T>(&d.wheel.data()->code, q.index * I(2));
       return {xsimd::select(q.inside, code, T(-1.0f)), xsimd::select(q.inside, limit, T(d.default_max_speed))};
     }
   }
@@ -240,9 +257,9 @@ struct Kernel {
     const RzrCostOptions& o = d.options;
     PointFields<T> f;
     const Query<T> body = Locate(px, py);
-    f.body_code = Field(body, kBodyCode, -1.0f);
+    f.body_code = Field(body, d.body, -1.0f);
     const bool heading_term = o.trail_heading.weight > 0.0 && d.has_goal;
-    f.trail = o.road_centering.weight > 0.0 || heading_term ? Field(body, kCellTrail, 0.0f) : math::constant(px, 0.0);
+    f.trail = o.road_centering.weight > 0.0 || heading_term ? Field(body, d.trail, 0.0f) : math::constant(px, 0.0);
     f.heading = heading_term ? Heading(body) : math::constant(px, 0.0);
     for (int w = 0; w < vehicle::kWheelCount; ++w) {
       const Query<T> c = Locate(px + cy * sh.rx[w] - sy * sh.ry[w], py + sy * sh.rx[w] + cy * sh.ry[w]);
