@@ -1,5 +1,5 @@
 // The per-sample-block cost kernel of RzrCost (rzr.h), compiled once per instruction set
-// (rzr_sse2.cc, rzr_avx2.cc, rzr_avx512.cc) and chosen at run time like the rollout kernels, and
+// (kernels_sse2.cc, kernels_avx2.cc, kernels_avx512.cc) and chosen at run time like the rollout kernels, and
 // once for float (rzr.cc: ExplainStep). Everything templated lives in an anonymous namespace, so
 // each translation unit keeps its own copy compiled with its own flags (no ODR mixing of ISAs).
 #pragma once
@@ -74,7 +74,7 @@ struct CostMapData {
   std::vector<float> body;        ///< body code
   std::vector<WheelCell> wheel;   ///< wheel code and max speed
   std::vector<float> trail;       ///< trail value
-  /// Sizes the arrays to `cells` cells and sets cell k (Fill) or every cell (Assign).
+  /// Assign: `cells` cells, each `c`. Fill: cell k (of the assigned ones) to `c`.
   void Assign(std::size_t cells, const CostCell& c) {
     body.assign(cells, c.body_code);
     wheel.assign(cells, WheelCell{c.wheel_code, c.max_speed});
@@ -234,8 +234,7 @@ struct Kernel {
     return s;
   }
 
-  /// The distributional terms of one sigma point (its p_x, p_y, yaw, v_x; the rest the mean's);
-  /// cy, sy: cos and sin of its yaw.
+  /// The distributional terms of one sigma point (its p_x, p_y, yaw, v_x; the rest the mean's).
   template <class T>
   struct PointTerms {
     T body, wheel, speed, rollover, slip, centering, heading;
@@ -268,6 +267,7 @@ struct Kernel {
     return f;
   }
 
+  /// The terms of one sigma point from its map fields (Fetch); cy, sy: cos and sin of its yaw.
   template <class T>
   PointTerms<T> Point(const Shared<T>& sh, const PointFields<T>& f, const T& px, const T& py, const T& cy, const T& sy,
                       const T& vx) const {

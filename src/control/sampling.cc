@@ -322,18 +322,17 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
         float* vk = v + k;
         float* rk = raw == nullptr ? nullptr : raw + k;
         const float* mk = nominal.data() + k;
-        auto noise = [e](int t) { return e[t]; };
         if (primitive != nullptr || noise_only) {
           const float mean = primitive != nullptr ? static_cast<float>((*primitive)[static_cast<std::size_t>(k)]) : 0.0f;
           for (int t = 0; t < horizon; ++t) {
-            const float value = mean + noise(t);
+            const float value = mean + e[t];
             if (rk != nullptr) rk[static_cast<std::size_t>(t) * U] = value;
             vk[static_cast<std::size_t>(t) * U] = Clamp(value, lo, hi);
           }
         } else if (nominal_finite) {
           for (int t = 0; t < horizon; ++t) {
             const std::size_t i = static_cast<std::size_t>(t) * U;
-            const float value = mk[i] + noise(t);
+            const float value = mk[i] + e[t];
             if (rk != nullptr) rk[i] = value;
             vk[i] = Clamp(value, lo, hi);
           }
@@ -341,7 +340,7 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
           // A non-finite nominal entry stays non-finite (not clamped), so the controller sees it.
           for (int t = 0; t < horizon; ++t) {
             const std::size_t i = static_cast<std::size_t>(t) * U;
-            const float value = mk[i] + noise(t);
+            const float value = mk[i] + e[t];
             if (rk != nullptr) rk[i] = value;
             vk[i] = std::isfinite(mk[i]) ? Clamp(value, lo, hi) : value;
           }

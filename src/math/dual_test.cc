@@ -66,5 +66,32 @@ TEST(Dual, WorksOverSimdBatches) {
   }
 }
 
+// math::sincos: for duals (value and derivative of both through one evaluation of the value) and
+// for dual batches (xsimd::sincos underneath), against sin and cos in double and their closed-form
+// derivatives cos and -sin, over angles whose range reduction takes different paths (|x| > pi).
+TEST(Dual, SincosMatchesSinAndCosAndTheirDerivatives) {
+  for (double x : {-7.9, -2.0, -0.3, 0.0, 0.5, 1.6, 3.2, 12.5}) {
+    const auto [s, c] = math::sincos(D::Seed(x, 1));
+    EXPECT_NEAR(s.v, std::sin(x), 1e-15) << x;
+    EXPECT_NEAR(c.v, std::cos(x), 1e-15) << x;
+    EXPECT_NEAR(s.d[1], std::cos(x), 1e-15) << x;
+    EXPECT_NEAR(c.d[1], -std::sin(x), 1e-15) << x;
+    EXPECT_EQ(s.d[0], 0.0);
+    EXPECT_EQ(c.d[0], 0.0);
+  }
+  using B = xsimd::batch<float>;
+  using DB = Dual<B, 1>;
+  alignas(64) float xs[B::size];
+  for (size_t i = 0; i < B::size; ++i) xs[i] = 1.7f * static_cast<float>(i) - 6.1f;
+  const auto [s, c] = math::sincos(DB::Seed(B::load_aligned(xs), 0));
+  for (size_t i = 0; i < B::size; ++i) {
+    const double x = xs[i];
+    EXPECT_NEAR(s.v.get(i), std::sin(x), 3e-7) << x;
+    EXPECT_NEAR(c.v.get(i), std::cos(x), 3e-7) << x;
+    EXPECT_NEAR(s.d[0].get(i), std::cos(x), 3e-7) << x;
+    EXPECT_NEAR(c.d[0].get(i), -std::sin(x), 3e-7) << x;
+  }
+}
+
 }  // namespace
 }  // namespace beliefdrive::math
