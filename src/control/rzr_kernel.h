@@ -450,16 +450,15 @@ void BlockCosts(const CostMapData& d, const runtime::RolloutResult<float>& traj,
     for (int b = 0; b < blocks; ++b) {
       const int n0 = n_begin + b * W;
       if (t < traj.horizon) {
-        // The rollout wrote its rows with non-temporal stores, so none is in cache, and the 30
+        // The rollout wrote its rows with non-temporal stores, so none is in cache, and the 38
         // rows a step reads are more streams than the hardware prefetcher follows: fetch this
         // block's piece of each row of step t + 1 (one 64-byte line per row for W = 16) while
-        // step t is costed. Of the mean, only the eight states the terms read (the loads of
-        // the others are dead code).
-        using namespace vehicle;
+        // step t is costed. (Measured within the noise; prefetching only the eight state rows
+        // the terms read was too.)
         const float* m = traj.mean.data() + static_cast<std::size_t>(t + 1) * 16 * N + n0;
         const float* cv = traj.cov.data() + static_cast<std::size_t>(t + 1) * 10 * N + n0;
         const float* wf = traj.wheel_forces.data() + static_cast<std::size_t>(t) * 12 * N + n0;
-        for (int state : {kPx, kPy, kYaw, kVx, kVy, kRoll, kPitch, kSteer}) __builtin_prefetch(m + static_cast<std::size_t>(state) * N);
+        for (std::size_t r = 0; r < 16; ++r) __builtin_prefetch(m + r * N);
         for (std::size_t r = 0; r < 10; ++r) __builtin_prefetch(cv + r * N);
         for (std::size_t r = 0; r < 12; ++r) __builtin_prefetch(wf + r * N);
       }
