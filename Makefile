@@ -46,6 +46,7 @@ bench: build
 	build/native/bench/vehicle_bench --benchmark_counters_tabular=true
 	@if [ -x build/native/bench/terrain_bench ]; then build/native/bench/terrain_bench --benchmark_counters_tabular=true; fi
 	@if [ -x build/native/bench/plant_bench ]; then build/native/bench/plant_bench --benchmark_counters_tabular=true; fi
+	@if [ -x build/native/bench/sampling_bench ]; then build/native/bench/sampling_bench --benchmark_counters_tabular=true; fi
 	build/release/apps/beliefdrive/beliefdrive bench model --samples 2048 --horizon 250
 	build/release/apps/beliefdrive/beliefdrive bench control --samples 2048 --horizon 250
 	build/release/apps/beliefdrive/beliefdrive bench control --dynamics bicycle --samples 4096 --horizon 250
