@@ -17,6 +17,7 @@
 #include <xsimd/xsimd.hpp>
 
 #include "beliefdrive/math/rng.h"
+#include "simd_gather.h"
 
 namespace beliefdrive::control::detail {
 
@@ -67,10 +68,9 @@ void FillNormals(math::Rng& rng, float* z, int n) {
       if (m == W) {
         // Values count+1 .. count+32: pair l takes values 2l+1 (u1) and 2l+2 (u2).
         const __m512i a = StreamTop24(rng.key(), rng.count()), b = StreamTop24(rng.key(), rng.count() + 16);
-        const __m512i even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
-        const __m512i odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
-        top1 = B(_mm512_cvtepi32_ps(_mm512_permutex2var_epi32(a, even, b)));
-        top2 = B(_mm512_cvtepi32_ps(_mm512_permutex2var_epi32(a, odd, b)));
+        const auto [u1_bits, u2_bits] = Deinterleave(_mm512_castsi512_ps(a), _mm512_castsi512_ps(b));
+        top1 = B(_mm512_cvtepi32_ps(_mm512_castps_si512(u1_bits)));
+        top2 = B(_mm512_cvtepi32_ps(_mm512_castps_si512(u2_bits)));
         rng.Discard(2 * W);
         drawn = true;
       }

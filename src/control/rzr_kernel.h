@@ -186,13 +186,11 @@ struct Kernel {
   }
   template <class T>
   T Heading(const Query<T>& q) const {
-    if (d.heading.empty()) return T(NAN);
-    if constexpr (std::is_floating_point_v<T>) {
-      return q.inside ? d.heading[static_cast<std::size_t>(q.index)] : NAN;
-    } else {
-      return xsimd::select(q.inside, Gather<T>(d.heading.data(), q.index), T(NAN));
-    }
+    return d.heading.empty() ? T(NAN) : Field(q, d.heading, NAN);
   }
+  /// Whether the optional road-centering and trail-heading terms are on (what Fetch reads).
+  bool CenteringOn() const { return d.options.road_centering.weight > 0.0; }
+  bool HeadingOn() const { return d.options.trail_heading.weight > 0.0 && d.has_goal; }
 
   /// Quantities of the mean at one step that every sigma point shares (roll, pitch and steering
   /// come from the mean; only p_x, p_y, yaw and v_x vary across the points).
@@ -253,13 +251,11 @@ struct Kernel {
   };
   template <class T>
   PointFields<T> Fetch(const Shared<T>& sh, const T& px, const T& py, const T& cy, const T& sy) const {
-    const RzrCostOptions& o = d.options;
     PointFields<T> f;
     const Query<T> body = Locate(px, py);
     f.body_code = Field(body, d.body, -1.0f);
-    const bool heading_term = o.trail_heading.weight > 0.0 && d.has_goal;
-    f.trail = o.road_centering.weight > 0.0 || heading_term ? Field(body, d.trail, 0.0f) : math::constant(px, 0.0);
-    f.heading = heading_term ? Heading(body) : math::constant(px, 0.0);
+    f.trail = CenteringOn() || HeadingOn() ? Field(body, d.trail, 0.0f) : math::constant(px, 0.0);
+    f.heading = HeadingOn() ? Heading(body) : math::constant(px, 0.0);
     for (int w = 0; w < vehicle::kWheelCount; ++w) {
       const Query<T> c = Locate(px + cy * sh.rx[w] - sy * sh.ry[w], py + sy * sh.rx[w] + cy * sh.ry[w]);
       std::tie(f.code[w], f.limit[w]) = WheelFields(c);
@@ -303,9 +299,9 @@ struct Kernel {
     const T slip_angle = math::abs(math::atan(sh.vy / (math::abs(vx) + math::constant(px, o.slip_epsilon))));
     out.slip = d.terms.slip(math::min(slip_angle, math::abs(sh.vy)));
 
-    out.centering = o.road_centering.weight > 0.0 ? d.terms.road_centering(f.trail) : zero;
+    out.centering = CenteringOn() ? d.terms.road_centering(f.trail) : zero;
     out.heading = zero;
-    if (o.trail_heading.weight > 0.0 && d.has_goal) {
+    if (HeadingOn()) {
       const T gx = math::constant(px, d.goal.x()) - px, gy = math::constant(px, d.goal.y()) - py;
       const T h = f.heading;
       const T ch = math::cos(h), sh_ = math::sin(h);

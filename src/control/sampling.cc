@@ -2,22 +2,21 @@
 
 #include <algorithm>
 #include <cmath>
-#include <complex>
 #include <cstddef>
+#include <memory>
+#include <new>
 #include <numbers>
 #include <stdexcept>
 #include <utility>
 
 #include <fmt/format.h>
+#include <kiss_fft.h>
+#include <kiss_fftr.h>
 #include <tbb/blocked_range.h>
 #include <tbb/enumerable_thread_specific.h>
 #include <tbb/info.h>
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
-#include <kiss_fft.h>
-#include <memory>
-#include <new>
-#include <kiss_fftr.h>
 
 #include "beliefdrive/math/rng.h"
 #include "beliefdrive/runtime/belief_model.h"
@@ -179,12 +178,12 @@ struct ControlSampler::Impl {
   void Draw(const SamplingOptions& o, int k, int T, math::Rng& rng, Workspace& ws) const {
     ws.Resize(T);
     float* e = ws.noise.data();
-    const float* z = ws.normals.data();
-    normals(rng, ws.normals.data(), T);
     if (o.kind == NoiseKind::kGaussian) {
-      std::copy(z, z + T, e);
+      normals(rng, e, T);  // white: the normals are the noise
       return;
     }
+    const float* z = ws.normals.data();
+    normals(rng, ws.normals.data(), T);
     const std::vector<double>& a = amplitude[static_cast<std::size_t>(k)];
     const int bins = T / 2 + 1;
     const bool even = T % 2 == 0;

@@ -156,8 +156,6 @@ T EvaluateRisk(std::span<const T> costs, const RiskOptions& options, std::span<T
         r = n % 2 == 1 ? sorted[n / 2] : (sorted[n / 2 - 1] + sorted[n / 2]) * math::constant(r, 0.5);
       } else if (options.measure == RiskMeasure::kVaR) {
         r = risk_detail::QuantileSorted(sorted, alpha);
-      } else if (alpha >= 1.0) {
-        r = sorted[n - 1];  // CVaR at alpha = 1 is the maximum (DESIGN.md 4)
       } else if (options.measure == RiskMeasure::kCVaR) {
         r = risk_detail::TailObjective(sorted, risk_detail::QuantileSorted(sorted, alpha), alpha);
       } else {

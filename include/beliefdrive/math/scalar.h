@@ -72,10 +72,7 @@ struct ScalarOps<xsimd::batch<T, A>> {
   static B log(const B& x) { return xsimd::log(x); }
   static B sin(const B& x) { return xsimd::sin(x); }
   static B cos(const B& x) { return xsimd::cos(x); }
-  static std::pair<B, B> sincos(const B& x) {
-    const auto r = xsimd::sincos(x);
-    return {r.first, r.second};
-  }
+  static std::pair<B, B> sincos(const B& x) { return xsimd::sincos(x); }
   static B tan(const B& x) { return xsimd::tan(x); }
   static B tanh(const B& x) { return xsimd::tanh(x); }
   static B atan(const B& x) { return xsimd::atan(x); }
