@@ -5,6 +5,7 @@
 #include <fmt/format.h>
 
 #include "beliefdrive/learn/pipeline.h"
+#include "beliefdrive/learn/recipes.h"
 #include "commands.h"
 #include "learn_common.h"
 
@@ -29,6 +30,29 @@ void RegisterEvalCommand(CLI::App& app) {
     learn::EvalRecipeOptions o = *opt;
     o.plots = !opt->no_plots;
     RunEval(o);
+  });
+
+  auto cal = std::make_shared<learn::CalibrateRecipeOptions>();
+  auto* c = app.add_subcommand("calibrate",
+                               "Scale a trained model's process noise so that its 95 % ellipsoids hold 95 % of the "
+                               "validation errors (docs/learning.md, \"Coverage calibration\")");
+  c->add_option("--model", cal->model, "Model file to calibrate")->required();
+  c->add_option("--data", cal->data, "The logs it was trained on; repeatable (their validation episodes are used)")->required();
+  c->add_option("--out", cal->out, "Model file to write (may be --model)")->required();
+  c->add_option("--mapping", cal->mapping, "Column mapping YAML for logs not in the simulator format");
+  c->add_option("--target", cal->target, "coverage_95 to reach, in (0, 1)")->capture_default_str();
+  c->add_option("--horizon", cal->horizon_s, "Prediction horizon T [s]")->capture_default_str()->check(CLI::PositiveNumber);
+  c->add_option("--stride", cal->stride_s, "Start-to-start distance of trajectories [s]")->capture_default_str()->check(CLI::PositiveNumber);
+  c->add_option("--val-fraction", cal->val_fraction, "Validation share of the episodes (as in train)")->capture_default_str();
+  c->add_option("--seed", cal->seed, "Episode split seed (default: the model's training seed, train's split)");
+  c->add_option("--max-trajectories", cal->max_trajectories, "At most this many validation trajectories (0: all)")->capture_default_str();
+  c->add_option("--threads", cal->threads, "LibTorch threads")->capture_default_str()->check(CLI::PositiveNumber);
+  c->callback([cal] {
+    learn::CalibrateRecipeOptions o = *cal;
+    o.log = [](const std::string& line) { std::printf("%s\n", line.c_str()); };
+    const learn::CalibrateRecipeResult r = learn::RunCalibrateRecipe(o);
+    std::printf("wrote %s (coverage_95 %.3f -> %.3f)\n", o.out.c_str(), r.calibration.coverage_before,
+                r.calibration.coverage_after);
   });
 }
 

@@ -41,6 +41,17 @@ expect_fail() {  # description pattern command...
   grep -q -- "$pattern" err.txt || fail "$what: message lacks '$pattern': $(cat err.txt)"
 }
 
+# Train calibrated the coverage by default; calibrate does it again on a model file, and the
+# written file loads (eval) with the calibration recorded.
+grep -q "^coverage_calibration_offset: " m/param.bdm || fail "train did not record its coverage calibration"
+"$BIN" calibrate --model m/param.bdm --data data --out m/param_cal.bdm --horizon 1 --stride 1 --val-fraction 0.3 \
+  --target 0.9 > cal.txt 2> cal.err || fail "calibrate: $(cat cal.err)"
+grep -q "coverage_95 .* -> " cal.txt || fail "calibrate did not report the coverage: $(cat cal.txt)"
+[ "$(grep -c "^coverage_calibration_target: " m/param_cal.bdm)" -eq 2 ] || fail "calibrate did not append to the provenance"
+"$BIN" eval --model m/param_cal.bdm --data data --out report_cal --horizon 1 --stride 1 --no-plots > /dev/null 2> ecal.err ||
+  fail "eval of the calibrated model: $(cat ecal.err)"
+expect_fail "calibrate with a target of 1" "target" "$BIN" calibrate --model m/param.bdm --data data --out m/x.bdm --target 1
+
 # A log without the v_y column: eval fails and names the channel.
 mkdir -p nov_y
 log=$(ls data/*.csv | head -1)

@@ -38,6 +38,10 @@ void RegisterTrainCommand(CLI::App& app) {
   cmd->add_option("--delay-epochs", opt->delay_epochs, "Epochs of the delay-model MSE fit before training (0: skip)")
       ->capture_default_str();
   cmd->add_flag("--no-calibrate", opt->no_calibrate, "Start from the config's noise scales (no noise calibration)");
+  cmd->add_option("--coverage-target", opt->coverage_target,
+                  "After training, scale the process noise to this validation coverage_95 (0: keep the NLL fit)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 0.999));
   cmd->add_flag("--float32", opt->float32, "Train in float32 (as training.float32: true; the model file stays float64)");
   cmd->add_option("--world-size", opt->distributed.world_size,
                   "Data-parallel processes (docs/learning.md, \"Distributed training\")")

@@ -207,10 +207,18 @@ TrajectoryBatch MakeBatch(const Dataset& dataset, const ModelConfig& config, int
   return b;
 }
 
-double CalibrateNoiseScale(HybridBeliefModel& model, const TrajectoryBatch& batch) {
+namespace {
+/// The log process-noise scales that one offset shifts (CalibrateNoiseScale, CalibrateCoverage).
+std::vector<Tensor> NoiseScaleParameters(HybridBeliefModel& model) {
   std::vector<Tensor> scales;
   for (const auto& item : model->named_parameters(true))
     if (item.key() == "noise_log_c_sigma" || item.key() == "noise_log_c_kappa") scales.push_back(item.value());
+  return scales;
+}
+}  // namespace
+
+double CalibrateNoiseScale(HybridBeliefModel& model, const TrajectoryBatch& batch) {
+  std::vector<Tensor> scales = NoiseScaleParameters(model);
   if (scales.empty()) return 0.0;
   torch::NoGradGuard no_grad;
   std::vector<Tensor> base;
@@ -240,6 +248,48 @@ double CalibrateNoiseScale(HybridBeliefModel& model, const TrajectoryBatch& batc
   if (nll_at(refined) < best_nll) best = refined;
   for (size_t i = 0; i < scales.size(); ++i) scales[i].copy_(base[i] + best);
   return best;
+}
+
+CoverageCalibration CalibrateCoverage(HybridBeliefModel& model, const TrajectoryBatch& batch, double target,
+                                      double tolerance) {
+  if (!(target > 0.0 && target < 1.0)) throw std::invalid_argument("CalibrateCoverage: target must be in (0, 1)");
+  if (!(tolerance > 0.0)) throw std::invalid_argument("CalibrateCoverage: tolerance must be > 0");
+  CoverageCalibration out;
+  std::vector<Tensor> scales = NoiseScaleParameters(model);
+  torch::NoGradGuard no_grad;
+  std::vector<Tensor> base;
+  for (const Tensor& t : scales) base.push_back(t.detach().clone());
+  auto coverage_at = [&](double offset) {
+    for (size_t i = 0; i < scales.size(); ++i) scales[i].copy_(base[i] + offset);
+    ++out.evaluations;
+    return Evaluate(model, batch, {}).summary.coverage_95;
+  };
+  out.coverage_before = out.coverage_after = coverage_at(0.0);
+  if (scales.empty() || std::abs(out.coverage_before - target) < tolerance) return out;
+  // Bracket: coverage rises with the offset; widen by doubling steps from 0.
+  const bool up = out.coverage_before < target;
+  double inside = 0.0, outside = 0.0, c_out = out.coverage_before;  // c(inside) on the start's side
+  for (double step = 0.5;; step *= 2.0) {
+    outside = up ? step : -step;
+    c_out = coverage_at(outside);
+    if (up ? c_out >= target : c_out <= target) break;
+    inside = outside;
+    if (step >= 12.0) {  // not reachable: keep the original scales
+      for (size_t i = 0; i < scales.size(); ++i) scales[i].copy_(base[i]);
+      return out;
+    }
+  }
+  double best = outside, best_gap = std::abs(c_out - target);
+  while (best_gap >= tolerance && std::abs(outside - inside) > 1e-3) {
+    const double mid = 0.5 * (inside + outside);
+    const double c = coverage_at(mid);
+    if (std::abs(c - target) < best_gap) best = mid, best_gap = std::abs(c - target);
+    ((up ? c < target : c > target) ? inside : outside) = mid;
+  }
+  out.coverage_after = coverage_at(best);
+  out.offset = best;
+  out.applied = true;
+  return out;
 }
 
 TrajectoryBatch SubsetBatch(const TrajectoryBatch& batch, std::vector<TrajectoryOrigin>* origins, int64_t max_count,

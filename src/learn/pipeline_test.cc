@@ -337,6 +337,46 @@ TEST(CalibrateNoiseScale, FindsTheNoiseLevelOfTheData) {
   EXPECT_LT(model->forward(b).nll.mean().item<double>(), before);
 }
 
+TEST(CalibrateCoverage, FindsTheNoiseLevelThatGivesTheTargetCoverage) {
+  // Data drawn from the model's Gaussians with Q scaled by e^3: a model at the original scale is
+  // overconfident; the offset that brings coverage_95 to 0.95 must be ~3 (and then coverage_68 is
+  // nominal too), and the true model needs ~0. P0 tiny, so that Q sets P at every step
+  // (an unscaled P0 would dominate the first steps and blur the offset).
+  ModelConfig c = LoadPreset("constant_velocity");
+  c.init.p0 = P0Mode::kFixed;
+  c.init.p0_fixed = 1e-9;
+  HybridBeliefModel truth(c, vehicle::DefaultParams());
+  TrajectoryBatch b = CvBatch(32, 40, 9);
+  torch::manual_seed(4);
+  {
+    torch::NoGradGuard g;
+    for (auto& item : truth->named_parameters(true))
+      if (item.key() == "noise_log_c_kappa") item.value().add_(3.0);
+    const ForwardResult ref = truth->forward(b);
+    const Tensor L = torch::linalg_cholesky(ref.covariances.slice(1, 1));
+    const Tensor z = torch::randn({32, 40, 4, 1}, torch::kFloat64);
+    b.targets.slice(1, 1).slice(2, 0, 4).copy_(ref.means.slice(1, 1).slice(2, 0, 4) + torch::matmul(L, z).squeeze(-1));
+  }
+  HybridBeliefModel model(c, vehicle::DefaultParams());
+  const CoverageCalibration r95 = CalibrateCoverage(model, b, 0.95, 0.002);
+  EXPECT_TRUE(r95.applied);
+  EXPECT_LT(r95.coverage_before, 0.6);
+  EXPECT_NEAR(r95.coverage_after, 0.95, 0.002);
+  EXPECT_NEAR(Evaluate(model, b, {}).summary.coverage_95, 0.95, 0.002);  // the model keeps the offset
+  EXPECT_NEAR(r95.offset, 3.0, 0.5);
+  // Gaussian errors: the scale that fixes the 95 % ellipsoid fixes the 68 % one too.
+  EXPECT_NEAR(Evaluate(model, b, {}).summary.coverage_68, 0.68, 0.04);
+  // A lower target for the 95 % ellipsoid takes less noise (the coverage is monotone in it).
+  HybridBeliefModel narrower(c, vehicle::DefaultParams());
+  const CoverageCalibration r80 = CalibrateCoverage(narrower, b, 0.80, 0.005);
+  EXPECT_NEAR(r80.coverage_after, 0.80, 0.005);
+  EXPECT_LT(r80.offset, r95.offset - 0.3);
+  // The true model is already calibrated (within the sampling error of 1,280 points).
+  const CoverageCalibration again = CalibrateCoverage(truth, b, 0.95, 0.002);
+  EXPECT_NEAR(again.offset, 0.0, 0.5);
+  EXPECT_THROW(CalibrateCoverage(model, b, 1.0), std::invalid_argument);
+}
+
 std::string ReadFile(const fs::path& p) {
   std::ifstream f(p);
   std::stringstream ss;

@@ -46,6 +46,13 @@ bool SameDelayBlock(const ModelConfig& a, const ModelConfig& b) {
   return e.engine == d.engine && e.steer == d.steer && e.rpm_reference == d.rpm_reference && e.widths == d.widths;
 }
 
+/// The provenance lines of a coverage calibration (train and calibrate).
+std::string CoverageProvenance(const CoverageCalibration& c, double target) {
+  return fmt::format("coverage_calibration_offset: {}\ncoverage_calibration_target: {}\n"
+                     "validation_coverage_95_before: {}\nvalidation_coverage_95_after: {}\n",
+                     c.offset, target, c.coverage_before, c.coverage_after);
+}
+
 }  // namespace
 
 std::string AdaptConfigToData(const Dataset& data, ModelConfig* config) {
@@ -72,6 +79,7 @@ std::string TrainCommandLine(const TrainRecipeOptions& o, const ModelConfig& c) 
   if (!o.mapping.empty()) cmd += " --mapping " + o.mapping;
   if (!o.vehicle.empty()) cmd += " --vehicle " + o.vehicle;
   if (!o.calibrate) cmd += " --no-calibrate";
+  cmd += fmt::format(" --coverage-target {}", o.coverage_target);
   if (o.float32) cmd += " --float32";
   if (o.distributed.enabled()) cmd += fmt::format(" --world-size {} --master {}", o.distributed.world_size, o.distributed.master);
   return cmd;
@@ -156,6 +164,11 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& o) {
   result.val_trajectories = val.batch();
   Emit(o.log, result.summary.BriefReport());
   if (!writer) return result;
+  if (o.coverage_target > 0.0) {
+    result.coverage = CalibrateCoverage(model, SubsetBatch(val, nullptr, 512, config.training.seed, true), o.coverage_target);
+    Emit(o.log, fmt::format("coverage calibration: process noise scaled by exp({:.3f}); validation coverage_95 {:.3f} -> {:.3f}",
+                           result.coverage.offset, result.coverage.coverage_before, result.coverage.coverage_after));
+  }
 
   ModelFile file = model->Export();
   std::string data_list;
@@ -164,12 +177,13 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& o) {
   file.provenance = fmt::format(
       "trainer: beliefdrive {}\ncommand: {}\ndata: [{}]\nmapping: {}\nseed: {}\nepochs: {}\nbest_epoch: {}\n"
       "best_validation_mean_loss: {}\nfinal_train_loss: {}\ntrain_trajectories: {}\nvalidation_trajectories: {}\n"
-      "horizon_steps: {}\ndata_kept_s: {}\nnoise_calibration_offset: {}\nworld_size: {}\n",
+      "horizon_steps: {}\ndata_kept_s: {}\nnoise_calibration_offset: {}\nworld_size: {}\n{}",
       BELIEFDRIVE_VERSION, JsonString(TrainCommandLine(o, config)), data_list,
       JsonString(o.mapping.empty() ? "built-in simulator mapping" : o.mapping), config.training.seed,
       summary.epochs.size(), summary.best_epoch, summary.best_val_loss,
       summary.epochs.empty() ? 0.0 : summary.epochs.back().train_loss, train.batch(), val.batch(), train.horizon(),
-      data.KeptSeconds(), noise_offset, o.distributed.world_size);
+      data.KeptSeconds(), noise_offset, o.distributed.world_size,
+      result.coverage.applied ? CoverageProvenance(result.coverage, o.coverage_target) : std::string());
   const fs::path out(o.out);
   if (out.has_parent_path()) fs::create_directories(out.parent_path());
   SaveModelFile(file, o.out);
@@ -180,6 +194,38 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& o) {
                                       summary.FullReport(), data.report.FullReport(20)));
   result.wrote_model = true;
   return result;
+}
+
+// ---- calibrate --------------------------------------------------------------------------------
+
+CalibrateRecipeResult RunCalibrateRecipe(const CalibrateRecipeOptions& o) {
+  if (!(o.target > 0.0 && o.target < 1.0)) throw std::invalid_argument("calibrate: --target must be in (0, 1)");
+  if (!(o.val_fraction > 0.0 && o.val_fraction < 1.0)) throw std::invalid_argument("calibrate: --val-fraction must be in (0, 1)");
+  torch::set_num_threads(o.threads);
+  ModelFile file = LoadModelFile(o.model);
+  HybridBeliefModel model = ImportModel(file);
+  const ModelConfig& config = model->config();
+  const Dataset data =
+      LoadModelDataset(o.data, o.mapping, config, DataOptions(config, o.horizon_s, o.stride_s, HistorySeconds(config)));
+  Emit(o.log, "data: " + data.report.BriefReport());
+  const uint64_t seed = o.seed >= 0 ? static_cast<uint64_t>(o.seed) : config.training.seed;
+  auto [train_set, val_set] = data.Split(o.val_fraction, seed);
+  if (val_set.logs.empty()) throw std::invalid_argument("calibrate: no validation episode in the data (one log?)");
+  TrajectoryBatch val = MakeBatch(val_set, config, 0, nullptr);
+  val = SubsetBatch(val, nullptr, o.max_trajectories, seed, true);
+  CalibrateRecipeResult r;
+  r.trajectories = val.batch();
+  r.calibration = CalibrateCoverage(model, val, o.target);
+  Emit(o.log, fmt::format("{}: {} validation trajectories from {} logs; process noise scaled by exp({:.3f}); "
+                         "coverage_95 {:.3f} -> {:.3f} ({} evaluations)",
+                         config.name, r.trajectories, val_set.logs.size(), r.calibration.offset,
+                         r.calibration.coverage_before, r.calibration.coverage_after, r.calibration.evaluations));
+  ModelFile calibrated = model->Export();
+  calibrated.provenance = file.provenance + CoverageProvenance(r.calibration, o.target);
+  const fs::path out(o.out);
+  if (out.has_parent_path()) fs::create_directories(out.parent_path());
+  SaveModelFile(calibrated, o.out);
+  return r;
 }
 
 // ---- eval -------------------------------------------------------------------------------------

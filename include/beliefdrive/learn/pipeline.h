@@ -65,6 +65,26 @@ TrajectoryBatch SubsetBatch(const TrajectoryBatch& batch, std::vector<Trajectory
 /// Returns the offset applied (0 for a model without such parameters).
 double CalibrateNoiseScale(HybridBeliefModel& model, const TrajectoryBatch& batch);
 
+/// What CalibrateCoverage did.
+struct CoverageCalibration {
+  double offset = 0.0;           ///< added to the log process-noise scales: Q multiplied by exp(offset)
+  double coverage_before = 0.0;  ///< coverage_95 on the batch before
+  double coverage_after = 0.0;   ///< and after
+  int evaluations = 0;           ///< forward passes over the batch
+  bool applied = false;          ///< false for a model without noise scales (offset 0)
+};
+
+/// Post-hoc variance calibration for the risk measure (our decision; the paper trains by NLL
+/// only): the offset of CalibrateNoiseScale's log scales for which the 95 % ellipsoid of x~ holds
+/// `target` of the (trajectory, step) errors on `batch` (Evaluate's coverage_95), found by
+/// bracketing and bisection to |coverage - target| < tolerance. P_t is monotone in Q (P0 and A do
+/// not depend on it), so the coverage is monotone in the offset. The NLL optimum fits the bulk of
+/// the errors; the controller's sigma points and CVaR live in the tail, where heavy-tailed errors
+/// (spins, slides) leave the NLL fit too narrow. Searches offsets in [-12, 12] and keeps the
+/// original scales when the model has none or the target is not bracketed there.
+CoverageCalibration CalibrateCoverage(HybridBeliefModel& model, const TrajectoryBatch& batch, double target = 0.95,
+                                      double tolerance = 0.002);
+
 // ---------------------------------------------------------------------------------------------
 // Evaluation
 

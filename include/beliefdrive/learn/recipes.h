@@ -45,6 +45,9 @@ struct TrainRecipeOptions {
   int threads = 2;                 ///< LibTorch intra-op threads
   int workers = 1;                 ///< > 1: threads that split every minibatch (TrainOptions::threads)
   bool resume = false, float32 = false, calibrate = true;
+  /// After training: CalibrateCoverage to this coverage_95 on (at most 512 of) the validation
+  /// trajectories; 0 skips it.
+  double coverage_target = 0.95;
   DistributedOptions distributed;  ///< world_size > 1: data-parallel (every rank runs this recipe)
   LogSink log;
   /// Passed to Train() (progress display).
@@ -57,6 +60,7 @@ struct TrainRecipeResult {
   TrainSummary summary;
   int64_t train_trajectories = 0, val_trajectories = 0;
   bool wrote_model = false;         ///< rank 0 writes; the other ranks do not
+  CoverageCalibration coverage;     ///< rank 0's post-training calibration (applied = false when skipped)
 };
 
 /// Loads and splits the logs by episode, fits the delay models, calibrates the noise, trains and
@@ -68,6 +72,31 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& options);
 /// The equivalent `beliefdrive train` command line, with the config's values after the overrides
 /// (recorded in the model file's provenance).
 std::string TrainCommandLine(const TrainRecipeOptions& options, const ModelConfig& config);
+
+// ---- calibrate --------------------------------------------------------------------------------
+
+struct CalibrateRecipeOptions {
+  std::string model;                ///< model file to calibrate
+  std::vector<std::string> data;    ///< the logs it was trained on (their validation episodes are used)
+  std::string out;                  ///< model file to write (may equal `model`)
+  std::string mapping;
+  double target = 0.95;             ///< coverage_95 to reach
+  double horizon_s = 5.0, stride_s = 0.5, val_fraction = 0.2;
+  int64_t seed = -1;                ///< episode split; < 0: the model's training seed (train's split)
+  int64_t max_trajectories = 512;   ///< evenly spaced validation trajectories (0: all)
+  int threads = 2;
+  LogSink log;
+};
+
+struct CalibrateRecipeResult {
+  CoverageCalibration calibration;
+  int64_t trajectories = 0;
+};
+
+/// Post-hoc coverage calibration of a trained model file (CalibrateCoverage) on the validation
+/// episodes of its training logs (the split `train` made, unless seed / val_fraction say
+/// otherwise); writes the model with the offset applied and a line appended to its provenance.
+CalibrateRecipeResult RunCalibrateRecipe(const CalibrateRecipeOptions& options);
 
 // ---- eval -------------------------------------------------------------------------------------
 
