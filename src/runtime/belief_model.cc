@@ -564,10 +564,19 @@ void RolloutEngine::RolloutImpl(const RolloutRequest<S>& req, RolloutResult<S>* 
 
   res->samples = N;
   res->horizon = T;
-  res->mean.resize(static_cast<std::size_t>(T + 1) * 16 * N);
-  res->cov.resize(static_cast<std::size_t>(T + 1) * 10 * N);
-  res->forces.resize(static_cast<std::size_t>(T) * 4 * N);
-  res->wheel_forces.resize(req.wheel_forces ? static_cast<std::size_t>(T) * 12 * N : 0);
+  if (req.sink != nullptr) {
+    if constexpr (!std::is_same_v<S, float>) throw std::invalid_argument("Rollout: a sink takes float rollouts only");
+    if (req.sink->consume == nullptr) throw std::invalid_argument("Rollout: the sink has no consume function");
+    res->mean.clear();
+    res->cov.clear();
+    res->forces.clear();
+    res->wheel_forces.clear();
+  } else {
+    res->mean.resize(static_cast<std::size_t>(T + 1) * 16 * N);
+    res->cov.resize(static_cast<std::size_t>(T + 1) * 10 * N);
+    res->forces.resize(static_cast<std::size_t>(T) * 4 * N);
+    res->wheel_forces.resize(req.wheel_forces ? static_cast<std::size_t>(T) * 12 * N : 0);
+  }
   const detail::KernelTable& k = impl_->kernels;
   const int lanes = std::is_same_v<S, float> ? k.float_lanes : k.double_lanes;
   const int blocks = (N + lanes - 1) / lanes;

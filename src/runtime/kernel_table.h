@@ -34,10 +34,15 @@ KernelTable Sse2Kernels();
 KernelTable Avx2Kernels();
 KernelTable Avx512Kernels();
 
+/// Registers of a sink's staging buffers (BlockSteps): kSinkChunkSteps + 1 slots of the 16 states
+/// and 10 covariance entries, kSinkChunkSteps of the 4 forces and 12 wheel forces.
+inline constexpr std::size_t kSinkStageLanes = (kSinkChunkSteps + 1) * (16 + 10) + kSinkChunkSteps * (4 + 12);
+
 /// Scratch bytes one thread needs: registers (64 bytes, the widest) for the block's controls and
-/// normals, the recurrent states and the network scratch.
+/// normals, the recurrent states, the network scratch and the sink's staging.
 inline std::size_t KernelScratchBytes(int network_scratch_lanes, int horizon) {
-  return 64u * (6u * static_cast<std::size_t>(horizon) + 4u * 16u + static_cast<std::size_t>(network_scratch_lanes) + 8u);
+  return 64u * (6u * static_cast<std::size_t>(horizon) + 4u * 16u + static_cast<std::size_t>(network_scratch_lanes) + 8u +
+                kSinkStageLanes);
 }
 
 }  // namespace beliefdrive::runtime::detail

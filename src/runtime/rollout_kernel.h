@@ -185,6 +185,14 @@ struct ArchKernel {
     T* hu = cm + learn::kMaxPi;
     T* cu = hu + learn::kMaxPi;
     T* net_scratch = cu + learn::kMaxPi;
+    // A sink's staging (BlockSteps), float rollouts only: rows of W lanes.
+    const RolloutSink* sink = nullptr;
+    if constexpr (std::is_same_v<S, float>) sink = req.sink;
+    constexpr int C = kSinkChunkSteps;
+    S* stage_mean = reinterpret_cast<S*>(net_scratch + nets.scratch);
+    S* stage_cov = stage_mean + (C + 1) * 16 * W;
+    S* stage_forces = stage_cov + (C + 1) * 10 * W;
+    S* stage_wheel = stage_forces + C * 4 * W;
 
     Params<T> p;
     {
@@ -238,8 +246,11 @@ struct ArchKernel {
         hu[k] = T(static_cast<S>(init.h_unc[k]));
         cu[k] = T(static_cast<S>(init.c_unc[k]));
       }
+      int slot0 = 0;  // sink: the state index of staging slot 0
       auto store = [&](S* dst, const T& v) {
-        if (valid == W) {
+        if (sink != nullptr) {
+          v.store_aligned(dst);  // the staging, read back within the chunk
+        } else if (valid == W) {
           // The outputs are written once and read after the rollout: non-temporal stores skip
           // the read-for-ownership of each line and keep the caches for the working set.
           if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::avx512f>>) {
@@ -255,12 +266,18 @@ struct ArchKernel {
           std::memcpy(dst, lane, sizeof(S) * static_cast<std::size_t>(valid));
         }
       };
+      // Row stride and destinations: the result's [t][component][N] rows, or the staging slots.
+      const std::size_t row = sink != nullptr ? static_cast<std::size_t>(W) : static_cast<std::size_t>(N);
+      auto dst = [&](S* result, S* stage, int t, int components) {
+        return sink != nullptr ? stage + static_cast<std::size_t>(t - slot0) * components * W
+                               : result + static_cast<std::size_t>(t) * components * N + n0;
+      };
       auto store_state = [&](int t) {
-        S* m = res.mean.data() + static_cast<std::size_t>(t) * 16 * N + n0;
-        for (int k = 0; k < kStateSize; ++k) store(m + static_cast<std::size_t>(k) * N, x[k]);
-        S* cv = res.cov.data() + static_cast<std::size_t>(t) * 10 * N + n0;
+        S* m = dst(res.mean.data(), stage_mean, t, 16);
+        for (int k = 0; k < kStateSize; ++k) store(m + static_cast<std::size_t>(k) * row, x[k]);
+        S* cv = dst(res.cov.data(), stage_cov, t, 10);
         for (int r = 0; r < 4; ++r)
-          for (int c = r; c < 4; ++c) store(cv + belief::PackedIndex<4>(r, c) * static_cast<std::size_t>(N), P[r][c]);
+          for (int c = r; c < 4; ++c) store(cv + belief::PackedIndex<4>(r, c) * row, P[r][c]);
       };
       store_state(0);
 
@@ -281,18 +298,37 @@ struct ArchKernel {
         }
         if (req.wheel_forces) {
           const WheelForces<T> wf = ComputeWheelForces(p, x, terrain, Suspension(p, x, terrain));
-          S* dst = res.wheel_forces.data() + static_cast<std::size_t>(t) * 12 * N + n0;
+          S* wd = dst(res.wheel_forces.data(), stage_wheel, t, 12);
           for (int w = 0; w < kWheelCount; ++w) {
-            store(dst + static_cast<std::size_t>(w) * N, wf.up[w]);
-            store(dst + static_cast<std::size_t>(4 + w) * N, wf.front[w]);
-            store(dst + static_cast<std::size_t>(8 + w) * N, wf.side[w]);
+            store(wd + static_cast<std::size_t>(w) * row, wf.up[w]);
+            store(wd + static_cast<std::size_t>(4 + w) * row, wf.front[w]);
+            store(wd + static_cast<std::size_t>(8 + w) * row, wf.side[w]);
           }
         }
         const learn::StepOutputs<T> out = learn::BeliefStep(spec, p, noise, policy, u, terrain, &x, &P);
-        S* f = res.forces.data() + static_cast<std::size_t>(t) * 4 * N + n0;
-        for (int k = 0; k < kForceSize; ++k)
-          store(f + static_cast<std::size_t>(k) * N, spec.vehicle() ? out.forces[k] : T(S(0)));
+        S* f = dst(res.forces.data(), stage_forces, t, 4);
+        for (int k = 0; k < kForceSize; ++k) store(f + static_cast<std::size_t>(k) * row, spec.vehicle() ? out.forces[k] : T(S(0)));
         store_state(t + 1);
+        if (sink != nullptr && (t + 1 - slot0 == C || t + 1 == H)) {
+          if constexpr (std::is_same_v<S, float>) {
+            BlockSteps steps;
+            steps.n0 = n0;
+            steps.valid = valid;
+            steps.lanes = W;
+            steps.t_begin = slot0 + 1;
+            steps.t_end = t + 1;
+            steps.mean = stage_mean;
+            steps.cov = stage_cov;
+            steps.forces = stage_forces;
+            steps.wheel_forces = req.wheel_forces ? stage_wheel : nullptr;
+            sink->consume(sink->context, steps);
+          }
+          // The last state opens the next chunk.
+          const int last = t + 1 - slot0;
+          std::memcpy(stage_mean, stage_mean + static_cast<std::size_t>(last) * 16 * W, sizeof(S) * 16 * W);
+          std::memcpy(stage_cov, stage_cov + static_cast<std::size_t>(last) * 10 * W, sizeof(S) * 10 * W);
+          slot0 = t + 1;
+        }
       }
     }
     _mm_sfence();  // order the non-temporal stores before the caller reads the result

@@ -354,6 +354,92 @@ TEST_P(RolloutModels, EveryIsaAndThreadCountGivesTheSameResult) {
   }
 }
 
+TEST_P(RolloutModels, ASinkSeesEveryStepAsTheResultWouldHoldIt) {
+  // The sink's staged steps, scattered back into [t][component][N] rows, equal the written result
+  // bit for bit, for every ISA and thread count; every (sample, step) arrives once, in order per
+  // block, at most kSinkChunkSteps a call. N and T are not multiples of the lanes or the chunk.
+  const BeliefModel model = BeliefModel::Load(ModelPath(GetParam()));
+  const int N = 37, T = 21;
+  const std::vector<float> u = RandomControls<float>(N, T, 8);
+  const terrain::GridMap map = HillMap();
+  const TerrainView view(map);
+  RolloutRequest<float> req = MakeRequest(model, u, N, T);
+  req.terrain = &view;
+  req.wheel_forces = true;
+  struct Collected {
+    std::vector<float> mean, cov, forces, wheel;
+    std::vector<int> next_t;  // per sample: the t_begin its block's next call must have
+    std::vector<int> seen;    // per (t, n): deliveries of state t
+    int N = 0;
+    bool ok = true;
+  };
+  for (Isa isa : {Isa::kSse2, Isa::kAvx2, Isa::kAvx512}) {
+    if (!IsaSupported(isa)) continue;
+    for (int threads : {1, 2}) {
+      RolloutEngine engine(model, {threads, isa});
+      RolloutResult<float> ref;
+      engine.Rollout(req, &ref);
+      Collected c;
+      c.N = N;
+      c.mean.assign(ref.mean.size(), NAN);
+      c.cov.assign(ref.cov.size(), NAN);
+      c.forces.assign(ref.forces.size(), NAN);
+      c.wheel.assign(ref.wheel_forces.size(), NAN);
+      c.next_t.assign(N, 1);
+      c.seen.assign(static_cast<std::size_t>(T + 1) * N, 0);
+      RolloutSink sink;
+      sink.context = &c;
+      sink.consume = [](void* context, const BlockSteps& b) {
+        auto& k = *static_cast<Collected*>(context);
+        const int W = b.lanes, n_samples = k.N;
+        if (b.t_end - b.t_begin + 1 > kSinkChunkSteps || b.t_begin < 1 || b.wheel_forces == nullptr) k.ok = false;
+        for (int l = 0; l < b.valid; ++l) {
+          const int n = b.n0 + l;
+          if (b.t_begin != k.next_t[n]) k.ok = false;
+          k.next_t[n] = b.t_end + 1;
+          for (int t = b.t_begin - 1; t <= b.t_end; ++t) {
+            const int slot = t - (b.t_begin - 1);
+            if (t >= b.t_begin) ++k.seen[static_cast<std::size_t>(t) * n_samples + n];
+            for (int r = 0; r < 16; ++r)
+              k.mean[(static_cast<std::size_t>(t) * 16 + r) * n_samples + n] = b.mean[(slot * 16 + r) * W + l];
+            for (int r = 0; r < 10; ++r)
+              k.cov[(static_cast<std::size_t>(t) * 10 + r) * n_samples + n] = b.cov[(slot * 10 + r) * W + l];
+            if (t == b.t_end) continue;  // forces of the steps t -> t + 1 within the call
+            for (int r = 0; r < 4; ++r)
+              k.forces[(static_cast<std::size_t>(t) * 4 + r) * n_samples + n] = b.forces[(slot * 4 + r) * W + l];
+            for (int r = 0; r < 12; ++r)
+              k.wheel[(static_cast<std::size_t>(t) * 12 + r) * n_samples + n] = b.wheel_forces[(slot * 12 + r) * W + l];
+          }
+        }
+      };
+      req.sink = &sink;
+      RolloutResult<float> sunk;
+      engine.Rollout(req, &sunk);
+      req.sink = nullptr;
+      EXPECT_TRUE(c.ok) << IsaName(isa);
+      EXPECT_TRUE(sunk.mean.empty() && sunk.cov.empty() && sunk.wheel_forces.empty());
+      EXPECT_EQ(sunk.samples, N);
+      EXPECT_EQ(sunk.unknown_terrain_queries, ref.unknown_terrain_queries);
+      for (int n = 0; n < N; ++n) {
+        EXPECT_EQ(c.next_t[n], T + 1) << n;
+        for (int t = 1; t <= T; ++t) EXPECT_EQ(c.seen[static_cast<std::size_t>(t) * N + n], 1) << t << " " << n;
+      }
+      EXPECT_EQ(c.mean, std::vector<float>(ref.mean.begin(), ref.mean.end())) << IsaName(isa) << " threads " << threads;
+      EXPECT_EQ(c.cov, std::vector<float>(ref.cov.begin(), ref.cov.end())) << IsaName(isa);
+      EXPECT_EQ(c.forces, std::vector<float>(ref.forces.begin(), ref.forces.end())) << IsaName(isa);
+      EXPECT_EQ(c.wheel, std::vector<float>(ref.wheel_forces.begin(), ref.wheel_forces.end())) << IsaName(isa);
+    }
+  }
+  // Double rollouts take no sink.
+  RolloutSink sink;
+  sink.consume = [](void*, const BlockSteps&) {};
+  const std::vector<double> ud = RandomControls<double>(4, 5, 8);
+  RolloutRequest<double> dreq = MakeRequest(model, ud, 4, 5);
+  dreq.sink = &sink;
+  RolloutResult<double> dres;
+  EXPECT_THROW(RolloutEngine(model).Rollout(dreq, &dres), std::invalid_argument);
+}
+
 TEST_P(RolloutModels, ClosedLoopGainsKeepTheMeanAndShrinkTheCovariance) {
   const BeliefModel model = BeliefModel::Load(ModelPath(GetParam()));
   const int N = 16, T = 200;

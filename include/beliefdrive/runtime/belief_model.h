@@ -155,6 +155,31 @@ bool TerrainAt(const TerrainView* terrain, const vehicle::Params<double>& geomet
 std::vector<double> SteadyHistory(const BeliefModel& model, const vehicle::State<double>& x0,
                                   const vehicle::Controls<double>& u);
 
+/// Steps of one block of samples, handed to a RolloutSink while the rollout runs. Layout
+/// [slot][component][lanes] (lane-minor, one SIMD register per row); lanes past `valid` repeat the
+/// last sample. A consumer (the controller's cost, control/rzr.h) reads each step while it is in
+/// cache, instead of a [t][component][N] row written to memory and read back.
+struct BlockSteps {
+  int n0 = 0;          ///< first sample of the block
+  int valid = 0;       ///< real samples in it
+  int lanes = 0;       ///< W: floats per row (the dispatched kernel's register width)
+  int t_begin = 0;     ///< first new state t (>= 1); the states are t_begin - 1 .. t_end
+  int t_end = 0;
+  const float* mean = nullptr;          ///< [t_end - t_begin + 2][16][lanes]: slot k = state t_begin - 1 + k
+  const float* cov = nullptr;           ///< [t_end - t_begin + 2][10][lanes]: packed P, slots as mean
+  const float* forces = nullptr;        ///< [t_end - t_begin + 1][4][lanes]: slot k = step t_begin - 1 + k
+  const float* wheel_forces = nullptr;  ///< [t_end - t_begin + 1][12][lanes] when requested, else null
+};
+
+/// A consumer of a float rollout's steps (RolloutRequest::sink). consume() is called from the
+/// worker threads, for each block in order of its steps (at most kSinkChunkSteps steps a call),
+/// blocks in parallel: it must only touch state of samples [n0, n0 + valid).
+struct RolloutSink {
+  void (*consume)(void* context, const BlockSteps& steps) = nullptr;
+  void* context = nullptr;
+};
+inline constexpr int kSinkChunkSteps = 8;
+
 /// One rollout's inputs.
 template <class S>
 struct RolloutRequest {
@@ -172,6 +197,9 @@ struct RolloutRequest {
   /// Also write the wheel-frame suspension forces of the mean at every step (the cost function's
   /// Force terms; RolloutResult::wheel_forces).
   bool wheel_forces = false;
+  /// Float rollouts only: hand every step to this sink instead of writing the result's arrays
+  /// (RolloutResult then holds samples, horizon and the unknown-terrain count, its arrays empty).
+  const RolloutSink* sink = nullptr;
 };
 
 /// An allocator for the large rollout buffers: 2 MiB-aligned and marked for transparent huge pages
