@@ -84,11 +84,12 @@ struct BenchControlOptions {
   std::string dynamics = "belief";
   std::string isa = "auto";
   control::ControlBenchOptions bench;
-  bool json = false;
+  bool json = false, unfused = false;
 };
 
 void RunBenchControl(BenchControlOptions& o) {
   o.bench.config = o.controller.empty() ? control::ControllerConfig{} : control::LoadControllerConfig(o.controller);
+  if (o.unfused) o.bench.config.mppi.fused = false;
   if (o.dynamics == "bicycle") {
     o.bench.config.dynamics = control::DynamicsKind::kBicycle;
   } else if (o.dynamics != "belief") {
@@ -107,11 +108,11 @@ void RunBenchControl(BenchControlOptions& o) {
                             "\"sample_steps_per_s\": {:.6g}, \"sampling_ms\": {:.6g}, \"rollout_ms\": {:.6g}, "
                             "\"cost_ms\": {:.6g}, \"update_ms\": {:.6g}, \"dynamics_flops_per_sample_step\": {}, "
                             "\"dynamics_gflops\": {:.6g}, \"peak_gflops\": {:.6g}, \"peak_fraction\": {:.6g}, "
-                            "\"safe_stops\": {}}}",
+                            "\"fused\": {}, \"safe_stops\": {}}}",
                             r.dynamics, r.model, r.samples, r.horizon, r.threads, r.isa, r.seed, r.iterations,
                             r.median_iteration_ms, r.p99_iteration_ms, r.mean_iteration_ms, r.sample_steps_per_s,
                             r.sampling_ms, r.rollout_ms, r.cost_ms, r.update_ms, r.dynamics_flops_per_sample_step,
-                            r.dynamics_gflops, r.peak_gflops, peak_fraction, r.safe_stops)
+                            r.dynamics_gflops, r.peak_gflops, peak_fraction, r.fused ? "true" : "false", r.safe_stops)
                     .c_str());
     return;
   }
@@ -121,14 +122,21 @@ void RunBenchControl(BenchControlOptions& o) {
   std::printf("  iteration: median %.2f ms, p99 %.2f ms, mean %.2f ms; %.2f M sample-steps/s\n", r.median_iteration_ms,
               r.p99_iteration_ms, r.mean_iteration_ms, r.sample_steps_per_s * 1e-6);
   const double parts = r.sampling_ms + r.rollout_ms + r.cost_ms + r.update_ms;
-  std::printf("  split (medians): sampling %.2f ms (%.0f%%), rollout %.2f ms (%.0f%%), costing %.2f ms (%.0f%%), "
-              "update %.2f ms (%.0f%%)\n",
-              r.sampling_ms, 100.0 * r.sampling_ms / parts, r.rollout_ms, 100.0 * r.rollout_ms / parts, r.cost_ms,
-              100.0 * r.cost_ms / parts, r.update_ms, 100.0 * r.update_ms / parts);
-  std::printf("  dynamics: %llu counted flops per sample-step, %.1f GFLOP/s during the rollout; FMA peak %.1f GFLOP/s "
+  if (r.fused) {
+    std::printf("  split (medians): sampling %.2f ms (%.0f%%), rollout + costing fused %.2f ms (%.0f%%), update %.2f ms "
+                "(%.0f%%) (--unfused: the two apart)\n",
+                r.sampling_ms, 100.0 * r.sampling_ms / parts, r.rollout_ms, 100.0 * r.rollout_ms / parts, r.update_ms,
+                100.0 * r.update_ms / parts);
+  } else {
+    std::printf("  split (medians): sampling %.2f ms (%.0f%%), rollout %.2f ms (%.0f%%), costing %.2f ms (%.0f%%), "
+                "update %.2f ms (%.0f%%)\n",
+                r.sampling_ms, 100.0 * r.sampling_ms / parts, r.rollout_ms, 100.0 * r.rollout_ms / parts, r.cost_ms,
+                100.0 * r.cost_ms / parts, r.update_ms, 100.0 * r.update_ms / parts);
+  }
+  std::printf("  dynamics: %llu counted flops per sample-step, %.1f GFLOP/s during the rollout%s; FMA peak %.1f GFLOP/s "
               "(same threads, same run): %.1f%%\n",
-              static_cast<unsigned long long>(r.dynamics_flops_per_sample_step), r.dynamics_gflops, r.peak_gflops,
-              100.0 * peak_fraction);
+              static_cast<unsigned long long>(r.dynamics_flops_per_sample_step), r.dynamics_gflops,
+              r.fused ? " (its time includes the costing)" : "", r.peak_gflops, 100.0 * peak_fraction);
   if (r.safe_stops > 0) std::printf("  %d safe stop(s) during the run\n", r.safe_stops);
 }
 
@@ -164,6 +172,7 @@ void RegisterBenchCommands(CLI::App& app) {
   ctl->add_option("--iterations", c->bench.iterations, "Timed controller calls")->capture_default_str()->check(CLI::PositiveNumber);
   ctl->add_option("--isa", c->isa, "Rollout kernel: auto, sse2, avx2, avx512")->capture_default_str();
   ctl->add_option("--seed", c->bench.seed, "Scene and sampling seed")->capture_default_str();
+  ctl->add_flag("--unfused", c->unfused, "Write the sample rollouts and cost them after (mppi.fused: false): the split");
   ctl->add_flag("--json", c->json, "One JSON object on stdout");
   ctl->callback([c] { RunBenchControl(*c); });
 }

@@ -114,6 +114,7 @@ ControlBenchReport RunControlBenchmark(const ControlBenchOptions& o) {
     x.init_control = {0.3, 0.0, 0.0};
     x.history = runtime::SteadyHistory(model, x.x, x.init_control);
     Drive(mppi, x, o.iterations, &timing, &r.safe_stops);
+    r.fused = mppi.status().fused;
     const runtime::Isa isa = o.isa == runtime::Isa::kAuto ? runtime::BestIsa() : o.isa;
     r.isa = std::string(runtime::IsaName(isa));
     r.dynamics_flops_per_sample_step = runtime::CountStepFlops(model, config.closed_loop.enabled).arithmetic;

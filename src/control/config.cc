@@ -74,6 +74,7 @@ ControllerConfig ParseControllerConfig(const io::YamlNode& root, const std::stri
   m.Get("lambda", c.mppi.lambda);
   m.Get("seed", c.mppi.seed);
   m.Get("threads", c.mppi.threads);
+  m.Get("fused", c.mppi.fused);
   ReadVector(m, "initial_control", c.mppi.initial_control);
   if (auto n = m.Find("safe_stop_action")) {
     c.mppi.safe_stop_action.clear();

@@ -4,6 +4,8 @@
 // on the plan, thread independence, and the controller YAML.
 #include <gtest/gtest.h>
 
+#include <bit>
+
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -737,6 +739,74 @@ TEST(CostKernel, EveryIsaAndThreadCountMatchTheScalarTerms) {
       }
     }
   }
+}
+
+TEST(CostKernel, FusedCostingEqualsEvaluateOnTheWrittenRolloutBitForBit) {
+  // RolloutAndCost (the cost consumed from the rollout's staging) against Rollout + Evaluate, per
+  // ISA (the same width for both) and thread count, with the terminal cost to the goal, through
+  // the goal to a next waypoint, and with a lethal mean kept finite. N and T are not multiples of
+  // the register widths or the sink's chunk.
+  const runtime::BeliefModel model = runtime::BeliefModel::Load(ModelPath("bline.bdm"));
+  const terrain::GridMap scene = BenchmarkScene(4);
+  const runtime::TerrainView view(scene);
+  BeliefRzrState x = MovingBeliefState(model, 6.0);
+  x.x[vehicle::kPx] = kSceneStartX + 30.0;
+  x.history = runtime::SteadyHistory(model, x.x, x.init_control);
+  const int N = 37, T = 61;
+  SamplingOptions so;
+  ControlSampler sampler(so);
+  std::vector<float> nominal(T * 3, 0.0f), controls(static_cast<std::size_t>(N) * T * 3);
+  for (int t = 0; t < T; ++t) nominal[t * 3] = 0.4f;
+  sampler.Sample(nominal, N, T, 12, 0, controls);
+  int compared = 0;
+  for (runtime::Isa isa : {runtime::Isa::kSse2, runtime::Isa::kAvx2, runtime::Isa::kAvx512}) {
+    if (!runtime::IsaSupported(isa)) continue;
+    for (int threads : {1, 2}) {
+      for (int variant = 0; variant < 3; ++variant) {
+        BeliefRzrDynamics dyn(model, {threads, isa});
+        dyn.set_terrain(&view);
+        RzrCostOptions o;
+        o.mean_lethal_is_infinite = variant != 2;
+        RzrCost cost(model.params(), model.config().dt, o, threads, isa);
+        cost.SetMap(scene);
+        cost.SetGoal({x.x[vehicle::kPx] + 12.0, 1.0});
+        if (variant == 1) cost.SetNextGoal({kSceneGoalX, 0.0}, 2.0);
+        runtime::RolloutResult<float> traj, none;
+        std::vector<float> written(N), fused(N);
+        dyn.Rollout(x, controls, N, T, &traj);
+        cost.Evaluate(x, traj, controls, written);
+        dyn.RolloutAndCost(x, controls, N, T, cost, fused, &none);
+        EXPECT_TRUE(none.mean.empty());
+        int finite = 0;
+        for (int n = 0; n < N; ++n) {
+          finite += std::isfinite(written[n]) ? 1 : 0;
+          EXPECT_EQ(std::bit_cast<uint32_t>(fused[n]), std::bit_cast<uint32_t>(written[n]))
+              << runtime::IsaName(isa) << " threads " << threads << " variant " << variant << " sample " << n << ": "
+              << fused[n] << " vs " << written[n];
+        }
+        EXPECT_GT(finite, 0) << variant;
+        ++compared;
+      }
+    }
+  }
+  EXPECT_GE(compared, 6);
+  // Through Mppi: fused and written iterations choose the same plan; fused keeps no steps.
+  std::vector<float> plans[2];
+  for (int fused = 0; fused < 2; ++fused) {
+    BeliefRzrDynamics dyn(model, {2, runtime::Isa::kAuto});
+    dyn.set_terrain(&view);
+    RzrCost cost(model.params(), model.config().dt, {}, 2);
+    cost.SetMap(scene);
+    cost.SetGoal({kSceneGoalX, 0.0});
+    MppiOptions mo = BeliefMppi(64, 80);
+    mo.fused = fused == 1;
+    Mppi<BeliefRzrDynamics, RzrCost> mppi(&dyn, &cost, mo);
+    mppi.SetState(x, 0.0);
+    for (int k = 0; k < 3; ++k) EXPECT_EQ(mppi.Optimize().fused, fused == 1);
+    plans[fused].assign(mppi.Nominal().begin(), mppi.Nominal().end());
+    EXPECT_EQ(mppi.SampleTrajectories().mean.empty(), fused == 1);
+  }
+  EXPECT_EQ(plans[0], plans[1]);
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -6,6 +6,7 @@
 
 namespace beliefdrive::control::detail {
 BlockCostFn BlockCostsAvx2() { return &BlockCosts<xsimd::fma3<xsimd::avx2>>; }
+ChunkCostFn ChunkCostsAvx2() { return &ChunkCosts<xsimd::fma3<xsimd::avx2>>; }
 NormalFillFn NormalsAvx2() { return &FillNormals<xsimd::fma3<xsimd::avx2>>; }
 BicycleRolloutFn BicycleRolloutAvx2() { return &BicycleRolloutBlocks<xsimd::fma3<xsimd::avx2>>; }
 BicycleCostFn BicycleCostAvx2() { return &BicycleCostBlocks<xsimd::fma3<xsimd::avx2>>; }

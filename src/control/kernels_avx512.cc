@@ -6,6 +6,7 @@
 
 namespace beliefdrive::control::detail {
 BlockCostFn BlockCostsAvx512() { return &BlockCosts<xsimd::avx512f>; }
+ChunkCostFn ChunkCostsAvx512() { return &ChunkCosts<xsimd::avx512f>; }
 NormalFillFn NormalsAvx512() { return &FillNormals<xsimd::avx512f>; }
 BicycleRolloutFn BicycleRolloutAvx512() { return &BicycleRolloutBlocks<xsimd::avx512f>; }
 BicycleCostFn BicycleCostAvx512() { return &BicycleCostBlocks<xsimd::avx512f>; }

@@ -6,6 +6,7 @@
 
 namespace beliefdrive::control::detail {
 BlockCostFn BlockCostsSse2() { return &BlockCosts<xsimd::sse2>; }
+ChunkCostFn ChunkCostsSse2() { return &ChunkCosts<xsimd::sse2>; }
 NormalFillFn NormalsSse2() { return &FillNormals<xsimd::sse2>; }
 BicycleRolloutFn BicycleRolloutSse2() { return &BicycleRolloutBlocks<xsimd::sse2>; }
 BicycleCostFn BicycleCostSse2() { return &BicycleCostBlocks<xsimd::sse2>; }

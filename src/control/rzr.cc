@@ -210,8 +210,18 @@ bool BeliefRzrDynamics::Valid(const State& s) const {
          std::all_of(s.init_control.begin(), s.init_control.end(), finite);
 }
 
-void BeliefRzrDynamics::Rollout(const State& x0, std::span<const float> controls, int N, int T, Trajectory* out) {
+void BeliefRzrDynamics::RolloutAndCost(const State& x0, std::span<const float> controls, int N, int T, RzrCost& cost,
+                                       std::span<float> costs, Trajectory* out) {
+  if (costs.size() != static_cast<std::size_t>(N)) throw std::invalid_argument("RolloutAndCost: costs must hold N values");
+  const runtime::RolloutSink& sink = cost.BeginFused(N, T);
+  Rollout(x0, controls, N, T, out, &sink);
+  cost.FinishFused(costs);
+}
+
+void BeliefRzrDynamics::Rollout(const State& x0, std::span<const float> controls, int N, int T, Trajectory* out,
+                                const runtime::RolloutSink* sink) {
   runtime::RolloutRequest<float> req;
+  req.sink = sink;
   req.x0 = x0.x;
   req.history = x0.history;
   req.init_control = x0.init_control;
@@ -239,32 +249,85 @@ struct RzrCost::Impl {
 
   explicit Impl(int threads) : arena(std::min(threads, tbb::info::default_concurrency())) {}
 
-  /// The lattice cost at step t's mean pose: V(x, y) plus the heading term (CostToGo::HeadingCost).
-  static float PoseCost(const CostToGo& lattice, const runtime::RolloutResult<float>& r, int t, int n, float x, float y) {
-    return lattice.At(x, y) + lattice.HeadingCost(x, y, r.Mean(t, vehicle::kYaw, n));  // 0 with heading_weight 0
+  /// The lattice cost at a mean pose: V(x, y) plus the heading term (CostToGo::HeadingCost).
+  static float PoseCost(const CostToGo& lattice, float x, float y, float yaw) {
+    return lattice.At(x, y) + lattice.HeadingCost(x, y, yaw);  // 0 with heading_weight 0
   }
+
+  bool TerminalOn() const {
+    return data.has_goal && cost_to_go != nullptr && cost_to_go->built() && data.options.cost_to_go_weight != 0.0;
+  }
+  /// Phi's running minimum of one sample over the steps seen so far.
+  struct TerminalState {
+    float best = kInf;
+    bool visited = false;
+  };
+  /// Step t (0..horizon) of one sample's mean pose into its minimum: the lattice at every
+  /// terminal_stride-th step and the last; through the goal (SetNextGoal) the visit is checked at
+  /// every step. Callers that skip the steps between strides (without the next goal) get the same.
+  void TerminalStep(TerminalState* s, int t, int horizon, float x, float y, float yaw) const {
+    const int stride = data.options.terminal_stride;
+    if (!use_next) {
+      if (t % stride == 0 || t == horizon) s->best = std::min(s->best, PoseCost(*cost_to_go, x, y, yaw));
+      return;
+    }
+    const float r2 = static_cast<float>(acceptance * acceptance);
+    const float dx = x - static_cast<float>(data.goal.x()), dy = y - static_cast<float>(data.goal.y());
+    s->visited = s->visited || dx * dx + dy * dy < r2;
+    if (t % stride != 0 && t != horizon) return;
+    s->best = std::min(s->best, s->visited ? PoseCost(*cost_to_go_next, x, y, yaw)
+                                           : PoseCost(*cost_to_go, x, y, yaw) + next_offset);
+  }
+  double TerminalValue(const TerminalState& s) const { return data.options.cost_to_go_weight * static_cast<double>(s.best); }
 
   /// Phi of one sample: min over t of the lattice cost at the mean pose.
   double Terminal(const runtime::RolloutResult<float>& r, int n) const {
-    if (!data.has_goal || cost_to_go == nullptr || !cost_to_go->built() || data.options.cost_to_go_weight == 0.0) return 0.0;
-    float best = kInf;
-    const int stride = data.options.terminal_stride;
-    if (!use_next) {
-      for (int t = 0; t <= r.horizon; t = t < r.horizon && t + stride > r.horizon ? r.horizon : t + stride)
-        best = std::min(best, PoseCost(*cost_to_go, r, t, n, r.Mean(t, vehicle::kPx, n), r.Mean(t, vehicle::kPy, n)));
-      return data.options.cost_to_go_weight * static_cast<double>(best);
+    if (!TerminalOn()) return 0.0;
+    TerminalState s;
+    const int stride = use_next ? 1 : data.options.terminal_stride;
+    for (int t = 0; t <= r.horizon; t = t < r.horizon && t + stride > r.horizon ? r.horizon : t + stride)
+      TerminalStep(&s, t, r.horizon, r.Mean(t, vehicle::kPx, n), r.Mean(t, vehicle::kPy, n), r.Mean(t, vehicle::kYaw, n));
+    return TerminalValue(s);
+  }
+
+  // ---- fused evaluation (RzrCost::BeginFused): per-sample accumulators, filled by the sink
+  detail::ChunkCostFn chunk_costs[3] = {nullptr, nullptr, nullptr};  ///< for 4, 8 and 16 lanes
+  std::vector<float> fused_sums;
+  std::vector<uint8_t> fused_crashed;
+  std::vector<TerminalState> fused_terminal;
+  int fused_horizon = 0;
+  bool fused_bad_block = false;  ///< a block the kernels could not cost (its samples get +inf)
+  runtime::RolloutSink sink;
+
+  /// The sink's consume(): the running terms of the block's steps, then its terminal minimum.
+  static void Consume(void* context, const runtime::BlockSteps& b) {
+    Impl& im = *static_cast<Impl*>(context);
+    const int which = b.lanes == 4 ? 0 : b.lanes == 8 ? 1 : b.lanes == 16 ? 2 : -1;
+    const std::size_t n0 = static_cast<std::size_t>(b.n0);
+    if (which < 0 || b.wheel_forces == nullptr || im.chunk_costs[which] == nullptr) {
+      for (int l = 0; l < b.valid; ++l) im.fused_crashed[n0 + l] = 2;  // not costed: +inf
+      return;
     }
-    // Through the goal to the next waypoint (SetNextGoal): visited is checked at every step.
-    bool visited = false;
-    const float r2 = static_cast<float>(acceptance * acceptance);
-    for (int t = 0; t <= r.horizon; ++t) {
-      const float x = r.Mean(t, vehicle::kPx, n), y = r.Mean(t, vehicle::kPy, n);
-      const float dx = x - static_cast<float>(data.goal.x()), dy = y - static_cast<float>(data.goal.y());
-      visited = visited || dx * dx + dy * dy < r2;
-      if (t % stride != 0 && t != r.horizon) continue;
-      best = std::min(best, visited ? PoseCost(*cost_to_go_next, r, t, n, x, y) : PoseCost(*cost_to_go, r, t, n, x, y) + next_offset);
+    im.chunk_costs[which](im.data, b, im.fused_sums.data() + n0, im.fused_crashed.data() + n0);
+    if (!im.TerminalOn()) return;
+    const int H = im.fused_horizon, W = b.lanes;
+    for (int l = 0; l < b.valid; ++l) {
+      TerminalState& s = im.fused_terminal[n0 + l];
+      auto step = [&](int t) {
+        const std::size_t slot = static_cast<std::size_t>(t - (b.t_begin - 1));
+        const float* m = b.mean + slot * 16 * W + l;
+        im.TerminalStep(&s, t, H, m[vehicle::kPx * W], m[vehicle::kPy * W], m[vehicle::kYaw * W]);
+      };
+      if (b.t_begin == 1) step(0);
+      if (im.use_next) {
+        for (int t = b.t_begin; t <= b.t_end; ++t) step(t);
+      } else {
+        // Only the strided steps and the last (TerminalStep ignores the others).
+        const int stride = im.data.options.terminal_stride;
+        for (int t = (b.t_begin + stride - 1) / stride * stride; t <= b.t_end; t += stride) step(t);
+        if (b.t_end == H && H % stride != 0) step(H);
+      }
     }
-    return data.options.cost_to_go_weight * static_cast<double>(best);
   }
 };
 
@@ -289,6 +352,13 @@ RzrCost::RzrCost(const vehicle::Params<double>& geometry, double dt, RzrCostOpti
   if (!runtime::IsaSupported(chosen)) throw std::invalid_argument("isa: this CPU cannot run " + std::string(runtime::IsaName(chosen)));
   impl_->block_costs =
       detail::ChooseKernel(chosen, detail::BlockCostsSse2, detail::BlockCostsAvx2, detail::BlockCostsAvx512);
+  // The fused path costs the rollout kernel's blocks with the kernel of the same register width
+  // (the rollout only runs a width this CPU has).
+  impl_->chunk_costs[0] = detail::ChunkCostsSse2();
+  if (runtime::IsaSupported(runtime::Isa::kAvx2)) impl_->chunk_costs[1] = detail::ChunkCostsAvx2();
+  if (runtime::IsaSupported(runtime::Isa::kAvx512)) impl_->chunk_costs[2] = detail::ChunkCostsAvx512();
+  impl_->sink.consume = &Impl::Consume;
+  impl_->sink.context = impl_.get();
   isa_ = chosen;
 }
 
@@ -411,6 +481,30 @@ void RzrCost::Evaluate(const BeliefRzrState&, const runtime::RolloutResult<float
       }
     });
   });
+}
+
+const runtime::RolloutSink& RzrCost::BeginFused(int N, int T) {
+  if (N < 1 || T < 1) throw std::invalid_argument("RzrCost::BeginFused: samples and horizon must be >= 1");
+  Impl& im = *impl_;
+  im.fused_sums.assign(static_cast<std::size_t>(N), 0.0f);
+  im.fused_crashed.assign(static_cast<std::size_t>(N), 0);
+  im.fused_terminal.assign(static_cast<std::size_t>(N), Impl::TerminalState{});
+  im.fused_horizon = T;
+  return im.sink;
+}
+
+void RzrCost::FinishFused(std::span<float> costs) {
+  const Impl& im = *impl_;
+  if (costs.size() != im.fused_sums.size()) throw std::invalid_argument("RzrCost::FinishFused: costs must hold one per sample");
+  const bool on = im.TerminalOn();
+  for (std::size_t n = 0; n < costs.size(); ++n) {
+    // As Evaluate: the running sum in float (+inf for a lethal mean when configured), plus Phi.
+    float cost = im.fused_crashed[n] == 2 || (im.fused_crashed[n] != 0 && options_.mean_lethal_is_infinite)
+                     ? kInf
+                     : im.fused_sums[n];
+    cost += static_cast<float>(on ? im.TerminalValue(im.fused_terminal[n]) : 0.0);
+    costs[n] = std::isfinite(cost) ? cost : kInf;
+  }
 }
 
 RzrStepTerms RzrCost::ExplainStep(const runtime::RolloutResult<float>& traj, int n, int t) const {

@@ -104,6 +104,13 @@ using BlockCostFn = void (*)(const CostMapData&, const runtime::RolloutResult<fl
 BlockCostFn BlockCostsSse2();
 BlockCostFn BlockCostsAvx2();
 BlockCostFn BlockCostsAvx512();
+/// The running terms of the steps a rollout sink receives (runtime::BlockSteps, lanes = the ISA's
+/// float register) added to the block's sums (per sample, `steps.valid` of them, from sample n0)
+/// and the mean-lethal flags or-ed into `crashed`: the same sums BlockCosts makes, step by step.
+using ChunkCostFn = void (*)(const CostMapData&, const runtime::BlockSteps&, float* sums, uint8_t* crashed);
+ChunkCostFn ChunkCostsSse2();
+ChunkCostFn ChunkCostsAvx2();
+ChunkCostFn ChunkCostsAvx512();
 
 namespace {
 
@@ -338,14 +345,34 @@ struct Kernel {
     }
   }
 
+  /// Where step t's inputs are: rows of `stride` floats, the lanes' first at the pointer.
+  struct StepRows {
+    const float* mean;       ///< the 16 states at t
+    const float* mean_prev;  ///< the 16 states at t - 1 (v_x is read)
+    const float* cov;        ///< the 10 packed entries of P at t
+    const float* wheel;      ///< the 12 wheel forces of the step t - 1 -> t
+    std::size_t stride;
+  };
+  static StepRows RowsOf(const runtime::RolloutResult<float>& r, int n0, int t) {
+    const std::size_t N = static_cast<std::size_t>(r.samples);
+    return {r.mean.data() + static_cast<std::size_t>(t) * 16 * N + n0,
+            r.mean.data() + static_cast<std::size_t>(t - 1) * 16 * N + n0,
+            r.cov.data() + static_cast<std::size_t>(t) * 10 * N + n0,
+            r.wheel_forces.data() + static_cast<std::size_t>(t - 1) * 12 * N + n0, N};
+  }
+
   /// kKeepPoints: also keep every point's terms (ExplainStep); the kernel needs only their sums.
   template <class T, bool kKeepPoints>
   StepResult<T> Step(const runtime::RolloutResult<float>& r, int n0, int valid, int t) const {
+    return Step<T, kKeepPoints>(RowsOf(r, n0, t), valid);
+  }
+  template <class T, bool kKeepPoints>
+  StepResult<T> Step(const StepRows& rows, int valid) const {
     using namespace vehicle;
-    const std::size_t N = static_cast<std::size_t>(r.samples);
-    const float* m = r.mean.data() + static_cast<std::size_t>(t) * 16 * N + n0;
-    const float* cv = r.cov.data() + static_cast<std::size_t>(t) * 10 * N + n0;
-    const float* wf = r.wheel_forces.data() + static_cast<std::size_t>(t - 1) * 12 * N + n0;
+    const std::size_t N = rows.stride;
+    const float* m = rows.mean;
+    const float* cv = rows.cov;
+    const float* wf = rows.wheel;
     State<T> x;
     for (int k = 0; k < kStateSize; ++k) x[k] = Load<T>(m + k * N, valid);
     const T zero = math::constant(x[0], 0.0);
@@ -363,7 +390,7 @@ struct Kernel {
       }
     s.force = d.terms.force_up(largest[0]) + d.terms.force_front(largest[1]) + d.terms.force_side(largest[2]) + nan_guard;
     // Accel (mean) over the step that led to t.
-    const T vx_prev = Load<T>(r.mean.data() + (static_cast<std::size_t>(t - 1) * 16 + kVx) * N + n0, valid);
+    const T vx_prev = Load<T>(rows.mean_prev + kVx * N, valid);
     const T a = (x[kVx] - vx_prev) * math::constant(x[0], 1.0 / d.dt);
     s.accel = d.terms.accelerate(math::max(a, zero)) + d.terms.decelerate(math::max(-a, zero)) + (a - a);
     // Sigma points over x~ in the paper's order (p_x, p_y, yaw, v_x: the identity order here).
@@ -469,6 +496,39 @@ void BlockCosts(const CostMapData& d, const runtime::RolloutResult<float>& traj,
     if (d.options.mean_lethal_is_infinite) total = xsimd::select(crashed[b], B(kInf), total);
     total.store_aligned(lane);
     for (int l = 0; l < std::min(W, n_end - n0); ++l) costs[n0 + l] = lane[l];
+  }
+}
+
+/// ChunkCostFn: the steps of one rollout block, straight from the sink's staging.
+template <class Arch>
+void ChunkCosts(const CostMapData& d, const runtime::BlockSteps& b, float* sums, uint8_t* crashed) {
+  using B = xsimd::batch<float, Arch>;
+  using M = xsimd::batch_bool<float, Arch>;
+  constexpr int W = static_cast<int>(B::size);
+  if (b.lanes != W || b.wheel_forces == nullptr || b.valid < 1 || b.valid > W) return;  // the caller checks
+  const Kernel k{d};
+  alignas(64) float lane[W];
+  alignas(64) float flag[W];
+  for (int l = 0; l < W; ++l) {
+    lane[l] = l < b.valid ? sums[l] : 0.0f;
+    flag[l] = l < b.valid && crashed[l] != 0 ? 1.0f : 0.0f;
+  }
+  B sum = B::load_aligned(lane);
+  M hit = B::load_aligned(flag) != B(0.0f);
+  const std::size_t w = static_cast<std::size_t>(W);
+  for (int t = b.t_begin; t <= b.t_end; ++t) {
+    const std::size_t slot = static_cast<std::size_t>(t - b.t_begin + 1);  // the state t; slot - 1 is t - 1
+    const Kernel::StepRows rows{b.mean + slot * 16 * w, b.mean + (slot - 1) * 16 * w, b.cov + slot * 10 * w,
+                                b.wheel_forces + (slot - 1) * 12 * w, w};
+    const Kernel::StepResult<B> s = k.Step<B, false>(rows, W);
+    sum += s.total;
+    hit = hit || s.mean_lethal;
+  }
+  sum.store_aligned(lane);
+  xsimd::select(hit, B(1.0f), B(0.0f)).store_aligned(flag);
+  for (int l = 0; l < b.valid; ++l) {
+    sums[l] = lane[l];
+    crashed[l] = flag[l] != 0.0f ? 1 : 0;
   }
 }
 

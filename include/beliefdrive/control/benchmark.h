@@ -39,6 +39,8 @@ struct ControlBenchReport {
   double dynamics_gflops = 0.0;     ///< counted dynamics flops / rollout time
   double peak_gflops = 0.0;         ///< FMA peak, same ISA and threads, same run
   int safe_stops = 0;
+  bool fused = false;               ///< belief: rollout and costing fused (MppiOptions::fused); then
+                                    ///< rollout_ms holds both, cost_ms is 0
   double final_speed_mps = 0.0;     ///< the nominal's speed at the end of the last plan (sanity)
 };
 

@@ -80,6 +80,14 @@ concept CostFunction = requires(C& c, const typename D::State& x, const typename
   c.Evaluate(x, traj, controls, costs);
 };
 
+/// Dynamics that can evaluate cost C while they roll out: costs equal to C::Evaluate's on the
+/// written trajectory, without writing it (BeliefRzrDynamics with RzrCost).
+template <class D, class C>
+concept FusedDynamicsCost = requires(D& d, C& c, const typename D::State& x, std::span<const float> controls, int n,
+                                     std::span<float> costs, typename D::Trajectory* traj) {
+  d.RolloutAndCost(x, controls, n, n, c, costs, traj);
+};
+
 struct MppiOptions {
   int samples = 2048;
   int horizon = 250;       ///< steps of dt (the dynamics' dt)
@@ -87,6 +95,10 @@ struct MppiOptions {
   double lambda = 1.0;     ///< temperature (> 0)
   uint64_t seed = 1;       ///< sampling stream (recorded in outputs)
   int threads = 1;         ///< for sampling and the update (dynamics and cost have their own)
+  /// Where the dynamics and the cost can run fused (FusedDynamicsCost: the belief RZR pair), cost
+  /// each step while the rollout produces it instead of writing every step and reading it back;
+  /// the costs are the same bit for bit, but SampleTrajectories() then holds no steps.
+  bool fused = true;
   SamplingOptions sampling;
   SmoothingOptions smoothing;
   std::vector<double> initial_control = {0.0, 0.0, 0.0};  ///< the nominal before any plan [U]
@@ -107,8 +119,10 @@ struct MppiStatus {
   double min_cost = 0.0, mean_cost = 0.0;  ///< over the valid samples of the last iteration
   int valid_samples = 0;
   int iterations = 0;
-  // Time of each phase over the call's iterations [ms].
+  // Time of each phase over the call's iterations [ms]. Fused (MppiOptions::fused), rollout_ms
+  // holds the rollout and the whole cost together, and cost_ms is 0.
   double sampling_ms = 0.0, rollout_ms = 0.0, cost_ms = 0.0, update_ms = 0.0, total_ms = 0.0;
+  bool fused = false;  ///< the last iteration ran fused
 };
 
 namespace mppi_detail {
@@ -182,10 +196,17 @@ class Mppi {
       const auto t0 = Clock::now();
       sampler_.Sample(nominal_, N, T, options_.seed, iteration_++, controls_, options_.threads, unclamped_, primitives_active_);
       const auto t1 = Clock::now();
-      dynamics_->Rollout(state_, controls_, N, T, &trajectory_);
+      bool fused = false;
+      if constexpr (FusedDynamicsCost<D, C>) fused = options_.fused;
+      if (fused) {
+        if constexpr (FusedDynamicsCost<D, C>) dynamics_->RolloutAndCost(state_, controls_, N, T, *cost_, costs_, &trajectory_);
+      } else {
+        dynamics_->Rollout(state_, controls_, N, T, &trajectory_);
+      }
       const auto t2 = Clock::now();
-      cost_->Evaluate(state_, trajectory_, controls_, costs_);
+      if (!fused) cost_->Evaluate(state_, trajectory_, controls_, costs_);
       const auto t3 = Clock::now();
+      status_.fused = fused;
       const mppi_detail::WeightSummary w = mppi_detail::ComputeWeights(costs_, options_.lambda, weights_);
       status_.min_cost = w.min_cost;
       status_.mean_cost = w.mean_cost;
@@ -221,6 +242,7 @@ class Mppi {
   const MppiStatus& status() const { return status_; }
   /// The last iteration's samples [N][T][U], their rollouts, costs and weights.
   std::span<const float> SampleControls() const { return controls_; }
+  /// (Fused iterations keep no steps: then only the trajectory's sizes are set.)
   const Trajectory& SampleTrajectories() const { return trajectory_; }
   std::span<const float> SampleCosts() const { return costs_; }
   std::span<const double> Weights() const { return weights_; }

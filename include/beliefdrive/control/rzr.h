@@ -161,6 +161,8 @@ struct BeliefRzrState {
 };
 
 /// Dynamics: the learned belief model, batched (runtime::RolloutEngine), float.
+class RzrCost;
+
 class BeliefRzrDynamics {
  public:
   using State = BeliefRzrState;
@@ -178,9 +180,18 @@ class BeliefRzrDynamics {
   void set_gains(const vehicle::FeedbackGains* gains) { gains_ = gains; }
   /// Finite x and history of the right size.
   bool Valid(const State& x) const;
-  void Rollout(const State& x0, std::span<const float> controls, int N, int T, Trajectory* out);
+  void Rollout(const State& x0, std::span<const float> controls, int N, int T, Trajectory* out) {
+    Rollout(x0, controls, N, T, out, nullptr);
+  }
+  /// The rollout with the cost evaluated as it runs (runtime::RolloutSink; Mppi's fused path):
+  /// costs[n] equal cost.Evaluate's on the written rollout, bit for bit, but no step is written to
+  /// memory and read back; `out` keeps only samples, horizon and the unknown-terrain count.
+  void RolloutAndCost(const State& x0, std::span<const float> controls, int N, int T, RzrCost& cost,
+                      std::span<float> costs, Trajectory* out);
 
  private:
+  void Rollout(const State& x0, std::span<const float> controls, int N, int T, Trajectory* out,
+               const runtime::RolloutSink* sink);
   const runtime::BeliefModel& model_;
   runtime::RolloutEngine engine_;
   const runtime::TerrainView* terrain_ = nullptr;
@@ -255,6 +266,12 @@ class RzrCost {
   RzrStepTerms ExplainStep(const runtime::RolloutResult<float>& traj, int n, int t) const;
   /// Phi of sample n.
   double TerminalCost(const runtime::RolloutResult<float>& traj, int n) const;
+  /// The fused evaluation (BeliefRzrDynamics::RolloutAndCost): BeginFused resets the per-sample
+  /// accumulators of N samples over T steps and returns the sink that costs each step the rollout
+  /// produces; FinishFused then writes costs[n] exactly as Evaluate would. One fused evaluation at
+  /// a time per RzrCost.
+  const runtime::RolloutSink& BeginFused(int N, int T);
+  void FinishFused(std::span<float> costs);
   /// Every step of sample n summed (RzrPlanTerms); total() is Evaluate's cost where finite.
   RzrPlanTerms ExplainPlan(const runtime::RolloutResult<float>& traj, int n) const;
 
