@@ -272,7 +272,7 @@ struct Kernel {
 
   /// The terms of one sigma point from its map fields (Fetch); cy, sy: cos and sin of its yaw.
   template <class T>
-  PointTerms<T> Point(const Shared<T>& sh, const PointFields<T>& f, const T& px, const T& py, const T& cy, const T& sy,
+  [[gnu::always_inline]] PointTerms<T> Point(const Shared<T>& sh, const PointFields<T>& f, const T& px, const T& py, const T& cy, const T& sy,
                       const T& vx) const {
     using namespace vehicle;
     const RzrCostOptions& o = d.options;
