@@ -447,6 +447,37 @@ struct Kernel {
 
 };
 
+/// Consecutive steps of one block in a layout with constant strides: the state t_begin - 1 (and
+/// its P) at `mean` (`cov`), the wheel forces of the step t_begin - 1 -> t_begin at `wheel`, each
+/// next step `*_step` floats on, rows `row` floats apart. The written rollout ([t][component][N])
+/// and the sink's staging ([slot][component][W]) both are.
+struct StepSpan {
+  const float *mean, *cov, *wheel;
+  std::size_t mean_step, cov_step, wheel_step, row;
+};
+
+/// l_t of steps t_begin..t_end added to `sum` and the lethal-mean flags or-ed into `hit`. The one
+/// body through which both the written path (BlockCosts, a step a call) and the fused one
+/// (ChunkCosts, a chunk a call) cost a step, never inlined into either: their costs then agree bit
+/// for bit whatever inlining and FMA contraction would have made of the step in each caller.
+template <class Arch>
+[[gnu::noinline]] void SumSteps(const Kernel& k, const StepSpan& v, int t_begin, int t_end, int valid,
+                                xsimd::batch<float, Arch>* sum, xsimd::batch_bool<float, Arch>* hit) {
+  using B = xsimd::batch<float, Arch>;
+  B acc = *sum;
+  auto flags = *hit;
+  for (int t = t_begin; t <= t_end; ++t) {
+    const std::size_t slot = static_cast<std::size_t>(t - t_begin + 1);  // the state t; slot - 1 is t - 1
+    const Kernel::StepRows rows{v.mean + slot * v.mean_step, v.mean + (slot - 1) * v.mean_step, v.cov + slot * v.cov_step,
+                                v.wheel + (slot - 1) * v.wheel_step, v.row};
+    const Kernel::StepResult<B> s = k.Step<B, false>(rows, valid);
+    acc += s.total;
+    flags = flags || s.mean_lethal;
+  }
+  *sum = acc;
+  *hit = flags;
+}
+
 /// Most samples one BlockCosts call takes (its per-block accumulators live on the stack).
 inline constexpr int kMaxBlockSamples = 256;
 
@@ -485,9 +516,11 @@ void BlockCosts(const CostMapData& d, const runtime::RolloutResult<float>& traj,
         for (std::size_t r = 0; r < 10; ++r) __builtin_prefetch(cv + r * N);
         for (std::size_t r = 0; r < 12; ++r) __builtin_prefetch(wf + r * N);
       }
-      const Kernel::StepResult<B> s = k.Step<B, false>(traj, n0, std::min(W, n_end - n0), t);
-      sum[b] += s.total;
-      crashed[b] = crashed[b] || s.mean_lethal;
+      const StepSpan span{traj.mean.data() + static_cast<std::size_t>(t - 1) * 16 * N + n0,
+                          traj.cov.data() + static_cast<std::size_t>(t - 1) * 10 * N + n0,
+                          traj.wheel_forces.data() + static_cast<std::size_t>(t - 1) * 12 * N + n0,
+                          16 * N, 10 * N, 12 * N, N};
+      SumSteps<Arch>(k, span, t, t, std::min(W, n_end - n0), &sum[b], &crashed[b]);
     }
   alignas(64) float lane[W];
   for (int b = 0; b < blocks; ++b) {
@@ -516,14 +549,8 @@ void ChunkCosts(const CostMapData& d, const runtime::BlockSteps& b, float* sums,
   B sum = B::load_aligned(lane);
   M hit = B::load_aligned(flag) != B(0.0f);
   const std::size_t w = static_cast<std::size_t>(W);
-  for (int t = b.t_begin; t <= b.t_end; ++t) {
-    const std::size_t slot = static_cast<std::size_t>(t - b.t_begin + 1);  // the state t; slot - 1 is t - 1
-    const Kernel::StepRows rows{b.mean + slot * 16 * w, b.mean + (slot - 1) * 16 * w, b.cov + slot * 10 * w,
-                                b.wheel_forces + (slot - 1) * 12 * w, w};
-    const Kernel::StepResult<B> s = k.Step<B, false>(rows, W);
-    sum += s.total;
-    hit = hit || s.mean_lethal;
-  }
+  const StepSpan span{b.mean, b.cov, b.wheel_forces, 16 * w, 10 * w, 12 * w, w};
+  SumSteps<Arch>(k, span, b.t_begin, b.t_end, W, &sum, &hit);
   sum.store_aligned(lane);
   xsimd::select(hit, B(1.0f), B(0.0f)).store_aligned(flag);
   for (int l = 0; l < b.valid; ++l) {

@@ -307,6 +307,20 @@ TEST(Evaluate, CoverageMatchesNominalOnSamplesFromThePredictedGaussians) {
   EXPECT_LT(Evaluate(model, b, {}).summary.coverage_95, 0.3);
 }
 
+/// Shifts `truth`'s log process-noise scale by `offset` (Q x e^offset) and replaces b's x~ targets
+/// at t = 1..T by draws from its predicted Gaussians. (A random walk with the model's increments,
+/// x_t = mean_t + a sum of N(0, P_t - P_t-1) steps, would need the increments; sampling each step
+/// from N(mean_t, P_t) gives the same marginals.)
+void DrawTargetsWithScaledNoise(HybridBeliefModel& truth, double offset, TrajectoryBatch* b) {
+  torch::NoGradGuard g;
+  for (auto& item : truth->named_parameters(true))
+    if (item.key() == "noise_log_c_kappa") item.value().add_(offset);
+  const ForwardResult ref = truth->forward(*b);
+  const Tensor L = torch::linalg_cholesky(ref.covariances.slice(1, 1));
+  const Tensor z = torch::randn({b->batch(), b->horizon(), 4, 1}, torch::kFloat64);
+  b->targets.slice(1, 1).slice(2, 0, 4).copy_(ref.means.slice(1, 1).slice(2, 0, 4) + torch::matmul(L, z).squeeze(-1));
+}
+
 TEST(CalibrateNoiseScale, FindsTheNoiseLevelOfTheData) {
   // Data drawn from the model's Gaussians with Q scaled by e^3 and P0 small: the calibrated
   // offset must land near 3 and lower the NLL.
@@ -314,17 +328,7 @@ TEST(CalibrateNoiseScale, FindsTheNoiseLevelOfTheData) {
   c.init.p0 = P0Mode::kFixed;
   HybridBeliefModel truth(c, vehicle::DefaultParams());
   TrajectoryBatch b = CvBatch(32, 40, 9);
-  {
-    torch::NoGradGuard g;
-    for (auto& item : truth->named_parameters(true))
-      if (item.key() == "noise_log_c_kappa") item.value().add_(3.0);
-    const ForwardResult ref = truth->forward(b);
-    // A random walk with the model's increments: x_t = mean_t + sum of N(0, P_t - P_t-1) steps
-    // would need the increments; sampling each step from N(mean_t, P_t) gives the same marginals.
-    const Tensor L = torch::linalg_cholesky(ref.covariances.slice(1, 1));
-    const Tensor z = torch::randn({32, 40, 4, 1}, torch::kFloat64);
-    b.targets.slice(1, 1).slice(2, 0, 4).copy_(ref.means.slice(1, 1).slice(2, 0, 4) + torch::matmul(L, z).squeeze(-1));
-  }
+  DrawTargetsWithScaledNoise(truth, 3.0, &b);
   HybridBeliefModel model(c, vehicle::DefaultParams());
   double before = 0.0;
   {
@@ -348,15 +352,7 @@ TEST(CalibrateCoverage, FindsTheNoiseLevelThatGivesTheTargetCoverage) {
   HybridBeliefModel truth(c, vehicle::DefaultParams());
   TrajectoryBatch b = CvBatch(32, 40, 9);
   torch::manual_seed(4);
-  {
-    torch::NoGradGuard g;
-    for (auto& item : truth->named_parameters(true))
-      if (item.key() == "noise_log_c_kappa") item.value().add_(3.0);
-    const ForwardResult ref = truth->forward(b);
-    const Tensor L = torch::linalg_cholesky(ref.covariances.slice(1, 1));
-    const Tensor z = torch::randn({32, 40, 4, 1}, torch::kFloat64);
-    b.targets.slice(1, 1).slice(2, 0, 4).copy_(ref.means.slice(1, 1).slice(2, 0, 4) + torch::matmul(L, z).squeeze(-1));
-  }
+  DrawTargetsWithScaledNoise(truth, 3.0, &b);
   HybridBeliefModel model(c, vehicle::DefaultParams());
   const CoverageCalibration r95 = CalibrateCoverage(model, b, 0.95, 0.002);
   EXPECT_TRUE(r95.applied);
