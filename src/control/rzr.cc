@@ -296,7 +296,7 @@ struct RzrCost::Impl {
   std::vector<uint8_t> fused_crashed;
   std::vector<TerminalState> fused_terminal;
   int fused_horizon = 0;
-  bool fused_bad_block = false;  ///< a block the kernels could not cost (its samples get +inf)
+  static constexpr uint8_t kNotCosted = 2;  ///< fused_crashed of a block no kernel could cost: +inf
   runtime::RolloutSink sink;
 
   /// The sink's consume(): the running terms of the block's steps, then its terminal minimum.
@@ -304,8 +304,8 @@ struct RzrCost::Impl {
     Impl& im = *static_cast<Impl*>(context);
     const int which = b.lanes == 4 ? 0 : b.lanes == 8 ? 1 : b.lanes == 16 ? 2 : -1;
     const std::size_t n0 = static_cast<std::size_t>(b.n0);
-    if (which < 0 || b.wheel_forces == nullptr || im.chunk_costs[which] == nullptr) {
-      for (int l = 0; l < b.valid; ++l) im.fused_crashed[n0 + l] = 2;  // not costed: +inf
+    if (which < 0 || b.wheel_forces == nullptr || im.chunk_costs[which] == nullptr || b.valid < 1 || b.valid > b.lanes) {
+      for (int l = 0; l < b.valid; ++l) im.fused_crashed[n0 + l] = kNotCosted;
       return;
     }
     im.chunk_costs[which](im.data, b, im.fused_sums.data() + n0, im.fused_crashed.data() + n0);
@@ -499,7 +499,7 @@ void RzrCost::FinishFused(std::span<float> costs) {
   const bool on = im.TerminalOn();
   for (std::size_t n = 0; n < costs.size(); ++n) {
     // As Evaluate: the running sum in float (+inf for a lethal mean when configured), plus Phi.
-    float cost = im.fused_crashed[n] == 2 || (im.fused_crashed[n] != 0 && options_.mean_lethal_is_infinite)
+    float cost = im.fused_crashed[n] == Impl::kNotCosted || (im.fused_crashed[n] != 0 && options_.mean_lethal_is_infinite)
                      ? kInf
                      : im.fused_sums[n];
     cost += static_cast<float>(on ? im.TerminalValue(im.fused_terminal[n]) : 0.0);

@@ -532,13 +532,13 @@ void BlockCosts(const CostMapData& d, const runtime::RolloutResult<float>& traj,
   }
 }
 
-/// ChunkCostFn: the steps of one rollout block, straight from the sink's staging.
+/// ChunkCostFn: the steps of one rollout block, straight from the sink's staging. The caller
+/// (RzrCost's sink) passes only blocks of this width with wheel forces and 1..W valid lanes.
 template <class Arch>
 void ChunkCosts(const CostMapData& d, const runtime::BlockSteps& b, float* sums, uint8_t* crashed) {
   using B = xsimd::batch<float, Arch>;
   using M = xsimd::batch_bool<float, Arch>;
   constexpr int W = static_cast<int>(B::size);
-  if (b.lanes != W || b.wheel_forces == nullptr || b.valid < 1 || b.valid > W) return;  // the caller checks
   const Kernel k{d};
   alignas(64) float lane[W];
   alignas(64) float flag[W];

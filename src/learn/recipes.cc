@@ -165,7 +165,7 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& o) {
   Emit(o.log, result.summary.BriefReport());
   if (!writer) return result;
   if (o.coverage_target > 0.0) {
-    result.coverage = CalibrateCoverage(model, SubsetBatch(val, nullptr, 512, config.training.seed, true), o.coverage_target);
+    result.coverage = CalibrateCoverage(model, SubsetBatch(val, nullptr, kCoverageCalibrationTrajectories, config.training.seed, true), o.coverage_target);
     Emit(o.log, fmt::format("coverage calibration: process noise scaled by exp({:.3f}); validation coverage_95 {:.3f} -> {:.3f}",
                            result.coverage.offset, result.coverage.coverage_before, result.coverage.coverage_after));
   }

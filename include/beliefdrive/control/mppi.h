@@ -197,12 +197,11 @@ class Mppi {
       sampler_.Sample(nominal_, N, T, options_.seed, iteration_++, controls_, options_.threads, unclamped_, primitives_active_);
       const auto t1 = Clock::now();
       bool fused = false;
-      if constexpr (FusedDynamicsCost<D, C>) fused = options_.fused;
-      if (fused) {
-        if constexpr (FusedDynamicsCost<D, C>) dynamics_->RolloutAndCost(state_, controls_, N, T, *cost_, costs_, &trajectory_);
-      } else {
-        dynamics_->Rollout(state_, controls_, N, T, &trajectory_);
+      if constexpr (FusedDynamicsCost<D, C>) {
+        fused = options_.fused;
+        if (fused) dynamics_->RolloutAndCost(state_, controls_, N, T, *cost_, costs_, &trajectory_);
       }
+      if (!fused) dynamics_->Rollout(state_, controls_, N, T, &trajectory_);
       const auto t2 = Clock::now();
       if (!fused) cost_->Evaluate(state_, trajectory_, controls_, costs_);
       const auto t3 = Clock::now();

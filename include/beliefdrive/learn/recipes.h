@@ -45,8 +45,8 @@ struct TrainRecipeOptions {
   int threads = 2;                 ///< LibTorch intra-op threads
   int workers = 1;                 ///< > 1: threads that split every minibatch (TrainOptions::threads)
   bool resume = false, float32 = false, calibrate = true;
-  /// After training: CalibrateCoverage to this coverage_95 on (at most 512 of) the validation
-  /// trajectories; 0 skips it.
+  /// After training: CalibrateCoverage to this coverage_95 on the validation trajectories (at
+  /// most kCoverageCalibrationTrajectories of them); 0 skips it.
   double coverage_target = 0.95;
   DistributedOptions distributed;  ///< world_size > 1: data-parallel (every rank runs this recipe)
   LogSink log;
@@ -75,6 +75,10 @@ std::string TrainCommandLine(const TrainRecipeOptions& options, const ModelConfi
 
 // ---- calibrate --------------------------------------------------------------------------------
 
+/// Validation trajectories (at most, evenly spaced) the coverage calibration of train and
+/// calibrate evaluates: ~15 s a forward pass for bline on one thread.
+inline constexpr int64_t kCoverageCalibrationTrajectories = 512;
+
 struct CalibrateRecipeOptions {
   std::string model;                ///< model file to calibrate
   std::vector<std::string> data;    ///< the logs it was trained on (their validation episodes are used)
@@ -83,7 +87,7 @@ struct CalibrateRecipeOptions {
   double target = 0.95;             ///< coverage_95 to reach
   double horizon_s = 5.0, stride_s = 0.5, val_fraction = 0.2;
   int64_t seed = -1;                ///< episode split; < 0: the model's training seed (train's split)
-  int64_t max_trajectories = 512;   ///< evenly spaced validation trajectories (0: all)
+  int64_t max_trajectories = kCoverageCalibrationTrajectories;  ///< evenly spaced validation trajectories (0: all)
   int threads = 2;
   LogSink log;
 };
