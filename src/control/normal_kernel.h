@@ -3,8 +3,9 @@
 //
 // Pair p of stream values (u1, u2) gives z_{2p} = r cos(2 pi u2), z_{2p+1} = r sin(2 pi u2),
 // r = sqrt(-2 log u1): both Box-Muller outputs, in float, with u1 = 1 - (top 24 bits) 2^-24 in
-// (0, 1] and u2 = (top 24 bits) 2^-24 (so |z| <= sqrt(-2 log 2^-24) = 5.77). The log, sin and cos
-// are xsimd's own code (no libm), vectorised over pairs. The stream values themselves
+// (0, 1] and u2 = (top 24 bits) 2^-24 (so |z| <= sqrt(-2 log 2^-24) = 5.77). The log is xsimd's,
+// the sin and cos Cephes' polynomials after an exact quadrant split (SinCosTwoPi); no libm,
+// vectorised over pairs. The stream values themselves
 // (math::Rng: SplitMix64 of key + k gamma, counter-based) are computed W at a time on AVX-512
 // (64-bit multiplies in AVX-512DQ); the other ISAs draw them one by one. Either way the values,
 // and so the normals, are those of the scalar stream.
@@ -13,6 +14,7 @@
 #include <algorithm>
 #include <cstdint>
 #include <numbers>
+#include <utility>
 
 #include <xsimd/xsimd.hpp>
 
@@ -52,13 +54,38 @@ inline __m512i StreamTop24(uint64_t key, uint64_t first) {
 }
 #endif
 
+/// (sin 2 pi u, cos 2 pi u) for u in [0, 1) (a multiple of 2^-24). The quadrant q = round(4 u) is
+/// split off exactly (u - q/4 is exact in float), leaving 2 pi (u - q/4) in [-pi/4, pi/4] for
+/// Cephes' sinf/cosf polynomials (the ones xsimd evaluates); the quadrant then swaps and signs
+/// them. xsimd::sincos spends most of its time reducing an argument of unknown range.
+template <class B>
+inline std::pair<B, B> SinCosTwoPi(const B& u) {
+  const B q = xsimd::nearbyint(u * B(4.0f));
+  const B x = B(static_cast<float>(2.0 * std::numbers::pi)) * xsimd::fnma(q, B(0.25f), u);
+  const B x2 = x * x;
+  const B sine = xsimd::fma(x * x2, xsimd::fma(xsimd::fma(B(-1.9515295891e-4f), x2, B(8.3321608736e-3f)), x2,
+                                               B(-1.6666654611e-1f)),
+                            x);
+  const B cosine = xsimd::fma(
+      x2 * x2, xsimd::fma(xsimd::fma(B(2.443315711809948e-5f), x2, B(-1.388731625493765e-3f)), x2,
+                          B(4.166664568298827e-2f)),
+      xsimd::fnma(B(0.5f), x2, B(1.0f)));
+  // The quadrant q mod 4 in float (q = 4 is quadrant 0); the comparisons are exact.
+  const B quadrant = xsimd::fnma(B(4.0f), xsimd::floor(q * B(0.25f)), q);
+  const auto swap = (quadrant == B(1.0f)) || (quadrant == B(3.0f));
+  const auto negate_sin = quadrant >= B(2.0f);
+  const auto negate_cos = (quadrant == B(1.0f)) || (quadrant == B(2.0f));
+  const B s = xsimd::select(swap, cosine, sine), c = xsimd::select(swap, sine, cosine);
+  return {xsimd::select(negate_sin, -s, s), xsimd::select(negate_cos, -c, c)};
+}
+
 template <class Arch>
 void FillNormals(math::Rng& rng, float* z, int n) {
   using B = xsimd::batch<float, Arch>;
   constexpr int W = static_cast<int>(B::size);
   const int pairs = (n + 1) / 2;
   alignas(64) float bits1[W], bits2[W], c[W], s[W];
-  const B two_pi(static_cast<float>(2.0 * std::numbers::pi)), minus_two(-2.0f), unit(1.0f / 16777216.0f), one(1.0f);
+  const B minus_two(-2.0f), unit(1.0f / 16777216.0f), one(1.0f);
   for (int p0 = 0; p0 < pairs; p0 += W) {
     const int m = std::min(W, pairs - p0);
     B top1, top2;  // the top 24 bits of each pair's two stream values, as floats (exact)
@@ -86,7 +113,7 @@ void FillNormals(math::Rng& rng, float* z, int n) {
       top2 = B::load_aligned(bits2);
     }
     const B r = xsimd::sqrt(minus_two * xsimd::log(one - top1 * unit));
-    const auto [sine, cosine] = xsimd::sincos(two_pi * (top2 * unit));
+    const auto [sine, cosine] = SinCosTwoPi(top2 * unit);
     const B zc = r * cosine, zs = r * sine;
     float* out = z + 2 * p0;
 #if defined(__AVX512F__)

@@ -48,12 +48,16 @@ struct Workspace {
   int plan_size = 0;
   std::unique_ptr<void, FreePlan> plan;
   std::vector<kiss_fft_cpx> spectrum, complex_out;
-  std::vector<float> noise, normals;
+  /// noise [T]; normals [T + 1], the last one 0 (the spectrum reads one past the draws, times a
+  /// zero gain); interleaved [T][U]: one sample's noise in the output layout.
+  std::vector<float> noise, normals, interleaved;
 
-  void Resize(int horizon) {
+  void Resize(int horizon, int controls) {
     // resize() to the same size keeps the storage: no allocation once the horizon is stable.
     noise.resize(static_cast<std::size_t>(horizon));
-    normals.resize(static_cast<std::size_t>(horizon));
+    normals.resize(static_cast<std::size_t>(horizon) + 1);
+    normals[static_cast<std::size_t>(horizon)] = 0.0f;
+    interleaved.resize(static_cast<std::size_t>(horizon) * controls);
     if (plan_size == horizon || horizon < 2) return;
     plan_size = horizon;
     if (horizon % 2 == 0) {
@@ -119,21 +123,31 @@ bool SamplingOptions::IsValid(std::string* error) const {
 }
 
 struct ControlSampler::Impl {
-  /// Horizon the amplitudes were built for (0: none yet).
+  /// Horizon the gains were built for (0: none yet).
   int horizon = 0;
-  /// [U][T/2 + 1]: amplitude of bin j of control k, with the sqrt(2) of the real-only bins and the
-  /// normalisation to unit variance folded in (Build). Empty for white noise.
-  std::vector<std::vector<double>> amplitude;
+  /// Per control k, for colored noise: the gain of each float of the half spectrum [2 (T/2 + 1)]
+  /// (kiss_fft_cpx pairs: Re X_0, Im X_0, Re X_1, Im X_1, ...), the power-law amplitude with the
+  /// sqrt(2) of the real-only bins and the normalisation to unit variance folded in (Build), and
+  /// 0 for the imaginary parts that the real transform ignores (X_0, and X_{T/2} for even T). Float
+  /// m > 0 takes normal m - 1 and float 0 normal 0 (the stream layout above), so the spectrum is
+  /// one elementwise product with the normals. unit_gain: unit variance (UnitNoise); sample_gain:
+  /// times std_dev[k] (Sample). For white noise the gain is the one value [1].
+  std::vector<std::vector<float>> unit_gain, sample_gain;
   /// The normals kernel of the widest ISA this CPU runs.
   detail::NormalFillFn normals =
       detail::ChooseKernel(runtime::Isa::kAuto, detail::NormalsSse2, detail::NormalsAvx2, detail::NormalsAvx512);
   tbb::enumerable_thread_specific<Workspace> workspaces;
-  std::vector<double> decay_pow;  ///< [T] decay^t of the offset removal (0 when off)
+  std::vector<float> decay_pow;   ///< [T] decay^t of the offset removal (0 when off)
   std::vector<float> lo, hi;      ///< control limits in float [U]
+  std::vector<float> lo_row, hi_row;  ///< the limits repeated over the horizon [T][U]
+  /// Per call: the mean of each sample kind in the output layout [T][U]: zeros (noise only) and
+  /// one row per primitive (its constant command repeated).
+  std::vector<float> zero_row;
+  std::vector<std::vector<float>> primitive_rows;
   std::unique_ptr<tbb::task_arena> arena;
   int arena_threads = 0;
 
-  /// Builds the amplitudes for horizon T (only when T changes; allocates then).
+  /// Builds the gains for horizon T (only when T changes; allocates then).
   ///
   /// Bin j (f_j = j / (T dt)) has the power-law amplitude a_j = r_j^(-beta/2), r_j = max(1, f_j /
   /// f_lo), f_lo = f_min or 1/(T dt), r_0 = 1 (f = 0 is always raised); scaling all a_j by f_lo^(-beta/2)
@@ -148,15 +162,28 @@ struct ControlSampler::Impl {
   void Build(const SamplingOptions& o, int T) {
     if (T == horizon) return;
     horizon = T;
-    amplitude.clear();
-    if (o.kind != NoiseKind::kColored) return;
+    const int U = o.controls();
+    unit_gain.assign(static_cast<std::size_t>(U), std::vector<float>(1, 1.0f));
+    sample_gain.assign(static_cast<std::size_t>(U), {});
+    lo_row.resize(static_cast<std::size_t>(T) * U);
+    hi_row.resize(static_cast<std::size_t>(T) * U);
+    for (std::size_t i = 0; i < lo_row.size(); ++i) {
+      lo_row[i] = lo[i % static_cast<std::size_t>(U)];
+      hi_row[i] = hi[i % static_cast<std::size_t>(U)];
+    }
     const int bins = T / 2 + 1;
     const bool even = T % 2 == 0;
     // T dt f_lo, so that f_j / f_lo = j / tf (exactly j for the default f_lo = 1 / (T dt)).
     const double tf = o.f_min > 0.0 ? static_cast<double>(T) * o.dt * o.f_min : 1.0;
-    amplitude.assign(static_cast<std::size_t>(o.controls()), std::vector<double>(static_cast<std::size_t>(bins)));
-    for (int k = 0; k < o.controls(); ++k) {
-      std::vector<double>& a = amplitude[static_cast<std::size_t>(k)];
+    for (int k = 0; k < U; ++k) {
+      const double sd = o.std_dev[static_cast<std::size_t>(k)];
+      std::vector<float>& unit = unit_gain[static_cast<std::size_t>(k)];
+      std::vector<float>& scaled = sample_gain[static_cast<std::size_t>(k)];
+      if (o.kind != NoiseKind::kColored) {
+        scaled.assign(1, static_cast<float>(sd));
+        continue;
+      }
+      std::vector<double> a(static_cast<std::size_t>(bins));
       const double beta = o.exponent[static_cast<std::size_t>(k)];
       double sum = 0.0;
       for (int j = 0; j < bins; ++j) {
@@ -166,49 +193,49 @@ struct ControlSampler::Impl {
         sum += (real_only ? 1.0 : 2.0) * a[static_cast<std::size_t>(j)] * a[static_cast<std::size_t>(j)];
       }
       const double c = 1.0 / std::sqrt(2.0 * sum);
+      unit.assign(2 * static_cast<std::size_t>(bins), 0.0f);
+      scaled.assign(2 * static_cast<std::size_t>(bins), 0.0f);
       for (int j = 0; j < bins; ++j) {
         const bool real_only = j == 0 || (even && j == T / 2);
-        a[static_cast<std::size_t>(j)] *= real_only ? std::numbers::sqrt2 * c : c;
+        const double g = a[static_cast<std::size_t>(j)] * (real_only ? std::numbers::sqrt2 * c : c);
+        for (int part = 0; part < (real_only ? 1 : 2); ++part) {
+          unit[2 * static_cast<std::size_t>(j) + part] = static_cast<float>(g);
+          scaled[2 * static_cast<std::size_t>(j) + part] = static_cast<float>(sd * g);
+        }
       }
     }
   }
 
-  /// The unit noise of control k (horizon T, Build(T) done) from the rng's current position into
-  /// ws.noise, consuming T Normal() draws (the stream layout at the top of the file).
-  void Draw(const SamplingOptions& o, int k, int T, math::Rng& rng, Workspace& ws) const {
-    ws.Resize(T);
+  /// The noise of one control (horizon T, Build(T) done), times `gain` (unit_gain or
+  /// sample_gain of the control), from the rng's current position into ws.noise, consuming T
+  /// Normal() draws (the stream layout at the top of the file).
+  void Draw(const SamplingOptions& o, const std::vector<float>& gain, int T, math::Rng& rng, Workspace& ws) const {
     float* e = ws.noise.data();
     if (o.kind == NoiseKind::kGaussian) {
       normals(rng, e, T);  // white: the normals are the noise
+      const float g = gain[0];
+      for (int t = 0; t < T; ++t) e[t] *= g;
       return;
     }
-    const float* z = ws.normals.data();
+    const float* z = ws.normals.data();  // [T + 1], z[T] = 0
     normals(rng, ws.normals.data(), T);
-    const std::vector<double>& a = amplitude[static_cast<std::size_t>(k)];
-    const int bins = T / 2 + 1;
-    const bool even = T % 2 == 0;
+    const float* g = gain.data();
+    const int floats = static_cast<int>(gain.size());  // 2 (T/2 + 1)
     if (T == 1) {
-      e[0] = static_cast<float>(a[0] * z[0]);  // the DC bin alone: no FFT for the trivial size
+      e[0] = g[0] * z[0];  // the DC bin alone: no FFT for the trivial size
       return;
     }
-    kiss_fft_cpx* x = ws.spectrum.data();
-    int next = 0;
-    x[0] = {static_cast<float>(a[0] * z[next++]), 0.0f};
-    for (int j = 1; j < bins; ++j) {
-      const double aj = a[static_cast<std::size_t>(j)];
-      if (even && j == T / 2) {
-        x[j] = {static_cast<float>(aj * z[next++]), 0.0f};
-      } else {
-        const float re = static_cast<float>(aj * z[next++]);
-        x[j] = {re, static_cast<float>(aj * z[next++])};
-        if (!even) x[T - j] = {x[j].r, -x[j].i};  // the Hermitian half the real transform implies
-      }
-    }
-    if (even) {
-      kiss_fftri(static_cast<kiss_fftr_cfg>(ws.plan.get()), x, e);
+    kiss_fft_cpx* X = ws.spectrum.data();
+    const int bins = floats / 2;
+    X[0] = {g[0] * z[0], 0.0f};
+    // For even T the last bin's imaginary part reads z[T] = 0 with gain 0.
+    for (int j = 1; j < bins; ++j) X[j] = {g[2 * j] * z[2 * j - 1], g[2 * j + 1] * z[2 * j]};
+    if (T % 2 == 0) {
+      kiss_fftri(static_cast<kiss_fftr_cfg>(ws.plan.get()), X, e);
       return;
     }
-    kiss_fft(static_cast<kiss_fft_cfg>(ws.plan.get()), x, ws.complex_out.data());
+    for (int j = 1; j < bins; ++j) X[T - j] = {X[j].r, -X[j].i};  // the Hermitian half the real transform implies
+    kiss_fft(static_cast<kiss_fft_cfg>(ws.plan.get()), X, ws.complex_out.data());
     for (int t = 0; t < T; ++t) e[t] = ws.complex_out[static_cast<std::size_t>(t)].r;
   }
 
@@ -279,20 +306,29 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
   const int primitive_end = zero_mean + (primitives ? PrimitiveSamples(samples) : 0);  // primitive samples: (zero_mean, primitive_end]
   const double decay = o.remove_initial_offset ? o.offset_decay : 0.0;
 
-  // Per control: std dev, limits in float, and the offset-removal factors decay^t (0 when off).
-  // The nominal's finiteness is checked once: a non-finite entry stays non-finite (not clamped),
-  // so the controller's check sees it.
+  // The offset-removal factors decay^t (0 when off) and the mean rows of the noise-only and
+  // primitive samples. The nominal's finiteness is checked once: a non-finite entry stays
+  // non-finite (not clamped), so the controller's check sees it.
   bool nominal_finite = true;
   for (float v : nominal) nominal_finite = nominal_finite && std::isfinite(v);
-  std::vector<double>& decay_pow = impl.decay_pow;
+  std::vector<float>& decay_pow = impl.decay_pow;
   decay_pow.resize(static_cast<std::size_t>(horizon));
   {
     double p = 1.0;
-    for (int t = 0; t < horizon; ++t, p *= decay) decay_pow[static_cast<std::size_t>(t)] = o.remove_initial_offset ? p : 0.0;
+    for (int t = 0; t < horizon; ++t, p *= decay)
+      decay_pow[static_cast<std::size_t>(t)] = o.remove_initial_offset ? static_cast<float>(p) : 0.0f;
+  }
+  impl.zero_row.assign(step, 0.0f);
+  impl.primitive_rows.resize(o.primitives.size());
+  for (std::size_t m = 0; m < o.primitives.size(); ++m) {
+    impl.primitive_rows[m].resize(step);
+    for (std::size_t i = 0; i < step; ++i)
+      impl.primitive_rows[m][i] = static_cast<float>(o.primitives[m][i % static_cast<std::size_t>(U)]);
   }
 
   auto run = [&](int n0, int n1) {
     Workspace& ws = impl.workspaces.local();
+    ws.Resize(horizon, U);
     for (int n = n0; n < n1; ++n) {
       float* v = out.data() + static_cast<std::size_t>(n) * step;
       float* raw = unclamped.empty() ? nullptr : unclamped.data() + static_cast<std::size_t>(n) * step;
@@ -301,48 +337,37 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
         if (raw != nullptr) std::copy(nominal.begin(), nominal.end(), raw);
         continue;
       }
+      // The sample's mean [T][U]: zeros for noise only, a primitive's constant command c_m (file
+      // comment), else the nominal.
       const bool noise_only = n <= zero_mean;
-      // A primitive sample's mean: the constant command c_m (file comment), else the nominal.
-      const std::vector<double>* primitive =
-          !noise_only && n <= primitive_end ? &o.primitives[static_cast<std::size_t>(n - zero_mean - 1) % o.primitives.size()] : nullptr;
+      const float* mean = nominal.data();
+      if (noise_only)
+        mean = impl.zero_row.data();
+      else if (n <= primitive_end)
+        mean = impl.primitive_rows[static_cast<std::size_t>(n - zero_mean - 1) % o.primitives.size()].data();
       math::Rng rng(math::StreamSeed(seed, iteration, static_cast<uint64_t>(n)));
-      // Per control: the sample's mean (the primitive's constant, the nominal, or 0 for noise
-      // only) plus sd (e_t - e_0 d^t), clamped; strided by U in the [t][k] output.
+      // Per control: sd (e_t - e_0 d^t) (sd is in the gain), into the [t][k] layout.
+      float* noise = ws.interleaved.data();
       for (int k = 0; k < U; ++k) {
-        impl.Draw(o, k, horizon, rng, ws);
-        // sd (e_t - e_0 d^t) in place, a contiguous loop the compiler vectorises; the strided
-        // [t][k] stores below are then one add, one clamp and two stores per value.
-        float* e = ws.noise.data();
-        const double* dp = decay_pow.data();
-        const double sd = o.std_dev[static_cast<std::size_t>(k)];
-        const double e0 = e[0];
-        for (int t = 0; t < horizon; ++t) e[t] = static_cast<float>(sd * (e[t] - e0 * dp[t]));
-        const float lo = impl.lo[static_cast<std::size_t>(k)], hi = impl.hi[static_cast<std::size_t>(k)];
-        float* vk = v + k;
-        float* rk = raw == nullptr ? nullptr : raw + k;
-        const float* mk = nominal.data() + k;
-        if (primitive != nullptr || noise_only) {
-          const float mean = primitive != nullptr ? static_cast<float>((*primitive)[static_cast<std::size_t>(k)]) : 0.0f;
-          for (int t = 0; t < horizon; ++t) {
-            const float value = mean + e[t];
-            if (rk != nullptr) rk[static_cast<std::size_t>(t) * U] = value;
-            vk[static_cast<std::size_t>(t) * U] = Clamp(value, lo, hi);
-          }
-        } else if (nominal_finite) {
-          for (int t = 0; t < horizon; ++t) {
-            const std::size_t i = static_cast<std::size_t>(t) * U;
-            const float value = mk[i] + e[t];
-            if (rk != nullptr) rk[i] = value;
-            vk[i] = Clamp(value, lo, hi);
-          }
-        } else {
-          // A non-finite nominal entry stays non-finite (not clamped), so the controller sees it.
-          for (int t = 0; t < horizon; ++t) {
-            const std::size_t i = static_cast<std::size_t>(t) * U;
-            const float value = mk[i] + e[t];
-            if (rk != nullptr) rk[i] = value;
-            vk[i] = std::isfinite(mk[i]) ? Clamp(value, lo, hi) : value;
-          }
+        impl.Draw(o, impl.sample_gain[static_cast<std::size_t>(k)], horizon, rng, ws);
+        const float* e = ws.noise.data();
+        const float* dp = decay_pow.data();
+        const float e0 = e[0];
+        for (int t = 0; t < horizon; ++t) noise[static_cast<std::size_t>(t) * U + k] = e[t] - e0 * dp[t];
+      }
+      // mean + noise, clamped, over the whole [T][U] row (contiguous: the compiler vectorises it).
+      const float* lo = impl.lo_row.data();
+      const float* hi = impl.hi_row.data();
+      const bool clamp_all = nominal_finite || mean != nominal.data();
+      if (raw != nullptr)
+        for (std::size_t i = 0; i < step; ++i) raw[i] = mean[i] + noise[i];
+      if (clamp_all) {
+        for (std::size_t i = 0; i < step; ++i) v[i] = Clamp(mean[i] + noise[i], lo[i], hi[i]);
+      } else {
+        // A non-finite nominal entry stays non-finite (not clamped), so the controller sees it.
+        for (std::size_t i = 0; i < step; ++i) {
+          const float value = mean[i] + noise[i];
+          v[i] = std::isfinite(mean[i]) ? Clamp(value, lo[i], hi[i]) : value;
         }
       }
     }
@@ -374,7 +399,8 @@ void ControlSampler::UnitNoise(int control, int horizon, uint64_t key, std::span
   const uint64_t skip = 2ull * static_cast<uint64_t>((horizon + 1) / 2) * static_cast<uint64_t>(control);
   for (uint64_t i = 0; i < skip; ++i) rng();
   Workspace& ws = impl.workspaces.local();
-  impl.Draw(options_, control, horizon, rng, ws);
+  ws.Resize(horizon, options_.controls());
+  impl.Draw(options_, impl.unit_gain[static_cast<std::size_t>(control)], horizon, rng, ws);
   std::copy(ws.noise.begin(), ws.noise.end(), out.begin());
 }
 
