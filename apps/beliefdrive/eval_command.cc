@@ -37,9 +37,14 @@ void RegisterEvalCommand(CLI::App& app) {
                                "Scale a trained model's process noise so that its 95 % ellipsoids hold 95 % of the "
                                "validation errors (docs/learning.md, \"Coverage calibration\")");
   c->add_option("--model", cal->model, "Model file to calibrate")->required();
-  c->add_option("--data", cal->data, "The logs it was trained on; repeatable (their validation episodes are used)")->required();
+  c->add_option("--data", cal->data,
+                "The logs it was trained on (their validation episodes are used), or held-out logs with --held-out; "
+                "repeatable")
+      ->required();
   c->add_option("--out", cal->out, "Model file to write (may be --model)")->required();
   c->add_option("--mapping", cal->mapping, "Column mapping YAML for logs not in the simulator format");
+  c->add_flag("--held-out", cal->held_out,
+              "--data are held-out logs (worlds not trained in): calibrate on every episode, no split");
   c->add_option("--target", cal->target, "coverage_95 to reach, in (0, 1)")->capture_default_str();
   c->add_option("--horizon", cal->horizon_s, "Prediction horizon T [s]")->capture_default_str()->check(CLI::PositiveNumber);
   c->add_option("--stride", cal->stride_s, "Start-to-start distance of trajectories [s]")->capture_default_str()->check(CLI::PositiveNumber);

@@ -22,6 +22,12 @@ void RegisterGenerateCommand(CLI::App& app) {
   cmd->add_option("--world", *world_dir, "Drive in this world directory (from 'world generate') instead");
   cmd->add_option("--size", opt->world_size_m, "Side of generated worlds [m]")->capture_default_str();
   cmd->add_option("--episode-seconds", opt->episode_max_s, "Episode time limit [s]")->capture_default_str();
+  cmd->add_option("--stuck-seconds", opt->stuck_s,
+                  "End an episode when the vehicle is stuck this long (slower than --stuck-speed under throttle "
+                  ">= 0.2); its log stops at the onset. 0: never")
+      ->capture_default_str();
+  cmd->add_option("--stuck-speed", opt->stuck_speed_mps, "Ground speed below which a throttled vehicle is stuck [m/s]")
+      ->capture_default_str();
   cmd->add_option("--threads", opt->threads, "Worker threads (output does not depend on it)")->capture_default_str();
   cmd->callback([opt, world_dir] {
     if (!world_dir->empty()) opt->world_dir = *world_dir;

@@ -51,6 +51,18 @@ grep -q "coverage_95 .* -> " cal.txt || fail "calibrate did not report the cover
 "$BIN" eval --model m/param_cal.bdm --data data --out report_cal --horizon 1 --stride 1 --no-plots > /dev/null 2> ecal.err ||
   fail "eval of the calibrated model: $(cat ecal.err)"
 expect_fail "calibrate with a target of 1" "target" "$BIN" calibrate --model m/param.bdm --data data --out m/x.bdm --target 1
+# --held-out calibrates on every episode of the given logs (other worlds): more trajectories than
+# the validation split's, and the provenance says which set it was.
+"$BIN" generate --worlds 1 --minutes 0.4 --seed 4 --size 80 --out heldout > /dev/null || fail "generate held-out"
+"$BIN" calibrate --model m/param.bdm --data heldout --held-out --out m/param_ho.bdm --horizon 1 --stride 1 \
+  --max-trajectories 0 --target 0.9 > ho.txt 2> ho.err || fail "calibrate --held-out: $(cat ho.err)"
+grep -q "^coverage_calibration_set: held-out logs" m/param_ho.bdm || fail "held-out calibration not in the provenance"
+grep -q "^coverage_calibration_set: validation split" m/param_cal.bdm || fail "split calibration not in the provenance"
+n_ho=$(sed -n 's/.*: \([0-9]*\) held-out trajectories from \([0-9]*\) logs.*/\1 \2/p' ho.txt)
+n_val=$(sed -n 's/.*: \([0-9]*\) validation trajectories from \([0-9]*\) logs.*/\1 \2/p' cal.txt)
+[ -n "$n_ho" ] && [ -n "$n_val" ] || fail "calibrate did not report its trajectories: $(cat ho.txt) / $(cat cal.txt)"
+n_logs=$(ls heldout/episode_*.csv | wc -l)
+[ "${n_ho#* }" -eq "$n_logs" ] || fail "--held-out used ${n_ho#* } of $n_logs logs"
 
 # A log without the v_y column: eval fails and names the channel.
 mkdir -p nov_y

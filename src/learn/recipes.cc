@@ -47,10 +47,12 @@ bool SameDelayBlock(const ModelConfig& a, const ModelConfig& b) {
 }
 
 /// The provenance lines of a coverage calibration (train and calibrate).
-std::string CoverageProvenance(const CoverageCalibration& c, double target) {
+/// `set`: which trajectories calibrated (the validation split, or held-out logs).
+std::string CoverageProvenance(const CoverageCalibration& c, double target, const std::string& set) {
   return fmt::format("coverage_calibration_offset: {}\ncoverage_calibration_target: {}\n"
+                     "coverage_calibration_set: {}\n"
                      "validation_coverage_95_before: {}\nvalidation_coverage_95_after: {}\n",
-                     c.offset, target, c.coverage_before, c.coverage_after);
+                     c.offset, target, set, c.coverage_before, c.coverage_after);
 }
 
 }  // namespace
@@ -183,7 +185,8 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& o) {
       summary.epochs.size(), summary.best_epoch, summary.best_val_loss,
       summary.epochs.empty() ? 0.0 : summary.epochs.back().train_loss, train.batch(), val.batch(), train.horizon(),
       data.KeptSeconds(), noise_offset, o.distributed.world_size,
-      result.coverage.applied ? CoverageProvenance(result.coverage, o.coverage_target) : std::string());
+      result.coverage.applied ? CoverageProvenance(result.coverage, o.coverage_target, "validation split")
+                              : std::string());
   const fs::path out(o.out);
   if (out.has_parent_path()) fs::create_directories(out.parent_path());
   SaveModelFile(file, o.out);
@@ -200,7 +203,8 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& o) {
 
 CalibrateRecipeResult RunCalibrateRecipe(const CalibrateRecipeOptions& o) {
   if (!(o.target > 0.0 && o.target < 1.0)) throw std::invalid_argument("calibrate: --target must be in (0, 1)");
-  if (!(o.val_fraction > 0.0 && o.val_fraction < 1.0)) throw std::invalid_argument("calibrate: --val-fraction must be in (0, 1)");
+  if (!o.held_out && !(o.val_fraction > 0.0 && o.val_fraction < 1.0))
+    throw std::invalid_argument("calibrate: --val-fraction must be in (0, 1)");
   torch::set_num_threads(o.threads);
   ModelFile file = LoadModelFile(o.model);
   HybridBeliefModel model = ImportModel(file);
@@ -209,19 +213,28 @@ CalibrateRecipeResult RunCalibrateRecipe(const CalibrateRecipeOptions& o) {
       LoadModelDataset(o.data, o.mapping, config, DataOptions(config, o.horizon_s, o.stride_s, HistorySeconds(config)));
   Emit(o.log, "data: " + data.report.BriefReport());
   const uint64_t seed = o.seed >= 0 ? static_cast<uint64_t>(o.seed) : config.training.seed;
-  auto [train_set, val_set] = data.Split(o.val_fraction, seed);
-  if (val_set.logs.empty()) throw std::invalid_argument("calibrate: no validation episode in the data (one log?)");
+  Dataset val_set;
+  if (o.held_out) {
+    val_set = data;  // held-out logs: every episode
+  } else {
+    val_set = data.Split(o.val_fraction, seed).second;
+    if (val_set.logs.empty()) throw std::invalid_argument("calibrate: no validation episode in the data (one log?)");
+  }
   TrajectoryBatch val = MakeBatch(val_set, config, 0, nullptr);
   val = SubsetBatch(val, nullptr, o.max_trajectories, seed, true);
   CalibrateRecipeResult r;
   r.trajectories = val.batch();
   r.calibration = CalibrateCoverage(model, val, o.target);
-  Emit(o.log, fmt::format("{}: {} validation trajectories from {} logs; process noise scaled by exp({:.3f}); "
+  Emit(o.log, fmt::format("{}: {} {} trajectories from {} logs; process noise scaled by exp({:.3f}); "
                          "coverage_95 {:.3f} -> {:.3f} ({} evaluations)",
-                         config.name, r.trajectories, val_set.logs.size(), r.calibration.offset,
+                         config.name, r.trajectories, o.held_out ? "held-out" : "validation", val_set.logs.size(),
+                         r.calibration.offset,
                          r.calibration.coverage_before, r.calibration.coverage_after, r.calibration.evaluations));
   ModelFile calibrated = model->Export();
-  calibrated.provenance = file.provenance + CoverageProvenance(r.calibration, o.target);
+  const std::string set = o.held_out ? fmt::format("held-out logs ({} episodes, {} trajectories)", val_set.logs.size(),
+                                                   r.trajectories)
+                                     : fmt::format("validation split ({} episodes)", val_set.logs.size());
+  calibrated.provenance = file.provenance + CoverageProvenance(r.calibration, o.target, set);
   const fs::path out(o.out);
   if (out.has_parent_path()) fs::create_directories(out.parent_path());
   SaveModelFile(calibrated, o.out);

@@ -89,6 +89,11 @@ bool GenerateOptions::IsValid(std::string* error) const {
   if (!(minutes > 0.0) || !std::isfinite(minutes)) return fail("minutes must be > 0");
   if (out_dir.empty()) return fail("out_dir must be set");
   if (!(episode_max_s >= 1.0)) return fail("episode_max_s must be >= 1 s");
+  if (!(stuck_s >= 0.0) || !std::isfinite(stuck_s)) return fail(fmt::format("stuck_s must be finite and >= 0 s (got {})", stuck_s));
+  if (!(stuck_speed_mps > 0.0) || !std::isfinite(stuck_speed_mps))
+    return fail(fmt::format("stuck_speed_mps must be finite and > 0 m/s (got {})", stuck_speed_mps));
+  if (!(stuck_throttle >= 0.0 && stuck_throttle <= 1.0))
+    return fail(fmt::format("stuck_throttle must be in [0, 1] (got {})", stuck_throttle));
   if (streams_per_world < 1) return fail("streams_per_world must be >= 1");
   if (threads < 1) return fail("threads must be >= 1");
   if (!(world_size_m >= 40.0)) return fail("world_size_m must be >= 40 m");
@@ -110,8 +115,9 @@ WorldType MixtureWorldType(uint64_t seed, int index) {
 }
 
 std::string DatasetSummary::Report() const {
-  return fmt::format("{} episodes, {:.1f} min simulated in {:.1f} s wall (real-time factor {:.1f}x); {} crashes, {} rollovers",
-                     episodes.size(), simulated_s / 60.0, wall_s, RealTimeFactor(), crashes, rollovers);
+  return fmt::format(
+      "{} episodes, {:.1f} min simulated in {:.1f} s wall (real-time factor {:.1f}x); {} crashes, {} rollovers, {} stuck",
+      episodes.size(), simulated_s / 60.0, wall_s, RealTimeFactor(), crashes, rollovers, stuck);
 }
 
 namespace {
@@ -205,6 +211,9 @@ std::vector<EpisodeRecord> RunStream(const GenerateOptions& opt, const World& wo
     const int total_steps = static_cast<int>(std::lround(duration * steps_per_s));
     PlantState state = plant.state();
     double reported = 0.0;  // simulated seconds of this episode already passed to progress
+    const int stuck_steps = static_cast<int>(std::lround(opt.stuck_s * steps_per_s));
+    int stuck_since = -1;  // first step of the current stuck span (-1: moving)
+    double stuck_end_s = 0.0;  // when a stuck episode was ended: it drove past its log's end
     for (int step = 0; step <= total_steps; ++step) {
       Measurement m = sensors.Measure(state);
       m.t = step * opt.plant.control_dt;  // exact 50 Hz stamps (no accumulated rounding)
@@ -214,6 +223,21 @@ std::vector<EpisodeRecord> RunStream(const GenerateOptions& opt, const World& wo
       if (state.event != PlantEvent::kNone) {
         rec.termination = PlantEventName(state.event);
         rec.detail = state.event_detail;
+        break;
+      }
+      const bool stuck_now = std::hypot(state.x[kVx], state.x[kVy]) < opt.stuck_speed_mps &&
+                             u[kThrottle] >= opt.stuck_throttle;
+      stuck_since = !stuck_now ? -1 : (stuck_since < 0 ? step : stuck_since);
+      if (stuck_steps > 0 && stuck_since >= 0 && step - stuck_since >= stuck_steps) {
+        const std::vector<double>& onset = rows[static_cast<std::size_t>(stuck_since)];
+        rec.termination = "stuck";
+        rec.detail = fmt::format(
+            "stuck: ground speed < {} m/s under throttle >= {} for {} s from t = {:.2f} s at ({:.2f}, {:.2f}), "
+            "terrain class {}; the log ends at the onset",
+            opt.stuck_speed_mps, opt.stuck_throttle, opt.stuck_s, onset[0], state.x[kPx], state.x[kPy],
+            static_cast<int>(onset.back()));
+        stuck_end_s = m.t;
+        rows.resize(static_cast<std::size_t>(stuck_since) + 1);
         break;
       }
       if (step == total_steps) break;
@@ -226,7 +250,10 @@ std::vector<EpisodeRecord> RunStream(const GenerateOptions& opt, const World& wo
     rec.duration_s = rows.empty() ? 0.0 : rows.back()[0];
     // Budget accounting uses the planned duration for time-limited episodes so that rounding of
     // the last step cannot add an extra one-step episode.
-    used += rec.termination == "time_limit" ? duration : std::max(rec.duration_s, opt.plant.control_dt);
+    // A stuck episode counts the time it drove, not only its log, so that a vehicle stuck at once
+    // cannot make the budget loop through thousands of one-row episodes.
+    const double driven_s = rec.termination == "stuck" ? stuck_end_s : rec.duration_s;
+    used += rec.termination == "time_limit" ? duration : std::max(driven_s, opt.plant.control_dt);
 
     // Episode CSV: a units comment line, the header, then rows (shortest round-trip numbers).
     std::string text = "# units:";
@@ -264,7 +291,7 @@ std::vector<EpisodeRecord> RunStream(const GenerateOptions& opt, const World& wo
       sidecar += fmt::format("  - {{name: {}, unit: {}, description: {}}}\n", c.name, YamlString(c.unit),
                              YamlString(c.description));
     io::WriteFileAtomically(base.substr(0, base.size() - 4) + ".yaml", sidecar);
-    if (progress) progress((rec.termination == "time_limit" ? duration : rec.duration_s) - reported, 0.0);
+    if (progress) progress((rec.termination == "time_limit" ? duration : driven_s) - reported, 0.0);
     records.push_back(std::move(rec));
   }
   return records;
@@ -341,12 +368,15 @@ DatasetSummary GenerateDataset(const GenerateOptions& opt, const ProgressFn& pro
       summary.simulated_s += rec.duration_s;
       summary.crashes += rec.termination == "crash";
       summary.rollovers += rec.termination == "rollover";
+      summary.stuck += rec.termination == "stuck";
       summary.episodes.push_back(std::move(rec));
     }
   // Index (no wall-clock values, so identical seeds give identical files).
   std::string index = "# beliefdrive dataset index (docs/simulator.md)\nformat_version: 1\n";
   index += fmt::format("seed: {}\ndt: {}\nminutes_requested: {}\nsimulated_s: {}\nepisode_max_s: {}\n", opt.seed,
                        opt.plant.control_dt, opt.minutes, summary.simulated_s, opt.episode_max_s);
+  index += fmt::format("stuck: {{seconds: {}, speed_mps: {}, throttle: {}}}\n", opt.stuck_s, opt.stuck_speed_mps,
+                       opt.stuck_throttle);
   index += fmt::format("mixture: {{desert: 60, ranch: 30, sage: 10, dunes: 5}}\nworlds:\n");
   for (int w = 0; w < world_count; ++w) index += fmt::format("  - index: {}\n", w) + WorldYaml(infos[static_cast<size_t>(w)], "    ");
   index += "episodes:\n";

@@ -98,6 +98,55 @@ TEST(Dataset, SmallDatasetIsCompleteFiniteAndDeterministicAcrossThreadCounts) {
   EXPECT_NE(sidecar.find("termination: "), std::string::npos);
 }
 
+TEST(Dataset, AStuckVehicleEndsItsEpisodeAndTheLogStopsAtTheOnset) {
+  // An engine too weak to move the vehicle: the driver holds the throttle, the vehicle stays below
+  // the stuck speed, and every episode ends as stuck once stuck_s has passed.
+  const io::TempDir dir("dataset_test");
+  GenerateOptions o = Small(dir.path() / "weak");
+  o.minutes = 0.1;
+  o.stuck_s = 1.0;
+  o.plant.max_engine_torque = 0.5;
+  const DatasetSummary stuck = GenerateDataset(o);
+  ASSERT_FALSE(stuck.episodes.empty());
+  EXPECT_GE(stuck.stuck, 2);  // at least one per stream
+  for (std::size_t i = 0; i < stuck.episodes.size(); ++i) {
+    const EpisodeRecord& rec = stuck.episodes[i];
+    // Only the last episode of a stream, cut short by the remaining budget, may end otherwise.
+    const bool last_of_stream = i + 1 == stuck.episodes.size() || stuck.episodes[i + 1].stream != rec.stream;
+    if (rec.termination == "time_limit" && last_of_stream) continue;
+    EXPECT_EQ(rec.termination, "stuck") << rec.file;
+    EXPECT_NE(rec.detail.find("the log ends at the onset"), std::string::npos) << rec.detail;
+    const io::CsvTable t = io::ReadCsv((dir.path() / "weak" / rec.file).string());
+    const auto& vx = t.Column("true_v_x");
+    const auto& vy = t.Column("true_v_y");
+    const auto& throttle = t.Column("throttle");
+    ASSERT_FALSE(vx.empty());
+    // The last row is the onset: stuck (slow under throttle); the row before it is not.
+    const std::size_t last = vx.size() - 1;
+    EXPECT_LT(std::hypot(vx[last], vy[last]), o.stuck_speed_mps);
+    EXPECT_GE(throttle[last], o.stuck_throttle);
+    if (last > 0) {
+      EXPECT_TRUE(std::hypot(vx[last - 1], vy[last - 1]) >= o.stuck_speed_mps || throttle[last - 1] < o.stuck_throttle);
+    }
+    // The episode drove stuck_s past the onset but logged none of it.
+    EXPECT_LT(rec.duration_s, o.episode_max_s - o.stuck_s);
+  }
+  // The budget counts the time driven: 6 s of stuck episodes of >= 1 s each, not hundreds of
+  // one-row logs.
+  EXPECT_LE(stuck.episodes.size(), 2u * 6u);
+  const std::string index = ReadFile(dir.path() / "weak" / "dataset.yaml");
+  EXPECT_NE(index.find("termination: stuck"), std::string::npos);
+  EXPECT_NE(index.find("stuck: {seconds: 1"), std::string::npos);
+
+  // stuck_s = 0 turns the check off: the same weak vehicle drives to the time limit.
+  GenerateOptions off = o;
+  off.out_dir = (dir.path() / "off").string();
+  off.stuck_s = 0.0;
+  const DatasetSummary kept = GenerateDataset(off);
+  EXPECT_EQ(kept.stuck, 0);
+  for (const EpisodeRecord& rec : kept.episodes) EXPECT_EQ(rec.termination, "time_limit") << rec.file;
+}
+
 TEST(Dataset, BadWorldDirectoryIsAnInputErrorNamingIt) {
   const io::TempDir dir("dataset_test");
   GenerateOptions o = Small(dir.path() / "out");
@@ -118,6 +167,15 @@ TEST(Dataset, InvalidOptionsAreRejected) {
   EXPECT_FALSE(o.IsValid(&error));
   EXPECT_NE(error.find("minutes"), std::string::npos);
   EXPECT_THROW(GenerateDataset(o), std::invalid_argument);
+  o.minutes = 1.0;
+  ASSERT_TRUE(o.IsValid(&error)) << error;
+  o.stuck_s = -1.0;
+  EXPECT_FALSE(o.IsValid(&error));
+  EXPECT_NE(error.find("stuck_s"), std::string::npos) << error;
+  o.stuck_s = 3.0;
+  o.stuck_throttle = 1.5;
+  EXPECT_FALSE(o.IsValid(&error));
+  EXPECT_NE(error.find("stuck_throttle"), std::string::npos) << error;
 }
 
 }  // namespace

@@ -84,6 +84,10 @@ struct CalibrateRecipeOptions {
   std::vector<std::string> data;    ///< the logs it was trained on (their validation episodes are used)
   std::string out;                  ///< model file to write (may equal `model`)
   std::string mapping;
+  /// `data` are held-out logs (worlds the model was not trained in): every episode calibrates,
+  /// no split. Validation episodes of the training worlds overstate the coverage on new worlds
+  /// (docs/learning.md, "Coverage calibration").
+  bool held_out = false;
   double target = 0.95;             ///< coverage_95 to reach
   double horizon_s = 5.0, stride_s = 0.5, val_fraction = 0.2;
   int64_t seed = -1;                ///< episode split; < 0: the model's training seed (train's split)
@@ -99,7 +103,8 @@ struct CalibrateRecipeResult {
 
 /// Post-hoc coverage calibration of a trained model file (CalibrateCoverage) on the validation
 /// episodes of its training logs (the split `train` made, unless seed / val_fraction say
-/// otherwise); writes the model with the offset applied and a line appended to its provenance.
+/// otherwise), or on every episode of held-out logs (held_out); writes the model with the offset
+/// applied and lines appended to its provenance.
 CalibrateRecipeResult RunCalibrateRecipe(const CalibrateRecipeOptions& options);
 
 // ---- eval -------------------------------------------------------------------------------------

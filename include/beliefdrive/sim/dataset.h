@@ -7,7 +7,8 @@
 //   episode_<w>_<s>_<k>.csv            one log per episode, 50 Hz, header = channel names,
 //                                      a leading '# units:' comment line gives each unit
 //   episode_<w>_<s>_<k>.yaml           sidecar: vehicle, world, seed, dt, channels with units,
-//                                      termination (time_limit | crash | rollover | simulation_failure), driver
+//                                      termination (time_limit | crash | rollover | stuck |
+//                                      simulation_failure), driver
 // w = world index, s = stream within the world, k = episode within the stream.
 #pragma once
 
@@ -32,7 +33,15 @@ struct GenerateOptions {
   std::optional<std::string> world_dir;  ///< drive in this world instead of generated ones
   double world_size_m = 200.0;    ///< side of generated worlds [m]
   double world_resolution_m = 0.25;
-  double episode_max_s = 90.0;    ///< an episode ends at this time limit (or on crash/rollover)
+  double episode_max_s = 90.0;    ///< an episode ends at this time limit (or on crash/rollover/stuck)
+  /// A stuck vehicle (bogged in sand or mud, or hung on a slope): ground speed below
+  /// stuck_speed_mps while the driver holds the throttle at stuck_throttle or more, for stuck_s.
+  /// The episode then ends (termination `stuck`) and its log stops at the onset, as a test driver
+  /// would stop and recover the vehicle: what follows is wheel spin in place, which no input of
+  /// the model explains (docs/learning.md, "Coverage"). stuck_s = 0 never ends an episode so.
+  double stuck_s = 3.0;
+  double stuck_speed_mps = 1.0;
+  double stuck_throttle = 0.2;
   int streams_per_world = 2;      ///< independent episode streams per world (fixed: output does not depend on threads)
   int threads = 2;                ///< worker threads
   PlantParams plant;
@@ -61,8 +70,8 @@ struct EpisodeRecord {
   int world = 0, stream = 0, index = 0;
   uint64_t seed = 0;
   double duration_s = 0.0;
-  std::string termination;  ///< time_limit | crash | rollover
-  std::string detail;       ///< event detail for crash/rollover
+  std::string termination;  ///< time_limit | crash | rollover | stuck | simulation_failure
+  std::string detail;       ///< event detail for crash/rollover/stuck
   double aggressiveness = 0.0;
 };
 
@@ -70,7 +79,7 @@ struct DatasetSummary {
   std::vector<EpisodeRecord> episodes;
   double simulated_s = 0.0;
   double wall_s = 0.0;
-  int crashes = 0, rollovers = 0;
+  int crashes = 0, rollovers = 0, stuck = 0;
   double RealTimeFactor() const { return wall_s > 0.0 ? simulated_s / wall_s : 0.0; }
   std::string Report() const;
 };
