@@ -13,6 +13,11 @@ procedural:
   max_turn_rad: 0.9
 start: {x: 0.0, y: 0.0, yaw: 0.0}
 acceptance_m: 3.0
+# An intermediate waypoint missed by 3..10 m counts as passed once the vehicle moves away from it,
+# as a GPS follower does (docs/drive.md); the last must be reached. Without it, a miss by 2 cm
+# (seed 505: closest approach 3.02 m at 6 m/s) turned the route into a U-turn back to a waypoint
+# 20 m behind the vehicle, which the controller did not find from standstill (docs/closed-loop.md).
+pass_radius_m: 10.0
 time_limit_s: 120.0
 loop:
   control_hz: 10.0
