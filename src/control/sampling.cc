@@ -137,17 +137,16 @@ struct ControlSampler::Impl {
   detail::NormalFillFn normals =
       detail::ChooseKernel(runtime::Isa::kAuto, detail::NormalsSse2, detail::NormalsAvx2, detail::NormalsAvx512);
   tbb::enumerable_thread_specific<Workspace> workspaces;
-  std::vector<float> decay_pow;   ///< [T] decay^t of the offset removal (0 when off)
-  std::vector<float> lo, hi;      ///< control limits in float [U]
-  std::vector<float> lo_row, hi_row;  ///< the limits repeated over the horizon [T][U]
-  /// Per call: the mean of each sample kind in the output layout [T][U]: zeros (noise only) and
-  /// one row per primitive (its constant command repeated).
-  std::vector<float> zero_row;
+  std::vector<float> decay_pow;   ///< [T] decay^t of the offset removal (0 when off), per horizon
+  /// Per horizon, in the output layout [T][U] and in float (so that every output lies within
+  /// [float(u_min), float(u_max)]): the control limits, and the mean of the samples that do not
+  /// follow the nominal: zeros (noise only) and one row per primitive (its constant command).
+  std::vector<float> lo_row, hi_row, zero_row;
   std::vector<std::vector<float>> primitive_rows;
   std::unique_ptr<tbb::task_arena> arena;
   int arena_threads = 0;
 
-  /// Builds the gains for horizon T (only when T changes; allocates then).
+  /// Builds the gains and the per-horizon rows for horizon T (only when T changes; allocates then).
   ///
   /// Bin j (f_j = j / (T dt)) has the power-law amplitude a_j = r_j^(-beta/2), r_j = max(1, f_j /
   /// f_lo), f_lo = f_min or 1/(T dt), r_0 = 1 (f = 0 is always raised); scaling all a_j by f_lo^(-beta/2)
@@ -165,12 +164,23 @@ struct ControlSampler::Impl {
     const int U = o.controls();
     unit_gain.assign(static_cast<std::size_t>(U), std::vector<float>(1, 1.0f));
     sample_gain.assign(static_cast<std::size_t>(U), {});
-    lo_row.resize(static_cast<std::size_t>(T) * U);
-    hi_row.resize(static_cast<std::size_t>(T) * U);
-    for (std::size_t i = 0; i < lo_row.size(); ++i) {
-      lo_row[i] = lo[i % static_cast<std::size_t>(U)];
-      hi_row[i] = hi[i % static_cast<std::size_t>(U)];
+    const std::size_t step = static_cast<std::size_t>(T) * U;
+    // The value of control (i mod U) of vector v, repeated over the horizon.
+    auto row = [&](const std::vector<double>& v) {
+      std::vector<float> r(step);
+      for (std::size_t i = 0; i < step; ++i) r[i] = static_cast<float>(v[i % static_cast<std::size_t>(U)]);
+      return r;
+    };
+    lo_row = row(o.u_min);
+    hi_row = row(o.u_max);
+    zero_row.assign(step, 0.0f);
+    decay_pow.assign(static_cast<std::size_t>(T), 0.0f);
+    if (o.remove_initial_offset) {
+      double p = 1.0;
+      for (int t = 0; t < T; ++t, p *= o.offset_decay) decay_pow[static_cast<std::size_t>(t)] = static_cast<float>(p);
     }
+    primitive_rows.clear();
+    for (const std::vector<double>& primitive : o.primitives) primitive_rows.push_back(row(primitive));
     const int bins = T / 2 + 1;
     const bool even = T % 2 == 0;
     // T dt f_lo, so that f_j / f_lo = j / tf (exactly j for the default f_lo = 1 / (T dt)).
@@ -255,10 +265,6 @@ ControlSampler::ControlSampler(SamplingOptions options) : options_(std::move(opt
   std::string error;
   if (!options_.IsValid(&error)) throw std::invalid_argument(error);
   impl_ = std::make_unique<Impl>();
-  for (int k = 0; k < options_.controls(); ++k) {
-    impl_->lo.push_back(static_cast<float>(options_.u_min[static_cast<std::size_t>(k)]));
-    impl_->hi.push_back(static_cast<float>(options_.u_max[static_cast<std::size_t>(k)]));
-  }
 }
 
 ControlSampler::~ControlSampler() = default;
@@ -304,27 +310,12 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
   const SamplingOptions& o = options_;
   const int zero_mean = ZeroMeanSamples(samples);
   const int primitive_end = zero_mean + (primitives ? PrimitiveSamples(samples) : 0);  // primitive samples: (zero_mean, primitive_end]
-  const double decay = o.remove_initial_offset ? o.offset_decay : 0.0;
 
-  // The offset-removal factors decay^t (0 when off) and the mean rows of the noise-only and
-  // primitive samples. The nominal's finiteness is checked once: a non-finite entry stays
-  // non-finite (not clamped), so the controller's check sees it.
+  // The nominal's finiteness is checked once: a non-finite entry stays non-finite (not clamped),
+  // so the controller's check sees it.
   bool nominal_finite = true;
   for (float v : nominal) nominal_finite = nominal_finite && std::isfinite(v);
-  std::vector<float>& decay_pow = impl.decay_pow;
-  decay_pow.resize(static_cast<std::size_t>(horizon));
-  {
-    double p = 1.0;
-    for (int t = 0; t < horizon; ++t, p *= decay)
-      decay_pow[static_cast<std::size_t>(t)] = o.remove_initial_offset ? static_cast<float>(p) : 0.0f;
-  }
-  impl.zero_row.assign(step, 0.0f);
-  impl.primitive_rows.resize(o.primitives.size());
-  for (std::size_t m = 0; m < o.primitives.size(); ++m) {
-    impl.primitive_rows[m].resize(step);
-    for (std::size_t i = 0; i < step; ++i)
-      impl.primitive_rows[m][i] = static_cast<float>(o.primitives[m][i % static_cast<std::size_t>(U)]);
-  }
+  const std::vector<float>& decay_pow = impl.decay_pow;
 
   auto run = [&](int n0, int n1) {
     Workspace& ws = impl.workspaces.local();

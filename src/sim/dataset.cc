@@ -229,13 +229,12 @@ std::vector<EpisodeRecord> RunStream(const GenerateOptions& opt, const World& wo
                              u[kThrottle] >= opt.stuck_throttle;
       stuck_since = !stuck_now ? -1 : (stuck_since < 0 ? step : stuck_since);
       if (stuck_steps > 0 && stuck_since >= 0 && step - stuck_since >= stuck_steps) {
-        const std::vector<double>& onset = rows[static_cast<std::size_t>(stuck_since)];
         rec.termination = "stuck";
         rec.detail = fmt::format(
-            "stuck: ground speed < {} m/s under throttle >= {} for {} s from t = {:.2f} s at ({:.2f}, {:.2f}), "
+            "stuck: ground speed < {} m/s under throttle >= {} for {} s from t = {:.2f} s, at ({:.2f}, {:.2f}) on "
             "terrain class {}; the log ends at the onset",
-            opt.stuck_speed_mps, opt.stuck_throttle, opt.stuck_s, onset[0], state.x[kPx], state.x[kPy],
-            static_cast<int>(onset.back()));
+            opt.stuck_speed_mps, opt.stuck_throttle, opt.stuck_s, stuck_since * opt.plant.control_dt, state.x[kPx],
+            state.x[kPy], state.terrain_class_under);
         stuck_end_s = m.t;
         rows.resize(static_cast<std::size_t>(stuck_since) + 1);
         break;
