@@ -19,6 +19,7 @@ DRIVE_REPORT = os.path.join(HERE, "drive_report.py")
 COMPARE_RUNS = os.path.join(HERE, "compare_runs.py")
 TRAINING_CURVES = os.path.join(HERE, "training_curves.py")
 ABLATION_FINDINGS = os.path.join(HERE, "ablation_findings.py")
+COVERAGE_BY_TERRAIN = os.path.join(HERE, "coverage_by_terrain.py")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 DRIVE_PNGS = ["speed_vx.png", "speed_vy.png", "uncertainty.png", "profiles.png"]
 
@@ -401,6 +402,61 @@ class PlotsTest(unittest.TestCase):
         r = run_script(ABLATION_FINDINGS, os.path.join(root, "nowhere"))
         self.assertEqual(r.returncode, 1)
         self.assertIn("nowhere", r.stderr)
+
+    def write_eval(self, name, windows):
+        """An `eval --out` folder with one model whose trajectories lie on a 20 s log: dirt until
+        t = 10 s, mud after; |roll| 0.5 rad from t = 15 s. windows: [(t0, inside_68, inside_95, dist)]."""
+        d = self.out(name)
+        log = os.path.join(d, "episode.csv")
+        with open(log, "w", encoding="utf-8") as f:
+            f.write("# units: s,rad,id\nt,roll,terrain_class\n")
+            for i in range(1001):
+                t = i * 0.02
+                f.write(f"{t:.2f},{-0.5 if t >= 15.0 else 0.05},{3 if t >= 10.0 else 0}\n")
+        os.makedirs(os.path.join(d, "m"), exist_ok=True)
+        with open(os.path.join(d, "m", "trajectories.csv"), "w", encoding="utf-8") as f:
+            f.write("trajectory,source,t0_s,nll,final_distance_m,inside_68,inside_95\n")
+            for k, (t0, c68, c95, dist) in enumerate(windows):
+                f.write(f"{k},{log},{t0},-1.0,{dist},{c68},{c95}\n")
+        return d
+
+    def test_coverage_by_terrain_groups_windows_by_class_and_roll(self):
+        # 0 and 2: dirt, low roll; 5.5 (5.5-10.5 s): mostly dirt; 11 (11-16 s): mud, reaches the roll.
+        windows = [(0.0, 0.9, 1.0, 1.0), (2.0, 0.7, 0.9, 3.0), (5.5, 0.5, 0.8, 2.0), (11.0, 0.1, 0.2, 9.0)]
+        d = self.write_eval("cov_eval", windows)
+        out_csv = os.path.join(d, "groups.csv")
+        r = run_script(COVERAGE_BY_TERRAIN, d, "--csv", out_csv)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(out_csv, encoding="utf-8") as f:
+            rows = {row["group"]: row for row in csv.DictReader(f)}
+        self.assertEqual(sorted(rows), ["dirt", "mud", "roll <= 0.3 rad", "roll > 0.3 rad"])
+        dirt, mud = windows[:3], windows[3:]
+        for key, members in (("dirt", dirt), ("mud", mud), ("roll <= 0.3 rad", dirt), ("roll > 0.3 rad", mud)):
+            self.assertEqual(int(rows[key]["windows"]), len(members))
+            self.assertAlmostEqual(float(rows[key]["coverage_68"]), sum(w[1] for w in members) / len(members))
+            self.assertAlmostEqual(float(rows[key]["coverage_95"]), sum(w[2] for w in members) / len(members))
+            self.assertAlmostEqual(float(rows[key]["share_under_half_95"]),
+                                   sum(w[2] < 0.5 for w in members) / len(members))
+        self.assertAlmostEqual(float(rows["dirt"]["median_final_distance_m"]), 2.0)
+        # A split above 0.5 rad moves the mud window into the low-roll group.
+        r = run_script(COVERAGE_BY_TERRAIN, d, "--roll-split", "0.6", "--csv", out_csv)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(out_csv, encoding="utf-8") as f:
+            rows = {row["group"]: row for row in csv.DictReader(f)}
+        self.assertEqual(int(rows["roll <= 0.6 rad"]["windows"]), 4)
+
+    def test_coverage_by_terrain_errors(self):
+        d = self.write_eval("cov_eval_bad", [(0.0, 0.9, 1.0, 1.0)])
+        with open(os.path.join(d, "episode.csv"), "w", encoding="utf-8") as f:
+            f.write("t,roll\n0,0\n")
+        r = run_script(COVERAGE_BY_TERRAIN, d)
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("terrain_class", r.stderr)
+        self.assertIn("episode.csv", r.stderr)
+        self.assertNotIn("Traceback", r.stderr)
+        r = run_script(COVERAGE_BY_TERRAIN, self.out("cov_empty"))
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("trajectories.csv", r.stderr)
 
     def test_ellipse_axes(self):
         a, b, angle = self.dr.ellipse_axes([[4.0, 0.0], [0.0, 1.0]])   # 2-sigma
