@@ -291,7 +291,7 @@ class PlotsTest(unittest.TestCase):
         a = self.write_train_log("a.train.txt", 100, 250, [(5.0, 10.0), (3.0, 12.0)])
         b = self.write_train_log("b.train.txt", 40, 50, [(7.0, 1.5), (6.0, 2.5), (4.0, 1.0)])
         png = os.path.join(self.out("curves"), "curves.png")
-        r = run_script(TRAINING_CURVES, "--out", png, "A=" + a, "B=" + b)
+        r = run_script(TRAINING_CURVES, "--out", png, "A=" + a, "B, with a comma=" + b)
         self.assertEqual(r.returncode, 0, r.stderr)
         with open(png, "rb") as f:
             self.assertEqual(f.read(8), PNG_SIGNATURE)
@@ -300,7 +300,8 @@ class PlotsTest(unittest.TestCase):
         # One epoch = trajectories x horizon steps; seconds accumulate over the epochs.
         got = [(r["label"], int(r["trajectory_steps"]), float(r["seconds"]), float(r["val_loss"])) for r in rows]
         self.assertEqual(got, [("A", 25000, 10.0, 5.0), ("A", 50000, 22.0, 3.0),
-                               ("B", 2000, 1.5, 7.0), ("B", 4000, 4.0, 6.0), ("B", 6000, 5.0, 4.0)])
+                               ("B, with a comma", 2000, 1.5, 7.0), ("B, with a comma", 4000, 4.0, 6.0),
+                               ("B, with a comma", 6000, 5.0, 4.0)])
 
     def test_training_curves_errors(self):
         png = os.path.join(self.out("curves_err"), "c.png")

@@ -12,6 +12,7 @@ Writes PNG and PNG with the extension .csv holding the plotted points
 (label, epoch, trajectory_steps, seconds, val_loss, val_median).
 Exit status: 0 ok, 1 missing or malformed input, 2 usage error.
 """
+import csv
 import os
 import re
 import sys
@@ -111,11 +112,12 @@ def main(argv):
     fig.tight_layout()
     try:
         fig.savefig(out, dpi=110, metadata={"Software": None})
-        with open(os.path.splitext(out)[0] + ".csv", "w", encoding="utf-8") as f:
-            f.write("label,epoch,trajectory_steps,seconds,val_loss,val_median\n")
+        with open(os.path.splitext(out)[0] + ".csv", "w", encoding="utf-8", newline="") as f:
+            writer = csv.writer(f)  # quotes labels such as "batch 64, float64"
+            writer.writerow(["label", "epoch", "trajectory_steps", "seconds", "val_loss", "val_median"])
             for label, epochs, steps, seconds in curves:
                 for e, s, w in zip(epochs, steps, seconds):
-                    f.write(f"{label},{int(e['epoch'])},{s},{w:.1f},{e['val_loss']},{e['val_median']}\n")
+                    writer.writerow([label, int(e["epoch"]), s, f"{w:.1f}", e["val_loss"], e["val_median"]])
     except OSError as e:
         print(f"{PROG}: error: {out}: cannot write ({e.strerror})", file=sys.stderr)
         return 1
