@@ -1,7 +1,10 @@
 # The paper's narrow gap: between a tree line and a vehicle-sized ditch (3 m wide, 1.5 m deep) on
 # a side slope, 60 m into an open field. The gap is 3.6 m between the trunk's edge and the ditch's
-# bank; the tree line and the ditch each run 40 m to the side, so the way through is the gap.
-# Risk-aware driving: fast in the open, slow and precise in the gap (zone `gap` in summary.json).
+# bank (~1 m to spare on either side of the 1.6 m vehicle); the tree line and the ditch each run
+# 40 m to the side, so the way through is the gap. The gap lies on the flank of a hill north of it
+# (the paper: "at the narrowest part of the gap ... a roll angle of 0.35 rad"; here 0.35-0.40),
+# with the ditch on the downhill side. Risk-aware driving: fast in the open, slow and precise in
+# the gap (zone `gap` in summary.json).
 name: narrow_gap
 seed: 1
 world:
@@ -9,7 +12,9 @@ world:
   seed: 11
   size_m: 260
   object_density: 0.0        # a designed course: no random trees, bushes, ditches, ponds or mud
-  side_slope: [0.0, 0.1]     # rises 0.1 m per m to the north: the ditch lies on the downhill side
+  side_slope: [0.0, 0.1]     # cancels the world's own tilt (~0.1 to the south): the open field is level
+  hills:                     # the gap's side slope: steepest (0.36 rad) 6.9 m from the centre, at y ~ 0
+    - {x: 60.0, y: 7.0, radius: 12.0, height: 2.85}
   trees:                     # the tree line north of the gap, trunks 2.5 m apart
     - {x: 60.0, y: 2.5, radius: 0.4, height: 9.0}
     - {x: 60.0, y: 5.0, radius: 0.4, height: 8.0}
@@ -50,4 +55,4 @@ perception:
   occlusion: true
   rays_per_turn: 2048
 report:
-  prediction_times_s: [2.0, 6.0, 9.0]
+  prediction_times_s: [6.0, 10.0, 11.5]   # before the hill, on its flank, in the gap

@@ -170,8 +170,9 @@ TEST(Drive, TheFixedComputeTimeModelIsDeterministic) {
 TEST(Drive, TheRiskAwareControllerSlowsInTheNarrowGap) {
   const runtime::BeliefModel model = runtime::BeliefModel::Load(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
   Scenario s = LoadScenario(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/scenarios/narrow_gap.yaml");
-  s.waypoints.resize(1);  // up to the gap and through it: a point past the gap is the goal
-  s.waypoints[0].x() += 6.0;
+  // Through the gap to a goal 25 m past it: the zone `gap` (52..68 m) holds no stopping at the goal.
+  ASSERT_EQ(s.waypoints.size(), 2u);
+  s.waypoints[1] = Eigen::Vector2d(85.0, 0.0);
   s.perception.local_size_m = 70.0;
   const DriveResult r = RunDrive(s, model, TestController());
   const DriveSummary& sum = r.summary;

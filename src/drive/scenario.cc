@@ -54,6 +54,12 @@ void ParseFeatures(io::YamlMap& w, sim::WorldFeatures& f) {
       m.Finish();
       f.ditches.push_back(ditch);
     }
+  if (auto n = w.Find("hills"))
+    for (const io::YamlNode& t : n->Sequence()) {
+      io::YamlMap m = t.Map();
+      f.hills.push_back({{m.Require<double>("x"), m.Require<double>("y")}, m.Require<double>("radius"), m.Require<double>("height")});
+      m.Finish();
+    }
   if (auto n = w.Find("mud"))
     for (const io::YamlNode& t : n->Sequence()) {
       io::YamlMap m = t.Map();

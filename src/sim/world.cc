@@ -432,7 +432,7 @@ class Generator {
     for (int j = 0; j < r_.n; ++j)
       for (int i = 0; i < r_.n; ++i) {
         const Vector2d q = r_.P(i, j);
-        double z = p_.hill_amplitude * hills(q.x(), q.y()) + g.dot(q) + f_.side_slope.dot(q);
+        double z = p_.hill_amplitude * hills(q.x(), q.y()) + g.dot(q) + f_.side_slope.dot(q) + DesignedHills(q);
         for (const Band& b : bands) {
           const double d0 = (q - b.c).dot(b.nrm);
           if (std::abs(d0) > 1.5 * b.w) {  // the warp (|Noise1| <= 1, so <= 0.3 w) cannot reach the band
@@ -508,6 +508,14 @@ class Generator {
     for (std::size_t k = 0; k + 1 < trail_pts_.size(); ++k)
       d = std::min(d, SegmentDistance(a, b, trail_pts_[k], trail_pts_[k + 1]));
     return d;
+  }
+  double DesignedHills(const Vector2d& q) const {  // [m] the sum of the explicit hills at q
+    double z = 0.0;
+    for (const Hill& h : f_.hills) {
+      const double s2 = (q - h.position).squaredNorm() / (h.radius * h.radius);
+      if (s2 < 1.0) z += h.height * (1.0 - s2) * (1.0 - s2);
+    }
+    return z;
   }
   double DitchClearance(const Vector2d& q) const {  // distance to the nearest ditch bank [m] (exact)
     double d = kInf;
@@ -1013,6 +1021,13 @@ static std::string FeaturesError(const WorldFeatures& f, double half) {
     if (!in(d.width, 0.0, kMaxDitchWidth)) return fmt::format("features.ditches[{}].width: must be in (0, {}] m", k, kMaxDitchWidth);
     if (!in(d.depth, 0.0, kMaxDitchDepth)) return fmt::format("features.ditches[{}].depth: must be in (0, {}] m", k, kMaxDitchDepth);
   }
+  for (std::size_t k = 0; k < f.hills.size(); ++k) {
+    const Hill& h = f.hills[k];
+    if (!inside(h.position)) return fmt::format("features.hills[{}]: outside the map", k);
+    if (!in(h.radius, 0.0, 1000.0)) return fmt::format("features.hills[{}].radius: must be in (0, 1000] m", k);
+    if (!std::isfinite(h.height) || std::abs(h.height) > 0.6 * h.radius / 1.54)
+      return fmt::format("features.hills[{}].height: must be finite with |height| <= 0.39 radius (slope <= 0.6), got {}", k, h.height);
+  }
   for (const auto* clusters : {&f.groves, &f.thickets})
     for (std::size_t k = 0; k < clusters->size(); ++k) {
       const ObjectCluster& c = (*clusters)[k];
@@ -1066,7 +1081,7 @@ bool WorldOptions::IsValid(std::string* error) const {
 }
 
 bool WorldFeatures::empty() const {
-  return object_density == 1.0 && side_slope.isZero() && trees.empty() && bushes.empty() && ditches.empty() &&
+  return object_density == 1.0 && side_slope.isZero() && trees.empty() && bushes.empty() && ditches.empty() && hills.empty() &&
          mud.empty() && groves.empty() && thickets.empty() && trail.empty() && corridors.empty();
 }
 

@@ -786,6 +786,36 @@ TEST(WorldFeatures, SideSlopeAddsAPlaneToTheElevation) {
   }
 }
 
+// A hill adds height (1 - s^2)^2, s = r / radius, inside its disc and nothing outside; its flank
+// is as steep as the closed form says (the designed side slope of the narrow gap).
+TEST(WorldFeatures, AHillAddsASmoothBumpAndNothingBeyondItsRadius) {
+  WorldOptions o = Small(WorldType::kDesert, 4);
+  o.features.object_density = 0.0;
+  o.features.trail = {Vector2d(-28.0, -26.0), Vector2d(28.0, -26.0)};  // clear of the hill: trail cells are box-smoothed
+  const World flat = GenerateWorld(o);
+  const Hill hill{Vector2d(5.0, -3.0), 12.0, 2.5};
+  o.features.hills.push_back(hill);
+  const World hilly = GenerateWorld(o);
+  auto dz_at = [&](const Vector2d& q) {
+    return hilly.map.AtPosition(L::kElevation, q.x(), q.y()) - flat.map.AtPosition(L::kElevation, q.x(), q.y());
+  };
+  for (const Vector2d& q : {Vector2d(5.0, -3.0), Vector2d(9.0, -1.0), Vector2d(-2.0, 4.0), Vector2d(20.0, -3.0), Vector2d(-15.0, 15.0)}) {
+    const auto index = flat.map.IndexOf(q);
+    ASSERT_TRUE(index.has_value());
+    const double s2 = (flat.map.PositionOf(*index) - hill.position).squaredNorm() / (hill.radius * hill.radius);
+    const double expected = s2 < 1.0 ? hill.height * (1.0 - s2) * (1.0 - s2) : 0.0;
+    EXPECT_NEAR(dz_at(q), expected, 2e-5 * (1.0 + std::abs(expected))) << q.transpose();
+  }
+  // The steepest point of the flank, r = radius / sqrt(3): d(dz)/dr = -1.54 height / radius there.
+  const double r0 = hill.radius / std::sqrt(3.0), h = 0.5;
+  const double slope = (dz_at(hill.position + Vector2d(r0 + h, 0.0)) - dz_at(hill.position + Vector2d(r0 - h, 0.0))) / (2.0 * h);
+  EXPECT_NEAR(slope, -8.0 / (3.0 * std::sqrt(3.0)) * hill.height / hill.radius, 0.02);
+  o.features.hills[0].height = 0.5 * hill.radius;  // slope 0.77: steeper than a world allows
+  std::string why;
+  EXPECT_FALSE(o.IsValid(&why));
+  EXPECT_NE(why.find("features.hills[0].height"), std::string::npos) << why;
+}
+
 TEST(WorldFeatures, RandomObjectsKeepClearOfCorridorsAndTheTrailCanBeGiven) {
   WorldOptions o = Small(WorldType::kRanch, 3);
   o.features.object_density = 3.0;

@@ -51,6 +51,14 @@ struct MudPatch {
   Eigen::Vector2d position;
   double radius;
 };
+/// A smooth hill added to the elevation: height (1 - (r/radius)^2)^2 within `radius` of its centre,
+/// nothing beyond (so the terrain around it is unchanged). Its steepest slope, at r = radius/sqrt(3),
+/// is atan(1.54 height / radius): a designed side slope (the paper's narrow gap at roll 0.35 rad).
+struct Hill {
+  Eigen::Vector2d position;  ///< centre [m]
+  double radius;             ///< [m], > 0
+  double height;             ///< [m], negative for a hollow
+};
 /// A disc [m] filled with `count` random trees (a grove) or bushes (a thicket) of the world type's
 /// sizes, drawn from the world's seed, clear of corridors and of each other.
 struct ObjectCluster {
@@ -74,6 +82,7 @@ struct WorldFeatures {
   std::vector<Tree> trees;
   std::vector<Bush> bushes;
   std::vector<Ditch> ditches;
+  std::vector<Hill> hills;                      ///< added in step 1, with side_slope
   std::vector<MudPatch> mud;
   std::vector<ObjectCluster> groves, thickets;
   std::vector<Eigen::Vector2d> trail;           ///< replaces the generated trail when non-empty
