@@ -266,6 +266,9 @@ TEST(Scenario, ShippedScenariosLoadAndABadFieldIsNamed) {
             std::string::npos);
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {ditches: [{start: [0, 5], end: [9, 5], widht: 2}]}\n").find("widht"),
             std::string::npos);
+  EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {hills: [{x: 20, y: 5, radius: 10, height: 6}]}\n").find("features.hills[0].height"),
+            std::string::npos);
+  EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {hills: [{x: 20, y: 5, radius: 10}]}\n").find("height"), std::string::npos);
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nzones: [{name: gap, center: [1, 2], radius_m: 0}]\n").find("zones[0].radius_m"),
             std::string::npos);
   EXPECT_NE(error_of("procedural: {types: [moon]}\n").find("moon"), std::string::npos);
