@@ -1,5 +1,6 @@
 // `beliefdrive bench model`: the runtime's rollout throughput against the FMA peak and against the
 // same rollout as batched LibTorch tensor ops, measured in the same run (docs/runtime.md).
+#include <algorithm>
 #include <cstdio>
 #include <memory>
 #include <stdexcept>
@@ -37,7 +38,26 @@ void RunBenchModel(BenchModelOptions& o) {
   double torch_rate = 0.0;
 #ifdef BELIEFDRIVE_HAVE_LEARN
   if (!o.no_libtorch) {
-    const double s = learn::TimeTorchRollout(model.file(), r.controls, r.samples, r.horizon, r.threads, o.libtorch_repeats);
+    // The same work as the runtime's rollout: x0, history, controls, the map and the gains.
+    learn::TorchRolloutWork work;
+    work.samples = r.samples;
+    work.horizon = r.horizon;
+    work.controls = r.controls;
+    std::copy(r.x0.begin(), r.x0.end(), work.x0.begin());
+    work.history = r.history;
+    if (r.terrain) {
+      const runtime::TerrainView view(runtime::BenchmarkMap());
+      const float* cells = &view.cells()->z;
+      work.terrain_cells.assign(cells, cells + static_cast<std::size_t>(view.size_x()) * view.size_y() * 4);
+      work.terrain_size_x = view.size_x();
+      work.terrain_size_y = view.size_y();
+      work.terrain_top_x = view.top_x();
+      work.terrain_top_y = view.top_y();
+      work.terrain_resolution = view.resolution();
+    }
+    work.closed_loop = r.closed_loop;
+    work.gains = r.gains.K;
+    const double s = learn::TimeTorchRollout(model.file(), work, r.threads, o.libtorch_repeats);
     torch_rate = static_cast<double>(r.samples) * r.horizon / s;
   }
 #endif

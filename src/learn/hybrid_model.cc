@@ -301,8 +301,53 @@ struct TorchStepNets {
     for (int r = 0; r < 4; ++r)
       for (std::size_t m = 0; m < J.G[r].size(); ++m) (*G)[r][m] = J.G[r][m];
   }
-  void ClosedLoop(const State<Tensor>&, belief::SquareMat<Tensor, 4>*) {}  // training is open loop
+  // Training is open loop; a RolloutEnvironment's gains give the runtime's A - B K E.
+  void ClosedLoop(const State<Tensor>& x, belief::SquareMat<Tensor, 4>* A) {
+    if (gains != nullptr) *A = vehicle::ClosedLoopA(*params, spec->options, x, *A, *gains);
+  }
+  const vehicle::FeedbackGains* gains = nullptr;
+  const Params<Tensor>* params = nullptr;
 };
+
+// The terrain under the wheels of states x from the environment's map: runtime::TerrainAt (and the
+// kernels' QueryTerrain) in tensor ops, the same arithmetic in the same order, batched over the
+// four wheels ([4, B] tensors) so that all 16 corner cells are one index_select.
+TerrainInputs<Tensor> MapTerrain(const RolloutEnvironment& env, const Params<Tensor>& p, const State<Tensor>& x) {
+  const Tensor zero = torch::zeros_like(x[kYaw]);
+  const auto wheels = vehicle::WheelQueryPoints(p, x, zero);
+  const Tensor cy = torch::cos(x[kYaw]), sy = torch::sin(x[kYaw]);
+  const double lx = static_cast<double>(env.size_x) * env.resolution, ly = static_cast<double>(env.size_y) * env.resolution;
+  const int64_t di = env.size_x > 1 ? 1 : 0, dj = env.size_y > 1 ? env.size_x : 0;
+  const Tensor wx = torch::stack({wheels[0][0], wheels[1][0], wheels[2][0], wheels[3][0]});  // [4, B]
+  const Tensor wy = torch::stack({wheels[0][1], wheels[1][1], wheels[2][1], wheels[3][1]});
+  const Tensor tx = env.top_x - wx, ty = env.top_y - wy;
+  const Tensor inside = (tx >= 0.0) & (tx < lx) & (ty >= 0.0) & (ty < ly);
+  // Outside wheels read cell (0, 0) (any valid index) and are replaced below.
+  const Tensor u = torch::where(inside, torch::clamp(tx / env.resolution - 0.5, 0.0, static_cast<double>(env.size_x - 1)), 0.0);
+  const Tensor v = torch::where(inside, torch::clamp(ty / env.resolution - 0.5, 0.0, static_cast<double>(env.size_y - 1)), 0.0);
+  const Tensor i0 = torch::clamp_max(torch::floor(u), static_cast<double>(std::max<int64_t>(env.size_x - 2, 0)));
+  const Tensor j0 = torch::clamp_max(torch::floor(v), static_cast<double>(std::max<int64_t>(env.size_y - 2, 0)));
+  const Tensor a = (u - i0).unsqueeze(2), b = (v - j0).unsqueeze(2);  // [4, B, 1]
+  const Tensor base = i0.to(torch::kLong) + j0.to(torch::kLong) * env.size_x;
+  const Tensor corners = env.cells.index_select(0, torch::stack({base, base + di, base + dj, base + di + dj}).flatten())
+                             .view({4, 4, -1, 4});  // [corner, wheel, B, (z, nx, ny, nz)]
+  const Tensor comp = (1 - a) * (1 - b) * corners[0] + a * (1 - b) * corners[1] + (1 - a) * b * corners[2] + a * b * corners[3];
+  const Tensor known = inside & torch::isfinite(comp).all(2);  // [4, B]
+  const Tensor nx = torch::where(known, comp.select(2, 1), 0.0), ny = torch::where(known, comp.select(2, 2), 0.0);
+  const Tensor nz = torch::where(known, comp.select(2, 3), 1.0);
+  const Tensor gz = torch::where(known, comp.select(2, 0), x[kPz].unsqueeze(0));
+  const Tensor bx = cy * nx + sy * ny, by = cy * ny - sy * nx;  // rotated into the yaw-aligned body frame
+  TerrainInputs<Tensor> out;
+  Vec3<Tensor> mean{zero, zero, zero};
+  for (int w = 0; w < kWheelCount; ++w) {
+    out.ground_z[w] = gz[w];
+    out.wheel_normal[w] = {bx[w], by[w], nz[w]};
+    for (int k = 0; k < 3; ++k) mean[k] = mean[k] + out.wheel_normal[w][k];
+  }
+  const Tensor norm = torch::sqrt(mean[0] * mean[0] + mean[1] * mean[1] + mean[2] * mean[2]);
+  for (int k = 0; k < 3; ++k) out.normal[k] = mean[k] / norm;
+  return out;
+}
 
 }  // namespace
 
@@ -474,7 +519,9 @@ HybridBeliefModel ImportModel(const ModelFile& file) {
   return model;
 }
 
-ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
+ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) { return forward(batch, nullptr); }
+
+ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const RolloutEnvironment* environment) {
   std::string error;
   if (!batch.IsValid(&error)) throw std::invalid_argument("HybridBeliefModel::forward: " + error);
   if (batch.x0.scalar_type() != params_.mass.scalar_type() || batch.x0.device() != params_.mass.device())
@@ -500,6 +547,13 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
               batch.rpm_measured};
   }
   const TrajectoryBatch& bt = frozen_rpm ? frozen : batch;
+  const bool on_map = environment != nullptr && environment->cells.defined();
+  if (on_map && (environment->cells.dim() != 2 || environment->cells.size(1) != 4 ||
+                 environment->cells.size(0) != environment->size_x * environment->size_y || environment->size_x < 1 ||
+                 environment->size_y < 1 || !(environment->resolution > 0.0) ||
+                 environment->cells.scalar_type() != bt.x0.scalar_type()))
+    throw std::invalid_argument("HybridBeliefModel::forward: RolloutEnvironment cells must be [size_x * size_y, 4] in the "
+                                "model's dtype, with sizes >= 1 and a resolution > 0");
 
   // ---- initial state
   State<Tensor> x;
@@ -524,9 +578,11 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
       uh[k] = h.select(-1, kHistControl + k);
       u0[k] = batch.controls.select(1, 0).select(1, k);
     }
-    for (int k = 0; k < 3; ++k) {
-      eh[k] = h.select(-1, kHistNormal + k);
-      e0[k] = batch.normal.select(1, 0).select(1, k);
+    for (int k = 0; k < 3; ++k) eh[k] = h.select(-1, kHistNormal + k);
+    if (on_map) {
+      e0 = MapTerrain(*environment, params_, x).normal;  // the runtime's t0 frame: the map at x0
+    } else {
+      for (int k = 0; k < 3; ++k) e0[k] = batch.normal.select(1, 0).select(1, k);
     }
     const StepFeatures<Tensor> fh = learn::BaseFeatures(xh, uh, eh), f0 = learn::BaseFeatures(x, u0, e0);
     const Tensor hist_feat = torch::stack(std::vector<Tensor>(fh.begin(), fh.begin() + kBaseFeatures), 2);
@@ -598,17 +654,25 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
 
   // ---- the shared belief step (belief_step.h); the networks run as batched tensor ops.
   TorchStepNets nets{n.mean, n.unc, n.delay, &spec_, &pi_, &hm, &cm, &hu, &cu};
+  if (environment != nullptr && environment->gains) {
+    nets.gains = &*environment->gains;
+    nets.params = &params_;
+  }
   for (int64_t t = 0; t < T; ++t) {
     Controls<Tensor> u;
     for (int k = 0; k < kControlSize; ++k) u[k] = batch.controls.select(1, t).select(1, k);
-    // Training-time terrain: the logged normal at the true state, ground flat at p_z (the
-    // suspension states are not in the loss).
     TerrainInputs<Tensor> terrain;
-    const Tensor eta = batch.normal.select(1, t);
-    terrain.normal = {eta.select(1, 0), eta.select(1, 1), eta.select(1, 2)};
-    for (int w = 0; w < kWheelCount; ++w) {
-      terrain.ground_z[w] = x[kPz].detach();
-      terrain.wheel_normal[w] = terrain.normal;
+    if (on_map) {
+      terrain = MapTerrain(*environment, params_, x);
+    } else {
+      // Training-time terrain: the logged normal at the true state, ground flat at p_z (the
+      // suspension states are not in the loss).
+      const Tensor eta = batch.normal.select(1, t);
+      terrain.normal = {eta.select(1, 0), eta.select(1, 1), eta.select(1, 2)};
+      for (int w = 0; w < kWheelCount; ++w) {
+        terrain.ground_z[w] = x[kPz].detach();
+        terrain.wheel_normal[w] = terrain.normal;
+      }
     }
     BeliefStep(spec_, params_, noise, nets, u, terrain, &x, &P);
     means.push_back(torch::stack(std::vector<Tensor>(x.begin(), x.end()), 1));
@@ -657,35 +721,52 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) {
   return r;
 }
 
-double TimeTorchRollout(const ModelFile& file, const std::vector<float>& controls, int samples, int horizon, int threads,
-                        int repeats) {
-  if (controls.size() != static_cast<std::size_t>(samples) * horizon * kControlSize)
-    throw std::invalid_argument("TimeTorchRollout: controls must be [samples][horizon][3]");
+double TimeTorchRollout(const ModelFile& file, const TorchRolloutWork& work, int threads, int repeats) {
+  const int samples = work.samples, horizon = work.horizon;
+  if (samples < 1 || horizon < 1 || work.controls.size() != static_cast<std::size_t>(samples) * horizon * kControlSize)
+    throw std::invalid_argument("TimeTorchRollout: controls must be [samples][horizon][3] with samples, horizon >= 1");
   HybridBeliefModel model = ImportModel(file);
   model->to(torch::kFloat32);
   model->eval();
+  const int64_t H = file.config.HasInitNetwork() ? std::llround(file.config.init.tau / file.config.dt) : 0;
+  if (work.history.size() != static_cast<std::size_t>(H) * kHistoryChannels)
+    throw std::invalid_argument(fmt::format("TimeTorchRollout: history must be [{}][{}]", H, kHistoryChannels));
   const int previous_threads = torch::get_num_threads();
   torch::set_num_threads(threads);
-  const int64_t H = file.config.HasInitNetwork() ? std::llround(file.config.init.tau / file.config.dt) : 0;
   const auto f32 = torch::TensorOptions().dtype(torch::kFloat32);
+  const auto f64 = torch::TensorOptions().dtype(torch::kFloat64);
   TrajectoryBatch b;
-  b.x0 = torch::zeros({samples, kStateSize}, f32);
-  b.x0.select(1, kVx).fill_(5.0);
-  b.x0.select(1, kRpm).fill_(3000.0);
-  b.history = b.x0.unsqueeze(1).repeat({1, H, 1});
-  b.history = torch::cat({b.history, torch::zeros({samples, H, kHistoryChannels - kStateSize}, f32)}, 2);
-  if (H > 0) b.history.select(2, kHistNormal + 2).fill_(1.0);
-  b.controls = torch::from_blob(const_cast<float*>(controls.data()), {samples, horizon, kControlSize}, f32).clone();
-  b.normal = torch::zeros({samples, horizon, 3}, f32);
+  b.x0 = torch::tensor(std::vector<double>(work.x0.begin(), work.x0.end()), f64).to(torch::kFloat32).unsqueeze(0).repeat({samples, 1});
+  b.history = H == 0 ? torch::zeros({samples, 0, kHistoryChannels}, f32)
+                     : torch::tensor(work.history, f64).to(torch::kFloat32).view({1, H, kHistoryChannels}).repeat({samples, 1, 1});
+  b.controls = torch::from_blob(const_cast<float*>(work.controls.data()), {samples, horizon, kControlSize}, f32).clone();
+  b.normal = torch::zeros({samples, horizon, 3}, f32);  // flat ground, normal up (read only without a map)
   b.normal.select(2, 2).fill_(1.0);
   b.targets = b.x0.unsqueeze(1).repeat({1, horizon + 1, 1});
+  RolloutEnvironment env;
+  if (!work.terrain_cells.empty()) {
+    if (work.terrain_cells.size() != static_cast<std::size_t>(work.terrain_size_x) * work.terrain_size_y * 4)
+      throw std::invalid_argument("TimeTorchRollout: terrain_cells must be [size_x * size_y][4]");
+    env.cells = torch::from_blob(const_cast<float*>(work.terrain_cells.data()),
+                                 {static_cast<int64_t>(work.terrain_size_x) * work.terrain_size_y, 4}, f32).clone();
+    env.size_x = work.terrain_size_x;
+    env.size_y = work.terrain_size_y;
+    env.top_x = work.terrain_top_x;
+    env.top_y = work.terrain_top_y;
+    env.resolution = work.terrain_resolution;
+  }
+  if (work.closed_loop) {
+    vehicle::FeedbackGains g;
+    g.K = work.gains;
+    env.gains = g;
+  }
   std::vector<double> seconds;
   {
     torch::NoGradGuard no_grad;
-    model->forward(b);  // warm-up
+    model->forward(b, &env);  // warm-up
     for (int r = 0; r < std::max(repeats, 1); ++r) {
       const auto t0 = std::chrono::steady_clock::now();
-      model->forward(b);
+      model->forward(b, &env);
       seconds.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
     }
   }

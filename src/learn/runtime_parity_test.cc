@@ -13,6 +13,9 @@
 #include "beliefdrive/learn/hybrid_model.h"
 #include "beliefdrive/math/rng.h"
 #include "beliefdrive/runtime/belief_model.h"
+#include "beliefdrive/terrain/grid_map.h"
+#include "beliefdrive/terrain/layers.h"
+#include "beliefdrive/terrain/normals.h"
 
 namespace beliefdrive::learn {
 namespace {
@@ -243,6 +246,99 @@ TEST(RuntimeParity, EveryIsaMatchesLibTorch) {
     EXPECT_LT(WorstDifference(RuntimeRollout<double>(rt_model, s, &cd, &nd, isa), ref, &name), 1e-9)
         << runtime::IsaName(isa) << " worst " << name;
   }
+}
+
+/// Rolling hills, 100 m x 100 m at 0.25 m (the scenario's trajectories stay within ~35 m of x0),
+/// with a band of unknown cells (NaN) that some samples cross, so the flat fallback is compared too.
+terrain::GridMap HillyMap() {
+  terrain::GridMap map("world", Eigen::Vector2d(0.0, 0.0), Eigen::Vector2d(100.0, 100.0), 0.25);
+  map.Add(terrain::layers::kElevation);
+  auto& z = map.Get(terrain::layers::kElevation);
+  for (int i = 0; i < map.size()(0); ++i)
+    for (int j = 0; j < map.size()(1); ++j) {
+      const Eigen::Vector2d p = map.PositionOf(terrain::Index(i, j));
+      z(i, j) = static_cast<float>(0.9 * std::sin(p.x() / 7.0) * std::cos(p.y() / 9.0) + 0.15 * std::sin(p.x() / 1.3 + p.y() / 2.1));
+    }
+  terrain::ComputeNormals(map, {});
+  for (int i = 0; i < map.size()(0); ++i)
+    for (int j = 0; j < map.size()(1); ++j) {
+      const Eigen::Vector2d p = map.PositionOf(terrain::Index(i, j));
+      if (p.x() > 18.0 && p.x() < 19.0 && p.y() > 9.0) map.Get(terrain::layers::kElevation)(i, j) = NAN;
+    }
+  return map;
+}
+
+/// The runtime's map rollout (terrain queried at each predicted state, closed-loop gains) against
+/// the LibTorch model's forward pass with the same map and gains (RolloutEnvironment): the
+/// benchmark's LibTorch baseline does the runtime's work, and the two terrain couplings agree.
+TEST(RuntimeParity, TheMapAndTheClosedLoopGainsMatchLibTorch) {
+  const ModelFile file = LoadModelFile(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
+  const runtime::BeliefModel rt_model = runtime::BeliefModel::FromFile(file, "bline.bdm");
+  HybridBeliefModel torch_model = ImportModel(file);
+  const Scenario s = MakeScenario(rt_model.history_frames(), 5);
+  const terrain::GridMap map = HillyMap();
+  const runtime::TerrainView view(map);
+  const vehicle::FeedbackGains gains = vehicle::FeedbackGains::SpeedAndSteer(2.0, 0.3, 1.0);
+
+  RolloutEnvironment env;
+  const float* cells = &view.cells()->z;
+  std::vector<double> cell_values(cells, cells + static_cast<std::size_t>(view.size_x()) * view.size_y() * 4);
+  env.cells = torch::tensor(cell_values, torch::TensorOptions().dtype(torch::kFloat64)).view({-1, 4});
+  env.size_x = view.size_x();
+  env.size_y = view.size_y();
+  env.top_x = view.top_x();
+  env.top_y = view.top_y();
+  env.resolution = view.resolution();
+  env.gains = gains;
+  const ForwardResult logged = TorchRollout(torch_model, s, rt_model.history_frames());  // the scenario's normals
+  ForwardResult ref;
+  {
+    const auto f64 = torch::TensorOptions().dtype(torch::kFloat64);
+    const int H = rt_model.history_frames();
+    TrajectoryBatch b;
+    b.x0 = torch::tensor(std::vector<double>(s.x0.begin(), s.x0.end()), f64).unsqueeze(0).repeat({kSamples, 1});
+    b.history = H == 0 ? torch::zeros({kSamples, 0, kHistoryChannels}, f64)
+                       : torch::tensor(s.history, f64).view({1, H, kHistoryChannels}).repeat({kSamples, 1, 1});
+    b.controls = torch::tensor(s.controls, f64).view({kSamples, kHorizon, 3});
+    b.normal = torch::full({kSamples, kHorizon, 3}, NAN, f64);  // must not be read on a map
+    b.normal.select(2, 2).fill_(1.0);
+    b.normal.select(2, 0).fill_(0.0);
+    b.normal.select(2, 1).fill_(0.0);
+    b.targets = b.x0.unsqueeze(1).repeat({1, kHorizon + 1, 1});
+    torch::NoGradGuard guard;
+    ref = torch_model->forward(b, &env);
+  }
+  ASSERT_TRUE(torch::isfinite(ref.means).all().item<bool>());
+  ASSERT_TRUE(torch::isfinite(ref.covariances).all().item<bool>());
+
+  auto runtime_rollout = [&](auto scalar, const vehicle::FeedbackGains* g, runtime::Isa isa) {
+    using S = decltype(scalar);
+    std::vector<S> controls(s.controls.begin(), s.controls.end());
+    runtime::RolloutRequest<S> r;
+    r.x0 = s.x0;
+    r.history = s.history;
+    r.init_control = {s.controls[0], s.controls[1], s.controls[2]};
+    r.samples = kSamples;
+    r.horizon = kHorizon;
+    r.controls = controls;
+    r.terrain = &view;
+    r.gains = g;
+    runtime::RolloutResult<S> out;
+    runtime::RolloutEngine(rt_model, {1, isa}).Rollout(r, &out);
+    return out;
+  };
+  const runtime::RolloutResult<double> rd = runtime_rollout(0.0, &gains, runtime::Isa::kAuto);
+  EXPECT_GT(rd.unknown_terrain_queries, 0) << "some wheels crossed the unknown band";
+  std::string name;
+  EXPECT_LT(WorstDifference(rd, ref, &name), 1e-9) << "double runtime vs LibTorch float64 on the map, worst " << name;
+  for (runtime::Isa isa : {runtime::Isa::kSse2, runtime::Isa::kAvx2, runtime::Isa::kAvx512}) {
+    if (!runtime::IsaSupported(isa)) continue;
+    EXPECT_LT(WorstDifference(runtime_rollout(0.0f, &gains, isa), ref, &name, 1e-2), 1e-4)
+        << runtime::IsaName(isa) << ": float runtime vs LibTorch float64 on the map, worst " << name;
+  }
+  // The map and the gains change the computation: without them the results are far apart.
+  EXPECT_GT(WorstDifference(rd, logged, &name), 1e-3) << "the map changed nothing";
+  EXPECT_GT(WorstDifference(runtime_rollout(0.0, nullptr, runtime::Isa::kAuto), ref, &name), 1e-3) << "the gains changed nothing";
 }
 
 }  // namespace

@@ -95,6 +95,11 @@ ModelBenchResult BenchmarkModel(const BeliefModel& model, const ModelBenchOption
   req.controls = r.controls;
   req.gains = o.closed_loop ? &gains : nullptr;
   req.terrain = o.terrain ? &view : nullptr;
+  r.x0 = req.x0;
+  r.history = req.history;
+  r.closed_loop = o.closed_loop;
+  r.terrain = o.terrain;
+  if (o.closed_loop) r.gains = gains;
   r.peak_gflops = MeasurePeakGflops(engine.isa(), o.threads);
   r.ms_per_rollout = MedianMs(engine, req, o.repeats);
   req.terrain = nullptr;

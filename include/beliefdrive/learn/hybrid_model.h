@@ -22,6 +22,7 @@
 
 #include <array>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -31,6 +32,7 @@
 #include "beliefdrive/learn_data/belief_step.h"
 #include "beliefdrive/learn_data/model_config.h"
 #include "beliefdrive/learn_data/model_file.h"
+#include "beliefdrive/vehicle/jacobians.h"
 #include "beliefdrive/vehicle/model.h"
 #include "beliefdrive/vehicle/params.h"
 
@@ -110,6 +112,23 @@ class HybridBeliefModelImpl;
 std::vector<std::string> DelayFitConstantNames();
 
 
+/// What the runtime's map rollout adds to the training-time forward pass
+/// (runtime::RolloutRequest::terrain and ::gains), for a LibTorch rollout that does the same work:
+/// the terrain under the wheels is read from a map at each step's predicted state (per-wheel
+/// elevation and normals, bilinear, rotated into the yaw-aligned body frame, their normalised mean;
+/// unknown or off-map wheels flat at p_z, as runtime::TerrainAt) instead of the batch's logged
+/// normals, and the covariance propagates with A - B K E. Training never sets it; the benchmark's
+/// LibTorch baseline and the parity test of the terrain coupling do.
+struct RolloutEnvironment {
+  /// (z, nx, ny, nz) per cell, [size_x * size_y, 4], column-major (cell (i, j) at i + j * size_x)
+  /// as runtime::TerrainView, in the model's dtype. Undefined: the batch's normals.
+  torch::Tensor cells;
+  int64_t size_x = 0, size_y = 0;
+  double top_x = 0.0, top_y = 0.0;  ///< the map's +x, +y corner [m]
+  double resolution = 1.0;          ///< [m]
+  std::optional<vehicle::FeedbackGains> gains;  ///< none: open loop
+};
+
 /// The model. Parameters are named: "fit_<field>" (vehicle::Params fields, see
 /// TrainableFitConstants; the fixed ones are buffers), "noise_*" (c_sigma, c_kappa, constant q/Q'
 /// when architecture.uncertainty is none, meta P0), and the submodules "init", "mean", "unc"
@@ -127,6 +146,9 @@ class HybridBeliefModelImpl : public torch::nn::Module {
   /// delay.engine none the rpm columns of x0, history and targets are replaced by
   /// delay.rpm_reference (the batch's rpm values are ignored).
   ForwardResult forward(const TrajectoryBatch& batch);
+  /// The same with a map and closed-loop gains (RolloutEnvironment); null: forward(batch). With a
+  /// map the batch's normals are not read (the init network's t0 frame sees the map at x0).
+  ForwardResult forward(const TrajectoryBatch& batch, const RolloutEnvironment* environment);
 
   const ModelConfig& config() const { return config_; }
   /// Current fit constants (detached, as doubles).

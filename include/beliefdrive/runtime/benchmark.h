@@ -36,8 +36,14 @@ struct ModelBenchResult {
   StepFlops network_flops, jacobian_flops;  ///< the networks' and A/G's share of `flops`
   double gflops = 0.0;                ///< arithmetic flops x sample-steps/s
   double peak_gflops = 0.0;           ///< FMA peak, same ISA and threads, same run
-  /// Controls [samples][horizon][3] of the run (so another implementation can time the same work).
+  /// The run's inputs, so another implementation can time the same work: controls
+  /// [samples][horizon][3], x0, the init network's history (RolloutRequest::history) and the gains
+  /// (all zero when the run was open loop); the map is BenchmarkMap() when `terrain` is true.
   std::vector<float> controls;
+  vehicle::State<double> x0{};
+  std::vector<double> history;
+  bool closed_loop = false, terrain = false;
+  vehicle::FeedbackGains gains;
 };
 
 /// @throws std::invalid_argument for sizes < 1 or an ISA the CPU lacks.
