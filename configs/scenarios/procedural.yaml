@@ -11,6 +11,7 @@ procedural:
   waypoints: 5
   leg_m: [40.0, 80.0]
   max_turn_rad: 0.9
+  max_slope_rad: 0.45   # no leg across base terrain steeper than the lattice's impassable slope (seed 3333, docs/closed-loop.md)
 start: {x: 0.0, y: 0.0, yaw: 0.0}
 acceptance_m: 3.0
 # An intermediate waypoint missed by 3..10 m counts as passed once the vehicle moves away from it,

@@ -277,6 +277,62 @@ TEST(Scenario, ShippedScenariosLoadAndABadFieldIsNamed) {
             std::string::npos);
 }
 
+// Seed 3333 drew a last leg up a 0.62 rad hillside that stalled every controller (docs/closed-loop.md,
+// known failure 8). With max_slope_rad no leg crosses base terrain steeper than the limit, and a
+// course whose legs were all drivable (seed 404, at most 0.09 rad) is drawn as before.
+TEST(Scenario, AProceduralLegNeverCrossesTerrainSteeperThanItsLimit) {
+  Scenario base = LoadScenario(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/scenarios/procedural.yaml");
+  ASSERT_TRUE(base.procedural.has_value());
+  const double limit = base.procedural->max_slope_rad;
+  ASSERT_GT(limit, 0.0);
+  auto steepest = [](const Scenario& r) {  // the steepest leg's steepest point, as the check samples it
+    const sim::BaseElevation field(r.world);
+    double worst = 0.0;
+    Eigen::Vector2d from = r.start.head<2>();
+    for (const Eigen::Vector2d& w : r.waypoints) {
+      const int n = static_cast<int>(std::ceil((w - from).norm()));
+      for (int k = 0; k <= n; ++k) worst = std::max(worst, field.SlopeAt(from + (w - from) * (double(k) / n), 1.5));
+      from = w;
+    }
+    return worst;
+  };
+  for (uint64_t seed : {3333u, 404u}) {
+    Scenario with = base, without = base;
+    with.seed = without.seed = seed;
+    without.procedural->max_slope_rad = 0.0;
+    const Scenario rw = ResolveScenario(with), ro = ResolveScenario(without);
+    EXPECT_LE(steepest(rw), limit) << seed;
+    if (seed == 3333u) {
+      EXPECT_GT(steepest(ro), 0.6) << "the unchecked route climbs the hillside";
+      EXPECT_NE(rw.waypoints, ro.waypoints);
+    } else {
+      EXPECT_EQ(rw.waypoints, ro.waypoints) << "a drivable course is unchanged";
+    }
+  }
+  // The field is the world's step 1: the generated elevation differs from it by the small bumps
+  // only, away from the trail, ditches and ponds (none with object_density 0).
+  sim::WorldOptions o;
+  o.type = sim::WorldType::kSage;
+  o.seed = 8;
+  o.size_m = 60.0;
+  o.features.object_density = 0.0;
+  o.features.trail = {Eigen::Vector2d(-28.0, -27.0), Eigen::Vector2d(28.0, -27.0)};
+  const sim::World world = sim::GenerateWorld(o);
+  const sim::BaseElevation field(o);
+  double relief = 0.0, worst = 0.0;
+  for (double x = -20.0; x <= 20.0; x += 2.5)
+    for (double y = -20.0; y <= 20.0; y += 2.5) {
+      const auto index = world.map.IndexOf(Eigen::Vector2d(x, y));
+      ASSERT_TRUE(index.has_value());
+      const Eigen::Vector2d c = world.map.PositionOf(*index);
+      const double z = world.map.AtPosition(terrain::layers::kElevation, c.x(), c.y());
+      relief = std::max(relief, std::abs(field(c) - field(Eigen::Vector2d(0.0, 0.0))));
+      worst = std::max(worst, std::abs(z - field(c)));
+    }
+  EXPECT_GT(relief, 1.0) << "a sage world has metres of relief";
+  EXPECT_LT(worst, 0.1) << "the generated elevation is the field plus the small bumps";
+}
+
 TEST(Scenario, AProceduralCourseIsDrawnFromTheSeed) {
   const Scenario base = LoadScenario(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/scenarios/procedural.yaml");
   ASSERT_TRUE(base.procedural.has_value());

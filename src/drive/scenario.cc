@@ -1,6 +1,7 @@
 // Scenario files (configs/scenarios/*.yaml; docs/drive.md lists the fields).
 #include <cmath>
 #include <functional>
+#include <memory>
 #include <utility>
 #include <stdexcept>
 
@@ -106,6 +107,8 @@ bool Scenario::IsValid(std::string* error) const {
     if (!std::isfinite(c.leg_min_m) || !std::isfinite(c.leg_max_m) || c.leg_min_m <= 0.0 || c.leg_max_m < c.leg_min_m)
       return fail("procedural.leg_m: must be [min, max] with 0 < min <= max");
     if (!std::isfinite(c.max_turn_rad) || c.max_turn_rad < 0.0 || c.max_turn_rad > 3.15) return fail("procedural.max_turn_rad: must be in [0, pi]");
+    if (!std::isfinite(c.max_slope_rad) || c.max_slope_rad < 0.0 || c.max_slope_rad >= 1.57)
+      return fail("procedural.max_slope_rad: must be in [0, pi/2) (0: no check)");
     if (!world_dir.empty()) return fail("procedural: generates its world; world_dir must not be set");
   }
   for (std::size_t i = 0; i < prediction_times_s.size(); ++i)
@@ -212,6 +215,7 @@ Scenario ParseScenario(const io::YamlNode& root, const std::string& source) {
       c.leg_max_m = lh[1].Number();
     }
     m.Get("max_turn_rad", c.max_turn_rad);
+    m.Get("max_slope_rad", c.max_slope_rad);
     m.Finish();
     s.procedural = c;
   }
@@ -239,6 +243,7 @@ Scenario ResolveScenario(const Scenario& in) {
     // Legs from the start, each turning at most max_turn_rad, kept a margin inside the world so
     // that the perceived map around each waypoint is in the world.
     math::Rng rng(s.seed, kCourseRouteStream);
+    const math::Rng route_rng_start = rng;
     const double margin = std::min(20.0, 0.2 * s.world.size_m), half = 0.5 * s.world.size_m - margin;
     const auto inside = [&](const Eigen::Vector2d& v) { return std::abs(v.x()) <= half && std::abs(v.y()) <= half; };
     // Depth-first over the legs, kCandidates draws each, backtracking when a leg leaves no room for
@@ -247,6 +252,20 @@ Scenario ResolveScenario(const Scenario& in) {
     constexpr int kCandidates = 12;
     constexpr int kMaxDraws = 20000;
     int draws = 0;
+    // A leg is drivable if the world's base terrain along it is nowhere steeper than max_slope_rad
+    // (side-slope bands and hills stay whatever the corridor clears; seed 3333 drew a last leg up
+    // a hillside that stalled every controller, docs/closed-loop.md, known failure 8).
+    constexpr double kSlopeBaseM = 1.5;  // [m] central differences over 3 m: the vehicle's wheelbase
+    std::unique_ptr<sim::BaseElevation> base;
+    if (c.max_slope_rad > 0.0) base = std::make_unique<sim::BaseElevation>(s.world);
+    bool check_slope = base != nullptr;
+    const auto drivable = [&](const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+      if (!check_slope) return true;
+      const int n = std::max(1, static_cast<int>(std::ceil((b - a).norm())));
+      for (int k = 0; k <= n; ++k)
+        if (base->SlopeAt(a + (b - a) * (static_cast<double>(k) / n), kSlopeBaseM) > c.max_slope_rad) return false;
+      return true;
+    };
     std::vector<Eigen::Vector2d> route;
     const std::function<bool(const Eigen::Vector2d&, double)> extend = [&](const Eigen::Vector2d& from, double h0) {
       if (static_cast<int>(route.size()) == c.waypoints) return true;
@@ -254,14 +273,24 @@ Scenario ResolveScenario(const Scenario& in) {
         const double h = h0 + rng.Uniform(-c.max_turn_rad, c.max_turn_rad);
         const double leg = rng.Uniform(c.leg_min_m, c.leg_max_m);
         const Eigen::Vector2d v = from + leg * Eigen::Vector2d(std::cos(h), std::sin(h));
-        if (!inside(v)) continue;
+        if (!inside(v) || !drivable(from, v)) continue;
         route.push_back(v);
         if (extend(v, h)) return true;
         route.pop_back();
       }
       return false;
     };
-    if (!extend(s.start.head<2>(), s.start.z()))
+    bool found = extend(s.start.head<2>(), s.start.z());
+    if (!found && check_slope) {
+      // A world too steep for any such route (some ranch and sage worlds): the route as drawn
+      // without the slope check, the same for the seed as before the check existed.
+      check_slope = false;
+      rng = route_rng_start;
+      draws = 0;
+      route.clear();
+      found = extend(s.start.head<2>(), s.start.z());
+    }
+    if (!found)
       throw std::invalid_argument(fmt::format(
           "procedural: no route of {} legs of {}-{} m turning at most {} rad fits a {} m world (shorter legs, larger "
           "turns or a larger world)",

@@ -355,6 +355,98 @@ struct Pond {
   double radius;
 };
 
+}  // namespace
+
+// Step 1 of the generator as a function of the position: hills, plane tilt, side-slope bands,
+// dunes and the designed side slope and hills, with the streams and draws of the world.
+struct BaseElevation::Impl {
+  // Side-slope bands: a smooth step of height h across a (noise-warped) line; across the band
+  // of width 2w the gradient peaks at 1.5 h / (2 w) = the drawn band slope.
+  struct Band {
+    Vector2d c, nrm;
+    double h, w;
+    Noise1 warp;
+  };
+  static constexpr double kWindward = 0.72;  // dunes: the windward share of the wavelength
+  static constexpr double kCrestWarp = 12.0;  // [m] along-wind displacement of the crests
+
+  explicit Impl(const WorldOptions& o)
+      : p(ParamsFor(o.type)), f(o.features), hr(o.seed, o.type, Stream::kHills), hills(hr, p.hill_wavelength, p.hill_octaves),
+        dr(o.seed, o.type, Stream::kDunes), wind(dr.Uniform(0.0, 2.0 * kPi)), wd(std::cos(wind), std::sin(wind)),
+        dune_h(dr.Uniform(p.dune_height.lo, p.dune_height.hi)), dune_l(dr.Uniform(p.dune_wavelength.lo, p.dune_wavelength.hi)),
+        dune_phase(dr.Uniform()), crest_warp(dr, 90.0, 2), dune_amp(dr, 120.0, 2) {
+    Rng tr(o.seed, o.type, Stream::kTilt);
+    const double tilt = tr.Uniform(p.tilt.lo, p.tilt.hi), tilt_dir = tr.Uniform(0.0, 2.0 * kPi);
+    g = tilt * Vector2d(std::cos(tilt_dir), std::sin(tilt_dir));
+    const double half = MakeRaster(o).half;
+    Rng br(o.seed, o.type, Stream::kBands);
+    const int nb = CountFor(p.bands_per_100m, o.size_m / 100.0);
+    for (int k = 0; k < nb; ++k) {
+      const Vector2d c(br.Uniform(-half, half), br.Uniform(-half, half));
+      const double a = br.Uniform(0.0, 2.0 * kPi);
+      const double h = br.Uniform(p.band_height.lo, p.band_height.hi) * (br.Uniform() < 0.5 ? -1.0 : 1.0);
+      const double slope = br.Uniform(p.band_slope.lo, p.band_slope.hi);
+      bands.push_back({c, Vector2d(std::cos(a), std::sin(a)), h, 0.75 * std::abs(h) / slope, Noise1(br.Next())});
+    }
+  }
+
+  double DesignedHills(const Vector2d& q) const {  // [m] the sum of the explicit hills at q
+    double z = 0.0;
+    for (const Hill& h : f.hills) {
+      const double s2 = (q - h.position).squaredNorm() / (h.radius * h.radius);
+      if (s2 < 1.0) z += h.height * (1.0 - s2) * (1.0 - s2);
+    }
+    return z;
+  }
+
+  double At(const Vector2d& q) const {
+    double z = p.hill_amplitude * hills(q.x(), q.y()) + g.dot(q) + f.side_slope.dot(q) + DesignedHills(q);
+    for (const Band& b : bands) {
+      const double d0 = (q - b.c).dot(b.nrm);
+      if (std::abs(d0) > 1.5 * b.w) {  // the warp (|Noise1| <= 1, so <= 0.3 w) cannot reach the band
+        z += d0 > 0.0 ? b.h : 0.0;
+        continue;
+      }
+      const Vector2d along(-b.nrm.y(), b.nrm.x());
+      const double d = d0 + 0.3 * b.w * b.warp(along.dot(q - b.c) / 60.0);
+      z += b.h * SmoothStep((d + b.w) / (2.0 * b.w));
+    }
+    if (p.dunes) {
+      // Asymmetric ridges across the wind: windward rise over a fraction kWindward of the
+      // wavelength, lee (slip) face over the rest; both smoothsteps, so crests and troughs are round.
+      const double s = wd.dot(q) + kCrestWarp * crest_warp(q.x(), q.y());
+      const double ph = s / dune_l + dune_phase;
+      const double fr = ph - std::floor(ph);
+      const double shape = fr < kWindward ? SmoothStep(fr / kWindward) : SmoothStep((1.0 - fr) / (1.0 - kWindward));
+      z += dune_h * (0.7 + 0.3 * dune_amp(q.x(), q.y())) * shape;
+    }
+    return z;
+  }
+
+  const TypeParams p;
+  const WorldFeatures f;
+  Rng hr;
+  const Fbm hills;
+  Vector2d g;
+  std::vector<Band> bands;
+  Rng dr;
+  const double wind;
+  const Vector2d wd;
+  const double dune_h, dune_l, dune_phase;
+  const Fbm crest_warp, dune_amp;
+};
+
+BaseElevation::BaseElevation(const WorldOptions& o) : impl_(std::make_unique<Impl>(o)) {}
+BaseElevation::~BaseElevation() = default;
+double BaseElevation::operator()(const Eigen::Vector2d& q) const { return impl_->At(q); }
+double BaseElevation::SlopeAt(const Eigen::Vector2d& q, double h) const {
+  const double gx = (impl_->At(q + Vector2d(h, 0.0)) - impl_->At(q - Vector2d(h, 0.0))) / (2.0 * h);
+  const double gy = (impl_->At(q + Vector2d(0.0, h)) - impl_->At(q - Vector2d(0.0, h))) / (2.0 * h);
+  return std::atan(std::hypot(gx, gy));
+}
+
+namespace {
+
 // The generator's state while one world is built.
 class Generator {
  public:
@@ -391,67 +483,12 @@ class Generator {
  private:
   Rng R(Stream s) const { return Rng(o_.seed, o_.type, s); }
 
-  // 1. Hills, plane tilt, side-slope bands, dunes.
+  // 1. Hills, plane tilt, side-slope bands, dunes, the designed side slope and hills
+  // (BaseElevation, which a course generator can also evaluate at any point).
   void BaseElevation() {
-    Rng hr = R(Stream::kHills);
-    const Fbm hills(hr, p_.hill_wavelength, p_.hill_octaves);
-    Rng tr = R(Stream::kTilt);
-    const double tilt = tr.Uniform(p_.tilt.lo, p_.tilt.hi), tilt_dir = tr.Uniform(0.0, 2.0 * kPi);
-    const Vector2d g = tilt * Vector2d(std::cos(tilt_dir), std::sin(tilt_dir));
-
-    // Side-slope bands: a smooth step of height h across a (noise-warped) line; across the band
-    // of width 2w the gradient peaks at 1.5 h / (2 w) = the drawn band slope.
-    struct Band {
-      Vector2d c, nrm;
-      double h, w;
-      Noise1 warp;
-    };
-    std::vector<Band> bands;
-    Rng br = R(Stream::kBands);
-    const int nb = CountFor(p_.bands_per_100m, o_.size_m / 100.0);
-    for (int k = 0; k < nb; ++k) {
-      const Vector2d c(br.Uniform(-r_.half, r_.half), br.Uniform(-r_.half, r_.half));
-      const double a = br.Uniform(0.0, 2.0 * kPi);
-      const double h = br.Uniform(p_.band_height.lo, p_.band_height.hi) * (br.Uniform() < 0.5 ? -1.0 : 1.0);
-      const double slope = br.Uniform(p_.band_slope.lo, p_.band_slope.hi);
-      bands.push_back({c, Vector2d(std::cos(a), std::sin(a)), h, 0.75 * std::abs(h) / slope, Noise1(br.Next())});
-    }
-
-    // Dunes: asymmetric ridges across the wind: windward rise over a fraction kWindward of the
-    // wavelength, lee (slip) face over the rest; both smoothsteps, so crests and troughs are round.
-    constexpr double kWindward = 0.72;
-    Rng dr = R(Stream::kDunes);
-    const double wind = dr.Uniform(0.0, 2.0 * kPi);
-    const Vector2d wd(std::cos(wind), std::sin(wind));
-    const double dune_h = dr.Uniform(p_.dune_height.lo, p_.dune_height.hi);
-    const double dune_l = dr.Uniform(p_.dune_wavelength.lo, p_.dune_wavelength.hi);
-    const double dune_phase = dr.Uniform();
-    const Fbm crest_warp(dr, 90.0, 2), dune_amp(dr, 120.0, 2);
-    constexpr double kCrestWarp = 12.0;  // [m] along-wind displacement of the crests
-
+    const sim::BaseElevation field(o_);
     for (int j = 0; j < r_.n; ++j)
-      for (int i = 0; i < r_.n; ++i) {
-        const Vector2d q = r_.P(i, j);
-        double z = p_.hill_amplitude * hills(q.x(), q.y()) + g.dot(q) + f_.side_slope.dot(q) + DesignedHills(q);
-        for (const Band& b : bands) {
-          const double d0 = (q - b.c).dot(b.nrm);
-          if (std::abs(d0) > 1.5 * b.w) {  // the warp (|Noise1| <= 1, so <= 0.3 w) cannot reach the band
-            z += d0 > 0.0 ? b.h : 0.0;
-            continue;
-          }
-          const Vector2d along(-b.nrm.y(), b.nrm.x());
-          const double d = d0 + 0.3 * b.w * b.warp(along.dot(q - b.c) / 60.0);
-          z += b.h * SmoothStep((d + b.w) / (2.0 * b.w));
-        }
-        if (p_.dunes) {
-          const double s = wd.dot(q) + kCrestWarp * crest_warp(q.x(), q.y());
-          const double ph = s / dune_l + dune_phase;
-          const double f = ph - std::floor(ph);
-          const double shape = f < kWindward ? SmoothStep(f / kWindward) : SmoothStep((1.0 - f) / (1.0 - kWindward));
-          z += dune_h * (0.7 + 0.3 * dune_amp(q.x(), q.y())) * shape;
-        }
-        elev_(i, j) = z;
-      }
+      for (int i = 0; i < r_.n; ++i) elev_(i, j) = field(r_.P(i, j));
   }
 
   // 2. Trail: a smooth polyline across the map near its centre, 2 m vertices.
@@ -508,14 +545,6 @@ class Generator {
     for (std::size_t k = 0; k + 1 < trail_pts_.size(); ++k)
       d = std::min(d, SegmentDistance(a, b, trail_pts_[k], trail_pts_[k + 1]));
     return d;
-  }
-  double DesignedHills(const Vector2d& q) const {  // [m] the sum of the explicit hills at q
-    double z = 0.0;
-    for (const Hill& h : f_.hills) {
-      const double s2 = (q - h.position).squaredNorm() / (h.radius * h.radius);
-      if (s2 < 1.0) z += h.height * (1.0 - s2) * (1.0 - s2);
-    }
-    return z;
   }
   double DitchClearance(const Vector2d& q) const {  // distance to the nearest ditch bank [m] (exact)
     double d = kInf;

@@ -45,6 +45,9 @@ struct ProceduralCourse {
   int waypoints = 4;
   double leg_min_m = 40.0, leg_max_m = 80.0;  ///< waypoint spacing [m]
   double max_turn_rad = 1.6;                  ///< heading change between legs [rad]
+  /// Steepest base-terrain slope a leg may cross [rad] (sim::BaseElevation::SlopeAt over 3 m, the
+  /// wheelbase, sampled every metre along the straight leg); a steeper leg is redrawn. 0: no check.
+  double max_slope_rad = 0.0;
 };
 
 /// A scenario (configs/scenarios/*.yaml): the world, the start, the waypoints and the loop's

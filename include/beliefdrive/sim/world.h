@@ -6,6 +6,7 @@
 #include <array>
 #include <cstdint>
 #include <span>
+#include <memory>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -128,6 +129,26 @@ struct World {
   std::vector<Eigen::Vector2d> trail;  ///< trail centre-line polyline [m]
   /// Trail length [m] (sum of polyline segments).
   double TrailLength() const;
+};
+
+/// The world's base elevation at any point [m]: generation step 1 (hills, plane tilt, side-slope
+/// bands, dunes, and the designed side slope and hills), before the small bumps, trail smoothing,
+/// ditches and ponds, from the same streams as GenerateWorld (which evaluates it at every cell).
+/// What a course generator checks a route against without generating the world.
+class BaseElevation {
+ public:
+  /// `options` need not be valid beyond its type, seed, size and features.
+  explicit BaseElevation(const WorldOptions& options);
+  ~BaseElevation();
+  BaseElevation(const BaseElevation&) = delete;
+  BaseElevation& operator=(const BaseElevation&) = delete;
+  double operator()(const Eigen::Vector2d& q) const;
+  /// Slope angle [rad] at q: atan of the gradient's norm by central differences over +-h [m].
+  double SlopeAt(const Eigen::Vector2d& q, double h = 0.5) const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
 };
 
 /// Deterministic: the same options give bit-identical worlds on the same build. Every random
