@@ -3,6 +3,7 @@
 // hold, the mean and the covariance over 250 steps agree to 1e-9 (double) and 1e-4 (float),
 // relative to each quantity's magnitude over the rollout.
 #include <cmath>
+#include <span>
 #include <string>
 #include <vector>
 
@@ -74,8 +75,8 @@ Scenario MakeScenario(int history_frames, uint64_t seed) {
   return s;
 }
 
-/// The torch model's rollout of the scenario (float64): means [N, T+1, 16], covariances [N, T+1, 4, 4].
-ForwardResult TorchRollout(HybridBeliefModel& model, const Scenario& s, int history_frames) {
+/// The scenario as a float64 batch for the torch model (its normals as the logged terrain).
+TrajectoryBatch ScenarioBatch(const Scenario& s, int history_frames) {
   const auto f64 = torch::TensorOptions().dtype(torch::kFloat64);
   TrajectoryBatch b;
   b.x0 = torch::tensor(std::vector<double>(s.x0.begin(), s.x0.end()), f64).unsqueeze(0).repeat({kSamples, 1});
@@ -84,8 +85,27 @@ ForwardResult TorchRollout(HybridBeliefModel& model, const Scenario& s, int hist
   b.controls = torch::tensor(s.controls, f64).view({kSamples, kHorizon, 3});
   b.normal = torch::tensor(s.normals, f64).view({kSamples, kHorizon, 3});
   b.targets = b.x0.unsqueeze(1).repeat({1, kHorizon + 1, 1});
+  return b;
+}
+
+/// The torch model's rollout of the scenario (float64): means [N, T+1, 16], covariances [N, T+1, 4, 4].
+ForwardResult TorchRollout(HybridBeliefModel& model, const Scenario& s, int history_frames,
+                           const RolloutEnvironment* environment = nullptr) {
   torch::NoGradGuard guard;
-  return model->forward(b);
+  return model->forward(ScenarioBatch(s, history_frames), environment);
+}
+
+/// The scenario as a runtime request over `controls` (the scenario's, in S; the caller keeps them).
+template <class S>
+runtime::RolloutRequest<S> ScenarioRequest(const Scenario& s, std::span<const S> controls) {
+  runtime::RolloutRequest<S> r;
+  r.x0 = s.x0;
+  r.history = s.history;
+  r.init_control = {s.controls[0], s.controls[1], s.controls[2]};
+  r.samples = kSamples;
+  r.horizon = kHorizon;
+  r.controls = controls;
+  return r;
 }
 
 template <class S>
@@ -93,13 +113,7 @@ runtime::RolloutResult<S> RuntimeRollout(const runtime::BeliefModel& model, cons
                                          std::vector<S>* normals, runtime::Isa isa = runtime::Isa::kAuto) {
   controls->assign(s.controls.begin(), s.controls.end());
   normals->assign(s.normals.begin(), s.normals.end());
-  runtime::RolloutRequest<S> r;
-  r.x0 = s.x0;
-  r.history = s.history;
-  r.init_control = {s.controls[0], s.controls[1], s.controls[2]};
-  r.samples = kSamples;
-  r.horizon = kHorizon;
-  r.controls = *controls;
+  runtime::RolloutRequest<S> r = ScenarioRequest<S>(s, *controls);
   r.normals = *normals;
   runtime::RolloutResult<S> out;
   runtime::RolloutEngine(model, {1, isa}).Rollout(r, &out);
@@ -291,36 +305,20 @@ TEST(RuntimeParity, TheMapAndTheClosedLoopGainsMatchLibTorch) {
   env.resolution = view.resolution();
   env.gains = gains;
   const ForwardResult logged = TorchRollout(torch_model, s, rt_model.history_frames());  // the scenario's normals
-  ForwardResult ref;
-  {
-    const auto f64 = torch::TensorOptions().dtype(torch::kFloat64);
-    const int H = rt_model.history_frames();
-    TrajectoryBatch b;
-    b.x0 = torch::tensor(std::vector<double>(s.x0.begin(), s.x0.end()), f64).unsqueeze(0).repeat({kSamples, 1});
-    b.history = H == 0 ? torch::zeros({kSamples, 0, kHistoryChannels}, f64)
-                       : torch::tensor(s.history, f64).view({1, H, kHistoryChannels}).repeat({kSamples, 1, 1});
-    b.controls = torch::tensor(s.controls, f64).view({kSamples, kHorizon, 3});
-    b.normal = torch::full({kSamples, kHorizon, 3}, NAN, f64);  // must not be read on a map
-    b.normal.select(2, 2).fill_(1.0);
-    b.normal.select(2, 0).fill_(0.0);
-    b.normal.select(2, 1).fill_(0.0);
-    b.targets = b.x0.unsqueeze(1).repeat({1, kHorizon + 1, 1});
-    torch::NoGradGuard guard;
-    ref = torch_model->forward(b, &env);
+  Scenario unread = s;  // on a map the batch's normals must not be read: a 37 degree slope they are not
+  for (std::size_t k = 0; k < unread.normals.size(); k += 3) {
+    unread.normals[k] = 0.6;
+    unread.normals[k + 1] = 0.0;
+    unread.normals[k + 2] = 0.8;
   }
+  const ForwardResult ref = TorchRollout(torch_model, unread, rt_model.history_frames(), &env);
   ASSERT_TRUE(torch::isfinite(ref.means).all().item<bool>());
   ASSERT_TRUE(torch::isfinite(ref.covariances).all().item<bool>());
 
   auto runtime_rollout = [&](auto scalar, const vehicle::FeedbackGains* g, runtime::Isa isa) {
     using S = decltype(scalar);
-    std::vector<S> controls(s.controls.begin(), s.controls.end());
-    runtime::RolloutRequest<S> r;
-    r.x0 = s.x0;
-    r.history = s.history;
-    r.init_control = {s.controls[0], s.controls[1], s.controls[2]};
-    r.samples = kSamples;
-    r.horizon = kHorizon;
-    r.controls = controls;
+    const std::vector<S> controls(s.controls.begin(), s.controls.end());
+    runtime::RolloutRequest<S> r = ScenarioRequest<S>(s, controls);
     r.terrain = &view;
     r.gains = g;
     runtime::RolloutResult<S> out;
