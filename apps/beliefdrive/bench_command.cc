@@ -1,6 +1,5 @@
 // `beliefdrive bench model`: the runtime's rollout throughput against the FMA peak and against the
 // same rollout as batched LibTorch tensor ops, measured in the same run (docs/runtime.md).
-#include <algorithm>
 #include <cstdio>
 #include <memory>
 #include <stdexcept>
@@ -43,20 +42,13 @@ void RunBenchModel(BenchModelOptions& o) {
     work.samples = r.samples;
     work.horizon = r.horizon;
     work.controls = r.controls;
-    std::copy(r.x0.begin(), r.x0.end(), work.x0.begin());
+    work.x0 = r.x0;
     work.history = r.history;
-    if (r.terrain) {
-      const runtime::TerrainView view(runtime::BenchmarkMap());
-      const float* cells = &view.cells()->z;
-      work.terrain_cells.assign(cells, cells + static_cast<std::size_t>(view.size_x()) * view.size_y() * 4);
-      work.terrain_size_x = view.size_x();
-      work.terrain_size_y = view.size_y();
-      work.terrain_top_x = view.top_x();
-      work.terrain_top_y = view.top_y();
-      work.terrain_resolution = view.resolution();
-    }
-    work.closed_loop = r.closed_loop;
-    work.gains = r.gains.K;
+    if (r.terrain)
+      work.terrain = learn::TerrainCells{{&r.terrain->cells()->z, static_cast<std::size_t>(r.terrain->size_x()) * r.terrain->size_y() * 4},
+                                         r.terrain->size_x(), r.terrain->size_y(), r.terrain->top_x(), r.terrain->top_y(),
+                                         r.terrain->resolution()};
+    work.gains = r.gains;
     const double s = learn::TimeTorchRollout(model.file(), work, r.threads, o.libtorch_repeats);
     torch_rate = static_cast<double>(r.samples) * r.horizon / s;
   }

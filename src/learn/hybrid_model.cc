@@ -519,6 +519,25 @@ HybridBeliefModel ImportModel(const ModelFile& file) {
   return model;
 }
 
+RolloutEnvironment RolloutEnvironment::On(const TerrainCells& terrain, torch::Dtype dtype,
+                                          std::optional<vehicle::FeedbackGains> gains) {
+  if (terrain.size_x < 1 || terrain.size_y < 1 ||
+      terrain.cells.size() != static_cast<std::size_t>(terrain.size_x * terrain.size_y) * 4)
+    throw std::invalid_argument(fmt::format("RolloutEnvironment: {} cell values for a {} x {} map (4 per cell)",
+                                            terrain.cells.size(), terrain.size_x, terrain.size_y));
+  RolloutEnvironment env;
+  env.cells = torch::from_blob(const_cast<float*>(terrain.cells.data()), {terrain.size_x * terrain.size_y, 4},
+                               torch::TensorOptions().dtype(torch::kFloat32))
+                  .to(dtype, /*non_blocking=*/false, /*copy=*/true);
+  env.size_x = terrain.size_x;
+  env.size_y = terrain.size_y;
+  env.top_x = terrain.top_x;
+  env.top_y = terrain.top_y;
+  env.resolution = terrain.resolution;
+  env.gains = gains;
+  return env;
+}
+
 ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) { return forward(batch, nullptr); }
 
 ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const RolloutEnvironment* environment) {
@@ -731,6 +750,9 @@ double TimeTorchRollout(const ModelFile& file, const TorchRolloutWork& work, int
   const int64_t H = file.config.HasInitNetwork() ? std::llround(file.config.init.tau / file.config.dt) : 0;
   if (work.history.size() != static_cast<std::size_t>(H) * kHistoryChannels)
     throw std::invalid_argument(fmt::format("TimeTorchRollout: history must be [{}][{}]", H, kHistoryChannels));
+  RolloutEnvironment env;
+  if (work.terrain) env = RolloutEnvironment::On(*work.terrain, torch::kFloat32);
+  env.gains = work.gains;
   const int previous_threads = torch::get_num_threads();
   torch::set_num_threads(threads);
   const auto f32 = torch::TensorOptions().dtype(torch::kFloat32);
@@ -738,28 +760,13 @@ double TimeTorchRollout(const ModelFile& file, const TorchRolloutWork& work, int
   TrajectoryBatch b;
   b.x0 = torch::tensor(std::vector<double>(work.x0.begin(), work.x0.end()), f64).to(torch::kFloat32).unsqueeze(0).repeat({samples, 1});
   b.history = H == 0 ? torch::zeros({samples, 0, kHistoryChannels}, f32)
-                     : torch::tensor(work.history, f64).to(torch::kFloat32).view({1, H, kHistoryChannels}).repeat({samples, 1, 1});
+                     : torch::from_blob(const_cast<double*>(work.history.data()), {1, H, kHistoryChannels}, f64)
+                           .to(torch::kFloat32)
+                           .repeat({samples, 1, 1});
   b.controls = torch::from_blob(const_cast<float*>(work.controls.data()), {samples, horizon, kControlSize}, f32).clone();
   b.normal = torch::zeros({samples, horizon, 3}, f32);  // flat ground, normal up (read only without a map)
   b.normal.select(2, 2).fill_(1.0);
   b.targets = b.x0.unsqueeze(1).repeat({1, horizon + 1, 1});
-  RolloutEnvironment env;
-  if (!work.terrain_cells.empty()) {
-    if (work.terrain_cells.size() != static_cast<std::size_t>(work.terrain_size_x) * work.terrain_size_y * 4)
-      throw std::invalid_argument("TimeTorchRollout: terrain_cells must be [size_x * size_y][4]");
-    env.cells = torch::from_blob(const_cast<float*>(work.terrain_cells.data()),
-                                 {static_cast<int64_t>(work.terrain_size_x) * work.terrain_size_y, 4}, f32).clone();
-    env.size_x = work.terrain_size_x;
-    env.size_y = work.terrain_size_y;
-    env.top_x = work.terrain_top_x;
-    env.top_y = work.terrain_top_y;
-    env.resolution = work.terrain_resolution;
-  }
-  if (work.closed_loop) {
-    vehicle::FeedbackGains g;
-    g.K = work.gains;
-    env.gains = g;
-  }
   std::vector<double> seconds;
   {
     torch::NoGradGuard no_grad;

@@ -294,16 +294,9 @@ TEST(RuntimeParity, TheMapAndTheClosedLoopGainsMatchLibTorch) {
   const runtime::TerrainView view(map);
   const vehicle::FeedbackGains gains = vehicle::FeedbackGains::SpeedAndSteer(2.0, 0.3, 1.0);
 
-  RolloutEnvironment env;
-  const float* cells = &view.cells()->z;
-  std::vector<double> cell_values(cells, cells + static_cast<std::size_t>(view.size_x()) * view.size_y() * 4);
-  env.cells = torch::tensor(cell_values, torch::TensorOptions().dtype(torch::kFloat64)).view({-1, 4});
-  env.size_x = view.size_x();
-  env.size_y = view.size_y();
-  env.top_x = view.top_x();
-  env.top_y = view.top_y();
-  env.resolution = view.resolution();
-  env.gains = gains;
+  const std::span<const float> cells(&view.cells()->z, static_cast<std::size_t>(view.size_x()) * view.size_y() * 4);
+  const RolloutEnvironment env = RolloutEnvironment::On(
+      {cells, view.size_x(), view.size_y(), view.top_x(), view.top_y(), view.resolution()}, torch::kFloat64, gains);
   const ForwardResult logged = TorchRollout(torch_model, s, rt_model.history_frames());  // the scenario's normals
   Scenario unread = s;  // on a map the batch's normals must not be read: a 37 degree slope they are not
   for (std::size_t k = 0; k < unread.normals.size(); k += 3) {

@@ -74,8 +74,7 @@ ModelBenchResult BenchmarkModel(const BeliefModel& model, const ModelBenchOption
   r.isa = std::string(IsaName(engine.isa()));
   const std::vector<double> controls = RandomWalkControls(o.samples, o.horizon, o.seed);
   r.controls.assign(controls.begin(), controls.end());
-  const terrain::GridMap map = BenchmarkMap();
-  const TerrainView view(map);
+  const auto view = std::make_shared<const TerrainView>(BenchmarkMap());
   const vehicle::FeedbackGains gains = vehicle::FeedbackGains::SpeedAndSteer(1.0, 0.3, 1.0);
   RolloutRequest<float> req;
   req.x0[vehicle::kVx] = 5.0;
@@ -94,11 +93,10 @@ ModelBenchResult BenchmarkModel(const BeliefModel& model, const ModelBenchOption
   req.horizon = o.horizon;
   req.controls = r.controls;
   req.gains = o.closed_loop ? &gains : nullptr;
-  req.terrain = o.terrain ? &view : nullptr;
+  req.terrain = o.terrain ? view.get() : nullptr;
   r.x0 = req.x0;
   r.history = req.history;
-  r.closed_loop = o.closed_loop;
-  r.terrain = o.terrain;
+  if (o.terrain) r.terrain = view;
   if (o.closed_loop) r.gains = gains;
   r.peak_gflops = MeasurePeakGflops(engine.isa(), o.threads);
   r.ms_per_rollout = MedianMs(engine, req, o.repeats);

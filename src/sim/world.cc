@@ -371,7 +371,7 @@ struct BaseElevation::Impl {
   static constexpr double kCrestWarp = 12.0;  // [m] along-wind displacement of the crests
 
   explicit Impl(const WorldOptions& o)
-      : p(ParamsFor(o.type)), f(o.features), hr(o.seed, o.type, Stream::kHills), hills(hr, p.hill_wavelength, p.hill_octaves),
+      : p(ParamsFor(o.type)), side_slope(o.features.side_slope), designed_hills(o.features.hills), hr(o.seed, o.type, Stream::kHills), hills(hr, p.hill_wavelength, p.hill_octaves),
         dr(o.seed, o.type, Stream::kDunes), wind(dr.Uniform(0.0, 2.0 * kPi)), wd(std::cos(wind), std::sin(wind)),
         dune_h(dr.Uniform(p.dune_height.lo, p.dune_height.hi)), dune_l(dr.Uniform(p.dune_wavelength.lo, p.dune_wavelength.hi)),
         dune_phase(dr.Uniform()), crest_warp(dr, 90.0, 2), dune_amp(dr, 120.0, 2) {
@@ -392,7 +392,7 @@ struct BaseElevation::Impl {
 
   double DesignedHills(const Vector2d& q) const {  // [m] the sum of the explicit hills at q
     double z = 0.0;
-    for (const Hill& h : f.hills) {
+    for (const Hill& h : designed_hills) {
       const double s2 = (q - h.position).squaredNorm() / (h.radius * h.radius);
       if (s2 < 1.0) z += h.height * (1.0 - s2) * (1.0 - s2);
     }
@@ -400,7 +400,7 @@ struct BaseElevation::Impl {
   }
 
   double At(const Vector2d& q) const {
-    double z = p.hill_amplitude * hills(q.x(), q.y()) + g.dot(q) + f.side_slope.dot(q) + DesignedHills(q);
+    double z = p.hill_amplitude * hills(q.x(), q.y()) + g.dot(q) + side_slope.dot(q) + DesignedHills(q);
     for (const Band& b : bands) {
       const double d0 = (q - b.c).dot(b.nrm);
       if (std::abs(d0) > 1.5 * b.w) {  // the warp (|Noise1| <= 1, so <= 0.3 w) cannot reach the band
@@ -424,7 +424,8 @@ struct BaseElevation::Impl {
   }
 
   const TypeParams p;
-  const WorldFeatures f;
+  const Vector2d side_slope;         // the designed features of step 1
+  const std::vector<Hill> designed_hills;
   Rng hr;
   const Fbm hills;
   Vector2d g;

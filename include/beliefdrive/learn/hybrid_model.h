@@ -127,6 +127,11 @@ struct RolloutEnvironment {
   double top_x = 0.0, top_y = 0.0;  ///< the map's +x, +y corner [m]
   double resolution = 1.0;          ///< [m]
   std::optional<vehicle::FeedbackGains> gains;  ///< none: open loop
+
+  /// The map of `terrain` (copied into a tensor of `dtype`) and `gains`.
+  /// @throws std::invalid_argument if the cell count does not match the sizes.
+  static RolloutEnvironment On(const TerrainCells& terrain, torch::Dtype dtype,
+                               std::optional<vehicle::FeedbackGains> gains = std::nullopt);
 };
 
 /// The model. Parameters are named: "fit_<field>" (vehicle::Params fields, see

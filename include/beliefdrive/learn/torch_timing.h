@@ -2,28 +2,36 @@
 // CLI's bench command compiles without them (defined in src/learn/hybrid_model.cc).
 #pragma once
 
-#include <array>
-#include <vector>
+#include <cstdint>
+#include <optional>
+#include <span>
+
 
 #include "beliefdrive/learn_data/model_file.h"
+#include "beliefdrive/vehicle/jacobians.h"
+#include "beliefdrive/vehicle/state.h"
 
 namespace beliefdrive::learn {
 
+/// A terrain map as runtime::TerrainView stores it, without the runtime's headers: (z, nx, ny, nz)
+/// per cell, column-major (cell (i, j) at i + j * size_x).
+struct TerrainCells {
+  std::span<const float> cells;  ///< [size_x * size_y * 4]
+  int64_t size_x = 0, size_y = 0;
+  double top_x = 0.0, top_y = 0.0;  ///< the map's +x, +y corner [m]
+  double resolution = 1.0;          ///< [m]
+};
+
 /// The work of one benchmark rollout, as `beliefdrive bench model` gives the runtime
 /// (runtime::BenchmarkModel): N samples from one x0 and history, controls [N][T][3], optionally on a
-/// map and with closed-loop gains.
+/// map and with closed-loop gains. The spans must outlive the call.
 struct TorchRolloutWork {
   int samples = 0, horizon = 0;
-  std::vector<float> controls;        ///< [samples][horizon][3]
-  std::array<double, 16> x0{};        ///< vehicle::StateIndex layout
-  std::vector<double> history;        ///< [H][22] (learn's history channels), H = the model's history frames
-  /// (z, nx, ny, nz) per cell, column-major (i + j * size_x) as runtime::TerrainView; empty: flat
-  /// ground at the body height, normal up.
-  std::vector<float> terrain_cells;
-  int terrain_size_x = 0, terrain_size_y = 0;
-  double terrain_top_x = 0.0, terrain_top_y = 0.0, terrain_resolution = 1.0;  ///< the +x,+y corner [m], cell [m]
-  bool closed_loop = false;
-  std::array<std::array<double, 4>, 2> gains{};  ///< vehicle::FeedbackGains::K when closed_loop
+  std::span<const float> controls;   ///< [samples][horizon][3]
+  vehicle::State<double> x0{};
+  std::span<const double> history;   ///< [H][22] (learn's history channels), H = the model's history frames
+  std::optional<TerrainCells> terrain;  ///< none: flat ground at the body height, normal up
+  std::optional<vehicle::FeedbackGains> gains;  ///< none: open loop
 };
 
 /// Median wall time [s] of one rollout of `file`'s model doing `work` as batched LibTorch tensor ops

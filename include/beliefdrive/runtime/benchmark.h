@@ -4,6 +4,8 @@
 #pragma once
 
 #include <cstdint>
+#include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -37,13 +39,13 @@ struct ModelBenchResult {
   double gflops = 0.0;                ///< arithmetic flops x sample-steps/s
   double peak_gflops = 0.0;           ///< FMA peak, same ISA and threads, same run
   /// The run's inputs, so another implementation can time the same work: controls
-  /// [samples][horizon][3], x0, the init network's history (RolloutRequest::history) and the gains
-  /// (all zero when the run was open loop); the map is BenchmarkMap() when `terrain` is true.
+  /// [samples][horizon][3], x0, the init network's history (RolloutRequest::history), the map
+  /// (null: flat ground) and the gains (none: open loop).
   std::vector<float> controls;
   vehicle::State<double> x0{};
   std::vector<double> history;
-  bool closed_loop = false, terrain = false;
-  vehicle::FeedbackGains gains;
+  std::shared_ptr<const TerrainView> terrain;
+  std::optional<vehicle::FeedbackGains> gains;
 };
 
 /// @throws std::invalid_argument for sizes < 1 or an ISA the CPU lacks.
