@@ -46,6 +46,9 @@ void RegisterEvalCommand(CLI::App& app) {
   c->add_flag("--held-out", cal->held_out,
               "--data are held-out logs (worlds not trained in): calibrate on every episode, no split");
   c->add_option("--target", cal->target, "coverage_95 to reach, in (0, 1)")->capture_default_str();
+  c->add_flag("--roll-noise", cal->roll_noise,
+              "First widen Q on side slopes until sloped trajectories are covered like level ones "
+              "(docs/learning.md, \"Side-slope noise\")");
   c->add_option("--horizon", cal->horizon_s, "Prediction horizon T [s]")->capture_default_str()->check(CLI::PositiveNumber);
   c->add_option("--stride", cal->stride_s, "Start-to-start distance of trajectories [s]")->capture_default_str()->check(CLI::PositiveNumber);
   c->add_option("--val-fraction", cal->val_fraction, "Validation share of the episodes (as in train)")->capture_default_str();

@@ -499,7 +499,14 @@ ModelFile HybridBeliefModelImpl::Export() {
     a.values.assign(t.data_ptr<double>(), t.data_ptr<double>() + t.numel());
     f.arrays.push_back(std::move(a));
   }
+  if (roll_gain_ > 0.0) f.arrays.push_back({kRollGainArray, {1}, {roll_gain_}});
   return f;
+}
+
+void HybridBeliefModelImpl::set_roll_gain(double gain) {
+  if (!(std::isfinite(gain) && gain >= 0.0))
+    throw std::invalid_argument(fmt::format("roll_gain must be finite and >= 0 (got {})", gain));
+  roll_gain_ = gain;
 }
 
 HybridBeliefModel ImportModel(const ModelFile& file) {
@@ -513,6 +520,10 @@ HybridBeliefModel ImportModel(const ModelFile& file) {
     if (a->shape != item.value().sizes().vec())
       throw std::invalid_argument("model file array " + item.key() + " has the wrong shape");
     item.value().copy_(torch::tensor(a->values, torch::kFloat64).view(a->shape));
+    ++used;
+  }
+  if (file.Find(kRollGainArray) != nullptr) {
+    model->set_roll_gain(RollGain(file));
     ++used;
   }
   if (used != file.arrays.size()) throw std::invalid_argument("model file has arrays this config does not use");
@@ -662,6 +673,7 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
     for (int64_t m = 0; m < M; ++m) noise.const_q[m] = const_q_[m];
   if (const_qprime_.defined())
     for (int i = 0; i < kPacked4; ++i) noise.const_qprime[i] = const_qprime_[i];
+  noise.roll_gain = roll_gain_;
   std::vector<Tensor> means{bt.x0};
   std::vector<Tensor> covs;
   auto stack_p = [&](const belief::SquareMat<Tensor, 4>& p) {

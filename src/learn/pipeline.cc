@@ -292,6 +292,66 @@ CoverageCalibration CalibrateCoverage(HybridBeliefModel& model, const Trajectory
   return out;
 }
 
+RollNoiseCalibration CalibrateRollNoise(HybridBeliefModel& model, const TrajectoryBatch& batch, double sloped_eta_y,
+                                        double tolerance, int64_t min_sloped) {
+  if (!(sloped_eta_y > 0.0 && sloped_eta_y < 1.0)) throw std::invalid_argument("CalibrateRollNoise: sloped_eta_y must be in (0, 1)");
+  if (!(tolerance > 0.0)) throw std::invalid_argument("CalibrateRollNoise: tolerance must be > 0");
+  RollNoiseCalibration out;
+  const double start = model->roll_gain();
+  out.gain = start;
+  // Group by the largest |eta_y| a trajectory's steps see.
+  const Tensor peak = std::get<0>(batch.normal.select(2, 1).abs().max(1)).to(torch::kCPU, torch::kFloat64).contiguous();
+  std::vector<bool> sloped(static_cast<std::size_t>(batch.batch()));
+  for (int64_t b = 0; b < batch.batch(); ++b) {
+    sloped[static_cast<std::size_t>(b)] = peak[b].item<double>() > sloped_eta_y;
+    ++(sloped[static_cast<std::size_t>(b)] ? out.sloped : out.level);
+  }
+  // Every trajectory has the same steps, so a group's coverage is the mean of its trajectories'.
+  auto coverage_at = [&](double gain) {
+    model->set_roll_gain(gain);
+    ++out.evaluations;
+    const EvalResult r = Evaluate(model, batch, {});
+    double sum[2] = {0.0, 0.0};
+    for (std::size_t i = 0; i < r.trajectories.size(); ++i) sum[sloped[i] ? 1 : 0] += r.trajectories[i].inside_95;
+    return std::pair<double, double>{out.sloped > 0 ? sum[1] / static_cast<double>(out.sloped) : 0.0,
+                                     out.level > 0 ? sum[0] / static_cast<double>(out.level) : 0.0};
+  };
+  if (out.sloped < min_sloped || out.level == 0) return out;
+  std::tie(out.sloped_before, out.level_before) = coverage_at(start);
+  out.sloped_after = out.sloped_before;
+  out.level_after = out.level_before;
+  const auto gap = [](const std::pair<double, double>& c) { return c.first - c.second; };  // sloped - level
+  if (out.sloped_before >= out.level_before - tolerance) {
+    model->set_roll_gain(start);
+    return out;
+  }
+  // Bracket: the gap rises with the gain (P grows where eta_y is large).
+  double low = start, high = std::max(1.0, 2.0 * start);
+  std::pair<double, double> at_high = coverage_at(high);
+  while (gap(at_high) < 0.0) {
+    low = high;
+    high *= 2.0;
+    if (high > 1e7) {
+      model->set_roll_gain(start);
+      return out;
+    }
+    at_high = coverage_at(high);
+  }
+  double best = high;
+  std::pair<double, double> best_cov = at_high;
+  while (std::abs(gap(best_cov)) >= tolerance && high / std::max(low, 1e-3) > 1.02) {
+    const double mid = low > 0.0 ? std::sqrt(low * high) : 0.5 * high;
+    const std::pair<double, double> c = coverage_at(mid);
+    if (std::abs(gap(c)) < std::abs(gap(best_cov))) best = mid, best_cov = c;
+    (gap(c) < 0.0 ? low : high) = mid;
+  }
+  model->set_roll_gain(best);
+  out.gain = best;
+  std::tie(out.sloped_after, out.level_after) = best_cov;
+  out.applied = true;
+  return out;
+}
+
 TrajectoryBatch SubsetBatch(const TrajectoryBatch& batch, std::vector<TrajectoryOrigin>* origins, int64_t max_count,
                             uint64_t seed, bool evenly_spaced) {
   const int64_t n = batch.batch();

@@ -373,6 +373,43 @@ TEST(CalibrateCoverage, FindsTheNoiseLevelThatGivesTheTargetCoverage) {
   EXPECT_THROW(CalibrateCoverage(model, b, 1.0), std::invalid_argument);
 }
 
+TEST(CalibrateRollNoise, FindsTheSideSlopeGainOfTheData) {
+  // Half the trajectories on ground that rolls (eta_y = 0.4), half level; targets drawn from a
+  // model whose Q is 1 + 200 eta_y^4 = 6.1 times larger on the slope. A model without the gain
+  // covers the sloped errors worse; the calibrated gain must land near 200 and equalise the groups,
+  // and the level group, where the inflation is exactly 1, must not move at all.
+  ModelConfig c = LoadPreset("constant_velocity");
+  c.init.p0 = P0Mode::kFixed;
+  c.init.p0_fixed = 1e-9;
+  TrajectoryBatch b = CvBatch(64, 40, 11);
+  b.normal.slice(0, 0, 32).select(2, 1).fill_(0.4);
+  b.normal.slice(0, 0, 32).select(2, 2).fill_(std::sqrt(1.0 - 0.16));
+  HybridBeliefModel truth(c, vehicle::DefaultParams());
+  truth->set_roll_gain(200.0);
+  torch::manual_seed(5);
+  DrawTargetsWithScaledNoise(truth, 0.0, &b);
+  HybridBeliefModel model(c, vehicle::DefaultParams());
+  const RollNoiseCalibration r = CalibrateRollNoise(model, b, 0.2955, 0.005, 20);
+  EXPECT_EQ(r.sloped, 32);
+  EXPECT_EQ(r.level, 32);
+  ASSERT_TRUE(r.applied);
+  EXPECT_LT(r.sloped_before, r.level_before - 0.1);
+  EXPECT_NEAR(r.sloped_after, r.level_after, 0.01);
+  EXPECT_GT(r.gain, 100.0);
+  EXPECT_LT(r.gain, 400.0);
+  EXPECT_DOUBLE_EQ(r.level_after, r.level_before);
+  EXPECT_DOUBLE_EQ(model->roll_gain(), r.gain);
+  // The gain travels through the model file and back.
+  EXPECT_DOUBLE_EQ(ImportModel(model->Export())->roll_gain(), r.gain);
+  EXPECT_THROW(model->set_roll_gain(-1.0), std::invalid_argument);
+  // Too few sloped trajectories: nothing to compare, nothing changed.
+  HybridBeliefModel flat(c, vehicle::DefaultParams());
+  const RollNoiseCalibration none = CalibrateRollNoise(flat, b.Slice(32, 64), 0.2955, 0.005, 20);
+  EXPECT_FALSE(none.applied);
+  EXPECT_EQ(none.sloped, 0);
+  EXPECT_EQ(flat->roll_gain(), 0.0);
+}
+
 std::string ReadFile(const fs::path& p) {
   std::ifstream f(p);
   std::stringstream ss;

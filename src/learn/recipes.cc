@@ -224,6 +224,19 @@ CalibrateRecipeResult RunCalibrateRecipe(const CalibrateRecipeOptions& o) {
   val = SubsetBatch(val, nullptr, o.max_trajectories, seed, true);
   CalibrateRecipeResult r;
   r.trajectories = val.batch();
+  std::string roll_provenance;
+  if (o.roll_noise) {
+    r.roll = CalibrateRollNoise(model, val);
+    const RollNoiseCalibration& g = r.roll;
+    Emit(o.log, fmt::format("{}: side slopes (|eta_y| > sin 0.3): {} sloped and {} level trajectories; coverage_95 "
+                           "{:.3f} / {:.3f} -> {:.3f} / {:.3f}; roll_gain {:.4g}{} ({} evaluations)",
+                           config.name, g.sloped, g.level, g.sloped_before, g.level_before, g.sloped_after,
+                           g.level_after, g.gain, g.applied ? "" : " (unchanged)", g.evaluations));
+    roll_provenance = fmt::format("roll_noise_gain: {}\nroll_noise_sloped_trajectories: {}\n"
+                                  "roll_noise_coverage_95_before: [{}, {}]  # sloped, level\n"
+                                  "roll_noise_coverage_95_after: [{}, {}]\n",
+                                  g.gain, g.sloped, g.sloped_before, g.level_before, g.sloped_after, g.level_after);
+  }
   r.calibration = CalibrateCoverage(model, val, o.target);
   Emit(o.log, fmt::format("{}: {} {} trajectories from {} logs; process noise scaled by exp({:.3f}); "
                          "coverage_95 {:.3f} -> {:.3f} ({} evaluations)",
@@ -234,7 +247,7 @@ CalibrateRecipeResult RunCalibrateRecipe(const CalibrateRecipeOptions& o) {
   const std::string set = o.held_out ? fmt::format("held-out logs ({} episodes, {} trajectories)", val_set.logs.size(),
                                                    r.trajectories)
                                      : fmt::format("validation split ({} episodes)", val_set.logs.size());
-  calibrated.provenance = file.provenance + CoverageProvenance(r.calibration, o.target, set);
+  calibrated.provenance = file.provenance + roll_provenance + CoverageProvenance(r.calibration, o.target, set);
   const fs::path out(o.out);
   if (out.has_parent_path()) fs::create_directories(out.parent_path());
   SaveModelFile(calibrated, o.out);

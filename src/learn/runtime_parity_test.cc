@@ -332,5 +332,41 @@ TEST(RuntimeParity, TheMapAndTheClosedLoopGainsMatchLibTorch) {
   EXPECT_GT(WorstDifference(runtime_rollout(0.0, nullptr, runtime::Isa::kAuto), ref, &name), 1e-3) << "the gains changed nothing";
 }
 
+// The side-slope inflation of Q (noise_roll_gain, learn_data/belief_step.h) is one computation in
+// both: with the gain the runtime matches LibTorch, and the gain changes P and only P, by
+// g eta_y^4 Q dt in the first step (so linearly in g), where the scenario's ground rolls (eta_y up
+// to 0.08: a gain of 1e5 makes Q up to 5 times larger).
+TEST(RuntimeParity, TheSideSlopeNoiseMatchesLibTorch) {
+  const ModelFile plain = LoadModelFile(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
+  auto with_gain = [&](double g) {
+    ModelFile f = plain;
+    f.arrays.push_back({kRollGainArray, {1}, {g}});
+    return f;
+  };
+  ExpectParity(with_gain(1e5), "bline with roll gain 1e5", 7);
+
+  const runtime::BeliefModel rt_plain = runtime::BeliefModel::FromFile(plain, "bline.bdm");
+  const runtime::BeliefModel rt_gain = runtime::BeliefModel::FromFile(with_gain(1e5), "bline (gain 1e5)");
+  const Scenario s = MakeScenario(rt_plain.history_frames(), 7);
+  std::vector<double> c0, n0, c1, n1;
+  const runtime::RolloutResult<double> a = RuntimeRollout<double>(rt_plain, s, &c0, &n0);
+  const runtime::RolloutResult<double> b = RuntimeRollout<double>(rt_gain, s, &c1, &n1);
+  double mean_diff = 0.0, widest = 0.0;
+  for (int t = 0; t <= kHorizon; ++t)
+    for (int n = 0; n < kSamples; ++n) {
+      for (int k = 0; k < kStateSize; ++k) mean_diff = std::max(mean_diff, std::abs(a.Mean(t, k, n) - b.Mean(t, k, n)));
+      widest = std::max(widest, b.Cov(t, 1, 1, n) / a.Cov(t, 1, 1, n));
+    }
+  EXPECT_EQ(mean_diff, 0.0) << "the gain moved the mean";
+  EXPECT_GT(widest, 1.2) << "the gain did not widen the lateral variance";
+
+  HybridBeliefModel m1 = ImportModel(with_gain(2e4)), m2 = ImportModel(with_gain(4e4)), m0 = ImportModel(plain);
+  const Tensor p0 = TorchRollout(m0, s, rt_plain.history_frames()).covariances.select(1, 1);
+  const Tensor d1 = TorchRollout(m1, s, rt_plain.history_frames()).covariances.select(1, 1) - p0;
+  const Tensor d2 = TorchRollout(m2, s, rt_plain.history_frames()).covariances.select(1, 1) - p0;
+  EXPECT_GT(d1.diagonal(0, 1, 2).sum(-1).min().item<double>(), 0.0) << "no sample's P grew";
+  EXPECT_LT((d2 - 2.0 * d1).abs().max().item<double>(), 1e-12 + 1e-9 * d2.abs().max().item<double>());
+}
+
 }  // namespace
 }  // namespace beliefdrive::learn

@@ -131,7 +131,19 @@ ModelFile ParseModelFile(const std::string& text, const std::string& source) {
   }
   std::string extra;
   if (rest >> extra) throw io::InputError(source, "arrays", "unexpected data after the last array");
+  if (const NamedArray* g = f.Find(kRollGainArray)) {
+    if (g->shape != std::vector<int64_t>{1})
+      throw io::InputError(source, std::string("array ") + kRollGainArray, "shape must be [1]");
+    if (!(g->values[0] >= 0.0))
+      throw io::InputError(source, std::string("array ") + kRollGainArray,
+                           fmt::format("the side-slope noise gain must be >= 0 (got {})", g->values[0]));
+  }
   return f;
+}
+
+double RollGain(const ModelFile& file) {
+  const NamedArray* g = file.Find(kRollGainArray);
+  return g == nullptr ? 0.0 : g->values.at(0);
 }
 
 void SaveModelFile(const ModelFile& file, const std::string& path) {

@@ -10,6 +10,7 @@
 #include <string>
 
 #include "beliefdrive/io/error.h"
+#include "beliefdrive/io/temp_dir.h"
 
 namespace beliefdrive::learn {
 namespace {
@@ -57,6 +58,34 @@ TEST(ModelFileData, RejectsEveryTruncationAndAFlippedByteNamingTheFile) {
   flipped[text.size() / 2] ^= 0x01;
   EXPECT_THROW(ParseModelFile(flipped, "flip.bdm"), io::InputError);
   EXPECT_THROW(LoadModelFile("/nonexistent/model.bdm"), io::InputError);
+}
+
+TEST(ModelFileData, TheSideSlopeGainIsOptionalAndMustBeANonNegativeScalar) {
+  EXPECT_EQ(RollGain(ParseModelFile(SerializeModelFile(HandMade()), "hand.bdm")), 0.0);  // absent: off
+  ModelFile f = HandMade();
+  f.arrays.push_back({kRollGainArray, {1}, {42.5}});
+  EXPECT_EQ(RollGain(ParseModelFile(SerializeModelFile(f), "hand.bdm")), 42.5);
+  auto message = [](const ModelFile& bad) {
+    try {
+      ParseModelFile(SerializeModelFile(bad), "gain.bdm");
+    } catch (const io::InputError& e) {
+      return std::string(e.what());
+    }
+    return std::string("accepted");
+  };
+  f.arrays.back().values = {-0.5};
+  const std::string negative = message(f);
+  EXPECT_NE(negative.find("gain.bdm"), std::string::npos) << negative;
+  EXPECT_NE(negative.find(kRollGainArray), std::string::npos) << negative;
+  EXPECT_NE(negative.find(">= 0"), std::string::npos) << negative;
+  f.arrays.back() = {kRollGainArray, {2}, {1.0, 2.0}};
+  EXPECT_NE(message(f).find("shape must be [1]"), std::string::npos) << message(f);
+  // What the trainer would write, it must be able to read: SaveModelFile refuses the negative gain.
+  f.arrays.back() = {kRollGainArray, {1}, {-1.0}};
+  const io::TempDir tmp("model_file_test");
+  const fs::path path = tmp.path() / "gain.bdm";
+  EXPECT_THROW(SaveModelFile(f, path.string()), std::runtime_error);
+  EXPECT_FALSE(fs::exists(path));
 }
 
 TEST(ModelFileData, ShippedModelsLoadWithProvenance) {

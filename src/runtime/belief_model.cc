@@ -301,6 +301,7 @@ BeliefModel BeliefModel::FromFile(const ModelFile& file, const std::string& sour
       for (int k = 0; k < learn::kPacked4; ++k) nz.const_qprime[k] = v[k];
     }
   }
+  if (r.Find(learn::kRollGainArray) != nullptr) nz.roll_gain = r.Get(learn::kRollGainArray, {1}).values[0];
   const int p0_size = c.init.p0_diagonal ? 4 : learn::kPacked4;
   if (c.init.p0 == learn::P0Mode::kMeta) r.Get("noise_meta_p0", {p0_size});
 
@@ -683,15 +684,7 @@ void CountStep(const BeliefModel& model, bool with_gains, StepFlops* total, Step
   using namespace vehicle;
   using C = math::Counted;
   const Params<C> p = ParamsAs(model.params(), C(0.0));
-  learn::NoiseConstants<C> noise;
-  const auto& nd = model.noise();
-  for (int m = 0; m < learn::kMaxPi; ++m) {
-    noise.c_sigma[m] = C(nd.c_sigma[m]);
-    noise.const_q[m] = C(nd.const_q[m]);
-  }
-  for (int r = 0; r < 4; ++r)
-    for (int c = 0; c < 4; ++c) noise.c_kappa[r][c] = C(nd.c_kappa[r][c]);
-  for (int i = 0; i < learn::kPacked4; ++i) noise.const_qprime[i] = C(nd.const_qprime[i]);
+  const learn::NoiseConstants<C> noise = learn::NoiseConstantsAs<C>(model.noise(), [](double v) { return C(v); });
   const FeedbackGains gains = FeedbackGains::SpeedAndSteer(1.0, 0.5, 1.0);
   CountedNets nets{&model.nets<double>(), with_gains ? &gains : nullptr, &p, model.spec().options, {}, {}, {}, {}, {}, {}, {}};
   nets.hm.assign(learn::kMaxPi, C(0.0));

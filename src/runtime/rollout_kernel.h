@@ -199,15 +199,8 @@ struct ArchKernel {
       std::size_t k = 0;
       ForEachParam(p, [&](std::string_view, T& v) { v = T(static_cast<S>(job.param_values[k++])); });
     }
-    learn::NoiseConstants<T> noise;
-    const learn::NoiseConstants<double>& nd = model.noise();
-    for (int m = 0; m < learn::kMaxPi; ++m) {
-      noise.c_sigma[m] = T(static_cast<S>(nd.c_sigma[m]));
-      noise.const_q[m] = T(static_cast<S>(nd.const_q[m]));
-    }
-    for (int r = 0; r < 4; ++r)
-      for (int c = 0; c < 4; ++c) noise.c_kappa[r][c] = T(static_cast<S>(nd.c_kappa[r][c]));
-    for (int i = 0; i < learn::kPacked4; ++i) noise.const_qprime[i] = T(static_cast<S>(nd.const_qprime[i]));
+    const learn::NoiseConstants<T> noise =
+        learn::NoiseConstantsAs<T>(model.noise(), [](double v) { return T(static_cast<S>(v)); });
 
     BlockNets<T, S> policy{&nets, req.gains, &p, hm, cm, hu, cu, net_scratch, spec.options};
     const BeliefModel::InitialBelief& init = *job.init;

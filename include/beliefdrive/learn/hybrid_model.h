@@ -167,6 +167,12 @@ class HybridBeliefModelImpl : public torch::nn::Module {
   /// The trained model as an export file (model_file.h): config, fit constants, every other
   /// parameter as a float64 array.
   ModelFile Export();
+  /// The side-slope inflation of Q (learn_data/belief_step.h, NoiseConstants::roll_gain): 0
+  /// unless set post hoc (CalibrateRollNoise); not a trained parameter. Exported as
+  /// kRollGainArray when not 0.
+  double roll_gain() const { return roll_gain_; }
+  /// @throws std::invalid_argument unless gain is finite and >= 0.
+  void set_roll_gain(double gain);
   /// The pi list in use (config.EffectivePi()).
   const std::vector<vehicle::PiVariable>& pi() const { return pi_; }
   /// The fit constants as 0-d tensors (the module's "fit_" parameters and buffers).
@@ -197,6 +203,7 @@ class HybridBeliefModelImpl : public torch::nn::Module {
   torch::Tensor log_kappa_scale_;   ///< [10] log c_kappa (packed upper triangle)
   torch::Tensor const_q_, const_qprime_;  ///< constant q [M] / Q' [10] when there is no uncertainty net
   torch::Tensor meta_p0_;           ///< [4] or [10] for init.p0 = meta
+  double roll_gain_ = 0.0;
 };
 TORCH_MODULE(HybridBeliefModel);
 

@@ -85,6 +85,28 @@ struct CoverageCalibration {
 CoverageCalibration CalibrateCoverage(HybridBeliefModel& model, const TrajectoryBatch& batch, double target = 0.95,
                                       double tolerance = 0.002);
 
+/// What CalibrateRollNoise did.
+struct RollNoiseCalibration {
+  double gain = 0.0;                    ///< the model's roll_gain after (Q x (1 + gain eta_y^4))
+  int64_t sloped = 0, level = 0;        ///< trajectories whose largest |eta_y| is above / at most the threshold
+  double sloped_before = 0.0, level_before = 0.0;  ///< coverage_95 of each group before
+  double sloped_after = 0.0, level_after = 0.0;    ///< and after
+  int evaluations = 0;                  ///< forward passes over the batch
+  bool applied = false;                 ///< false: the gain was left as it was
+};
+
+/// Post-hoc side-slope inflation of Q (our decision; docs/learning.md, "Side-slope noise"): the
+/// trajectories of `batch` whose largest lateral normal component |eta_y| exceeds
+/// `sloped_eta_y` (0.2955 = sin 0.3 rad of ground roll) are compared with the others, and the
+/// model's roll_gain is chosen so that their coverage_95 equals the level trajectories' (to
+/// `tolerance`), by doubling from 1 and bisection on a log scale (up to 1e7). The sloped group's coverage rises
+/// with the gain; the level group moves little, since eta_y is small there. Run CalibrateCoverage
+/// afterwards to set the level of both. Leaves the gain alone when the batch has fewer than
+/// `min_sloped` sloped trajectories, the sloped ones are already covered as well as the level ones,
+/// or no gain up to 1e7 reaches them (then `applied` is false and the result says why).
+RollNoiseCalibration CalibrateRollNoise(HybridBeliefModel& model, const TrajectoryBatch& batch, double sloped_eta_y = 0.2955,
+                                        double tolerance = 0.005, int64_t min_sloped = 20);
+
 // ---------------------------------------------------------------------------------------------
 // Evaluation
 

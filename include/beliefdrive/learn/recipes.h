@@ -89,6 +89,8 @@ struct CalibrateRecipeOptions {
   /// (docs/learning.md, "Coverage calibration").
   bool held_out = false;
   double target = 0.95;             ///< coverage_95 to reach
+  /// First set the side-slope inflation of Q (CalibrateRollNoise), then the common level.
+  bool roll_noise = false;
   double horizon_s = 5.0, stride_s = 0.5, val_fraction = 0.2;
   int64_t seed = -1;                ///< episode split; < 0: the model's training seed (train's split)
   int64_t max_trajectories = kCoverageCalibrationTrajectories;  ///< evenly spaced validation trajectories (0: all)
@@ -97,6 +99,7 @@ struct CalibrateRecipeOptions {
 };
 
 struct CalibrateRecipeResult {
+  RollNoiseCalibration roll;  ///< when roll_noise
   CoverageCalibration calibration;
   int64_t trajectories = 0;
 };

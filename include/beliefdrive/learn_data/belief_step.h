@@ -147,7 +147,29 @@ struct NoiseConstants {
   belief::SquareMat<T, 4> c_kappa;         ///< symmetric
   std::array<T, kMaxPi> const_q;           ///< constant q (no uncertainty network), M used
   std::array<T, kPacked4> const_qprime;    ///< constant Q' (no uncertainty network)
+  /// Side-slope inflation of Q, set post hoc by CalibrateRollNoise (learn/pipeline.h): Q is
+  /// multiplied by 1 + roll_gain * eta_y^4, eta_y the lateral component of the step's terrain
+  /// normal in the yaw-aligned frame (sin of the ground's roll). The fourth power leaves gentle
+  /// slopes nearly alone (x 81 from eta_y = 0.1 to 0.3). 0 (off) unless the model file holds
+  /// `noise_roll_gain`; a trained model learns too little spread on side slopes from the few
+  /// windows that have them (docs/learning.md, "Side-slope noise").
+  double roll_gain = 0.0;
 };
+
+/// The constants with every entry converted by `as` (double -> the kernel's scalar).
+template <class T, class F>
+NoiseConstants<T> NoiseConstantsAs(const NoiseConstants<double>& d, F as) {
+  NoiseConstants<T> n;
+  for (int m = 0; m < kMaxPi; ++m) {
+    n.c_sigma[m] = as(d.c_sigma[m]);
+    n.const_q[m] = as(d.const_q[m]);
+  }
+  for (int r = 0; r < 4; ++r)
+    for (int c = 0; c < 4; ++c) n.c_kappa[r][c] = as(d.c_kappa[r][c]);
+  for (int i = 0; i < kPacked4; ++i) n.const_qprime[i] = as(d.const_qprime[i]);
+  n.roll_gain = d.roll_gain;
+  return n;
+}
 
 // ---- P0, Q, constant velocity -----------------------------------------------------------------
 
@@ -376,7 +398,13 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
   for (int m = 0; m < M; ++m) q[m] = have_unc ? unc_raw[m] : noise.const_q[m] + zero;
   if (spec.use_Qprime)
     for (int i = 0; i < kPacked4; ++i) qprime[i] = have_unc ? unc_raw[M + i] : noise.const_qprime[i] + zero;
-  const belief::SquareMat<T, 4> Q = ProcessNoise(spec, G, q, qprime, noise, like);
+  belief::SquareMat<T, 4> Q = ProcessNoise(spec, G, q, qprime, noise, like);
+  if (noise.roll_gain > 0.0) {
+    const T lateral2 = terrain.normal[1] * terrain.normal[1];
+    const T inflation = math::constant(like, 1.0) + math::constant(like, noise.roll_gain) * lateral2 * lateral2;
+    for (auto& row : Q)
+      for (T& v : row) v = v * inflation;
+  }
   *P = belief::Propagate(*P, A, Q, spec.dt);
   *x = next;
   return out;

@@ -42,6 +42,13 @@ struct ModelFile {
   const NamedArray* Find(const std::string& name) const;
 };
 
+/// The optional array that holds NoiseConstants::roll_gain (belief_step.h): shape [1], >= 0
+/// (ParseModelFile checks both). Written only when the gain is not 0, so files without it load as
+/// before.
+inline constexpr const char* kRollGainArray = "noise_roll_gain";
+/// Its value, 0 when the file has none.
+double RollGain(const ModelFile& file);
+
 /// FNV-1a 64-bit hash.
 uint64_t Fnv1a64(const std::string& bytes);
 
