@@ -283,7 +283,7 @@ struct CorruptedDynamics {
   void Rollout(const State& x, std::span<const float> u, int N, int T, Trajectory* out) {
     inner->Rollout(x, u, N, T, out);
     if (corrupt)
-      for (int n = 0; n < N; ++n) out->mean[(static_cast<std::size_t>(T / 2) * 16 + vehicle::kVy) * N + n] = NAN;
+      for (int n = 0; n < N; ++n) out->MeanAt(T / 2, n)[vehicle::kVy * out->kRow] = NAN;
   }
 };
 
@@ -340,17 +340,13 @@ TEST(Safety, NaNInTheModelOutputOrAnUnknownMapGivesAFiniteSafeStop) {
 runtime::RolloutResult<float> OneStep(const vehicle::State<double>& x0, const vehicle::State<double>& x1,
                                       const std::array<double, 12>& wheel_forces = {}) {
   runtime::RolloutResult<float> r;
-  r.samples = 1;
-  r.horizon = 1;
-  r.mean.resize(32);
-  r.cov.assign(20, 0.0f);
-  r.forces.assign(4, 0.0f);
-  r.wheel_forces.assign(12, 0.0f);
+  r.Resize(1, 1, true);
+  constexpr std::size_t row = runtime::RolloutResult<float>::kRow;
   for (int k = 0; k < 16; ++k) {
-    r.mean[k] = static_cast<float>(x0[k]);
-    r.mean[16 + k] = static_cast<float>(x1[k]);
+    r.MeanAt(0, 0)[k * row] = static_cast<float>(x0[k]);
+    r.MeanAt(1, 0)[k * row] = static_cast<float>(x1[k]);
   }
-  for (int k = 0; k < 12; ++k) r.wheel_forces[k] = static_cast<float>(wheel_forces[k]);
+  for (int k = 0; k < 12; ++k) r.WheelForceAt(0, 0)[k * row] = static_cast<float>(wheel_forces[k]);
   return r;
 }
 
@@ -485,7 +481,7 @@ TEST(CostTerms, RiskMeasureLimitsThroughTheCost) {
   runtime::RolloutResult<float> r = OneStep(x, x);
   // Spread in position and yaw so that the sigma points see different risk.
   const float P[10] = {0.3f, 0.05f, 0.0f, 0.0f, 0.3f, 0.0f, 0.0f, 0.02f, 0.0f, 0.5f};
-  for (int k = 0; k < 10; ++k) r.cov[10 + k] = P[k];
+  for (int k = 0; k < 10; ++k) r.CovAt(1, 0)[k * r.kRow] = P[k];
   auto explain = [&](belief::RiskMeasure m, double alpha) {
     RzrCostOptions o = OnlyTerms();
     o.risk = {m, alpha};
@@ -518,7 +514,7 @@ TEST(CostTerms, MeanOnlyCostingIgnoresTheSpreadButNotItsNaN) {
   x[vehicle::kVx] = 4.0;
   runtime::RolloutResult<float> spread = OneStep(x, x), none = OneStep(x, x);
   const float P[10] = {0.3f, 0.05f, 0.0f, 0.0f, 0.3f, 0.0f, 0.0f, 0.02f, 0.0f, 0.5f};
-  for (int k = 0; k < 10; ++k) spread.cov[10 + k] = P[k];
+  for (int k = 0; k < 10; ++k) spread.CovAt(1, 0)[k * spread.kRow] = P[k];
   RzrCostOptions o = OnlyTerms();
   RzrCost unscented(p, 0.02, o);
   o.unscented = false;
@@ -530,7 +526,7 @@ TEST(CostTerms, MeanOnlyCostingIgnoresTheSpreadButNotItsNaN) {
   EXPECT_NEAR(a.risk, unscented.ExplainStep(none, 0, 1).risk, 1e-5 * (1.0 + a.risk));
   EXPECT_GT(unscented.ExplainStep(spread, 0, 1).risk, a.risk + 1.0) << "the spread reaches the risk (CVaR at 1)";
   for (double c : a.sigma_costs) EXPECT_EQ(c, a.sigma_costs[0]);
-  spread.cov[10] = kNaN;
+  spread.CovAt(1, 0)[0] = kNaN;
   EXPECT_TRUE(std::isnan(mean_only.ExplainStep(spread, 0, 1).risk));
 }
 
@@ -601,13 +597,10 @@ TEST(CostToGoTerminal, ANextWaypointMakesThePlanDriveThroughTheGoal) {
   cost.SetGoal({20.0, 0.0});
   // Two samples over 10 steps: `stop` ends on the goal, `through` passes it at step 5 and goes on.
   runtime::RolloutResult<float> r;
-  r.samples = 2;
-  r.horizon = 10;
-  r.mean.assign(11 * 16 * 2, 0.0f);
-  r.cov.assign(11 * 10 * 2, 0.0f);
+  r.Resize(2, 10, false);
   for (int t = 0; t <= 10; ++t) {
-    r.mean[(t * 16 + vehicle::kPx) * 2 + 0] = static_cast<float>(10.0 + t);
-    r.mean[(t * 16 + vehicle::kPx) * 2 + 1] = static_cast<float>(10.0 + 2.0 * t);
+    r.MeanAt(t, 0)[vehicle::kPx * r.kRow] = static_cast<float>(10.0 + t);
+    r.MeanAt(t, 1)[vehicle::kPx * r.kRow] = static_cast<float>(10.0 + 2.0 * t);
   }
   const double w = o.cost_to_go_weight;  // lattice values are within a node (1 m) of the distance
   EXPECT_LT(cost.TerminalCost(r, 0), w * 1.0) << "without a next waypoint, stopping on the goal is (nearly) free";

@@ -466,7 +466,7 @@ void RzrCost::Evaluate(const BeliefRzrState&, const runtime::RolloutResult<float
                        std::span<float> costs) {
   const int N = traj.samples, T = traj.horizon;
   if (costs.size() != static_cast<std::size_t>(N) || controls.size() != static_cast<std::size_t>(N) * T * 3 ||
-      traj.wheel_forces.size() != static_cast<std::size_t>(T) * 12 * N)
+      !traj.HasWheelForces())
     throw std::invalid_argument("RzrCost::Evaluate: sizes disagree with the trajectory (a rollout with wheel forces)");
   impl_->arena.execute([&] {
     tbb::parallel_for(tbb::blocked_range<int>(0, (N + kChunk - 1) / kChunk), [&](const tbb::blocked_range<int>& range) {
@@ -508,8 +508,7 @@ void RzrCost::FinishFused(std::span<float> costs) {
 }
 
 RzrStepTerms RzrCost::ExplainStep(const runtime::RolloutResult<float>& traj, int n, int t) const {
-  if (n < 0 || n >= traj.samples || t < 1 || t > traj.horizon ||
-      traj.wheel_forces.size() != static_cast<std::size_t>(traj.horizon) * 12 * traj.samples)
+  if (n < 0 || n >= traj.samples || t < 1 || t > traj.horizon || !traj.HasWheelForces())
     throw std::invalid_argument("RzrCost::ExplainStep: sample or step out of range, or no wheel forces");
   const detail::Kernel kernel{impl_->data};
   const detail::Kernel::StepResult<float> s = kernel.Step<float, true>(traj, n, 1, t);

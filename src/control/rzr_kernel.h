@@ -354,11 +354,7 @@ struct Kernel {
     std::size_t stride;
   };
   static StepRows RowsOf(const runtime::RolloutResult<float>& r, int n0, int t) {
-    const std::size_t N = static_cast<std::size_t>(r.samples);
-    return {r.mean.data() + static_cast<std::size_t>(t) * 16 * N + n0,
-            r.mean.data() + static_cast<std::size_t>(t - 1) * 16 * N + n0,
-            r.cov.data() + static_cast<std::size_t>(t) * 10 * N + n0,
-            r.wheel_forces.data() + static_cast<std::size_t>(t - 1) * 12 * N + n0, N};
+    return {r.MeanAt(t, n0), r.MeanAt(t - 1, n0), r.CovAt(t, n0), r.WheelForceAt(t - 1, n0), r.kRow};
   }
 
   /// kKeepPoints: also keep every point's terms (ExplainStep); the kernel needs only their sums.
@@ -369,12 +365,12 @@ struct Kernel {
   template <class T, bool kKeepPoints>
   StepResult<T> Step(const StepRows& rows, int valid) const {
     using namespace vehicle;
-    const std::size_t N = rows.stride;
+    const std::size_t row = rows.stride;  // floats between component rows
     const float* m = rows.mean;
     const float* cv = rows.cov;
     const float* wf = rows.wheel;
     State<T> x;
-    for (int k = 0; k < kStateSize; ++k) x[k] = Load<T>(m + k * N, valid);
+    for (int k = 0; k < kStateSize; ++k) x[k] = Load<T>(m + k * row, valid);
     const T zero = math::constant(x[0], 0.0);
     const RzrCostOptions& o = d.options;
     StepResult<T> s;
@@ -384,20 +380,20 @@ struct Kernel {
     T nan_guard = zero;
     for (int kind = 0; kind < 3; ++kind)
       for (int w = 0; w < kWheelCount; ++w) {
-        const T v = Load<T>(wf + (kind * 4 + w) * N, valid);
+        const T v = Load<T>(wf + (kind * 4 + w) * row, valid);
         largest[kind] = math::max(largest[kind], math::abs(v));
         nan_guard = nan_guard + (v - v);
       }
     s.force = d.terms.force_up(largest[0]) + d.terms.force_front(largest[1]) + d.terms.force_side(largest[2]) + nan_guard;
     // Accel (mean) over the step that led to t.
-    const T vx_prev = Load<T>(rows.mean_prev + kVx * N, valid);
+    const T vx_prev = Load<T>(rows.mean_prev + kVx * row, valid);
     const T a = (x[kVx] - vx_prev) * math::constant(x[0], 1.0 / d.dt);
     s.accel = d.terms.accelerate(math::max(a, zero)) + d.terms.decelerate(math::max(-a, zero)) + (a - a);
     // Sigma points over x~ in the paper's order (p_x, p_y, yaw, v_x: the identity order here).
     const belief::Vec<T, 4> mean4 = {x[kPx], x[kPy], x[kYaw], x[kVx]};
     belief::SquareMat<T, 4> P;
     for (int i = 0; i < 4; ++i)
-      for (int j = i; j < 4; ++j) P[i][j] = P[j][i] = Load<T>(cv + belief::PackedIndex<4>(i, j) * N, valid);
+      for (int j = i; j < 4; ++j) P[i][j] = P[j][i] = Load<T>(cv + belief::PackedIndex<4>(i, j) * row, valid);
     const belief::SigmaPointResult<T, 4> pts = belief::ComputeSigmaPoints<T, 4>(mean4, P, o.sigma_points);
     const Shared<T> shared = Share(x);
     // Mean-only costing (unscented: false) evaluates point 0 and gives it to every point.
@@ -449,8 +445,8 @@ struct Kernel {
 
 /// Consecutive steps of one block in a layout with constant strides: the state t_begin - 1 (and
 /// its P) at `mean` (`cov`), the wheel forces of the step t_begin - 1 -> t_begin at `wheel`, each
-/// next step `*_step` floats on, rows `row` floats apart. The written rollout ([t][component][N])
-/// and the sink's staging ([slot][component][W]) both are.
+/// next step `*_step` floats on, rows `row` floats apart. The written rollout (a tile of
+/// runtime::RolloutResult) and the sink's staging ([slot][component][W]) both are.
 struct StepSpan {
   const float *mean, *cov, *wheel;
   std::size_t mean_step, cov_step, wheel_step, row;
@@ -482,9 +478,8 @@ template <class Arch>
 inline constexpr int kMaxBlockSamples = 256;
 
 /// Kernel over blocks of one register of samples (a partial block repeats its last sample), at
-/// most kMaxBlockSamples samples. Time is the outer loop: at each step the blocks read adjacent
-/// 64-byte pieces of each [t][component][N] row, so the hardware prefetcher streams the rows
-/// (block-outer order jumped 16 N floats per step and missed on every load).
+/// most kMaxBlockSamples samples, each block over the whole horizon in one sequential pass over
+/// its tile of the result.
 template <class Arch>
 void BlockCosts(const CostMapData& d, const runtime::RolloutResult<float>& traj, int n_begin, int n_end, float* costs) {
   using B = xsimd::batch<float, Arch>;
@@ -499,29 +494,16 @@ void BlockCosts(const CostMapData& d, const runtime::RolloutResult<float>& traj,
     sum[b] = B(0.0f);
     crashed[b] = M(false);
   }
-  const std::size_t N = static_cast<std::size_t>(traj.samples);
-  for (int t = 1; t <= traj.horizon; ++t)
-    for (int b = 0; b < blocks; ++b) {
-      const int n0 = n_begin + b * W;
-      if (t < traj.horizon) {
-        // The rollout wrote its rows with non-temporal stores, so none is in cache, and the 38
-        // rows a step reads are more streams than the hardware prefetcher follows: fetch this
-        // block's piece of each row of step t + 1 (one 64-byte line per row for W = 16) while
-        // step t is costed. (Measured within the noise; prefetching only the eight state rows
-        // the terms read was too.)
-        const float* m = traj.mean.data() + static_cast<std::size_t>(t + 1) * 16 * N + n0;
-        const float* cv = traj.cov.data() + static_cast<std::size_t>(t + 1) * 10 * N + n0;
-        const float* wf = traj.wheel_forces.data() + static_cast<std::size_t>(t) * 12 * N + n0;
-        for (std::size_t r = 0; r < 16; ++r) __builtin_prefetch(m + r * N);
-        for (std::size_t r = 0; r < 10; ++r) __builtin_prefetch(cv + r * N);
-        for (std::size_t r = 0; r < 12; ++r) __builtin_prefetch(wf + r * N);
-      }
-      const StepSpan span{traj.mean.data() + static_cast<std::size_t>(t - 1) * 16 * N + n0,
-                          traj.cov.data() + static_cast<std::size_t>(t - 1) * 10 * N + n0,
-                          traj.wheel_forces.data() + static_cast<std::size_t>(t - 1) * 12 * N + n0,
-                          16 * N, 10 * N, 12 * N, N};
-      SumSteps<Arch>(k, span, t, t, std::min(W, n_end - n0), &sum[b], &crashed[b]);
-    }
+  // A tile of the result holds every step of its samples at constant strides: one span per block
+  // covers the whole horizon, read front to back.
+  using R = runtime::RolloutResult<float>;
+  static_assert(R::kTile % W == 0, "a block must lie in one tile of the result");
+  for (int b = 0; b < blocks; ++b) {
+    const int n0 = n_begin + b * W;
+    const StepSpan span{traj.MeanAt(0, n0), traj.CovAt(0, n0), traj.WheelForceAt(0, n0),
+                        R::kMeanStep, R::kCovStep, R::kWheelStep, R::kRow};
+    SumSteps<Arch>(k, span, 1, traj.horizon, std::min(W, n_end - n0), &sum[b], &crashed[b]);
+  }
   alignas(64) float lane[W];
   for (int b = 0; b < blocks; ++b) {
     const int n0 = n_begin + b * W;

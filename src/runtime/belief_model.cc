@@ -101,7 +101,7 @@ constexpr std::size_t kHugePage = std::size_t{2} << 20;
 }
 
 void* AllocateHugePages(std::size_t bytes) {
-  if (bytes < kHugePage) return ::operator new(bytes);
+  if (bytes < kHugePage) return ::operator new(bytes, std::align_val_t{64});  // a tile row per cache line
   const std::size_t rounded = (bytes + kHugePage - 1) / kHugePage * kHugePage;
   void* p = std::aligned_alloc(kHugePage, rounded);
   if (p == nullptr) throw std::bad_alloc();
@@ -110,7 +110,7 @@ void* AllocateHugePages(std::size_t bytes) {
 }
 
 void FreeHugePages(void* p, std::size_t bytes) noexcept {
-  if (bytes < kHugePage) ::operator delete(p);
+  if (bytes < kHugePage) ::operator delete(p, std::align_val_t{64});
   else std::free(p);
 }
 
@@ -573,10 +573,7 @@ void RolloutEngine::RolloutImpl(const RolloutRequest<S>& req, RolloutResult<S>* 
     res->forces.clear();
     res->wheel_forces.clear();
   } else {
-    res->mean.resize(static_cast<std::size_t>(T + 1) * 16 * N);
-    res->cov.resize(static_cast<std::size_t>(T + 1) * 10 * N);
-    res->forces.resize(static_cast<std::size_t>(T) * 4 * N);
-    res->wheel_forces.resize(req.wheel_forces ? static_cast<std::size_t>(T) * 12 * N : 0);
+    res->Resize(N, T, req.wheel_forces);
   }
   const detail::KernelTable& k = impl_->kernels;
   const int lanes = std::is_same_v<S, float> ? k.float_lanes : k.double_lanes;

@@ -241,34 +241,31 @@ struct ArchKernel {
       }
       int slot0 = 0;  // sink: the state index of staging slot 0
       auto store = [&](S* dst, const T& v) {
-        if (sink != nullptr) {
-          v.store_aligned(dst);  // the staging, read back within the chunk
-        } else if (valid == W) {
-          // The outputs are written once and read after the rollout: non-temporal stores skip
-          // the read-for-ownership of each line and keep the caches for the working set.
-          if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::avx512f>>) {
-            if (reinterpret_cast<std::uintptr_t>(dst) % 64 == 0) return _mm512_stream_ps(dst, v);
-          } else if constexpr (std::is_same_v<T, xsimd::batch<double, xsimd::avx512f>>) {
-            if (reinterpret_cast<std::uintptr_t>(dst) % 64 == 0) return _mm512_stream_pd(dst, v);
-          } else if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::fma3<xsimd::avx2>>>) {
-            if (reinterpret_cast<std::uintptr_t>(dst) % 32 == 0) return _mm256_stream_ps(dst, v);
-          }
-          v.store_unaligned(dst);
-        } else {
-          v.store_aligned(lane);
-          std::memcpy(dst, lane, sizeof(S) * static_cast<std::size_t>(valid));
+        if (sink != nullptr) return v.store_aligned(dst);  // the staging, read back within the chunk
+        // Whole registers, also for a last partial block: its lanes lie inside the result's tile
+        // (padding past `samples`). The outputs are written once and read after the rollout:
+        // non-temporal stores skip the read-for-ownership of each line and keep the caches for the
+        // working set.
+        if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::avx512f>>) {
+          if (reinterpret_cast<std::uintptr_t>(dst) % 64 == 0) return _mm512_stream_ps(dst, v);
+        } else if constexpr (std::is_same_v<T, xsimd::batch<double, xsimd::avx512f>>) {
+          if (reinterpret_cast<std::uintptr_t>(dst) % 64 == 0) return _mm512_stream_pd(dst, v);
+        } else if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::fma3<xsimd::avx2>>>) {
+          if (reinterpret_cast<std::uintptr_t>(dst) % 32 == 0) return _mm256_stream_ps(dst, v);
         }
+        v.store_unaligned(dst);
       };
-      // Row stride and destinations: the result's [t][component][N] rows, or the staging slots.
-      const std::size_t row = sink != nullptr ? static_cast<std::size_t>(W) : static_cast<std::size_t>(N);
-      auto dst = [&](S* result, S* stage, int t, int components) {
+      // Row stride and destinations: the result's tile rows (RolloutResult), or the staging slots.
+      static_assert(RolloutResult<S>::kTile % W == 0, "a block must fit in one tile");
+      const std::size_t row = sink != nullptr ? static_cast<std::size_t>(W) : RolloutResult<S>::kRow;
+      auto dst = [&](S* result, S* stage, int steps, int t, int components) {
         return sink != nullptr ? stage + static_cast<std::size_t>(t - slot0) * components * W
-                               : result + static_cast<std::size_t>(t) * components * N + n0;
+                               : result + RolloutResult<S>::Offset(steps, components, t, n0);
       };
       auto store_state = [&](int t) {
-        S* m = dst(res.mean.data(), stage_mean, t, 16);
+        S* m = dst(res.mean.data(), stage_mean, H + 1, t, 16);
         for (int k = 0; k < kStateSize; ++k) store(m + static_cast<std::size_t>(k) * row, x[k]);
-        S* cv = dst(res.cov.data(), stage_cov, t, 10);
+        S* cv = dst(res.cov.data(), stage_cov, H + 1, t, 10);
         for (int r = 0; r < 4; ++r)
           for (int c = r; c < 4; ++c) store(cv + belief::PackedIndex<4>(r, c) * row, P[r][c]);
       };
@@ -291,7 +288,7 @@ struct ArchKernel {
         }
         if (req.wheel_forces) {
           const WheelForces<T> wf = ComputeWheelForces(p, x, terrain, Suspension(p, x, terrain));
-          S* wd = dst(res.wheel_forces.data(), stage_wheel, t, 12);
+          S* wd = dst(res.wheel_forces.data(), stage_wheel, H, t, 12);
           for (int w = 0; w < kWheelCount; ++w) {
             store(wd + static_cast<std::size_t>(w) * row, wf.up[w]);
             store(wd + static_cast<std::size_t>(4 + w) * row, wf.front[w]);
@@ -299,7 +296,7 @@ struct ArchKernel {
           }
         }
         const learn::StepOutputs<T> out = learn::BeliefStep(spec, p, noise, policy, u, terrain, &x, &P);
-        S* f = dst(res.forces.data(), stage_forces, t, 4);
+        S* f = dst(res.forces.data(), stage_forces, H, t, 4);
         for (int k = 0; k < kForceSize; ++k) store(f + static_cast<std::size_t>(k) * row, spec.vehicle() ? out.forces[k] : T(S(0)));
         store_state(t + 1);
         if (sink != nullptr && (t + 1 - slot0 == C || t + 1 == H)) {

@@ -260,15 +260,21 @@ RolloutRequest<S> MakeRequest(const BeliefModel& model, const std::vector<S>& co
   return r;
 }
 
-/// max |a - b| / max |b| over each component (layout [t][component][n]), the worst component.
-template <class V>
-double MaxScaledDifference(const V& a, const V& b, int N, int components) {
+/// max |a - b| / max |b| over each component of the mean (components 16) or the packed covariance
+/// (10), over every step and real sample (not the tiles' padding lanes); the worst component.
+template <class A, class B>
+double MaxScaledDifference(const A& a, const B& b, int components) {
   std::vector<double> scale(components, 1e-12), diff(components, 0.0);
-  for (std::size_t k = 0; k < b.size(); ++k) {
-    const int c = static_cast<int>((k / N) % components);
-    scale[c] = std::max(scale[c], std::abs(double(b[k])));
-    diff[c] = std::max(diff[c], std::abs(double(a[k]) - double(b[k])));
-  }
+  for (int t = 0; t <= b.horizon; ++t)
+    for (int n = 0; n < b.samples; ++n) {
+      const auto* pa = components == 16 ? a.MeanAt(t, n) : a.CovAt(t, n);
+      const auto* pb = components == 16 ? b.MeanAt(t, n) : b.CovAt(t, n);
+      for (int c = 0; c < components; ++c) {
+        const double vb = pb[c * b.kRow], va = pa[c * a.kRow];
+        scale[c] = std::max(scale[c], std::abs(vb));
+        diff[c] = std::max(diff[c], std::abs(va - vb));
+      }
+    }
   double worst = 0.0;
   for (int c = 0; c < components; ++c) worst = std::max(worst, diff[c] / scale[c]);
   return worst;
@@ -341,8 +347,8 @@ TEST_P(RolloutModels, EveryIsaAndThreadCountGivesTheSameResult) {
       engine.Rollout(req, &r);
       ASSERT_EQ(r.mean.size(), ref.mean.size());
       // Relative to each quantity's largest magnitude over the rollout (steer_rate crosses zero).
-      EXPECT_LT(MaxScaledDifference(r.mean, ref.mean, N, 16), 1e-4) << IsaName(isa) << " threads " << threads;
-      EXPECT_LT(MaxScaledDifference(r.cov, ref.cov, N, 10), 1e-4) << IsaName(isa) << " threads " << threads;
+      EXPECT_LT(MaxScaledDifference(r, ref, 16), 1e-4) << IsaName(isa) << " threads " << threads;
+      EXPECT_LT(MaxScaledDifference(r, ref, 10), 1e-4) << IsaName(isa) << " threads " << threads;
       // The thread count changes nothing, bit for bit, within one ISA.
       if (threads > 1) {
         RolloutResult<float> one;
@@ -381,10 +387,11 @@ TEST_P(RolloutModels, ASinkSeesEveryStepAsTheResultWouldHoldIt) {
       engine.Rollout(req, &ref);
       Collected c;
       c.N = N;
-      c.mean.assign(ref.mean.size(), NAN);
-      c.cov.assign(ref.cov.size(), NAN);
-      c.forces.assign(ref.forces.size(), NAN);
-      c.wheel.assign(ref.wheel_forces.size(), NAN);
+      const std::size_t steps = static_cast<std::size_t>(T), n_all = static_cast<std::size_t>(N);
+      c.mean.assign((steps + 1) * 16 * n_all, NAN);  // [t][k][n], filled from the sink's blocks
+      c.cov.assign((steps + 1) * 10 * n_all, NAN);
+      c.forces.assign(steps * 4 * n_all, NAN);
+      c.wheel.assign(steps * 12 * n_all, NAN);
       c.next_t.assign(N, 1);
       c.seen.assign(static_cast<std::size_t>(T + 1) * N, 0);
       RolloutSink sink;
@@ -424,10 +431,18 @@ TEST_P(RolloutModels, ASinkSeesEveryStepAsTheResultWouldHoldIt) {
         EXPECT_EQ(c.next_t[n], T + 1) << n;
         for (int t = 1; t <= T; ++t) EXPECT_EQ(c.seen[static_cast<std::size_t>(t) * N + n], 1) << t << " " << n;
       }
-      EXPECT_EQ(c.mean, std::vector<float>(ref.mean.begin(), ref.mean.end())) << IsaName(isa) << " threads " << threads;
-      EXPECT_EQ(c.cov, std::vector<float>(ref.cov.begin(), ref.cov.end())) << IsaName(isa);
-      EXPECT_EQ(c.forces, std::vector<float>(ref.forces.begin(), ref.forces.end())) << IsaName(isa);
-      EXPECT_EQ(c.wheel, std::vector<float>(ref.wheel_forces.begin(), ref.wheel_forces.end())) << IsaName(isa);
+      // The written result in the same [t][k][n] order, read through its tiled layout.
+      auto rows = [&](int steps_, int components, auto row_of) {
+        std::vector<float> v;
+        for (int t = 0; t < steps_; ++t)
+          for (int r = 0; r < components; ++r)
+            for (int n = 0; n < N; ++n) v.push_back(row_of(t, n)[r * RolloutResult<float>::kRow]);
+        return v;
+      };
+      EXPECT_EQ(c.mean, rows(T + 1, 16, [&](int t, int n) { return ref.MeanAt(t, n); })) << IsaName(isa) << " threads " << threads;
+      EXPECT_EQ(c.cov, rows(T + 1, 10, [&](int t, int n) { return ref.CovAt(t, n); })) << IsaName(isa);
+      EXPECT_EQ(c.forces, rows(T, 4, [&](int t, int n) { return ref.ForceAt(t, n); })) << IsaName(isa);
+      EXPECT_EQ(c.wheel, rows(T, 12, [&](int t, int n) { return ref.WheelForceAt(t, n); })) << IsaName(isa);
     }
   }
   // Double rollouts take no sink.
@@ -472,7 +487,7 @@ TEST_P(RolloutModels, WheelForcesAreThoseOfTheMeanOnTheMap) {
   RolloutEngine engine(model);
   RolloutResult<double> res;
   engine.Rollout(req, &res);
-  ASSERT_EQ(res.wheel_forces.size(), static_cast<std::size_t>(T) * 12 * N);
+  ASSERT_TRUE(res.HasWheelForces());
   double largest = 0.0;
   for (int n : {0, 4, N - 1})
     for (int t = 0; t < T; t += 7) {

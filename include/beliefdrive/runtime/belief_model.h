@@ -12,11 +12,11 @@
 // gains K (A - B K E, which leaves the mean unchanged). The init network runs once per call on
 // the history.
 //
-// Layouts (batch-by-time structure of arrays, state component major, sample minor):
-//   controls  [N][T][3]       sample-major input, u_t applied from step t to t + 1
-//   mean      [T+1][16][N]    mean states, mean(0) = x0
-//   cov       [T+1][10][N]    P over x~, packed upper triangle (belief::PackedIndex<4>)
-//   forces    [T][4][N]       F = F' + zeta_mu at each step (zero for constant velocity)
+// Layouts: controls [N][T][3], sample-major input, u_t applied from step t to t + 1. Results in
+// tiles of 16 samples, each tile's steps contiguous (RolloutResult):
+//   mean      [tile][T+1][16][16]    mean states, mean(0) = x0
+//   cov       [tile][T+1][10][16]    P over x~, packed upper triangle (belief::PackedIndex<4>)
+//   forces    [tile][T][4][16]       F = F' + zeta_mu at each step (zero for constant velocity)
 //
 // SIMD: one sample block is one register (4, 8 or 16 floats); kernels exist for SSE2 (any x86-64),
 // AVX2+FMA and AVX-512, compiled in separate translation units and chosen at run time from the CPU
@@ -158,7 +158,7 @@ std::vector<double> SteadyHistory(const BeliefModel& model, const vehicle::State
 /// Steps of one block of samples, handed to a RolloutSink while the rollout runs. Layout
 /// [slot][component][lanes] (lane-minor, one SIMD register per row); lanes past `valid` repeat the
 /// last sample. A consumer (the controller's cost, control/rzr.h) reads each step while it is in
-/// cache, instead of a [t][component][N] row written to memory and read back.
+/// cache, instead of a RolloutResult written to memory and read back.
 struct BlockSteps {
   int n0 = 0;          ///< first sample of the block
   int valid = 0;       ///< real samples in it
@@ -202,9 +202,9 @@ struct RolloutRequest {
   const RolloutSink* sink = nullptr;
 };
 
-/// An allocator for the large rollout buffers: 2 MiB-aligned and marked for transparent huge pages
-/// (madvise), since the [t][component][n] layout writes each step's 30 outputs 4N bytes apart, and
-/// with 4 KiB pages every one of those stores would miss the TLB. Small buffers use operator new.
+/// An allocator for the large rollout buffers: 2 MiB-aligned (so every tile row starts a cache
+/// line) and marked for transparent huge pages (madvise), which keeps the TLB out of the output
+/// stores. Small buffers use operator new.
 template <class T>
 struct HugePageAllocator {
   using value_type = T;
@@ -234,26 +234,64 @@ using RolloutBuffer = std::vector<S, HugePageAllocator<S>>;
 
 template <class S>
 struct RolloutResult {
+  /// Samples are stored in tiles of kTile lanes (one SIMD block of every dispatched width fits in
+  /// a tile), and each tile holds all its steps contiguously, so a block's outputs go out as one
+  /// sequential stream. (The earlier [t][component][N] rows, 4N bytes apart, cost 10 % of the
+  /// rollout in store stalls: docs/performance.md, "Tiled rollout results".) The arrays, with
+  /// N' = tiles() * kTile (the lanes past `samples` hold padding):
+  ///   mean         [tile][t = 0..T][16][kTile]
+  ///   cov          [tile][t = 0..T][10][kTile]   (belief::PackedIndex<4> rows)
+  ///   forces       [tile][t = 0..T-1][4][kTile]
+  ///   wheel_forces [tile][t = 0..T-1][12][kTile] when requested, else empty:
+  ///     vehicle::ComputeWheelForces of the state at t on the terrain the step used, row k * 4 + w
+  ///     for k = 0 up (F_w,u), 1 front (F_w,f), 2 side (F_w,s) and wheel w (vehicle::WheelIndex).
+  /// Within a tile, component rows are kRow apart and steps kRow * components apart (MeanAt etc.
+  /// point at component 0 of (t, n)).
+  static constexpr int kTile = 16;
+  static constexpr std::size_t kRow = kTile;
+  static constexpr std::size_t kMeanStep = 16 * kRow, kCovStep = 10 * kRow, kForceStep = 4 * kRow,
+                               kWheelStep = 12 * kRow;
+
   int samples = 0, horizon = 0;
-  RolloutBuffer<S> mean;    ///< [T+1][16][N]
-  RolloutBuffer<S> cov;     ///< [T+1][10][N]
-  RolloutBuffer<S> forces;  ///< [T][4][N]
-  /// [T][12][N] when requested, else empty: vehicle::ComputeWheelForces of the state at t on the
-  /// terrain the step used, row k * 4 + w for k = 0 up (F_w,u), 1 front (F_w,f), 2 side (F_w,s)
-  /// and wheel w (vehicle::WheelIndex) [N].
-  RolloutBuffer<S> wheel_forces;
+  RolloutBuffer<S> mean, cov, forces, wheel_forces;
   int64_t unknown_terrain_queries = 0;  ///< wheel queries that fell back to flat ground
 
-  S Mean(int t, int state, int n) const { return mean[(static_cast<std::size_t>(t) * 16 + state) * samples + n]; }
+  int tiles() const { return (samples + kTile - 1) / kTile; }
+  /// Sets samples and horizon and sizes the arrays for them (zeros where they grow).
+  void Resize(int n, int t, bool with_wheel_forces) {
+    samples = n;
+    horizon = t;
+    const std::size_t lanes = static_cast<std::size_t>(tiles()) * kTile;
+    mean.resize(lanes * static_cast<std::size_t>(t + 1) * 16);
+    cov.resize(lanes * static_cast<std::size_t>(t + 1) * 10);
+    forces.resize(lanes * static_cast<std::size_t>(t) * 4);
+    wheel_forces.resize(with_wheel_forces ? lanes * static_cast<std::size_t>(t) * 12 : 0);
+  }
+  bool HasWheelForces() const {
+    return !wheel_forces.empty() && wheel_forces.size() == static_cast<std::size_t>(tiles()) * kTile * horizon * 12;
+  }
+
+  /// Offset of component 0 of (t, n) in an array of `steps` steps of `components` rows.
+  static std::size_t Offset(int steps, int components, int t, int n) {
+    return (static_cast<std::size_t>(n / kTile) * steps + t) * components * kRow + static_cast<std::size_t>(n % kTile);
+  }
+  const S* MeanAt(int t, int n) const { return mean.data() + Offset(horizon + 1, 16, t, n); }
+  const S* CovAt(int t, int n) const { return cov.data() + Offset(horizon + 1, 10, t, n); }
+  const S* ForceAt(int t, int n) const { return forces.data() + Offset(horizon, 4, t, n); }
+  const S* WheelForceAt(int t, int n) const { return wheel_forces.data() + Offset(horizon, 12, t, n); }
+  S* MeanAt(int t, int n) { return mean.data() + Offset(horizon + 1, 16, t, n); }
+  S* CovAt(int t, int n) { return cov.data() + Offset(horizon + 1, 10, t, n); }
+  S* ForceAt(int t, int n) { return forces.data() + Offset(horizon, 4, t, n); }
+  S* WheelForceAt(int t, int n) { return wheel_forces.data() + Offset(horizon, 12, t, n); }
+
+  S Mean(int t, int state, int n) const { return MeanAt(t, n)[state * kRow]; }
   S Cov(int t, int r, int c, int n) const {
     const int lo = r < c ? r : c, hi = r < c ? c : r;
-    return cov[(static_cast<std::size_t>(t) * 10 + belief::PackedIndex<4>(lo, hi)) * samples + n];
+    return CovAt(t, n)[belief::PackedIndex<4>(lo, hi) * kRow];
   }
-  S Force(int t, int k, int n) const { return forces[(static_cast<std::size_t>(t) * 4 + k) * samples + n]; }
+  S Force(int t, int k, int n) const { return ForceAt(t, n)[k * kRow]; }
   /// kind: 0 up, 1 front, 2 side; wheel: vehicle::WheelIndex.
-  S WheelForce(int t, int kind, int wheel, int n) const {
-    return wheel_forces[(static_cast<std::size_t>(t) * 12 + kind * 4 + wheel) * samples + n];
-  }
+  S WheelForce(int t, int kind, int wheel, int n) const { return WheelForceAt(t, n)[(kind * 4 + wheel) * kRow]; }
 };
 
 struct RolloutOptions {
