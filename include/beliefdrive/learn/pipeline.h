@@ -103,7 +103,8 @@ struct RollNoiseCalibration {
 /// with the gain; the level group moves little, since eta_y is small there. Run CalibrateCoverage
 /// afterwards to set the level of both. Leaves the gain alone when the batch has fewer than
 /// `min_sloped` sloped trajectories, the sloped ones are already covered as well as the level ones,
-/// or no gain up to 1e7 reaches them (then `applied` is false and the result says why).
+/// or no gain up to 1e7 reaches them; `applied` is then false (the counts and the `before`
+/// coverages say which).
 RollNoiseCalibration CalibrateRollNoise(HybridBeliefModel& model, const TrajectoryBatch& batch, double sloped_eta_y = 0.2955,
                                         double tolerance = 0.005, int64_t min_sloped = 20);
 
