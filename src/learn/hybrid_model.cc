@@ -1,5 +1,7 @@
 #include "beliefdrive/learn/hybrid_model.h"
 
+#include <dlfcn.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -17,6 +19,20 @@
 #include "beliefdrive/vehicle/model.h"
 
 namespace beliefdrive::learn {
+
+namespace {
+// Debian's libtorch calls the BLAS behind libblas.so.3, which scripts/install-deps makes
+// OpenBLAS's pthread build. Its serial build has no locks (USE_LOCKING off), and calls from
+// several threads at once (the trainer's worker threads, LibTorch's intra-op threads) corrupted
+// each other's results: two runs with 3 workers gave different parameters. The pthread build locks
+// its buffers; LibTorch parallelises itself, so OpenBLAS is held to one thread of its own. A no-op
+// with another BLAS (the symbol is then absent).
+[[maybe_unused]] const bool kBlasHeldToOneThread = [] {
+  using SetThreads = void (*)(int);
+  if (auto set = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"))) set(1);
+  return true;
+}();
+}  // namespace
 
 using torch::Tensor;
 using namespace vehicle;
