@@ -237,7 +237,7 @@ struct RolloutResult {
   /// Samples are stored in tiles of kTile lanes (one SIMD block of every dispatched width fits in
   /// a tile), and each tile holds all its steps contiguously, so a block's outputs go out as one
   /// sequential stream. (The earlier [t][component][N] rows, 4N bytes apart, cost 10 % of the
-  /// rollout in store stalls: docs/performance.md, "Tiled rollout results".) The arrays, with
+  /// rollout in store stalls: docs/performance.md, "2026-12-21: tiled rollout results".) The arrays, with
   /// N' = tiles() * kTile (the lanes past `samples` hold padding):
   ///   mean         [tile][t = 0..T][16][kTile]
   ///   cov          [tile][t = 0..T][10][kTile]   (belief::PackedIndex<4> rows)
