@@ -266,13 +266,9 @@ TEST(RuntimeParity, EveryIsaMatchesLibTorch) {
 /// with a band of unknown cells (NaN) that some samples cross, so the flat fallback is compared too.
 terrain::GridMap HillyMap() {
   terrain::GridMap map("world", Eigen::Vector2d(0.0, 0.0), Eigen::Vector2d(100.0, 100.0), 0.25);
-  map.Add(terrain::layers::kElevation);
-  auto& z = map.Get(terrain::layers::kElevation);
-  for (int i = 0; i < map.size()(0); ++i)
-    for (int j = 0; j < map.size()(1); ++j) {
-      const Eigen::Vector2d p = map.PositionOf(terrain::Index(i, j));
-      z(i, j) = static_cast<float>(0.9 * std::sin(p.x() / 7.0) * std::cos(p.y() / 9.0) + 0.15 * std::sin(p.x() / 1.3 + p.y() / 2.1));
-    }
+  map.AddFromPosition(terrain::layers::kElevation, [](const Eigen::Vector2d& p) {
+    return 0.9 * std::sin(p.x() / 7.0) * std::cos(p.y() / 9.0) + 0.15 * std::sin(p.x() / 1.3 + p.y() / 2.1);
+  });
   terrain::ComputeNormals(map, {});
   for (int i = 0; i < map.size()(0); ++i)
     for (int j = 0; j < map.size()(1); ++j) {

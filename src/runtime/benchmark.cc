@@ -34,13 +34,9 @@ std::vector<double> RandomWalkControls(int N, int T, uint64_t seed) {
 
 terrain::GridMap BenchmarkMap() {
   terrain::GridMap map("world", Eigen::Vector2d(0.0, 0.0), Eigen::Vector2d(200.0, 200.0), 0.2);
-  map.Add(terrain::layers::kElevation);
-  auto& z = map.Get(terrain::layers::kElevation);
-  for (int i = 0; i < map.size()(0); ++i)
-    for (int j = 0; j < map.size()(1); ++j) {
-      const Eigen::Vector2d p = map.PositionOf(terrain::Index(i, j));
-      z(i, j) = static_cast<float>(0.8 * std::sin(p.x() / 11.0) * std::cos(p.y() / 13.0) + 0.1 * std::sin(p.x() / 1.7));
-    }
+  map.AddFromPosition(terrain::layers::kElevation, [](const Eigen::Vector2d& p) {
+    return 0.8 * std::sin(p.x() / 11.0) * std::cos(p.y() / 13.0) + 0.1 * std::sin(p.x() / 1.7);
+  });
   terrain::ComputeNormals(map, {});
   return map;
 }

@@ -230,13 +230,8 @@ State<double> MovingState() {
 /// A hilly map: elevation 0.5 sin(x / 7) cos(y / 9) with normals from the elevation.
 terrain::GridMap HillMap() {
   terrain::GridMap map("world", Eigen::Vector2d(20.0, 0.0), Eigen::Vector2d(80.0, 60.0), 0.25);
-  map.Add(terrain::layers::kElevation);
-  auto& z = map.Get(terrain::layers::kElevation);
-  for (int i = 0; i < map.size()(0); ++i)
-    for (int j = 0; j < map.size()(1); ++j) {
-      const Eigen::Vector2d p = map.PositionOf(terrain::Index(i, j));
-      z(i, j) = static_cast<float>(0.5 * std::sin(p.x() / 7.0) * std::cos(p.y() / 9.0));
-    }
+  map.AddFromPosition(terrain::layers::kElevation,
+                      [](const Eigen::Vector2d& p) { return 0.5 * std::sin(p.x() / 7.0) * std::cos(p.y() / 9.0); });
   terrain::ComputeNormals(map, {});
   return map;
 }

@@ -16,13 +16,7 @@ namespace tl = terrain::layers;
 // A 60 m world whose ground is the plane z = gx x + gy y.
 World PlaneWorld(double gx, double gy) {
   terrain::GridMap map("world", Eigen::Vector2d(0, 0), Eigen::Vector2d(60, 60), 0.5);
-  Eigen::MatrixXf z(map.size().x(), map.size().y());
-  for (int j = 0; j < z.cols(); ++j)
-    for (int i = 0; i < z.rows(); ++i) {
-      const Eigen::Vector2d p = map.PositionOf(terrain::Index(i, j));
-      z(i, j) = static_cast<float>(gx * p.x() + gy * p.y());
-    }
-  map.Add(tl::kElevation, z);
+  map.AddFromPosition(tl::kElevation, [&](const Eigen::Vector2d& p) { return gx * p.x() + gy * p.y(); });
   terrain::ComputeNormals(map, terrain::NormalOptions{});
   return World{WorldOptions{}, std::move(map), {}, {}, {}, {}};
 }

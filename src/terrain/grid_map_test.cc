@@ -157,6 +157,18 @@ GridMap PlaneMap(double a, double b, double c) {
   return m;
 }
 
+TEST(GridMap, AddFromPositionEvaluatesTheFunctionAtEveryCellCentre) {
+  // 30 x 20 cells (not square: a transposed fill would not fit or would differ).
+  const GridMap hand = PlaneMap(0.5, 2.0, -3.0);
+  GridMap m("odom", {0.7, -1.1}, {3.0, 2.0}, 0.1);
+  m.AddFromPosition("elevation", [](const Eigen::Vector2d& p) { return 0.5 + 2.0 * p.x() - 3.0 * p.y(); });
+  ASSERT_EQ(m.Get("elevation").rows(), 30);
+  ASSERT_EQ(m.Get("elevation").cols(), 20);
+  EXPECT_EQ(m.Get("elevation"), hand.Get("elevation"));
+  // Cell (0, 0) is the +x, +y corner: centre (0.7 + 1.5 - 0.05, -1.1 + 1.0 - 0.05).
+  EXPECT_NEAR(m.Get("elevation")(0, 0), 0.5 + 2.0 * 2.15 - 3.0 * -0.15, 1e-5);
+}
+
 TEST(GridMapQuery, BilinearReproducesAPlane) {
   const double a = 2.0, b = 0.8, c = -1.3;
   const GridMap m = PlaneMap(a, b, c);

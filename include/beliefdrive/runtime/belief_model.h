@@ -249,8 +249,7 @@ struct RolloutResult {
   /// point at component 0 of (t, n)).
   static constexpr int kTile = 16;
   static constexpr std::size_t kRow = kTile;
-  static constexpr std::size_t kMeanStep = 16 * kRow, kCovStep = 10 * kRow, kForceStep = 4 * kRow,
-                               kWheelStep = 12 * kRow;
+  static constexpr std::size_t kMeanStep = 16 * kRow, kCovStep = 10 * kRow, kWheelStep = 12 * kRow;
 
   int samples = 0, horizon = 0;
   RolloutBuffer<S> mean, cov, forces, wheel_forces;

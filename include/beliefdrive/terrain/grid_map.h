@@ -119,6 +119,15 @@ class GridMap {
   /// Adds (or replaces) a layer with the given sx x sy data.
   /// @throws std::invalid_argument for an invalid name or a data size other than size().
   void Add(std::string_view layer, const Eigen::MatrixXf& data);
+  /// Adds (or replaces) a layer whose every cell holds value(centre of the cell [m]) (a float, or
+  /// anything that converts to one): maps made from a function of the position.
+  template <class F>
+  void AddFromPosition(std::string_view layer, F value) {
+    Eigen::MatrixXf data(size_.x(), size_.y());
+    for (int j = 0; j < size_.y(); ++j)
+      for (int i = 0; i < size_.x(); ++i) data(i, j) = static_cast<float>(value(PositionOf(Index(i, j))));
+    Add(layer, data);
+  }
   bool Has(std::string_view layer) const;
   /// Layer data, sx x sy. Write values freely but never resize it (Sampler and Save check).
   /// @throws std::out_of_range naming the layer if it is absent.
