@@ -15,11 +15,18 @@
 //   vs_bline      traj_steps/s over bline's with the same mode, dtype and threads in this run
 //                 (bline runs first), so the ratios come from one process on one machine
 //
+// BM_TrainOps: the operator calls of one bline fwd + bwd pass (B = 64, float64) per horizon step,
+// counted by a RecordFunction callback (nested calls included, e.g. linear -> addmm): forward calls
+// by the model's profiling scope (networks, jacobians, covariance; "other" is the value physics,
+// features and glue), backward calls and autograd nodes, and the most frequent forward operators.
+// At B = 64 a step's time is these calls' dispatch.
+//
 // Run: cmake --build build/release --target train_bench && build/release/bench/train_bench
 #include <chrono>
 #include <cmath>
 #include <cstdlib>
 #include <map>
+#include <mutex>
 #include <string>
 #include <thread>
 #include <tuple>
@@ -193,7 +200,83 @@ void RegisterBatchScaling() {
     add(32, 1, b, 2);  // two worker threads, each half of the minibatch (the new default)
   }
 }
+// ---- BM_TrainOps --------------------------------------------------------------------------------
+
+struct OpCounts {
+  std::mutex mutex;
+  bool in_backward = false;  // which pass the counted calls belong to
+  std::map<std::string, int64_t> forward_by_scope, forward_by_name, backward_by_name;
+  int64_t forward = 0, backward = 0, backward_nodes = 0;
+};
+OpCounts& Counts() {
+  static OpCounts counts;
+  return counts;
+}
+thread_local std::vector<std::string> tls_scopes;  // the model's open profiling scopes
+
+std::unique_ptr<at::ObserverContext> OnOpStart(const at::RecordFunction& fn) {
+  if (fn.scope() == at::RecordScope::USER_SCOPE) {
+    tls_scopes.emplace_back(fn.name());
+    return nullptr;
+  }
+  OpCounts& c = Counts();
+  std::lock_guard<std::mutex> lock(c.mutex);
+  if (c.in_backward) {
+    ++c.backward;
+    ++c.backward_by_name[fn.name()];
+    if (std::string_view(fn.name()).find("evaluate_function") != std::string_view::npos) ++c.backward_nodes;
+  } else {
+    ++c.forward;
+    ++c.forward_by_name[fn.name()];
+    ++c.forward_by_scope[tls_scopes.empty() ? "other" : tls_scopes.back()];
+  }
+  return nullptr;
+}
+void OnOpEnd(const at::RecordFunction& fn, at::ObserverContext*) {
+  if (fn.scope() == at::RecordScope::USER_SCOPE && !tls_scopes.empty()) tls_scopes.pop_back();
+}
+
+void BM_TrainOps(benchmark::State& state) {
+  torch::set_num_threads(1);
+  const ModelConfig config = VariantConfig(0);
+  torch::manual_seed(0);
+  HybridBeliefModel model(config, vehicle::DefaultParams());
+  model->to(torch::kFloat64);
+  const int64_t history = std::llround(config.init.tau / config.dt);
+  const TrajectoryBatch batch = SyntheticBatch(kDefaultBatch, history, torch::kFloat64);
+  OpCounts& c = Counts();
+  int64_t passes = 0;
+  for (auto _ : state) {
+    const at::CallbackHandle handle = at::addGlobalCallback(at::RecordFunctionCallback(&OnOpStart, &OnOpEnd));
+    model->zero_grad();
+    c.in_backward = false;
+    const torch::Tensor loss = model->forward(batch).loss.mean();  // as MinibatchGradients
+    c.in_backward = true;
+    loss.backward();
+    at::removeCallback(handle);
+    ++passes;
+  }
+  const double per_step = 1.0 / (static_cast<double>(passes) * kHorizon);
+  state.counters["fwd_calls/step"] = static_cast<double>(c.forward) * per_step;
+  state.counters["bwd_calls/step"] = static_cast<double>(c.backward) * per_step;
+  state.counters["bwd_nodes/step"] = static_cast<double>(c.backward_nodes) * per_step;
+  for (const auto& [scope, n] : c.forward_by_scope) state.counters[scope] = static_cast<double>(n) * per_step;
+  // The most frequent forward operators, per step, in the label.
+  std::vector<std::pair<int64_t, std::string>> top;
+  for (const auto& [name, n] : c.forward_by_name) top.emplace_back(n, name);
+  std::sort(top.rbegin(), top.rend());
+  std::string label;
+  for (std::size_t i = 0; i < std::min<std::size_t>(top.size(), 8); ++i)
+    label += fmt::format("{}{} {:.0f}", i ? ", " : "", top[i].second, static_cast<double>(top[i].first) * per_step);
+  state.SetLabel(label);
+}
+
+void RegisterOps() {
+  benchmark::RegisterBenchmark("BM_TrainOps", BM_TrainOps)->Iterations(1)->UseRealTime()->Unit(benchmark::kMillisecond);
+}
+
 const int kRegisteredBatch = (RegisterBatchScaling(), 0);
+const int kRegisteredOps = (RegisterOps(), 0);
 const int kRegistered = (Register(), 0);
 
 }  // namespace

@@ -64,6 +64,26 @@ TEST(Propagate, MatchesEigenOnRandomInputs) {
   }
 }
 
+TEST(WeightedGram, MatchesEigenOverTheUsedColumnsAndIsExactlySymmetric) {
+  math::Rng rng(2024);
+  for (int used : {1, 3, 6}) {
+    const auto G = RandomMat<4, 6>(rng, -2.0, 2.0);
+    const auto wm = RandomMat<1, 6>(rng, 0.1, 3.0);
+    Vec<double, 6> w = wm[0];
+    Eigen::MatrixXd g(4, used);
+    Eigen::VectorXd wv(used);
+    for (int r = 0; r < 4; ++r)
+      for (int m = 0; m < used; ++m) g(r, m) = G[static_cast<std::size_t>(r)][static_cast<std::size_t>(m)];
+    for (int m = 0; m < used; ++m) wv(m) = w[static_cast<std::size_t>(m)];
+    const Eigen::Matrix4d ref = g * wv.asDiagonal() * g.transpose();
+    for (std::size_t m = static_cast<std::size_t>(used); m < 6; ++m) w[m] = std::nan("");  // never read
+    const auto S = WeightedGram(G, w, used);
+    EXPECT_LE(testing::MaxAbs(ToEigen(S) - ref), 1e-12 * testing::MaxAbs(ref)) << "used " << used;
+    for (std::size_t r = 0; r < 4; ++r)
+      for (std::size_t c = 0; c < 4; ++c) ASSERT_EQ(S[r][c], S[c][r]);
+  }
+}
+
 TEST(Propagate, FloatResultIsExactlySymmetric) {
   math::Rng rng(7);
   for (int trial = 0; trial < 100; ++trial) {

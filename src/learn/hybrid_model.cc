@@ -299,19 +299,28 @@ struct TorchStepNets {
   static void Split(const Tensor& out, Tensor* dst) {
     for (int64_t k = 0; k < out.size(1); ++k) dst[k] = out.select(1, k);
   }
-  void Mean(const StepFeatures<Tensor>& f, Tensor* out) { Split(mean->forward(Stack(f, spec->feature_count()), *hm, *cm), out); }
+  // RECORD_USER_SCOPE: the scopes of torch's profiler (and of train_bench's BM_TrainOps); a flag
+  // check when no profiler is attached.
+  void Mean(const StepFeatures<Tensor>& f, Tensor* out) {
+    RECORD_USER_SCOPE("bd::networks");
+    Split(mean->forward(Stack(f, spec->feature_count()), *hm, *cm), out);
+  }
   void Uncertainty(const StepFeatures<Tensor>& f, Tensor* out) {
+    RECORD_USER_SCOPE("bd::networks");
     Split(unc->forward(Stack(f, spec->feature_count()), *hu, *cu), out);
   }
   Tensor Engine(const std::array<Tensor, 3>& in) {
+    RECORD_USER_SCOPE("bd::networks");
     return delay->engine->forward(torch::stack({in[0], in[1] + torch::zeros_like(in[0]), in[2]}, 1)).select(1, 0);
   }
   Tensor Steer(const std::array<Tensor, 4>& in) {
+    RECORD_USER_SCOPE("bd::networks");
     return delay->steer->forward(torch::stack({in[0], in[1], in[2], in[3] + torch::zeros_like(in[0])}, 1)).select(1, 0);
   }
   void Jacobians(const StepSpec& s, const Params<Tensor>& p, const State<Tensor>& x, const Controls<Tensor>& u,
                  const TerrainInputs<Tensor>& terrain, const LearnedTerms<Tensor>& learned, belief::SquareMat<Tensor, 4>* A,
                  std::array<std::array<Tensor, kMaxPi>, 4>* G) {
+    RECORD_USER_SCOPE("bd::jacobians");
     const auto J = ComputeBeliefJacobiansStacked(p, s.options, x, u, terrain, learned, *pi);
     *A = J.A;
     for (int r = 0; r < 4; ++r)
@@ -692,11 +701,8 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
   noise.roll_gain = roll_gain_;
   std::vector<Tensor> means{bt.x0};
   std::vector<Tensor> covs;
-  auto stack_p = [&](const belief::SquareMat<Tensor, 4>& p) {
-    std::vector<Tensor> rows;
-    for (int r = 0; r < 4; ++r) rows.push_back(torch::stack({p[r][0], p[r][1], p[r][2], p[r][3]}, -1));
-    return torch::stack(rows, -2).expand({B, 4, 4});
-  };
+  // [B, 4, 4]; after the first step P is the views of Propagate's product, which Stack returns as is.
+  auto stack_p = [&](const belief::SquareMat<Tensor, 4>& p) { return torch_math::Stack(p).expand({B, 4, 4}); };
   covs.push_back(stack_p(P));
 
   // ---- the shared belief step (belief_step.h); the networks run as batched tensor ops.

@@ -138,6 +138,78 @@ TEST(TorchModel, CovariancePropagationInTorchEqualsBeliefModule) {
     }
 }
 
+// The batched-product specialisations of Propagate and WeightedGram (torch_scalar.h): exactly
+// symmetric like the generic form, and their autograd gradients equal central differences of the
+// generic double computation.
+TEST(TorchModel, BatchedCovarianceAlgebraIsSymmetricAndDifferentiatesLikeTheGenericForm) {
+  math::Rng rng(11);
+  math::NormalDistribution<double> n(0.0, 1.0);
+  constexpr int kUsed = 3;
+  belief::Mat<double, 4, kMaxPi> G{};
+  belief::Vec<double, kMaxPi> w{};
+  belief::SquareMat<double, 4> A, P, C;  // C weights the scalar loss sum C_rc Out_rc
+  for (auto& row : G)
+    for (int m = 0; m < kUsed; ++m) row[m] = n(rng);
+  for (int m = 0; m < kUsed; ++m) w[m] = 0.5 + std::abs(n(rng));
+  for (auto* M : {&A, &C})
+    for (auto& row : *M)
+      for (auto& v : row) v = n(rng);
+  for (int r = 0; r < 4; ++r)
+    for (int c = 0; c < 4; ++c) P[r][c] = (r == c ? 1.0 : 0.2) * (1.0 + 0.1 * r * c);
+  // loss(G, A) = sum C .* Propagate(P, A, WeightedGram(G, w), dt), double and generic.
+  auto loss_double = [&](const belief::Mat<double, 4, kMaxPi>& g, const belief::SquareMat<double, 4>& a) {
+    const auto out = belief::Propagate(P, a, belief::WeightedGram(g, w, kUsed), 0.02);
+    double l = 0.0;
+    for (int r = 0; r < 4; ++r)
+      for (int c = 0; c < 4; ++c) l += C[r][c] * out[r][c];
+    return l;
+  };
+  const auto o = torch::TensorOptions().dtype(torch::kFloat64);
+  belief::Mat<Tensor, 4, kMaxPi> Gt;
+  belief::Vec<Tensor, kMaxPi> wt;
+  belief::SquareMat<Tensor, 4> At, Pt;
+  for (int r = 0; r < 4; ++r) {
+    for (int m = 0; m < kUsed; ++m) Gt[r][m] = torch::full({2}, G[r][m], o).requires_grad_(true);
+    for (int c = 0; c < 4; ++c) {
+      At[r][c] = torch::full({2}, A[r][c], o).requires_grad_(true);
+      Pt[r][c] = torch::full({2}, P[r][c], o);
+    }
+  }
+  for (int m = 0; m < kUsed; ++m) wt[m] = torch::full({2}, w[m], o);
+  const auto Qt = belief::WeightedGram(Gt, wt, kUsed);
+  const auto Pn = belief::Propagate(Pt, At, Qt, 0.02);
+  const auto Qd = belief::WeightedGram(G, w, kUsed);
+  const auto Pd = belief::Propagate(P, A, Qd, 0.02);
+  Tensor loss = torch::zeros({}, o);
+  for (int r = 0; r < 4; ++r)
+    for (int c = 0; c < 4; ++c) {
+      EXPECT_NEAR(Qt[r][c][0].item<double>(), Qd[r][c], 1e-12 * (1.0 + std::abs(Qd[r][c])));
+      EXPECT_NEAR(Pn[r][c][1].item<double>(), Pd[r][c], 1e-12 * (1.0 + std::abs(Pd[r][c])));
+      EXPECT_TRUE(torch::equal(Qt[r][c], Qt[c][r]));
+      EXPECT_TRUE(torch::equal(Pn[r][c], Pn[c][r]));
+      loss = loss + C[r][c] * Pn[r][c][0];
+    }
+  loss.backward();
+  const double h = 1e-6;
+  for (int r = 0; r < 4; ++r) {
+    for (int m = 0; m < kUsed; ++m) {
+      auto up = G, down = G;
+      up[r][m] += h;
+      down[r][m] -= h;
+      const double fd = (loss_double(up, A) - loss_double(down, A)) / (2.0 * h);
+      EXPECT_NEAR(Gt[r][m].grad()[0].item<double>(), fd, 1e-6 * (1.0 + std::abs(fd))) << "G " << r << m;
+      EXPECT_EQ(Gt[r][m].grad()[1].item<double>(), 0.0);  // sample 1 is not in the loss
+    }
+    for (int c = 0; c < 4; ++c) {
+      auto up = A, down = A;
+      up[r][c] += h;
+      down[r][c] -= h;
+      const double fd = (loss_double(G, up) - loss_double(G, down)) / (2.0 * h);
+      EXPECT_NEAR(At[r][c].grad()[0].item<double>(), fd, 1e-6 * (1.0 + std::abs(fd))) << "A " << r << c;
+    }
+  }
+}
+
 // d/dtheta of a rollout loss through 50 Euler steps, for a few fit constants, against central
 // differences of the double model.
 TEST(TorchModel, AutogradThroughPhysicsMatchesFiniteDifferences) {

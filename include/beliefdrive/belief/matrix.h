@@ -89,4 +89,20 @@ Mat<T, R, C> Multiply(const Mat<T, R, K>& a, const Mat<T, K, C>& b) {
   return p;
 }
 
+/// G diag(w) G^T for an N x M matrix G and weights w over the first `used` columns
+/// (1 <= used <= M): S[r][c] = sum_m G[r][m] w[m] G[c][m], computed for r <= c and mirrored, so the
+/// result is exactly symmetric.
+template <class T, std::size_t N, std::size_t M>
+SquareMat<T, N> WeightedGram(const Mat<T, N, M>& G, const Vec<T, M>& w, int used) {
+  SquareMat<T, N> S;
+  for (std::size_t r = 0; r < N; ++r)
+    for (std::size_t c = r; c < N; ++c) {
+      T s = G[r][0] * w[0] * G[c][0];
+      for (std::size_t m = 1; m < static_cast<std::size_t>(used); ++m) s = s + G[r][m] * w[m] * G[c][m];
+      S[r][c] = s;
+      S[c][r] = s;
+    }
+  return S;
+}
+
 }  // namespace beliefdrive::belief

@@ -144,8 +144,8 @@ namespace beliefdrive::learn {
 /// them (same seeding: x~ directions first, then pi; total derivatives; zeta_mu held fixed), for a
 /// pi list of any length, with the stacked-derivative dual. G[r][m] is the m-th pi entry.
 struct TensorBeliefJacobians {
-  vehicle::Mat<torch::Tensor, vehicle::kBeliefSize> A;
-  std::array<std::vector<torch::Tensor>, vehicle::kBeliefSize> G;
+  vehicle::Mat<torch::Tensor, vehicle::kBeliefSize> A;  ///< views of one [..., 4, 4] tensor (torch_math::Stack returns it)
+  std::array<std::vector<torch::Tensor>, vehicle::kBeliefSize> G;  ///< views of one [..., 4, M] tensor
 };
 
 inline TensorBeliefJacobians ComputeBeliefJacobiansStacked(const vehicle::Params<torch::Tensor>& p,
@@ -169,12 +169,29 @@ inline TensorBeliefJacobians ComputeBeliefJacobiansStacked(const vehicle::Params
     if (pi[m].kind == PiVariable::Kind::kForce)
       f[pi[m].index] = f[pi[m].index] + TensorDual::Seed(torch::zeros_like(x[0]).detach(), kBeliefSize + m, n);
   const std::array<TensorDual, 6> body = BodyTransform(p, xd, f, terrain, opt.dt);
-  TensorBeliefJacobians J;
-  const double dt = opt.dt;
+  // The four rows' derivatives as one [..., 4, n] tensor: A = I + dt d/dx~, G = dt d/dpi, each
+  // split into entries that torch_math::Stack turns back into the tensor without a re-stack.
+  std::vector<torch::Tensor> rows;
+  bool same_shape = true;
   for (int r = 0; r < kBeliefSize; ++r) {
     const TensorDual& row = body[kBeliefStateIndex[r]];
-    for (int c = 0; c < kBeliefSize; ++c) J.A[r][c] = row.D(c) * dt + (r == c ? 1.0 : 0.0);
-    for (int m = 0; m < M; ++m) J.G[r].push_back(row.D(kBeliefSize + m) * dt);
+    if (row.d.defined()) {
+      rows.push_back(row.d);  // [n, S...]
+    } else {
+      std::vector<int64_t> shape{n};
+      for (auto size : row.v.sizes()) shape.push_back(size);
+      rows.push_back(torch::zeros(shape, row.v.options()));
+    }
+    same_shape = same_shape && rows.back().sizes() == rows.front().sizes();
+  }
+  if (!same_shape) rows = torch::broadcast_tensors(rows);
+  const torch::Tensor d = torch::stack(rows, 0).movedim({0, 1}, {-2, -1}) * opt.dt;  // [..., 4, n]
+  TensorBeliefJacobians J;
+  torch_math::Unsplit(d.narrow(-1, 0, kBeliefSize) + torch::eye(kBeliefSize, d.options()), kBeliefSize, &J.A);
+  if (M > 0) {
+    belief::Mat<torch::Tensor, kBeliefSize, kMaxPi> g;
+    torch_math::Unsplit(d.narrow(-1, kBeliefSize, M), M, &g);
+    for (int r = 0; r < kBeliefSize; ++r) J.G[r].assign(g[r].begin(), g[r].begin() + M);
   }
   return J;
 }

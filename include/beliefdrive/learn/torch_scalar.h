@@ -5,8 +5,11 @@
 // gradient flows only through the selected one).
 #pragma once
 
+#include <ATen/record_function.h>
 #include <torch/torch.h>
 
+#include "beliefdrive/belief/propagate.h"
+#include "beliefdrive/learn_data/belief_step.h"
 #include "beliefdrive/math/scalar.h"
 #include "beliefdrive/vehicle/params.h"
 
@@ -58,3 +61,118 @@ inline vehicle::Params<torch::Tensor> TensorParams(const vehicle::Params<double>
 }
 
 }  // namespace beliefdrive::learn
+
+// ---- the belief step's 4 x 4 algebra as batched matrix products ----------------------------------
+//
+// The generic belief::Propagate and belief::WeightedGram (Q's G diag(w) G^T) compute each entry
+// from scalar operations: on tensors that is ~200 and ~120 operator calls per step, and as many
+// autograd nodes, where a training step at batch 64 is per-operator dispatch (docs/performance.md).
+// These specialisations of the two linear-algebra primitives compute the same matrices with
+// [B, 4, 4] products; what Q and P are (belief_step.h, propagate.h) stays written once. Declared
+// here, with the Tensor scalar, so that every translation unit that instantiates the belief step
+// on tensors uses them. They agree with the generic form to rounding (BLAS summation order) and are
+// exactly symmetric as it is: the upper triangle is computed and mirrored.
+
+namespace beliefdrive::learn::torch_math {
+
+/// The [..., R, C] tensors that the last few Unsplit calls on this thread split into entries, and
+/// those entries: Stack of exactly those entries (the same tensor objects) returns the tensor itself
+/// instead of stacking them again. Equal in value (the entries are its views) and in gradient; at
+/// batch 64 a re-stack of 16 entries costs ~35 operator calls and as many autograd nodes.
+struct UnstackMemo {
+  static constexpr int kSlots = 8;
+  struct Slot {
+    torch::Tensor matrix;
+    int rows = 0, cols = 0;
+    std::array<const c10::TensorImpl*, 4 * kMaxPi> entries{};
+  };
+  std::array<Slot, kSlots> slots;
+  int next = 0;
+  static UnstackMemo& ThisThread() {
+    thread_local UnstackMemo memo;
+    return memo;
+  }
+};
+
+/// The entries of m ([..., R, cols]) as views, row-major into out[r][c], remembered for Stack.
+template <std::size_t R, std::size_t C>
+void Unsplit(const torch::Tensor& m, int cols, belief::Mat<torch::Tensor, R, C>* out) {
+  static_assert(R * C <= 4 * kMaxPi, "UnstackMemo holds up to 4 x kMaxPi entries");
+  const std::vector<torch::Tensor> e = m.flatten(-2).unbind(-1);
+  UnstackMemo& memo = UnstackMemo::ThisThread();
+  UnstackMemo::Slot& slot = memo.slots[static_cast<std::size_t>(memo.next)];
+  memo.next = (memo.next + 1) % UnstackMemo::kSlots;
+  slot.matrix = m;
+  slot.rows = static_cast<int>(R);
+  slot.cols = cols;
+  for (std::size_t r = 0; r < R; ++r)
+    for (int c = 0; c < cols; ++c) {
+      const std::size_t k = r * static_cast<std::size_t>(cols) + static_cast<std::size_t>(c);
+      (*out)[r][static_cast<std::size_t>(c)] = e[k];
+      slot.entries[k] = e[k].unsafeGetTensorImpl();
+    }
+}
+
+/// The entries of M ([0, R) x [0, cols)) stacked into [..., R, cols] (broadcast to a common shape
+/// first), or the tensor they were split from (Unsplit).
+template <std::size_t R, std::size_t C>
+torch::Tensor Stack(const belief::Mat<torch::Tensor, R, C>& M, int cols = static_cast<int>(C)) {
+  for (const UnstackMemo::Slot& slot : UnstackMemo::ThisThread().slots) {
+    bool same = slot.matrix.defined() && slot.rows == static_cast<int>(R) && slot.cols == cols;
+    for (std::size_t r = 0; same && r < R; ++r)
+      for (int c = 0; same && c < cols; ++c)
+        same = M[r][static_cast<std::size_t>(c)].unsafeGetTensorImpl() ==
+               slot.entries[r * static_cast<std::size_t>(cols) + static_cast<std::size_t>(c)];
+    if (same) return slot.matrix;
+  }
+  std::vector<torch::Tensor> v;
+  v.reserve(R * C);
+  bool same = true;
+  for (std::size_t r = 0; r < R; ++r)
+    for (int c = 0; c < cols; ++c) {
+      v.push_back(M[r][c]);
+      same = same && M[r][c].sizes() == M[0][0].sizes();
+    }
+  if (!same) v = torch::broadcast_tensors(v);
+  return torch::stack(v, -1).unflatten(-1, {static_cast<int64_t>(R), static_cast<int64_t>(cols)});
+}
+
+/// [..., 4, 4] -> SquareMat (views of one unbind), remembered for Stack.
+inline belief::SquareMat<torch::Tensor, 4> Unstack(const torch::Tensor& m) {
+  belief::SquareMat<torch::Tensor, 4> out;
+  Unsplit(m, 4, &out);
+  return out;
+}
+
+/// The upper triangle of m (diagonal included) mirrored into the lower: exactly symmetric.
+inline torch::Tensor MirrorUpper(const torch::Tensor& m) { return torch::triu(m) + torch::triu(m, 1).transpose(-1, -2); }
+
+}  // namespace beliefdrive::learn::torch_math
+
+namespace beliefdrive::belief {
+
+/// P+ = A P A^T + Q dt on [B, 4, 4] products (the generic Propagate's contract: Q's lower
+/// triangle is not read, the result is exactly symmetric).
+template <>
+inline SquareMat<torch::Tensor, 4> Propagate<torch::Tensor, 4>(const SquareMat<torch::Tensor, 4>& P,
+                                                             const SquareMat<torch::Tensor, 4>& A,
+                                                             const SquareMat<torch::Tensor, 4>& Q, double dt) {
+  RECORD_USER_SCOPE("bd::covariance");
+  namespace tm = learn::torch_math;
+  const torch::Tensor a = tm::Stack(A);
+  const torch::Tensor apat = torch::matmul(torch::matmul(a, tm::Stack(P)), a.transpose(-1, -2));
+  return tm::Unstack(tm::MirrorUpper(apat + tm::Stack(Q) * dt));  // Q's lower triangle is dropped with apat's
+}
+
+/// WeightedGram (matrix.h) as one [B, 4, M] x [B, M, 4] product.
+template <>
+inline SquareMat<torch::Tensor, 4> WeightedGram<torch::Tensor, 4, learn::kMaxPi>(
+    const Mat<torch::Tensor, 4, learn::kMaxPi>& G, const Vec<torch::Tensor, learn::kMaxPi>& w, int used) {
+  RECORD_USER_SCOPE("bd::covariance");
+  namespace tm = learn::torch_math;
+  const torch::Tensor g = tm::Stack(G, used);  // [B, 4, M]
+  const torch::Tensor wm = torch::stack(torch::broadcast_tensors(std::vector<torch::Tensor>(w.begin(), w.begin() + used)), -1);
+  return tm::Unstack(tm::MirrorUpper(torch::matmul(g * wm.unsqueeze(-2), g.transpose(-1, -2))));
+}
+
+}  // namespace beliefdrive::belief

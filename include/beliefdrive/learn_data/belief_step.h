@@ -211,13 +211,7 @@ belief::SquareMat<T, 4> ProcessNoise(const StepSpec& spec, const std::array<std:
   if (spec.use_G && spec.pi_count > 0) {
     std::array<T, kMaxPi> w;
     for (int m = 0; m < spec.pi_count; ++m) w[m] = math::sigmoid(q[m]) * k.c_sigma[m];
-    for (int r = 0; r < 4; ++r)
-      for (int c = r; c < 4; ++c) {
-        T s = G[r][0] * w[0] * G[c][0];
-        for (int m = 1; m < spec.pi_count; ++m) s = s + G[r][m] * w[m] * G[c][m];
-        Q[r][c] = s;
-        Q[c][r] = s;
-      }
+    Q = belief::WeightedGram(G, w, spec.pi_count);
   }
   if (spec.use_Qprime) {
     belief::Packed<T, 4> packed;
