@@ -702,7 +702,9 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
   std::vector<Tensor> means{bt.x0};
   std::vector<Tensor> covs;
   // [B, 4, 4]; after the first step P is the views of Propagate's product, which Stack returns as is.
-  auto stack_p = [&](const belief::SquareMat<Tensor, 4>& p) { return torch_math::Stack(p).expand({B, 4, 4}); };
+  auto stack_p = [&](const belief::SquareMat<Tensor, 4>& p) {
+    return torch_math::Stack(p).movedim({0, 1}, {-2, -1}).expand({B, 4, 4});  // [4, 4, B] -> [B, 4, 4]
+  };
   covs.push_back(stack_p(P));
 
   // ---- the shared belief step (belief_step.h); the networks run as batched tensor ops.

@@ -144,8 +144,8 @@ namespace beliefdrive::learn {
 /// them (same seeding: x~ directions first, then pi; total derivatives; zeta_mu held fixed), for a
 /// pi list of any length, with the stacked-derivative dual. G[r][m] is the m-th pi entry.
 struct TensorBeliefJacobians {
-  vehicle::Mat<torch::Tensor, vehicle::kBeliefSize> A;  ///< views of one [..., 4, 4] tensor (torch_math::Stack returns it)
-  std::array<std::vector<torch::Tensor>, vehicle::kBeliefSize> G;  ///< views of one [..., 4, M] tensor
+  vehicle::Mat<torch::Tensor, vehicle::kBeliefSize> A;  ///< views of one [4, 4, ...] tensor (torch_math::Stack returns it)
+  std::array<std::vector<torch::Tensor>, vehicle::kBeliefSize> G;  ///< views of one [4, M, ...] tensor
 };
 
 inline TensorBeliefJacobians ComputeBeliefJacobiansStacked(const vehicle::Params<torch::Tensor>& p,
@@ -169,7 +169,7 @@ inline TensorBeliefJacobians ComputeBeliefJacobiansStacked(const vehicle::Params
     if (pi[m].kind == PiVariable::Kind::kForce)
       f[pi[m].index] = f[pi[m].index] + TensorDual::Seed(torch::zeros_like(x[0]).detach(), kBeliefSize + m, n);
   const std::array<TensorDual, 6> body = BodyTransform(p, xd, f, terrain, opt.dt);
-  // The four rows' derivatives as one [..., 4, n] tensor: A = I + dt d/dx~, G = dt d/dpi, each
+  // The four rows' derivatives as one [4, n, ...] tensor: A = I + dt d/dx~, G = dt d/dpi, each
   // split into entries that torch_math::Stack turns back into the tensor without a re-stack.
   std::vector<torch::Tensor> rows;
   bool same_shape = true;
@@ -185,12 +185,16 @@ inline TensorBeliefJacobians ComputeBeliefJacobiansStacked(const vehicle::Params
     same_shape = same_shape && rows.back().sizes() == rows.front().sizes();
   }
   if (!same_shape) rows = torch::broadcast_tensors(rows);
-  const torch::Tensor d = torch::stack(rows, 0).movedim({0, 1}, {-2, -1}) * opt.dt;  // [..., 4, n]
+  // Scaled after the split: each part stays within ATen's serial grain size at a batch of 2048.
+  const torch::Tensor d = torch::stack(rows, 0);  // [4, n, S...], batch last as torch_math's
+  std::vector<int64_t> eye_shape(static_cast<std::size_t>(d.dim()), 1);
+  eye_shape[0] = eye_shape[1] = kBeliefSize;
   TensorBeliefJacobians J;
-  torch_math::Unsplit(d.narrow(-1, 0, kBeliefSize) + torch::eye(kBeliefSize, d.options()), kBeliefSize, &J.A);
+  torch_math::Unsplit(d.narrow(1, 0, kBeliefSize) * opt.dt + torch::eye(kBeliefSize, d.options()).view(eye_shape),
+                      kBeliefSize, &J.A);
   if (M > 0) {
     belief::Mat<torch::Tensor, kBeliefSize, kMaxPi> g;
-    torch_math::Unsplit(d.narrow(-1, kBeliefSize, M), M, &g);
+    torch_math::Unsplit(d.narrow(1, kBeliefSize, M) * opt.dt, M, &g);
     for (int r = 0; r < kBeliefSize; ++r) J.G[r].assign(g[r].begin(), g[r].begin() + M);
   }
   return J;

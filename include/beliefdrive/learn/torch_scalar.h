@@ -5,6 +5,7 @@
 // gradient flows only through the selected one).
 #pragma once
 
+#include <ATen/TensorIterator.h>
 #include <ATen/record_function.h>
 #include <torch/torch.h>
 
@@ -68,7 +69,7 @@ inline vehicle::Params<torch::Tensor> TensorParams(const vehicle::Params<double>
 // from scalar operations: on tensors that is ~200 and ~120 operator calls per step, and as many
 // autograd nodes, where a training step at batch 64 is per-operator dispatch (docs/performance.md).
 // These specialisations of the two linear-algebra primitives compute the same matrices with
-// [B, 4, 4] products; what Q and P are (belief_step.h, propagate.h) stays written once. Declared
+// stacked [4, 4, B] products (batch last); what Q and P are (belief_step.h, propagate.h) stays written once. Declared
 // here, with the Tensor scalar, so that every translation unit that instantiates the belief step
 // on tensors uses them. They agree with the generic form to rounding (BLAS summation order) and are
 // exactly symmetric as it is: the upper triangle is computed and mirrored.
@@ -94,11 +95,12 @@ struct UnstackMemo {
   }
 };
 
-/// The entries of m ([..., R, cols]) as views, row-major into out[r][c], remembered for Stack.
+/// The entries of m ([R, cols, S...]: batch last) as contiguous views, row-major into out[r][c],
+/// remembered for Stack.
 template <std::size_t R, std::size_t C>
 void Unsplit(const torch::Tensor& m, int cols, belief::Mat<torch::Tensor, R, C>* out) {
   static_assert(R * C <= 4 * kMaxPi, "UnstackMemo holds up to 4 x kMaxPi entries");
-  const std::vector<torch::Tensor> e = m.flatten(-2).unbind(-1);
+  const std::vector<torch::Tensor> e = m.flatten(0, 1).unbind(0);
   UnstackMemo& memo = UnstackMemo::ThisThread();
   UnstackMemo::Slot& slot = memo.slots[static_cast<std::size_t>(memo.next)];
   memo.next = (memo.next + 1) % UnstackMemo::kSlots;
@@ -113,8 +115,8 @@ void Unsplit(const torch::Tensor& m, int cols, belief::Mat<torch::Tensor, R, C>*
     }
 }
 
-/// The entries of M ([0, R) x [0, cols)) stacked into [..., R, cols] (broadcast to a common shape
-/// first), or the tensor they were split from (Unsplit).
+/// The entries of M ([0, R) x [0, cols)) stacked into [R, cols, S...] (batch last, entries
+/// broadcast to a common shape S first), or the tensor they were split from (Unsplit).
 template <std::size_t R, std::size_t C>
 torch::Tensor Stack(const belief::Mat<torch::Tensor, R, C>& M, int cols = static_cast<int>(C)) {
   for (const UnstackMemo::Slot& slot : UnstackMemo::ThisThread().slots) {
@@ -134,24 +136,54 @@ torch::Tensor Stack(const belief::Mat<torch::Tensor, R, C>& M, int cols = static
       same = same && M[r][c].sizes() == M[0][0].sizes();
     }
   if (!same) v = torch::broadcast_tensors(v);
-  return torch::stack(v, -1).unflatten(-1, {static_cast<int64_t>(R), static_cast<int64_t>(cols)});
+  return torch::stack(v, 0).unflatten(0, {static_cast<int64_t>(R), static_cast<int64_t>(cols)});
 }
 
-/// [..., 4, 4] -> SquareMat (views of one unbind), remembered for Stack.
+/// [4, 4, S...] -> SquareMat (contiguous views of one unbind), remembered for Stack.
 inline belief::SquareMat<torch::Tensor, 4> Unstack(const torch::Tensor& m) {
   belief::SquareMat<torch::Tensor, 4> out;
   Unsplit(m, 4, &out);
   return out;
 }
 
-/// The upper triangle of m (diagonal included) mirrored into the lower: exactly symmetric.
-inline torch::Tensor MirrorUpper(const torch::Tensor& m) { return torch::triu(m) + torch::triu(m, 1).transpose(-1, -2); }
+/// The product of a [R, K, S...] and b [K, C, S...] as one broadcast multiply and one sum over K,
+/// vectorised over the batch (CPU matmul would run a small GEMM per batch entry: slower than the
+/// 16 separate products at a batch of thousands). The [R, K, C, B] intermediate is computed in
+/// batch chunks of at most ATen's grain size (32768 elements): a larger elementwise op is split
+/// over the intra-op threads, and at these sizes the fork and join cost more than the work.
+inline torch::Tensor Product(const torch::Tensor& a, const torch::Tensor& b) {
+  auto full = [](const torch::Tensor& x, const torch::Tensor& y) { return (x.unsqueeze(2) * y.unsqueeze(0)).sum(1); };
+  if (a.dim() != 3 || b.dim() != 3) return full(a, b);
+  const int64_t batch = std::max(a.size(2), b.size(2));
+  const int64_t chunk = std::max<int64_t>(1, at::internal::GRAIN_SIZE / (a.size(0) * a.size(1) * b.size(1)));
+  if (batch <= chunk) return full(a, b);
+  std::vector<torch::Tensor> parts;
+  for (int64_t s0 = 0; s0 < batch; s0 += chunk) {
+    const int64_t n = std::min(chunk, batch - s0);
+    auto part = [&](const torch::Tensor& x) { return x.size(2) == 1 ? x : x.narrow(2, s0, n); };
+    parts.push_back(full(part(a), part(b)));
+  }
+  return torch::cat(parts, 2);
+}
+
+/// m^T of [R, C, S...].
+inline torch::Tensor Transposed(const torch::Tensor& m) { return m.transpose(0, 1); }
+
+/// The upper triangle of m ([N, N, S...], diagonal included) mirrored into the lower: exactly
+/// symmetric.
+inline torch::Tensor MirrorUpper(const torch::Tensor& m) {
+  std::vector<int64_t> shape(static_cast<std::size_t>(m.dim()), 1);
+  shape[0] = m.size(0);
+  shape[1] = m.size(1);
+  const torch::Tensor upper = torch::ones({m.size(0), m.size(1)}, m.options().dtype(torch::kBool)).triu().view(shape);
+  return torch::where(upper, m, Transposed(m));
+}
 
 }  // namespace beliefdrive::learn::torch_math
 
 namespace beliefdrive::belief {
 
-/// P+ = A P A^T + Q dt on [B, 4, 4] products (the generic Propagate's contract: Q's lower
+/// P+ = A P A^T + Q dt on stacked [4, 4, B] tensors (the generic Propagate's contract: Q's lower
 /// triangle is not read, the result is exactly symmetric).
 template <>
 inline SquareMat<torch::Tensor, 4> Propagate<torch::Tensor, 4>(const SquareMat<torch::Tensor, 4>& P,
@@ -160,19 +192,19 @@ inline SquareMat<torch::Tensor, 4> Propagate<torch::Tensor, 4>(const SquareMat<t
   RECORD_USER_SCOPE("bd::covariance");
   namespace tm = learn::torch_math;
   const torch::Tensor a = tm::Stack(A);
-  const torch::Tensor apat = torch::matmul(torch::matmul(a, tm::Stack(P)), a.transpose(-1, -2));
+  const torch::Tensor apat = tm::Product(tm::Product(a, tm::Stack(P)), tm::Transposed(a));
   return tm::Unstack(tm::MirrorUpper(apat + tm::Stack(Q) * dt));  // Q's lower triangle is dropped with apat's
 }
 
-/// WeightedGram (matrix.h) as one [B, 4, M] x [B, M, 4] product.
+/// WeightedGram (matrix.h) as one stacked [4, M, B] x [M, 4, B] product.
 template <>
 inline SquareMat<torch::Tensor, 4> WeightedGram<torch::Tensor, 4, learn::kMaxPi>(
     const Mat<torch::Tensor, 4, learn::kMaxPi>& G, const Vec<torch::Tensor, learn::kMaxPi>& w, int used) {
   RECORD_USER_SCOPE("bd::covariance");
   namespace tm = learn::torch_math;
-  const torch::Tensor g = tm::Stack(G, used);  // [B, 4, M]
-  const torch::Tensor wm = torch::stack(torch::broadcast_tensors(std::vector<torch::Tensor>(w.begin(), w.begin() + used)), -1);
-  return tm::Unstack(tm::MirrorUpper(torch::matmul(g * wm.unsqueeze(-2), g.transpose(-1, -2))));
+  const torch::Tensor g = tm::Stack(G, used);  // [4, M, B]
+  const torch::Tensor wm = torch::stack(torch::broadcast_tensors(std::vector<torch::Tensor>(w.begin(), w.begin() + used)), 0);
+  return tm::Unstack(tm::MirrorUpper(tm::Product(g * wm.unsqueeze(0), tm::Transposed(g))));
 }
 
 }  // namespace beliefdrive::belief
