@@ -1,6 +1,7 @@
 #include "beliefdrive/learn/hybrid_model.h"
 
 #include <dlfcn.h>
+#include <malloc.h>
 
 #include <algorithm>
 #include <chrono>
@@ -30,6 +31,20 @@ namespace {
 [[maybe_unused]] const bool kBlasHeldToOneThread = [] {
   using SetThreads = void (*)(int);
   if (auto set = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"))) set(1);
+  return true;
+}();
+
+// A training step allocates and frees thousands of tensors per horizon step (every operator's
+// output and autograd's buffers). With glibc's default thresholds the freed top of the heap goes
+// back to the kernel and the next step faults the same pages in again: at batch 1024 a perf profile
+// had 14 % of the time in page faults and 18 % in malloc/free. Keeping freed memory in the
+// process (trim above 256 MiB, 64 MiB of top padding, mmap only from 32 MiB, glibc's maximum for
+// that threshold) made bline fwd + bwd ~10 % faster there (docs/performance.md). Process-wide, like
+// the BLAS setting above; the memory stays reusable by any allocation, it is only not returned.
+[[maybe_unused]] const bool kMallocKeepsFreedMemory = [] {
+  mallopt(M_TRIM_THRESHOLD, 256 << 20);
+  mallopt(M_TOP_PAD, 64 << 20);
+  mallopt(M_MMAP_THRESHOLD, 32 << 20);
   return true;
 }();
 }  // namespace

@@ -156,18 +156,23 @@ inline TensorBeliefJacobians ComputeBeliefJacobiansStacked(const vehicle::Params
                                                            const vehicle::LearnedTerms<torch::Tensor>& learned,
                                                            const std::vector<vehicle::PiVariable>& pi) {
   using namespace vehicle;
+  // The positions p_x, p_y enter no rate (the terrain inputs are given, not functions of the state),
+  // so, as in learn::DualBeliefJacobians, only yaw and v_x of x~ are seeded: their columns of A are
+  // the identity's. 2 + M derivative rows instead of 4 + M.
+  constexpr int kSeeded = 2;
   const int M = static_cast<int>(pi.size());
-  const int n = kBeliefSize + M;
+  const int n = kSeeded + M;
   State<TensorDual> xd;
   for (int k = 0; k < kStateSize; ++k) xd[k] = TensorDual(x[k]);
-  for (int b = 0; b < kBeliefSize; ++b) xd[kBeliefStateIndex[b]] = TensorDual::Seed(x[kBeliefStateIndex[b]], b, n);
+  xd[kYaw] = TensorDual::Seed(x[kYaw], 0, n);
+  xd[kVx] = TensorDual::Seed(x[kVx], 1, n);
   for (int m = 0; m < M; ++m)
-    if (pi[m].kind == PiVariable::Kind::kState) xd[pi[m].index] = TensorDual::Seed(x[pi[m].index], kBeliefSize + m, n);
+    if (pi[m].kind == PiVariable::Kind::kState) xd[pi[m].index] = TensorDual::Seed(x[pi[m].index], kSeeded + m, n);
   Forces<TensorDual> f = ParametricForces(p, opt, xd, u, terrain);
   for (int k = 0; k < kForceSize; ++k) f[k] = f[k] + learned.force[k];
   for (int m = 0; m < M; ++m)
     if (pi[m].kind == PiVariable::Kind::kForce)
-      f[pi[m].index] = f[pi[m].index] + TensorDual::Seed(torch::zeros_like(x[0]).detach(), kBeliefSize + m, n);
+      f[pi[m].index] = f[pi[m].index] + TensorDual::Seed(torch::zeros_like(x[0]).detach(), kSeeded + m, n);
   const std::array<TensorDual, 6> body = BodyTransform(p, xd, f, terrain, opt.dt);
   // The four rows' derivatives as one [4, n, ...] tensor: A = I + dt d/dx~, G = dt d/dpi, each
   // split into entries that torch_math::Stack turns back into the tensor without a re-stack.
@@ -189,12 +194,16 @@ inline TensorBeliefJacobians ComputeBeliefJacobiansStacked(const vehicle::Params
   const torch::Tensor d = torch::stack(rows, 0);  // [4, n, S...], batch last as torch_math's
   std::vector<int64_t> eye_shape(static_cast<std::size_t>(d.dim()), 1);
   eye_shape[0] = eye_shape[1] = kBeliefSize;
+  const torch::Tensor eye = torch::eye(kBeliefSize, d.options()).view(eye_shape);  // [4, 4, 1...]
+  std::vector<int64_t> position_shape = d.narrow(1, 0, 2).sizes().vec();            // [4, 2, S...]
   TensorBeliefJacobians J;
-  torch_math::Unsplit(d.narrow(1, 0, kBeliefSize) * opt.dt + torch::eye(kBeliefSize, d.options()).view(eye_shape),
+  static_assert(kBelPx == 0 && kBelPy == 1 && kBelYaw == 2 && kBelVx == 3, "A's column order");
+  torch_math::Unsplit(torch::cat({eye.narrow(1, 0, 2).expand(position_shape),
+                                  d.narrow(1, 0, kSeeded) * opt.dt + eye.narrow(1, 2, 2)}, 1),
                       kBeliefSize, &J.A);
   if (M > 0) {
     belief::Mat<torch::Tensor, kBeliefSize, kMaxPi> g;
-    torch_math::Unsplit(d.narrow(1, kBeliefSize, M) * opt.dt, M, &g);
+    torch_math::Unsplit(d.narrow(1, kSeeded, M) * opt.dt, M, &g);
     for (int r = 0; r < kBeliefSize; ++r) J.G[r].assign(g[r].begin(), g[r].begin() + M);
   }
   return J;
