@@ -1,6 +1,7 @@
 #include "beliefdrive/runtime/belief_model.h"
 
 #include <algorithm>
+#include <cstdint>
 #include <cstdlib>
 #include <new>
 #include <cmath>
@@ -100,18 +101,29 @@ namespace {
 constexpr std::size_t kHugePage = std::size_t{2} << 20;
 }
 
+// Large buffers are mapped directly rather than taken from malloc: fresh 2 MiB-aligned anonymous
+// memory, which transparent huge pages can back at the first touch whatever malloc's thresholds
+// are. (The learn module raises glibc's mmap threshold to 32 MiB; buffers below it then came from
+// the heap, already touched as 4 KiB pages, and rollouts ran ~3 % slower.)
 void* AllocateHugePages(std::size_t bytes) {
   if (bytes < kHugePage) return ::operator new(bytes, std::align_val_t{64});  // a tile row per cache line
   const std::size_t rounded = (bytes + kHugePage - 1) / kHugePage * kHugePage;
-  void* p = std::aligned_alloc(kHugePage, rounded);
-  if (p == nullptr) throw std::bad_alloc();
+  void* raw = mmap(nullptr, rounded + kHugePage, PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
+  if (raw == MAP_FAILED) throw std::bad_alloc();
+  const auto begin = reinterpret_cast<std::uintptr_t>(raw);
+  const std::uintptr_t aligned = (begin + kHugePage - 1) / kHugePage * kHugePage;
+  // Unmap the slack before and after the aligned range.
+  if (aligned > begin) munmap(raw, aligned - begin);
+  if (const std::size_t tail = begin + rounded + kHugePage - (aligned + rounded); tail > 0)
+    munmap(reinterpret_cast<void*>(aligned + rounded), tail);
+  void* p = reinterpret_cast<void*>(aligned);
   madvise(p, rounded, MADV_HUGEPAGE);  // advice only: without THP it stays 4 KiB pages
   return p;
 }
 
 void FreeHugePages(void* p, std::size_t bytes) noexcept {
   if (bytes < kHugePage) ::operator delete(p, std::align_val_t{64});
-  else std::free(p);
+  else munmap(p, (bytes + kHugePage - 1) / kHugePage * kHugePage);
 }
 
 // ---------------------------------------------------------------------------------------------

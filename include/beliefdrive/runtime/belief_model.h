@@ -202,9 +202,9 @@ struct RolloutRequest {
   const RolloutSink* sink = nullptr;
 };
 
-/// An allocator for the large rollout buffers: 2 MiB-aligned (so every tile row starts a cache
-/// line) and marked for transparent huge pages (madvise), which keeps the TLB out of the output
-/// stores. Small buffers use operator new.
+/// An allocator for the large rollout buffers: mapped directly (mmap), 2 MiB-aligned (so every tile
+/// row starts a cache line) and marked for transparent huge pages (madvise), which keeps the TLB
+/// out of the output stores. Small buffers use operator new.
 template <class T>
 struct HugePageAllocator {
   using value_type = T;
