@@ -592,6 +592,7 @@ RolloutEnvironment RolloutEnvironment::On(const TerrainCells& terrain, torch::Dt
 ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch) { return forward(batch, nullptr); }
 
 ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const RolloutEnvironment* environment) {
+  const torch_math::UnstackMemo::Scope memo_scope;  // the re-stack memo lives for one pass
   std::string error;
   if (!batch.IsValid(&error)) throw std::invalid_argument("HybridBeliefModel::forward: " + error);
   if (batch.x0.scalar_type() != params_.mass.scalar_type() || batch.x0.device() != params_.mass.device())

@@ -210,6 +210,26 @@ TEST(TorchModel, BatchedCovarianceAlgebraIsSymmetricAndDifferentiatesLikeTheGene
   }
 }
 
+// Stack returns the tensor an Unstack split only for exactly its entries, in their places.
+TEST(TorchModel, StackReusesTheSplitTensorOnlyForItsOwnEntries) {
+  const Tensor m = torch::arange(48, torch::kFloat64).view({4, 4, 3});
+  const belief::SquareMat<Tensor, 4> views = torch_math::Unstack(m);
+  EXPECT_TRUE(torch_math::Stack(views).is_same(m));
+  belief::SquareMat<Tensor, 4> swapped = views;
+  std::swap(swapped[0][1], swapped[2][3]);
+  belief::SquareMat<Tensor, 4> cloned = views;
+  cloned[3][3] = views[3][3].clone();
+  for (const auto* M : {&swapped, &cloned}) {
+    const Tensor s = torch_math::Stack(*M);
+    EXPECT_FALSE(s.is_same(m));
+    for (int r = 0; r < 4; ++r)
+      for (int c = 0; c < 4; ++c) EXPECT_TRUE(torch::equal(s[r][c], (*M)[r][c]));
+  }
+  torch_math::UnstackMemo::ThisThread().Clear();
+  EXPECT_FALSE(torch_math::Stack(views).is_same(m));  // a cleared memo stacks again
+  EXPECT_TRUE(torch::equal(torch_math::Stack(views), m));
+}
+
 // d/dtheta of a rollout loss through 50 Euler steps, for a few fit constants, against central
 // differences of the double model.
 TEST(TorchModel, AutogradThroughPhysicsMatchesFiniteDifferences) {

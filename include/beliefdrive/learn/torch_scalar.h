@@ -68,24 +68,26 @@ inline vehicle::Params<torch::Tensor> TensorParams(const vehicle::Params<double>
 // The generic belief::Propagate and belief::WeightedGram (Q's G diag(w) G^T) compute each entry
 // from scalar operations: on tensors that is ~200 and ~120 operator calls per step, and as many
 // autograd nodes, where a training step at batch 64 is per-operator dispatch (docs/performance.md).
-// These specialisations of the two linear-algebra primitives compute the same matrices with
-// stacked [4, 4, B] products (batch last); what Q and P are (belief_step.h, propagate.h) stays written once. Declared
-// here, with the Tensor scalar, so that every translation unit that instantiates the belief step
-// on tensors uses them. They agree with the generic form to rounding (BLAS summation order) and are
-// exactly symmetric as it is: the upper triangle is computed and mirrored.
+// These specialisations of the two linear-algebra primitives compute the same matrices as stacked
+// [4, 4, B] products (batch last); what Q and P are (belief_step.h, propagate.h) stays written
+// once. Declared here, with the Tensor scalar, so that every translation unit that instantiates the
+// belief step on tensors uses them. They agree with the generic form to rounding (ATen's reduction
+// order) and are exactly symmetric as it is: the upper triangle is computed and mirrored.
 
 namespace beliefdrive::learn::torch_math {
 
-/// The [..., R, C] tensors that the last few Unsplit calls on this thread split into entries, and
+/// The [R, C, ...] tensors that the last few Unsplit calls on this thread split into entries, and
 /// those entries: Stack of exactly those entries (the same tensor objects) returns the tensor itself
 /// instead of stacking them again. Equal in value (the entries are its views) and in gradient; at
-/// batch 64 a re-stack of 16 entries costs ~35 operator calls and as many autograd nodes.
+/// batch 64 a re-stack of 16 entries costs ~35 operator calls and as many autograd nodes. The memo
+/// holds the entries themselves, so no other tensor can take an entry's address while it is
+/// compared; HybridBeliefModel::forward clears it when it returns (UnstackMemo::Scope).
 struct UnstackMemo {
   static constexpr int kSlots = 8;
   struct Slot {
     torch::Tensor matrix;
     int rows = 0, cols = 0;
-    std::array<const c10::TensorImpl*, 4 * kMaxPi> entries{};
+    std::array<torch::Tensor, 4 * kMaxPi> entries;
   };
   std::array<Slot, kSlots> slots;
   int next = 0;
@@ -93,6 +95,16 @@ struct UnstackMemo {
     thread_local UnstackMemo memo;
     return memo;
   }
+  void Clear() {
+    for (Slot& slot : slots) slot = Slot{};
+  }
+  /// Clears this thread's memo on leaving the scope (also by an exception).
+  struct Scope {
+    Scope() = default;
+    Scope(const Scope&) = delete;
+    Scope& operator=(const Scope&) = delete;
+    ~Scope() { ThisThread().Clear(); }
+  };
 };
 
 /// The entries of m ([R, cols, S...]: batch last) as contiguous views, row-major into out[r][c],
@@ -100,6 +112,7 @@ struct UnstackMemo {
 template <std::size_t R, std::size_t C>
 void Unsplit(const torch::Tensor& m, int cols, belief::Mat<torch::Tensor, R, C>* out) {
   static_assert(R * C <= 4 * kMaxPi, "UnstackMemo holds up to 4 x kMaxPi entries");
+  TORCH_CHECK(m.size(0) == static_cast<int64_t>(R) && m.size(1) == cols, "Unsplit: shape");
   const std::vector<torch::Tensor> e = m.flatten(0, 1).unbind(0);
   UnstackMemo& memo = UnstackMemo::ThisThread();
   UnstackMemo::Slot& slot = memo.slots[static_cast<std::size_t>(memo.next)];
@@ -111,7 +124,7 @@ void Unsplit(const torch::Tensor& m, int cols, belief::Mat<torch::Tensor, R, C>*
     for (int c = 0; c < cols; ++c) {
       const std::size_t k = r * static_cast<std::size_t>(cols) + static_cast<std::size_t>(c);
       (*out)[r][static_cast<std::size_t>(c)] = e[k];
-      slot.entries[k] = e[k].unsafeGetTensorImpl();
+      slot.entries[k] = e[k];
     }
 }
 
@@ -124,7 +137,7 @@ torch::Tensor Stack(const belief::Mat<torch::Tensor, R, C>& M, int cols = static
     for (std::size_t r = 0; same && r < R; ++r)
       for (int c = 0; same && c < cols; ++c)
         same = M[r][static_cast<std::size_t>(c)].unsafeGetTensorImpl() ==
-               slot.entries[r * static_cast<std::size_t>(cols) + static_cast<std::size_t>(c)];
+               slot.entries[r * static_cast<std::size_t>(cols) + static_cast<std::size_t>(c)].unsafeGetTensorImpl();
     if (same) return slot.matrix;
   }
   std::vector<torch::Tensor> v;
