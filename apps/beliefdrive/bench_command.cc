@@ -25,7 +25,7 @@ struct BenchModelOptions {
   bool open_loop = false;
   bool flat = false;
   bool no_libtorch = false;
-  int libtorch_repeats = 1;
+  int libtorch_repeats = 3;  // median of 3: one LibTorch rollout varies by +-20 % between runs here
 };
 
 void RunBenchModel(BenchModelOptions& o) {
@@ -169,7 +169,7 @@ void RegisterBenchCommands(CLI::App& app) {
   cmd->add_flag("--open-loop", o->open_loop, "No closed-loop gains");
   cmd->add_flag("--flat", o->flat, "Flat ground instead of the built-in hilly map");
   cmd->add_flag("--no-libtorch", o->no_libtorch, "Skip the LibTorch comparison");
-  cmd->add_option("--libtorch-repeats", o->libtorch_repeats, "Timed LibTorch rollouts")->capture_default_str();
+  cmd->add_option("--libtorch-repeats", o->libtorch_repeats, "Timed LibTorch rollouts (median)")->capture_default_str();
   cmd->add_flag("--json", o->json, "One JSON object on stdout");
   cmd->callback([o] { RunBenchModel(*o); });
 
