@@ -28,6 +28,7 @@
 #include <map>
 #include <mutex>
 #include <string>
+#include <string_view>
 #include <thread>
 #include <tuple>
 #include <vector>
@@ -205,7 +206,7 @@ void RegisterBatchScaling() {
 struct OpCounts {
   std::mutex mutex;
   bool in_backward = false;  // which pass the counted calls belong to
-  std::map<std::string, int64_t> forward_by_scope, forward_by_name, backward_by_name;
+  std::map<std::string, int64_t> forward_by_scope, forward_by_name;
   int64_t forward = 0, backward = 0, backward_nodes = 0;
 };
 OpCounts& Counts() {
@@ -223,7 +224,6 @@ std::unique_ptr<at::ObserverContext> OnOpStart(const at::RecordFunction& fn) {
   std::lock_guard<std::mutex> lock(c.mutex);
   if (c.in_backward) {
     ++c.backward;
-    ++c.backward_by_name[fn.name()];
     if (std::string_view(fn.name()).find("evaluate_function") != std::string_view::npos) ++c.backward_nodes;
   } else {
     ++c.forward;

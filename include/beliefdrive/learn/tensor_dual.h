@@ -177,7 +177,6 @@ inline TensorBeliefJacobians ComputeBeliefJacobiansStacked(const vehicle::Params
   // The four rows' derivatives as one [4, n, ...] tensor: A = I + dt d/dx~, G = dt d/dpi, each
   // split into entries that torch_math::Stack turns back into the tensor without a re-stack.
   std::vector<torch::Tensor> rows;
-  bool same_shape = true;
   for (int r = 0; r < kBeliefSize; ++r) {
     const TensorDual& row = body[kBeliefStateIndex[r]];
     if (row.d.defined()) {
@@ -187,11 +186,9 @@ inline TensorBeliefJacobians ComputeBeliefJacobiansStacked(const vehicle::Params
       for (auto size : row.v.sizes()) shape.push_back(size);
       rows.push_back(torch::zeros(shape, row.v.options()));
     }
-    same_shape = same_shape && rows.back().sizes() == rows.front().sizes();
   }
-  if (!same_shape) rows = torch::broadcast_tensors(rows);
   // Scaled after the split: each part stays within ATen's serial grain size at a batch of 2048.
-  const torch::Tensor d = torch::stack(rows, 0);  // [4, n, S...], batch last as torch_math's
+  const torch::Tensor d = torch_math::StackEntries(std::move(rows));  // [4, n, S...], batch last as torch_math's
   std::vector<int64_t> eye_shape(static_cast<std::size_t>(d.dim()), 1);
   eye_shape[0] = eye_shape[1] = kBeliefSize;
   const torch::Tensor eye = torch::eye(kBeliefSize, d.options()).view(eye_shape);  // [4, 4, 1...]

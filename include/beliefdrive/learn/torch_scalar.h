@@ -107,6 +107,16 @@ struct UnstackMemo {
   };
 };
 
+/// Tensors stacked along a new dimension 0, broadcast to a common shape first where they differ.
+inline torch::Tensor StackEntries(std::vector<torch::Tensor> v) {
+  for (const torch::Tensor& t : v)
+    if (t.sizes() != v.front().sizes()) {
+      v = torch::broadcast_tensors(v);
+      break;
+    }
+  return torch::stack(v, 0);
+}
+
 /// The entries of m ([R, cols, S...]: batch last) as contiguous views, row-major into out[r][c],
 /// remembered for Stack.
 template <std::size_t R, std::size_t C>
@@ -142,14 +152,9 @@ torch::Tensor Stack(const belief::Mat<torch::Tensor, R, C>& M, int cols = static
   }
   std::vector<torch::Tensor> v;
   v.reserve(R * C);
-  bool same = true;
   for (std::size_t r = 0; r < R; ++r)
-    for (int c = 0; c < cols; ++c) {
-      v.push_back(M[r][c]);
-      same = same && M[r][c].sizes() == M[0][0].sizes();
-    }
-  if (!same) v = torch::broadcast_tensors(v);
-  return torch::stack(v, 0).unflatten(0, {static_cast<int64_t>(R), static_cast<int64_t>(cols)});
+    for (int c = 0; c < cols; ++c) v.push_back(M[r][c]);
+  return StackEntries(std::move(v)).unflatten(0, {static_cast<int64_t>(R), static_cast<int64_t>(cols)});
 }
 
 /// [4, 4, S...] -> SquareMat (contiguous views of one unbind), remembered for Stack.
@@ -216,7 +221,7 @@ inline SquareMat<torch::Tensor, 4> WeightedGram<torch::Tensor, 4, learn::kMaxPi>
   RECORD_USER_SCOPE("bd::covariance");
   namespace tm = learn::torch_math;
   const torch::Tensor g = tm::Stack(G, used);  // [4, M, B]
-  const torch::Tensor wm = torch::stack(torch::broadcast_tensors(std::vector<torch::Tensor>(w.begin(), w.begin() + used)), 0);
+  const torch::Tensor wm = tm::StackEntries(std::vector<torch::Tensor>(w.begin(), w.begin() + used));  // [M, B]
   return tm::Unstack(tm::MirrorUpper(tm::Product(g * wm.unsqueeze(0), tm::Transposed(g))));
 }
 
