@@ -3,15 +3,18 @@
 // optimiser), on synthetic trajectories, and where the time goes: the same pass for model variants
 // with parts removed.
 //
-// Arguments of BM_Train and BM_TrainBatch: {variant, mode, dtype bits, torch threads, batch B, workers}
+// Arguments of BM_Train and BM_TrainBatch: {variant, mode, dtype bits, torch threads, batch B, workers, groups G}
 //   variant  0 bline, 1 parametric preset (no networks), 2 bline with use_A false (no A P A^T),
 //            3 bline with the mean network only (architecture.uncertainty none: constant q)
 //   mode     0 forward only (under NoGradGuard, as validation), 1 forward + backward
 //   workers  threads that each take a contiguous share of the batch (MinibatchGradients, as Train
 //            runs with TrainOptions::threads), with one intra-op thread
+//   groups   G > 1: G minibatches of B in one pass at the same parameters, each with its own copy
+//            of them (GroupedMinibatchGradients, as Train runs with training.groups = G); the
+//            pass covers G x B trajectories
 // Counters:
-//   traj_steps/s  B x T x iterations / wall time
-//   ms/step       wall time of one horizon step of the whole batch [ms]
+//   traj_steps/s  G x B x T x iterations / wall time
+//   ms/step       wall time of one horizon step of the whole pass (G x B trajectories) [ms]
 //   vs_bline      traj_steps/s over bline's with the same mode, dtype and threads in this run
 //                 (bline runs first), so the ratios come from one process on one machine
 //
@@ -124,19 +127,24 @@ void RunTrain(benchmark::State& state, bool versus_current) {
   const int64_t kBatch = state.range(4);
   // workers > 1: Train's minibatch split over threads (MinibatchGradients), intra-op threads 1.
   const int workers = static_cast<int>(state.range(5));
+  const int64_t groups = state.range(6);
   torch::set_num_threads(workers > 1 ? 1 : threads);
   const ModelConfig config = VariantConfig(variant);
   torch::manual_seed(0);  // the same initial weights in every case
   HybridBeliefModel model(config, vehicle::DefaultParams());
   model->to(dtype);
   const int64_t history = config.HasInitNetwork() ? std::llround(config.init.tau / config.dt) : 0;
-  const TrajectoryBatch batch = SyntheticBatch(kBatch, history, dtype);
+  const TrajectoryBatch batch = SyntheticBatch(kBatch * groups, history, dtype);
+  std::vector<std::vector<torch::Tensor>> grads;
   double loss = 0.0;
   const auto t0 = std::chrono::steady_clock::now();
   for (auto _ : state) {
     if (backward) {
       model->zero_grad();
-      loss = MinibatchGradients(model, batch, workers, nullptr);
+      if (groups > 1)
+        loss = GroupedMinibatchGradients(model, batch, groups, &grads, nullptr).front();
+      else
+        loss = MinibatchGradients(model, batch, workers, nullptr);
     } else {
       torch::NoGradGuard guard;
       loss = model->forward(batch).loss.mean().item<double>();
@@ -144,7 +152,7 @@ void RunTrain(benchmark::State& state, bool versus_current) {
   }
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   benchmark::DoNotOptimize(loss);
-  const double steps = static_cast<double>(kBatch * kHorizon) * static_cast<double>(state.iterations());
+  const double steps = static_cast<double>(groups * kBatch * kHorizon) * static_cast<double>(state.iterations());
   const double rate = steps / seconds;
   state.counters["traj_steps/s"] = rate;
   state.counters["ms/step"] = 1e3 * seconds / (static_cast<double>(kHorizon) * static_cast<double>(state.iterations()));
@@ -154,14 +162,14 @@ void RunTrain(benchmark::State& state, bool versus_current) {
   // library also calls the function to choose the iteration count.
   static double current_rate = 0.0;
   if (versus_current) {
-    if (kBatch == kDefaultBatch && dtype == torch::kFloat64 && workers == 1) current_rate = rate;
+    if (kBatch == kDefaultBatch && dtype == torch::kFloat64 && workers == 1 && groups == 1) current_rate = rate;
     state.counters["vs_current"] = rate / current_rate;
   }
-  if (variant == 0 && kBatch == kDefaultBatch) BlineRates()[key] = rate;
+  if (variant == 0 && kBatch == kDefaultBatch && groups == 1) BlineRates()[key] = rate;
   if (const auto it = BlineRates().find(key); it != BlineRates().end()) state.counters["vs_bline"] = rate / it->second;
   state.SetLabel(std::string(kVariantNames[variant]) + (backward ? " fwd+bwd" : " fwd") +
                  (dtype == torch::kFloat32 ? " f32" : " f64") + " threads=" + std::to_string(threads) +
-                 " workers=" + std::to_string(workers));
+                 " workers=" + std::to_string(workers) + (groups > 1 ? " groups=" + std::to_string(groups) : ""));
 }
 
 void Register() {
@@ -175,8 +183,8 @@ void Register() {
       for (int mode : {1, 0})
         for (int variant : {0, 1, 2, 3})  // bline first: vs_bline needs its rate
           benchmark::RegisterBenchmark("BM_Train", BM_Train)
-              ->Args({variant, mode, bits, threads, kDefaultBatch, 1})
-              ->ArgNames({"variant", "bwd", "bits", "threads", "B", "workers"})
+              ->Args({variant, mode, bits, threads, kDefaultBatch, 1, 1})
+              ->ArgNames({"variant", "bwd", "bits", "threads", "B", "workers", "G"})
               ->UseRealTime()
               ->MinTime(1.0)
               ->Unit(benchmark::kMillisecond);
@@ -184,12 +192,13 @@ void Register() {
 
 // BM_TrainBatch: bline fwd + bwd as training runs it before and after the batch/precision change,
 // in one run: first the previous default (B = 64, float64, 2 threads; "current"), then larger
-// float32 batches. Counter vs_current: traj_steps/s over the current default's in this run.
+// float32 batches, then grouped minibatches of 64 (training.groups). Counter vs_current:
+// traj_steps/s over the current default's in this run.
 void RegisterBatchScaling() {
-  auto add = [](int bits, int threads, int64_t b, int workers) {
+  auto add = [](int bits, int threads, int64_t b, int workers, int64_t groups = 1) {
     benchmark::RegisterBenchmark("BM_TrainBatch", BM_TrainBatch)
-        ->Args({0, 1, bits, threads, b, workers})
-        ->ArgNames({"variant", "bwd", "bits", "threads", "B", "workers"})
+        ->Args({0, 1, bits, threads, b, workers, groups})
+        ->ArgNames({"variant", "bwd", "bits", "threads", "B", "workers", "G"})
         ->UseRealTime()
         ->MinTime(2.0)
         ->Unit(benchmark::kMillisecond);
@@ -200,6 +209,8 @@ void RegisterBatchScaling() {
     add(32, 2, b, 1);  // two intra-op threads
     add(32, 1, b, 2);  // two worker threads, each half of the minibatch (the new default)
   }
+  for (int64_t g : {2, 4, 8, 16, 32})
+    for (int bits : {64, 32}) add(bits, 2, kDefaultBatch, 1, g);  // G minibatches of 64 per pass
 }
 // ---- BM_TrainOps --------------------------------------------------------------------------------
 

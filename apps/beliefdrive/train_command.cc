@@ -18,6 +18,10 @@ void RegisterTrainCommand(CLI::App& app) {
   cmd->add_option("--out", opt->out, "Model file to write (e.g. models/bline.bdm)")->required();
   cmd->add_option("--epochs", opt->epochs, "Override training.epochs")->check(CLI::PositiveNumber);
   cmd->add_option("--batch", opt->batch, "Override training.batch")->check(CLI::PositiveNumber);
+  cmd->add_option("--groups", opt->groups,
+                  "Override training.groups: minibatches evaluated in one pass at the same parameters, then "
+                  "stepped in order (docs/learning.md, \"Grouped minibatches\")")
+      ->check(CLI::PositiveNumber);
   cmd->add_option("--lr", opt->lr, "Override training.lr")->check(CLI::PositiveNumber);
   cmd->add_option("--schedule", opt->schedule, "Override training.schedule (lr over the epochs)")
       ->check(CLI::IsMember({"constant", "step", "cosine"}));

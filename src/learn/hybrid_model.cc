@@ -9,6 +9,7 @@
 #include <set>
 #include <stdexcept>
 #include <string_view>
+#include <unordered_map>
 
 #include <fmt/format.h>
 
@@ -179,9 +180,46 @@ std::vector<std::string> TrainableFitConstants(const ModelConfig& config) {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Networks
+// Grouped parameters (BeginGroups)
+
+struct ParameterGroups {
+  int64_t groups = 1;
+  std::unordered_map<const c10::TensorImpl*, Tensor> leaf;  ///< [groups, shape...] per trainable parameter
+
+  /// The leaf of p, or an undefined tensor when p is shared by all groups.
+  Tensor Of(const Tensor& p) const {
+    const auto it = leaf.find(p.unsafeGetTensorImpl());
+    return it == leaf.end() ? Tensor() : it->second;
+  }
+  /// p for every row of a batch of `rows`: the leaf's group g repeated for its rows ([rows,
+  /// shape...]), or p itself when shared (broadcasting then does the rest).
+  Tensor PerRow(const Tensor& p, int64_t rows) const {
+    const Tensor l = Of(p);
+    return l.defined() ? l.repeat_interleave(rows / groups, 0) : p;
+  }
+};
 
 namespace {
+
+/// x [B, in] times w^T plus b; under groups with a grouped w, group g's rows take group g's
+/// weight and bias (one batched matmul over [groups, B / groups, in]).
+Tensor GroupedLinear(const Tensor& x, const Tensor& w, const Tensor& b, const ParameterGroups* groups) {
+  const Tensor gw = groups != nullptr ? groups->Of(w) : Tensor();
+  if (!gw.defined()) return torch::nn::functional::linear(x, w, b);
+  const Tensor gb = groups->Of(b);
+  const int64_t G = groups->groups, out = w.size(0);
+  const Tensor bias = (gb.defined() ? gb : b.expand({G, out})).unsqueeze(1);  // [G, 1, out]
+  return torch::baddbmm(bias, x.reshape({G, -1, x.size(-1)}), gw.transpose(1, 2)).reshape({-1, out});
+}
+
+/// One LSTM cell step (PyTorch's gate order i, f, g, o) from its four parameters, grouped.
+std::tuple<Tensor, Tensor> GroupedLstmCell(const Tensor& x, const Tensor& h, const Tensor& c, const Tensor& w_ih,
+                                           const Tensor& w_hh, const Tensor& b_ih, const Tensor& b_hh,
+                                           const ParameterGroups& groups) {
+  const auto gates = (GroupedLinear(x, w_ih, b_ih, &groups) + GroupedLinear(h, w_hh, b_hh, &groups)).chunk(4, 1);
+  const Tensor c_next = torch::sigmoid(gates[1]) * c + torch::sigmoid(gates[0]) * torch::tanh(gates[2]);
+  return {torch::sigmoid(gates[3]) * torch::tanh(c_next), c_next};
+}
 
 
 struct MlpImpl : torch::nn::Module {
@@ -196,9 +234,9 @@ struct MlpImpl : torch::nn::Module {
     layers.back()->weight.mul_(last_scale);
     layers.back()->bias.mul_(last_scale);
   }
-  Tensor forward(Tensor x) {
+  Tensor forward(Tensor x, const ParameterGroups* groups = nullptr) {
     for (std::size_t i = 0; i < layers.size(); ++i) {
-      x = layers[i]->forward(x);
+      x = GroupedLinear(x, layers[i]->weight, layers[i]->bias, groups);
       if (i + 1 < layers.size()) x = torch::tanh(x);
     }
     return x;
@@ -221,10 +259,13 @@ struct StepNetImpl : torch::nn::Module {
   }
   bool recurrent() const { return kind != NetKind::kFnn; }
   /// One step; h, c are updated in place for recurrent nets.
-  Tensor forward(const Tensor& features, Tensor& h, Tensor& c) {
-    if (!recurrent()) return head->forward(features);
-    std::tie(h, c) = cell->forward(features, std::make_tuple(h, c));
-    return head->forward(torch::cat({features, h}, 1));
+  Tensor forward(const Tensor& features, Tensor& h, Tensor& c, const ParameterGroups* groups = nullptr) {
+    if (!recurrent()) return head->forward(features, groups);
+    if (groups != nullptr && groups->Of(cell->weight_ih).defined())
+      std::tie(h, c) = GroupedLstmCell(features, h, c, cell->weight_ih, cell->weight_hh, cell->bias_ih, cell->bias_hh, *groups);
+    else
+      std::tie(h, c) = cell->forward(features, std::make_tuple(h, c));
+    return head->forward(torch::cat({features, h}, 1), groups);
   }
   NetKind kind;
   int64_t hidden;
@@ -241,7 +282,18 @@ struct InitNetImpl : torch::nn::Module {
     if (s.init_output > 0) widths.push_back(s.init_output);
     head = register_module("head", Mlp(s.init_hidden, widths, out, 0.1));
   }
-  Tensor forward(const Tensor& seq) {
+  Tensor forward(const Tensor& seq, const ParameterGroups* groups = nullptr) {
+    const auto named = lstm->named_parameters(false);
+    const Tensor& w_ih = named["weight_ih_l0"];
+    if (groups != nullptr && groups->Of(w_ih).defined()) {
+      // The same recurrence step by step, each group with its own weights.
+      const int64_t B = seq.size(0), hidden = lstm->options.hidden_size();
+      Tensor h = torch::zeros({B, hidden}, seq.options()), c = torch::zeros({B, hidden}, seq.options());
+      for (int64_t t = 0; t < seq.size(1); ++t)
+        std::tie(h, c) = GroupedLstmCell(seq.select(1, t), h, c, w_ih, named["weight_hh_l0"], named["bias_ih_l0"],
+                                         named["bias_hh_l0"], *groups);
+      return head->forward(h, groups);
+    }
     auto res = lstm->forward(seq);
     const Tensor h = std::get<0>(std::get<1>(res));  // [1, B, hidden]
     return head->forward(h[0]);
@@ -307,6 +359,7 @@ struct TorchStepNets {
   const StepSpec* spec;
   const std::vector<PiVariable>* pi;
   Tensor *hm, *cm, *hu, *cu;
+  const ParameterGroups* groups = nullptr;
 
   static Tensor Stack(const StepFeatures<Tensor>& f, int count) {
     return torch::stack(std::vector<Tensor>(f.begin(), f.begin() + count), 1);
@@ -318,19 +371,19 @@ struct TorchStepNets {
   // check when no profiler is attached.
   void Mean(const StepFeatures<Tensor>& f, Tensor* out) {
     RECORD_USER_SCOPE("bd::networks");
-    Split(mean->forward(Stack(f, spec->feature_count()), *hm, *cm), out);
+    Split(mean->forward(Stack(f, spec->feature_count()), *hm, *cm, groups), out);
   }
   void Uncertainty(const StepFeatures<Tensor>& f, Tensor* out) {
     RECORD_USER_SCOPE("bd::networks");
-    Split(unc->forward(Stack(f, spec->feature_count()), *hu, *cu), out);
+    Split(unc->forward(Stack(f, spec->feature_count()), *hu, *cu, groups), out);
   }
   Tensor Engine(const std::array<Tensor, 3>& in) {
     RECORD_USER_SCOPE("bd::networks");
-    return delay->engine->forward(torch::stack({in[0], in[1] + torch::zeros_like(in[0]), in[2]}, 1)).select(1, 0);
+    return delay->engine->forward(torch::stack({in[0], in[1] + torch::zeros_like(in[0]), in[2]}, 1), groups).select(1, 0);
   }
   Tensor Steer(const std::array<Tensor, 4>& in) {
     RECORD_USER_SCOPE("bd::networks");
-    return delay->steer->forward(torch::stack({in[0], in[1], in[2], in[3] + torch::zeros_like(in[0])}, 1)).select(1, 0);
+    return delay->steer->forward(torch::stack({in[0], in[1], in[2], in[3] + torch::zeros_like(in[0])}, 1), groups).select(1, 0);
   }
   void Jacobians(const StepSpec& s, const Params<Tensor>& p, const State<Tensor>& x, const Controls<Tensor>& u,
                  const TerrainInputs<Tensor>& terrain, const LearnedTerms<Tensor>& learned, belief::SquareMat<Tensor, 4>* A,
@@ -526,6 +579,49 @@ int64_t HybridBeliefModelImpl::NetworkParameterCount() const {
   return count;
 }
 
+std::vector<Tensor> HybridBeliefModelImpl::BeginGroups(int64_t groups, const std::vector<Tensor>& step) {
+  if (groups < 1) throw std::invalid_argument(fmt::format("BeginGroups: groups must be >= 1 (got {})", groups));
+  std::unordered_map<const c10::TensorImpl*, const vehicle::ParamBound*> bounds;
+  ForEachParam(params_, [&](std::string_view name, Tensor& t) {
+    if (const vehicle::ParamBound* b = vehicle::FindParamBound(name)) bounds.emplace(t.unsafeGetTensorImpl(), b);
+  });
+  auto g = std::make_shared<ParameterGroups>();
+  g->groups = groups;
+  std::vector<Tensor> leaves;
+  std::size_t index = 0;
+  torch::NoGradGuard no_grad;
+  for (const auto& p : parameters()) {
+    if (!p.requires_grad()) continue;
+    std::vector<int64_t> reps(static_cast<std::size_t>(p.dim()) + 1, 1);
+    reps[0] = groups;
+    Tensor value = p.detach().unsqueeze(0).repeat(reps);
+    if (!step.empty()) {
+      if (index >= step.size()) throw std::invalid_argument("BeginGroups: fewer steps than trainable parameters");
+      const Tensor& d = step[index];
+      if (d.defined()) {
+        if (d.sizes() != p.sizes()) throw std::invalid_argument(fmt::format("BeginGroups: step {} has the wrong shape", index));
+        const Tensor k = torch::arange(groups, p.options()).view(reps);  // [groups, 1, ...]: group g moves g steps
+        value = value + k * d.unsqueeze(0);
+      }
+      if (const auto b = bounds.find(p.unsafeGetTensorImpl()); b != bounds.end() && d.defined()) {
+        Tensor host = value.to(torch::kCPU, torch::kFloat64).contiguous();  // [groups]: a fit constant is a scalar
+        double* v = host.data_ptr<double>();
+        for (int64_t k = 0; k < host.numel(); ++k) v[k] = vehicle::ProjectIntoBound(*b->second, v[k]);
+        value = host.to(p.options());
+      }
+    }
+    ++index;
+    Tensor leaf = value.requires_grad_(true);
+    g->leaf.emplace(p.unsafeGetTensorImpl(), leaf);
+    leaves.push_back(leaf);
+  }
+  if (!step.empty() && index != step.size()) throw std::invalid_argument("BeginGroups: more steps than trainable parameters");
+  groups_ = std::move(g);
+  return leaves;
+}
+
+void HybridBeliefModelImpl::EndGroups() { groups_.reset(); }
+
 ModelFile HybridBeliefModelImpl::Export() {
   ModelFile f;
   f.config = config_;
@@ -618,6 +714,18 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
               batch.rpm_measured};
   }
   const TrajectoryBatch& bt = frozen_rpm ? frozen : batch;
+  // Grouped evaluation (BeginGroups): each trainable parameter as its group's value per row.
+  const ParameterGroups* groups = groups_.get();
+  if (groups != nullptr && B % groups->groups != 0)
+    throw std::invalid_argument(fmt::format("HybridBeliefModel::forward: a batch of {} rows is not {} equal groups", B,
+                                            groups->groups));
+  auto per_row = [&](const Tensor& t) { return groups != nullptr ? groups->PerRow(t, B) : t; };
+  Params<Tensor> grouped_params;
+  if (groups != nullptr) {
+    grouped_params = params_;
+    ForEachParam(grouped_params, [&](std::string_view, Tensor& t) { t = per_row(t); });
+  }
+  const Params<Tensor>& params = groups != nullptr ? grouped_params : params_;
   const bool on_map = environment != nullptr && environment->cells.defined();
   if (on_map && (environment->cells.dim() != 2 || environment->cells.size(1) != 4 ||
                  environment->cells.size(0) != environment->size_x * environment->size_y || environment->size_x < 1 ||
@@ -651,14 +759,14 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
     }
     for (int k = 0; k < 3; ++k) eh[k] = h.select(-1, kHistNormal + k);
     if (on_map) {
-      e0 = MapTerrain(*environment, params_, x).normal;  // the runtime's t0 frame: the map at x0
+      e0 = MapTerrain(*environment, params, x).normal;  // the runtime's t0 frame: the map at x0
     } else {
       for (int k = 0; k < 3; ++k) e0[k] = batch.normal.select(1, 0).select(1, k);
     }
     const StepFeatures<Tensor> fh = learn::BaseFeatures(xh, uh, eh), f0 = learn::BaseFeatures(x, u0, e0);
     const Tensor hist_feat = torch::stack(std::vector<Tensor>(fh.begin(), fh.begin() + kBaseFeatures), 2);
     const Tensor now = torch::stack(std::vector<Tensor>(f0.begin(), f0.begin() + kBaseFeatures), 1);
-    init_out = n.init->forward(torch::cat({hist_feat, now.unsqueeze(1)}, 1));
+    init_out = n.init->forward(torch::cat({hist_feat, now.unsqueeze(1)}, 1), groups);
   }
   const int64_t H = config_.sizes.predictor_hidden;
   int64_t off = 0;
@@ -685,7 +793,7 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
   switch (config_.init.p0) {
     case P0Mode::kFixed: P = FixedP0(like, config_.init.p0_fixed); break;
     case P0Mode::kMeta:
-      P = LearnedP0(packed_values(meta_p0_), config_.init.p0_diagonal, config_.init.p0_fixed, config_.init.p0_scale, like);
+      P = LearnedP0(packed_values(per_row(meta_p0_)), config_.init.p0_diagonal, config_.init.p0_fixed, config_.init.p0_scale, like);
       break;
     case P0Mode::kPredicted:
       P = LearnedP0(packed_values(init_out.slice(1, off, off + n.p0_size)), config_.init.p0_diagonal,
@@ -701,19 +809,23 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
   noise.const_qprime.fill(zero);
   noise.c_kappa = belief::FilledMat<4, 4>(like, 0.0);
   if (s.use_G) {
-    const Tensor cs = torch::exp(log_noise_scale_);
-    for (int64_t m = 0; m < M; ++m) noise.c_sigma[m] = cs[m];
+    const Tensor cs = torch::exp(per_row(log_noise_scale_));  // [M], or [B, M] grouped
+    for (int64_t m = 0; m < M; ++m) noise.c_sigma[m] = cs.select(-1, m);
   }
   if (s.use_Qprime) {
-    const Tensor ck = torch::exp(log_kappa_scale_);
+    const Tensor ck = torch::exp(per_row(log_kappa_scale_));
     for (std::size_t r = 0; r < 4; ++r)
       for (std::size_t c = r; c < 4; ++c)
-        noise.c_kappa[r][c] = noise.c_kappa[c][r] = ck[static_cast<int64_t>(belief::PackedIndex<4>(r, c))];
+        noise.c_kappa[r][c] = noise.c_kappa[c][r] = ck.select(-1, static_cast<int64_t>(belief::PackedIndex<4>(r, c)));
   }
-  if (const_q_.defined())
-    for (int64_t m = 0; m < M; ++m) noise.const_q[m] = const_q_[m];
-  if (const_qprime_.defined())
-    for (int i = 0; i < kPacked4; ++i) noise.const_qprime[i] = const_qprime_[i];
+  if (const_q_.defined()) {
+    const Tensor q = per_row(const_q_);
+    for (int64_t m = 0; m < M; ++m) noise.const_q[m] = q.select(-1, m);
+  }
+  if (const_qprime_.defined()) {
+    const Tensor qp = per_row(const_qprime_);
+    for (int i = 0; i < kPacked4; ++i) noise.const_qprime[i] = qp.select(-1, i);
+  }
   noise.roll_gain = roll_gain_;
   std::vector<Tensor> means{bt.x0};
   std::vector<Tensor> covs;
@@ -724,17 +836,17 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
   covs.push_back(stack_p(P));
 
   // ---- the shared belief step (belief_step.h); the networks run as batched tensor ops.
-  TorchStepNets nets{n.mean, n.unc, n.delay, &spec_, &pi_, &hm, &cm, &hu, &cu};
+  TorchStepNets nets{n.mean, n.unc, n.delay, &spec_, &pi_, &hm, &cm, &hu, &cu, groups};
   if (environment != nullptr && environment->gains) {
     nets.gains = &*environment->gains;
-    nets.params = &params_;
+    nets.params = &params;
   }
   for (int64_t t = 0; t < T; ++t) {
     Controls<Tensor> u;
     for (int k = 0; k < kControlSize; ++k) u[k] = batch.controls.select(1, t).select(1, k);
     TerrainInputs<Tensor> terrain;
     if (on_map) {
-      terrain = MapTerrain(*environment, params_, x);
+      terrain = MapTerrain(*environment, params, x);
     } else {
       // Training-time terrain: the logged normal at the true state, ground flat at p_z (the
       // suspension states are not in the loss).
@@ -745,7 +857,7 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
         terrain.wheel_normal[w] = terrain.normal;
       }
     }
-    BeliefStep(spec_, params_, noise, nets, u, terrain, &x, &P);
+    BeliefStep(spec_, params, noise, nets, u, terrain, &x, &P);
     means.push_back(torch::stack(std::vector<Tensor>(x.begin(), x.end()), 1));
     covs.push_back(stack_p(P));
   }

@@ -734,6 +734,204 @@ TEST(Trainer, WorkerThreadsSplitTheMinibatchAndAreDeterministic) {
   EXPECT_EQ(s3.epochs.back().val_loss, s3b.epochs.back().val_loss);
 }
 
+// training.groups: one pass over G stacked minibatches gives each minibatch exactly the gradient
+// of its own pass (every ablation variant and preset: each network kind, the init network, the
+// noise constants, meta and predicted P0, trainable delay models), and Train then takes the G
+// steps with those gradients, all computed at the group's parameters.
+TEST(Trainer, GroupedMinibatchesGiveEachMinibatchItsOwnGradient) {
+  torch::set_num_threads(1);
+  std::vector<std::pair<std::string, ModelConfig>> configs = AblationVariants();
+  for (const auto& f : PresetFiles()) configs.emplace_back(f, LoadModelConfigYaml(f));
+  for (const auto& [name, c] : configs) {
+    const int64_t history = c.HasInitNetwork() ? std::llround(c.init.tau / c.dt) : 0;
+    const TrajectoryBatch batch = SyntheticBatch(6, history, 5, 91, 0.05);
+    torch::manual_seed(3);
+    HybridBeliefModel model(c, DefaultParams());
+    std::vector<Tensor> trainable;
+    for (const auto& p : model->parameters())
+      if (p.requires_grad()) trainable.push_back(p);
+    // Perturb the weights so that no output layer starts at a special point.
+    {
+      torch::NoGradGuard guard;
+      for (auto& p : trainable) p.add_(torch::randn_like(p) * 1e-3 * (1.0 + p.abs()));
+    }
+    std::vector<std::vector<Tensor>> grouped;
+    const std::vector<double> losses = GroupedMinibatchGradients(model, batch, 3, &grouped, nullptr);
+    ASSERT_EQ(losses.size(), 3u) << name;
+    double max_between_groups = 0.0;
+    for (int64_t g = 0; g < 3; ++g) {
+      for (auto& p : trainable) p.mutable_grad() = Tensor();
+      const double l = MinibatchGradients(model, batch.Slice(2 * g, 2 * g + 2), 1, nullptr);
+      EXPECT_NEAR(losses[static_cast<std::size_t>(g)], l, 1e-10 * (1.0 + std::abs(l))) << name << " group " << g;
+      for (std::size_t i = 0; i < trainable.size(); ++i) {
+        const Tensor& own = trainable[i].grad();
+        const Tensor& got = grouped[static_cast<std::size_t>(g)][i];
+        ASSERT_EQ(own.defined(), got.defined()) << name << " parameter " << i;
+        if (!own.defined()) continue;
+        const double scale = 1e-300 + own.abs().max().item<double>();
+        EXPECT_LT((got - own).abs().max().item<double>(), 1e-9 * scale) << name << " parameter " << i << " group " << g;
+        if (g > 0) max_between_groups = std::max(max_between_groups, (got - grouped[0][i]).abs().max().item<double>());
+      }
+    }
+    EXPECT_GT(max_between_groups, 0.0) << name;  // the minibatches' gradients differ
+    // The parameters themselves are left alone and the model evaluates ungrouped again.
+    EXPECT_NO_THROW(model->forward(batch.Slice(0, 5))) << name;
+  }
+
+  // With a step: group g's gradient is the plain gradient at the parameters + g step (the fit
+  // constants projected into their bounds), and the parameters themselves stay where they were.
+  {
+    ModelConfig c;  // bline
+    const int64_t history = std::llround(c.init.tau / c.dt);
+    const TrajectoryBatch batch = SyntheticBatch(6, history, 5, 94, 0.05);
+    torch::manual_seed(5);
+    HybridBeliefModel model(c, DefaultParams());
+    std::vector<Tensor> trainable, step;
+    for (const auto& p : model->parameters())
+      if (p.requires_grad()) trainable.push_back(p);
+    for (const auto& p : trainable) step.push_back(torch::randn_like(p) * 1e-3 * (1.0 + p.abs()));
+    std::vector<Tensor> before;
+    for (const auto& p : trainable) before.push_back(p.detach().clone());
+    std::vector<std::vector<Tensor>> grouped;
+    GroupedMinibatchGradients(model, batch, 3, &grouped, nullptr, step);
+    for (std::size_t i = 0; i < trainable.size(); ++i) EXPECT_TRUE(torch::equal(trainable[i], before[i])) << i;
+    for (int64_t g = 0; g < 3; ++g) {
+      {
+        torch::NoGradGuard guard;
+        for (std::size_t i = 0; i < trainable.size(); ++i) trainable[i].copy_(before[i] + static_cast<double>(g) * step[i]);
+        model->ProjectFitConstants();
+      }
+      for (auto& p : trainable) p.mutable_grad() = Tensor();
+      MinibatchGradients(model, batch.Slice(2 * g, 2 * g + 2), 1, nullptr);
+      for (std::size_t i = 0; i < trainable.size(); ++i) {
+        const Tensor& own = trainable[i].grad();
+        if (!own.defined()) continue;
+        const double scale = 1e-300 + own.abs().max().item<double>();
+        EXPECT_LT((grouped[static_cast<std::size_t>(g)][i] - own).abs().max().item<double>(), 1e-9 * scale)
+            << "parameter " << i << " group " << g;
+      }
+    }
+    std::vector<Tensor> short_step(step.begin(), step.end() - 1);
+    EXPECT_THROW(GroupedMinibatchGradients(model, batch, 3, &grouped, nullptr, short_step), std::invalid_argument);
+  }
+
+  // AdamLookaheadStep after Adam's first step: m^ = g and v^ = g^2, so the predicted next update is
+  // -lr g / (|g| + eps), which is exactly the displacement the first step made.
+  {
+    Tensor w = torch::tensor({0.3, -1.2, 2.0}, torch::kFloat64).requires_grad_(true);
+    torch::optim::Adam adam({w}, torch::optim::AdamOptions(0.05));
+    EXPECT_FALSE(AdamLookaheadStep(adam, {w})[0].defined());  // no state yet
+    const Tensor w0 = w.detach().clone();
+    w.mutable_grad() = torch::tensor({1e-3, -4.0, 0.5}, torch::kFloat64);
+    adam.step();
+    const Tensor predicted = AdamLookaheadStep(adam, {w})[0];
+    EXPECT_LT((predicted - (w.detach() - w0)).abs().max().item<double>(), 1e-15);
+    EXPECT_GT(predicted.abs().min().item<double>(), 0.04);  // ~lr per entry, whatever the gradient's size
+  }
+
+  // Train: 9 trajectories in minibatches of 2 with groups 2 = two groups of two steps, then the
+  // last trajectory alone. Reference: the same steps, each group's gradients taken before its
+  // steps, at the parameters (no lookahead) or at the parameters + k AdamLookaheadStep.
+  ModelConfig c;  // bline
+  c.training.epochs = 1;
+  c.training.batch = 2;
+  c.training.lr = 1e-2;
+  c.training.groups = 2;
+  const int64_t history = std::llround(c.init.tau / c.dt);
+  const TrajectoryBatch train = SyntheticBatch(9, history, 5, 92, 0.05);
+  const TrajectoryBatch val = SyntheticBatch(2, history, 5, 93, 0.05);
+  auto trained_with = [&](const ModelConfig& config) {
+    torch::manual_seed(8);
+    HybridBeliefModel model(config, DefaultParams());
+    int steps = 0;
+    TrainOptions o;
+    o.on_batch = [&](int, int64_t, int64_t, double) { ++steps; };
+    Train(model, train, val, o);
+    EXPECT_EQ(steps, 5);  // as many steps as minibatches, grouped or not
+    std::vector<Tensor> out;
+    for (const auto& p : model->parameters()) out.push_back(p.detach().clone());
+    return out;
+  };
+  auto reference_with = [&](bool lookahead) {
+    torch::manual_seed(8);
+    HybridBeliefModel reference(c, DefaultParams());
+    torch::manual_seed(c.training.seed);
+    const Tensor order = torch::randperm(9, torch::TensorOptions().dtype(torch::kLong));
+    torch::optim::Adam opt(reference->parameters(), torch::optim::AdamOptions(c.training.lr));
+    std::vector<Tensor> trainable;
+    for (const auto& p : reference->parameters())
+      if (p.requires_grad()) trainable.push_back(p);
+    // The gradient of rows [lo, hi) at the current parameters + k step (then put back).
+    auto gradients_at = [&](int64_t lo, int64_t hi, const std::vector<Tensor>& step, double k) {
+      std::vector<Tensor> saved;
+      for (const auto& p : trainable) saved.push_back(p.detach().clone());
+      {
+        torch::NoGradGuard guard;
+        for (std::size_t i = 0; i < trainable.size(); ++i)
+          if (!step.empty() && step[i].defined()) trainable[i].add_(k * step[i]);
+        reference->ProjectFitConstants();
+      }
+      opt.zero_grad();
+      MinibatchGradients(reference, train.Index(order.slice(0, lo, hi)), 1, nullptr);
+      std::vector<Tensor> g;
+      for (const auto& p : trainable) g.push_back(p.grad().defined() ? p.grad().clone() : Tensor());
+      torch::NoGradGuard guard;
+      for (std::size_t i = 0; i < trainable.size(); ++i) trainable[i].copy_(saved[i]);
+      return g;
+    };
+    auto step_with = [&](const std::vector<Tensor>& g) {
+      opt.zero_grad();
+      for (std::size_t i = 0; i < trainable.size(); ++i)
+        if (g[i].defined()) trainable[i].mutable_grad() = g[i].clone();
+      torch::nn::utils::clip_grad_norm_(reference->parameters(), c.training.clip);
+      opt.step();
+      reference->ProjectFitConstants();
+    };
+    for (int64_t first : {0, 4}) {
+      const std::vector<Tensor> step = lookahead ? AdamLookaheadStep(opt, trainable) : std::vector<Tensor>{};
+      const auto g0 = gradients_at(first, first + 2, step, 0.0), g1 = gradients_at(first + 2, first + 4, step, 1.0);
+      step_with(g0);
+      step_with(g1);
+    }
+    step_with(gradients_at(8, 9, {}, 0.0));
+    std::vector<Tensor> out;
+    for (const auto& p : reference->parameters()) out.push_back(p.detach().clone());
+    return out;
+  };
+  auto max_diff = [](const std::vector<Tensor>& a, const std::vector<Tensor>& b) {
+    double d = 0.0;
+    for (std::size_t i = 0; i < a.size(); ++i) d = std::max(d, (a[i] - b[i]).abs().max().item<double>());
+    return d;
+  };
+  double norm = 0.0;
+  ModelConfig stale = c;
+  stale.training.group_lookahead = false;
+  const auto got_stale = trained_with(stale), want_stale = reference_with(false);
+  for (const auto& t : want_stale) norm = std::max(norm, t.abs().max().item<double>());
+  EXPECT_LT(max_diff(got_stale, want_stale), 1e-9 * norm);
+  const auto got_ahead = trained_with(c), want_ahead = reference_with(true);
+  EXPECT_LT(max_diff(got_ahead, want_ahead), 1e-9 * norm);
+  // The lookahead changes the steps, and fresh gradients after every step (groups 1) end
+  // elsewhere again.
+  EXPECT_GT(max_diff(got_ahead, got_stale), 1e-6);
+  ModelConfig plain = c;
+  plain.training.groups = 1;
+  const auto fresh = trained_with(plain);
+  EXPECT_GT(max_diff(fresh, got_stale), 1e-6);
+  EXPECT_GT(max_diff(fresh, got_ahead), 1e-6);
+  // Worker threads and grouping do not combine.
+  TrainOptions threaded;
+  threaded.threads = 2;
+  torch::manual_seed(8);
+  HybridBeliefModel other(c, DefaultParams());
+  EXPECT_THROW(Train(other, train, val, threaded), std::invalid_argument);
+  ModelConfig bad = c;
+  bad.training.groups = 0;
+  std::string error;
+  EXPECT_FALSE(bad.IsValid(&error));
+  EXPECT_NE(error.find("groups"), std::string::npos);
+}
+
 // training.ema_decay: training itself is unchanged (the same raw parameters after every step), and
 // the model is left at the bias-corrected average of the per-step parameters, computed here
 // independently from the on_batch snapshots.

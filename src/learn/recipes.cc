@@ -77,6 +77,7 @@ std::string TrainCommandLine(const TrainRecipeOptions& o, const ModelConfig& c) 
                      o.horizon_s, o.stride_s, o.val_fraction, o.delay_epochs);
   if (!o.schedule.empty()) cmd += " --schedule " + o.schedule;
   if (o.workers > 1) cmd += fmt::format(" --workers {}", o.workers);
+  if (c.training.groups > 1) cmd += fmt::format(" --groups {}", c.training.groups);
   if (o.max_trajectories > 0) cmd += fmt::format(" --max-trajectories {}", o.max_trajectories);
   if (!o.mapping.empty()) cmd += " --mapping " + o.mapping;
   if (!o.vehicle.empty()) cmd += " --vehicle " + o.vehicle;
@@ -95,6 +96,7 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& o) {
   ModelConfig config = LoadModelConfigYaml(o.model_config);
   if (o.epochs > 0) config.training.epochs = o.epochs;
   if (o.batch > 0) config.training.batch = o.batch;
+  if (o.groups > 0) config.training.groups = o.groups;
   if (o.lr > 0) config.training.lr = o.lr;
   if (o.seed >= 0) config.training.seed = static_cast<uint64_t>(o.seed);
   if (o.float32) config.training.float32 = true;

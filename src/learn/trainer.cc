@@ -151,6 +151,9 @@ TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& 
   Communicator* comm = options.communicator.get();
   const int workers = comm != nullptr ? 1 : std::max(1, options.threads);
   const int64_t W = comm != nullptr ? comm->world_size() : 1, R = comm != nullptr ? comm->rank() : 0;
+  if (cfg.groups > 1 && (comm != nullptr || workers > 1))
+    throw std::invalid_argument(fmt::format("training.groups = {} runs in one process with one worker thread (got {} ranks, "
+                                            "{} workers)", cfg.groups, W, workers));
   // This rank's contiguous share [lo, hi) of n rows.
   auto share = [&](int64_t n) { return ShareRows(R, W, n); };
   std::vector<Tensor> trainable;
@@ -166,7 +169,45 @@ TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& 
     const Tensor order = torch::randperm(N, torch::TensorOptions().dtype(torch::kLong));
     double loss_sum = 0.0;
     model->train();
-    for (int64_t b = 0; b < N; b += bs) {
+    // The optimiser step of one minibatch of `count` rows starting at b whose gradient is in the
+    // parameters' grad, and its bookkeeping.
+    auto step = [&](int64_t b, int64_t count, double l, int64_t jittered) {
+      if (cfg.clip > 0.0) torch::nn::utils::clip_grad_norm_(model->parameters(), cfg.clip);
+      opt.step();
+      model->ProjectFitConstants();
+      if (use_ema) {
+        ++ema_steps;
+        torch::NoGradGuard guard;
+        const auto params = model->parameters();
+        for (std::size_t i = 0; i < params.size(); ++i) ema[i].mul_(cfg.ema_decay).add_(params[i].detach(), 1.0 - cfg.ema_decay);
+      }
+      loss_sum += l * static_cast<double>(count);
+      es.jittered += jittered;
+      const int64_t done = b + count;
+      if (options.on_batch) options.on_batch(epoch, done, N, loss_sum / static_cast<double>(done));
+    };
+    for (int64_t b = 0; b < N;) {
+      // Grouped minibatches (training.groups): up to `groups` full minibatches in one pass, then
+      // their steps in order; a last partial minibatch goes alone.
+      const int64_t group = std::min<int64_t>(cfg.groups, (N - b) / bs);
+      if (group >= 2) {
+        std::vector<std::vector<Tensor>> grads;
+        int64_t jittered = 0;
+        const std::vector<Tensor> lookahead = cfg.group_lookahead ? AdamLookaheadStep(opt, trainable) : std::vector<Tensor>{};
+        const std::vector<double> losses = GroupedMinibatchGradients(model, train.Index(order.slice(0, b, b + group * bs)),
+                                                                     group, &grads, &jittered, lookahead);
+        for (int64_t g = 0; g < group; ++g) {
+          if (!std::isfinite(losses[static_cast<std::size_t>(g)]))
+            throw std::runtime_error(fmt::format("epoch {}: non-finite training loss", epoch));
+          opt.zero_grad();
+          // Undefined (not reached): left as zero_grad leaves it, as after a backward that misses it.
+          for (std::size_t i = 0; i < trainable.size(); ++i)
+            if (const Tensor& grad = grads[static_cast<std::size_t>(g)][i]; grad.defined()) trainable[i].mutable_grad() = grad;
+          step(b + g * bs, bs, losses[static_cast<std::size_t>(g)], g == 0 ? jittered : 0);
+        }
+        b += group * bs;
+        continue;
+      }
       const int64_t count = std::min(N, b + bs) - b;
       opt.zero_grad();
       double l = 0.0;
@@ -208,19 +249,8 @@ TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& 
         for (std::size_t i = 0; i < trainable.size(); ++i)
           if (any[i] != 0.0 && !trainable[i].grad().defined()) trainable[i].mutable_grad() = buffers[i];
       }
-      if (cfg.clip > 0.0) torch::nn::utils::clip_grad_norm_(model->parameters(), cfg.clip);
-      opt.step();
-      model->ProjectFitConstants();
-      if (use_ema) {
-        ++ema_steps;
-        torch::NoGradGuard guard;
-        const auto params = model->parameters();
-        for (std::size_t i = 0; i < params.size(); ++i) ema[i].mul_(cfg.ema_decay).add_(params[i].detach(), 1.0 - cfg.ema_decay);
-      }
-      loss_sum += l * static_cast<double>(count);
-      es.jittered += jittered;
-      const int64_t done = b + count;
-      if (options.on_batch) options.on_batch(epoch, done, N, loss_sum / static_cast<double>(done));
+      step(b, count, l, jittered);
+      b += count;
     }
     es.train_loss = loss_sum / static_cast<double>(N);
     // Validation (and the best parameters) on the average when ema_decay > 0; training goes on
@@ -249,8 +279,11 @@ TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& 
         auto [slo, shi] = ShareRows(k, shares, hi - lo);
         slo += lo;
         shi += lo;
-        for (int64_t b = slo; b < shi; b += bs) {
-          const int64_t e = std::min(shi, b + bs);
+        // Validation has no gradients to keep apart: grouped training validates G minibatches per
+        // pass (each trajectory's loss does not depend on the others in its pass).
+        const int64_t chunk = bs * cfg.groups;
+        for (int64_t b = slo; b < shi; b += chunk) {
+          const int64_t e = std::min(shi, b + chunk);
           const ForwardResult r = model->forward(val.Slice(b, e));
           per[0].slice(0, b, e).copy_(r.loss.to(torch::kFloat64));
           per[1].slice(0, b, e).copy_(r.nll.to(torch::kFloat64));
@@ -334,6 +367,56 @@ double MinibatchGradients(HybridBeliefModel& model, const TrajectoryBatch& minib
     trainable[i].mutable_grad() = total;
   }
   return l;
+}
+
+std::vector<Tensor> AdamLookaheadStep(torch::optim::Adam& optimizer, const std::vector<Tensor>& params) {
+  const auto& o = static_cast<const torch::optim::AdamOptions&>(optimizer.param_groups().front().options());
+  const auto [beta1, beta2] = o.betas();
+  std::vector<Tensor> out;
+  torch::NoGradGuard guard;
+  for (const auto& p : params) {
+    const auto it = optimizer.state().find(c10::guts::to_string(p.unsafeGetTensorImpl()));
+    if (it == optimizer.state().end()) {
+      out.emplace_back();
+      continue;
+    }
+    const auto& s = static_cast<const torch::optim::AdamParamState&>(*it->second);
+    const double steps = static_cast<double>(s.step());
+    const double bc1 = 1.0 - std::pow(beta1, steps), bc2 = 1.0 - std::pow(beta2, steps);
+    // Adam's own update with g = m: m and v then stay (nearly) as they are.
+    out.push_back(-(o.lr() / bc1) * s.exp_avg() / ((s.exp_avg_sq().sqrt() / std::sqrt(bc2)) + o.eps()));
+  }
+  return out;
+}
+
+std::vector<double> GroupedMinibatchGradients(HybridBeliefModel& model, const TrajectoryBatch& minibatches, int64_t groups,
+                                              std::vector<std::vector<Tensor>>* grads, int64_t* jittered,
+                                              const std::vector<Tensor>& step) {
+  const int64_t rows = minibatches.batch();
+  if (groups < 1 || rows % groups != 0)
+    throw std::invalid_argument(fmt::format("GroupedMinibatchGradients: {} rows are not {} equal minibatches", rows, groups));
+  std::vector<Tensor> leaves = model->BeginGroups(groups, step);
+  struct EndGroups {
+    HybridBeliefModel& m;
+    ~EndGroups() { m->EndGroups(); }
+  } end{model};
+  const ForwardResult r = model->forward(minibatches);
+  const Tensor per_group = r.loss.view({groups, rows / groups}).mean(1);  // each minibatch's mean loss
+  const Tensor host = per_group.detach().to(torch::kFloat64).contiguous();
+  std::vector<double> losses(host.data_ptr<double>(), host.data_ptr<double>() + groups);
+  if (jittered != nullptr) *jittered = r.jittered;
+  grads->assign(static_cast<std::size_t>(groups), std::vector<Tensor>(leaves.size()));
+  if (!torch::isfinite(host).all().item<bool>()) return losses;
+  // Minibatch g's loss reaches only its own copy, so one backward of the sum leaves each
+  // minibatch's gradient in its row of the leaves' gradients.
+  per_group.sum().backward();
+  for (std::size_t i = 0; i < leaves.size(); ++i) {
+    const Tensor& g = leaves[i].grad();
+    if (!g.defined()) continue;  // a parameter the loss does not reach keeps no gradient
+    // Copies, not views: the optimiser detaches and zeroes a gradient in place.
+    for (int64_t k = 0; k < groups; ++k) (*grads)[static_cast<std::size_t>(k)][i] = g[k].clone();
+  }
+  return losses;
 }
 
 TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const TrajectoryBatch& val,

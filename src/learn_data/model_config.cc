@@ -95,6 +95,7 @@ bool ModelConfig::IsValid(std::string* error) const {
   if (!(t.step_gamma > 0.0)) return Fail(error, "training.step_gamma must be positive");
   if (!std::isfinite(t.clip)) return Fail(error, "training.clip must be finite");
   if (!(t.ema_decay >= 0.0 && t.ema_decay < 1.0)) return Fail(error, "training.ema_decay must lie in [0, 1)");
+  if (t.groups < 1) return Fail(error, "training.groups must be >= 1");
   return true;
 }
 
@@ -277,6 +278,8 @@ ModelConfig ModelConfigFromYaml(const io::YamlNode& document) {
     s.Get("step_gamma", c.training.step_gamma);
     s.Get("clip", c.training.clip);
     s.Get("ema_decay", c.training.ema_decay);
+    s.Get("groups", c.training.groups);
+    s.Get("group_lookahead", c.training.group_lookahead);
     s.Get("float32", c.training.float32);
     s.Get("seed", c.training.seed);
     s.Get("train_fit_constants", c.training.train_fit_constants);
@@ -357,6 +360,8 @@ std::string ModelConfigToYaml(const ModelConfig& c) {
   out << YAML::Key << "step_gamma" << YAML::Value << c.training.step_gamma;
   out << YAML::Key << "clip" << YAML::Value << c.training.clip;
   out << YAML::Key << "ema_decay" << YAML::Value << c.training.ema_decay;
+  out << YAML::Key << "groups" << YAML::Value << c.training.groups;
+  out << YAML::Key << "group_lookahead" << YAML::Value << c.training.group_lookahead;
   out << YAML::Key << "float32" << YAML::Value << c.training.float32;
   out << YAML::Key << "seed" << YAML::Value << c.training.seed;
   out << YAML::Key << "train_fit_constants" << YAML::Value << c.training.train_fit_constants;

@@ -104,6 +104,7 @@ torch::Tensor GaussianNll(const torch::Tensor& P, const torch::Tensor& e, double
 std::vector<std::string> TrainableFitConstants(const ModelConfig& config);
 
 class HybridBeliefModelImpl;
+struct ParameterGroups;  // hybrid_model.cc: the leaves of BeginGroups
 
 /// Names of the delay-model fit constants of vehicle::Params: brake rise/fall gamma (c0..c2),
 /// steering gamma (c0..c2) and steer_damping (the parametric steering term, also the prior of
@@ -192,6 +193,21 @@ class HybridBeliefModelImpl : public torch::nn::Module {
   /// The parameters of the delay networks (empty without them).
   std::vector<torch::Tensor> DelayNetworkParameters();
 
+  /// Grouped evaluation (training.groups; docs/learning.md, "Grouped minibatches"): until
+  /// EndGroups, forward takes a batch of `groups` equal minibatches stacked by rows (group g =
+  /// rows [g n, (g + 1) n)) and evaluates group g with its own copy of every trainable parameter.
+  /// The copies are returned, in parameters() order of the trainable ones: leaves of shape
+  /// [groups, <the parameter's shape>] holding the parameter's value, so that one backward pass
+  /// of the groups' summed losses leaves group g's gradient in leaf.grad()[g]. Fixed parameters
+  /// and buffers are shared. The mean and covariance equal `groups` separate passes to rounding.
+  /// `step` (optional; empty or one tensor per trainable parameter, undefined for none): group g
+  /// evaluates at the parameter + g step instead, each trainable fit constant projected into its
+  /// bound (the trainer's prediction of where its next steps take the parameters).
+  /// @throws std::invalid_argument if groups < 1 or `step` has the wrong length or a wrong shape.
+  std::vector<torch::Tensor> BeginGroups(int64_t groups, const std::vector<torch::Tensor>& step = {});
+  /// Back to one set of parameters for every row.
+  void EndGroups();
+
  private:
   struct Nets;
   ModelConfig config_;
@@ -204,6 +220,9 @@ class HybridBeliefModelImpl : public torch::nn::Module {
   torch::Tensor const_q_, const_qprime_;  ///< constant q [M] / Q' [10] when there is no uncertainty net
   torch::Tensor meta_p0_;           ///< [4] or [10] for init.p0 = meta
   double roll_gain_ = 0.0;
+  /// Grouped evaluation (BeginGroups): the group count and each trainable parameter's leaf by
+  /// the parameter's TensorImpl; null when off.
+  std::shared_ptr<ParameterGroups> groups_;
 };
 TORCH_MODULE(HybridBeliefModel);
 

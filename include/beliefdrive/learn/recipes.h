@@ -36,6 +36,7 @@ struct TrainRecipeOptions {
   std::string vehicle;             ///< initial fit constants YAML; empty: the built-in RZR constants
   std::string checkpoint;          ///< checkpoint directory; empty: none
   int epochs = 0, batch = 0;       ///< 0: the config's
+  int groups = 0;                  ///< minibatches per pass (training.groups); 0: the config's
   double lr = 0.0;                 ///< 0: the config's
   std::string schedule;            ///< "constant", "step" or "cosine"; empty: the config's
   int64_t seed = -1;               ///< < 0: the config's (also the episode split)

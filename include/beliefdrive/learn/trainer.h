@@ -78,6 +78,23 @@ TrainSummary Train(HybridBeliefModel& model, const TrajectoryBatch& train, const
 /// that needed jitter. What Train runs per step; exposed for bench/train_bench.
 double MinibatchGradients(HybridBeliefModel& model, const TrajectoryBatch& minibatch, int threads, int64_t* jittered);
 
+/// The gradients of `groups` minibatches at the same parameters in one pass (training.groups):
+/// `minibatches` holds them stacked by rows (minibatch g = rows [g n, (g + 1) n)). Returns each
+/// minibatch's mean loss; (*grads)[g][i] is minibatch g's gradient of the i-th trainable parameter
+/// (parameters() order, those with requires_grad; undefined where the loss does not reach it). No
+/// gradient is computed when a loss is non-finite. `step`: minibatch g is evaluated at the
+/// parameters + g step (HybridBeliefModel::BeginGroups); empty: all at the parameters. What Train
+/// runs per group; exposed for bench/train_bench and the tests.
+/// @throws std::invalid_argument unless the rows split into `groups` equal minibatches.
+std::vector<double> GroupedMinibatchGradients(HybridBeliefModel& model, const TrajectoryBatch& minibatches, int64_t groups,
+                                              std::vector<std::vector<torch::Tensor>>* grads, int64_t* jittered,
+                                              const std::vector<torch::Tensor>& step = {});
+
+/// Adam's next update of each parameter in `params` if its gradient were its current first-moment
+/// estimate (lr m^ / (sqrt(v^) + eps), negated, with the bias corrections of the step count so far):
+/// the lookahead of training.group_lookahead. Undefined for a parameter without optimiser state.
+std::vector<torch::Tensor> AdamLookaheadStep(torch::optim::Adam& optimizer, const std::vector<torch::Tensor>& params);
+
 /// The learning rate of an epoch under a config's schedule.
 double ScheduledLr(const ModelConfig::Training& t, int epoch);
 

@@ -128,6 +128,17 @@ struct ModelConfig {
     /// decay: validation, the best-epoch selection and the exported model use the average, which
     /// smooths the epoch-to-epoch jumps of the validation loss. 0: off; else in (0, 1).
     double ema_decay = 0.0;
+    /// Minibatches per pass (docs/learning.md, "Grouped minibatches"): `groups` consecutive
+    /// minibatches of the epoch are evaluated in one batched forward + backward pass at the same
+    /// parameters, each with its own copy of them, and then take their `groups` optimiser steps in
+    /// order. The step count and each step's minibatch are those of groups = 1; a step's gradient
+    /// is up to groups - 1 steps old. 1: off. One process, one worker thread.
+    int groups = 1;
+    /// With groups > 1: minibatch g of a group is evaluated at the parameters extrapolated g
+    /// optimiser steps ahead along Adam's current update (weight prediction, as SpecTrain's for
+    /// pipelined training), so that its gradient is taken near where its step applies it. false:
+    /// every minibatch of a group at the group's parameters.
+    bool group_lookahead = true;
     /// Train in float32 (validation too); the model returns to float64 afterwards, so the exported
     /// file and the caller see float64. ~3x faster at large batches (docs/performance.md).
     bool float32 = false;
