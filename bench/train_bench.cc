@@ -60,7 +60,7 @@ void BM_TrainBatch(benchmark::State& state) { RunTrain(state, true); }
 const char* const kVariantNames[] = {"bline", "parametric", "no_A", "mean_net_only"};
 
 ModelConfig VariantConfig(int variant) {
-  ModelConfig c;  // defaults = configs/models/bline.yaml
+  ModelConfig c;  // defaults = the model of configs/models/bline.yaml (the training block is not read here)
   switch (variant) {
     case 1:  // configs/models/parametric.yaml
       c.name = "parametric";
@@ -211,6 +211,7 @@ void RegisterBatchScaling() {
   }
   for (int64_t g : {2, 4, 8, 16, 32})
     for (int bits : {64, 32}) add(bits, 2, kDefaultBatch, 1, g);  // G minibatches of 64 per pass
+  for (int64_t g : {8, 16}) add(32, 2, 32, 1, g);  // minibatches of 32: configs/models/bline.yaml's G = 8
 }
 // ---- BM_TrainOps --------------------------------------------------------------------------------
 

@@ -141,8 +141,9 @@ port=0
 for p in $(seq $((20000 + $$ % 20000)) $((20050 + $$ % 20000))); do
   if ! (echo > "/dev/tcp/127.0.0.1/$p") 2> /dev/null; then port=$p; break; fi
 done
+# float64, one minibatch per pass (the presets train grouped in float32).
 common=(--data data --model "$SRC/configs/models/parametric.yaml" --epochs 1 --horizon 1 --stride 1 --batch 4
-        --max-trajectories 8 --val-fraction 0.3 --delay-epochs 1 --threads 1)
+        --max-trajectories 8 --val-fraction 0.3 --delay-epochs 1 --threads 1 --float64 --groups 1)
 "$BIN" train "${common[@]}" --out m/one.bdm > /dev/null 2> one.err || fail "train (1 process): $(cat one.err)"
 "$BIN" train "${common[@]}" --out m/ddp.bdm --world-size 2 --rank 1 --master "127.0.0.1:$port" > rank1.txt 2> rank1.err &
 rank1=$!
@@ -166,6 +167,15 @@ a=$(grep -m1 '"median_nll"' r7/summary.json | sed 's/.*: \([-0-9.e]*\),/\1/')
 b=$(grep '"median_nll"' r7/summary.json | tail -1 | sed 's/.*: \([-0-9.e]*\),/\1/')
 awk -v a="$a" -v b="$b" 'BEGIN { d = a - b; if (d < 0) d = -d; s = (a < 0 ? -a : a); exit !(d <= 1e-6 * s + 1e-9) }' ||
   fail "2 ranks and 1 process differ: median NLL $a vs $b"
+# Grouped minibatches end to end: the file loads; with worker threads an explicit --groups is an error.
+grouped=(--data data --model "$SRC/configs/models/parametric.yaml" --epochs 1 --horizon 1 --stride 1 --batch 2
+         --max-trajectories 8 --val-fraction 0.3 --delay-epochs 1 --threads 1 --groups 2)
+"$BIN" train "${grouped[@]}" --out m/grouped.bdm > /dev/null 2> grouped.err || fail "train --groups 2: $(cat grouped.err)"
+grep -q -- "--groups 2" m/grouped.bdm || fail "the grouped model's provenance lacks --groups 2"
+"$BIN" eval --model m/grouped.bdm --data data --out r8 --horizon 1 --stride 1 --max-trajectories 4 --no-plots \
+  > /dev/null 2> e8.err || fail "eval of the grouped model: $(cat e8.err)"
+expect_fail "groups with worker threads" "training.groups" "$BIN" train "${grouped[@]}" --workers 2 --out m/bad.bdm
+expect_fail "float32 and float64 at once" "--float32 and --float64" "$BIN" train "${common[@]}" --float32 --out m/bad.bdm
 expect_fail "a rank outside the world" "--rank must lie in 0..1" "$BIN" train "${common[@]}" --out m/bad.bdm \
   --world-size 2 --rank 2
 

@@ -47,6 +47,7 @@ void RegisterTrainCommand(CLI::App& app) {
       ->capture_default_str()
       ->check(CLI::Range(0.0, 0.999));
   cmd->add_flag("--float32", opt->float32, "Train in float32 (as training.float32: true; the model file stays float64)");
+  cmd->add_flag("--float64", opt->float64, "Train in float64 (as training.float32: false; the presets train in float32)");
   cmd->add_option("--world-size", opt->distributed.world_size,
                   "Data-parallel processes (docs/learning.md, \"Distributed training\")")
       ->capture_default_str()

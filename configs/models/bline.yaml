@@ -1,7 +1,8 @@
 # The paper's baseline ("bline"): force-space I-LSTM compensation of the parametric RZR model,
 # process noise from q only through G (pi = b, delta, v_y, F_x), A from the parametric model,
 # P0 = 1e-3 I (the simulator's estimator noise; the paper's 1e-5 suits its odometry), tau = 0.2 s, c_pi = 0.2 on (v_y, yaw_rate), delay models fixed.
-# Every key is listed with its default; docs/learning.md describes each one.
+# Every key is listed with its default except the training block's speed settings (below);
+# docs/learning.md describes each one.
 name: bline
 dt: 0.02
 structure:
@@ -43,9 +44,16 @@ delay:
   steer: learned
   rpm_reference: 3000.0
   widths: [16]
+# Training: minibatches of 32 trajectories, eight of them per batched pass (groups) with the
+# lookahead, in float32: ~3.5x the trajectory-steps per second of one float64 minibatch of 64 per
+# pass, and a lower validation loss at equal trajectory-steps (docs/learning.md, "Grouped
+# minibatches"). The paper's setting is batch 64, groups 1, float32 false.
 training:
   epochs: 50
-  batch: 64
+  batch: 32
+  groups: 8
+  group_lookahead: true
+  float32: true
   lr: 1.0e-3
   schedule: constant
   step_epochs: 10

@@ -21,3 +21,10 @@ delay:
   steer: learned
   rpm_reference: 3000.0
   widths: [16]
+# Training as configs/models/bline.yaml: minibatches of 32, eight per batched pass with the
+# lookahead, float32 (docs/learning.md, "Grouped minibatches"); the other keys at their defaults.
+training:
+  batch: 32
+  groups: 8
+  group_lookahead: true
+  float32: true

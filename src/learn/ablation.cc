@@ -297,6 +297,7 @@ void ApplyPreset(const AblationPreset& preset, ModelConfig* config) {
   config->training.epochs = preset.epochs;
   config->training.batch = preset.batch;
   config->training.lr = preset.lr;
+  config->training.groups = preset.groups;
   if (preset.float32) config->training.float32 = *preset.float32;
   if (preset.schedule) config->training.schedule = *preset.schedule;
 }

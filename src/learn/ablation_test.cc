@@ -235,6 +235,7 @@ TEST(Ablation, NamesPresetsAndErrors) {
   EXPECT_GT(medium.max_train_trajectories, small.max_train_trajectories);
   EXPECT_GT(medium.batch, small.batch);
   ModelConfig m = Baseline();
+  m.training.float32 = false;
   m.training.schedule = Schedule::kStep;
   ModelConfig p = m;
   ApplyPreset(medium, &m);
@@ -245,6 +246,10 @@ TEST(Ablation, NamesPresetsAndErrors) {
   ApplyPreset(paper, &p);
   EXPECT_FALSE(p.training.float32);
   EXPECT_EQ(p.training.schedule, Schedule::kStep);
+  // Every preset takes a fresh gradient at every step, whatever the baseline file groups.
+  EXPECT_GT(Baseline().training.groups, 1);
+  EXPECT_EQ(p.training.groups, 1);
+  EXPECT_EQ(m.training.groups, 1);
 }
 
 }  // namespace

@@ -522,6 +522,8 @@ TEST(HybridModel, TinySyntheticDatasetOverfits) {
 TEST(Trainer, BestEpochAndDeterministicResume) {
   torch::set_num_threads(1);
   ModelConfig c = LoadModelConfigYaml(std::string(BELIEFDRIVE_MODEL_CONFIG_DIR) + "/parametric.yaml");
+  c.training.float32 = false;  // the preset's speed settings off: float64, one minibatch per pass
+  c.training.groups = 1;
   c.training.epochs = 3;
   c.training.batch = 4;
   c.training.lr = 2e-2;
@@ -583,6 +585,8 @@ TEST(Trainer, BestEpochAndDeterministicResume) {
 TEST(Trainer, TrainableConstantsStayInsideTheirDomainAndTheModelFileLoads) {
   torch::set_num_threads(1);
   ModelConfig c = LoadModelConfigYaml(std::string(BELIEFDRIVE_MODEL_CONFIG_DIR) + "/parametric.yaml");
+  c.training.float32 = false;  // the preset's speed settings off: float64, one minibatch per pass
+  c.training.groups = 1;
   ASSERT_TRUE(c.training.train_fit_constants);
   c.training.epochs = 2;
   c.training.batch = 4;
@@ -938,6 +942,8 @@ TEST(Trainer, GroupedMinibatchesGiveEachMinibatchItsOwnGradient) {
 TEST(Trainer, EmaValidatesAndExportsTheParameterAverage) {
   torch::set_num_threads(1);
   ModelConfig c = LoadModelConfigYaml(std::string(BELIEFDRIVE_MODEL_CONFIG_DIR) + "/parametric.yaml");
+  c.training.float32 = false;  // the preset's speed settings off: float64, one minibatch per pass
+  c.training.groups = 1;
   c.training.epochs = 1;
   c.training.batch = 2;
   c.training.lr = 2e-2;

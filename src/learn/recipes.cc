@@ -77,13 +77,13 @@ std::string TrainCommandLine(const TrainRecipeOptions& o, const ModelConfig& c) 
                      o.horizon_s, o.stride_s, o.val_fraction, o.delay_epochs);
   if (!o.schedule.empty()) cmd += " --schedule " + o.schedule;
   if (o.workers > 1) cmd += fmt::format(" --workers {}", o.workers);
-  if (c.training.groups > 1) cmd += fmt::format(" --groups {}", c.training.groups);
+  cmd += fmt::format(" --groups {}", c.training.groups);
   if (o.max_trajectories > 0) cmd += fmt::format(" --max-trajectories {}", o.max_trajectories);
   if (!o.mapping.empty()) cmd += " --mapping " + o.mapping;
   if (!o.vehicle.empty()) cmd += " --vehicle " + o.vehicle;
   if (!o.calibrate) cmd += " --no-calibrate";
   cmd += fmt::format(" --coverage-target {}", o.coverage_target);
-  if (o.float32) cmd += " --float32";
+  cmd += c.training.float32 ? " --float32" : " --float64";
   if (o.distributed.enabled()) cmd += fmt::format(" --world-size {} --master {}", o.distributed.world_size, o.distributed.master);
   return cmd;
 }
@@ -97,9 +97,18 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& o) {
   if (o.epochs > 0) config.training.epochs = o.epochs;
   if (o.batch > 0) config.training.batch = o.batch;
   if (o.groups > 0) config.training.groups = o.groups;
+  // Grouped minibatches run in one process on one worker thread; a config's grouping gives way
+  // to --workers and --world-size (an explicit --groups with them is Train's error).
+  if (o.groups == 0 && config.training.groups > 1 && (o.workers > 1 || o.distributed.enabled())) {
+    Emit(o.log, fmt::format("note: training.groups {} -> 1 (grouped minibatches run without --workers and --world-size)",
+                            config.training.groups));
+    config.training.groups = 1;
+  }
   if (o.lr > 0) config.training.lr = o.lr;
   if (o.seed >= 0) config.training.seed = static_cast<uint64_t>(o.seed);
+  if (o.float32 && o.float64) throw std::invalid_argument("train: --float32 and --float64 exclude each other");
   if (o.float32) config.training.float32 = true;
+  if (o.float64) config.training.float32 = false;
   if (!o.schedule.empty()) {
     const std::map<std::string, Schedule> names = {
         {"constant", Schedule::kConstant}, {"step", Schedule::kStep}, {"cosine", Schedule::kCosine}};

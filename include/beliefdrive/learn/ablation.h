@@ -48,6 +48,9 @@ struct AblationPreset {
   double horizon_s = 5.0;          ///< prediction horizon T [s] (a multiple of dt)
   std::optional<bool> float32;       ///< training.float32; unset: the baseline's
   std::optional<Schedule> schedule;  ///< training.schedule; unset: the baseline's
+  /// training.groups. The presets take the paper's fresh gradient at every step (1), so that
+  /// their results do not depend on the baseline file's grouping.
+  int groups = 1;
 };
 
 /// "paper" (50 epochs, batch 64, lr 1e-3, all data, T = 5 s), "small" (sized so that the
@@ -59,8 +62,8 @@ AblationPreset GetAblationPreset(const std::string& name);
 /// Names accepted by GetAblationPreset.
 std::vector<std::string> AblationPresetNames();
 
-/// Sets config->training.epochs, batch and lr from the preset, and float32 and the schedule
-/// where the preset sets them.
+/// Sets config->training.epochs, batch, lr and groups from the preset, and float32 and the
+/// schedule where the preset sets them.
 void ApplyPreset(const AblationPreset& preset, ModelConfig* config);
 
 }  // namespace beliefdrive::learn

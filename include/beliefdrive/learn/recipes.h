@@ -45,7 +45,8 @@ struct TrainRecipeOptions {
   int delay_epochs = 20;           ///< FitDelayModels epochs before training (0: skip)
   int threads = 2;                 ///< LibTorch intra-op threads
   int workers = 1;                 ///< > 1: threads that split every minibatch (TrainOptions::threads)
-  bool resume = false, float32 = false, calibrate = true;
+  bool resume = false, calibrate = true;
+  bool float32 = false, float64 = false;  ///< set training.float32 true / false; neither: the config's
   /// After training: CalibrateCoverage to this coverage_95 on the validation trajectories (at
   /// most kCoverageCalibrationTrajectories of them); 0 skips it.
   double coverage_target = 0.95;
