@@ -169,12 +169,28 @@ awk -v a="$a" -v b="$b" 'BEGIN { d = a - b; if (d < 0) d = -d; s = (a < 0 ? -a :
   fail "2 ranks and 1 process differ: median NLL $a vs $b"
 # Grouped minibatches end to end: the file loads; with worker threads an explicit --groups is an error.
 grouped=(--data data --model "$SRC/configs/models/parametric.yaml" --epochs 1 --horizon 1 --stride 1 --batch 2
-         --max-trajectories 8 --val-fraction 0.3 --delay-epochs 1 --threads 1 --groups 2)
+         --max-trajectories 8 --val-fraction 0.3 --delay-epochs 1 --threads 1 --groups 2 --float64)
 "$BIN" train "${grouped[@]}" --out m/grouped.bdm > /dev/null 2> grouped.err || fail "train --groups 2: $(cat grouped.err)"
 grep -q -- "--groups 2" m/grouped.bdm || fail "the grouped model's provenance lacks --groups 2"
 "$BIN" eval --model m/grouped.bdm --data data --out r8 --horizon 1 --stride 1 --max-trajectories 4 --no-plots \
   > /dev/null 2> e8.err || fail "eval of the grouped model: $(cat e8.err)"
 expect_fail "groups with worker threads" "training.groups" "$BIN" train "${grouped[@]}" --workers 2 --out m/bad.bdm
+# Two ranks group their shares of each minibatch: the model of one grouped process.
+port2=0
+for p in $(seq $((port + 1)) $((port + 50))); do
+  if ! (echo > "/dev/tcp/127.0.0.1/$p") 2> /dev/null; then port2=$p; break; fi
+done
+"$BIN" train "${grouped[@]}" --out m/gddp.bdm --world-size 2 --rank 1 --master "127.0.0.1:$port2" > grank1.txt 2> grank1.err &
+grank1=$!
+"$BIN" train "${grouped[@]}" --out m/gddp.bdm --world-size 2 --rank 0 --master "127.0.0.1:$port2" > /dev/null 2> grank0.err ||
+  fail "grouped train rank 0: $(cat grank0.err)"
+wait "$grank1" || fail "grouped train rank 1: $(cat grank1.err)"
+numbers m/grouped.bdm > gone.num
+numbers m/gddp.bdm > gddp.num
+[ "$(wc -l < gone.num)" -gt 100 ] && [ "$(wc -l < gone.num)" -eq "$(wc -l < gddp.num)" ] ||
+  fail "the grouped model files hold $(wc -l < gone.num) and $(wc -l < gddp.num) numbers"
+paste gone.num gddp.num | awk '{ d = $1 - $2; if (d < 0) d = -d; s = ($1 < 0 ? -$1 : $1); if (d > 1e-6 * s + 1e-12) { print; bad++ } }
+  END { exit bad > 0 }' > gdiffer.txt || fail "2 grouped ranks and 1 grouped process differ: $(head -3 gdiffer.txt)"
 expect_fail "float32 and float64 at once" "--float32 and --float64" "$BIN" train "${common[@]}" --float32 --out m/bad.bdm
 expect_fail "a rank outside the world" "--rank must lie in 0..1" "$BIN" train "${common[@]}" --out m/bad.bdm \
   --world-size 2 --rank 2

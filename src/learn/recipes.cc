@@ -97,10 +97,10 @@ TrainRecipeResult RunTrainRecipe(const TrainRecipeOptions& o) {
   if (o.epochs > 0) config.training.epochs = o.epochs;
   if (o.batch > 0) config.training.batch = o.batch;
   if (o.groups > 0) config.training.groups = o.groups;
-  // Grouped minibatches run in one process on one worker thread; a config's grouping gives way
-  // to --workers and --world-size (an explicit --groups with them is Train's error).
-  if (o.groups == 0 && config.training.groups > 1 && (o.workers > 1 || o.distributed.enabled())) {
-    Emit(o.log, fmt::format("note: training.groups {} -> 1 (grouped minibatches run without --workers and --world-size)",
+  // Grouped minibatches run on one worker thread per process; a config's grouping gives way to
+  // --workers (an explicit --groups with it is Train's error). Ranks group their shares.
+  if (o.groups == 0 && config.training.groups > 1 && o.workers > 1) {
+    Emit(o.log, fmt::format("note: training.groups {} -> 1 (grouped minibatches run without --workers)",
                             config.training.groups));
     config.training.groups = 1;
   }

@@ -151,9 +151,9 @@ TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& 
   Communicator* comm = options.communicator.get();
   const int workers = comm != nullptr ? 1 : std::max(1, options.threads);
   const int64_t W = comm != nullptr ? comm->world_size() : 1, R = comm != nullptr ? comm->rank() : 0;
-  if (cfg.groups > 1 && (comm != nullptr || workers > 1))
-    throw std::invalid_argument(fmt::format("training.groups = {} runs in one process with one worker thread (got {} ranks, "
-                                            "{} workers)", cfg.groups, W, workers));
+  if (cfg.groups > 1 && workers > 1)
+    throw std::invalid_argument(fmt::format("training.groups = {} runs with one worker thread per process (got {} workers)",
+                                            cfg.groups, workers));
   // This rank's contiguous share [lo, hi) of n rows.
   auto share = [&](int64_t n) { return ShareRows(R, W, n); };
   std::vector<Tensor> trainable;
@@ -193,9 +193,49 @@ TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& 
       if (group >= 2) {
         std::vector<std::vector<Tensor>> grads;
         int64_t jittered = 0;
+        // Every rank holds the same optimiser state, so the same lookahead.
         const std::vector<Tensor> lookahead = cfg.group_lookahead ? AdamLookaheadStep(opt, trainable) : std::vector<Tensor>{};
-        const std::vector<double> losses = GroupedMinibatchGradients(model, train.Index(order.slice(0, b, b + group * bs)),
-                                                                     group, &grads, &jittered, lookahead);
+        std::vector<double> losses;
+        if (comm == nullptr) {
+          losses = GroupedMinibatchGradients(model, train.Index(order.slice(0, b, b + group * bs)), group, &grads, &jittered,
+                                             lookahead);
+        } else {
+          // This rank's share [lo, hi) of each minibatch of the group, in one pass; each
+          // minibatch's loss as its share's sum / bs, so that the sums over ranks are the means.
+          const auto [lo, hi] = share(bs);
+          losses.assign(static_cast<std::size_t>(group), 0.0);
+          grads.assign(static_cast<std::size_t>(group), std::vector<Tensor>(trainable.size()));
+          if (hi > lo) {
+            std::vector<Tensor> rows;
+            for (int64_t g = 0; g < group; ++g) rows.push_back(order.slice(0, b + g * bs + lo, b + g * bs + hi));
+            losses = GroupedMinibatchGradients(model, train.Index(torch::cat(rows)), group, &grads, &jittered, lookahead,
+                                               static_cast<double>(bs));
+          }
+          // All minibatches' gradients with their defined flags, the losses and the jitter count
+          // in one collective (a gradient no rank has stays undefined, as in one process).
+          std::vector<Tensor> buffers;
+          Tensor defined = torch::zeros({group, static_cast<int64_t>(trainable.size())}, torch::kFloat64);
+          for (int64_t g = 0; g < group; ++g)
+            for (std::size_t i = 0; i < trainable.size(); ++i) {
+              const Tensor& grad = grads[static_cast<std::size_t>(g)][i];
+              buffers.push_back(grad.defined() ? grad : torch::zeros_like(trainable[i]));
+              if (grad.defined()) defined[g][static_cast<int64_t>(i)] = 1.0;
+            }
+          Tensor totals = torch::tensor(losses, torch::kFloat64);
+          buffers.push_back(defined);
+          buffers.push_back(totals);
+          buffers.push_back(torch::tensor({static_cast<double>(jittered)}, torch::kFloat64));
+          comm->AllReduceSum(buffers);
+          jittered = static_cast<int64_t>(buffers.back().item<double>());
+          const Tensor summed = buffers[buffers.size() - 2].contiguous(), any = buffers[buffers.size() - 3].contiguous();
+          for (int64_t g = 0; g < group; ++g) {
+            losses[static_cast<std::size_t>(g)] = summed[g].item<double>();
+            for (std::size_t i = 0; i < trainable.size(); ++i)
+              grads[static_cast<std::size_t>(g)][i] =
+                  any[g][static_cast<int64_t>(i)].item<double>() != 0.0 ? buffers[static_cast<std::size_t>(g) * trainable.size() + i]
+                                                                        : Tensor();
+          }
+        }
         for (int64_t g = 0; g < group; ++g) {
           if (!std::isfinite(losses[static_cast<std::size_t>(g)]))
             throw std::runtime_error(fmt::format("epoch {}: non-finite training loss", epoch));
@@ -391,7 +431,7 @@ std::vector<Tensor> AdamLookaheadStep(torch::optim::Adam& optimizer, const std::
 
 std::vector<double> GroupedMinibatchGradients(HybridBeliefModel& model, const TrajectoryBatch& minibatches, int64_t groups,
                                               std::vector<std::vector<Tensor>>* grads, int64_t* jittered,
-                                              const std::vector<Tensor>& step) {
+                                              const std::vector<Tensor>& step, double normaliser) {
   const int64_t rows = minibatches.batch();
   if (groups < 1 || rows % groups != 0)
     throw std::invalid_argument(fmt::format("GroupedMinibatchGradients: {} rows are not {} equal minibatches", rows, groups));
@@ -401,7 +441,9 @@ std::vector<double> GroupedMinibatchGradients(HybridBeliefModel& model, const Tr
     ~EndGroups() { m->EndGroups(); }
   } end{model};
   const ForwardResult r = model->forward(minibatches);
-  const Tensor per_group = r.loss.view({groups, rows / groups}).mean(1);  // each minibatch's mean loss
+  // Each minibatch's loss: its mean, or its sum / normaliser.
+  const Tensor per_group = normaliser > 0.0 ? r.loss.view({groups, rows / groups}).sum(1) / normaliser
+                                            : r.loss.view({groups, rows / groups}).mean(1);
   const Tensor host = per_group.detach().to(torch::kFloat64).contiguous();
   std::vector<double> losses(host.data_ptr<double>(), host.data_ptr<double>() + groups);
   if (jittered != nullptr) *jittered = r.jittered;

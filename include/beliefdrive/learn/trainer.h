@@ -83,12 +83,14 @@ double MinibatchGradients(HybridBeliefModel& model, const TrajectoryBatch& minib
 /// minibatch's mean loss; (*grads)[g][i] is minibatch g's gradient of the i-th trainable parameter
 /// (parameters() order, those with requires_grad; undefined where the loss does not reach it). No
 /// gradient is computed when a loss is non-finite. `step`: minibatch g is evaluated at the
-/// parameters + g step (HybridBeliefModel::BeginGroups); empty: all at the parameters. What Train
-/// runs per group; exposed for bench/train_bench and the tests.
+/// parameters + g step (HybridBeliefModel::BeginGroups); empty: all at the parameters.
+/// `normaliser` > 0: a minibatch's loss is its rows' summed loss / normaliser instead of their mean
+/// (a rank's share of a global minibatch of that size). What Train runs per group; exposed for
+/// bench/train_bench and the tests.
 /// @throws std::invalid_argument unless the rows split into `groups` equal minibatches.
 std::vector<double> GroupedMinibatchGradients(HybridBeliefModel& model, const TrajectoryBatch& minibatches, int64_t groups,
                                               std::vector<std::vector<torch::Tensor>>* grads, int64_t* jittered,
-                                              const std::vector<torch::Tensor>& step = {});
+                                              const std::vector<torch::Tensor>& step = {}, double normaliser = 0.0);
 
 /// Adam's next update of each parameter in `params` if its gradient were its current first-moment
 /// estimate (lr m^ / (sqrt(v^) + eps), negated, with the bias corrections of the step count so far):

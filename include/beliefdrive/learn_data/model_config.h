@@ -132,7 +132,8 @@ struct ModelConfig {
     /// minibatches of the epoch are evaluated in one batched forward + backward pass at the same
     /// parameters, each with its own copy of them, and then take their `groups` optimiser steps in
     /// order. The step count and each step's minibatch are those of groups = 1; a step's gradient
-    /// is up to groups - 1 steps old. 1: off. One process, one worker thread.
+    /// is up to groups - 1 steps old. 1: off. One worker thread per process; data-parallel ranks
+    /// each evaluate their share of every minibatch of a group in one pass.
     int groups = 1;
     /// With groups > 1: minibatch g of a group is evaluated at the parameters extrapolated g
     /// optimiser steps ahead along Adam's current update (weight prediction, as SpecTrain's for
