@@ -283,16 +283,19 @@ struct InitNetImpl : torch::nn::Module {
     head = register_module("head", Mlp(s.init_hidden, widths, out, 0.1));
   }
   Tensor forward(const Tensor& seq, const ParameterGroups* groups = nullptr) {
-    const auto named = lstm->named_parameters(false);
-    const Tensor& w_ih = named["weight_ih_l0"];
-    if (groups != nullptr && groups->Of(w_ih).defined()) {
-      // The same recurrence step by step, each group with its own weights.
-      const int64_t B = seq.size(0), hidden = lstm->options.hidden_size();
-      Tensor h = torch::zeros({B, hidden}, seq.options()), c = torch::zeros({B, hidden}, seq.options());
-      for (int64_t t = 0; t < seq.size(1); ++t)
-        std::tie(h, c) = GroupedLstmCell(seq.select(1, t), h, c, w_ih, named["weight_hh_l0"], named["bias_ih_l0"],
-                                         named["bias_hh_l0"], *groups);
-      return head->forward(h, groups);
+    // Grouped: the same recurrence step by step, each group with its own weights (the ungrouped
+    // pass looks nothing up).
+    if (groups != nullptr) {
+      const auto named = lstm->named_parameters(false);
+      const Tensor& w_ih = named["weight_ih_l0"];
+      if (groups->Of(w_ih).defined()) {
+        const int64_t B = seq.size(0), hidden = lstm->options.hidden_size();
+        Tensor h = torch::zeros({B, hidden}, seq.options()), c = torch::zeros({B, hidden}, seq.options());
+        for (int64_t t = 0; t < seq.size(1); ++t)
+          std::tie(h, c) = GroupedLstmCell(seq.select(1, t), h, c, w_ih, named["weight_hh_l0"], named["bias_ih_l0"],
+                                           named["bias_hh_l0"], *groups);
+        return head->forward(h, groups);
+      }
     }
     auto res = lstm->forward(seq);
     const Tensor h = std::get<0>(std::get<1>(res));  // [1, B, hidden]

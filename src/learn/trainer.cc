@@ -228,12 +228,14 @@ TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& 
           comm->AllReduceSum(buffers);
           jittered = static_cast<int64_t>(buffers.back().item<double>());
           const Tensor summed = buffers[buffers.size() - 2].contiguous(), any = buffers[buffers.size() - 3].contiguous();
+          const auto summed_at = summed.accessor<double, 1>();
+          const auto any_at = any.accessor<double, 2>();
           for (int64_t g = 0; g < group; ++g) {
-            losses[static_cast<std::size_t>(g)] = summed[g].item<double>();
+            losses[static_cast<std::size_t>(g)] = summed_at[g];
             for (std::size_t i = 0; i < trainable.size(); ++i)
-              grads[static_cast<std::size_t>(g)][i] =
-                  any[g][static_cast<int64_t>(i)].item<double>() != 0.0 ? buffers[static_cast<std::size_t>(g) * trainable.size() + i]
-                                                                        : Tensor();
+              grads[static_cast<std::size_t>(g)][i] = any_at[g][static_cast<int64_t>(i)] != 0.0
+                                                          ? buffers[static_cast<std::size_t>(g) * trainable.size() + i]
+                                                          : Tensor();
           }
         }
         for (int64_t g = 0; g < group; ++g) {
@@ -448,7 +450,7 @@ std::vector<double> GroupedMinibatchGradients(HybridBeliefModel& model, const Tr
   std::vector<double> losses(host.data_ptr<double>(), host.data_ptr<double>() + groups);
   if (jittered != nullptr) *jittered = r.jittered;
   grads->assign(static_cast<std::size_t>(groups), std::vector<Tensor>(leaves.size()));
-  if (!torch::isfinite(host).all().item<bool>()) return losses;
+  if (!std::all_of(losses.begin(), losses.end(), [](double l) { return std::isfinite(l); })) return losses;
   // Minibatch g's loss reaches only its own copy, so one backward of the sum leaves each
   // minibatch's gradient in its row of the leaves' gradients.
   per_group.sum().backward();
