@@ -106,6 +106,37 @@ void RunShares(int n, const std::function<void(int)>& work) {
     if (e) std::rethrow_exception(e);
 }
 
+// Sums across the ranks, in one collective, each of G minibatches' gradients (grads[g][i] for
+// trainable parameter i; a gradient that no rank has stays undefined, as in one process, and one
+// that only some ranks have takes their sum), the G losses and the jitter count. A defined
+// gradient receives its sum in place.
+void AllReduceMinibatches(Communicator& comm, const std::vector<Tensor>& trainable, std::vector<std::vector<Tensor>>* grads,
+                          std::vector<double>* losses, int64_t* jittered) {
+  const int64_t G = static_cast<int64_t>(grads->size()), P = static_cast<int64_t>(trainable.size());
+  std::vector<Tensor> buffers;
+  Tensor defined = torch::zeros({G, P}, torch::kFloat64);
+  for (int64_t g = 0; g < G; ++g)
+    for (int64_t i = 0; i < P; ++i) {
+      const Tensor& grad = (*grads)[static_cast<std::size_t>(g)][static_cast<std::size_t>(i)];
+      buffers.push_back(grad.defined() ? grad : torch::zeros_like(trainable[static_cast<std::size_t>(i)]));
+      if (grad.defined()) defined[g][i] = 1.0;
+    }
+  buffers.push_back(defined);
+  buffers.push_back(torch::tensor(*losses, torch::kFloat64));
+  buffers.push_back(torch::tensor({static_cast<double>(*jittered)}, torch::kFloat64));
+  comm.AllReduceSum(buffers);
+  *jittered = static_cast<int64_t>(buffers.back().item<double>());
+  const Tensor summed = buffers[buffers.size() - 2].contiguous(), any = buffers[buffers.size() - 3].contiguous();
+  const auto summed_at = summed.accessor<double, 1>();
+  const auto any_at = any.accessor<double, 2>();
+  for (int64_t g = 0; g < G; ++g) {
+    (*losses)[static_cast<std::size_t>(g)] = summed_at[g];
+    for (int64_t i = 0; i < P; ++i)
+      (*grads)[static_cast<std::size_t>(g)][static_cast<std::size_t>(i)] =
+          any_at[g][i] != 0.0 ? buffers[static_cast<std::size_t>(g * P + i)] : Tensor();
+  }
+}
+
 // Train in the dtype of the model and the batches (which must agree).
 TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& train, const TrajectoryBatch& val,
                                const TrainOptions& options) {
@@ -211,32 +242,7 @@ TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& 
             losses = GroupedMinibatchGradients(model, train.Index(torch::cat(rows)), group, &grads, &jittered, lookahead,
                                                static_cast<double>(bs));
           }
-          // All minibatches' gradients with their defined flags, the losses and the jitter count
-          // in one collective (a gradient no rank has stays undefined, as in one process).
-          std::vector<Tensor> buffers;
-          Tensor defined = torch::zeros({group, static_cast<int64_t>(trainable.size())}, torch::kFloat64);
-          for (int64_t g = 0; g < group; ++g)
-            for (std::size_t i = 0; i < trainable.size(); ++i) {
-              const Tensor& grad = grads[static_cast<std::size_t>(g)][i];
-              buffers.push_back(grad.defined() ? grad : torch::zeros_like(trainable[i]));
-              if (grad.defined()) defined[g][static_cast<int64_t>(i)] = 1.0;
-            }
-          Tensor totals = torch::tensor(losses, torch::kFloat64);
-          buffers.push_back(defined);
-          buffers.push_back(totals);
-          buffers.push_back(torch::tensor({static_cast<double>(jittered)}, torch::kFloat64));
-          comm->AllReduceSum(buffers);
-          jittered = static_cast<int64_t>(buffers.back().item<double>());
-          const Tensor summed = buffers[buffers.size() - 2].contiguous(), any = buffers[buffers.size() - 3].contiguous();
-          const auto summed_at = summed.accessor<double, 1>();
-          const auto any_at = any.accessor<double, 2>();
-          for (int64_t g = 0; g < group; ++g) {
-            losses[static_cast<std::size_t>(g)] = summed_at[g];
-            for (std::size_t i = 0; i < trainable.size(); ++i)
-              grads[static_cast<std::size_t>(g)][i] = any_at[g][static_cast<int64_t>(i)] != 0.0
-                                                          ? buffers[static_cast<std::size_t>(g) * trainable.size() + i]
-                                                          : Tensor();
-          }
+          AllReduceMinibatches(*comm, trainable, &grads, &losses, &jittered);
         }
         for (int64_t g = 0; g < group; ++g) {
           if (!std::isfinite(losses[static_cast<std::size_t>(g)]))
@@ -269,27 +275,16 @@ TrainSummary TrainInModelDtype(HybridBeliefModel& model, const TrajectoryBatch& 
           jittered = r.jittered;
           if (std::isfinite(local)) loss.backward();
         }
-        // Gradients, a defined-flag per parameter (a parameter the loss does not reach keeps no
-        // gradient, as in one process), the loss and the jitter count, in one collective.
-        std::vector<Tensor> buffers;
-        Tensor defined = torch::zeros({static_cast<int64_t>(trainable.size())}, torch::kFloat64);
-        for (std::size_t i = 0; i < trainable.size(); ++i) {
-          const Tensor& g = trainable[i].grad();
-          // A defined gradient is reduced in place (AllReduceSum writes the sums back into it).
-          buffers.push_back(g.defined() ? g : torch::zeros_like(trainable[i]));
-          if (g.defined()) defined[static_cast<int64_t>(i)] = 1.0;
-        }
-        buffers.push_back(defined);
-        buffers.push_back(torch::tensor({local, static_cast<double>(jittered)}, torch::kFloat64));
-        comm->AllReduceSum(buffers);
-        const Tensor totals = buffers.back();
-        l = totals[0].item<double>() / static_cast<double>(count);
-        jittered = static_cast<int64_t>(totals[1].item<double>());
+        // The minibatch as a group of one: its gradients, loss and jitter count summed over ranks.
+        std::vector<std::vector<Tensor>> grads(1);
+        for (const auto& p : trainable) grads[0].push_back(p.grad());
+        std::vector<double> losses{local};
+        AllReduceMinibatches(*comm, trainable, &grads, &losses, &jittered);
+        l = losses[0] / static_cast<double>(count);
         if (!std::isfinite(l)) throw std::runtime_error(fmt::format("epoch {}: non-finite training loss", epoch));
         // A parameter with no local gradient takes the sum when another rank had one.
-        const double* any = buffers[trainable.size()].data_ptr<double>();
         for (std::size_t i = 0; i < trainable.size(); ++i)
-          if (any[i] != 0.0 && !trainable[i].grad().defined()) trainable[i].mutable_grad() = buffers[i];
+          if (grads[0][i].defined() && !trainable[i].grad().defined()) trainable[i].mutable_grad() = grads[0][i];
       }
       step(b, count, l, jittered);
       b += count;
