@@ -1,6 +1,7 @@
 // Dual-number derivatives against closed-form derivatives and central differences.
 #include "beliefdrive/math/dual.h"
 
+#include <algorithm>
 #include <cmath>
 #include <functional>
 
@@ -90,6 +91,41 @@ TEST(Dual, SincosMatchesSinAndCosAndTheirDerivatives) {
     EXPECT_NEAR(c.v.get(i), std::cos(x), 3e-7) << x;
     EXPECT_NEAR(s.d[0].get(i), std::cos(x), 3e-7) << x;
     EXPECT_NEAR(c.d[0].get(i), -std::sin(x), 3e-7) << x;
+  }
+}
+
+// The float batches' tanh (math::RationalTanh, which the tire and rolling-resistance terms and the
+// networks use) against std::tanh in double over [-12, 12]: within 5e-7 absolute everywhere, exact
+// sign symmetry, the argument itself below |x| < 4e-4 (relative accuracy near zero), and never
+// beyond +-1; also as a dual (value and derivative 1 - tanh^2).
+TEST(RationalTanh, MatchesDoubleTanhInFloat) {
+  using B = xsimd::batch<float>;
+  constexpr std::size_t W = B::size;
+  double worst = 0.0;
+  for (int k = -24000; k < 24000; k += static_cast<int>(W)) {
+    alignas(64) float xs[W];
+    for (std::size_t i = 0; i < W; ++i) xs[i] = 5e-4f * static_cast<float>(k + static_cast<int>(i)) + 1.3e-5f;
+    const B x = B::load_aligned(xs);
+    const B t = math::tanh(x), tn = math::tanh(-x);
+    for (std::size_t i = 0; i < W; ++i) {
+      const double ref = std::tanh(static_cast<double>(xs[i]));
+      worst = std::max(worst, std::abs(static_cast<double>(t.get(i)) - ref));
+      ASSERT_EQ(tn.get(i), -t.get(i)) << xs[i];
+      ASSERT_LE(std::abs(t.get(i)), 1.0f) << xs[i];
+      if (std::abs(xs[i]) < 4e-4f) {
+        ASSERT_EQ(t.get(i), xs[i]);
+      }
+    }
+  }
+  EXPECT_LT(worst, 5e-7) << worst;  // 3.8e-7 measured (SSE2 build)
+  alignas(64) float xs[W];
+  for (std::size_t i = 0; i < W; ++i) xs[i] = 0.37f * static_cast<float>(i) - 2.9f;
+  using DB = Dual<B, 1>;
+  const DB r = math::tanh(DB::Seed(B::load_aligned(xs), 0));
+  for (std::size_t i = 0; i < W; ++i) {
+    const double t = std::tanh(static_cast<double>(xs[i]));
+    EXPECT_NEAR(r.v.get(i), t, 4e-7);
+    EXPECT_NEAR(r.d[0].get(i), 1.0 - t * t, 1e-6);
   }
 }
 
