@@ -94,11 +94,11 @@ TEST(Dual, SincosMatchesSinAndCosAndTheirDerivatives) {
   }
 }
 
-// The float batches' tanh (math::RationalTanh, which the tire and rolling-resistance terms and the
-// networks use) against std::tanh in double over [-12, 12]: within 5e-7 absolute everywhere, exact
+// The float batches' tanh (Eigen's rational through ScalarOps, which the tire and rolling-resistance
+// terms and the networks use) against std::tanh in double over [-12, 12]: within 5e-7 absolute everywhere, exact
 // sign symmetry, the argument itself below |x| < 4e-4 (relative accuracy near zero), and never
 // beyond +-1; also as a dual (value and derivative 1 - tanh^2).
-TEST(RationalTanh, MatchesDoubleTanhInFloat) {
+TEST(FloatBatchTanh, MatchesDoubleTanh) {
   using B = xsimd::batch<float>;
   constexpr std::size_t W = B::size;
   double worst = 0.0;

@@ -21,6 +21,7 @@
 #include <type_traits>
 #include <utility>
 
+#include <Eigen/Core>
 #include <xsimd/xsimd.hpp>
 
 namespace beliefdrive::math {
@@ -54,28 +55,12 @@ struct ScalarOps<T, std::enable_if_t<std::is_floating_point_v<T>>> {
   static T value(T x) { return x; }
 };
 
-/// tanh of a float batch: the 13/6 rational of Eigen 3.4 (generic_fast_tanh_float, its
-/// coefficients and FMA clamp) on [-7.9988, 7.9988], clamped beyond and the identity below
-/// |x| < 4e-4 (absolute error ~2e-7). About a third of the instructions of xsimd::tanh, whose
-/// exp, division and two-branch select the tire and rolling-resistance terms paid on every lane
-/// (docs/performance.md, "2026-12-23").
+namespace detail {
+/// Whether Eigen's float packet in this translation unit is exactly one xsimd register of
+/// architecture A (so the kernels of each instruction set call the Eigen code compiled for it).
 template <class A>
-inline xsimd::batch<float, A> RationalTanh(const xsimd::batch<float, A>& a) {
-  using B = xsimd::batch<float, A>;
-  const B x = xsimd::max(xsimd::min(a, B(7.99881172180175781f)), B(-7.99881172180175781f));
-  const B x2 = x * x;
-  B p = xsimd::fma(x2, B(-2.76076847742355e-16f), B(2.00018790482477e-13f));
-  p = xsimd::fma(x2, p, B(-8.60467152213735e-11f));
-  p = xsimd::fma(x2, p, B(5.12229709037114e-08f));
-  p = xsimd::fma(x2, p, B(1.48572235717979e-05f));
-  p = xsimd::fma(x2, p, B(6.37261928875436e-04f));
-  p = xsimd::fma(x2, p, B(4.89352455891786e-03f));
-  p = x * p;
-  B q = xsimd::fma(x2, B(1.19825839466702e-06f), B(1.18534705686654e-04f));
-  q = xsimd::fma(x2, q, B(2.26843463243900e-03f));
-  q = xsimd::fma(x2, q, B(4.89352518554385e-03f));
-  return xsimd::select(xsimd::abs(a) < B(0.0004f), a, p / q);
-}
+inline constexpr bool kEigenFloatPacketIs = sizeof(Eigen::internal::packet_traits<float>::type) == sizeof(xsimd::batch<float, A>);
+}  // namespace detail
 
 /// xsimd batches: one register holds one quantity for batch::size samples (DESIGN.md 2.3).
 template <class T, class A>
@@ -97,9 +82,18 @@ struct ScalarOps<xsimd::batch<T, A>> {
   static B cos(const B& x) { return xsimd::cos(x); }
   static std::pair<B, B> sincos(const B& x) { return xsimd::sincos(x); }
   static B tan(const B& x) { return xsimd::tan(x); }
+  /// Float batches: Eigen's rational approximation (generic_fast_tanh_float: 13/6 on
+  /// [-7.9988, 7.9988], clamped beyond, the identity below |x| < 4e-4; absolute error ~4e-7) on the
+  /// packet of this translation unit's instruction set. About a third of the instructions of
+  /// xsimd::tanh (exp, division, a select of two branches), which the networks and the tire and
+  /// rolling-resistance terms pay on every lane (docs/performance.md, "2026-12-23").
   static B tanh(const B& x) {
-    if constexpr (std::is_same_v<T, float>) return RationalTanh(x);
-    else return xsimd::tanh(x);
+    if constexpr (std::is_same_v<T, float> && detail::kEigenFloatPacketIs<A>) {
+      using P = Eigen::internal::packet_traits<float>::type;
+      return B(Eigen::internal::ptanh(static_cast<P>(x)));
+    } else {
+      return xsimd::tanh(x);
+    }
   }
   static B atan(const B& x) { return xsimd::atan(x); }
   static B atan2(const B& y, const B& x) { return xsimd::atan2(y, x); }

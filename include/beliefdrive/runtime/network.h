@@ -36,10 +36,10 @@ inline xsimd::batch<S, A> MulAdd(const xsimd::batch<S, A>& a, const xsimd::batch
   return xsimd::fma(a, b, c);
 }
 
-/// tanh of the network activations. Float SIMD batches use math::RationalTanh (Eigen's 13/6
-/// rational; absolute error ~2e-7, what the next layer's float sum sees anyway): ~25 % fewer cycles
-/// than 1 - 2 / (1 + exp(2|x|)) here. Double batches (the 1e-9 parity path) keep that exp form;
-/// scalars math::tanh.
+/// tanh of the network activations. Float SIMD batches use math::tanh, Eigen's rational
+/// approximation (absolute error ~4e-7, what the next layer's float sum sees anyway): ~25 % fewer
+/// cycles than 1 - 2 / (1 + exp(2|x|)) here. Double batches (the 1e-9 parity path) keep that exp
+/// form; scalars math::tanh.
 template <class T>
 inline T Tanh(const T& x) {
   return math::tanh(x);
@@ -48,7 +48,7 @@ template <class S, class A>
 inline xsimd::batch<S, A> Tanh(const xsimd::batch<S, A>& x) {
   using B = xsimd::batch<S, A>;
   if constexpr (std::is_same_v<S, float>) {
-    return math::RationalTanh(x);
+    return math::tanh(x);
   } else {
     const B one(S(1));
     const B ax = xsimd::abs(x);
@@ -56,12 +56,6 @@ inline xsimd::batch<S, A> Tanh(const xsimd::batch<S, A>& x) {
     return xsimd::copysign(r, x);
   }
 }
-namespace detail {
-/// Whether Eigen's float packet in this translation unit is exactly one xsimd register of
-/// architecture A (so the kernels of each instruction set call the Eigen code compiled for it).
-template <class A>
-inline constexpr bool kEigenFloatPacketIs = sizeof(Eigen::internal::packet_traits<float>::type) == sizeof(xsimd::batch<float, A>);
-}  // namespace detail
 /// The logistic sigmoid, 1 / (1 + exp(-x)); on float SIMD batches Eigen's rational approximation
 /// (scalar_logistic_op<float>: exp below -9, where the rational loses relative accuracy).
 template <class T>
@@ -71,7 +65,7 @@ inline T Sigmoid(const T& x) {
 template <class S, class A>
 inline xsimd::batch<S, A> Sigmoid(const xsimd::batch<S, A>& x) {
   using B = xsimd::batch<S, A>;
-  if constexpr (std::is_same_v<S, float> && detail::kEigenFloatPacketIs<A>) {
+  if constexpr (std::is_same_v<S, float> && math::detail::kEigenFloatPacketIs<A>) {
     using P = Eigen::internal::packet_traits<float>::type;
     return B(Eigen::internal::scalar_logistic_op<float>().packetOp(static_cast<P>(x)));
   } else {
