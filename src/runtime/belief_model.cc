@@ -676,8 +676,7 @@ struct CountedNets {
                  const vehicle::TerrainInputs<math::Counted>& terrain, const vehicle::LearnedTerms<math::Counted>& learned,
                  belief::SquareMat<math::Counted, 4>* A, std::array<std::array<math::Counted, learn::kMaxPi>, 4>* G) {
     Tally(&jacobians, [&] {
-      if (spec.pi_count <= 4) learn::DualBeliefJacobians<4>(spec, p, x, u, terrain, learned, A, G);
-      else learn::DualBeliefJacobians<learn::kMaxPi>(spec, p, x, u, terrain, learned, A, G);
+      learn::AnalyticBeliefJacobians(spec, p, x, u, terrain, learned, A, G);
     });
   }
   void ClosedLoop(const vehicle::State<math::Counted>& x, belief::SquareMat<math::Counted, 4>* A) {

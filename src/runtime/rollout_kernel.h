@@ -49,8 +49,7 @@ struct BlockNets {
                  const vehicle::Controls<T>& u, const vehicle::TerrainInputs<T>& terrain,
                  const vehicle::LearnedTerms<T>& learned, belief::SquareMat<T, 4>* A,
                  std::array<std::array<T, learn::kMaxPi>, 4>* G) {
-    if (spec.pi_count <= 4) learn::DualBeliefJacobians<4>(spec, p, x, u, terrain, learned, A, G);
-    else learn::DualBeliefJacobians<learn::kMaxPi>(spec, p, x, u, terrain, learned, A, G);
+    learn::AnalyticBeliefJacobians(spec, p, x, u, terrain, learned, A, G);
   }
   void ClosedLoop(const vehicle::State<T>& x, belief::SquareMat<T, 4>* A) {
     if (gains != nullptr) *A = vehicle::ClosedLoopA(*params, options, x, *A, *gains);
@@ -58,28 +57,42 @@ struct BlockNets {
   vehicle::ModelOptions options;
 };
 
-/// Records (z, nx, ny, nz) of 16 cells (float offsets `index`, multiples of 4) into four 16-lane
-/// registers, one per component: four 128-bit loads and a 4 x 4 transpose per group of lanes.
-template <class T, class I>
-inline void LoadCells16(const float* cells, const I& index, T out[4]) {
+/// The four corners' records of 16 bilinear stencils, one per lane, as 16 registers of lanes:
+/// out[4 k + c] is component c (z, nx, ny, nz) of corner k (00, 10, 01, 11). `index` holds the
+/// float offsets of corner 00 (multiples of 4); corner 10 is the next cell (size_x >= 2), so each
+/// lane's row of 16 floats is two 32-byte loads (00 10 at index, 01 11 at index + dj), and a
+/// 16 x 16 transpose (64 shuffles) turns the rows into lanes: a quarter of the loads and a third
+/// of the shuffles of four 4 x 4 transposes per corner.
+template <class I>
+inline void LoadStencils16(const float* cells, const I& index, int32_t dj, __m512 out[16]) {
   alignas(64) int32_t idx[16];
   index.store_aligned(idx);
-  __m128 q[4][4];  // [component][lane group]
-  for (int g = 0; g < 4; ++g) {
-    __m128 r0 = _mm_loadu_ps(cells + idx[4 * g]), r1 = _mm_loadu_ps(cells + idx[4 * g + 1]);
-    __m128 r2 = _mm_loadu_ps(cells + idx[4 * g + 2]), r3 = _mm_loadu_ps(cells + idx[4 * g + 3]);
-    _MM_TRANSPOSE4_PS(r0, r1, r2, r3);
-    q[0][g] = r0;
-    q[1][g] = r1;
-    q[2][g] = r2;
-    q[3][g] = r3;
+  __m512 r[16], t[16];
+  for (int l = 0; l < 16; ++l)
+    r[l] = _mm512_insertf32x8(_mm512_castps256_ps512(_mm256_loadu_ps(cells + idx[l])),
+                              _mm256_loadu_ps(cells + idx[l] + dj), 1);
+  // Within each 128-bit block: 4 x 4 transposes of rows 4m..4m+3 (t[4m + j], block g = column
+  // 4 g + j of those rows).
+  for (int k = 0; k < 8; ++k) {
+    t[2 * k] = _mm512_unpacklo_ps(r[2 * k], r[2 * k + 1]);
+    t[2 * k + 1] = _mm512_unpackhi_ps(r[2 * k], r[2 * k + 1]);
   }
-  for (int c = 0; c < 4; ++c) {
-    __m512 v = _mm512_castps128_ps512(q[c][0]);
-    v = _mm512_insertf32x4(v, q[c][1], 1);
-    v = _mm512_insertf32x4(v, q[c][2], 2);
-    v = _mm512_insertf32x4(v, q[c][3], 3);
-    out[c] = T(v);
+  for (int m = 0; m < 4; ++m) {
+    const __m512d a = _mm512_castps_pd(t[4 * m]), b = _mm512_castps_pd(t[4 * m + 1]);
+    const __m512d c = _mm512_castps_pd(t[4 * m + 2]), d = _mm512_castps_pd(t[4 * m + 3]);
+    r[4 * m] = _mm512_castpd_ps(_mm512_unpacklo_pd(a, c));
+    r[4 * m + 1] = _mm512_castpd_ps(_mm512_unpackhi_pd(a, c));
+    r[4 * m + 2] = _mm512_castpd_ps(_mm512_unpacklo_pd(b, d));
+    r[4 * m + 3] = _mm512_castpd_ps(_mm512_unpackhi_pd(b, d));
+  }
+  // Then a 4 x 4 transpose of the 128-bit blocks of r[j], r[4 + j], r[8 + j], r[12 + j].
+  for (int j = 0; j < 4; ++j) {
+    const __m512 e0 = _mm512_shuffle_f32x4(r[j], r[4 + j], 0x44), e1 = _mm512_shuffle_f32x4(r[j], r[4 + j], 0xEE);
+    const __m512 e2 = _mm512_shuffle_f32x4(r[8 + j], r[12 + j], 0x44), e3 = _mm512_shuffle_f32x4(r[8 + j], r[12 + j], 0xEE);
+    out[j] = _mm512_shuffle_f32x4(e0, e2, 0x88);
+    out[4 + j] = _mm512_shuffle_f32x4(e0, e2, 0xDD);
+    out[8 + j] = _mm512_shuffle_f32x4(e1, e3, 0x88);
+    out[12 + j] = _mm512_shuffle_f32x4(e1, e3, 0xDD);
   }
 }
 
@@ -118,31 +131,33 @@ int QueryTerrain(const TerrainView& view, const vehicle::Params<T>& p, const veh
     const I base = (xsimd::to_int(i0) + xsimd::to_int(j0) * I(sx)) * I(IS(4));
     const T w00 = (one - a) * (one - b), w10 = a * (one - b), w01 = (one - a) * b, w11 = a * b;
     T comp[4];
+    bool loaded = false;
     if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::avx512f>>) {
-      // The four 16-byte records (z, nx, ny, nz) of each corner, loaded per lane and transposed:
-      // fewer instructions than 16 single-component gathers.
-      T c00[4], c10[4], c01[4], c11[4];
-      LoadCells16(cells, base, c00);
-      LoadCells16(cells, base + di, c10);
-      LoadCells16(cells, base + dj, c01);
-      LoadCells16(cells, base + di + dj, c11);
-      for (int c = 0; c < 4; ++c) comp[c] = w00 * c00[c] + w10 * c10[c] + w01 * c01[c] + w11 * c11[c];
-    } else {
-    for (int c = 0; c < 4; ++c) {
-      // Gathers of float cells, widened to S (exact), blended in S in TerrainView::Query's order.
-      const auto g = [&](const I& index) {
-        // xsimd 8.1's gather takes a generic lane-by-lane path; use the instructions directly.
-        if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::fma3<xsimd::avx2>>>) {
-          return T(_mm256_i32gather_ps(cells + c, index, 4));
-        }
-        alignas(64) IS idx[T::size];
-        alignas(64) S vals[T::size];
-        index.store_aligned(idx);
-        for (std::size_t l = 0; l < T::size; ++l) vals[l] = static_cast<S>(cells[idx[l] + c]);
-        return T::load_aligned(vals);
-      };
-      comp[c] = w00 * g(base) + w10 * g(base + di) + w01 * g(base + dj) + w11 * g(base + di + dj);
+      if (sx >= 2) {
+        // The 64-byte stencils loaded per lane and transposed: fewer instructions than 64
+        // single-component gathers.
+        __m512 q[16];
+        LoadStencils16(cells, base, view.size_y() > 1 ? 4 * sx : 0, q);
+        for (int c = 0; c < 4; ++c) comp[c] = w00 * T(q[c]) + w10 * T(q[4 + c]) + w01 * T(q[8 + c]) + w11 * T(q[12 + c]);
+        loaded = true;
+      }
     }
+    if (!loaded) {
+      for (int c = 0; c < 4; ++c) {
+        // Gathers of float cells, widened to S (exact), blended in S in TerrainView::Query's order.
+        const auto g = [&](const I& index) {
+          // xsimd 8.1's gather takes a generic lane-by-lane path; use the instructions directly.
+          if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::fma3<xsimd::avx2>>>) {
+            return T(_mm256_i32gather_ps(cells + c, index, 4));
+          }
+          alignas(64) IS idx[T::size];
+          alignas(64) S vals[T::size];
+          index.store_aligned(idx);
+          for (std::size_t l = 0; l < T::size; ++l) vals[l] = static_cast<S>(cells[idx[l] + c]);
+          return T::load_aligned(vals);
+        };
+        comp[c] = w00 * g(base) + w10 * g(base + di) + w01 * g(base + dj) + w11 * g(base + di + dj);
+      }
     }
     auto known = inside;
     for (int c = 0; c < 4; ++c) known = known && ((comp[c] - comp[c]) == zero);  // false for NaN and inf

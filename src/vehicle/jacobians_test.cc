@@ -201,6 +201,56 @@ TEST(BeliefJacobians, SimdBatchMatchesScalarLaneByLane) {
   }
 }
 
+// The written-out chain rule (ComputeBeliefRatePartials) against the dual-number evaluation of the
+// same functions, over every pi variable, on samples that take each branch of the model: the brake's
+// full force and its damper, the damper's clamped threshold, the slip speed floor.
+TEST(BeliefRatePartials, MatchDualNumbersOnEveryBranch) {
+  const Params<double> p = DefaultParams();
+  const ModelOptions opt;
+  math::Rng rng(20261224);
+  math::UniformDistribution<double> sym(-1.0, 1.0);
+  int full_brake = 0, damper = 0, clamped = 0, slow = 0;
+  for (int i = 0; i < 20000; ++i) {
+    Sample s = RandomSample(rng);
+    if (i % 4 == 1) s.x[kVx] = 0.05 * sym(rng);  // below the slip floor, and the damper
+    if (i % 4 == 2) {                            // no brake pressure: the clamped threshold
+      s.x[kVx] = 1e-7 * sym(rng);
+      s.x[kBrake] = 0.0;
+    }
+    const auto J = ComputeBeliefJacobians<16>(p, opt, s.x, s.u, s.terrain, s.learned, kAllPi);
+    const auto d = ComputeBeliefRatePartials(p, opt, s.x, s.u, s.terrain, s.learned.force);
+    // Branch coverage, from the model's own definitions.
+    const double wheel = WheelAngle(p, s.x[kSteer]);
+    const double magnitude = p.brake_poly_c0 + s.x[kBrake] * p.brake_poly_c1 + s.x[kBrake] * s.x[kBrake] * p.brake_poly_c2;
+    const double raw = (1.0 + std::cos(wheel)) * magnitude * (opt.dt / p.mass) * p.brake_stiffness;
+    clamped += raw < 1e-6;
+    (std::max(raw, 1e-6) < std::abs(s.x[kVx]) ? full_brake : damper) += 1;
+    slow += s.x[kVx] < p.slip_min_speed;
+    for (int r = 0; r < kBeliefSize; ++r) {
+      std::array<double, 2 + 16> dual{}, analytic{};
+      dual[0] = (J.A[r][kBelYaw] - (r == kBelYaw ? 1.0 : 0.0)) / opt.dt;
+      dual[1] = (J.A[r][kBelVx] - (r == kBelVx ? 1.0 : 0.0)) / opt.dt;
+      analytic[0] = d.state[r][RatePartialColumn(kYaw)];
+      analytic[1] = d.state[r][RatePartialColumn(kVx)];
+      for (int m = 0; m < 16; ++m) {
+        dual[2 + m] = J.G[r][m] / opt.dt;
+        const PiVariable& pi = kAllPi[m];
+        const int column = pi.kind == PiVariable::Kind::kForce ? -1 : RatePartialColumn(pi.index);
+        analytic[2 + m] = pi.kind == PiVariable::Kind::kForce ? d.force[r][pi.index] : column < 0 ? 0.0 : d.state[r][column];
+      }
+      double row_scale = 0.0;
+      for (double v : dual) row_scale = std::max(row_scale, std::abs(v));
+      for (std::size_t c = 0; c < dual.size(); ++c)
+        ASSERT_LE(std::abs(analytic[c] - dual[c]), 1e-12 * std::max(std::abs(dual[c]), 1e-3 * row_scale) + 1e-300)
+            << "sample " << i << " row " << r << " column " << c << ": analytic " << analytic[c] << " dual " << dual[c];
+    }
+  }
+  EXPECT_GT(full_brake, 1000);
+  EXPECT_GT(damper, 1000);
+  EXPECT_GT(clamped, 100);
+  EXPECT_GT(slow, 1000);
+}
+
 TEST(ClosedLoopA, ZeroGainsGiveOpenLoopAndSpeedGainDampsVelocity) {
   const Params<double> p = DefaultParams();
   const ModelOptions opt;

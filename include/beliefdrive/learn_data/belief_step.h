@@ -290,6 +290,37 @@ void DualBeliefJacobians(const StepSpec& spec, const vehicle::Params<T>& p, cons
   }
 }
 
+/// A and G as DualBeliefJacobians computes them, from the written-out chain rule
+/// (vehicle::ComputeBeliefRatePartials) instead of a dual-number evaluation: the form both the
+/// runtime and the LibTorch model use. The tests hold the two to each other.
+template <class T>
+void AnalyticBeliefJacobians(const StepSpec& spec, const vehicle::Params<T>& p, const vehicle::State<T>& x,
+                             const vehicle::Controls<T>& u, const vehicle::TerrainInputs<T>& terrain,
+                             const vehicle::LearnedTerms<T>& learned, belief::SquareMat<T, 4>* A,
+                             std::array<std::array<T, kMaxPi>, 4>* G) {
+  using namespace vehicle;
+  const BeliefRatePartials<T> d = ComputeBeliefRatePartials(p, spec.options, x, u, terrain, learned.force);
+  const T dt = math::constant(x[0], spec.dt);
+  const T zero = math::constant(x[0], 0.0);
+  const T one = math::constant(x[0], 1.0);
+  constexpr int cYaw = RatePartialColumn(kYaw), cVx = RatePartialColumn(kVx);
+  for (int r = 0; r < kBeliefSize; ++r) {
+    (*A)[r][kBelPx] = r == kBelPx ? one : zero;
+    (*A)[r][kBelPy] = r == kBelPy ? one : zero;
+    (*A)[r][kBelYaw] = r == kBelYaw ? d.state[r][cYaw] * dt + one : d.state[r][cYaw] * dt;
+    (*A)[r][kBelVx] = r == kBelVx ? d.state[r][cVx] * dt + one : d.state[r][cVx] * dt;
+    for (int m = 0; m < spec.pi_count; ++m) {
+      const PiVariable& pi = spec.pi[m];
+      if (pi.kind == PiVariable::Kind::kForce) {
+        (*G)[r][m] = d.force[r][pi.index] * dt;
+      } else {
+        const int column = RatePartialColumn(pi.index);
+        (*G)[r][m] = column < 0 ? zero : d.state[r][column] * dt;
+      }
+    }
+  }
+}
+
 // ---- the step -----------------------------------------------------------------------------------
 
 /// What one step produces besides the next state and covariance.

@@ -80,6 +80,130 @@ BeliefJacobians<P, M> ComputeBeliefJacobians(const Params<P>& p, const ModelOpti
   return J;
 }
 
+/// The states the belief rates depend on (the columns of BeliefRatePartials::state): the other
+/// states enter none of d/dt (p_x, p_y, yaw, v_x) while the terrain inputs are given.
+inline constexpr std::array<int, 7> kRatePartialStates = {kYaw, kVx, kVy, kYawRate, kBrake, kRpm, kSteer};
+
+/// Column of `state_index` in BeliefRatePartials::state, or -1 where the rates do not depend on it.
+constexpr int RatePartialColumn(int state_index) {
+  for (int k = 0; k < static_cast<int>(kRatePartialStates.size()); ++k)
+    if (kRatePartialStates[k] == state_index) return k;
+  return -1;
+}
+
+/// Partial derivatives of the belief rates, d/dt of x~ = (p_x, p_y, yaw, v_x) = h(f^(x) + zeta_mu)
+/// (BodyTransform of ParametricForces plus a fixed compensation), by the chain rule written out:
+/// with respect to the states of kRatePartialStates and to an additive perturbation of each force.
+template <class S>
+struct BeliefRatePartials {
+  std::array<std::array<S, kRatePartialStates.size()>, kBeliefSize> state;  ///< [row][kRatePartialStates column]
+  std::array<std::array<S, kForceSize>, kBeliefSize> force;                 ///< [row][ForceIndex]
+};
+
+/// The partials at (x, u, terrain) with the compensation `learned_force` added to f^: the derivative
+/// that DualBeliefJacobians (learn/belief_step.h) takes with dual numbers, at a fraction of its
+/// arithmetic (no six-wide dual through the transcendental functions). Every branch of the model
+/// (brake full force or damper, threshold clamp, slip speed floor) is differentiated as the dual
+/// numbers do it: the branch taken, with select semantics at ties (math::max keeps its first
+/// argument). Works for any scalar (double, float, SIMD batch, Tensor). The tests hold it to the
+/// dual-number derivative.
+template <class S>
+BeliefRatePartials<S> ComputeBeliefRatePartials(const Params<S>& p, const ModelOptions& opt, const State<S>& x,
+                                                const Controls<S>& u, const TerrainInputs<S>& terrain,
+                                                const Forces<S>& learned_force) {
+  const S& vx = x[kVx];
+  const S& vy = x[kVy];
+  const S& w = x[kYawRate];
+  const S zero = math::constant(vx, 0.0), one = math::constant(vx, 1.0);
+  const S wheel_angle = WheelAngle(p, x[kSteer]);
+  const S dwa = one / p.steer_can_per_rad;  // d(wheel angle)/d(delta)
+  const auto [s, c] = math::sincos(wheel_angle);
+  const auto [sy, cy] = math::sincos(x[kYaw]);
+  const S& eta_z = terrain.normal[2];
+
+  // F_x = (P(e) P(u) - P~(b; v_x) - beta(v_x)) eta_z.
+  const S kilo = math::constant(vx, 1e-3);
+  const S e = x[kRpm] * kilo;
+  const S poly_e = p.engine_poly_c0 + e * p.engine_poly_c1 + (e * e) * p.engine_poly_c2;
+  const S poly_u = p.throttle_poly_c0 + u[kThrottle] * p.throttle_poly_c1 + (u[kThrottle] * u[kThrottle]) * p.throttle_poly_c2;
+  const S dengine_drpm = (p.engine_poly_c1 + (e + e) * p.engine_poly_c2) * poly_u * kilo;
+  const S& b = x[kBrake];
+  const S magnitude = p.brake_poly_c0 + b * p.brake_poly_c1 + (b * b) * p.brake_poly_c2;
+  const S dmagnitude = p.brake_poly_c1 + (b + b) * p.brake_poly_c2;
+  const S step_gain = math::constant(p.mass, opt.dt) / p.mass * p.brake_stiffness;  // threshold per (1 + cos) B
+  const S raw_threshold = (one + c) * magnitude * step_gain;
+  const S floor = math::constant(vx, 1e-6);
+  const auto clamped = math::less(raw_threshold, floor);
+  const S threshold = math::select(clamped, floor, raw_threshold);
+  const S dthreshold_db = math::select(clamped, zero, (one + c) * dmagnitude * step_gain);
+  const S dthreshold_dwa = math::select(clamped, zero, -s * magnitude * step_gain);
+  const auto full = math::less(threshold, math::abs(vx));
+  const S ratio = vx / threshold;  // the damper branch: B v_x / threshold
+  const S brake_value = math::select(full, math::sign(vx) * magnitude, magnitude * ratio);
+  const S dbrake_dvx = math::select(full, zero, magnitude / threshold);
+  const S dbrake_db = math::select(full, math::sign(vx) * dmagnitude, dmagnitude * ratio - magnitude * ratio * dthreshold_db / threshold);
+  const S dbrake_dwa = math::select(full, zero, -(magnitude * ratio) * dthreshold_dwa / threshold);
+  const S rolling_t = math::tanh(vx / p.rolling_speed_scale);
+  const S rolling = rolling_t * p.rolling_coulomb + vx * p.rolling_viscous;
+  const S drolling = (one - rolling_t * rolling_t) * p.rolling_coulomb / p.rolling_speed_scale + p.rolling_viscous;
+  const S fx = (poly_e * poly_u - brake_value - rolling) * eta_z + learned_force[kFx];
+  const S dfx_dvx = -(dbrake_dvx + drolling) * eta_z;
+  const S dfx_db = -dbrake_db * eta_z;
+  const S dfx_ddelta = -dbrake_dwa * dwa * eta_z;
+  const S dfx_drpm = dengine_drpm * eta_z;
+
+  // Lateral forces c_D sin(c_C tanh(c_B alpha)) eta_z on the slip angles.
+  const S min_speed = zero + p.slip_min_speed;
+  const auto slow = math::less(vx, min_speed);
+  const S speed = math::select(slow, min_speed, vx);
+  const S dspeed = math::select(slow, zero, one);
+  // Only the front axle's force enters the belief rows (F_yb moves v_y alone).
+  const S q_front = (vy + w * p.slip_arm_front) / speed;
+  const S g_front = one / ((one + q_front * q_front) * speed);
+  const S tire_scale = p.tire_d * eta_z;
+  // d F_y / d alpha = c_D cos(c_C t) c_C (1 - t^2) c_B eta_z, t = tanh(c_B alpha).
+  const S t_front = math::tanh((math::atan(q_front) - wheel_angle) * p.tire_b);
+  const auto [st_front, ct_front] = math::sincos(t_front * p.tire_c);
+  const S fyf = st_front * tire_scale + learned_force[kFyFront];
+  const S kf = ct_front * p.tire_c * (one - t_front * t_front) * p.tire_b * tire_scale;
+  const S dfyf_dvy = kf * g_front, dfyf_dw = kf * g_front * p.slip_arm_front;
+  const S dfyf_dvx = -(kf * q_front * g_front) * dspeed, dfyf_ddelta = -kf * dwa;
+
+  // F_r = (v_x / L) delta~ c_r,g - yaw_rate c_r,d.
+  const S dfr_dvx = wheel_angle / p.wheel_base * p.yaw_gain;
+  const S dfr_ddelta = (vx / p.wheel_base) * p.yaw_gain * dwa;
+  const S dfr_dw = -p.yaw_damping;
+
+  // The body transform's rows p_x, p_y, yaw, v_x.
+  constexpr int cYaw = RatePartialColumn(kYaw), cVx = RatePartialColumn(kVx), cVy = RatePartialColumn(kVy);
+  constexpr int cW = RatePartialColumn(kYawRate), cB = RatePartialColumn(kBrake), cE = RatePartialColumn(kRpm);
+  constexpr int cD = RatePartialColumn(kSteer);
+  BeliefRatePartials<S> out;
+  for (auto& row : out.state) row.fill(zero);
+  for (auto& row : out.force) row.fill(zero);
+  out.state[kBelPx][cYaw] = -(sy * vx + cy * vy);
+  out.state[kBelPx][cVx] = cy;
+  out.state[kBelPx][cVy] = -sy;
+  out.state[kBelPy][cYaw] = cy * vx - sy * vy;
+  out.state[kBelPy][cVx] = sy;
+  out.state[kBelPy][cVy] = cy;
+  out.state[kBelYaw][cVx] = dfr_dvx;
+  out.state[kBelYaw][cW] = dfr_dw;
+  out.state[kBelYaw][cD] = dfr_ddelta;
+  out.force[kBelYaw][kFr] = one;
+  const S inv_mass = one / p.mass;
+  const S front = (one + c) * inv_mass, side = s * inv_mass;  // d(v_x-dot)/d F_x, -d(v_x-dot)/d F_yf
+  out.state[kBelVx][cVx] = front * dfx_dvx - side * dfyf_dvx - (math::abs(vx) + math::abs(vx)) * p.drag_x;
+  out.state[kBelVx][cVy] = -side * dfyf_dvy + w;
+  out.state[kBelVx][cW] = -side * dfyf_dw + vy;
+  out.state[kBelVx][cB] = front * dfx_db;
+  out.state[kBelVx][cE] = front * dfx_drpm;
+  out.state[kBelVx][cD] = front * dfx_ddelta - side * dfyf_ddelta - (s * fx + c * fyf) * dwa * inv_mass;
+  out.force[kBelVx][kFx] = front;
+  out.force[kBelVx][kFyFront] = -side;
+  return out;
+}
+
 /// Closed-loop feedback gains (paper, "Closed Loop Uncertainty Approximation"), u~ = -K e with
 /// u~ = (a_x [m/s^2], delta~ [rad]) and e the belief error in the heading frame
 /// (e_longitudinal, e_lateral, e_yaw, e_vx). K is 2 x 4, row-major; zero gains give the open loop.
