@@ -112,6 +112,73 @@ TEST(TensorDual, StackedJacobiansEqualVehicleJacobians) {
         std::vector<PiVariable>(kAllPi.begin(), kAllPi.end()));
 }
 
+// The written-out chain rule that training uses gives the stacked dual's A and G, and the same
+// gradients with respect to the states and the parameters (the second derivatives of the model).
+TEST(TensorDual, AnalyticJacobiansAndTheirGradientsEqualTheStackedDual) {
+  torch::manual_seed(12);
+  const auto o = torch::TensorOptions().dtype(torch::kFloat64);
+  const int64_t B = 64;
+  State<Tensor> x;
+  for (auto& v : x) v = 0.1 * torch::randn({B}, o);
+  x[kVx] = -2.0 + 14.0 * torch::rand({B}, o);
+  x[kVx].narrow(0, 0, 8).mul_(0.01);  // below the slip floor and on the brake's damper
+  x[kVy] = torch::randn({B}, o);
+  x[kYaw] = 3.0 * torch::randn({B}, o);
+  x[kYawRate] = 0.5 * torch::randn({B}, o);
+  x[kBrake] = torch::rand({B}, o);
+  x[kRpm] = 1200.0 + 5000.0 * torch::rand({B}, o);
+  x[kSteer] = 300.0 * torch::randn({B}, o);
+  x[kSteerRate] = 100.0 * torch::randn({B}, o);
+  for (auto& v : x) v.requires_grad_(true);
+  const Controls<Tensor> u = {torch::rand({B}, o), torch::rand({B}, o), torch::rand({B}, o) * 2.0 - 1.0};
+  Params<Tensor> p = TensorParams(DefaultParams(), torch::kFloat64, true);
+  ModelOptions opt;
+  TerrainInputs<Tensor> terrain = TerrainInputs<Tensor>::Flat(x[0]);
+  terrain.normal = {0.1 * torch::randn({B}, o), 0.1 * torch::randn({B}, o), torch::ones({B}, o)};
+  LearnedTerms<Tensor> learned = LearnedTerms<Tensor>::Zero(x[0]);
+  learned.force[kFx] = (100.0 * torch::randn({B}, o)).requires_grad_(true);
+  learned.force[kFyFront] = (100.0 * torch::randn({B}, o)).requires_grad_(true);
+  learned.force[kFr] = 0.1 * torch::randn({B}, o);
+  std::vector<Tensor> inputs(x.begin(), x.end());
+  inputs.push_back(learned.force[kFx]);
+  inputs.push_back(learned.force[kFyFront]);
+  ForEachParam(p, [&](std::string_view, Tensor& v) {
+    if (v.requires_grad()) inputs.push_back(v);
+  });
+  ASSERT_GT(inputs.size(), x.size() + 2);  // the learned constants take part
+  for (const auto& pi_list : {std::vector<PiVariable>(kBaselinePi.begin(), kBaselinePi.end()),
+                              std::vector<PiVariable>(kAllPi.begin(), kAllPi.end())}) {
+    const auto J = ComputeBeliefJacobiansAnalytic(p, opt, x, u, terrain, learned, pi_list);
+    const auto D = ComputeBeliefJacobiansStacked(p, opt, x, u, terrain, learned, pi_list);
+    Tensor la = torch::zeros({}, o), ld = torch::zeros({}, o);
+    for (int r = 0; r < 4; ++r) {
+      for (int c = 0; c < 4; ++c) {
+        EXPECT_TRUE(torch::allclose(J.A[r][c], D.A[r][c], 1e-12, 1e-14)) << r << "," << c;
+        const Tensor w = torch::randn({B}, o);
+        la = la + (w * J.A[r][c]).sum();
+        ld = ld + (w * D.A[r][c]).sum();
+      }
+      for (std::size_t m = 0; m < pi_list.size(); ++m) {
+        EXPECT_TRUE(torch::allclose(J.G[r][m], D.G[r][m], 1e-12, 1e-14)) << r << "," << PiName(pi_list[m]);
+        const Tensor w = torch::randn({B}, o);
+        la = la + (w * J.G[r][m]).sum();
+        ld = ld + (w * D.G[r][m]).sum();
+      }
+    }
+    const auto ga = torch::autograd::grad({la}, inputs, {}, true, false, true);
+    const auto gd = torch::autograd::grad({ld}, inputs, {}, true, false, true);
+    int compared = 0;
+    for (std::size_t i = 0; i < inputs.size(); ++i) {
+      ASSERT_EQ(ga[i].defined(), gd[i].defined()) << "input " << i;
+      if (!gd[i].defined()) continue;
+      const double scale = gd[i].abs().max().item<double>();
+      EXPECT_LE((ga[i] - gd[i]).abs().max().item<double>(), 1e-10 * std::max(scale, 1e-12)) << "input " << i;
+      compared += scale > 0.0;
+    }
+    EXPECT_GT(compared, 10);
+  }
+}
+
 TEST(HybridModel, ForwardShapesAndInitialStep) {
   HybridBeliefModel model(Bline(), DefaultParams());
   const TrajectoryBatch b = SyntheticBatch(3, 10, 6, 1);
