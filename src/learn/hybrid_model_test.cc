@@ -74,11 +74,8 @@ TEST(GaussianNll, NonPositiveDefiniteIsJitteredAndReported) {
   EXPECT_NEAR(nll[0].item<double>(), 0.5 * 0.02, 1e-12);  // the PD one is untouched
 }
 
-// The stacked-derivative dual used in training gives the Jacobians of vehicle::ComputeBeliefJacobians.
-TEST(TensorDual, StackedJacobiansEqualVehicleJacobians) {
-  torch::manual_seed(11);
-  const auto o = torch::TensorOptions().dtype(torch::kFloat64);
-  const int64_t B = 32;
+// B random states over the model's operating range (both signs of v_x, braking, any heading).
+State<Tensor> RandomStates(int64_t B, const torch::TensorOptions& o) {
   State<Tensor> x;
   for (auto& v : x) v = 0.1 * torch::randn({B}, o);
   x[kVx] = -2.0 + 14.0 * torch::rand({B}, o);
@@ -89,6 +86,15 @@ TEST(TensorDual, StackedJacobiansEqualVehicleJacobians) {
   x[kRpm] = 1200.0 + 5000.0 * torch::rand({B}, o);
   x[kSteer] = 300.0 * torch::randn({B}, o);
   x[kSteerRate] = 100.0 * torch::randn({B}, o);
+  return x;
+}
+
+// The stacked-derivative dual used in training gives the Jacobians of vehicle::ComputeBeliefJacobians.
+TEST(TensorDual, StackedJacobiansEqualVehicleJacobians) {
+  torch::manual_seed(11);
+  const auto o = torch::TensorOptions().dtype(torch::kFloat64);
+  const int64_t B = 32;
+  State<Tensor> x = RandomStates(B, o);
   const Controls<Tensor> u = {torch::rand({B}, o), torch::rand({B}, o), torch::rand({B}, o) * 2.0 - 1.0};
   const Params<Tensor> p = TensorParams(DefaultParams(), torch::kFloat64, false);
   ModelOptions opt;
@@ -118,17 +124,8 @@ TEST(TensorDual, AnalyticJacobiansAndTheirGradientsEqualTheStackedDual) {
   torch::manual_seed(12);
   const auto o = torch::TensorOptions().dtype(torch::kFloat64);
   const int64_t B = 64;
-  State<Tensor> x;
-  for (auto& v : x) v = 0.1 * torch::randn({B}, o);
-  x[kVx] = -2.0 + 14.0 * torch::rand({B}, o);
+  State<Tensor> x = RandomStates(B, o);
   x[kVx].narrow(0, 0, 8).mul_(0.01);  // below the slip floor and on the brake's damper
-  x[kVy] = torch::randn({B}, o);
-  x[kYaw] = 3.0 * torch::randn({B}, o);
-  x[kYawRate] = 0.5 * torch::randn({B}, o);
-  x[kBrake] = torch::rand({B}, o);
-  x[kRpm] = 1200.0 + 5000.0 * torch::rand({B}, o);
-  x[kSteer] = 300.0 * torch::randn({B}, o);
-  x[kSteerRate] = 100.0 * torch::randn({B}, o);
   for (auto& v : x) v.requires_grad_(true);
   const Controls<Tensor> u = {torch::rand({B}, o), torch::rand({B}, o), torch::rand({B}, o) * 2.0 - 1.0};
   Params<Tensor> p = TensorParams(DefaultParams(), torch::kFloat64, true);

@@ -216,8 +216,9 @@ inline TensorBeliefJacobians ComputeBeliefJacobiansStacked(const vehicle::Params
 }
 
 /// The same A and G from the written-out chain rule (vehicle::ComputeBeliefRatePartials, as
-/// learn::AnalyticBeliefJacobians in the runtime): about a fifth of the operator calls of the
-/// stacked dual, whose derivative it equals (the tests hold the values and their gradients to it).
+/// learn::AnalyticBeliefJacobians in the runtime): 331 operator calls per training step against the
+/// stacked dual's 543 (BM_TrainOps), whose derivative it equals (the tests hold the values and
+/// their gradients to it).
 inline TensorBeliefJacobians ComputeBeliefJacobiansAnalytic(const vehicle::Params<torch::Tensor>& p,
                                                             const vehicle::ModelOptions& opt,
                                                             const vehicle::State<torch::Tensor>& x,
