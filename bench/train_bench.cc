@@ -21,7 +21,7 @@
 // BM_TrainOps: the operator calls of one bline fwd + bwd pass (B = 64, float64) per horizon step,
 // counted by a RecordFunction callback (nested calls included, e.g. linear -> addmm): forward calls
 // by the model's profiling scope (networks, jacobians, covariance; "other" is the value physics,
-// features and glue), backward calls and autograd nodes, and the most frequent forward operators.
+// features and glue), backward calls and autograd nodes, and the most frequent operators of each pass.
 // At B = 64 a step's time is these calls' dispatch.
 //
 // Run: cmake --build build/release --target train_bench && build/release/bench/train_bench
@@ -218,7 +218,7 @@ void RegisterBatchScaling() {
 struct OpCounts {
   std::mutex mutex;
   bool in_backward = false;  // which pass the counted calls belong to
-  std::map<std::string, int64_t> forward_by_scope, forward_by_name;
+  std::map<std::string, int64_t> forward_by_scope, forward_by_name, backward_by_name;
   int64_t forward = 0, backward = 0, backward_nodes = 0;
 };
 OpCounts& Counts() {
@@ -236,6 +236,7 @@ std::unique_ptr<at::ObserverContext> OnOpStart(const at::RecordFunction& fn) {
   std::lock_guard<std::mutex> lock(c.mutex);
   if (c.in_backward) {
     ++c.backward;
+    ++c.backward_by_name[fn.name()];
     if (std::string_view(fn.name()).find("evaluate_function") != std::string_view::npos) ++c.backward_nodes;
   } else {
     ++c.forward;
@@ -273,14 +274,17 @@ void BM_TrainOps(benchmark::State& state) {
   state.counters["bwd_calls/step"] = static_cast<double>(c.backward) * per_step;
   state.counters["bwd_nodes/step"] = static_cast<double>(c.backward_nodes) * per_step;
   for (const auto& [scope, n] : c.forward_by_scope) state.counters[scope] = static_cast<double>(n) * per_step;
-  // The most frequent forward operators, per step, in the label.
-  std::vector<std::pair<int64_t, std::string>> top;
-  for (const auto& [name, n] : c.forward_by_name) top.emplace_back(n, name);
-  std::sort(top.rbegin(), top.rend());
-  std::string label;
-  for (std::size_t i = 0; i < std::min<std::size_t>(top.size(), 8); ++i)
-    label += fmt::format("{}{} {:.0f}", i ? ", " : "", top[i].second, static_cast<double>(top[i].first) * per_step);
-  state.SetLabel(label);
+  // The most frequent forward and backward operators, per step, in the label.
+  auto most_frequent = [&](const std::map<std::string, int64_t>& by_name) {
+    std::vector<std::pair<int64_t, std::string>> top;
+    for (const auto& [name, n] : by_name) top.emplace_back(n, name);
+    std::sort(top.rbegin(), top.rend());
+    std::string list;
+    for (std::size_t i = 0; i < std::min<std::size_t>(top.size(), 8); ++i)
+      list += fmt::format("{}{} {:.0f}", i ? ", " : "", top[i].second, static_cast<double>(top[i].first) * per_step);
+    return list;
+  };
+  state.SetLabel("forward: " + most_frequent(c.forward_by_name) + "; backward: " + most_frequent(c.backward_by_name));
 }
 
 void RegisterOps() {
