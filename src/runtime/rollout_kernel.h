@@ -61,8 +61,8 @@ struct BlockNets {
 /// out[4 k + c] is component c (z, nx, ny, nz) of corner k (00, 10, 01, 11). `index` holds the
 /// float offsets of corner 00 (multiples of 4); corner 10 is the next cell (size_x >= 2), so each
 /// lane's row of 16 floats is two 32-byte loads (00 10 at index, 01 11 at index + dj), and a
-/// 16 x 16 transpose (64 shuffles) turns the rows into lanes: a quarter of the loads and a third
-/// of the shuffles of four 4 x 4 transposes per corner.
+/// 16 x 16 transpose (64 shuffles) turns the rows into lanes: half the loads and under half the
+/// shuffles of four 4 x 4 transposes per corner (32 and 80 per wheel, against 64 and 176).
 template <class I>
 inline void LoadStencils16(const float* cells, const I& index, int32_t dj, __m512 out[16]) {
   alignas(64) int32_t idx[16];

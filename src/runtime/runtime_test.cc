@@ -551,6 +551,42 @@ TEST(Terrain, OutOfMapQueriesFallBackToFlatGroundAndAreCounted) {
   for (float v : r.mean) ASSERT_TRUE(std::isfinite(v));
 }
 
+// Maps one cell wide or one cell long: every ISA agrees with the one-sample double reference. (The
+// AVX-512 stencil loads read the neighbour in x, which a map one cell wide does not have; it takes
+// the per-lane path. The neighbour's weight would be zero, so a read past the map shows under
+// AddressSanitizer, or as NaN.)
+TEST(Terrain, MapsOneCellWideOrLongGiveTheReferenceOnEveryIsa) {
+  const BeliefModel model = BeliefModel::Load(ModelPath("bline.bdm"));
+  for (const Eigen::Vector2d& length : {Eigen::Vector2d(80.0, 240.0), Eigen::Vector2d(240.0, 80.0)}) {
+    // 80 m cells: length / 80 = 1 x 3 or 3 x 1 cells, the vehicle well inside.
+    terrain::GridMap map("world", Eigen::Vector2d(0.0, 0.0), length, 80.0);
+    map.AddFromPosition(terrain::layers::kElevation,
+                        [](const Eigen::Vector2d& q) { return 0.02 * q.x() - 0.03 * q.y(); });
+    terrain::ComputeNormals(map, {});
+    ASSERT_TRUE(map.size()(0) == 1 || map.size()(1) == 1);
+    const TerrainView view(map);
+    const int N = 20, T = 40;
+    const std::vector<double> ud = RandomControls<double>(N, T, 9);
+    RolloutRequest<double> rd = MakeRequest(model, ud, N, T);
+    rd.terrain = &view;
+    std::vector<double> mean, cov;
+    ReferenceRollout(model, rd, 3, &mean, &cov);
+    const std::vector<float> uf(ud.begin(), ud.end());
+    RolloutRequest<float> rf = MakeRequest(model, uf, N, T);
+    rf.terrain = &view;
+    for (Isa isa : {Isa::kSse2, Isa::kAvx2, Isa::kAvx512}) {
+      if (!IsaSupported(isa)) continue;
+      RolloutResult<float> r;
+      RolloutEngine(model, {1, isa}).Rollout(rf, &r);
+      EXPECT_EQ(r.unknown_terrain_queries, 0) << IsaName(isa);
+      for (int t = 0; t <= T; ++t)
+        for (int k : {kPx, kPy, kYaw, kVx, kVy, kPz, kRoll, kPitch})
+          ASSERT_NEAR(r.Mean(t, k, 3), mean[t * 16 + k], 1e-3 * (1.0 + std::abs(mean[t * 16 + k])))
+              << IsaName(isa) << " map " << map.size().transpose() << " t " << t << " " << kStateNames[k];
+    }
+  }
+}
+
 TEST(Terrain, AMissingLayerIsNamed) {
   terrain::GridMap map("world", Eigen::Vector2d(0.0, 0.0), Eigen::Vector2d(6.0, 6.0), 0.5);
   map.Add(terrain::layers::kElevation, 0.0f);

@@ -132,9 +132,9 @@ BeliefRatePartials<S> ComputeBeliefRatePartials(const Params<S>& p, const ModelO
   const S dmagnitude = p.brake_poly_c1 + (b + b) * p.brake_poly_c2;
   const S step_gain = math::constant(p.mass, opt.dt) / p.mass * p.brake_stiffness;  // threshold per (1 + cos) B
   const S raw_threshold = (one + c) * magnitude * step_gain;
-  const S floor = math::constant(vx, 1e-6);
-  const auto clamped = math::less(raw_threshold, floor);
-  const S threshold = math::select(clamped, floor, raw_threshold);
+  const S threshold_floor = math::constant(vx, 1e-6);
+  const auto clamped = math::less(raw_threshold, threshold_floor);
+  const S threshold = math::select(clamped, threshold_floor, raw_threshold);
   const S dthreshold_db = math::select(clamped, zero, (one + c) * dmagnitude * step_gain);
   const S dthreshold_dwa = math::select(clamped, zero, -s * magnitude * step_gain);
   const auto full = math::less(threshold, math::abs(vx));
