@@ -392,10 +392,7 @@ struct TorchStepNets {
                  const TerrainInputs<Tensor>& terrain, const LearnedTerms<Tensor>& learned, belief::SquareMat<Tensor, 4>* A,
                  std::array<std::array<Tensor, kMaxPi>, 4>* G) {
     RECORD_USER_SCOPE("bd::jacobians");
-    const auto J = ComputeBeliefJacobiansAnalytic(p, s.options, x, u, terrain, learned, *pi);
-    *A = J.A;
-    for (int r = 0; r < 4; ++r)
-      for (std::size_t m = 0; m < J.G[r].size(); ++m) (*G)[r][m] = J.G[r][m];
+    AnalyticBeliefJacobians(s, p, x, u, terrain, learned, A, G);
   }
   // Training is open loop; a RolloutEnvironment's gains give the runtime's A - B K E.
   void ClosedLoop(const State<Tensor>& x, belief::SquareMat<Tensor, 4>* A) {

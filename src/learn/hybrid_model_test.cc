@@ -1,5 +1,6 @@
 // The hybrid belief model: NLL closed forms, loss gradients against finite differences, every
 // preset and ablation switch trains one step, a tiny synthetic set overfits, config round trips.
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <filesystem>
@@ -15,6 +16,7 @@
 #include "beliefdrive/io/error.h"
 #include "beliefdrive/io/temp_dir.h"
 #include "beliefdrive/learn/hybrid_model.h"
+#include "beliefdrive/learn_data/belief_step.h"
 #include "beliefdrive/learn_data/model_config.h"
 #include "beliefdrive/learn/tensor_dual.h"
 #include "beliefdrive/learn/trainer.h"
@@ -118,7 +120,8 @@ TEST(TensorDual, StackedJacobiansEqualVehicleJacobians) {
         std::vector<PiVariable>(kAllPi.begin(), kAllPi.end()));
 }
 
-// The written-out chain rule that training uses gives the stacked dual's A and G, and the same
+// The written-out chain rule that training uses (AnalyticBeliefJacobians on tensors) gives the
+// stacked dual's A and G, and the same
 // gradients with respect to the states and the parameters (the second derivatives of the model).
 TEST(TensorDual, AnalyticJacobiansAndTheirGradientsEqualTheStackedDual) {
   torch::manual_seed(12);
@@ -145,7 +148,16 @@ TEST(TensorDual, AnalyticJacobiansAndTheirGradientsEqualTheStackedDual) {
   ASSERT_GT(inputs.size(), x.size() + 2);  // the learned constants take part
   for (const auto& pi_list : {std::vector<PiVariable>(kBaselinePi.begin(), kBaselinePi.end()),
                               std::vector<PiVariable>(kAllPi.begin(), kAllPi.end())}) {
-    const auto J = ComputeBeliefJacobiansAnalytic(p, opt, x, u, terrain, learned, pi_list);
+    StepSpec spec;  // what AnalyticBeliefJacobians reads: pi, dt, the model options
+    spec.options = opt;
+    spec.dt = opt.dt;
+    spec.pi_count = static_cast<int>(pi_list.size());
+    std::copy(pi_list.begin(), pi_list.end(), spec.pi.begin());
+    struct {
+      belief::SquareMat<Tensor, 4> A;
+      std::array<std::array<Tensor, kMaxPi>, 4> G;
+    } J;
+    AnalyticBeliefJacobians(spec, p, x, u, terrain, learned, &J.A, &J.G);
     const auto D = ComputeBeliefJacobiansStacked(p, opt, x, u, terrain, learned, pi_list);
     Tensor la = torch::zeros({}, o), ld = torch::zeros({}, o);
     for (int r = 0; r < 4; ++r) {

@@ -234,9 +234,7 @@ TEST(BeliefRatePartials, MatchDualNumbersOnEveryBranch) {
       analytic[1] = d.state[r][RatePartialColumn(kVx)];
       for (int m = 0; m < 16; ++m) {
         dual[2 + m] = J.G[r][m] / opt.dt;
-        const PiVariable& pi = kAllPi[m];
-        const int column = pi.kind == PiVariable::Kind::kForce ? -1 : RatePartialColumn(pi.index);
-        analytic[2 + m] = pi.kind == PiVariable::Kind::kForce ? d.force[r][pi.index] : column < 0 ? 0.0 : d.state[r][column];
+        analytic[2 + m] = d.Wrt(r, kAllPi[m], 0.0);
       }
       double row_scale = 0.0;
       for (double v : dual) row_scale = std::max(row_scale, std::abs(v));

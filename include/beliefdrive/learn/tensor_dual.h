@@ -148,31 +148,6 @@ struct TensorBeliefJacobians {
   std::array<std::vector<torch::Tensor>, vehicle::kBeliefSize> G;  ///< views of one [4, M, ...] tensor
 };
 
-namespace detail {
-/// A = I + dt d/dx~ and G = dt d/dpi from d = the rate derivatives [4, 2 + M, S...] (columns yaw,
-/// v_x, then pi; rows x~), as entry views of one tensor each (torch_math::Stack returns them).
-inline TensorBeliefJacobians AssembleBeliefJacobians(const torch::Tensor& d, int M, double dt) {
-  using namespace vehicle;
-  constexpr int kSeeded = 2;
-  // Scaled after the split: each part stays within ATen's serial grain size at a batch of 2048.
-  std::vector<int64_t> eye_shape(static_cast<std::size_t>(d.dim()), 1);
-  eye_shape[0] = eye_shape[1] = kBeliefSize;
-  const torch::Tensor eye = torch::eye(kBeliefSize, d.options()).view(eye_shape);  // [4, 4, 1...]
-  std::vector<int64_t> position_shape = d.narrow(1, 0, 2).sizes().vec();            // [4, 2, S...]
-  TensorBeliefJacobians J;
-  static_assert(kBelPx == 0 && kBelPy == 1 && kBelYaw == 2 && kBelVx == 3, "A's column order");
-  torch_math::Unsplit(torch::cat({eye.narrow(1, 0, 2).expand(position_shape),
-                                  d.narrow(1, 0, kSeeded) * dt + eye.narrow(1, 2, 2)}, 1),
-                      kBeliefSize, &J.A);
-  if (M > 0) {
-    belief::Mat<torch::Tensor, kBeliefSize, kMaxPi> g;
-    torch_math::Unsplit(d.narrow(1, kSeeded, M) * dt, M, &g);
-    for (int r = 0; r < kBeliefSize; ++r) J.G[r].assign(g[r].begin(), g[r].begin() + M);
-  }
-  return J;
-}
-}  // namespace detail
-
 inline TensorBeliefJacobians ComputeBeliefJacobiansStacked(const vehicle::Params<torch::Tensor>& p,
                                                            const vehicle::ModelOptions& opt,
                                                            const vehicle::State<torch::Tensor>& x,
@@ -212,40 +187,23 @@ inline TensorBeliefJacobians ComputeBeliefJacobiansStacked(const vehicle::Params
       rows.push_back(torch::zeros(shape, row.v.options()));
     }
   }
-  return detail::AssembleBeliefJacobians(torch_math::StackEntries(std::move(rows)), M, opt.dt);
-}
-
-/// The same A and G from the written-out chain rule (vehicle::ComputeBeliefRatePartials, as
-/// learn::AnalyticBeliefJacobians in the runtime): 331 operator calls per training step against the
-/// stacked dual's 543 (BM_TrainOps), whose derivative it equals (the tests hold the values and
-/// their gradients to it).
-inline TensorBeliefJacobians ComputeBeliefJacobiansAnalytic(const vehicle::Params<torch::Tensor>& p,
-                                                            const vehicle::ModelOptions& opt,
-                                                            const vehicle::State<torch::Tensor>& x,
-                                                            const vehicle::Controls<torch::Tensor>& u,
-                                                            const vehicle::TerrainInputs<torch::Tensor>& terrain,
-                                                            const vehicle::LearnedTerms<torch::Tensor>& learned,
-                                                            const std::vector<vehicle::PiVariable>& pi) {
-  using namespace vehicle;
-  const BeliefRatePartials<torch::Tensor> d = ComputeBeliefRatePartials(p, opt, x, u, terrain, learned.force);
-  const int M = static_cast<int>(pi.size());
-  const torch::Tensor zero = torch::zeros_like(x[kVx]);
-  std::vector<torch::Tensor> entries;  // [row][column] of d, row-major, broadcast by StackEntries
-  entries.reserve(static_cast<std::size_t>(kBeliefSize * (2 + M)));
-  for (int r = 0; r < kBeliefSize; ++r) {
-    entries.push_back(d.state[r][RatePartialColumn(kYaw)]);
-    entries.push_back(d.state[r][RatePartialColumn(kVx)]);
-    for (int m = 0; m < M; ++m) {
-      if (pi[m].kind == PiVariable::Kind::kForce) {
-        entries.push_back(d.force[r][pi[m].index]);
-      } else {
-        const int column = RatePartialColumn(pi[m].index);
-        entries.push_back(column < 0 ? zero : d.state[r][column]);
-      }
-    }
+  // Scaled after the split: each part stays within ATen's serial grain size at a batch of 2048.
+  const torch::Tensor d = torch_math::StackEntries(std::move(rows));  // [4, n, S...], batch last as torch_math's
+  std::vector<int64_t> eye_shape(static_cast<std::size_t>(d.dim()), 1);
+  eye_shape[0] = eye_shape[1] = kBeliefSize;
+  const torch::Tensor eye = torch::eye(kBeliefSize, d.options()).view(eye_shape);  // [4, 4, 1...]
+  std::vector<int64_t> position_shape = d.narrow(1, 0, 2).sizes().vec();            // [4, 2, S...]
+  TensorBeliefJacobians J;
+  static_assert(kBelPx == 0 && kBelPy == 1 && kBelYaw == 2 && kBelVx == 3, "A's column order");
+  torch_math::Unsplit(torch::cat({eye.narrow(1, 0, 2).expand(position_shape),
+                                  d.narrow(1, 0, kSeeded) * opt.dt + eye.narrow(1, 2, 2)}, 1),
+                      kBeliefSize, &J.A);
+  if (M > 0) {
+    belief::Mat<torch::Tensor, kBeliefSize, kMaxPi> g;
+    torch_math::Unsplit(d.narrow(1, kSeeded, M) * opt.dt, M, &g);
+    for (int r = 0; r < kBeliefSize; ++r) J.G[r].assign(g[r].begin(), g[r].begin() + M);
   }
-  const torch::Tensor stacked = torch_math::StackEntries(std::move(entries));  // [4 (2 + M), S...]
-  return detail::AssembleBeliefJacobians(stacked.unflatten(0, {kBeliefSize, 2 + M}), M, opt.dt);
+  return J;
 }
 
 }  // namespace beliefdrive::learn

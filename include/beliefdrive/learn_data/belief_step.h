@@ -291,8 +291,9 @@ void DualBeliefJacobians(const StepSpec& spec, const vehicle::Params<T>& p, cons
 }
 
 /// A and G as DualBeliefJacobians computes them, from the written-out chain rule
-/// (vehicle::ComputeBeliefRatePartials) instead of a dual-number evaluation: the form both the
-/// runtime and the LibTorch model use. The tests hold the two to each other.
+/// (vehicle::ComputeBeliefRatePartials) instead of a dual-number evaluation: what both the runtime
+/// and the LibTorch model call. The tests hold the two to each other, values and (on tensors)
+/// their gradients.
 template <class T>
 void AnalyticBeliefJacobians(const StepSpec& spec, const vehicle::Params<T>& p, const vehicle::State<T>& x,
                              const vehicle::Controls<T>& u, const vehicle::TerrainInputs<T>& terrain,
@@ -309,15 +310,7 @@ void AnalyticBeliefJacobians(const StepSpec& spec, const vehicle::Params<T>& p, 
     (*A)[r][kBelPy] = r == kBelPy ? one : zero;
     (*A)[r][kBelYaw] = r == kBelYaw ? d.state[r][cYaw] * dt + one : d.state[r][cYaw] * dt;
     (*A)[r][kBelVx] = r == kBelVx ? d.state[r][cVx] * dt + one : d.state[r][cVx] * dt;
-    for (int m = 0; m < spec.pi_count; ++m) {
-      const PiVariable& pi = spec.pi[m];
-      if (pi.kind == PiVariable::Kind::kForce) {
-        (*G)[r][m] = d.force[r][pi.index] * dt;
-      } else {
-        const int column = RatePartialColumn(pi.index);
-        (*G)[r][m] = column < 0 ? zero : d.state[r][column] * dt;
-      }
-    }
+    for (int m = 0; m < spec.pi_count; ++m) (*G)[r][m] = d.Wrt(r, spec.pi[m], zero) * dt;
   }
 }
 

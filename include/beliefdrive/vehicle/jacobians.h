@@ -98,6 +98,13 @@ template <class S>
 struct BeliefRatePartials {
   std::array<std::array<S, kRatePartialStates.size()>, kBeliefSize> state;  ///< [row][kRatePartialStates column]
   std::array<std::array<S, kForceSize>, kBeliefSize> force;                 ///< [row][ForceIndex]
+
+  /// d(rate of row r)/d pi: a force's column, a state's, or `zero` for a state no rate reads.
+  const S& Wrt(int r, const PiVariable& pi, const S& zero) const {
+    if (pi.kind == PiVariable::Kind::kForce) return force[r][pi.index];
+    const int column = RatePartialColumn(pi.index);
+    return column < 0 ? zero : state[r][column];
+  }
 };
 
 /// The partials at (x, u, terrain) with the compensation `learned_force` added to f^: the derivative
