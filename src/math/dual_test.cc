@@ -96,7 +96,7 @@ TEST(Dual, SincosMatchesSinAndCosAndTheirDerivatives) {
 
 // The float batches' tanh (Eigen's rational through ScalarOps, which the tire and rolling-resistance
 // terms and the networks use) against std::tanh in double over [-12, 12]: within 5e-7 absolute everywhere, exact
-// sign symmetry, the argument itself below |x| < 4e-4 (relative accuracy near zero), and never
+// sign symmetry, within 2e-7 relative below |x| < 4e-4 (no identity branch there), and never
 // beyond +-1; also as a dual (value and derivative 1 - tanh^2).
 TEST(FloatBatchTanh, MatchesDoubleTanh) {
   using B = xsimd::batch<float>;
@@ -113,7 +113,7 @@ TEST(FloatBatchTanh, MatchesDoubleTanh) {
       ASSERT_EQ(tn.get(i), -t.get(i)) << xs[i];
       ASSERT_LE(std::abs(t.get(i)), 1.0f) << xs[i];
       if (std::abs(xs[i]) < 4e-4f) {
-        ASSERT_EQ(t.get(i), xs[i]);
+        ASSERT_LE(std::abs(static_cast<double>(t.get(i)) - ref), 2e-7 * std::abs(ref)) << xs[i];
       }
     }
   }

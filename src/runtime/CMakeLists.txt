@@ -9,9 +9,10 @@ if(NOT BELIEFDRIVE_NATIVE)
   set_source_files_properties(rollout_avx2.cc PROPERTIES COMPILE_OPTIONS "-mavx2;-mfma;-ffp-contract=fast")
   # GCC 12 reports a false maybe-uninitialized inside its AVX-512 intrinsics headers (see
   # cmake/BeliefdriveOptions.cmake); it is not in our code. The inlining limits let GCC inline the
-  # belief step into the block loop (+2 %: docs/performance.md, "2026-12-23").
+  # belief step into the block loop (+2 %: docs/performance.md, "2026-12-23"); the growth limits let
+  # it inline more of the physics there, so that repeated sin/cos of one angle merge (+1 %, "2026-12-24 (2)").
   set_source_files_properties(rollout_avx512.cc PROPERTIES COMPILE_OPTIONS
-    "-mavx512f;-mavx512cd;-mavx512dq;-mavx512bw;-mavx512vl;-mavx2;-mfma;-ffp-contract=fast;--param=max-inline-insns-auto=200;--param=max-inline-insns-single=1000;-Wno-maybe-uninitialized;-Wno-uninitialized")
+    "-mavx512f;-mavx512cd;-mavx512dq;-mavx512bw;-mavx512vl;-mavx2;-mfma;-ffp-contract=fast;--param=max-inline-insns-auto=200;--param=max-inline-insns-single=1000;--param=large-function-growth=1000;--param=large-stack-frame-growth=2000;--param=inline-unit-growth=1000;-Wno-maybe-uninitialized;-Wno-uninitialized")
 endif()
 
 beliefdrive_add_test(runtime_test SOURCES runtime_test.cc DEPS beliefdrive_runtime)

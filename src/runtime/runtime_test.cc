@@ -44,12 +44,13 @@ DenseLayer<float> RandomLayer(int in, int out, math::Rng& rng) {
 }
 
 TEST(Network, BatchTanhAndSigmoidMatchDoubleReferenceOverTheWholeRange) {
-  // The float batches use Eigen's rational approximations (network.h); against std::tanh and the
-  // logistic in double on a dense grid through the clamps (|x| ~ 8 and 9, 15.7) and beyond.
+  // The float batches use Eigen's rational approximations without their branches (math/scalar.h);
+  // against std::tanh and the logistic in double on a dense grid through the clamps (|x| ~ 8 and
+  // 15.7) and beyond.
   using B = xsimd::batch<float>;
   constexpr int W = static_cast<int>(B::size);
   alignas(64) float in[W], tanh_out[W], sig_out[W];
-  double worst_tanh = 0.0, worst_sig = 0.0, worst_sig_relative = 0.0;
+  double worst_tanh = 0.0, worst_sig = 0.0, worst_sig_tail = 0.0;
   for (int k = 0; k < 40000; k += W) {
     for (int l = 0; l < W; ++l) in[l] = -20.0f + 40.0f * static_cast<float>(k + l) / 40000.0f;
     Tanh(B::load_aligned(in)).store_aligned(tanh_out);
@@ -58,21 +59,25 @@ TEST(Network, BatchTanhAndSigmoidMatchDoubleReferenceOverTheWholeRange) {
       const double x = in[l], sig = 1.0 / (1.0 + std::exp(-x));
       worst_tanh = std::max(worst_tanh, std::abs(tanh_out[l] - std::tanh(x)));
       worst_sig = std::max(worst_sig, std::abs(sig_out[l] - sig));
-      if (x < -9.0) worst_sig_relative = std::max(worst_sig_relative, std::abs(sig_out[l] - sig) / sig);
+      if (x < -9.0) worst_sig_tail = std::max(worst_sig_tail, static_cast<double>(sig_out[l]));
       EXPECT_LE(std::abs(tanh_out[l]), 1.0f) << x;
+      EXPECT_GE(sig_out[l], 0.0f) << x;
+      EXPECT_LE(sig_out[l], 1.0f) << x;
     }
   }
   EXPECT_LT(worst_tanh, 4e-7);
   EXPECT_LT(worst_sig, 2e-7);
-  EXPECT_LT(worst_sig_relative, 2e-4);  // below -9 Eigen takes exp(x) for 1 / (1 + exp(-x)): relative error e^x
-  // Odd symmetry and the sign of tiny inputs.
+  // Below -9 the sigmoid is the clamped rational, not exp(x): tiny in absolute terms (what a gate
+  // that scales a bounded cell state sees), its relative accuracy given up.
+  EXPECT_LT(worst_sig_tail, 1.3e-4);
+  // Odd symmetry and the relative accuracy of tiny inputs.
   alignas(64) float pos[W], neg[W];
   for (int l = 0; l < W; ++l) in[l] = 1e-5f * static_cast<float>(l + 1);
   Tanh(B::load_aligned(in)).store_aligned(pos);
   Tanh(-B::load_aligned(in)).store_aligned(neg);
   for (int l = 0; l < W; ++l) {
     EXPECT_EQ(pos[l], -neg[l]);
-    EXPECT_NEAR(pos[l], in[l], 1e-12);
+    EXPECT_NEAR(pos[l], in[l], 2e-7 * in[l]);
   }
 }
 

@@ -3,6 +3,7 @@
 
 #include <cmath>
 
+#include <Eigen/Dense>
 #include <gtest/gtest.h>
 
 #include "beliefdrive/math/rng.h"
@@ -269,6 +270,43 @@ TEST(ClosedLoopA, ZeroGainsGiveOpenLoopAndSpeedGainDampsVelocity) {
   EXPECT_NEAR(closed[kBelYaw][kBelYaw], J.A[kBelYaw][kBelYaw] - b_yaw * k_yaw, 1e-14);
   EXPECT_NEAR(closed[kBelYaw][kBelPx], J.A[kBelYaw][kBelPx] + b_yaw * k_lat * std::sin(0.7), 1e-14);
   EXPECT_NEAR(closed[kBelYaw][kBelPy], J.A[kBelYaw][kBelPy] - b_yaw * k_lat * std::cos(0.7), 1e-14);
+}
+
+// Every gain nonzero, against A - B K E formed as dense matrices (Eigen): the written-out sparse
+// products must give the same entries, including the rows B leaves unchanged.
+TEST(ClosedLoopA, EqualsTheDenseProductForAFullGainMatrix) {
+  const Params<double> p = DefaultParams();
+  const ModelOptions opt;
+  State<double> x{};
+  x[kVx] = 6.5;
+  x[kYaw] = -2.3;
+  x[kSteer] = 150.0;  // CAN units: a wheel angle well off zero
+  x[kRpm] = 2500.0;
+  const auto J = ComputeBeliefJacobians<4>(p, opt, x, Controls<double>{0.4, 0.1, 0.2}, TerrainInputs<double>::Flat(0.0),
+                                           LearnedTerms<double>::Zero(0.0), kBaselinePi);
+  FeedbackGains gains;
+  for (int r = 0; r < 2; ++r)
+    for (int c = 0; c < 4; ++c) gains.K[r][c] = 0.3 + 0.7 * r - 0.45 * c + 0.1 * r * c;
+  const auto closed = ClosedLoopA(p, opt, x, J.A, gains);
+  Eigen::Matrix4d A, E = Eigen::Matrix4d::Zero();
+  Eigen::Matrix<double, 4, 2> B = Eigen::Matrix<double, 4, 2>::Zero();
+  Eigen::Matrix<double, 2, 4> K;
+  for (int r = 0; r < 4; ++r)
+    for (int c = 0; c < 4; ++c) A(r, c) = J.A[r][c];
+  for (int r = 0; r < 2; ++r)
+    for (int c = 0; c < 4; ++c) K(r, c) = gains.K[r][c];
+  const double wheel_angle = WheelAngle(p, x[kSteer]);
+  B(kBelVx, 0) = opt.dt;
+  B(kBelYaw, 1) = opt.dt * x[kVx] / (p.wheel_base * std::cos(wheel_angle) * std::cos(wheel_angle));
+  E(0, 0) = std::cos(x[kYaw]);
+  E(0, 1) = std::sin(x[kYaw]);
+  E(1, 0) = -std::sin(x[kYaw]);
+  E(1, 1) = std::cos(x[kYaw]);
+  E(2, 2) = E(3, 3) = 1.0;
+  const Eigen::Matrix4d expected = A - B * K * E;
+  for (int r = 0; r < 4; ++r)
+    for (int c = 0; c < 4; ++c) EXPECT_NEAR(closed[r][c], expected(r, c), 1e-13 * (1.0 + std::abs(expected(r, c)))) << r << c;
+  EXPECT_GT(std::abs(closed[kBelYaw][kBelPx] - J.A[kBelYaw][kBelPx]), 1e-3);  // the yaw row did change
 }
 
 }  // namespace

@@ -15,6 +15,7 @@
 // No LibTorch.
 #pragma once
 
+#include <algorithm>
 #include <array>
 #include <cstddef>
 #include <vector>
@@ -356,7 +357,7 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
   State<T> next;
   belief::SquareMat<T, 4> A = belief::IdentityMat<4>(like);
   std::array<std::array<T, kMaxPi>, 4> G;
-  for (auto& row : G) row.fill(zero);
+  for (auto& row : G) std::fill_n(row.begin(), spec.pi_count, zero);  // the columns Q reads
 
   if (spec.vehicle()) {
     LearnedTerms<T> learned = LearnedTerms<T>::Zero(like);

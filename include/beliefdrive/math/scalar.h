@@ -60,6 +60,86 @@ namespace detail {
 /// architecture A (so the kernels of each instruction set call the Eigen code compiled for it).
 template <class A>
 inline constexpr bool kEigenFloatPacketIs = sizeof(Eigen::internal::packet_traits<float>::type) == sizeof(xsimd::batch<float, A>);
+/// Whether xsimd::fma on architecture A is one fused instruction (one rounding).
+template <class A>
+inline constexpr bool kFusedFma = std::is_base_of_v<xsimd::avx512f, A> || std::is_same_v<A, xsimd::fma3<xsimd::avx2>>;
+
+/// tanh on float batches: Eigen's rational approximation (generic_fast_tanh_float: 13/6 on the
+/// clamped range, the same coefficients and clamp), without its identity branch below |x| < 4e-4,
+/// where the rational itself is within 1.3e-7 relative of tanh. Four fewer instructions a call
+/// (abs, compare, mask to vector, blend). NaN propagates (the clamps keep a NaN operand).
+template <class A>
+inline xsimd::batch<float, A> RationalTanh(const xsimd::batch<float, A>& a) {
+  using B = xsimd::batch<float, A>;
+  const float clamp = kFusedFma<A> ? 7.99881172180175781f : 7.90531110763549805f;
+  const B x = xsimd::max(B(-clamp), xsimd::min(B(clamp), a));  // second operand returned for NaN
+  const B x2 = x * x;
+  B p = xsimd::fma(x2, B(-2.76076847742355e-16f), B(2.00018790482477e-13f));
+  p = xsimd::fma(x2, p, B(-8.60467152213735e-11f));
+  p = xsimd::fma(x2, p, B(5.12229709037114e-08f));
+  p = xsimd::fma(x2, p, B(1.48572235717979e-05f));
+  p = xsimd::fma(x2, p, B(6.37261928875436e-04f));
+  p = xsimd::fma(x2, p, B(4.89352455891786e-03f));
+  p = x * p;
+  B q = xsimd::fma(x2, B(1.19825839466702e-06f), B(1.18534705686654e-04f));
+  q = xsimd::fma(x2, q, B(2.26843463243900e-03f));
+  q = xsimd::fma(x2, q, B(4.89352518554385e-03f));
+  return p / q;
+}
+
+/// The logistic sigmoid on float batches: Eigen's rational (scalar_logistic_op<float>: 9/10 on
+/// the clamped range, shifted by 1/2), clamped on both sides instead of its exp branch below -9,
+/// so that it takes no branch. The rational is odd about 1/2, so the lower clamp gives exactly 0
+/// where the upper gives 1; absolute error ~1.5e-7 everywhere (the relative accuracy of the tiny
+/// values below -9 is given up, which a gate that scales a bounded value does not see).
+template <class A>
+inline xsimd::batch<float, A> RationalLogistic(const xsimd::batch<float, A>& a) {
+  using B = xsimd::batch<float, A>;
+  const float clamp = kFusedFma<A> ? 15.7243833541870117f : 15.6437711715698242f;
+  const B x = xsimd::max(B(-clamp), xsimd::min(B(clamp), a));
+  const B x2 = x * x;
+  B p = xsimd::fma(x2, B(4.37031012579801e-11f), B(1.15627324459942e-07f));
+  p = xsimd::fma(x2, p, B(6.08574864600143e-05f));
+  p = xsimd::fma(x2, p, B(8.51377133304701e-03f));
+  p = xsimd::fma(x2, p, B(2.48287947061529e-01f));
+  p = x * p;
+  B q = xsimd::fma(x2, B(6.10247389755681e-13f), B(5.76102136993427e-09f));
+  q = xsimd::fma(x2, q, B(6.29106785017040e-06f));
+  q = xsimd::fma(x2, q, B(1.70198817374094e-03f));
+  q = xsimd::fma(x2, q, B(1.16817656904453e-01f));
+  q = xsimd::fma(x2, q, B(9.93151921023180e-01f));
+  return p / q + B(0.5f);
+}
+
+/// {sin x, cos x} on float batches: one Cody-Waite reduction by pi/2 (three constants, exact
+/// products for |k| < 2^13) and Cephes' sinf/cosf polynomials on [-pi/4, pi/4] (~1 ulp), the
+/// quadrant applied by a blend and two sign flips. About a third of xsimd::sincos's cycles, whose
+/// reduction tests three argument ranges. Arguments beyond 8192 rad in any lane take xsimd's path
+/// (its large-argument reduction); NaN and inf give NaN as there.
+template <class A>
+[[gnu::always_inline]] inline std::pair<xsimd::batch<float, A>, xsimd::batch<float, A>> CodyWaiteSinCos(const xsimd::batch<float, A>& x) {
+  using B = xsimd::batch<float, A>;
+  using I = xsimd::batch<int32_t, A>;
+  if (xsimd::any(xsimd::abs(x) > B(8192.0f))) return xsimd::sincos(x);
+  const B k = xsimd::nearbyint(x * B(0.636619772367581343f));  // x / (pi / 2), rounded
+  B r = xsimd::fnma(k, B(1.5703125f), x);  // pi/2 in three parts: 1.5703125 has 8 significant bits
+  r = xsimd::fnma(k, B(4.837512969970703125e-4f), r);
+  r = xsimd::fnma(k, B(7.54978995489188216e-8f), r);
+  const B r2 = r * r;
+  B sr = xsimd::fma(r2, B(-1.9515295891e-4f), B(8.3321608736e-3f));
+  sr = xsimd::fma(r2, sr, B(-1.6666654611e-1f));
+  sr = xsimd::fma(r * r2, sr, r);
+  B cr = xsimd::fma(r2, B(2.443315711809948e-5f), B(-1.388731625493765e-3f));
+  cr = xsimd::fma(r2, cr, B(4.166664568298827e-2f));
+  cr = xsimd::fma(r2 * r2, cr, xsimd::fnma(B(0.5f), r2, B(1.0f)));
+  // Quadrant q = k mod 4: sin x = s, c, -s, -c and cos x = c, -s, -c, s for q = 0, 1, 2, 3.
+  const I q = xsimd::to_int(k);
+  const auto odd = (q & I(1)) != I(0);
+  const I si = xsimd::bitwise_cast<I>(sr), ci = xsimd::bitwise_cast<I>(cr);
+  const I sin_bits = xsimd::select(odd, ci, si) ^ ((q & I(2)) << 30);
+  const I cos_bits = xsimd::select(odd, si, ci) ^ (((q + I(1)) & I(2)) << 30);
+  return {xsimd::bitwise_cast<B>(sin_bits), xsimd::bitwise_cast<B>(cos_bits)};
+}
 }  // namespace detail
 
 /// xsimd batches: one register holds one quantity for batch::size samples (DESIGN.md 2.3).
@@ -78,19 +158,36 @@ struct ScalarOps<xsimd::batch<T, A>> {
   static B sqrt(const B& x) { return xsimd::sqrt(x); }
   static B exp(const B& x) { return xsimd::exp(x); }
   static B log(const B& x) { return xsimd::log(x); }
-  static B sin(const B& x) { return xsimd::sin(x); }
-  static B cos(const B& x) { return xsimd::cos(x); }
-  static std::pair<B, B> sincos(const B& x) { return xsimd::sincos(x); }
-  static B tan(const B& x) { return xsimd::tan(x); }
+  [[gnu::always_inline]] static B sin(const B& x) {
+    if constexpr (std::is_same_v<T, float>) return detail::CodyWaiteSinCos(x).first;
+    else return xsimd::sin(x);
+  }
+  [[gnu::always_inline]] static B cos(const B& x) {
+    if constexpr (std::is_same_v<T, float>) return detail::CodyWaiteSinCos(x).second;
+    else return xsimd::cos(x);
+  }
+  [[gnu::always_inline]] static std::pair<B, B> sincos(const B& x) {
+    if constexpr (std::is_same_v<T, float>) return detail::CodyWaiteSinCos(x);
+    else return xsimd::sincos(x);
+  }
+  /// Float batches: sin / cos of the shared reduction, so that GCC merges it with a sincos of the
+  /// same angle nearby (the steering angle's).
+  [[gnu::always_inline]] static B tan(const B& x) {
+    if constexpr (std::is_same_v<T, float>) {
+      const auto [s, c] = detail::CodyWaiteSinCos(x);
+      return s / c;
+    } else {
+      return xsimd::tan(x);
+    }
+  }
   /// Float batches: Eigen's rational approximation (generic_fast_tanh_float: 13/6 on
   /// [-7.9988, 7.9988], clamped beyond, the identity below |x| < 4e-4; absolute error ~4e-7) on the
   /// packet of this translation unit's instruction set. About a third of the instructions of
   /// xsimd::tanh (exp, division, a select of two branches), which the networks and the tire and
   /// rolling-resistance terms pay on every lane (docs/performance.md, "2026-12-23").
   static B tanh(const B& x) {
-    if constexpr (std::is_same_v<T, float> && detail::kEigenFloatPacketIs<A>) {
-      using P = Eigen::internal::packet_traits<float>::type;
-      return B(Eigen::internal::ptanh(static_cast<P>(x)));
+    if constexpr (std::is_same_v<T, float>) {
+      return detail::RationalTanh(x);
     } else {
       return xsimd::tanh(x);
     }
@@ -120,19 +217,19 @@ template <class T> T sign(const T& x) { return ScalarOps<T>::sign(x); }
 template <class T> T sqrt(const T& x) { return ScalarOps<T>::sqrt(x); }
 template <class T> T exp(const T& x) { return ScalarOps<T>::exp(x); }
 template <class T> T log(const T& x) { return ScalarOps<T>::log(x); }
-template <class T> T sin(const T& x) { return ScalarOps<T>::sin(x); }
-template <class T> T cos(const T& x) { return ScalarOps<T>::cos(x); }
+template <class T> [[gnu::always_inline]] inline T sin(const T& x) { return ScalarOps<T>::sin(x); }
+template <class T> [[gnu::always_inline]] inline T cos(const T& x) { return ScalarOps<T>::cos(x); }
 /// {sin x, cos x}: ScalarOps<T>::sincos where the type has one (xsimd batches: one shared range
 /// reduction; duals: two evaluations of the value instead of four), sin and cos otherwise.
 template <class T>
-std::pair<T, T> sincos(const T& x) {
+[[gnu::always_inline]] inline std::pair<T, T> sincos(const T& x) {
   if constexpr (requires { ScalarOps<T>::sincos(x); }) {
     return ScalarOps<T>::sincos(x);
   } else {
     return {ScalarOps<T>::sin(x), ScalarOps<T>::cos(x)};
   }
 }
-template <class T> T tan(const T& x) { return ScalarOps<T>::tan(x); }
+template <class T> [[gnu::always_inline]] inline T tan(const T& x) { return ScalarOps<T>::tan(x); }
 template <class T> T tanh(const T& x) { return ScalarOps<T>::tanh(x); }
 template <class T> T atan(const T& x) { return ScalarOps<T>::atan(x); }
 template <class T> T atan2(const T& y, const T& x) { return ScalarOps<T>::atan2(y, x); }

@@ -37,7 +37,8 @@ inline xsimd::batch<S, A> MulAdd(const xsimd::batch<S, A>& a, const xsimd::batch
 }
 
 /// tanh of the network activations. Float SIMD batches use math::tanh, Eigen's rational
-/// approximation (absolute error ~4e-7, what the next layer's float sum sees anyway): ~25 % fewer
+/// approximation without its branch (math::detail::RationalTanh; absolute error ~4e-7, what the
+/// next layer's float sum sees anyway): ~25 % fewer
 /// cycles than 1 - 2 / (1 + exp(2|x|)) here. Double batches (the 1e-9 parity path) keep that exp
 /// form; scalars math::tanh.
 template <class T>
@@ -56,18 +57,18 @@ inline xsimd::batch<S, A> Tanh(const xsimd::batch<S, A>& x) {
     return xsimd::copysign(r, x);
   }
 }
-/// The logistic sigmoid, 1 / (1 + exp(-x)); on float SIMD batches Eigen's rational approximation
-/// (scalar_logistic_op<float>: exp below -9, where the rational loses relative accuracy).
+/// The logistic sigmoid, 1 / (1 + exp(-x)); on float SIMD batches Eigen's rational approximation,
+/// clamped on both sides instead of Eigen's exp branch below -9 (math::detail::RationalLogistic:
+/// absolute error ~1.5e-7 everywhere; the gates scale bounded states, so relative accuracy of the
+/// tiny values is not needed).
 template <class T>
 inline T Sigmoid(const T& x) {
   return math::sigmoid(x);
 }
 template <class S, class A>
 inline xsimd::batch<S, A> Sigmoid(const xsimd::batch<S, A>& x) {
-  using B = xsimd::batch<S, A>;
-  if constexpr (std::is_same_v<S, float> && math::detail::kEigenFloatPacketIs<A>) {
-    using P = Eigen::internal::packet_traits<float>::type;
-    return B(Eigen::internal::scalar_logistic_op<float>().packetOp(static_cast<P>(x)));
+  if constexpr (std::is_same_v<S, float>) {
+    return math::detail::RationalLogistic(x);
   } else {
     return math::sigmoid(x);
   }
