@@ -219,28 +219,22 @@ struct ArchKernel {
 
     BlockNets<T, S> policy{&nets, req.gains, &p, hm, cm, hu, cu, net_scratch, spec.options};
     const BeliefModel::InitialBelief& init = *job.init;
-    alignas(64) S lane[W];
     int64_t unknown = 0;
 
     for (int block = block_begin; block < block_end; ++block) {
       const int n0 = block * W;
       const int valid = std::min(W, N - n0);
-      // Controls (and normals) of the block, time-major; padding lanes repeat the last sample.
-      for (int t = 0; t < H; ++t)
-        for (int k = 0; k < 3; ++k) {
-          for (int l = 0; l < W; ++l) {
-            const int n = n0 + std::min(l, valid - 1);
-            lane[l] = req.controls[(static_cast<std::size_t>(n) * H + t) * 3 + k];
-          }
-          ctl[t * 3 + k] = T::load_aligned(lane);
-          if (!req.normals.empty()) {
-            for (int l = 0; l < W; ++l) {
-              const int n = n0 + std::min(l, valid - 1);
-              lane[l] = req.normals[(static_cast<std::size_t>(n) * H + t) * 3 + k];
-            }
-            nrm[t * 3 + k] = T::load_aligned(lane);
-          }
+      // Controls (and normals) of the block, time-major: ctl holds [H * 3][W] values, each lane's
+      // [H][3] row read front to back; padding lanes repeat the last sample.
+      const auto transpose_in = [&](std::span<const S> from, T* to) {
+        S* lanes = reinterpret_cast<S*>(to);
+        for (int l = 0; l < W; ++l) {
+          const S* src = from.data() + static_cast<std::size_t>(n0 + std::min(l, valid - 1)) * H * 3;
+          for (int j = 0; j < 3 * H; ++j) lanes[static_cast<std::size_t>(j) * W + l] = src[j];
         }
+      };
+      transpose_in(req.controls, ctl);
+      if (!req.normals.empty()) transpose_in(req.normals, nrm);
       State<T> x;
       for (int k = 0; k < kStateSize; ++k) x[k] = T(static_cast<S>((*job.x0)[k]));
       belief::SquareMat<T, 4> P;
