@@ -116,11 +116,19 @@ inline xsimd::batch<float, A> RationalLogistic(const xsimd::batch<float, A>& a) 
 /// quadrant applied by a blend and two sign flips. About a third of xsimd::sincos's cycles, whose
 /// reduction tests three argument ranges. Arguments beyond 8192 rad in any lane take xsimd's path
 /// (its large-argument reduction); NaN and inf give NaN as there.
+/// xsimd's sincos (its reduction for any argument), out of line and cold: the rare path of
+/// CodyWaiteSinCos, kept out of the kernels that inline every sincos (it is ~5 KB each).
+template <class A>
+[[gnu::noinline, gnu::cold]] std::pair<xsimd::batch<float, A>, xsimd::batch<float, A>> LargeArgumentSinCos(
+    const xsimd::batch<float, A>& x) {
+  return xsimd::sincos(x);
+}
+
 template <class A>
 [[gnu::always_inline]] inline std::pair<xsimd::batch<float, A>, xsimd::batch<float, A>> CodyWaiteSinCos(const xsimd::batch<float, A>& x) {
   using B = xsimd::batch<float, A>;
   using I = xsimd::batch<int32_t, A>;
-  if (xsimd::any(xsimd::abs(x) > B(8192.0f))) return xsimd::sincos(x);
+  if (xsimd::any(xsimd::abs(x) > B(8192.0f))) [[unlikely]] return LargeArgumentSinCos(x);
   const B k = xsimd::nearbyint(x * B(0.636619772367581343f));  // x / (pi / 2), rounded
   B r = xsimd::fnma(k, B(1.5703125f), x);  // pi/2 in three parts: 1.5703125 has 8 significant bits
   r = xsimd::fnma(k, B(4.837512969970703125e-4f), r);

@@ -150,8 +150,11 @@ std::array<S, 2> SlipAngles(const Params<P>& p, const State<S>& x, const S& whee
 }
 
 /// c_D sin(c_C tanh(c_B alpha)) eta_z: the Pacejka-like lateral force of one axle [N].
+/// (Declared inline, like BodyTransform, Suspension and WheelQueryPoints, the functions that take
+/// sin/cos of the state's angles: GCC's limit for inline functions then lets it inline them into
+/// the rollout kernel, where it evaluates each angle's sin/cos once; docs/performance.md.)
 template <class S, class P>
-S LateralTireForce(const Params<P>& p, const S& slip, const P& normal_z) {
+inline S LateralTireForce(const Params<P>& p, const S& slip, const P& normal_z) {
   return math::sin(math::tanh(slip * p.tire_b) * p.tire_c) * (p.tire_d * normal_z);
 }
 
@@ -178,7 +181,7 @@ Forces<S> ParametricForces(const Params<P>& p, const ModelOptions& opt, const St
 /// (d(yaw_rate)/dt = (F_r - yaw_rate) / dt). This keeps yaw's dependence on v_x and delta in A and
 /// G (docs/vehicle-model.md, decision 4).
 template <class S, class P>
-std::array<S, 6> BodyTransform(const Params<P>& p, const State<S>& x, const Forces<S>& f,
+inline std::array<S, 6> BodyTransform(const Params<P>& p, const State<S>& x, const Forces<S>& f,
                                const TerrainInputs<P>& terrain, double dt) {
   const S wheel_angle = WheelAngle(p, x[kSteer]);
   const auto [s, c] = math::sincos(wheel_angle);
@@ -215,7 +218,7 @@ struct SuspensionState {
 /// The spring-damper of each wheel on the elevation map (eq. suspension_spring). The body point
 /// (x_w, y_w, 0) is rotated by pitch and roll (R_y(theta) R_x(phi)) to get z_w.
 template <class S, class P>
-SuspensionState<S> Suspension(const Params<P>& p, const State<S>& x, const TerrainInputs<P>& terrain) {
+inline SuspensionState<S> Suspension(const Params<P>& p, const State<S>& x, const TerrainInputs<P>& terrain) {
   SuspensionState<S> out;
   const auto [sr, cr] = math::sincos(x[kRoll]);
   const auto [sp, cp] = math::sincos(x[kPitch]);
@@ -345,7 +348,7 @@ State<S> Step(const Params<P>& p, const ModelOptions& opt, const State<S>& x, co
 /// along the wheel's heading (the paper queries wheel maps at the front of the wheel; pass
 /// p.wheel_radius), through the full 6-DOF pose from the suspension states.
 template <class S, class P>
-std::array<Vec3<S>, kWheelCount> WheelQueryPoints(const Params<P>& p, const State<S>& x, const P& ahead) {
+inline std::array<Vec3<S>, kWheelCount> WheelQueryPoints(const Params<P>& p, const State<S>& x, const P& ahead) {
   std::array<Vec3<S>, kWheelCount> out;
   const auto [sy, cy] = math::sincos(x[kYaw]);
   const auto [sr, cr] = math::sincos(x[kRoll]);
