@@ -1,6 +1,8 @@
 // The float-batch transcendentals of math/scalar.h (what the runtime and controller kernels
 // evaluate on every lane) against double-precision std:: references: accuracy bounds, the
-// large-argument fallback of sincos, and NaN / inf behaviour.
+// large-argument fallback of sincos, and NaN / inf behaviour. The Cody-Waite sincos is what
+// math::sin / cos / sincos / tan use on FMA instruction sets; it is tested here through this
+// (baseline) build's batch directly, as math::sin is xsimd's on SSE2.
 #include "beliefdrive/math/scalar.h"
 
 #include <algorithm>
@@ -33,22 +35,24 @@ std::vector<float> Grid(double lo, double hi, std::size_t n) {
 
 // sin and cos from the one Cody-Waite reduction, over small and large arguments and across every
 // quadrant boundary: within 2.5e-7 absolute of the double reference (1-2 ulp of 1); sin^2 + cos^2 = 1
-// to float precision; sincos equal to sin and cos separately.
+// to float precision; math::sin and math::cos equal math::sincos.
 TEST(FloatBatchSinCos, MatchesDoubleOnEveryQuadrantUpToTheFallback) {
   std::vector<float> xs = Grid(-8192.0, 8192.0, 400'000);
   for (int k = -40; k <= 40; ++k)  // around multiples of pi/2, where the quadrant switches
     for (float d : {-1e-3f, -1e-6f, 0.0f, 1e-6f, 1e-3f}) xs.push_back(static_cast<float>(k * M_PI / 2) + d);
   xs.resize(xs.size() / W * W);
-  const std::vector<float> s = Map(xs, [](const B& x) { return math::sin(x); });
-  const std::vector<float> c = Map(xs, [](const B& x) { return math::cos(x); });
-  const std::vector<float> s2 = Map(xs, [](const B& x) { return math::sincos(x).first; });
-  const std::vector<float> c2 = Map(xs, [](const B& x) { return math::sincos(x).second; });
+  const std::vector<float> s = Map(xs, [](const B& x) { return detail::CodyWaiteSinCos(x).first; });
+  const std::vector<float> c = Map(xs, [](const B& x) { return detail::CodyWaiteSinCos(x).second; });
+  const std::vector<float> ms = Map(xs, [](const B& x) { return math::sin(x); });
+  const std::vector<float> mc = Map(xs, [](const B& x) { return math::cos(x); });
+  const std::vector<float> ms2 = Map(xs, [](const B& x) { return math::sincos(x).first; });
+  const std::vector<float> mc2 = Map(xs, [](const B& x) { return math::sincos(x).second; });
   double worst = 0.0;
   for (std::size_t i = 0; i < xs.size(); ++i) {
     const double x = xs[i];
     worst = std::max({worst, std::abs(s[i] - std::sin(x)), std::abs(c[i] - std::cos(x))});
-    ASSERT_EQ(s[i], s2[i]) << x;
-    ASSERT_EQ(c[i], c2[i]) << x;
+    ASSERT_EQ(ms[i], ms2[i]) << x;
+    ASSERT_EQ(mc[i], mc2[i]) << x;
     ASSERT_NEAR(static_cast<double>(s[i]) * s[i] + static_cast<double>(c[i]) * c[i], 1.0, 1e-6) << x;
   }
   EXPECT_LT(worst, 2.5e-7) << worst;
@@ -59,7 +63,7 @@ TEST(FloatBatchSinCos, MatchesDoubleOnEveryQuadrantUpToTheFallback) {
 TEST(FloatBatchSinCos, LargeArgumentsTakeXsimdsPath) {
   std::vector<float> xs = Grid(8200.0, 1e6, 4096);
   xs[0] = 0.5f;  // a small lane in the same register as large ones
-  const std::vector<float> s = Map(xs, [](const B& x) { return math::sin(x); });
+  const std::vector<float> s = Map(xs, [](const B& x) { return detail::CodyWaiteSinCos(x).first; });
   const std::vector<float> ref = Map(xs, [](const B& x) { return xsimd::sin(x); });
   for (std::size_t i = 0; i < xs.size(); ++i) {
     ASSERT_EQ(s[i], ref[i]) << xs[i];
@@ -73,8 +77,8 @@ TEST(FloatBatchSinCos, NanAndInfGiveNan) {
   xs[0] = nan;
   xs[1] = inf;
   xs[2] = -inf;
-  const std::vector<float> s = Map(xs, [](const B& x) { return math::sincos(x).first; });
-  const std::vector<float> c = Map(xs, [](const B& x) { return math::sincos(x).second; });
+  const std::vector<float> s = Map(xs, [](const B& x) { return detail::CodyWaiteSinCos(x).first; });
+  const std::vector<float> c = Map(xs, [](const B& x) { return detail::CodyWaiteSinCos(x).second; });
   for (int i = 0; i < 3; ++i) {
     EXPECT_TRUE(std::isnan(s[i])) << xs[i];
     EXPECT_TRUE(std::isnan(c[i])) << xs[i];
@@ -82,10 +86,14 @@ TEST(FloatBatchSinCos, NanAndInfGiveNan) {
   EXPECT_NEAR(s[3], std::sin(0.25), 1e-7);  // the other lanes are unaffected
 }
 
-// tan as sin / cos of the shared reduction: relative accuracy over the steering angles' range.
+// tan as sin / cos of the shared reduction (math::tan on FMA instruction sets): relative accuracy
+// over the steering angles' range.
 TEST(FloatBatchTan, MatchesDoubleTan) {
   const std::vector<float> xs = Grid(-1.4, 1.4, 20'000);
-  const std::vector<float> t = Map(xs, [](const B& x) { return math::tan(x); });
+  const std::vector<float> t = Map(xs, [](const B& x) {
+    const auto [s, c] = detail::CodyWaiteSinCos(x);
+    return s / c;
+  });
   for (std::size_t i = 0; i < xs.size(); ++i) {
     const double ref = std::tan(static_cast<double>(xs[i]));
     ASSERT_LE(std::abs(t[i] - ref), 6e-7 * std::abs(ref) + 1e-12) << xs[i];

@@ -114,7 +114,9 @@ inline xsimd::batch<float, A> RationalLogistic(const xsimd::batch<float, A>& a) 
 /// {sin x, cos x} on float batches: one Cody-Waite reduction by pi/2 (three constants, exact
 /// products for |k| < 2^13) and Cephes' sinf/cosf polynomials on [-pi/4, pi/4] (~1 ulp), the
 /// quadrant applied by a blend and two sign flips. About a third of xsimd::sincos's cycles, whose
-/// reduction tests three argument ranges. Arguments beyond 8192 rad in any lane take xsimd's path
+/// reduction tests three argument ranges; and inlined, so that GCC evaluates one angle's sincos
+/// once however many functions of the step ask for it. Used on FMA instruction sets (AVX2,
+/// AVX-512); on SSE2 xsimd's sincos measured faster (no rounding instruction). Arguments beyond 8192 rad in any lane take xsimd's path
 /// (its large-argument reduction); NaN and inf give NaN as there.
 /// xsimd's sincos (its reduction for any argument), out of line and cold: the rare path of
 /// CodyWaiteSinCos, kept out of the kernels that inline every sincos (it is ~5 KB each).
@@ -167,21 +169,21 @@ struct ScalarOps<xsimd::batch<T, A>> {
   static B exp(const B& x) { return xsimd::exp(x); }
   static B log(const B& x) { return xsimd::log(x); }
   [[gnu::always_inline]] static B sin(const B& x) {
-    if constexpr (std::is_same_v<T, float>) return detail::CodyWaiteSinCos(x).first;
+    if constexpr (std::is_same_v<T, float> && detail::kFusedFma<A>) return detail::CodyWaiteSinCos(x).first;
     else return xsimd::sin(x);
   }
   [[gnu::always_inline]] static B cos(const B& x) {
-    if constexpr (std::is_same_v<T, float>) return detail::CodyWaiteSinCos(x).second;
+    if constexpr (std::is_same_v<T, float> && detail::kFusedFma<A>) return detail::CodyWaiteSinCos(x).second;
     else return xsimd::cos(x);
   }
   [[gnu::always_inline]] static std::pair<B, B> sincos(const B& x) {
-    if constexpr (std::is_same_v<T, float>) return detail::CodyWaiteSinCos(x);
+    if constexpr (std::is_same_v<T, float> && detail::kFusedFma<A>) return detail::CodyWaiteSinCos(x);
     else return xsimd::sincos(x);
   }
   /// Float batches: sin / cos of the shared reduction, so that GCC merges it with a sincos of the
   /// same angle nearby (the steering angle's).
   [[gnu::always_inline]] static B tan(const B& x) {
-    if constexpr (std::is_same_v<T, float>) {
+    if constexpr (std::is_same_v<T, float> && detail::kFusedFma<A>) {
       const auto [s, c] = detail::CodyWaiteSinCos(x);
       return s / c;
     } else {
