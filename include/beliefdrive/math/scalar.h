@@ -17,6 +17,7 @@
 //   T value(x)                              the primal value (identity except for duals)
 #pragma once
 
+#include <array>
 #include <cmath>
 #include <type_traits>
 #include <utility>
@@ -64,27 +65,33 @@ inline constexpr bool kEigenFloatPacketIs = sizeof(Eigen::internal::packet_trait
 template <class A>
 inline constexpr bool kFusedFma = std::is_base_of_v<xsimd::avx512f, A> || std::is_same_v<A, xsimd::fma3<xsimd::avx2>>;
 
+/// p(x) / q(x) at x = a clamped to [-c, c], p odd (coefficients of x, x^3, ... from the highest
+/// power down) and q even (of 1, x^2, ... likewise), by Horner in x^2. NaN propagates (the clamps
+/// return their second operand for NaN).
+template <class A, std::size_t P, std::size_t Q>
+inline xsimd::batch<float, A> ClampedOddOverEven(const xsimd::batch<float, A>& a, float c, const std::array<float, P>& p,
+                                                 const std::array<float, Q>& q) {
+  using B = xsimd::batch<float, A>;
+  const B x = xsimd::max(B(-c), xsimd::min(B(c), a));
+  const B x2 = x * x;
+  B num(p[0]), den(q[0]);
+  for (std::size_t i = 1; i < P; ++i) num = xsimd::fma(x2, num, B(p[i]));
+  for (std::size_t i = 1; i < Q; ++i) den = xsimd::fma(x2, den, B(q[i]));
+  return (x * num) / den;
+}
+
 /// tanh on float batches: Eigen's rational approximation (generic_fast_tanh_float: 13/6 on the
 /// clamped range, the same coefficients and clamp), without its identity branch below |x| < 4e-4,
 /// where the rational itself is within 1.3e-7 relative of tanh. Four fewer instructions a call
-/// (abs, compare, mask to vector, blend). NaN propagates (the clamps keep a NaN operand).
+/// (abs, compare, mask to vector, blend).
 template <class A>
 inline xsimd::batch<float, A> RationalTanh(const xsimd::batch<float, A>& a) {
-  using B = xsimd::batch<float, A>;
-  const float clamp = kFusedFma<A> ? 7.99881172180175781f : 7.90531110763549805f;
-  const B x = xsimd::max(B(-clamp), xsimd::min(B(clamp), a));  // second operand returned for NaN
-  const B x2 = x * x;
-  B p = xsimd::fma(x2, B(-2.76076847742355e-16f), B(2.00018790482477e-13f));
-  p = xsimd::fma(x2, p, B(-8.60467152213735e-11f));
-  p = xsimd::fma(x2, p, B(5.12229709037114e-08f));
-  p = xsimd::fma(x2, p, B(1.48572235717979e-05f));
-  p = xsimd::fma(x2, p, B(6.37261928875436e-04f));
-  p = xsimd::fma(x2, p, B(4.89352455891786e-03f));
-  p = x * p;
-  B q = xsimd::fma(x2, B(1.19825839466702e-06f), B(1.18534705686654e-04f));
-  q = xsimd::fma(x2, q, B(2.26843463243900e-03f));
-  q = xsimd::fma(x2, q, B(4.89352518554385e-03f));
-  return p / q;
+  return ClampedOddOverEven(a, kFusedFma<A> ? 7.99881172180175781f : 7.90531110763549805f,
+                            std::array<float, 7>{-2.76076847742355e-16f, 2.00018790482477e-13f, -8.60467152213735e-11f,
+                                                 5.12229709037114e-08f, 1.48572235717979e-05f, 6.37261928875436e-04f,
+                                                 4.89352455891786e-03f},
+                            std::array<float, 4>{1.19825839466702e-06f, 1.18534705686654e-04f, 2.26843463243900e-03f,
+                                                 4.89352518554385e-03f});
 }
 
 /// The logistic sigmoid on float batches: Eigen's rational (scalar_logistic_op<float>: 9/10 on
@@ -95,20 +102,12 @@ inline xsimd::batch<float, A> RationalTanh(const xsimd::batch<float, A>& a) {
 template <class A>
 inline xsimd::batch<float, A> RationalLogistic(const xsimd::batch<float, A>& a) {
   using B = xsimd::batch<float, A>;
-  const float clamp = kFusedFma<A> ? 15.7243833541870117f : 15.6437711715698242f;
-  const B x = xsimd::max(B(-clamp), xsimd::min(B(clamp), a));
-  const B x2 = x * x;
-  B p = xsimd::fma(x2, B(4.37031012579801e-11f), B(1.15627324459942e-07f));
-  p = xsimd::fma(x2, p, B(6.08574864600143e-05f));
-  p = xsimd::fma(x2, p, B(8.51377133304701e-03f));
-  p = xsimd::fma(x2, p, B(2.48287947061529e-01f));
-  p = x * p;
-  B q = xsimd::fma(x2, B(6.10247389755681e-13f), B(5.76102136993427e-09f));
-  q = xsimd::fma(x2, q, B(6.29106785017040e-06f));
-  q = xsimd::fma(x2, q, B(1.70198817374094e-03f));
-  q = xsimd::fma(x2, q, B(1.16817656904453e-01f));
-  q = xsimd::fma(x2, q, B(9.93151921023180e-01f));
-  return p / q + B(0.5f);
+  return ClampedOddOverEven(a, kFusedFma<A> ? 15.7243833541870117f : 15.6437711715698242f,
+                            std::array<float, 5>{4.37031012579801e-11f, 1.15627324459942e-07f, 6.08574864600143e-05f,
+                                                 8.51377133304701e-03f, 2.48287947061529e-01f},
+                            std::array<float, 6>{6.10247389755681e-13f, 5.76102136993427e-09f, 6.29106785017040e-06f,
+                                                 1.70198817374094e-03f, 1.16817656904453e-01f, 9.93151921023180e-01f}) +
+         B(0.5f);
 }
 
 /// {sin x, cos x} on float batches: one Cody-Waite reduction by pi/2 (three constants, exact
