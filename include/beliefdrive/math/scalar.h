@@ -22,7 +22,6 @@
 #include <type_traits>
 #include <utility>
 
-#include <Eigen/Core>
 #include <xsimd/xsimd.hpp>
 
 namespace beliefdrive::math {
@@ -57,10 +56,6 @@ struct ScalarOps<T, std::enable_if_t<std::is_floating_point_v<T>>> {
 };
 
 namespace detail {
-/// Whether Eigen's float packet in this translation unit is exactly one xsimd register of
-/// architecture A (so the kernels of each instruction set call the Eigen code compiled for it).
-template <class A>
-inline constexpr bool kEigenFloatPacketIs = sizeof(Eigen::internal::packet_traits<float>::type) == sizeof(xsimd::batch<float, A>);
 /// Whether xsimd::fma on architecture A is one fused instruction (one rounding).
 template <class A>
 inline constexpr bool kFusedFma = std::is_base_of_v<xsimd::avx512f, A> || std::is_same_v<A, xsimd::fma3<xsimd::avx2>>;
@@ -110,13 +105,6 @@ inline xsimd::batch<float, A> RationalLogistic(const xsimd::batch<float, A>& a) 
          B(0.5f);
 }
 
-/// {sin x, cos x} on float batches: one Cody-Waite reduction by pi/2 (three constants, exact
-/// products for |k| < 2^13) and Cephes' sinf/cosf polynomials on [-pi/4, pi/4] (~1 ulp), the
-/// quadrant applied by a blend and two sign flips. About a third of xsimd::sincos's cycles, whose
-/// reduction tests three argument ranges; and inlined, so that GCC evaluates one angle's sincos
-/// once however many functions of the step ask for it. Used on FMA instruction sets (AVX2,
-/// AVX-512); on SSE2 xsimd's sincos measured faster (no rounding instruction). Arguments beyond 8192 rad in any lane take xsimd's path
-/// (its large-argument reduction); NaN and inf give NaN as there.
 /// xsimd's sincos (its reduction for any argument), out of line and cold: the rare path of
 /// CodyWaiteSinCos, kept out of the kernels that inline every sincos (it is ~5 KB each).
 template <class A>
@@ -125,6 +113,13 @@ template <class A>
   return xsimd::sincos(x);
 }
 
+/// {sin x, cos x} on float batches: one Cody-Waite reduction by pi/2 (three constants, exact
+/// products for |k| < 2^13) and Cephes' sinf/cosf polynomials on [-pi/4, pi/4] (~1 ulp), the
+/// quadrant applied by a blend and two sign flips. About a third of xsimd::sincos's cycles, whose
+/// reduction tests three argument ranges; and inlined, so that GCC evaluates one angle's sincos
+/// once however many functions of the step ask for it. Used on FMA instruction sets (AVX2,
+/// AVX-512); on SSE2 xsimd's sincos measured faster (no rounding instruction). Arguments beyond
+/// 8192 rad in any lane take xsimd's path (LargeArgumentSinCos); NaN and inf give NaN as there.
 template <class A>
 [[gnu::always_inline]] inline std::pair<xsimd::batch<float, A>, xsimd::batch<float, A>> CodyWaiteSinCos(const xsimd::batch<float, A>& x) {
   using B = xsimd::batch<float, A>;
@@ -189,11 +184,11 @@ struct ScalarOps<xsimd::batch<T, A>> {
       return xsimd::tan(x);
     }
   }
-  /// Float batches: Eigen's rational approximation (generic_fast_tanh_float: 13/6 on
-  /// [-7.9988, 7.9988], clamped beyond, the identity below |x| < 4e-4; absolute error ~4e-7) on the
-  /// packet of this translation unit's instruction set. About a third of the instructions of
-  /// xsimd::tanh (exp, division, a select of two branches), which the networks and the tire and
-  /// rolling-resistance terms pay on every lane (docs/performance.md, "2026-12-23").
+  /// Float batches: Eigen's rational approximation written out without its branch
+  /// (detail::RationalTanh: 13/6 on [-7.9988, 7.9988], clamped beyond; absolute error ~4e-7).
+  /// About a third of the instructions of xsimd::tanh (exp, division, a select of two branches),
+  /// which the networks and the tire and rolling-resistance terms pay on every lane
+  /// (docs/performance.md, "2026-12-23" and "2026-12-24 (2)").
   static B tanh(const B& x) {
     if constexpr (std::is_same_v<T, float>) {
       return detail::RationalTanh(x);

@@ -19,7 +19,6 @@
 #include <type_traits>
 #include <vector>
 
-#include <Eigen/Core>
 #include <xsimd/xsimd.hpp>
 
 #include "beliefdrive/math/scalar.h"
