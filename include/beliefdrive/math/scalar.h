@@ -162,22 +162,24 @@ struct ScalarOps<xsimd::batch<T, A>> {
   static B sqrt(const B& x) { return xsimd::sqrt(x); }
   static B exp(const B& x) { return xsimd::exp(x); }
   static B log(const B& x) { return xsimd::log(x); }
+  /// Float batches on FMA instruction sets take sin and cos from detail::CodyWaiteSinCos.
+  static constexpr bool kCodyWaiteTrig = std::is_same_v<T, float> && detail::kFusedFma<A>;
   [[gnu::always_inline]] static B sin(const B& x) {
-    if constexpr (std::is_same_v<T, float> && detail::kFusedFma<A>) return detail::CodyWaiteSinCos(x).first;
+    if constexpr (kCodyWaiteTrig) return detail::CodyWaiteSinCos(x).first;
     else return xsimd::sin(x);
   }
   [[gnu::always_inline]] static B cos(const B& x) {
-    if constexpr (std::is_same_v<T, float> && detail::kFusedFma<A>) return detail::CodyWaiteSinCos(x).second;
+    if constexpr (kCodyWaiteTrig) return detail::CodyWaiteSinCos(x).second;
     else return xsimd::cos(x);
   }
   [[gnu::always_inline]] static std::pair<B, B> sincos(const B& x) {
-    if constexpr (std::is_same_v<T, float> && detail::kFusedFma<A>) return detail::CodyWaiteSinCos(x);
+    if constexpr (kCodyWaiteTrig) return detail::CodyWaiteSinCos(x);
     else return xsimd::sincos(x);
   }
   /// Float batches: sin / cos of the shared reduction, so that GCC merges it with a sincos of the
   /// same angle nearby (the steering angle's).
   [[gnu::always_inline]] static B tan(const B& x) {
-    if constexpr (std::is_same_v<T, float> && detail::kFusedFma<A>) {
+    if constexpr (kCodyWaiteTrig) {
       const auto [s, c] = detail::CodyWaiteSinCos(x);
       return s / c;
     } else {
