@@ -122,26 +122,34 @@ struct InitNet {
 // ---- evaluation ------------------------------------------------------------------------------
 
 /// K outputs of a dense layer from K independent accumulators (K is a compile-time constant, so
-/// they stay in registers and the FMA latency is hidden), each input loaded once per K FMAs.
-template <int K, class T, class S>
-inline void DenseChunk(const S* w, int in, const S* bias, const T* x, T* out, bool apply_tanh) {
+/// they stay in registers and the FMA latency is hidden), each input loaded once per K FMAs. The
+/// activation is a template argument: with a run-time flag GCC kept the accumulators in a stack
+/// array around the loop (24 extra loads and stores per call).
+template <int K, bool kTanh, class T, class S>
+inline void DenseChunk(const S* w, int in, const S* bias, const T* x, T* out) {
   T acc[K];
   for (int k = 0; k < K; ++k) acc[k] = T(bias[k]);
   for (int i = 0; i < in; ++i) {
     const T xi = x[i];
     for (int k = 0; k < K; ++k) acc[k] = MulAdd(T(w[k * in + i]), xi, acc[k]);
   }
-  for (int k = 0; k < K; ++k) out[k] = apply_tanh ? Tanh(acc[k]) : acc[k];
+  for (int k = 0; k < K; ++k) out[k] = kTanh ? Tanh(acc[k]) : acc[k];
+}
+
+template <bool kTanh, class T, class S>
+void DenseForwardAs(const DenseLayer<S>& l, const T* in, T* out) {
+  int o = 0;
+  const auto row = [&](int r) { return l.weight.data() + static_cast<std::ptrdiff_t>(r) * l.in; };
+  for (; o + 8 <= l.out; o += 8) DenseChunk<8, kTanh>(row(o), l.in, l.bias.data() + o, in, out + o);
+  for (; o + 4 <= l.out; o += 4) DenseChunk<4, kTanh>(row(o), l.in, l.bias.data() + o, in, out + o);
+  for (; o < l.out; ++o) DenseChunk<1, kTanh>(row(o), l.in, l.bias.data() + o, in, out + o);
 }
 
 /// out[o] = act(W x + b)[o], in chunks of 8, 4 and 1 outputs. `in` and `out` must not overlap.
 template <class T, class S>
 void DenseForward(const DenseLayer<S>& l, const T* in, T* out, bool apply_tanh) {
-  int o = 0;
-  const auto row = [&](int r) { return l.weight.data() + static_cast<std::ptrdiff_t>(r) * l.in; };
-  for (; o + 8 <= l.out; o += 8) DenseChunk<8>(row(o), l.in, l.bias.data() + o, in, out + o, apply_tanh);
-  for (; o + 4 <= l.out; o += 4) DenseChunk<4>(row(o), l.in, l.bias.data() + o, in, out + o, apply_tanh);
-  for (; o < l.out; ++o) DenseChunk<1>(row(o), l.in, l.bias.data() + o, in, out + o, apply_tanh);
+  if (apply_tanh) DenseForwardAs<true>(l, in, out);
+  else DenseForwardAs<false>(l, in, out);
 }
 
 /// Mlp forward: x (net.in()) -> out (net.out()); scratch holds 2 * max_width() lanes.
