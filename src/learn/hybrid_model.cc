@@ -933,7 +933,9 @@ double TimeTorchRollout(const ModelFile& file, const TorchRolloutWork& work, int
   b.targets = b.x0.unsqueeze(1).repeat({1, horizon + 1, 1});
   std::vector<double> seconds;
   {
-    torch::NoGradGuard no_grad;
+    // Inference mode, LibTorch's fastest way to run a model without autograd: no version counters
+    // or view tracking; 6-9 % faster than a NoGradGuard here (docs/performance.md, "2026-12-24 (3)").
+    c10::InferenceMode inference;
     model->forward(b, &env);  // warm-up
     for (int r = 0; r < std::max(repeats, 1); ++r) {
       const auto t0 = std::chrono::steady_clock::now();
