@@ -136,6 +136,7 @@ inline void DenseChunk(const S* w, int in, const S* bias, const T* x, T* out) {
   for (int k = 0; k < K; ++k) out[k] = kTanh ? Tanh(acc[k]) : acc[k];
 }
 
+/// DenseForward with the activation chosen at compile time.
 template <bool kTanh, class T, class S>
 void DenseForwardAs(const DenseLayer<S>& l, const T* in, T* out) {
   int o = 0;
