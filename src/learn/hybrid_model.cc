@@ -389,10 +389,11 @@ struct TorchStepNets {
     return delay->steer->forward(torch::stack({in[0], in[1], in[2], in[3] + torch::zeros_like(in[0])}, 1), groups).select(1, 0);
   }
   void Jacobians(const StepSpec& s, const Params<Tensor>& p, const State<Tensor>& x, const Controls<Tensor>& u,
-                 const TerrainInputs<Tensor>& terrain, const LearnedTerms<Tensor>& learned, belief::SquareMat<Tensor, 4>* A,
+                 const TerrainInputs<Tensor>& terrain, const LearnedTerms<Tensor>& learned,
+                 const vehicle::ForceModelTerms<Tensor>& terms, belief::SquareMat<Tensor, 4>* A,
                  std::array<std::array<Tensor, kMaxPi>, 4>* G) {
     RECORD_USER_SCOPE("bd::jacobians");
-    AnalyticBeliefJacobians(s, p, x, u, terrain, learned, A, G);
+    AnalyticBeliefJacobians(s, p, x, u, terrain, learned, terms, A, G);
   }
   // Training is open loop; a RolloutEnvironment's gains give the runtime's A - B K E.
   void ClosedLoop(const State<Tensor>& x, belief::SquareMat<Tensor, 4>* A) {

@@ -363,7 +363,8 @@ struct RecordingNets {
   double Engine(const std::array<double, 3>&) { return 0.0; }
   double Steer(const std::array<double, 4>&) { return 0.0; }
   void Jacobians(const StepSpec& spec, const Params<double>& p, const State<double>& x, const Controls<double>& u,
-                 const TerrainInputs<double>& terrain, const LearnedTerms<double>& learned, belief::SquareMat<double, 4>* A,
+                 const TerrainInputs<double>& terrain, const LearnedTerms<double>& learned,
+                 const vehicle::ForceModelTerms<double>&, belief::SquareMat<double, 4>* A,
                  std::array<std::array<double, kMaxPi>, 4>* G) {
     DualBeliefJacobians<kMaxPi>(spec, p, x, u, terrain, learned, A, G);
   }

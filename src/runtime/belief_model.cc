@@ -674,9 +674,10 @@ struct CountedNets {
   void Jacobians(const learn::StepSpec& spec, const vehicle::Params<math::Counted>& p,
                  const vehicle::State<math::Counted>& x, const vehicle::Controls<math::Counted>& u,
                  const vehicle::TerrainInputs<math::Counted>& terrain, const vehicle::LearnedTerms<math::Counted>& learned,
-                 belief::SquareMat<math::Counted, 4>* A, std::array<std::array<math::Counted, learn::kMaxPi>, 4>* G) {
+                 const vehicle::ForceModelTerms<math::Counted>& terms, belief::SquareMat<math::Counted, 4>* A,
+                 std::array<std::array<math::Counted, learn::kMaxPi>, 4>* G) {
     Tally(&jacobians, [&] {
-      learn::AnalyticBeliefJacobians(spec, p, x, u, terrain, learned, A, G);
+      learn::AnalyticBeliefJacobians(spec, p, x, u, terrain, learned, terms, A, G);
     });
   }
   void ClosedLoop(const vehicle::State<math::Counted>& x, belief::SquareMat<math::Counted, 4>* A) {

@@ -49,9 +49,9 @@ struct BlockNets {
   // evaluates each angle's sin/cos once (+2.5 %, docs/performance.md, "2026-12-24 (2)").
   [[gnu::flatten]] void Jacobians(const learn::StepSpec& spec, const vehicle::Params<T>& p, const vehicle::State<T>& x,
                  const vehicle::Controls<T>& u, const vehicle::TerrainInputs<T>& terrain,
-                 const vehicle::LearnedTerms<T>& learned, belief::SquareMat<T, 4>* A,
-                 std::array<std::array<T, learn::kMaxPi>, 4>* G) {
-    learn::AnalyticBeliefJacobians(spec, p, x, u, terrain, learned, A, G);
+                 const vehicle::LearnedTerms<T>& learned, const vehicle::ForceModelTerms<T>& terms,
+                 belief::SquareMat<T, 4>* A, std::array<std::array<T, learn::kMaxPi>, 4>* G) {
+    learn::AnalyticBeliefJacobians(spec, p, x, u, terrain, learned, terms, A, G);
   }
   void ClosedLoop(const vehicle::State<T>& x, belief::SquareMat<T, 4>* A) {
     if (gains != nullptr) *A = vehicle::ClosedLoopA(*params, options, x, *A, *gains);

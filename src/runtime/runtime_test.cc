@@ -181,7 +181,9 @@ struct ScalarNets {
   }
   void Jacobians(const learn::StepSpec& spec, const Params<double>& p, const State<double>& x, const Controls<double>& u,
                  const TerrainInputs<double>& terrain, const LearnedTerms<double>& learned,
-                 belief::SquareMat<double, 4>* A, std::array<std::array<double, learn::kMaxPi>, 4>* G) {
+                 const ForceModelTerms<double>&, belief::SquareMat<double, 4>* A,
+                 std::array<std::array<double, learn::kMaxPi>, 4>* G) {
+    // The dual numbers from scratch, not the step's force-model terms: an independent reference.
     learn::DualBeliefJacobians<learn::kMaxPi>(spec, p, x, u, terrain, learned, A, G);
   }
   void ClosedLoop(const State<double>& x, belief::SquareMat<double, 4>* A) {

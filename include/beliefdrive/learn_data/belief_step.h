@@ -295,13 +295,16 @@ void DualBeliefJacobians(const StepSpec& spec, const vehicle::Params<T>& p, cons
 /// (vehicle::ComputeBeliefRatePartials) instead of a dual-number evaluation: what both the runtime
 /// and the LibTorch model call. The tests hold the two to each other, values and (on tensors)
 /// their gradients.
+///
+/// `terms` are the force model's terms at (x, y) (vehicle::ParametricForceTerms), which the step
+/// has already evaluated for F'.
 template <class T>
 void AnalyticBeliefJacobians(const StepSpec& spec, const vehicle::Params<T>& p, const vehicle::State<T>& x,
                              const vehicle::Controls<T>& u, const vehicle::TerrainInputs<T>& terrain,
-                             const vehicle::LearnedTerms<T>& learned, belief::SquareMat<T, 4>* A,
-                             std::array<std::array<T, kMaxPi>, 4>* G) {
+                             const vehicle::LearnedTerms<T>& learned, const vehicle::ForceModelTerms<T>& terms,
+                             belief::SquareMat<T, 4>* A, std::array<std::array<T, kMaxPi>, 4>* G) {
   using namespace vehicle;
-  const BeliefRatePartials<T> d = ComputeBeliefRatePartials(p, spec.options, x, u, terrain, learned.force);
+  const BeliefRatePartials<T> d = ComputeBeliefRatePartials(p, spec.options, x, u, terrain, learned.force, terms);
   const T dt = math::constant(x[0], spec.dt);
   const T zero = math::constant(x[0], 0.0);
   const T one = math::constant(x[0], 1.0);
@@ -313,6 +316,15 @@ void AnalyticBeliefJacobians(const StepSpec& spec, const vehicle::Params<T>& p, 
     (*A)[r][kBelVx] = r == kBelVx ? d.state[r][cVx] * dt + one : d.state[r][cVx] * dt;
     for (int m = 0; m < spec.pi_count; ++m) (*G)[r][m] = d.Wrt(r, spec.pi[m], zero) * dt;
   }
+}
+
+/// The same with the terms evaluated here.
+template <class T>
+void AnalyticBeliefJacobians(const StepSpec& spec, const vehicle::Params<T>& p, const vehicle::State<T>& x,
+                             const vehicle::Controls<T>& u, const vehicle::TerrainInputs<T>& terrain,
+                             const vehicle::LearnedTerms<T>& learned, belief::SquareMat<T, 4>* A,
+                             std::array<std::array<T, kMaxPi>, 4>* G) {
+  AnalyticBeliefJacobians(spec, p, x, u, terrain, learned, vehicle::ParametricForceTerms(p, x), A, G);
 }
 
 // ---- the step -----------------------------------------------------------------------------------
@@ -331,8 +343,9 @@ struct StepOutputs {
 ///   T Engine(const std::array<T, 3>& in);                 // zeta_e's network (EngineDelay::kLearned)
 ///   T Steer(const std::array<T, 4>& in);                  // zeta_delta's network (SteerDelay::kLearned)
 ///   void Jacobians(const StepSpec&, const Params<T>&, const State<T>&, const Controls<T>&,
-///                  const TerrainInputs<T>&, const LearnedTerms<T>&, SquareMat<T, 4>* A,
-///                  std::array<std::array<T, kMaxPi>, 4>* G);   // e.g. DualBeliefJacobians
+///                  const TerrainInputs<T>&, const LearnedTerms<T>&, const ForceModelTerms<T>& terms,
+///                  SquareMat<T, 4>* A, std::array<std::array<T, kMaxPi>, 4>* G);
+///       // e.g. AnalyticBeliefJacobians with the step's force-model terms, or DualBeliefJacobians
 ///   void ClosedLoop(const State<T>& x, SquareMat<T, 4>* A);      // A -> A - B K E, or nothing
 ///
 /// The zeta_e / zeta_delta inputs are the state at t; A and G are evaluated with zeta_mu held
@@ -367,7 +380,9 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
       case EngineDelay::kLearned: learned.rpm_rate = EngineRate(p, xt, u, nets.Engine(EngineNetInputs(xt, u))); break;
     }
     if (spec.steer == SteerDelay::kLearned) learned.steer_accel = SteerAccel(p, xt, nets.Steer(SteerNetInputs(xt, u)));
-    const Forces<T> fp = ParametricForces(p, spec.options, xt, u, terrain);
+    // The force model's transcendental terms once: for F' (the networks' inputs) and for A and G.
+    const ForceModelTerms<T> terms = ParametricForceTerms(p, xt);
+    const Forces<T> fp = ParametricForcesFromTerms(p, spec.options, xt, u, terrain, terms);
     if (spec.prior_inputs) AppendForceFeatures(fp, &features);
     if (spec.has_mean_net) {
       nets.Mean(features, mean_raw.data());
@@ -396,7 +411,7 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
     for (int k = 0; k < kStateSize; ++k) next[k] = xt[k] + deriv.xdot[k] * dt;
     if (spec.use_A || spec.use_G) {
       belief::SquareMat<T, 4> J = A;
-      nets.Jacobians(spec, p, xt, u, terrain, learned, &J, &G);
+      nets.Jacobians(spec, p, xt, u, terrain, learned, terms, &J, &G);
       if (spec.use_A) A = J;
     }
   } else {

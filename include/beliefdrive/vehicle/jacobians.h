@@ -113,16 +113,17 @@ struct BeliefRatePartials {
 /// (brake full force or damper, threshold clamp, slip speed floor) is differentiated as the dual
 /// numbers do it: the branch taken, with select semantics at ties (math::max keeps its first
 /// argument). Works for any scalar (double, float, SIMD batch, Tensor). The tests hold it to the
-/// dual-number derivative.
+/// dual-number derivative. `terms` are ParametricForceTerms(p, x), which the belief step has
+/// already evaluated for f^: the tanh, atan and sin/cos of the force model are not evaluated again.
 template <class S>
 BeliefRatePartials<S> ComputeBeliefRatePartials(const Params<S>& p, const ModelOptions& opt, const State<S>& x,
                                                 const Controls<S>& u, const TerrainInputs<S>& terrain,
-                                                const Forces<S>& learned_force) {
+                                                const Forces<S>& learned_force, const ForceModelTerms<S>& terms) {
   const S& vx = x[kVx];
   const S& vy = x[kVy];
   const S& w = x[kYawRate];
   const S zero = math::constant(vx, 0.0), one = math::constant(vx, 1.0);
-  const S wheel_angle = WheelAngle(p, x[kSteer]);
+  const S& wheel_angle = terms.wheel_angle;
   const S dwa = one / p.steer_can_per_rad;  // d(wheel angle)/d(delta)
   const auto [s, c] = math::sincos(wheel_angle);
   const auto [sy, cy] = math::sincos(x[kYaw]);
@@ -150,7 +151,7 @@ BeliefRatePartials<S> ComputeBeliefRatePartials(const Params<S>& p, const ModelO
   const S dbrake_dvx = math::select(full, zero, magnitude / threshold);
   const S dbrake_db = math::select(full, math::sign(vx) * dmagnitude, dmagnitude * ratio - magnitude * ratio * dthreshold_db / threshold);
   const S dbrake_dwa = math::select(full, zero, -(magnitude * ratio) * dthreshold_dwa / threshold);
-  const S rolling_t = math::tanh(vx / p.rolling_speed_scale);
+  const S& rolling_t = terms.rolling_sign;
   const S rolling = rolling_t * p.rolling_coulomb + vx * p.rolling_viscous;
   const S drolling = (one - rolling_t * rolling_t) * p.rolling_coulomb / p.rolling_speed_scale + p.rolling_viscous;
   const S fx = (poly_e * poly_u - brake_value - rolling) * eta_z + learned_force[kFx];
@@ -165,12 +166,13 @@ BeliefRatePartials<S> ComputeBeliefRatePartials(const Params<S>& p, const ModelO
   const S speed = math::select(slow, min_speed, vx);
   const S dspeed = math::select(slow, zero, one);
   // Only the front axle's force enters the belief rows (F_yb moves v_y alone).
-  const S q_front = (vy + w * p.slip_arm_front) / speed;
+  const S& q_front = terms.slip_ratio_front;
   const S g_front = one / ((one + q_front * q_front) * speed);
   const S tire_scale = p.tire_d * eta_z;
   // d F_y / d alpha = c_D cos(c_C t) c_C (1 - t^2) c_B eta_z, t = tanh(c_B alpha).
-  const S t_front = math::tanh((math::atan(q_front) - wheel_angle) * p.tire_b);
-  const auto [st_front, ct_front] = math::sincos(t_front * p.tire_c);
+  const S& t_front = terms.saturation[0];
+  const S& st_front = terms.sin_tire[0];
+  const S& ct_front = terms.cos_tire_front;
   const S fyf = st_front * tire_scale + learned_force[kFyFront];
   const S kf = ct_front * p.tire_c * (one - t_front * t_front) * p.tire_b * tire_scale;
   const S dfyf_dvy = kf * g_front, dfyf_dw = kf * g_front * p.slip_arm_front;
@@ -209,6 +211,15 @@ BeliefRatePartials<S> ComputeBeliefRatePartials(const Params<S>& p, const ModelO
   out.force[kBelVx][kFx] = front;
   out.force[kBelVx][kFyFront] = -side;
   return out;
+}
+
+/// The partials with the force model's terms evaluated here (ComputeBeliefRatePartials above reuses
+/// those of the step's f^).
+template <class S>
+BeliefRatePartials<S> ComputeBeliefRatePartials(const Params<S>& p, const ModelOptions& opt, const State<S>& x,
+                                                const Controls<S>& u, const TerrainInputs<S>& terrain,
+                                                const Forces<S>& learned_force) {
+  return ComputeBeliefRatePartials(p, opt, x, u, terrain, learned_force, ParametricForceTerms(p, x));
 }
 
 /// Closed-loop feedback gains (paper, "Closed Loop Uncertainty Approximation"), u~ = -K e with

@@ -133,45 +133,62 @@ S BrakeForce(const Params<P>& p, const ModelOptions& opt, const S& brake, const 
   return math::select(math::less(threshold, math::abs(vx)), math::sign(vx) * magnitude, magnitude * (vx / threshold));
 }
 
-/// beta(v_x): rolling resistance, a smooth Coulomb term plus viscous [N].
-template <class S, class P>
-S RollingResistance(const Params<P>& p, const S& vx) {
-  return math::tanh(vx / p.rolling_speed_scale) * p.rolling_coulomb + vx * p.rolling_viscous;
-}
+/// The transcendental terms of the force model at x: what f^ is built from and what its
+/// written-out linearisation (vehicle/jacobians.h) reuses, so that the belief step evaluates each
+/// of them once (evaluated twice, they cost the rollout ~3 %: docs/performance.md, "2026-12-24 (3)").
+template <class S>
+struct ForceModelTerms {
+  S wheel_angle;                ///< delta~ [rad]
+  S rolling_sign;               ///< tanh(v_x / v_scale): the rolling resistance's smooth Coulomb sign
+  S slip_ratio_front;           ///< (v_y + yaw_rate c_F) / max(v_x, v_min)
+  std::array<S, 2> slip;        ///< the slip angles alpha_F, alpha_R [rad]
+  std::array<S, 2> saturation;  ///< tanh(c_B alpha), front and rear
+  std::array<S, 2> sin_tire;    ///< sin(c_C tanh(c_B alpha)), front and rear
+  S cos_tire_front;             ///< cos(c_C tanh(c_B alpha_F))
+};
 
-/// Slip angles (DESIGN.md 4: alpha_F with the front lever arm c_F and the steering angle, alpha_R
-/// with the rear lever arm c_R) [rad].
+/// The terms at x. Slip angles (DESIGN.md 4): alpha_F with the front lever arm c_F and the steering
+/// angle, alpha_R with the rear lever arm c_R, over v_x floored at slip_min_speed. (Declared inline,
+/// like BodyTransform, Suspension and WheelQueryPoints, the functions that take sin/cos of the
+/// state's angles: GCC's limit for inline functions then lets it inline them into the rollout
+/// kernel, where it evaluates each angle's sin/cos once.)
 template <class S, class P>
-std::array<S, 2> SlipAngles(const Params<P>& p, const State<S>& x, const S& wheel_angle) {
+inline ForceModelTerms<S> ParametricForceTerms(const Params<P>& p, const State<S>& x) {
+  ForceModelTerms<S> t;
+  t.wheel_angle = WheelAngle(p, x[kSteer]);
+  t.rolling_sign = math::tanh(x[kVx] / p.rolling_speed_scale);
   const S speed = math::max(x[kVx], math::constant(x[kVx], 0.0) + p.slip_min_speed);
-  const S front = math::atan((x[kVy] + x[kYawRate] * p.slip_arm_front) / speed) - wheel_angle;
-  const S rear = math::atan((x[kVy] - x[kYawRate] * p.slip_arm_rear) / speed);
-  return {front, rear};
+  t.slip_ratio_front = (x[kVy] + x[kYawRate] * p.slip_arm_front) / speed;
+  t.slip = {math::atan(t.slip_ratio_front) - t.wheel_angle, math::atan((x[kVy] - x[kYawRate] * p.slip_arm_rear) / speed)};
+  for (int a = 0; a < 2; ++a) t.saturation[a] = math::tanh(t.slip[a] * p.tire_b);
+  const auto [sf, cf] = math::sincos(t.saturation[0] * p.tire_c);
+  t.sin_tire = {sf, math::sin(t.saturation[1] * p.tire_c)};
+  t.cos_tire_front = cf;
+  return t;
 }
 
-/// c_D sin(c_C tanh(c_B alpha)) eta_z: the Pacejka-like lateral force of one axle [N].
-/// (Declared inline, like BodyTransform, Suspension and WheelQueryPoints, the functions that take
-/// sin/cos of the state's angles: GCC's limit for inline functions then lets it inline them into
-/// the rollout kernel, where it evaluates each angle's sin/cos once; docs/performance.md.)
+/// f^ from its terms: F_x = (P(e) P(u_t) - P~(b; v_x) - beta(v_x)) eta_z with the rolling
+/// resistance beta = tanh(v_x / v_scale) c_coulomb + v_x c_viscous; the Pacejka-like lateral force
+/// c_D sin(c_C tanh(c_B alpha)) eta_z of each axle; F_r = (v_x / L) delta~ c_r,g - yaw_rate c_r,d.
 template <class S, class P>
-inline S LateralTireForce(const Params<P>& p, const S& slip, const P& normal_z) {
-  return math::sin(math::tanh(slip * p.tire_b) * p.tire_c) * (p.tire_d * normal_z);
+inline Forces<S> ParametricForcesFromTerms(const Params<P>& p, const ModelOptions& opt, const State<S>& x,
+                                           const Controls<P>& u, const TerrainInputs<P>& terrain,
+                                           const ForceModelTerms<S>& t) {
+  const P eta_z = terrain.normal[2];
+  Forces<S> f;
+  f[kFx] = (EngineForce(p, x[kRpm], u[kThrottle]) - BrakeForce(p, opt, x[kBrake], x[kVx], t.wheel_angle) -
+            (t.rolling_sign * p.rolling_coulomb + x[kVx] * p.rolling_viscous)) * eta_z;
+  f[kFyFront] = t.sin_tire[0] * (p.tire_d * eta_z);
+  f[kFyRear] = t.sin_tire[1] * (p.tire_d * eta_z);
+  f[kFr] = (x[kVx] / p.wheel_base) * t.wheel_angle * p.yaw_gain - x[kYawRate] * p.yaw_damping;
+  return f;
 }
 
 /// The parametric force model f^ = [F_x, F_yf, F_yb, F_r] (eqs. x_front_force .. yaw_rate_force).
 template <class S, class P>
 Forces<S> ParametricForces(const Params<P>& p, const ModelOptions& opt, const State<S>& x, const Controls<P>& u,
                            const TerrainInputs<P>& terrain) {
-  const S wheel_angle = WheelAngle(p, x[kSteer]);
-  const P eta_z = terrain.normal[2];
-  Forces<S> f;
-  f[kFx] = (EngineForce(p, x[kRpm], u[kThrottle]) - BrakeForce(p, opt, x[kBrake], x[kVx], wheel_angle) -
-            RollingResistance(p, x[kVx])) * eta_z;
-  const auto slip = SlipAngles(p, x, wheel_angle);
-  f[kFyFront] = LateralTireForce(p, slip[0], eta_z);
-  f[kFyRear] = LateralTireForce(p, slip[1], eta_z);
-  f[kFr] = (x[kVx] / p.wheel_base) * wheel_angle * p.yaw_gain - x[kYawRate] * p.yaw_damping;
-  return f;
+  return ParametricForcesFromTerms(p, opt, x, u, terrain, ParametricForceTerms(p, x));
 }
 
 /// The body transform h (eq. hybrid_transform): d/dt of (p_x, p_y, yaw, v_x, v_y, yaw_rate) from
