@@ -45,8 +45,9 @@ struct BlockNets {
     MlpForward(nets->steer, in.data(), &o, scratch);
     return o;
   }
-  // Flattened: the partials' force model, tires and trigonometry inlined into one body, where GCC
-  // evaluates each angle's sin/cos once (+2.5 %, docs/performance.md, "2026-12-24 (2)").
+  // Flattened: the partials (the tire terms come from the step's ParametricForceTerms) and their
+  // trigonometry inlined into one body, where GCC evaluates each angle's sin/cos once (+2.5 %,
+  // docs/performance.md, "2026-12-24 (2)").
   [[gnu::flatten]] void Jacobians(const learn::StepSpec& spec, const vehicle::Params<T>& p, const vehicle::State<T>& x,
                  const vehicle::Controls<T>& u, const vehicle::TerrainInputs<T>& terrain,
                  const vehicle::LearnedTerms<T>& learned, const vehicle::ForceModelTerms<T>& terms,

@@ -161,10 +161,8 @@ BeliefRatePartials<S> ComputeBeliefRatePartials(const Params<S>& p, const ModelO
   const S dfx_drpm = dengine_drpm * eta_z;
 
   // Lateral forces c_D sin(c_C tanh(c_B alpha)) eta_z on the slip angles.
-  const S min_speed = zero + p.slip_min_speed;
-  const auto slow = math::less(vx, min_speed);
-  const S speed = math::select(slow, min_speed, vx);
-  const S dspeed = math::select(slow, zero, one);
+  const S& speed = terms.slip_speed;
+  const S dspeed = math::select(math::less(vx, zero + p.slip_min_speed), zero, one);
   // Only the front axle's force enters the belief rows (F_yb moves v_y alone).
   const S& q_front = terms.slip_ratio_front;
   const S g_front = one / ((one + q_front * q_front) * speed);

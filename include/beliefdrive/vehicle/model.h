@@ -140,9 +140,9 @@ template <class S>
 struct ForceModelTerms {
   S wheel_angle;                ///< delta~ [rad]
   S rolling_sign;               ///< tanh(v_x / v_scale): the rolling resistance's smooth Coulomb sign
-  S slip_ratio_front;           ///< (v_y + yaw_rate c_F) / max(v_x, v_min)
-  std::array<S, 2> slip;        ///< the slip angles alpha_F, alpha_R [rad]
-  std::array<S, 2> saturation;  ///< tanh(c_B alpha), front and rear
+  S slip_speed;                 ///< max(v_x, v_min) [m/s], what the slip ratios divide by
+  S slip_ratio_front;           ///< (v_y + yaw_rate c_F) / slip_speed
+  std::array<S, 2> saturation;  ///< tanh(c_B alpha) of the slip angles alpha_F, alpha_R
   std::array<S, 2> sin_tire;    ///< sin(c_C tanh(c_B alpha)), front and rear
   S cos_tire_front;             ///< cos(c_C tanh(c_B alpha_F))
 };
@@ -157,10 +157,11 @@ inline ForceModelTerms<S> ParametricForceTerms(const Params<P>& p, const State<S
   ForceModelTerms<S> t;
   t.wheel_angle = WheelAngle(p, x[kSteer]);
   t.rolling_sign = math::tanh(x[kVx] / p.rolling_speed_scale);
-  const S speed = math::max(x[kVx], math::constant(x[kVx], 0.0) + p.slip_min_speed);
-  t.slip_ratio_front = (x[kVy] + x[kYawRate] * p.slip_arm_front) / speed;
-  t.slip = {math::atan(t.slip_ratio_front) - t.wheel_angle, math::atan((x[kVy] - x[kYawRate] * p.slip_arm_rear) / speed)};
-  for (int a = 0; a < 2; ++a) t.saturation[a] = math::tanh(t.slip[a] * p.tire_b);
+  t.slip_speed = math::max(x[kVx], math::constant(x[kVx], 0.0) + p.slip_min_speed);
+  t.slip_ratio_front = (x[kVy] + x[kYawRate] * p.slip_arm_front) / t.slip_speed;
+  const std::array<S, 2> slip = {math::atan(t.slip_ratio_front) - t.wheel_angle,
+                                 math::atan((x[kVy] - x[kYawRate] * p.slip_arm_rear) / t.slip_speed)};
+  for (int a = 0; a < 2; ++a) t.saturation[a] = math::tanh(slip[a] * p.tire_b);
   const auto [sf, cf] = math::sincos(t.saturation[0] * p.tire_c);
   t.sin_tire = {sf, math::sin(t.saturation[1] * p.tire_c)};
   t.cos_tire_front = cf;
