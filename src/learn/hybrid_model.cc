@@ -396,8 +396,8 @@ struct TorchStepNets {
     AnalyticBeliefJacobians(s, p, x, u, terrain, learned, terms, A, G);
   }
   // Training is open loop; a RolloutEnvironment's gains give the runtime's A - B K E.
-  void ClosedLoop(const State<Tensor>& x, belief::SquareMat<Tensor, 4>* A) {
-    if (gains != nullptr) *A = vehicle::ClosedLoopA(*params, spec->options, x, *A, *gains);
+  void ClosedLoop(const State<Tensor>& x, const vehicle::StateTrig<Tensor>& trig, belief::SquareMat<Tensor, 4>* A) {
+    if (gains != nullptr) *A = vehicle::ClosedLoopA(*params, spec->options, x, *A, *gains, trig);
   }
   const vehicle::FeedbackGains* gains = nullptr;
   const Params<Tensor>* params = nullptr;
@@ -406,10 +406,11 @@ struct TorchStepNets {
 // The terrain under the wheels of states x from the environment's map: runtime::TerrainAt (and the
 // kernels' QueryTerrain) in tensor ops, the same arithmetic in the same order, batched over the
 // four wheels ([4, B] tensors) so that all 16 corner cells are one index_select.
-TerrainInputs<Tensor> MapTerrain(const RolloutEnvironment& env, const Params<Tensor>& p, const State<Tensor>& x) {
+TerrainInputs<Tensor> MapTerrain(const RolloutEnvironment& env, const Params<Tensor>& p, const State<Tensor>& x,
+                                 const vehicle::StateTrig<Tensor>& trig) {
   const Tensor zero = torch::zeros_like(x[kYaw]);
-  const auto wheels = vehicle::WheelQueryPoints(p, x, zero);
-  const Tensor cy = torch::cos(x[kYaw]), sy = torch::sin(x[kYaw]);
+  const auto wheels = vehicle::WheelQueryPoints(p, x, zero, trig);
+  const Tensor &cy = trig.cos_yaw, &sy = trig.sin_yaw;
   const double lx = static_cast<double>(env.size_x) * env.resolution, ly = static_cast<double>(env.size_y) * env.resolution;
   const int64_t di = env.size_x > 1 ? 1 : 0, dj = env.size_y > 1 ? env.size_x : 0;
   const Tensor wx = torch::stack({wheels[0][0], wheels[1][0], wheels[2][0], wheels[3][0]});  // [4, B]
@@ -760,7 +761,7 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
     }
     for (int k = 0; k < 3; ++k) eh[k] = h.select(-1, kHistNormal + k);
     if (on_map) {
-      e0 = MapTerrain(*environment, params, x).normal;  // the runtime's t0 frame: the map at x0
+      e0 = MapTerrain(*environment, params, x, vehicle::StateTrigOf(params, x)).normal;  // the runtime's t0 frame: the map at x0
     } else {
       for (int k = 0; k < 3; ++k) e0[k] = batch.normal.select(1, 0).select(1, k);
     }
@@ -845,9 +846,11 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
   for (int64_t t = 0; t < T; ++t) {
     Controls<Tensor> u;
     for (int k = 0; k < kControlSize; ++k) u[k] = batch.controls.select(1, t).select(1, k);
+    // The state's sin/cos once per step, for the terrain and the whole belief step.
+    const vehicle::StateTrig<Tensor> trig = vehicle::StateTrigOf(params, x);
     TerrainInputs<Tensor> terrain;
     if (on_map) {
-      terrain = MapTerrain(*environment, params, x);
+      terrain = MapTerrain(*environment, params, x, trig);
     } else {
       // Training-time terrain: the logged normal at the true state, ground flat at p_z (the
       // suspension states are not in the loss).
@@ -858,7 +861,7 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
         terrain.wheel_normal[w] = terrain.normal;
       }
     }
-    BeliefStep(spec_, params, noise, nets, u, terrain, &x, &P);
+    BeliefStep(spec_, params, noise, nets, u, terrain, trig, &x, &P);
     means.push_back(torch::stack(std::vector<Tensor>(x.begin(), x.end()), 1));
     covs.push_back(stack_p(P));
   }

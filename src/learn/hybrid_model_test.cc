@@ -368,7 +368,7 @@ struct RecordingNets {
                  std::array<std::array<double, kMaxPi>, 4>* G) {
     DualBeliefJacobians<kMaxPi>(spec, p, x, u, terrain, learned, A, G);
   }
-  void ClosedLoop(const State<double>&, belief::SquareMat<double, 4>*) {}
+  void ClosedLoop(const State<double>&, const StateTrig<double>&, belief::SquareMat<double, 4>*) {}
 };
 
 // The inputs the networks see in one step of the shared belief step (the one the torch model calls).

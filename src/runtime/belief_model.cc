@@ -680,8 +680,9 @@ struct CountedNets {
       learn::AnalyticBeliefJacobians(spec, p, x, u, terrain, learned, terms, A, G);
     });
   }
-  void ClosedLoop(const vehicle::State<math::Counted>& x, belief::SquareMat<math::Counted, 4>* A) {
-    if (gains != nullptr) *A = vehicle::ClosedLoopA(*params, options, x, *A, *gains);
+  void ClosedLoop(const vehicle::State<math::Counted>& x, const vehicle::StateTrig<math::Counted>& trig,
+                  belief::SquareMat<math::Counted, 4>* A) {
+    if (gains != nullptr) *A = vehicle::ClosedLoopA(*params, options, x, *A, *gains, trig);
   }
 };
 

@@ -54,8 +54,8 @@ struct BlockNets {
                  belief::SquareMat<T, 4>* A, std::array<std::array<T, learn::kMaxPi>, 4>* G) {
     learn::AnalyticBeliefJacobians(spec, p, x, u, terrain, learned, terms, A, G);
   }
-  void ClosedLoop(const vehicle::State<T>& x, belief::SquareMat<T, 4>* A) {
-    if (gains != nullptr) *A = vehicle::ClosedLoopA(*params, options, x, *A, *gains);
+  void ClosedLoop(const vehicle::State<T>& x, const vehicle::StateTrig<T>& trig, belief::SquareMat<T, 4>* A) {
+    if (gains != nullptr) *A = vehicle::ClosedLoopA(*params, options, x, *A, *gains, trig);
   }
   vehicle::ModelOptions options;
 };
@@ -103,15 +103,15 @@ inline void LoadStencils16(const float* cells, const I& index, int32_t dj, __m51
 /// (bilinear on the packed view, the arithmetic of TerrainView::Query, gathered per lane), rotated
 /// into the yaw-aligned body frame, and their normalised mean. Unknown or out-of-map wheels fall
 /// back to flat ground at p_z with the normal up (as TerrainAt); returns how many of the first
-/// `valid` lanes did, summed over the wheels.
+/// `valid` lanes did, summed over the wheels. `trig` is StateTrigOf(p, x).
 template <class T>
-int QueryTerrain(const TerrainView& view, const vehicle::Params<T>& p, const vehicle::State<T>& x, int valid,
-                 vehicle::TerrainInputs<T>* out) {
+int QueryTerrain(const TerrainView& view, const vehicle::Params<T>& p, const vehicle::State<T>& x,
+                 const vehicle::StateTrig<T>& trig, int valid, vehicle::TerrainInputs<T>* out) {
   using namespace vehicle;
   using S = typename T::value_type;
   using I = xsimd::as_integer_t<T>;
   using IS = typename I::value_type;
-  const auto wheels = WheelQueryPoints(p, x, T(S(0)));
+  const auto wheels = WheelQueryPoints(p, x, T(S(0)), trig);
   const S inv = S(1.0 / view.resolution());
   const T lx = T(S(view.size_x() * view.resolution())), ly = T(S(view.size_y() * view.resolution()));
   const T zero(S(0)), one(S(1)), half(S(0.5));
@@ -120,7 +120,7 @@ int QueryTerrain(const TerrainView& view, const vehicle::Params<T>& p, const veh
   const IS sx = view.size_x();
   const I di(IS(view.size_x() > 1 ? 4 : 0)), dj(IS(view.size_y() > 1 ? 4 * sx : 0));
   const float* cells = &view.cells()->z;  // 4 floats per cell: z, nx, ny, nz
-  const auto [sy, cy] = math::sincos(x[kYaw]);
+  const T &sy = trig.sin_yaw, &cy = trig.cos_yaw;
   Vec3<T> mean{zero, zero, zero};
   int unknown = 0;
   for (int w = 0; w < kWheelCount; ++w) {
@@ -285,6 +285,8 @@ struct ArchKernel {
 
       for (int t = 0; t < H; ++t) {
         Controls<T> u{ctl[t * 3], ctl[t * 3 + 1], ctl[t * 3 + 2]};
+        // The state's sin/cos once per step, for the terrain query and the whole belief step.
+        const StateTrig<T> trig = StateTrigOf(p, x);
         TerrainInputs<T> terrain;
         if (!req.normals.empty()) {
           terrain.normal = {nrm[t * 3], nrm[t * 3 + 1], nrm[t * 3 + 2]};
@@ -296,10 +298,10 @@ struct ArchKernel {
           terrain = TerrainInputs<T>::Flat(x[kPz]);
           for (int w = 0; w < kWheelCount; ++w) terrain.ground_z[w] = x[kPz];
         } else {
-          unknown += QueryTerrain(*req.terrain, p, x, valid, &terrain);
+          unknown += QueryTerrain(*req.terrain, p, x, trig, valid, &terrain);
         }
         if (req.wheel_forces) {
-          const WheelForces<T> wf = ComputeWheelForces(p, x, terrain, Suspension(p, x, terrain));
+          const WheelForces<T> wf = ComputeWheelForces(p, x, terrain, Suspension(p, x, terrain, trig), trig);
           S* wd = dst(res.wheel_forces.data(), stage_wheel, H, t, 12);
           for (int w = 0; w < kWheelCount; ++w) {
             store(wd + static_cast<std::size_t>(w) * row, wf.up[w]);
@@ -307,7 +309,7 @@ struct ArchKernel {
             store(wd + static_cast<std::size_t>(8 + w) * row, wf.side[w]);
           }
         }
-        const learn::StepOutputs<T> out = learn::BeliefStep(spec, p, noise, policy, u, terrain, &x, &P);
+        const learn::StepOutputs<T> out = learn::BeliefStep(spec, p, noise, policy, u, terrain, trig, &x, &P);
         S* f = dst(res.forces.data(), stage_forces, H, t, 4);
         for (int k = 0; k < kForceSize; ++k) store(f + static_cast<std::size_t>(k) * row, spec.vehicle() ? out.forces[k] : T(S(0)));
         store_state(t + 1);

@@ -186,7 +186,7 @@ struct ScalarNets {
     // The dual numbers from scratch, not the step's force-model terms: an independent reference.
     learn::DualBeliefJacobians<learn::kMaxPi>(spec, p, x, u, terrain, learned, A, G);
   }
-  void ClosedLoop(const State<double>& x, belief::SquareMat<double, 4>* A) {
+  void ClosedLoop(const State<double>& x, const StateTrig<double>&, belief::SquareMat<double, 4>* A) {
     if (gains != nullptr) *A = ClosedLoopA(*params, options, x, *A, *gains);
   }
 };

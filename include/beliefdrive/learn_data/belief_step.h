@@ -227,9 +227,9 @@ belief::SquareMat<T, 4> ProcessNoise(const StepSpec& spec, const std::array<std:
 
 /// Constant velocity: v_x, v_y, yaw_rate and every other state held; p and yaw integrated.
 template <class T>
-vehicle::State<T> ConstantVelocityStep(const vehicle::State<T>& x, double dt) {
+vehicle::State<T> ConstantVelocityStep(const vehicle::State<T>& x, double dt, const vehicle::StateTrig<T>& trig) {
   using namespace vehicle;
-  const T cy = math::cos(x[kYaw]), sy = math::sin(x[kYaw]);
+  const T &cy = trig.cos_yaw, &sy = trig.sin_yaw;
   const T h = math::constant(x[kPx], dt);
   State<T> next = x;
   next[kPx] = x[kPx] + (cy * x[kVx] - sy * x[kVy]) * h;
@@ -240,10 +240,10 @@ vehicle::State<T> ConstantVelocityStep(const vehicle::State<T>& x, double dt) {
 
 /// A of the constant-velocity model over x~ (I plus the position rows' yaw and v_x terms).
 template <class T>
-belief::SquareMat<T, 4> ConstantVelocityA(const vehicle::State<T>& x, double dt) {
+belief::SquareMat<T, 4> ConstantVelocityA(const vehicle::State<T>& x, double dt, const vehicle::StateTrig<T>& trig) {
   using namespace vehicle;
   belief::SquareMat<T, 4> A = belief::IdentityMat<4>(x[kPx]);
-  const T cy = math::cos(x[kYaw]), sy = math::sin(x[kYaw]);
+  const T &cy = trig.cos_yaw, &sy = trig.sin_yaw;
   const T h = math::constant(x[kPx], dt);
   A[kBelPx][kBelYaw] = (-sy * x[kVx] - cy * x[kVy]) * h;
   A[kBelPx][kBelVx] = cy * h;
@@ -346,18 +346,21 @@ struct StepOutputs {
 ///                  const TerrainInputs<T>&, const LearnedTerms<T>&, const ForceModelTerms<T>& terms,
 ///                  SquareMat<T, 4>* A, std::array<std::array<T, kMaxPi>, 4>* G);
 ///       // e.g. AnalyticBeliefJacobians with the step's force-model terms, or DualBeliefJacobians
-///   void ClosedLoop(const State<T>& x, SquareMat<T, 4>* A);      // A -> A - B K E, or nothing
+///   void ClosedLoop(const State<T>& x, const StateTrig<T>& trig, SquareMat<T, 4>* A);
+///       // A -> A - B K E (e.g. ClosedLoopA with the step's trig), or nothing
 ///
 /// The zeta_e / zeta_delta inputs are the state at t; A and G are evaluated with zeta_mu held
 /// fixed (the paper linearises the parametric dynamics); the delay terms enter only the delay-state
 /// rates, which A and G over x~ do not contain.
 ///
+/// @param trig   StateTrigOf(p, x) at t: evaluated once by the caller, which needs it for the terrain
+///               query too, and shared by every function of the step
 /// @param x      state at t (16), replaced by the state at t + dt
 /// @param P      covariance of x~ at t, replaced by P at t + dt
 template <class T, class Nets>
 StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, const NoiseConstants<T>& noise, Nets& nets,
-                          const vehicle::Controls<T>& u, const vehicle::TerrainInputs<T>& terrain, vehicle::State<T>* x,
-                          belief::SquareMat<T, 4>* P) {
+                          const vehicle::Controls<T>& u, const vehicle::TerrainInputs<T>& terrain,
+                          const vehicle::StateTrig<T>& trig, vehicle::State<T>* x, belief::SquareMat<T, 4>* P) {
   using namespace vehicle;
   const State<T>& xt = *x;
   const T like = xt[kPx];
@@ -381,7 +384,7 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
     }
     if (spec.steer == SteerDelay::kLearned) learned.steer_accel = SteerAccel(p, xt, nets.Steer(SteerNetInputs(xt, u)));
     // The force model's transcendental terms once: for F' (the networks' inputs) and for A and G.
-    const ForceModelTerms<T> terms = ParametricForceTerms(p, xt);
+    const ForceModelTerms<T> terms = ParametricForceTerms(p, xt, trig);
     const Forces<T> fp = ParametricForcesFromTerms(p, spec.options, xt, u, terrain, terms);
     if (spec.prior_inputs) AppendForceFeatures(fp, &features);
     if (spec.has_mean_net) {
@@ -400,7 +403,7 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
     // "No P": F = zeta_mu only; StateDerivative adds f^, so subtract it (exact in the gradient).
     if (!spec.parametric)
       for (int k = 0; k < kForceSize; ++k) learned.force[k] = learned.force[k] - fp[k];
-    const Derivative<T> deriv = StateDerivativeFromForces(p, spec.options, xt, u, terrain, learned, fp);
+    const Derivative<T> deriv = StateDerivativeFromForces(p, spec.options, xt, u, terrain, learned, fp, trig);
     out.forces = deriv.total;
     if (spec.has_unc_net) {
       if (spec.prior_inputs) AppendForceFeatures(deriv.total, &features);
@@ -415,14 +418,14 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
       if (spec.use_A) A = J;
     }
   } else {
-    next = ConstantVelocityStep(xt, spec.dt);
+    next = ConstantVelocityStep(xt, spec.dt, trig);
     if (spec.has_unc_net) {
       nets.Uncertainty(features, unc_raw.data());
       have_unc = true;
     }
-    if (spec.use_A) A = ConstantVelocityA(xt, spec.dt);
+    if (spec.use_A) A = ConstantVelocityA(xt, spec.dt, trig);
   }
-  nets.ClosedLoop(xt, &A);
+  nets.ClosedLoop(xt, trig, &A);
 
   std::array<T, kMaxPi> q;
   std::array<T, kPacked4> qprime;
@@ -442,6 +445,14 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
   *P = belief::Propagate(*P, A, Q, spec.dt);
   *x = next;
   return out;
+}
+
+/// The step with the state's trigonometry evaluated here.
+template <class T, class Nets>
+StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, const NoiseConstants<T>& noise, Nets& nets,
+                          const vehicle::Controls<T>& u, const vehicle::TerrainInputs<T>& terrain, vehicle::State<T>* x,
+                          belief::SquareMat<T, 4>* P) {
+  return BeliefStep(spec, p, noise, nets, u, terrain, vehicle::StateTrigOf(p, *x), x, P);
 }
 
 }  // namespace beliefdrive::learn

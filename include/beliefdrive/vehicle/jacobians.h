@@ -125,8 +125,8 @@ BeliefRatePartials<S> ComputeBeliefRatePartials(const Params<S>& p, const ModelO
   const S zero = math::constant(vx, 0.0), one = math::constant(vx, 1.0);
   const S& wheel_angle = terms.wheel_angle;
   const S dwa = one / p.steer_can_per_rad;  // d(wheel angle)/d(delta)
-  const auto [s, c] = math::sincos(wheel_angle);
-  const auto [sy, cy] = math::sincos(x[kYaw]);
+  const S &s = terms.trig.sin_wheel, &c = terms.trig.cos_wheel;
+  const S &sy = terms.trig.sin_yaw, &cy = terms.trig.cos_yaw;
   const S& eta_z = terrain.normal[2];
 
   // F_x = (P(e) P(u) - P~(b; v_x) - beta(v_x)) eta_z.
@@ -240,20 +240,20 @@ struct FeedbackGains {
 /// simple model the paper names (controls set d v_x/dt and the wheel angle directly; kinematic yaw
 /// rate v_x tan(delta~) / L), and E rotates world position errors into the heading frame. The
 /// paper writes K df/du; with K as 2 x 4 this is the usual A - B K order.
+/// `trig` is StateTrigOf(p, x).
 template <class T>
 Mat<T, kBeliefSize> ClosedLoopA(const Params<T>& p, const ModelOptions& opt, const State<T>& x,
-                                const Mat<T, kBeliefSize>& A, const FeedbackGains& gains) {
+                                const Mat<T, kBeliefSize>& A, const FeedbackGains& gains, const StateTrig<T>& trig) {
   const T dt = math::constant(x[0], opt.dt);
   const T zero = math::constant(x[0], 0.0);
-  const T wheel_angle = WheelAngle(p, x[kSteer]);
-  const T cw = math::cos(wheel_angle);
+  const T& cw = trig.cos_wheel;
   // B (4 x 2): column 0 is a_x -> v_x; column 1 is delta~ -> yaw (through d yaw_rate / d delta~).
   std::array<std::array<T, 2>, kBeliefSize> B;
   for (auto& row : B) row = {zero, zero};
   B[kBelVx][0] = dt;
   B[kBelYaw][1] = dt * x[kVx] / (p.wheel_base * cw * cw);
   // E (4 x 4): heading-frame error from world-frame error.
-  const auto [sy, cy] = math::sincos(x[kYaw]);
+  const T &sy = trig.sin_yaw, &cy = trig.cos_yaw;
   Mat<T, kBeliefSize> E;
   for (auto& row : E) row.fill(zero);
   E[0][0] = cy;
@@ -274,6 +274,13 @@ Mat<T, kBeliefSize> ClosedLoopA(const Params<T>& p, const ModelOptions& opt, con
   for (int r = 0; r < kBeliefSize; ++r)
     for (int c = 0; c < kBeliefSize; ++c) out[r][c] = out[r][c] - (B[r][0] * KE[0][c] + B[r][1] * KE[1][c]);
   return out;
+}
+
+/// The same with the state's trigonometry evaluated here.
+template <class T>
+Mat<T, kBeliefSize> ClosedLoopA(const Params<T>& p, const ModelOptions& opt, const State<T>& x,
+                                const Mat<T, kBeliefSize>& A, const FeedbackGains& gains) {
+  return ClosedLoopA(p, opt, x, A, gains, StateTrigOf(p, x));
 }
 
 }  // namespace beliefdrive::vehicle

@@ -9,6 +9,7 @@
 #pragma once
 
 #include <array>
+#include <tuple>
 
 #include "beliefdrive/math/scalar.h"
 #include "beliefdrive/vehicle/params.h"
@@ -75,6 +76,30 @@ S WheelAngle(const Params<P>& p, const S& steer_can) {
   return steer_can / p.steer_can_per_rad;
 }
 
+/// sin and cos of the state's angles, which the model's functions take. The belief step evaluates
+/// them once per step and hands the same values to the terrain query, f^, the body transform, the
+/// suspension, the partials and the closed-loop A: evaluated by each function, they were repeated
+/// 17 times a step for 6 angles, since GCC merges them only within one inlined body
+/// (docs/performance.md, "2026-12-24 (4)").
+template <class S>
+struct StateTrig {
+  S sin_yaw, cos_yaw;
+  S sin_roll, cos_roll;
+  S sin_pitch, cos_pitch;
+  S sin_wheel, cos_wheel;  ///< of the wheel angle delta~ = delta / c_delta
+};
+
+/// The trigonometry of x.
+template <class S, class P>
+inline StateTrig<S> StateTrigOf(const Params<P>& p, const State<S>& x) {
+  StateTrig<S> t;
+  std::tie(t.sin_yaw, t.cos_yaw) = math::sincos(x[kYaw]);
+  std::tie(t.sin_roll, t.cos_roll) = math::sincos(x[kRoll]);
+  std::tie(t.sin_pitch, t.cos_pitch) = math::sincos(x[kPitch]);
+  std::tie(t.sin_wheel, t.cos_wheel) = math::sincos(WheelAngle(p, x[kSteer]));
+  return t;
+}
+
 /// Rates of the delay states: db/dt, de/dt, d^2 delta/dt^2.
 template <class S>
 struct DelayRates {
@@ -124,11 +149,11 @@ S EngineForce(const Params<P>& p, const S& rpm, const P& throttle) {
 /// v_x towards zero without changing its sign within one step (the paper's "damps instead of
 /// reversing v_x").
 template <class S, class P>
-S BrakeForce(const Params<P>& p, const ModelOptions& opt, const S& brake, const S& vx, const S& wheel_angle) {
+S BrakeForce(const Params<P>& p, const ModelOptions& opt, const S& brake, const S& vx, const S& cos_wheel_angle) {
   const S magnitude = p.brake_poly_c0 + brake * p.brake_poly_c1 + (brake * brake) * p.brake_poly_c2;
   const S one = math::constant(vx, 1.0);
   // Speed change of one step at full brake force: (1 + cos delta~) B dt / m (transform h).
-  const S step_speed = (one + math::cos(wheel_angle)) * magnitude * (math::constant(p.mass, opt.dt) / p.mass);
+  const S step_speed = (one + cos_wheel_angle) * magnitude * (math::constant(p.mass, opt.dt) / p.mass);
   const S threshold = math::max(step_speed * p.brake_stiffness, math::constant(vx, 1e-6));
   return math::select(math::less(threshold, math::abs(vx)), math::sign(vx) * magnitude, magnitude * (vx / threshold));
 }
@@ -145,6 +170,7 @@ struct ForceModelTerms {
   std::array<S, 2> saturation;  ///< tanh(c_B alpha) of the slip angles alpha_F, alpha_R
   std::array<S, 2> sin_tire;    ///< sin(c_C tanh(c_B alpha)), front and rear
   S cos_tire_front;             ///< cos(c_C tanh(c_B alpha_F))
+  StateTrig<S> trig;            ///< of x, as given to ParametricForceTerms
 };
 
 /// The terms at x. Slip angles (DESIGN.md 4): alpha_F with the front lever arm c_F and the steering
@@ -153,8 +179,9 @@ struct ForceModelTerms {
 /// state's angles: GCC's limit for inline functions then lets it inline them into the rollout
 /// kernel, where it evaluates each angle's sin/cos once.)
 template <class S, class P>
-inline ForceModelTerms<S> ParametricForceTerms(const Params<P>& p, const State<S>& x) {
+inline ForceModelTerms<S> ParametricForceTerms(const Params<P>& p, const State<S>& x, const StateTrig<S>& trig) {
   ForceModelTerms<S> t;
+  t.trig = trig;
   t.wheel_angle = WheelAngle(p, x[kSteer]);
   t.rolling_sign = math::tanh(x[kVx] / p.rolling_speed_scale);
   t.slip_speed = math::max(x[kVx], math::constant(x[kVx], 0.0) + p.slip_min_speed);
@@ -168,6 +195,12 @@ inline ForceModelTerms<S> ParametricForceTerms(const Params<P>& p, const State<S
   return t;
 }
 
+/// The same with the state's trigonometry evaluated here.
+template <class S, class P>
+inline ForceModelTerms<S> ParametricForceTerms(const Params<P>& p, const State<S>& x) {
+  return ParametricForceTerms(p, x, StateTrigOf(p, x));
+}
+
 /// f^ from its terms: F_x = (P(e) P(u_t) - P~(b; v_x) - beta(v_x)) eta_z with the rolling
 /// resistance beta = tanh(v_x / v_scale) c_coulomb + v_x c_viscous; the Pacejka-like lateral force
 /// c_D sin(c_C tanh(c_B alpha)) eta_z of each axle; F_r = (v_x / L) delta~ c_r,g - yaw_rate c_r,d.
@@ -177,7 +210,7 @@ inline Forces<S> ParametricForcesFromTerms(const Params<P>& p, const ModelOption
                                            const ForceModelTerms<S>& t) {
   const P eta_z = terrain.normal[2];
   Forces<S> f;
-  f[kFx] = (EngineForce(p, x[kRpm], u[kThrottle]) - BrakeForce(p, opt, x[kBrake], x[kVx], t.wheel_angle) -
+  f[kFx] = (EngineForce(p, x[kRpm], u[kThrottle]) - BrakeForce(p, opt, x[kBrake], x[kVx], t.trig.cos_wheel) -
             (t.rolling_sign * p.rolling_coulomb + x[kVx] * p.rolling_viscous)) * eta_z;
   f[kFyFront] = t.sin_tire[0] * (p.tire_d * eta_z);
   f[kFyRear] = t.sin_tire[1] * (p.tire_d * eta_z);
@@ -200,10 +233,9 @@ Forces<S> ParametricForces(const Params<P>& p, const ModelOptions& opt, const St
 /// G (docs/vehicle-model.md, decision 4).
 template <class S, class P>
 inline std::array<S, 6> BodyTransform(const Params<P>& p, const State<S>& x, const Forces<S>& f,
-                               const TerrainInputs<P>& terrain, double dt) {
-  const S wheel_angle = WheelAngle(p, x[kSteer]);
-  const auto [s, c] = math::sincos(wheel_angle);
-  const auto [sy, cy] = math::sincos(x[kYaw]);
+                                      const TerrainInputs<P>& terrain, double dt, const StateTrig<S>& trig) {
+  const S &s = trig.sin_wheel, &c = trig.cos_wheel;
+  const S &sy = trig.sin_yaw, &cy = trig.cos_yaw;
   const S one = math::constant(c, 1.0);
   std::array<S, 6> d;
   d[kPx] = cy * x[kVx] - sy * x[kVy];
@@ -215,6 +247,12 @@ inline std::array<S, 6> BodyTransform(const Params<P>& p, const State<S>& x, con
            p.gravity_y * terrain.normal[1] - x[kVx] * x[kYawRate];
   d[kYawRate] = (f[kFr] - x[kYawRate]) * math::constant(p.mass, 1.0 / dt);
   return d;
+}
+
+template <class S, class P>
+std::array<S, 6> BodyTransform(const Params<P>& p, const State<S>& x, const Forces<S>& f,
+                               const TerrainInputs<P>& terrain, double dt) {
+  return BodyTransform(p, x, f, terrain, dt, StateTrigOf(p, x));
 }
 
 /// Wheel contact points in the body frame: (x_w, y_w) = (+/-cg_to_front|rear, +/-half_track).
@@ -236,12 +274,12 @@ struct SuspensionState {
 /// The spring-damper of each wheel on the elevation map (eq. suspension_spring). The body point
 /// (x_w, y_w, 0) is rotated by pitch and roll (R_y(theta) R_x(phi)) to get z_w.
 template <class S, class P>
-inline SuspensionState<S> Suspension(const Params<P>& p, const State<S>& x, const TerrainInputs<P>& terrain) {
+inline SuspensionState<S> Suspension(const Params<P>& p, const State<S>& x, const TerrainInputs<P>& terrain,
+                                     const StateTrig<S>& trig) {
   SuspensionState<S> out;
-  const auto [sr, cr] = math::sincos(x[kRoll]);
-  const auto [sp, cp] = math::sincos(x[kPitch]);
-  const S wheel_angle = WheelAngle(p, x[kSteer]);
-  const auto [sw, cw] = math::sincos(wheel_angle);
+  const S &sr = trig.sin_roll, &cr = trig.cos_roll;
+  const S &sp = trig.sin_pitch, &cp = trig.cos_pitch;
+  const S &sw = trig.sin_wheel, &cw = trig.cos_wheel;
   const auto offsets = WheelOffsets(p);
   for (int w = 0; w < kWheelCount; ++w) {
     const P xw = offsets[w][0], yw = offsets[w][1];
@@ -257,6 +295,11 @@ inline SuspensionState<S> Suspension(const Params<P>& p, const State<S>& x, cons
   return out;
 }
 
+template <class S, class P>
+SuspensionState<S> Suspension(const Params<P>& p, const State<S>& x, const TerrainInputs<P>& terrain) {
+  return Suspension(p, x, terrain, StateTrigOf(p, x));
+}
+
 /// Wheel-frame forces for the cost function: up (F_w,u), front (F_w,f) and side (F_w,s) [N].
 template <class S>
 struct WheelForces {
@@ -264,13 +307,12 @@ struct WheelForces {
 };
 
 template <class S, class P>
-WheelForces<S> ComputeWheelForces(const Params<P>& p, const State<S>& x, const TerrainInputs<P>& terrain,
-                                  const SuspensionState<S>& susp) {
+WheelForces<S> ComputeWheelForces(const Params<P>& /*p*/, const State<S>& x, const TerrainInputs<P>& terrain,
+                                  const SuspensionState<S>& susp, const StateTrig<S>& trig) {
   WheelForces<S> out;
-  const S wheel_angle = WheelAngle(p, x[kSteer]);
   // The front wheels at the wheel angle, the rear ones straight (cos 0 = 1, sin 0 = 0 exactly).
-  const auto [s_front, c_front] = math::sincos(wheel_angle);
-  const S zero = math::constant(wheel_angle, 0.0), one = math::constant(wheel_angle, 1.0);
+  const S &s_front = trig.sin_wheel, &c_front = trig.cos_wheel;
+  const S zero = math::constant(s_front, 0.0), one = math::constant(s_front, 1.0);
   for (int w = 0; w < kWheelCount; ++w) {
     const bool front = w == kFrontLeft || w == kFrontRight;
     const S& c = front ? c_front : one;
@@ -282,6 +324,12 @@ WheelForces<S> ComputeWheelForces(const Params<P>& p, const State<S>& x, const T
     out.side[w] = scale * (-s * n[0] + c * n[1] + x[kRoll] * n[2]);
   }
   return out;
+}
+
+template <class S, class P>
+WheelForces<S> ComputeWheelForces(const Params<P>& p, const State<S>& x, const TerrainInputs<P>& terrain,
+                                  const SuspensionState<S>& susp) {
+  return ComputeWheelForces(p, x, terrain, susp, StateTrigOf(p, x));
 }
 
 /// d/dt of (p_z, roll, pitch, v_z, roll_rate, pitch_rate): wheel forces averaged over the wheels,
@@ -327,18 +375,19 @@ struct Derivative {
 template <class S, class P>
 Derivative<S> StateDerivativeFromForces(const Params<P>& p, const ModelOptions& opt, const State<S>& x,
                                         const Controls<P>& u, const TerrainInputs<P>& terrain,
-                                        const LearnedTerms<P>& learned, const Forces<S>& parametric) {
+                                        const LearnedTerms<P>& learned, const Forces<S>& parametric,
+                                        const StateTrig<S>& trig) {
   Derivative<S> out;
   out.parametric = parametric;
   for (int k = 0; k < kForceSize; ++k) out.total[k] = out.parametric[k] + learned.force[k];
-  const auto body = BodyTransform(p, x, out.total, terrain, opt.dt);
+  const auto body = BodyTransform(p, x, out.total, terrain, opt.dt, trig);
   for (int k = 0; k < 6; ++k) out.xdot[k] = body[k] + learned.derivative[k];
   const auto delay = DelayDerivatives(p, opt, x, u, learned);
   out.xdot[kBrake] = delay.brake_rate;
   out.xdot[kRpm] = delay.rpm_rate;
   out.xdot[kSteer] = x[kSteerRate];
   out.xdot[kSteerRate] = delay.steer_accel;
-  out.suspension = Suspension(p, x, terrain);
+  out.suspension = Suspension(p, x, terrain, trig);
   const auto susp = SuspensionDerivative(p, x, out.suspension);
   for (int k = 0; k < 6; ++k) out.xdot[kPz + k] = susp[k];
   return out;
@@ -348,7 +397,10 @@ Derivative<S> StateDerivativeFromForces(const Params<P>& p, const ModelOptions& 
 template <class S, class P>
 Derivative<S> StateDerivative(const Params<P>& p, const ModelOptions& opt, const State<S>& x, const Controls<P>& u,
                               const TerrainInputs<P>& terrain, const LearnedTerms<P>& learned) {
-  return StateDerivativeFromForces(p, opt, x, u, terrain, learned, ParametricForces(p, opt, x, u, terrain));
+  const StateTrig<S> trig = StateTrigOf(p, x);
+  const ForceModelTerms<S> terms = ParametricForceTerms(p, x, trig);
+  return StateDerivativeFromForces(p, opt, x, u, terrain, learned, ParametricForcesFromTerms(p, opt, x, u, terrain, terms),
+                                   trig);
 }
 
 /// One forward-Euler step x+ = x + dt dx/dt (the paper integrates with forward Euler).
@@ -366,13 +418,13 @@ State<S> Step(const Params<P>& p, const ModelOptions& opt, const State<S>& x, co
 /// along the wheel's heading (the paper queries wheel maps at the front of the wheel; pass
 /// p.wheel_radius), through the full 6-DOF pose from the suspension states.
 template <class S, class P>
-inline std::array<Vec3<S>, kWheelCount> WheelQueryPoints(const Params<P>& p, const State<S>& x, const P& ahead) {
+inline std::array<Vec3<S>, kWheelCount> WheelQueryPoints(const Params<P>& p, const State<S>& x, const P& ahead,
+                                                         const StateTrig<S>& trig) {
   std::array<Vec3<S>, kWheelCount> out;
-  const auto [sy, cy] = math::sincos(x[kYaw]);
-  const auto [sr, cr] = math::sincos(x[kRoll]);
-  const auto [sp, cp] = math::sincos(x[kPitch]);
-  const S wheel_angle = WheelAngle(p, x[kSteer]);
-  const auto [sw, cw] = math::sincos(wheel_angle);
+  const S &sy = trig.sin_yaw, &cy = trig.cos_yaw;
+  const S &sr = trig.sin_roll, &cr = trig.cos_roll;
+  const S &sp = trig.sin_pitch, &cp = trig.cos_pitch;
+  const S &sw = trig.sin_wheel, &cw = trig.cos_wheel;
   const auto offsets = WheelOffsets(p);
   for (int w = 0; w < kWheelCount; ++w) {
     const bool front = w == kFrontLeft || w == kFrontRight;
@@ -385,6 +437,11 @@ inline std::array<Vec3<S>, kWheelCount> WheelQueryPoints(const Params<P>& p, con
     out[w] = {x[kPx] + cy * rx - sy * ry, x[kPy] + sy * rx + cy * ry, x[kPz] + rz};
   }
   return out;
+}
+
+template <class S, class P>
+std::array<Vec3<S>, kWheelCount> WheelQueryPoints(const Params<P>& p, const State<S>& x, const P& ahead) {
+  return WheelQueryPoints(p, x, ahead, StateTrigOf(p, x));
 }
 
 }  // namespace beliefdrive::vehicle
