@@ -60,6 +60,36 @@ struct BlockNets {
   vehicle::ModelOptions options;
 };
 
+/// Transposes 16 x 16 floats in registers: on return r[j] holds element j of each input row
+/// (lane l from input r[l]). 64 shuffles: 4 x 4 transposes within each 128-bit block, then a 4 x 4
+/// transpose of the blocks.
+inline void Transpose16x16(__m512 r[16]) {
+  __m512 t[16];
+  // Within each 128-bit block: 4 x 4 transposes of rows 4m..4m+3 (t[4m + j], block g = column
+  // 4 g + j of those rows).
+  for (int k = 0; k < 8; ++k) {
+    t[2 * k] = _mm512_unpacklo_ps(r[2 * k], r[2 * k + 1]);
+    t[2 * k + 1] = _mm512_unpackhi_ps(r[2 * k], r[2 * k + 1]);
+  }
+  for (int m = 0; m < 4; ++m) {
+    const __m512d a = _mm512_castps_pd(t[4 * m]), b = _mm512_castps_pd(t[4 * m + 1]);
+    const __m512d c = _mm512_castps_pd(t[4 * m + 2]), d = _mm512_castps_pd(t[4 * m + 3]);
+    t[4 * m] = _mm512_castpd_ps(_mm512_unpacklo_pd(a, c));
+    t[4 * m + 1] = _mm512_castpd_ps(_mm512_unpackhi_pd(a, c));
+    t[4 * m + 2] = _mm512_castpd_ps(_mm512_unpacklo_pd(b, d));
+    t[4 * m + 3] = _mm512_castpd_ps(_mm512_unpackhi_pd(b, d));
+  }
+  // Then a 4 x 4 transpose of the 128-bit blocks of t[j], t[4 + j], t[8 + j], t[12 + j].
+  for (int j = 0; j < 4; ++j) {
+    const __m512 e0 = _mm512_shuffle_f32x4(t[j], t[4 + j], 0x44), e1 = _mm512_shuffle_f32x4(t[j], t[4 + j], 0xEE);
+    const __m512 e2 = _mm512_shuffle_f32x4(t[8 + j], t[12 + j], 0x44), e3 = _mm512_shuffle_f32x4(t[8 + j], t[12 + j], 0xEE);
+    r[j] = _mm512_shuffle_f32x4(e0, e2, 0x88);
+    r[4 + j] = _mm512_shuffle_f32x4(e0, e2, 0xDD);
+    r[8 + j] = _mm512_shuffle_f32x4(e1, e3, 0x88);
+    r[12 + j] = _mm512_shuffle_f32x4(e1, e3, 0xDD);
+  }
+}
+
 /// The four corners' records of 16 bilinear stencils, one per lane, as 16 registers of lanes:
 /// out[4 k + c] is component c (z, nx, ny, nz) of corner k (00, 10, 01, 11). `index` holds the
 /// float offsets of corner 00 (multiples of 4); corner 10 is the next cell (size_x >= 2), so each
@@ -70,33 +100,10 @@ template <class I>
 inline void LoadStencils16(const float* cells, const I& index, int32_t dj, __m512 out[16]) {
   alignas(64) int32_t idx[16];
   index.store_aligned(idx);
-  __m512 r[16], t[16];
   for (int l = 0; l < 16; ++l)
-    r[l] = _mm512_insertf32x8(_mm512_castps256_ps512(_mm256_loadu_ps(cells + idx[l])),
-                              _mm256_loadu_ps(cells + idx[l] + dj), 1);
-  // Within each 128-bit block: 4 x 4 transposes of rows 4m..4m+3 (t[4m + j], block g = column
-  // 4 g + j of those rows).
-  for (int k = 0; k < 8; ++k) {
-    t[2 * k] = _mm512_unpacklo_ps(r[2 * k], r[2 * k + 1]);
-    t[2 * k + 1] = _mm512_unpackhi_ps(r[2 * k], r[2 * k + 1]);
-  }
-  for (int m = 0; m < 4; ++m) {
-    const __m512d a = _mm512_castps_pd(t[4 * m]), b = _mm512_castps_pd(t[4 * m + 1]);
-    const __m512d c = _mm512_castps_pd(t[4 * m + 2]), d = _mm512_castps_pd(t[4 * m + 3]);
-    r[4 * m] = _mm512_castpd_ps(_mm512_unpacklo_pd(a, c));
-    r[4 * m + 1] = _mm512_castpd_ps(_mm512_unpackhi_pd(a, c));
-    r[4 * m + 2] = _mm512_castpd_ps(_mm512_unpacklo_pd(b, d));
-    r[4 * m + 3] = _mm512_castpd_ps(_mm512_unpackhi_pd(b, d));
-  }
-  // Then a 4 x 4 transpose of the 128-bit blocks of r[j], r[4 + j], r[8 + j], r[12 + j].
-  for (int j = 0; j < 4; ++j) {
-    const __m512 e0 = _mm512_shuffle_f32x4(r[j], r[4 + j], 0x44), e1 = _mm512_shuffle_f32x4(r[j], r[4 + j], 0xEE);
-    const __m512 e2 = _mm512_shuffle_f32x4(r[8 + j], r[12 + j], 0x44), e3 = _mm512_shuffle_f32x4(r[8 + j], r[12 + j], 0xEE);
-    out[j] = _mm512_shuffle_f32x4(e0, e2, 0x88);
-    out[4 + j] = _mm512_shuffle_f32x4(e0, e2, 0xDD);
-    out[8 + j] = _mm512_shuffle_f32x4(e1, e3, 0x88);
-    out[12 + j] = _mm512_shuffle_f32x4(e1, e3, 0xDD);
-  }
+    out[l] = _mm512_insertf32x8(_mm512_castps256_ps512(_mm256_loadu_ps(cells + idx[l])),
+                                _mm256_loadu_ps(cells + idx[l] + dj), 1);
+  Transpose16x16(out);
 }
 
 /// Terrain under the four wheels for one register of samples: per-wheel elevation and normals
@@ -231,9 +238,20 @@ struct ArchKernel {
       // [H][3] row read front to back; padding lanes repeat the last sample.
       const auto transpose_in = [&](std::span<const S> from, T* to) {
         S* lanes = reinterpret_cast<S*>(to);
+        const auto row = [&](int l) { return from.data() + static_cast<std::size_t>(n0 + std::min(l, valid - 1)) * H * 3; };
+        int j0 = 0;
+        if constexpr (std::is_same_v<T, xsimd::batch<float, xsimd::avx512f>>) {
+          // 16 x 16 tiles in registers (~4x fewer instructions than the lane-by-lane copy).
+          for (; j0 + 16 <= 3 * H; j0 += 16) {
+            __m512 r[16];
+            for (int l = 0; l < 16; ++l) r[l] = _mm512_loadu_ps(row(l) + j0);
+            Transpose16x16(r);
+            for (int j = 0; j < 16; ++j) _mm512_store_ps(lanes + static_cast<std::size_t>(j0 + j) * W, r[j]);
+          }
+        }
         for (int l = 0; l < W; ++l) {
-          const S* src = from.data() + static_cast<std::size_t>(n0 + std::min(l, valid - 1)) * H * 3;
-          for (int j = 0; j < 3 * H; ++j) lanes[static_cast<std::size_t>(j) * W + l] = src[j];
+          const S* src = row(l);
+          for (int j = j0; j < 3 * H; ++j) lanes[static_cast<std::size_t>(j) * W + l] = src[j];
         }
       };
       transpose_in(req.controls, ctl);
