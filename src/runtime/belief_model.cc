@@ -176,13 +176,14 @@ Mlp<double> ReadMlpD(ArrayReader& r, const std::string& prefix, int in, int out)
     const std::string w = fmt::format("{}.l{}.weight", prefix, i);
     const NamedArray* a = r.Find(w);
     if (a == nullptr) break;
-    if (a->shape.size() != 2 || a->shape[1] != prev)
-      throw io::InputError(r.source(), "arrays." + w, fmt::format("expected a [*, {}] matrix", prev));
+    if (a->shape.size() != 2 || a->shape[1] != prev || a->shape[0] < 1)
+      throw io::InputError(r.source(), "arrays." + w, fmt::format("expected a [*, {}] matrix with at least one row", prev));
     DenseLayer<double> l;
     l.in = prev;
     l.out = static_cast<int>(a->shape[0]);
     l.weight = r.Get(w, {l.out, l.in}).values;
     l.bias = r.Get(fmt::format("{}.l{}.bias", prefix, i), {l.out}).values;
+    l.Pack();
     prev = l.out;
     m.layers.push_back(std::move(l));
   }
@@ -209,6 +210,7 @@ LstmCell<double> ReadLstmD(ArrayReader& r, const std::string& prefix, const std:
     g.weight.insert(g.weight.end(), wh.begin() + row * hidden, wh.begin() + (row + 1) * hidden);
     g.bias.push_back(bi[row] + bh[row]);
   }
+  g.Pack();
   return c;
 }
 
@@ -229,7 +231,10 @@ StepNet<double> ReadStepNet(ArrayReader& r, const std::string& prefix, NetKind k
 template <class S>
 Mlp<S> CastMlp(const Mlp<double>& m) {
   Mlp<S> o;
-  for (const auto& l : m.layers) o.layers.push_back({l.in, l.out, Cast<S>(l.weight), Cast<S>(l.bias)});
+  for (const auto& l : m.layers) {
+    o.layers.push_back({l.in, l.out, Cast<S>(l.weight), Cast<S>(l.bias), {}});
+    o.layers.back().Pack();
+  }
   return o;
 }
 
@@ -240,7 +245,8 @@ StepNet<S> CastStepNet(const StepNet<double>& n) {
   o.recurrent = n.recurrent;
   o.cell.in = n.cell.in;
   o.cell.hidden = n.cell.hidden;
-  o.cell.gates = {n.cell.gates.in, n.cell.gates.out, Cast<S>(n.cell.gates.weight), Cast<S>(n.cell.gates.bias)};
+  o.cell.gates = {n.cell.gates.in, n.cell.gates.out, Cast<S>(n.cell.gates.weight), Cast<S>(n.cell.gates.bias), {}};
+  o.cell.gates.Pack();
   if (n.present) o.head = CastMlp<S>(n.head);
   return o;
 }

@@ -40,6 +40,7 @@ DenseLayer<float> RandomLayer(int in, int out, math::Rng& rng) {
   l.out = out;
   for (int k = 0; k < in * out; ++k) l.weight.push_back(d(rng));
   for (int k = 0; k < out; ++k) l.bias.push_back(d(rng));
+  l.Pack();
   return l;
 }
 

@@ -73,11 +73,30 @@ inline xsimd::batch<S, A> Sigmoid(const xsimd::batch<S, A>& x) {
   }
 }
 
+/// Outputs per block of DenseLayer::packed.
+inline constexpr int kDenseBlock = 16;
+
 template <class S>
 struct DenseLayer {
   int in = 0, out = 0;
-  std::vector<S> weight;  ///< [out][in] row-major
+  std::vector<S> weight;  ///< [out][in] row-major (the model file's layout)
   std::vector<S> bias;    ///< [out]
+  /// `weight` regrouped for DenseForward (set by Pack): blocks of kDenseBlock outputs, the last one
+  /// narrower (width = min(16, out - o0)), each [in][width], so that a chunk of outputs reads its
+  /// weights for one input at one address (one pointer for all its accumulators: with one row
+  /// pointer per output, 16 outputs ran out of registers).
+  std::vector<S> packed;
+
+  /// Fills `packed` from `weight`. Every layer DenseForward evaluates must have been packed.
+  void Pack() {
+    packed.resize(weight.size());
+    std::size_t n = 0;
+    for (int o0 = 0; o0 < out; o0 += kDenseBlock) {
+      const int width = std::min(kDenseBlock, out - o0);
+      for (int i = 0; i < in; ++i)
+        for (int k = 0; k < width; ++k) packed[n++] = weight[static_cast<std::size_t>(o0 + k) * in + i];
+    }
+  }
 };
 
 template <class S>
@@ -122,31 +141,50 @@ struct InitNet {
 // ---- evaluation ------------------------------------------------------------------------------
 
 /// K outputs of a dense layer from K independent accumulators (K is a compile-time constant, so
-/// they stay in registers and the FMA latency is hidden), each input loaded once per K FMAs. The
-/// activation is a template argument: with a run-time flag GCC kept the accumulators in a stack
-/// array around the loop (24 extra loads and stores per call).
+/// they stay in registers and the FMA latency is hidden), each input loaded once per K FMAs. `w`
+/// points at the chunk's first output in a block of DenseLayer::packed: input i's K weights are at
+/// w + i * stride. The first input is peeled (in >= 1): with a zero-trip path GCC kept the
+/// accumulators in a stack array around the loop; so it did with a run-time activation flag,
+/// hence the template argument.
 template <int K, bool kTanh, class T, class S>
-inline void DenseChunk(const S* w, int in, const S* bias, const T* x, T* out) {
+inline void DenseChunk(const S* w, int stride, int in, const S* bias, const T* x, T* out) {
   T acc[K];
-  for (int k = 0; k < K; ++k) acc[k] = T(bias[k]);
-  for (int i = 0; i < in; ++i) {
+  const T x0 = x[0];
+  for (int k = 0; k < K; ++k) acc[k] = MulAdd(T(w[k]), x0, T(bias[k]));
+  for (int i = 1; i < in; ++i) {
+    w += stride;
     const T xi = x[i];
-    for (int k = 0; k < K; ++k) acc[k] = MulAdd(T(w[k * in + i]), xi, acc[k]);
+    for (int k = 0; k < K; ++k) acc[k] = MulAdd(T(w[k]), xi, acc[k]);
   }
   for (int k = 0; k < K; ++k) out[k] = kTanh ? Tanh(acc[k]) : acc[k];
 }
 
+/// Whether T has 32 vector registers (AVX-512), enough for 16 accumulators and the activation's
+/// temporaries; with 16 (AVX2, SSE2) chunks stay at 8 outputs.
+template <class T>
+inline constexpr bool kWideRegisterFile = false;
+template <class S, class A>
+inline constexpr bool kWideRegisterFile<xsimd::batch<S, A>> = std::is_base_of_v<xsimd::avx512f, A>;
+
 /// DenseForward with the activation chosen at compile time.
 template <bool kTanh, class T, class S>
 void DenseForwardAs(const DenseLayer<S>& l, const T* in, T* out) {
-  int o = 0;
-  const auto row = [&](int r) { return l.weight.data() + static_cast<std::ptrdiff_t>(r) * l.in; };
-  for (; o + 8 <= l.out; o += 8) DenseChunk<8, kTanh>(row(o), l.in, l.bias.data() + o, in, out + o);
-  for (; o + 4 <= l.out; o += 4) DenseChunk<4, kTanh>(row(o), l.in, l.bias.data() + o, in, out + o);
-  for (; o < l.out; ++o) DenseChunk<1, kTanh>(row(o), l.in, l.bias.data() + o, in, out + o);
+  for (int o0 = 0; o0 < l.out; o0 += kDenseBlock) {
+    const int width = std::min(kDenseBlock, l.out - o0);
+    const S* block = l.packed.data() + static_cast<std::ptrdiff_t>(o0) * l.in;  // earlier blocks: 16 wide
+    const S* bias = l.bias.data() + o0;
+    T* y = out + o0;
+    int k = 0;
+    if constexpr (kWideRegisterFile<T>)
+      for (; k + 16 <= width; k += 16) DenseChunk<16, kTanh>(block + k, width, l.in, bias + k, in, y + k);
+    for (; k + 8 <= width; k += 8) DenseChunk<8, kTanh>(block + k, width, l.in, bias + k, in, y + k);
+    for (; k + 4 <= width; k += 4) DenseChunk<4, kTanh>(block + k, width, l.in, bias + k, in, y + k);
+    for (; k < width; ++k) DenseChunk<1, kTanh>(block + k, width, l.in, bias + k, in, y + k);
+  }
 }
 
-/// out[o] = act(W x + b)[o], in chunks of 8, 4 and 1 outputs. `in` and `out` must not overlap.
+/// out[o] = act(W x + b)[o], in chunks of 16 (AVX-512), 8, 4 and 1 outputs. `in` and `out` must not
+/// overlap; `l` must be packed and have at least one input.
 template <class T, class S>
 void DenseForward(const DenseLayer<S>& l, const T* in, T* out, bool apply_tanh) {
   if (apply_tanh) DenseForwardAs<true>(l, in, out);
