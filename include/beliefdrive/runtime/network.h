@@ -143,19 +143,23 @@ struct InitNet {
 /// K outputs of a dense layer from K independent accumulators (K is a compile-time constant, so
 /// they stay in registers and the FMA latency is hidden), each input loaded once per K FMAs. `w`
 /// points at the chunk's first output in a block of DenseLayer::packed: input i's K weights are at
-/// w + i * stride. The first input is peeled (in >= 1): with a zero-trip path GCC kept the
-/// accumulators in a stack array around the loop; so it did with a run-time activation flag,
-/// hence the template argument.
+/// w + i * stride. The loop is a do-while (in >= 1): with a path that skips it (a for loop, even
+/// with the first input peeled) GCC kept the accumulators in a stack array, stored before the loop
+/// and stored and reloaded after it; so it did with a run-time activation flag, hence the template
+/// argument.
 template <int K, bool kTanh, class T, class S>
 inline void DenseChunk(const S* w, int stride, int in, const S* bias, const T* x, T* out) {
   T acc[K];
-  const T x0 = x[0];
-  for (int k = 0; k < K; ++k) acc[k] = MulAdd(T(w[k]), x0, T(bias[k]));
-  for (int i = 1; i < in; ++i) {
-    w += stride;
+  for (int k = 0; k < K; ++k) acc[k] = T(bias[k]);
+  int i = 0;
+  do {
     const T xi = x[i];
     for (int k = 0; k < K; ++k) acc[k] = MulAdd(T(w[k]), xi, acc[k]);
-  }
+    w += stride;
+  } while (++i < in);
+  // Unrolled, so that the activation reads the accumulators from their registers (GCC otherwise
+  // loops over a stack copy of them).
+#pragma GCC unroll 16
   for (int k = 0; k < K; ++k) out[k] = kTanh ? Tanh(acc[k]) : acc[k];
 }
 
