@@ -661,6 +661,25 @@ TEST(Load, AMissingOrMisshapenArrayIsNamed) {
   } catch (const io::InputError& e) {
     EXPECT_NE(std::string(e.what()).find("mean.cell.weight_hh"), std::string::npos) << e.what();
   }
+  // A hidden layer without outputs (the next layer then has no inputs, which the dense evaluator
+  // cannot take) is refused at its first matrix.
+  learn::ModelFile empty = file;
+  for (auto& a : empty.arrays) {
+    if (a.name == "mean.head.l0.weight" || a.name == "mean.head.l1.weight") {
+      a.shape[a.name == "mean.head.l0.weight" ? 0 : 1] = 0;
+      a.values.clear();
+    }
+    if (a.name == "mean.head.l0.bias") {
+      a.shape = {0};
+      a.values.clear();
+    }
+  }
+  try {
+    BeliefModel::FromFile(empty, "m.bdm");
+    FAIL();
+  } catch (const io::InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("mean.head.l0.weight"), std::string::npos) << e.what();
+  }
 }
 
 TEST(Rollout, BadSizesAndNonFiniteStatesAreRejected) {
