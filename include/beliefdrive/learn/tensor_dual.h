@@ -168,12 +168,13 @@ inline TensorBeliefJacobians ComputeBeliefJacobiansStacked(const vehicle::Params
   xd[kVx] = TensorDual::Seed(x[kVx], 1, n);
   for (int m = 0; m < M; ++m)
     if (pi[m].kind == PiVariable::Kind::kState) xd[pi[m].index] = TensorDual::Seed(x[pi[m].index], kSeeded + m, n);
-  Forces<TensorDual> f = ParametricForces(p, opt, xd, u, terrain);
+  const StateTrig<TensorDual> trig = StateTrigOf(p, xd);  // once, for f^ and the body transform
+  Forces<TensorDual> f = ParametricForcesFromTerms(p, opt, xd, u, terrain, ParametricForceTerms(p, xd, trig));
   for (int k = 0; k < kForceSize; ++k) f[k] = f[k] + learned.force[k];
   for (int m = 0; m < M; ++m)
     if (pi[m].kind == PiVariable::Kind::kForce)
       f[pi[m].index] = f[pi[m].index] + TensorDual::Seed(torch::zeros_like(x[0]).detach(), kSeeded + m, n);
-  const std::array<TensorDual, 6> body = BodyTransform(p, xd, f, terrain, opt.dt);
+  const std::array<TensorDual, 6> body = BodyTransform(p, xd, f, terrain, opt.dt, trig);
   // The four rows' derivatives as one [4, n, ...] tensor: A = I + dt d/dx~, G = dt d/dpi, each
   // split into entries that torch_math::Stack turns back into the tensor without a re-stack.
   std::vector<torch::Tensor> rows;

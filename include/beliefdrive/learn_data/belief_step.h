@@ -272,12 +272,13 @@ void DualBeliefJacobians(const StepSpec& spec, const vehicle::Params<T>& p, cons
   xd[kVx] = D::Seed(x[kVx], 1);
   for (int m = 0; m < spec.pi_count; ++m)
     if (spec.pi[m].kind == PiVariable::Kind::kState) xd[spec.pi[m].index] = D::Seed(x[spec.pi[m].index], kSeeded + m);
-  Forces<D> f = ParametricForces(p, spec.options, xd, u, terrain);
+  const StateTrig<D> trig = StateTrigOf(p, xd);  // once, for f^ and the body transform
+  Forces<D> f = ParametricForcesFromTerms(p, spec.options, xd, u, terrain, ParametricForceTerms(p, xd, trig));
   for (int k = 0; k < kForceSize; ++k) f[k] = f[k] + D(learned.force[k]);
   for (int m = 0; m < spec.pi_count; ++m)
     if (spec.pi[m].kind == PiVariable::Kind::kForce)
       f[spec.pi[m].index] = f[spec.pi[m].index] + D::Seed(math::constant(x[0], 0.0), kSeeded + m);
-  const std::array<D, 6> body = BodyTransform(p, xd, f, terrain, spec.dt);
+  const std::array<D, 6> body = BodyTransform(p, xd, f, terrain, spec.dt, trig);
   const T dt = math::constant(x[0], spec.dt);
   const T zero = math::constant(x[0], 0.0);
   const T one = math::constant(x[0], 1.0);

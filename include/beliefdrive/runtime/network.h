@@ -15,6 +15,7 @@
 #pragma once
 
 #include <algorithm>
+#include <cassert>
 #include <string>
 #include <type_traits>
 #include <vector>
@@ -173,6 +174,7 @@ inline constexpr bool kWideRegisterFile<xsimd::batch<S, A>> = std::is_base_of_v<
 /// DenseForward with the activation chosen at compile time.
 template <bool kTanh, class T, class S>
 void DenseForwardAs(const DenseLayer<S>& l, const T* in, T* out) {
+  assert(l.packed.size() == l.weight.size() && l.in >= 1);  // Pack() called; the chunks' do-while
   for (int o0 = 0; o0 < l.out; o0 += kDenseBlock) {
     const int width = std::min(kDenseBlock, l.out - o0);
     const S* block = l.packed.data() + static_cast<std::ptrdiff_t>(o0) * l.in;  // earlier blocks: 16 wide

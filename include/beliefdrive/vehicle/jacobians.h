@@ -61,11 +61,12 @@ BeliefJacobians<P, M> ComputeBeliefJacobians(const Params<P>& p, const ModelOpti
   for (int m = 0; m < M; ++m)
     if (pi[m].kind == PiVariable::Kind::kState) xd[pi[m].index] = D::Seed(x[pi[m].index], kBeliefSize + m);
 
-  Forces<D> f = ParametricForces(p, opt, xd, u, terrain);
+  const StateTrig<D> trig = StateTrigOf(p, xd);  // once, for f^ and the body transform
+  Forces<D> f = ParametricForcesFromTerms(p, opt, xd, u, terrain, ParametricForceTerms(p, xd, trig));
   for (int k = 0; k < kForceSize; ++k) f[k] = f[k] + learned.force[k];
   for (int m = 0; m < M; ++m)
     if (pi[m].kind == PiVariable::Kind::kForce) f[pi[m].index] = f[pi[m].index] + D::Seed(math::constant(x[0], 0.0), kBeliefSize + m);
-  const std::array<D, 6> body = BodyTransform(p, xd, f, terrain, opt.dt);
+  const std::array<D, 6> body = BodyTransform(p, xd, f, terrain, opt.dt, trig);
 
   BeliefJacobians<P, M> J;
   const P dt = math::constant(x[0], opt.dt);
@@ -123,7 +124,7 @@ BeliefRatePartials<S> ComputeBeliefRatePartials(const Params<S>& p, const ModelO
   const S& vy = x[kVy];
   const S& w = x[kYawRate];
   const S zero = math::constant(vx, 0.0), one = math::constant(vx, 1.0);
-  const S& wheel_angle = terms.wheel_angle;
+  const S& wheel_angle = terms.trig.wheel_angle;
   const S dwa = one / p.steer_can_per_rad;  // d(wheel angle)/d(delta)
   const S &s = terms.trig.sin_wheel, &c = terms.trig.cos_wheel;
   const S &sy = terms.trig.sin_yaw, &cy = terms.trig.cos_yaw;

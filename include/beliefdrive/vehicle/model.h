@@ -86,7 +86,8 @@ struct StateTrig {
   S sin_yaw, cos_yaw;
   S sin_roll, cos_roll;
   S sin_pitch, cos_pitch;
-  S sin_wheel, cos_wheel;  ///< of the wheel angle delta~ = delta / c_delta
+  S wheel_angle;           ///< delta~ = delta / c_delta [rad]
+  S sin_wheel, cos_wheel;  ///< of wheel_angle
 };
 
 /// The trigonometry of x.
@@ -96,7 +97,8 @@ inline StateTrig<S> StateTrigOf(const Params<P>& p, const State<S>& x) {
   std::tie(t.sin_yaw, t.cos_yaw) = math::sincos(x[kYaw]);
   std::tie(t.sin_roll, t.cos_roll) = math::sincos(x[kRoll]);
   std::tie(t.sin_pitch, t.cos_pitch) = math::sincos(x[kPitch]);
-  std::tie(t.sin_wheel, t.cos_wheel) = math::sincos(WheelAngle(p, x[kSteer]));
+  t.wheel_angle = WheelAngle(p, x[kSteer]);
+  std::tie(t.sin_wheel, t.cos_wheel) = math::sincos(t.wheel_angle);
   return t;
 }
 
@@ -163,14 +165,13 @@ S BrakeForce(const Params<P>& p, const ModelOptions& opt, const S& brake, const 
 /// of them once (evaluated twice, they cost the rollout ~3 %: docs/performance.md, "2026-12-24 (3)").
 template <class S>
 struct ForceModelTerms {
-  S wheel_angle;                ///< delta~ [rad]
   S rolling_sign;               ///< tanh(v_x / v_scale): the rolling resistance's smooth Coulomb sign
   S slip_speed;                 ///< max(v_x, v_min) [m/s], what the slip ratios divide by
   S slip_ratio_front;           ///< (v_y + yaw_rate c_F) / slip_speed
   std::array<S, 2> saturation;  ///< tanh(c_B alpha) of the slip angles alpha_F, alpha_R
   std::array<S, 2> sin_tire;    ///< sin(c_C tanh(c_B alpha)), front and rear
   S cos_tire_front;             ///< cos(c_C tanh(c_B alpha_F))
-  StateTrig<S> trig;            ///< of x, as given to ParametricForceTerms
+  StateTrig<S> trig;            ///< of x (with the wheel angle delta~), as given to ParametricForceTerms
 };
 
 /// The terms at x. Slip angles (DESIGN.md 4): alpha_F with the front lever arm c_F and the steering
@@ -182,11 +183,10 @@ template <class S, class P>
 inline ForceModelTerms<S> ParametricForceTerms(const Params<P>& p, const State<S>& x, const StateTrig<S>& trig) {
   ForceModelTerms<S> t;
   t.trig = trig;
-  t.wheel_angle = WheelAngle(p, x[kSteer]);
   t.rolling_sign = math::tanh(x[kVx] / p.rolling_speed_scale);
   t.slip_speed = math::max(x[kVx], math::constant(x[kVx], 0.0) + p.slip_min_speed);
   t.slip_ratio_front = (x[kVy] + x[kYawRate] * p.slip_arm_front) / t.slip_speed;
-  const std::array<S, 2> slip = {math::atan(t.slip_ratio_front) - t.wheel_angle,
+  const std::array<S, 2> slip = {math::atan(t.slip_ratio_front) - trig.wheel_angle,
                                  math::atan((x[kVy] - x[kYawRate] * p.slip_arm_rear) / t.slip_speed)};
   for (int a = 0; a < 2; ++a) t.saturation[a] = math::tanh(slip[a] * p.tire_b);
   const auto [sf, cf] = math::sincos(t.saturation[0] * p.tire_c);
@@ -214,7 +214,7 @@ inline Forces<S> ParametricForcesFromTerms(const Params<P>& p, const ModelOption
             (t.rolling_sign * p.rolling_coulomb + x[kVx] * p.rolling_viscous)) * eta_z;
   f[kFyFront] = t.sin_tire[0] * (p.tire_d * eta_z);
   f[kFyRear] = t.sin_tire[1] * (p.tire_d * eta_z);
-  f[kFr] = (x[kVx] / p.wheel_base) * t.wheel_angle * p.yaw_gain - x[kYawRate] * p.yaw_damping;
+  f[kFr] = (x[kVx] / p.wheel_base) * t.trig.wheel_angle * p.yaw_gain - x[kYawRate] * p.yaw_damping;
   return f;
 }
 
