@@ -377,6 +377,12 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
   for (auto& row : G) std::fill_n(row.begin(), spec.pi_count, zero);  // the columns Q reads
 
   if (spec.vehicle()) {
+    // The force model's transcendental terms once: for F' (the networks' inputs) and for A and G.
+    // Before the delay networks, which do not depend on them: the terms are long dependency
+    // chains (atan, tanh, sin/cos), the networks throughput-bound multiply-adds that fill the
+    // pipes while the chains complete.
+    const ForceModelTerms<T> terms = ParametricForceTerms(p, xt, trig);
+    const Forces<T> fp = ParametricForcesFromTerms(p, spec.options, xt, u, terrain, terms);
     LearnedTerms<T> learned = LearnedTerms<T>::Zero(like);
     switch (spec.engine) {
       case EngineDelay::kParametric: break;
@@ -384,9 +390,6 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
       case EngineDelay::kLearned: learned.rpm_rate = EngineRate(p, xt, u, nets.Engine(EngineNetInputs(xt, u))); break;
     }
     if (spec.steer == SteerDelay::kLearned) learned.steer_accel = SteerAccel(p, xt, nets.Steer(SteerNetInputs(xt, u)));
-    // The force model's transcendental terms once: for F' (the networks' inputs) and for A and G.
-    const ForceModelTerms<T> terms = ParametricForceTerms(p, xt, trig);
-    const Forces<T> fp = ParametricForcesFromTerms(p, spec.options, xt, u, terrain, terms);
     if (spec.prior_inputs) AppendForceFeatures(fp, &features);
     if (spec.has_mean_net) {
       nets.Mean(features, mean_raw.data());
