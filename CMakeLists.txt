@@ -37,7 +37,20 @@ find_package(TBB REQUIRED)
 find_package(kissfft CONFIG REQUIRED COMPONENTS SHARED float)
 if(BELIEFDRIVE_WITH_TORCH)
   find_package(Torch REQUIRED)
+  # tcmalloc (gperftools' minimal build, BSD-3-Clause) as the allocator of the executables that run
+  # LibTorch: LibTorch allocates every operator's outputs, and tcmalloc's per-thread caches serve
+  # those small allocations faster than glibc's malloc (training +14-16 %, docs/performance.md,
+  # "tcmalloc"). Not in the sanitizer build, whose runtime replaces malloc itself.
+  if(NOT BELIEFDRIVE_SANITIZE)
+    find_library(BELIEFDRIVE_TCMALLOC NAMES tcmalloc_minimal libtcmalloc_minimal.so.4)
+  endif()
 endif()
+# Links the allocator above into an executable target (nothing where it is not found).
+function(beliefdrive_link_allocator target)
+  if(BELIEFDRIVE_TCMALLOC)
+    target_link_libraries(${target} PRIVATE ${BELIEFDRIVE_TCMALLOC})
+  endif()
+endfunction()
 
 if(BELIEFDRIVE_BUILD_TESTS)
   enable_testing()

@@ -17,6 +17,7 @@ if(TARGET beliefdrive_learn)
   # beliefdrive_learn's precompiled torch/torch.h (saves ~20 s of compile); GCC uses it only with the
   # same macro definitions.
   target_precompile_headers(train_bench REUSE_FROM beliefdrive_learn)
+  beliefdrive_link_allocator(train_bench)
   target_compile_definitions(train_bench PRIVATE BELIEFDRIVE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endif()
 # Control sampling (colored noise through the FFT): sequences per second (docs/performance.md).

@@ -18,6 +18,7 @@ if(TARGET beliefdrive_learn)
   set_target_properties(beliefdrive_app_learn PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
   target_link_libraries(beliefdrive PRIVATE beliefdrive_app_learn beliefdrive_learn)
   target_compile_definitions(beliefdrive PRIVATE BELIEFDRIVE_HAVE_LEARN=1)
+  beliefdrive_link_allocator(beliefdrive)
   if(BELIEFDRIVE_BUILD_TESTS)
     add_test(NAME learn_cli_test COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/learn_cli_test.sh $<TARGET_FILE:beliefdrive>
              ${CMAKE_CURRENT_BINARY_DIR}/learn_cli_test_work ${PROJECT_SOURCE_DIR})
