@@ -23,7 +23,7 @@ endif()
 # Control sampling (colored noise through the FFT): sequences per second (docs/performance.md).
 beliefdrive_add_bench(sampling_bench SOURCES sampling_bench.cc DEPS beliefdrive_control)
 # Exact dynamic instruction counts of one function call by single-stepping (ptrace), for machines
-# whose perf has no hardware counters (docs/performance.md, "Instruction counts"); Linux x86-64.
+# whose perf has no hardware counters (docs/performance.md, "2026-12-24 (5): instruction counts"); Linux x86-64.
 if(CMAKE_SYSTEM_NAME STREQUAL "Linux" AND CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
   add_executable(icount icount.cc)
 endif()

@@ -4,7 +4,7 @@
 // `nm` of a position-independent executable), single-steps the call until it returns, and writes
 // how often each instruction address of the program executed. tools/profiling/icount_report.py
 // turns two such counts into instructions per step by function, class and source line
-// (docs/performance.md, "Instruction counts"). Linux x86-64 only.
+// (docs/performance.md, "2026-12-24 (5): instruction counts"). Linux x86-64 only.
 //
 // Usage: icount HEX_OFFSET OUT.txt PROGRAM [ARGS...]
 //   OUT.txt: "# base <load address> total <instructions> outside <count>" and then one line

@@ -42,6 +42,8 @@ namespace {
 // process (trim above 256 MiB, 64 MiB of top padding, mmap only from 32 MiB, glibc's maximum for
 // that threshold) made bline fwd + bwd ~10 % faster there (docs/performance.md). Process-wide, like
 // the BLAS setting above; the memory stays reusable by any allocation, it is only not returned.
+// glibc only: the executables that link tcmalloc (CMake beliefdrive_link_allocator) ignore it, and
+// the learn tests and other embedders on glibc keep it.
 [[maybe_unused]] const bool kMallocKeepsFreedMemory = [] {
   mallopt(M_TRIM_THRESHOLD, 256 << 20);
   mallopt(M_TOP_PAD, 64 << 20);

@@ -5,7 +5,7 @@ Runs `beliefdrive bench model` twice under bench/icount (exact counts by single-
 two horizons on one block of samples, one thread, and divides the difference by the difference
 of the horizons: what one block-step (one register of samples through one step) executes, without
 the per-call setup. Then groups the executed instructions with nm, objdump and (for a binary built
-with -g) addr2line. docs/performance.md, "Instruction counts".
+with -g) addr2line. docs/performance.md, "2026-12-24 (5): instruction counts".
 
   /usr/bin/python3 tools/profiling/icount_report.py --binary build/release/apps/beliefdrive/beliefdrive \
       [--model models/bline.bdm] [--isa avx512] [--lines 2]
