@@ -43,6 +43,7 @@
 #include <benchmark/benchmark.h>
 #include <torch/torch.h>
 
+#include "beliefdrive/io/process.h"
 #include "beliefdrive/learn/hybrid_model.h"
 #include "beliefdrive/learn/trainer.h"
 #include "beliefdrive/vehicle/params.h"
@@ -174,6 +175,7 @@ void RunTrain(benchmark::State& state, bool versus_current) {
 
 void Register() {
   benchmark::AddCustomContext("torch_version", TORCH_VERSION);
+  benchmark::AddCustomContext("allocator", std::string(beliefdrive::io::MallocName()));
   benchmark::AddCustomContext("hardware_threads", std::to_string(std::thread::hardware_concurrency()));
   const char* omp = std::getenv("OMP_NUM_THREADS");
   benchmark::AddCustomContext("OMP_NUM_THREADS", omp != nullptr ? omp : "(unset)");

@@ -8,6 +8,7 @@
 #include <fmt/format.h>
 
 #include "beliefdrive/control/benchmark.h"
+#include "beliefdrive/io/process.h"
 #include "beliefdrive/runtime/benchmark.h"
 #include "commands.h"
 #ifdef BELIEFDRIVE_HAVE_LEARN
@@ -65,12 +66,14 @@ void RunBenchModel(BenchModelOptions& o) {
                             "\"flops_per_sample_step\": {}, \"transcendentals_per_sample_step\": {}, "
                             "\"network_flop_share\": {:.4f}, \"jacobian_flop_share\": {:.4f}, "
                             "\"terrain_time_share\": {:.4f}, \"gflops\": {:.6g}, \"peak_gflops\": {:.6g}, "
-                            "\"peak_fraction\": {:.6g}, \"libtorch_sample_steps_per_s\": {}, \"libtorch_ratio\": {}}}",
+                            "\"peak_fraction\": {:.6g}, \"libtorch_sample_steps_per_s\": {}, \"libtorch_ratio\": {}, "
+                            "\"allocator\": \"{}\"}}",
                             o.model, r.samples, r.horizon, r.threads, r.isa, r.seed, o.bench.closed_loop, o.bench.terrain,
                             r.sample_steps_per_s, r.ms_per_rollout, r.ms_per_rollout_flat, r.flops.arithmetic,
                             r.flops.transcendentals, net_share, jac_share, terrain_share, r.gflops, r.peak_gflops,
                             peak_fraction, torch_rate > 0 ? fmt::format("{:.6g}", torch_rate) : "null",
-                            torch_rate > 0 ? fmt::format("{:.4g}", r.sample_steps_per_s / torch_rate) : "null")
+                            torch_rate > 0 ? fmt::format("{:.4g}", r.sample_steps_per_s / torch_rate) : "null",
+                            io::MallocName())
                     .c_str());
     return;
   }
@@ -86,8 +89,8 @@ void RunBenchModel(BenchModelOptions& o) {
   std::printf("  %.1f GFLOP/s counted, FMA peak %.1f GFLOP/s (same ISA, threads, run): %.1f%% of peak\n", r.gflops,
               r.peak_gflops, 100.0 * peak_fraction);
   if (torch_rate > 0)
-    std::printf("  LibTorch batched tensor ops, same rollout: %.3f M sample-steps/s; runtime / LibTorch = %.1fx\n",
-                torch_rate * 1e-6, r.sample_steps_per_s / torch_rate);
+    std::printf("  LibTorch batched tensor ops, same rollout (malloc: %s): %.3f M sample-steps/s; runtime / LibTorch = %.1fx\n",
+                std::string(io::MallocName()).c_str(), torch_rate * 1e-6, r.sample_steps_per_s / torch_rate);
 }
 
 struct BenchControlOptions {

@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # End-to-end checks of `beliefdrive bench model`: the JSON contract on a small run, and truncated,
 # corrupt or missing model files rejected with a non-zero exit naming the file.
-# Usage: runtime_cli_test.sh BELIEFDRIVE_BINARY WORK_DIR SOURCE_DIR
+# Usage: runtime_cli_test.sh BELIEFDRIVE_BINARY WORK_DIR SOURCE_DIR EXPECTED_ALLOCATOR
+# (EXPECTED_ALLOCATOR: "tcmalloc" where the build linked it into the CLI, else "default")
 set -euo pipefail
 BIN=$1
 WORK=$2
 SRC=$3
+ALLOCATOR=$4
 rm -rf "$WORK" && mkdir -p "$WORK" && cd "$WORK"
 PY=/usr/bin/python3
 failures=0
@@ -14,9 +16,10 @@ fail() { echo "FAIL: $*"; failures=$((failures + 1)); }
 # A small run prints one JSON object with the documented fields (LibTorch compared when built in).
 "$BIN" bench model --model "$SRC/models/bline.bdm" --samples 40 --horizon 30 --repeats 1 --json > bench.json \
   || fail "bench model --json"
-$PY - bench.json <<'PYEOF' || fail "bench model JSON fields"
+$PY - bench.json "$ALLOCATOR" <<'PYEOF' || fail "bench model JSON fields"
 import json, sys
 d = json.load(open(sys.argv[1]))
+assert d["allocator"] == sys.argv[2], (d["allocator"], sys.argv[2])
 for key in ["samples", "horizon", "sample_steps_per_s", "ms_per_rollout", "isa", "libtorch_sample_steps_per_s",
             "flops_per_sample_step", "peak_gflops", "seed"]:
     assert key in d, key

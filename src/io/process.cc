@@ -1,0 +1,12 @@
+#include "beliefdrive/io/process.h"
+
+#include <dlfcn.h>
+
+namespace beliefdrive::io {
+
+std::string_view MallocName() {
+  // tcmalloc exports its entry points under tc_* besides the malloc it replaces.
+  return dlsym(RTLD_DEFAULT, "tc_malloc") != nullptr ? "tcmalloc" : "default";
+}
+
+}  // namespace beliefdrive::io
