@@ -45,10 +45,13 @@ if(BELIEFDRIVE_WITH_TORCH)
     find_library(BELIEFDRIVE_TCMALLOC NAMES tcmalloc_minimal libtcmalloc_minimal.so.4)
   endif()
 endif()
-# Links the allocator above into an executable target (nothing where it is not found).
+# Links the allocator above into an executable target (nothing where it is not found) and records
+# which in the target's BELIEFDRIVE_ALLOCATOR property (what io::MallocName then reports), so that
+# tests read it instead of repeating this condition.
 function(beliefdrive_link_allocator target)
   if(BELIEFDRIVE_TCMALLOC)
     target_link_libraries(${target} PRIVATE ${BELIEFDRIVE_TCMALLOC})
+    set_property(TARGET ${target} PROPERTY BELIEFDRIVE_ALLOCATOR tcmalloc)
   endif()
 endfunction()
 

@@ -175,7 +175,7 @@ void RunTrain(benchmark::State& state, bool versus_current) {
 
 void Register() {
   benchmark::AddCustomContext("torch_version", TORCH_VERSION);
-  benchmark::AddCustomContext("allocator", std::string(beliefdrive::io::MallocName()));
+  benchmark::AddCustomContext("allocator", beliefdrive::io::MallocName());
   benchmark::AddCustomContext("hardware_threads", std::to_string(std::thread::hardware_concurrency()));
   const char* omp = std::getenv("OMP_NUM_THREADS");
   benchmark::AddCustomContext("OMP_NUM_THREADS", omp != nullptr ? omp : "(unset)");

@@ -31,14 +31,10 @@ if(BELIEFDRIVE_BUILD_TESTS)
   # End-to-end checks of the CLI contract (exit codes, files, messages).
   add_test(NAME cli_test COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/cli_test.sh $<TARGET_FILE:beliefdrive>
            ${CMAKE_CURRENT_BINARY_DIR}/cli_test_work)
-  # The allocator the CLI reports: tcmalloc where beliefdrive_link_allocator linked it.
-  if(TARGET beliefdrive_learn AND BELIEFDRIVE_TCMALLOC)
-    set(_beliefdrive_allocator tcmalloc)
-  else()
-    set(_beliefdrive_allocator default)
-  endif()
+  # The allocator the CLI must report: the one beliefdrive_link_allocator recorded, else the default.
   add_test(NAME runtime_cli_test COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/runtime_cli_test.sh $<TARGET_FILE:beliefdrive>
-           ${CMAKE_CURRENT_BINARY_DIR}/runtime_cli_test_work ${PROJECT_SOURCE_DIR} ${_beliefdrive_allocator})
+           ${CMAKE_CURRENT_BINARY_DIR}/runtime_cli_test_work ${PROJECT_SOURCE_DIR}
+           $<IF:$<BOOL:$<TARGET_PROPERTY:beliefdrive,BELIEFDRIVE_ALLOCATOR>>,$<TARGET_PROPERTY:beliefdrive,BELIEFDRIVE_ALLOCATOR>,default>)
   add_test(NAME control_cli_test COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/control_cli_test.sh $<TARGET_FILE:beliefdrive>
            ${CMAKE_CURRENT_BINARY_DIR}/control_cli_test_work ${PROJECT_SOURCE_DIR})
   add_test(NAME world_cli_test COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/world_cli_test.sh $<TARGET_FILE:beliefdrive>

@@ -90,7 +90,7 @@ void RunBenchModel(BenchModelOptions& o) {
               r.peak_gflops, 100.0 * peak_fraction);
   if (torch_rate > 0)
     std::printf("  LibTorch batched tensor ops, same rollout (malloc: %s): %.3f M sample-steps/s; runtime / LibTorch = %.1fx\n",
-                std::string(io::MallocName()).c_str(), torch_rate * 1e-6, r.sample_steps_per_s / torch_rate);
+                io::MallocName(), torch_rate * 1e-6, r.sample_steps_per_s / torch_rate);
 }
 
 struct BenchControlOptions {

@@ -4,7 +4,7 @@
 
 namespace beliefdrive::io {
 
-std::string_view MallocName() {
+const char* MallocName() {
   // tcmalloc exports its entry points under tc_* besides the malloc it replaces.
   return dlsym(RTLD_DEFAULT, "tc_malloc") != nullptr ? "tcmalloc" : "default";
 }

@@ -7,7 +7,7 @@ namespace {
 
 // The unit tests never link tcmalloc (only the executables that run LibTorch do), so the detection
 // must not report it here; runtime_cli_test checks the CLI, which does link it where it was found.
-TEST(Process, MallocNameIsTheDefaultWhereTcmallocIsNotLinked) { EXPECT_EQ(MallocName(), "default"); }
+TEST(Process, MallocNameIsTheDefaultWhereTcmallocIsNotLinked) { EXPECT_STREQ(MallocName(), "default"); }
 
 }  // namespace
 }  // namespace beliefdrive::io

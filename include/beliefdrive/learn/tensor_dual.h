@@ -169,7 +169,7 @@ inline TensorBeliefJacobians ComputeBeliefJacobiansStacked(const vehicle::Params
   for (int m = 0; m < M; ++m)
     if (pi[m].kind == PiVariable::Kind::kState) xd[pi[m].index] = TensorDual::Seed(x[pi[m].index], kSeeded + m, n);
   const StateTrig<TensorDual> trig = StateTrigOf(p, xd);  // once, for f^ and the body transform
-  Forces<TensorDual> f = ParametricForcesFromTerms(p, opt, xd, u, terrain, ParametricForceTerms(p, xd, trig));
+  Forces<TensorDual> f = ParametricForces(p, opt, xd, u, terrain, trig);
   for (int k = 0; k < kForceSize; ++k) f[k] = f[k] + learned.force[k];
   for (int m = 0; m < M; ++m)
     if (pi[m].kind == PiVariable::Kind::kForce)

@@ -273,7 +273,7 @@ void DualBeliefJacobians(const StepSpec& spec, const vehicle::Params<T>& p, cons
   for (int m = 0; m < spec.pi_count; ++m)
     if (spec.pi[m].kind == PiVariable::Kind::kState) xd[spec.pi[m].index] = D::Seed(x[spec.pi[m].index], kSeeded + m);
   const StateTrig<D> trig = StateTrigOf(p, xd);  // once, for f^ and the body transform
-  Forces<D> f = ParametricForcesFromTerms(p, spec.options, xd, u, terrain, ParametricForceTerms(p, xd, trig));
+  Forces<D> f = ParametricForces(p, spec.options, xd, u, terrain, trig);
   for (int k = 0; k < kForceSize; ++k) f[k] = f[k] + D(learned.force[k]);
   for (int m = 0; m < spec.pi_count; ++m)
     if (spec.pi[m].kind == PiVariable::Kind::kForce)

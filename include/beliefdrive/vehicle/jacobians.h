@@ -62,7 +62,7 @@ BeliefJacobians<P, M> ComputeBeliefJacobians(const Params<P>& p, const ModelOpti
     if (pi[m].kind == PiVariable::Kind::kState) xd[pi[m].index] = D::Seed(x[pi[m].index], kBeliefSize + m);
 
   const StateTrig<D> trig = StateTrigOf(p, xd);  // once, for f^ and the body transform
-  Forces<D> f = ParametricForcesFromTerms(p, opt, xd, u, terrain, ParametricForceTerms(p, xd, trig));
+  Forces<D> f = ParametricForces(p, opt, xd, u, terrain, trig);
   for (int k = 0; k < kForceSize; ++k) f[k] = f[k] + learned.force[k];
   for (int m = 0; m < M; ++m)
     if (pi[m].kind == PiVariable::Kind::kForce) f[pi[m].index] = f[pi[m].index] + D::Seed(math::constant(x[0], 0.0), kBeliefSize + m);

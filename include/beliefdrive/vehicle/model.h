@@ -218,11 +218,17 @@ inline Forces<S> ParametricForcesFromTerms(const Params<P>& p, const ModelOption
   return f;
 }
 
-/// The parametric force model f^ = [F_x, F_yf, F_yb, F_r] (eqs. x_front_force .. yaw_rate_force).
+/// The parametric force model f^ = [F_x, F_yf, F_yb, F_r] (eqs. x_front_force .. yaw_rate_force),
+/// with x's trigonometry already evaluated (`trig` is StateTrigOf(p, x)).
+template <class S, class P>
+Forces<S> ParametricForces(const Params<P>& p, const ModelOptions& opt, const State<S>& x, const Controls<P>& u,
+                           const TerrainInputs<P>& terrain, const StateTrig<S>& trig) {
+  return ParametricForcesFromTerms(p, opt, x, u, terrain, ParametricForceTerms(p, x, trig));
+}
 template <class S, class P>
 Forces<S> ParametricForces(const Params<P>& p, const ModelOptions& opt, const State<S>& x, const Controls<P>& u,
                            const TerrainInputs<P>& terrain) {
-  return ParametricForcesFromTerms(p, opt, x, u, terrain, ParametricForceTerms(p, x));
+  return ParametricForces(p, opt, x, u, terrain, StateTrigOf(p, x));
 }
 
 /// The body transform h (eq. hybrid_transform): d/dt of (p_x, p_y, yaw, v_x, v_y, yaw_rate) from
