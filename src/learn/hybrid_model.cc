@@ -5,6 +5,8 @@
 
 #include <algorithm>
 #include <chrono>
+#include <limits>
+#include <optional>
 #include <cmath>
 #include <set>
 #include <stdexcept>
@@ -15,6 +17,7 @@
 
 #include "beliefdrive/belief/process_noise.h"
 #include "beliefdrive/belief/propagate.h"
+#include "beliefdrive/learn/fused_physics.h"
 #include "beliefdrive/learn/tensor_dual.h"
 #include "beliefdrive/learn/torch_scalar.h"
 #include "beliefdrive/vehicle/jacobians.h"
@@ -356,6 +359,107 @@ struct HybridBeliefModelImpl::Nets {
 
 namespace {
 
+// ---- the step's physics as fused autograd nodes (learn/fused_physics.h) ------------------------
+
+/// The columns of a part's inputs when they can take the fused path: defined CPU tensors of float
+/// or double, each one value or `rows` values (1-D, any stride). False otherwise.
+bool FusedColumns(const std::vector<Tensor>& inputs, int64_t* rows, std::vector<fused::Column>* columns) {
+  int64_t n = 1;
+  for (const Tensor& t : inputs) {
+    if (!t.defined() || !t.device().is_cpu() || t.dim() > 1) return false;
+    if (t.scalar_type() != torch::kFloat32 && t.scalar_type() != torch::kFloat64) return false;
+    if (t.numel() == 1) continue;
+    if (n != 1 && t.numel() != n) return false;
+    n = t.numel();
+  }
+  if (n > std::numeric_limits<int>::max()) return false;
+  columns->clear();
+  for (const Tensor& t : inputs)
+    columns->push_back({t.data_ptr(), t.numel() == 1 ? 0 : t.stride(0), t.scalar_type() == torch::kFloat64});
+  *rows = n;
+  return true;
+}
+
+/// One part of one step as an autograd node: forward evaluates it (fused::Forward), backward
+/// re-evaluates it and returns the vector-Jacobian product (fused::Backward). Output: [K, rows]
+/// (fused::OutputCount rows) in `dtype`.
+struct FusedPart : torch::autograd::Function<FusedPart> {
+  template <class F>
+  static void Run(const StepSpec& spec, fused::Part part, bool jacobians, int rows, const std::vector<fused::Column>& c,
+                  Tensor* out) {
+    fused::Forward<F>(spec, part, jacobians, rows, c.data(), out->data_ptr<F>());
+  }
+
+  static torch::autograd::variable_list forward(torch::autograd::AutogradContext* ctx, torch::TensorList inputs,
+                                                int64_t spec_address, int64_t part, bool jacobians, int64_t rows,
+                                                int64_t dtype) {
+    const auto* spec = reinterpret_cast<const StepSpec*>(spec_address);
+    const std::vector<Tensor> in(inputs.begin(), inputs.end());
+    std::vector<fused::Column> columns;
+    int64_t n = 0;
+    TORCH_CHECK(FusedColumns(in, &n, &columns) && n == rows, "FusedPart: inputs changed shape");
+    const auto type = static_cast<torch::ScalarType>(dtype);
+    const auto p = static_cast<fused::Part>(part);
+    Tensor out = torch::empty({fused::OutputCount(*spec, p, jacobians), rows}, torch::TensorOptions().dtype(type));
+    if (type == torch::kFloat64) Run<double>(*spec, p, jacobians, static_cast<int>(rows), columns, &out);
+    else Run<float>(*spec, p, jacobians, static_cast<int>(rows), columns, &out);
+    ctx->save_for_backward(in);
+    // The StepSpec is the model's member (HybridBeliefModelImpl::spec_), which outlives the graph
+    // of any forward pass it evaluates.
+    ctx->saved_data["spec"] = spec_address;
+    ctx->saved_data["part"] = part;
+    ctx->saved_data["jacobians"] = jacobians;
+    ctx->saved_data["rows"] = rows;
+    ctx->saved_data["dtype"] = dtype;
+    return {out};
+  }
+
+  template <class F>
+  static std::vector<Tensor> Gradients(torch::autograd::AutogradContext* ctx, const Tensor& grad) {
+    const auto* spec = reinterpret_cast<const StepSpec*>(ctx->saved_data["spec"].toInt());
+    const auto part = static_cast<fused::Part>(ctx->saved_data["part"].toInt());
+    const bool jacobians = ctx->saved_data["jacobians"].toBool();
+    const int64_t rows = ctx->saved_data["rows"].toInt();
+    const auto type = static_cast<torch::ScalarType>(ctx->saved_data["dtype"].toInt());
+    const std::vector<Tensor> in = ctx->get_saved_variables();
+    std::vector<fused::Column> columns;
+    int64_t n = 0;
+    TORCH_CHECK(FusedColumns(in, &n, &columns) && n == rows, "FusedPart: saved inputs changed shape");
+    const Tensor g = grad.to(type).contiguous();
+    std::vector<Tensor> out(in.size());
+    std::vector<fused::GradColumn<F>> targets(in.size());
+    for (std::size_t i = 0; i < in.size(); ++i) {
+      if (!ctx->needs_input_grad(i)) continue;
+      const bool reduce = in[i].numel() == 1;
+      out[i] = reduce ? torch::empty(in[i].sizes(), torch::TensorOptions().dtype(type))
+                      : torch::empty({rows}, torch::TensorOptions().dtype(type));
+      targets[i] = {out[i].data_ptr<F>(), reduce};
+    }
+    fused::Backward<F>(*spec, part, jacobians, static_cast<int>(rows), columns.data(), g.data_ptr<F>(), targets.data());
+    for (std::size_t i = 0; i < in.size(); ++i)
+      if (out[i].defined() && out[i].scalar_type() != in[i].scalar_type()) out[i] = out[i].to(in[i].scalar_type());
+    return out;
+  }
+
+  static torch::autograd::variable_list backward(torch::autograd::AutogradContext* ctx,
+                                                 torch::autograd::variable_list grads) {
+    const auto type = static_cast<torch::ScalarType>(ctx->saved_data["dtype"].toInt());
+    std::vector<Tensor> out = type == torch::kFloat64 ? Gradients<double>(ctx, grads[0]) : Gradients<float>(ctx, grads[0]);
+    out.resize(out.size() + 5);  // spec, part, jacobians, rows, dtype: not tensors
+    return out;
+  }
+};
+
+/// A part's inputs in fused::VisitPartInputs order.
+std::vector<Tensor> PartInputs(fused::Part part, Params<Tensor> p, State<Tensor> x, Controls<Tensor> u,
+                               TerrainInputs<Tensor> terrain, vehicle::StateTrig<Tensor> trig,
+                               LearnedTerms<Tensor> learned) {
+  std::vector<Tensor> in;
+  in.reserve(128);
+  fused::VisitPartInputs(part, p, x, u, terrain, trig, learned, [&](Tensor& t) { in.push_back(t); });
+  return in;
+}
+
 /// The Nets policy of learn::BeliefStep (belief_step.h) for the torch model: features stacked into
 /// [B, F], the torch modules, outputs split back into [B] columns; A and G by stacked tensor duals.
 struct TorchStepNets {
@@ -390,13 +494,87 @@ struct TorchStepNets {
     RECORD_USER_SCOPE("bd::networks");
     return delay->steer->forward(torch::stack({in[0], in[1], in[2], in[3] + torch::zeros_like(in[0])}, 1), groups).select(1, 0);
   }
+  // The physics as fused nodes (fused_physics set and the tensors on the CPU), else the tensor
+  // operations of the generic functions.
+  // The terms are unset (undefined tensors) when the fused parts run: Rates evaluates A and G.
+  vehicle::ForceModelTerms<Tensor> ForceTerms(const Params<Tensor>& p, const State<Tensor>& x,
+                                              const vehicle::StateTrig<Tensor>& trig) {
+    fused_step = fused_physics && x[kPx].device().is_cpu();
+    if (fused_step) return {};
+    return vehicle::ParametricForceTerms(p, x, trig);
+  }
+  Forces<Tensor> PriorForces(const StepSpec& s, const Params<Tensor>& p, const State<Tensor>& x,
+                             const Controls<Tensor>& u, const TerrainInputs<Tensor>& terrain,
+                             const vehicle::StateTrig<Tensor>& trig, const vehicle::ForceModelTerms<Tensor>& terms) {
+    if (fused_step) {
+      RECORD_USER_SCOPE("bd::physics");
+      const Tensor out = Fused(fused::Part::kPriorForces, false,
+                               PartInputs(fused::Part::kPriorForces, p, x, u, terrain, trig, LearnedTerms<Tensor>{}));
+      const std::vector<Tensor> e = out.unbind(0);
+      return {e[0], e[1], e[2], e[3]};
+    }
+    return vehicle::ParametricForcesFromTerms(p, s.options, x, u, terrain, terms);
+  }
+  vehicle::Derivative<Tensor> Rates(const StepSpec& s, const Params<Tensor>& p, const State<Tensor>& x,
+                                    const Controls<Tensor>& u, const TerrainInputs<Tensor>& terrain,
+                                    const LearnedTerms<Tensor>& learned, const Forces<Tensor>& fp,
+                                    const vehicle::StateTrig<Tensor>& trig) {
+    if (fused_step) {
+      RECORD_USER_SCOPE("bd::physics");
+      const bool jacobians = s.use_A || s.use_G;
+      const Tensor out = Fused(fused::Part::kRates, jacobians, PartInputs(fused::Part::kRates, p, x, u, terrain, trig, learned));
+      {
+        vehicle::Derivative<Tensor> d;
+        d.parametric = fp;
+        const std::vector<Tensor> e = out.narrow(0, 0, int{kForceSize} + int{kStateSize}).unbind(0);
+        for (int k = 0; k < kForceSize; ++k) d.total[k] = e[static_cast<std::size_t>(k)];
+        for (int k = 0; k < kStateSize; ++k) d.xdot[k] = e[static_cast<std::size_t>(kForceSize + k)];
+        if (jacobians) {
+          const int64_t rows = out.size(1), M = s.pi_count, at = int{kForceSize} + int{kStateSize};
+          belief::SquareMat<Tensor, 4> A;
+          torch_math::Unsplit(out.narrow(0, at, 16).view({4, 4, rows}), 4, &A);
+          std::array<std::array<Tensor, kMaxPi>, 4> G;
+          if (M > 0) torch_math::Unsplit(out.narrow(0, at + 16, 4 * M).view({4, M, rows}), static_cast<int>(M), &G);
+          fused_jacobians = {A, G};
+        }
+        return d;
+      }
+    }
+    return vehicle::StateDerivativeFromForces(p, s.options, x, u, terrain, learned, fp, trig);
+  }
+  /// The part as a FusedPart node.
+  Tensor Fused(fused::Part part, bool jacobians, const std::vector<Tensor>& in) const {
+    int64_t rows = 0;
+    std::vector<fused::Column> columns;
+    if (!FusedColumns(in, &rows, &columns))
+      throw std::logic_error("fused physics: the step's tensors are not CPU float/double scalars or [rows]");
+    static const std::size_t param_count = [] {
+      Params<int> p{};
+      std::size_t n = 0;
+      ForEachParam(p, [&](std::string_view, int&) { ++n; });
+      return n;
+    }();
+    const torch::ScalarType type = in[param_count + kPx].scalar_type();  // the state's (after the params)
+    return FusedPart::apply(torch::TensorList(in), reinterpret_cast<int64_t>(spec), static_cast<int64_t>(part),
+                            jacobians, rows, static_cast<int64_t>(type))[0];
+  }
   void Jacobians(const StepSpec& s, const Params<Tensor>& p, const State<Tensor>& x, const Controls<Tensor>& u,
                  const TerrainInputs<Tensor>& terrain, const LearnedTerms<Tensor>& learned,
                  const vehicle::ForceModelTerms<Tensor>& terms, belief::SquareMat<Tensor, 4>* A,
                  std::array<std::array<Tensor, kMaxPi>, 4>* G) {
+    if (fused_jacobians) {  // evaluated by Rates with the same inputs
+      *A = fused_jacobians->first;
+      for (int r = 0; r < 4; ++r)
+        for (int m = 0; m < s.pi_count; ++m) (*G)[r][m] = fused_jacobians->second[r][m];
+      fused_jacobians.reset();
+      return;
+    }
     RECORD_USER_SCOPE("bd::jacobians");
     AnalyticBeliefJacobians(s, p, x, u, terrain, learned, terms, A, G);
   }
+  bool fused_physics = false;
+  bool fused_step = false;  ///< this step's parts are fused (ForceTerms decides, first in the step)
+  std::optional<std::pair<belief::SquareMat<Tensor, 4>, std::array<std::array<Tensor, kMaxPi>, 4>>> fused_jacobians = std::nullopt;
   // Training is open loop; a RolloutEnvironment's gains give the runtime's A - B K E.
   void ClosedLoop(const State<Tensor>& x, const vehicle::StateTrig<Tensor>& trig, belief::SquareMat<Tensor, 4>* A) {
     if (gains != nullptr) *A = vehicle::ClosedLoopA(*params, spec->options, x, *A, *gains, trig);
@@ -841,6 +1019,7 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
 
   // ---- the shared belief step (belief_step.h); the networks run as batched tensor ops.
   TorchStepNets nets{n.mean, n.unc, n.delay, &spec_, &pi_, &hm, &cm, &hu, &cu, groups};
+  nets.fused_physics = fused_physics_;
   if (environment != nullptr && environment->gains) {
     nets.gains = &*environment->gains;
     nets.params = &params;
@@ -917,6 +1096,7 @@ double TimeTorchRollout(const ModelFile& file, const TorchRolloutWork& work, int
   HybridBeliefModel model = ImportModel(file);
   model->to(torch::kFloat32);
   model->eval();
+  model->set_fused_physics(false);  // the baseline is the rollout as LibTorch tensor operations
   const int64_t H = file.config.HasInitNetwork() ? std::llround(file.config.init.tau / file.config.dt) : 0;
   if (work.history.size() != static_cast<std::size_t>(H) * kHistoryChannels)
     throw std::invalid_argument(fmt::format("TimeTorchRollout: history must be [{}][{}]", H, kHistoryChannels));

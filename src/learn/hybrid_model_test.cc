@@ -397,6 +397,82 @@ RecordingNets StepInputs(const ModelConfig& c, const Params<double>& p) {
 
 // No Prior, No PAG and D No PAG: the parametric forces F' never reach a network (perturbing the
 // force constants leaves every network input unchanged); bline, the control, feeds them.
+// ------------------------------------------------------------------------------------------------
+// The fused physics nodes (learn/fused_physics.h) against the tensor operations of the same
+// functions: the forward pass and every parameter's gradient, for every ablation variant.
+
+/// Loss, means, covariances and every trainable parameter's gradient of one forward + backward
+/// pass (leaves: grouped leaves to read instead of the parameters; empty: the parameters).
+struct PassResult {
+  Tensor loss, means, covariances;
+  std::vector<std::pair<std::string, Tensor>> grads;
+};
+PassResult FwdBwd(HybridBeliefModel& model, const TrajectoryBatch& b, bool fused,
+                  const std::vector<Tensor>& leaves = {}, const RolloutEnvironment* env = nullptr) {
+  model->set_fused_physics(fused);
+  model->zero_grad();
+  for (const Tensor& l : leaves) l.mutable_grad() = Tensor();
+  const ForwardResult r = model->forward(b, env);
+  r.loss.sum().backward();
+  PassResult out{r.loss.detach(), r.means.detach(), r.covariances.detach(), {}};
+  if (leaves.empty()) {
+    for (const auto& item : model->named_parameters(true))
+      if (item.value().requires_grad())
+        out.grads.emplace_back(item.key(), item.value().grad().defined() ? item.value().grad().clone()
+                                                                         : torch::zeros_like(item.value()));
+  } else {
+    for (std::size_t i = 0; i < leaves.size(); ++i)
+      out.grads.emplace_back(fmt::format("leaf {}", i), leaves[i].grad().clone());
+  }
+  return out;
+}
+
+/// max |a - b| / max(max |b|, floor).
+double RelativeDifference(const Tensor& a, const Tensor& b, double floor = 1e-12) {
+  return (a - b).abs().max().item<double>() / std::max(b.abs().max().item<double>(), floor);
+}
+
+void ExpectSamePass(const PassResult& fused, const PassResult& tensor, const std::string& label) {
+  EXPECT_LT(RelativeDifference(fused.loss, tensor.loss), 1e-10) << label;
+  EXPECT_LT(RelativeDifference(fused.means, tensor.means), 1e-10) << label;
+  EXPECT_LT(RelativeDifference(fused.covariances, tensor.covariances), 1e-10) << label;
+  ASSERT_EQ(fused.grads.size(), tensor.grads.size()) << label;
+  int moved = 0;
+  for (std::size_t i = 0; i < fused.grads.size(); ++i) {
+    const auto& [name, g] = tensor.grads[i];
+    EXPECT_EQ(fused.grads[i].first, name);
+    EXPECT_LT(RelativeDifference(fused.grads[i].second, g, 1e-9), 1e-7) << label << ": " << name;
+    moved += g.abs().max().item<double>() > 0.0;
+  }
+  EXPECT_GT(moved, 0) << label << ": no gradient to compare";
+}
+
+TEST(HybridModel, FusedPhysicsEqualsTheTensorOperations) {
+  for (const auto& [name, c] : AblationVariants()) {
+    HybridBeliefModel model(c, PerturbedForceConstants());
+    const TrajectoryBatch b = SyntheticBatch(5, HistorySteps(c), 12, 77, 0.05);
+    ExpectSamePass(FwdBwd(model, b, true), FwdBwd(model, b, false), name);
+  }
+}
+
+TEST(HybridModel, FusedPhysicsUnderGroupsAndInFloat32) {
+  HybridBeliefModel model(Bline(), PerturbedForceConstants());
+  const TrajectoryBatch b = SyntheticBatch(6, HistorySteps(Bline()), 10, 79, 0.05);
+  {
+    const std::vector<Tensor> leaves = model->BeginGroups(3);
+    ExpectSamePass(FwdBwd(model, b, true, leaves), FwdBwd(model, b, false, leaves), "groups 3");
+    model->EndGroups();
+  }
+  model->to(torch::kFloat32);
+  const TrajectoryBatch b32 = b.To(torch::kCPU, torch::kFloat32);
+  const PassResult f = FwdBwd(model, b32, true), t = FwdBwd(model, b32, false);
+  EXPECT_EQ(f.means.scalar_type(), torch::kFloat32);
+  EXPECT_LT(RelativeDifference(f.means, t.means), 1e-4);
+  EXPECT_LT(RelativeDifference(f.loss, t.loss), 1e-3);
+  for (std::size_t i = 0; i < f.grads.size(); ++i)
+    EXPECT_LT(RelativeDifference(f.grads[i].second, t.grads[i].second, 1e-6), 2e-2) << f.grads[i].first;
+}
+
 TEST(HybridModel, NoPriorAndNoPKeepTheParametricForcesFromTheNetworks) {
   const Params<double> p0 = DefaultParams(), p1 = PerturbedForceConstants();
   {

@@ -1,7 +1,8 @@
 # The LibTorch part of the learn module (included from src/learn/CMakeLists.txt after
 # find_package(Torch) at the top level): model configs, the hybrid belief model and its tests.
 beliefdrive_add_module(learn
-  SOURCES ${CMAKE_CURRENT_LIST_DIR}/hybrid_model.cc ${CMAKE_CURRENT_LIST_DIR}/trainer.cc
+  SOURCES ${CMAKE_CURRENT_LIST_DIR}/hybrid_model.cc ${CMAKE_CURRENT_LIST_DIR}/fused_physics.cc
+          ${CMAKE_CURRENT_LIST_DIR}/trainer.cc
           ${CMAKE_CURRENT_LIST_DIR}/pipeline.cc ${CMAKE_CURRENT_LIST_DIR}/ablation.cc
           ${CMAKE_CURRENT_LIST_DIR}/delay_training.cc ${CMAKE_CURRENT_LIST_DIR}/recipes.cc
           ${CMAKE_CURRENT_LIST_DIR}/distributed.cc

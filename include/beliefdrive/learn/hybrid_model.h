@@ -174,6 +174,13 @@ class HybridBeliefModelImpl : public torch::nn::Module {
   double roll_gain() const { return roll_gain_; }
   /// @throws std::invalid_argument unless gain is finite and >= 0.
   void set_roll_gain(double gain);
+  /// Whether forward evaluates the step's physics (F', the rates, A and G) as fused autograd
+  /// nodes (learn/fused_physics.h: one node per part and step instead of one per scalar
+  /// operation; the same functions, so the same values and gradients to rounding) or as tensor
+  /// operations. On by default; the fused parts run on CPU tensors (others take the tensor path).
+  /// `bench model` turns it off for its LibTorch baseline, which measures tensor operations.
+  bool fused_physics() const { return fused_physics_; }
+  void set_fused_physics(bool on) { fused_physics_ = on; }
   /// The pi list in use (config.EffectivePi()).
   const std::vector<vehicle::PiVariable>& pi() const { return pi_; }
   /// The fit constants as 0-d tensors (the module's "fit_" parameters and buffers).
@@ -220,6 +227,7 @@ class HybridBeliefModelImpl : public torch::nn::Module {
   torch::Tensor const_q_, const_qprime_;  ///< constant q [M] / Q' [10] when there is no uncertainty net
   torch::Tensor meta_p0_;           ///< [4] or [10] for init.p0 = meta
   double roll_gain_ = 0.0;
+  bool fused_physics_ = true;
   /// Grouped evaluation (BeginGroups): the group count and each trainable parameter's leaf by
   /// the parameter's TensorImpl; null when off.
   std::shared_ptr<ParameterGroups> groups_;

@@ -35,7 +35,8 @@ struct TorchRolloutWork {
 };
 
 /// Median wall time [s] of one rollout of `file`'s model doing `work` as batched LibTorch tensor ops
-/// (HybridBeliefModel::forward with a RolloutEnvironment, without autograd, float32, `threads`
+/// (HybridBeliefModel::forward with a RolloutEnvironment and fused_physics off, without autograd,
+/// float32, `threads`
 /// intra-op threads): the baseline `beliefdrive bench model` compares the runtime with.
 /// @throws std::invalid_argument for inconsistent sizes.
 double TimeTorchRollout(const ModelFile& file, const TorchRolloutWork& work, int threads, int repeats);

@@ -336,6 +336,44 @@ struct StepOutputs {
   vehicle::Forces<T> forces;  ///< F = F' + zeta_mu (vehicle dynamics; the CV model leaves it unset)
 };
 
+namespace detail {
+// The step's physics through the Nets policy's hooks where it has them (BeliefStep's comment),
+// else the vehicle functions. Inlined, so that the hook-less runtime kernels compile as the
+// direct calls.
+template <class Nets, class T>
+[[gnu::always_inline]] inline vehicle::ForceModelTerms<T> StepForceTerms(Nets& nets, const vehicle::Params<T>& p,
+                                                                      const vehicle::State<T>& x,
+                                                                      const vehicle::StateTrig<T>& trig) {
+  if constexpr (requires { nets.ForceTerms(p, x, trig); }) return nets.ForceTerms(p, x, trig);
+  else return vehicle::ParametricForceTerms(p, x, trig);
+}
+template <class Nets, class T>
+[[gnu::always_inline]] inline vehicle::Forces<T> StepPriorForces(Nets& nets, const StepSpec& spec,
+                                                              const vehicle::Params<T>& p, const vehicle::State<T>& x,
+                                                              const vehicle::Controls<T>& u,
+                                                              const vehicle::TerrainInputs<T>& terrain,
+                                                              const vehicle::StateTrig<T>& trig,
+                                                              const vehicle::ForceModelTerms<T>& terms) {
+  if constexpr (requires { nets.PriorForces(spec, p, x, u, terrain, trig, terms); })
+    return nets.PriorForces(spec, p, x, u, terrain, trig, terms);
+  else
+    return vehicle::ParametricForcesFromTerms(p, spec.options, x, u, terrain, terms);
+}
+template <class Nets, class T>
+[[gnu::always_inline]] inline vehicle::Derivative<T> StepRates(Nets& nets, const StepSpec& spec,
+                                                            const vehicle::Params<T>& p, const vehicle::State<T>& x,
+                                                            const vehicle::Controls<T>& u,
+                                                            const vehicle::TerrainInputs<T>& terrain,
+                                                            const vehicle::LearnedTerms<T>& learned,
+                                                            const vehicle::Forces<T>& fp,
+                                                            const vehicle::StateTrig<T>& trig) {
+  if constexpr (requires { nets.Rates(spec, p, x, u, terrain, learned, fp, trig); })
+    return nets.Rates(spec, p, x, u, terrain, learned, fp, trig);
+  else
+    return vehicle::StateDerivativeFromForces(p, spec.options, x, u, terrain, learned, fp, trig);
+}
+}  // namespace detail
+
 /// One belief step. The Nets policy provides (T the scalar, features a StepFeatures<T> of which
 /// spec.feature_count() entries are set, outputs written to `out`):
 ///
@@ -349,6 +387,19 @@ struct StepOutputs {
 ///       // e.g. AnalyticBeliefJacobians with the step's force-model terms, or DualBeliefJacobians
 ///   void ClosedLoop(const State<T>& x, const StateTrig<T>& trig, SquareMat<T, 4>* A);
 ///       // A -> A - B K E (e.g. ClosedLoopA with the step's trig), or nothing
+///
+/// and optionally, to evaluate the physics its own way (the torch model's fused autograd nodes,
+/// learn/fused_physics.h); without them the step calls the vehicle functions named:
+///
+///   ForceModelTerms<T> ForceTerms(const Params<T>&, const State<T>&, const StateTrig<T>&);
+///       // the terms handed to PriorForces and Jacobians (ParametricForceTerms)
+///   Forces<T> PriorForces(const StepSpec&, const Params<T>&, const State<T>&, const Controls<T>&,
+///                         const TerrainInputs<T>&, const StateTrig<T>&, const ForceModelTerms<T>&);
+///       // F' (ParametricForcesFromTerms)
+///   Derivative<T> Rates(const StepSpec&, const Params<T>&, const State<T>&, const Controls<T>&,
+///                       const TerrainInputs<T>&, const LearnedTerms<T>&, const Forces<T>& fp,
+///                       const StateTrig<T>&);
+///       // StateDerivativeFromForces (xdot and total are what the step reads)
 ///
 /// The zeta_e / zeta_delta inputs are the state at t; A and G are evaluated with zeta_mu held
 /// fixed (the paper linearises the parametric dynamics); the delay terms enter only the delay-state
@@ -381,8 +432,8 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
     // Before the delay networks, which do not depend on them: the terms are long dependency
     // chains (atan, tanh, sin/cos), the networks throughput-bound multiply-adds that fill the
     // pipes while the chains complete.
-    const ForceModelTerms<T> terms = ParametricForceTerms(p, xt, trig);
-    const Forces<T> fp = ParametricForcesFromTerms(p, spec.options, xt, u, terrain, terms);
+    const ForceModelTerms<T> terms = detail::StepForceTerms(nets, p, xt, trig);
+    const Forces<T> fp = detail::StepPriorForces(nets, spec, p, xt, u, terrain, trig, terms);
     LearnedTerms<T> learned = LearnedTerms<T>::Zero(like);
     switch (spec.engine) {
       case EngineDelay::kParametric: break;
@@ -407,7 +458,7 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
     // "No P": F = zeta_mu only; StateDerivative adds f^, so subtract it (exact in the gradient).
     if (!spec.parametric)
       for (int k = 0; k < kForceSize; ++k) learned.force[k] = learned.force[k] - fp[k];
-    const Derivative<T> deriv = StateDerivativeFromForces(p, spec.options, xt, u, terrain, learned, fp, trig);
+    const Derivative<T> deriv = detail::StepRates(nets, spec, p, xt, u, terrain, learned, fp, trig);
     out.forces = deriv.total;
     if (spec.has_unc_net) {
       if (spec.prior_inputs) AppendForceFeatures(deriv.total, &features);

@@ -1,0 +1,84 @@
+// The physics of one belief step as single autograd nodes for training (LibTorch-free half).
+//
+// On torch tensors every scalar operation of the vehicle model is one operator call: the step's
+// F', its rates and its written-out A and G cost ~1,100 calls forward and ~2,000 backward per
+// horizon step, which at training batch sizes is dispatch, not arithmetic (docs/performance.md,
+// "Fused physics"). Here the same templated functions (vehicle/model.h, belief_step.h's
+// AnalyticBeliefJacobians) run on math::TapeVar, a batched reverse-mode scalar, over columns of
+// plain memory; the torch model (src/learn/hybrid_model.cc) wraps Forward and Backward in one
+// torch::autograd::Function per part. Nothing about the physics is written again: the parts call
+// the functions BeliefStep calls, in the same order.
+//
+// Layouts. Inputs are columns: `rows` values of one scalar of the step (stride 0: one value for all
+// rows), in the order of VisitPartInputs. Outputs are [OutputCount][rows], row-major:
+//   kPriorForces: F' (4)
+//   kRates:       F = F' + zeta_mu (4), dx/dt (16), then with Jacobians A (4 x 4, row-major) and
+//                 G (4 x M, row-major, M = spec.pi_count)
+#pragma once
+
+#include <cstdint>
+
+#include "beliefdrive/learn_data/belief_step.h"
+
+namespace beliefdrive::learn::fused {
+
+enum class Part : uint8_t {
+  kPriorForces,  ///< F' = f^(x, u, eta)
+  kRates,        ///< F, dx/dt and (optionally) A, G from x, u, eta and the learned terms
+};
+
+/// Calls f(T&) for every input scalar of a part, in the column order: the params (ForEachParam
+/// order), the state (16), the controls (3), the terrain (normal 3, ground_z 4, wheel normals
+/// 4 x 3), the state's trigonometry (9), and for kRates the learned terms (force 4, derivative 6,
+/// rpm_rate, steer_accel).
+template <class T, class F>
+void VisitPartInputs(Part part, vehicle::Params<T>& p, vehicle::State<T>& x, vehicle::Controls<T>& u,
+                     vehicle::TerrainInputs<T>& terrain, vehicle::StateTrig<T>& trig, vehicle::LearnedTerms<T>& learned,
+                     F&& f) {
+  vehicle::ForEachParam(p, [&](auto, T& v) { f(v); });
+  for (T& v : x) f(v);
+  for (T& v : u) f(v);
+  for (T& v : terrain.normal) f(v);
+  for (T& v : terrain.ground_z) f(v);
+  for (auto& n : terrain.wheel_normal)
+    for (T& v : n) f(v);
+  for (T* v : {&trig.sin_yaw, &trig.cos_yaw, &trig.sin_roll, &trig.cos_roll, &trig.sin_pitch, &trig.cos_pitch,
+               &trig.wheel_angle, &trig.sin_wheel, &trig.cos_wheel})
+    f(*v);
+  if (part != Part::kRates) return;
+  for (T& v : learned.force) f(v);
+  for (T& v : learned.derivative) f(v);
+  f(learned.rpm_rate);
+  f(learned.steer_accel);
+}
+
+/// Number of output rows of a part.
+int OutputCount(const StepSpec& spec, Part part, bool jacobians);
+
+/// One input column: element r at data + r * stride, float or double.
+struct Column {
+  const void* data = nullptr;
+  int64_t stride = 0;
+  bool is_double = true;
+};
+
+/// One input's gradient: `rows` values at data, or (reduce) their sum at data[0]; data null where
+/// the input needs none.
+template <class F>
+struct GradColumn {
+  F* data = nullptr;
+  bool reduce = false;
+};
+
+/// The part's outputs for `rows` rows (outputs: OutputCount x rows).
+template <class F>
+void Forward(const StepSpec& spec, Part part, bool jacobians, int rows, const Column* inputs, F* outputs);
+
+/// The vector-Jacobian product: output_grads (OutputCount x rows, row-major) times d(outputs) /
+/// d(inputs), written to grads[i] for every input i with grads[i].data set. Re-evaluates the
+/// part (the forward keeps nothing).
+template <class F>
+void Backward(const StepSpec& spec, Part part, bool jacobians, int rows, const Column* inputs, const F* output_grads,
+              const GradColumn<F>* grads);
+
+}  // namespace beliefdrive::learn::fused
