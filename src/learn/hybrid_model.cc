@@ -450,6 +450,139 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
   }
 };
 
+/// A step network (an LSTM cell and a tanh MLP head, or the MLP alone) as one autograd node
+/// (fused::NetForward / NetBackward). Inputs: x [rows, F], then recurrent h, c [rows, H] and
+/// w_ih, w_hh, b_ih, b_hh, then each head layer's weight and bias; each parameter shared ([out,
+/// in], [out]) or a group leaf ([G, out, in], [G, out]). Outputs: y, and recurrent h', c'.
+struct FusedNet : torch::autograd::Function<FusedNet> {
+  static std::vector<Tensor> Apply(std::vector<Tensor> in, bool recurrent, int64_t hidden) {
+    for (Tensor& t : in)
+      if (!t.is_contiguous()) t = t.contiguous();
+    return apply(torch::TensorList(in), recurrent, hidden);
+  }
+
+  /// Whether input k (a parameter) is a weight (2 dims shared) or a bias (1 dim shared).
+  static bool IsWeight(std::size_t k, bool recurrent) {
+    if (recurrent && k < 7) return k < 5;  // w_ih, w_hh, b_ih, b_hh at 3..6
+    return (k - (recurrent ? 7 : 1)) % 2 == 0;
+  }
+
+  template <class F>
+  static fused::NetParams<F> Params(const fused::NetLayout& L, const std::vector<Tensor>& in) {
+    fused::NetParams<F> p;
+    std::size_t k = L.recurrent ? 3 : 1;
+    auto param = [&] {
+      const Tensor& t = in[k];
+      const bool grouped = t.dim() == (IsWeight(k, L.recurrent) ? 3 : 2);
+      ++k;
+      return fused::NetParam<F>{t.data_ptr<F>(), grouped};
+    };
+    if (L.recurrent) {
+      p.w_ih = param();
+      p.w_hh = param();
+      p.b_ih = param();
+      p.b_hh = param();
+    }
+    for (std::size_t l = 0; l < L.widths.size(); ++l) {
+      p.w.push_back(param());
+      p.b.push_back(param());
+    }
+    return p;
+  }
+
+  static fused::NetLayout Layout(const std::vector<Tensor>& in, bool recurrent, int64_t hidden) {
+    fused::NetLayout L;
+    L.recurrent = recurrent;
+    L.in = static_cast<int>(in[0].size(1));
+    L.hidden = static_cast<int>(hidden);
+    for (std::size_t k = recurrent ? 7 : 1; k < in.size(); k += 2) L.widths.push_back(static_cast<int>(in[k].size(-2)));
+    for (std::size_t k = recurrent ? 3 : 1; k < in.size(); ++k)
+      if (in[k].dim() == (IsWeight(k, recurrent) ? 3 : 2)) L.groups = static_cast<int>(in[k].size(0));
+    return L;
+  }
+
+  template <class F>
+  static std::vector<Tensor> Forward(const std::vector<Tensor>& in, bool recurrent, int64_t hidden) {
+    const fused::NetLayout L = Layout(in, recurrent, hidden);
+    const int64_t rows = in[0].size(0);
+    const auto opt = in[0].options();
+    Tensor y = torch::empty({rows, L.widths.back()}, opt);
+    std::vector<Tensor> out = {y};
+    F *h_out = nullptr, *c_out = nullptr;
+    if (recurrent) {
+      out.push_back(torch::empty({rows, hidden}, opt));
+      out.push_back(torch::empty({rows, hidden}, opt));
+      h_out = out[1].data_ptr<F>();
+      c_out = out[2].data_ptr<F>();
+    }
+    fused::NetForward<F>(L, Params<F>(L, in), static_cast<int>(rows), in[0].data_ptr<F>(),
+                         recurrent ? in[1].data_ptr<F>() : nullptr, recurrent ? in[2].data_ptr<F>() : nullptr,
+                         y.data_ptr<F>(), h_out, c_out);
+    return out;
+  }
+
+  static torch::autograd::variable_list forward(torch::autograd::AutogradContext* ctx, torch::TensorList inputs,
+                                                bool recurrent, int64_t hidden) {
+    const std::vector<Tensor> in(inputs.begin(), inputs.end());
+    for (const Tensor& t : in)
+      TORCH_CHECK(t.device().is_cpu() && t.is_contiguous() && t.scalar_type() == in[0].scalar_type(),
+                  "FusedNet: inputs must be contiguous CPU tensors of one dtype");
+    ctx->save_for_backward(in);
+    ctx->saved_data["recurrent"] = recurrent;
+    ctx->saved_data["hidden"] = hidden;
+    return in[0].scalar_type() == torch::kFloat64 ? Forward<double>(in, recurrent, hidden)
+                                                  : Forward<float>(in, recurrent, hidden);
+  }
+
+  template <class F>
+  static std::vector<Tensor> Backward(torch::autograd::AutogradContext* ctx, const torch::autograd::variable_list& grads) {
+    const bool recurrent = ctx->saved_data["recurrent"].toBool();
+    const int64_t hidden = ctx->saved_data["hidden"].toInt();
+    const std::vector<Tensor> in = ctx->get_saved_variables();
+    const fused::NetLayout L = Layout(in, recurrent, hidden);
+    const int64_t rows = in[0].size(0);
+    std::vector<Tensor> out(in.size());
+    auto buffer = [&](std::size_t i) -> F* {
+      if (!ctx->needs_input_grad(i)) return nullptr;
+      out[i] = torch::empty_like(in[i]);
+      return out[i].data_ptr<F>();
+    };
+    F* dx = buffer(0);
+    F *dh = nullptr, *dc = nullptr;
+    fused::NetGrads<F> g;
+    std::size_t k = 1;
+    if (recurrent) {
+      dh = buffer(1);
+      dc = buffer(2);
+      g.w_ih = buffer(3);
+      g.w_hh = buffer(4);
+      g.b_ih = buffer(5);
+      g.b_hh = buffer(6);
+      k = 7;
+    }
+    for (; k < in.size(); k += 2) {
+      g.w.push_back(buffer(k));
+      g.b.push_back(buffer(k + 1));
+    }
+    const Tensor dy = grads[0].contiguous();
+    const Tensor dh_out = recurrent ? grads[1].contiguous() : Tensor();
+    const Tensor dc_out = recurrent ? grads[2].contiguous() : Tensor();
+    fused::NetBackward<F>(L, Params<F>(L, in), static_cast<int>(rows), in[0].data_ptr<F>(),
+                          recurrent ? in[1].data_ptr<F>() : nullptr, recurrent ? in[2].data_ptr<F>() : nullptr,
+                          dy.data_ptr<F>(), recurrent ? dh_out.data_ptr<F>() : nullptr,
+                          recurrent ? dc_out.data_ptr<F>() : nullptr, dx, dh, dc, g);
+    return out;
+  }
+
+  static torch::autograd::variable_list backward(torch::autograd::AutogradContext* ctx,
+                                                 torch::autograd::variable_list grads) {
+    const bool f64 = ctx->get_saved_variables()[0].scalar_type() == torch::kFloat64;
+    std::vector<Tensor> out = f64 ? Backward<double>(ctx, grads) : Backward<float>(ctx, grads);
+    out.resize(out.size() + 2);  // recurrent, hidden: not tensors
+    return out;
+  }
+};
+
 /// A part's inputs in fused::VisitPartInputs order.
 std::vector<Tensor> PartInputs(fused::Part part, Params<Tensor> p, State<Tensor> x, Controls<Tensor> u,
                                TerrainInputs<Tensor> terrain, vehicle::StateTrig<Tensor> trig,
@@ -480,33 +613,63 @@ struct TorchStepNets {
   // check when no profiler is attached.
   void Mean(const StepFeatures<Tensor>& f, Tensor* out) {
     RECORD_USER_SCOPE("bd::networks");
-    Split(mean->forward(Stack(f, spec->feature_count()), *hm, *cm, groups), out);
+    Split(StepNetOutput(mean, Stack(f, spec->feature_count()), hm, cm), out);
   }
   void Uncertainty(const StepFeatures<Tensor>& f, Tensor* out) {
     RECORD_USER_SCOPE("bd::networks");
-    Split(unc->forward(Stack(f, spec->feature_count()), *hu, *cu, groups), out);
+    Split(StepNetOutput(unc, Stack(f, spec->feature_count()), hu, cu), out);
   }
   Tensor Engine(const std::array<Tensor, 3>& in) {
     RECORD_USER_SCOPE("bd::networks");
-    return delay->engine->forward(torch::stack({in[0], in[1] + torch::zeros_like(in[0]), in[2]}, 1), groups).select(1, 0);
+    return MlpOutput(delay->engine, torch::stack({in[0], in[1] + torch::zeros_like(in[0]), in[2]}, 1)).select(1, 0);
   }
   Tensor Steer(const std::array<Tensor, 4>& in) {
     RECORD_USER_SCOPE("bd::networks");
-    return delay->steer->forward(torch::stack({in[0], in[1], in[2], in[3] + torch::zeros_like(in[0])}, 1), groups).select(1, 0);
+    return MlpOutput(delay->steer, torch::stack({in[0], in[1], in[2], in[3] + torch::zeros_like(in[0])}, 1)).select(1, 0);
   }
-  // The physics as fused nodes (fused_physics set and the tensors on the CPU), else the tensor
-  // operations of the generic functions.
+  /// p, or its group leaf under grouped evaluation.
+  Tensor Param(const Tensor& p) const {
+    if (groups != nullptr)
+      if (Tensor l = groups->Of(p); l.defined()) return l;
+    return p;
+  }
+  void AppendHead(const Mlp& head, std::vector<Tensor>* in) const {
+    for (const auto& layer : head->layers) {
+      in->push_back(Param(layer->weight));
+      in->push_back(Param(layer->bias));
+    }
+  }
+  Tensor StepNetOutput(StepNet& net, const Tensor& x, Tensor* h, Tensor* c) {
+    if (!fused) return net->forward(x, *h, *c, groups);
+    std::vector<Tensor> in = {x};
+    if (net->recurrent()) {
+      in.insert(in.end(), {*h, *c, Param(net->cell->weight_ih), Param(net->cell->weight_hh), Param(net->cell->bias_ih),
+                           Param(net->cell->bias_hh)});
+    }
+    AppendHead(net->head, &in);
+    const std::vector<Tensor> out = FusedNet::Apply(std::move(in), net->recurrent(), net->hidden);
+    if (net->recurrent()) {
+      *h = out[1];
+      *c = out[2];
+    }
+    return out[0];
+  }
+  Tensor MlpOutput(Mlp& net, const Tensor& x) {
+    if (!fused) return net->forward(x, groups);
+    std::vector<Tensor> in = {x};
+    AppendHead(net, &in);
+    return FusedNet::Apply(std::move(in), false, 0)[0];
+  }
   // The terms are unset (undefined tensors) when the fused parts run: Rates evaluates A and G.
   vehicle::ForceModelTerms<Tensor> ForceTerms(const Params<Tensor>& p, const State<Tensor>& x,
                                               const vehicle::StateTrig<Tensor>& trig) {
-    fused_step = fused_physics && x[kPx].device().is_cpu();
-    if (fused_step) return {};
+    if (fused) return {};
     return vehicle::ParametricForceTerms(p, x, trig);
   }
   Forces<Tensor> PriorForces(const StepSpec& s, const Params<Tensor>& p, const State<Tensor>& x,
                              const Controls<Tensor>& u, const TerrainInputs<Tensor>& terrain,
                              const vehicle::StateTrig<Tensor>& trig, const vehicle::ForceModelTerms<Tensor>& terms) {
-    if (fused_step) {
+    if (fused) {
       RECORD_USER_SCOPE("bd::physics");
       const Tensor out = Fused(fused::Part::kPriorForces, false,
                                PartInputs(fused::Part::kPriorForces, p, x, u, terrain, trig, LearnedTerms<Tensor>{}));
@@ -519,7 +682,7 @@ struct TorchStepNets {
                                     const Controls<Tensor>& u, const TerrainInputs<Tensor>& terrain,
                                     const LearnedTerms<Tensor>& learned, const Forces<Tensor>& fp,
                                     const vehicle::StateTrig<Tensor>& trig) {
-    if (fused_step) {
+    if (fused) {
       RECORD_USER_SCOPE("bd::physics");
       const bool jacobians = s.use_A || s.use_G;
       const Tensor out = Fused(fused::Part::kRates, jacobians, PartInputs(fused::Part::kRates, p, x, u, terrain, trig, learned));
@@ -572,8 +735,9 @@ struct TorchStepNets {
     RECORD_USER_SCOPE("bd::jacobians");
     AnalyticBeliefJacobians(s, p, x, u, terrain, learned, terms, A, G);
   }
-  bool fused_physics = false;
-  bool fused_step = false;  ///< this step's parts are fused (ForceTerms decides, first in the step)
+  /// The physics and the networks as fused nodes (HybridBeliefModelImpl::fused_physics() and the
+  /// pass on the CPU); else the tensor operations of the generic functions and modules.
+  bool fused = false;
   std::optional<std::pair<belief::SquareMat<Tensor, 4>, std::array<std::array<Tensor, kMaxPi>, 4>>> fused_jacobians = std::nullopt;
   // Training is open loop; a RolloutEnvironment's gains give the runtime's A - B K E.
   void ClosedLoop(const State<Tensor>& x, const vehicle::StateTrig<Tensor>& trig, belief::SquareMat<Tensor, 4>* A) {
@@ -1019,7 +1183,7 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
 
   // ---- the shared belief step (belief_step.h); the networks run as batched tensor ops.
   TorchStepNets nets{n.mean, n.unc, n.delay, &spec_, &pi_, &hm, &cm, &hu, &cu, groups};
-  nets.fused_physics = fused_physics_;
+  nets.fused = fused_physics_ && bt.x0.device().is_cpu();
   if (environment != nullptr && environment->gains) {
     nets.gains = &*environment->gains;
     nets.params = &params;

@@ -17,6 +17,7 @@
 #pragma once
 
 #include <cstdint>
+#include <vector>
 
 #include "beliefdrive/learn_data/belief_step.h"
 
@@ -80,5 +81,58 @@ void Forward(const StepSpec& spec, Part part, bool jacobians, int rows, const Co
 template <class F>
 void Backward(const StepSpec& spec, Part part, bool jacobians, int rows, const Column* inputs, const F* output_grads,
               const GradColumn<F>* grads);
+
+}  // namespace beliefdrive::learn::fused
+
+// ---- the step's networks ------------------------------------------------------------------------
+//
+// zeta_mu, zeta_Q (an LSTM cell, PyTorch's gate order i, f, g, o, then a tanh MLP on [x, h']) and
+// the delay networks (a tanh MLP) as single autograd nodes too: on tensors each is ~50 operator
+// calls forward and as many backward per step. Row-major [rows, width] buffers; with groups G,
+// rows [g n, (g + 1) n) (n = rows / G) use group g's copy of every grouped parameter.
+
+namespace beliefdrive::learn::fused {
+
+struct NetLayout {
+  bool recurrent = false;
+  int in = 0;               ///< F: width of x
+  int hidden = 0;           ///< H (recurrent)
+  std::vector<int> widths;  ///< output width of each head layer (tanh on all but the last)
+  int groups = 1;
+  int head_in() const { return recurrent ? in + hidden : in; }
+};
+
+/// A parameter: [out, in] / [out] shared by all rows, or [G, out, in] / [G, out] (grouped).
+template <class F>
+struct NetParam {
+  const F* data = nullptr;
+  bool grouped = false;
+};
+
+template <class F>
+struct NetParams {
+  NetParam<F> w_ih, w_hh, b_ih, b_hh;  ///< [4H, F], [4H, H], [4H], [4H] (recurrent)
+  std::vector<NetParam<F>> w, b;       ///< head layer l: [widths[l], width of its input], [widths[l]]
+};
+
+/// Gradient buffers of the parameters, shaped as they are; null where none is needed.
+template <class F>
+struct NetGrads {
+  F *w_ih = nullptr, *w_hh = nullptr, *b_ih = nullptr, *b_hh = nullptr;
+  std::vector<F*> w, b;
+};
+
+/// y [rows, widths.back()] and, recurrent, the new state h_out, c_out [rows, H] from x [rows, F]
+/// and h, c [rows, H].
+template <class F>
+void NetForward(const NetLayout& layout, const NetParams<F>& params, int rows, const F* x, const F* h, const F* c, F* y,
+                F* h_out, F* c_out);
+
+/// The gradients of a loss with respect to x, h, c (each null where not needed) and the
+/// parameters (grads), given its gradients dy, dh_out, dc_out with respect to the outputs.
+/// Parameter gradients are written, not accumulated.
+template <class F>
+void NetBackward(const NetLayout& layout, const NetParams<F>& params, int rows, const F* x, const F* h, const F* c,
+                 const F* dy, const F* dh_out, const F* dc_out, F* dx, F* dh, F* dc, const NetGrads<F>& grads);
 
 }  // namespace beliefdrive::learn::fused
