@@ -14,7 +14,17 @@ namespace {
 
 using namespace vehicle;
 
-int InputCount(Part part) {
+int InputCount(const StepSpec& spec, Part part, double roll_gain) {
+  if (part == Part::kCovariance) {
+    belief::SquareMat<int, 4> P{}, A{};
+    std::array<std::array<int, kMaxPi>, 4> G{};
+    std::array<int, kMaxPi> q{};
+    std::array<int, kPacked4> qprime{};
+    NoiseConstants<int> noise{};
+    int lateral = 0, n = 0;
+    VisitCovarianceInputs(spec, roll_gain > 0.0, P, A, G, q, qprime, noise, lateral, [&](int&) { ++n; });
+    return n;
+  }
   Params<int> p{};
   State<int> x{};
   Controls<int> u{};
@@ -29,25 +39,45 @@ int InputCount(Part part) {
 /// Records the part on `tape` from the input columns: leaves[i] is input i's node, outputs[k]
 /// output k's node (OutputCount entries).
 template <class F>
-void Record(const StepSpec& spec, Part part, bool jacobians, int rows, const Column* inputs, math::Tape<F>* tape,
-            std::vector<int32_t>* leaves, std::vector<int32_t>* outputs) {
+void Record(const StepSpec& spec, Part part, bool jacobians, double roll_gain, int rows, const Column* inputs,
+            math::Tape<F>* tape, std::vector<int32_t>* leaves, std::vector<int32_t>* outputs) {
   using V = math::TapeVar<F>;
   tape->Reset(rows);
+  leaves->clear();
+  outputs->clear();
+  int i = 0;
+  auto leaf = [&](V& v) {
+    const Column& c = inputs[i++];
+    v = c.is_double ? tape->Leaf(static_cast<const double*>(c.data), c.stride)
+                    : tape->Leaf(static_cast<const float*>(c.data), c.stride);
+    leaves->push_back(v.id);
+  };
+  if (part == Part::kCovariance) {
+    const V zero = tape->Constant(0.0);
+    belief::SquareMat<V, 4> P, A;
+    std::array<std::array<V, kMaxPi>, 4> G;
+    std::array<V, kMaxPi> q;
+    std::array<V, kPacked4> qprime;
+    NoiseConstants<V> noise;
+    q.fill(zero);
+    qprime.fill(zero);
+    noise.c_sigma.fill(zero);
+    for (auto& row : noise.c_kappa) row.fill(zero);
+    noise.roll_gain = roll_gain;
+    V lateral = zero;
+    VisitCovarianceInputs(spec, roll_gain > 0.0, P, A, G, q, qprime, noise, lateral, leaf);
+    const belief::SquareMat<V, 4> next = CovarianceStep(spec, noise, G, q, qprime, lateral, A, P);
+    for (const auto& row : next)
+      for (const V& v : row) outputs->push_back(v.id);
+    return;
+  }
   Params<V> p;
   State<V> x;
   Controls<V> u;
   TerrainInputs<V> terrain;
   StateTrig<V> trig;
   LearnedTerms<V> learned;
-  leaves->clear();
-  int i = 0;
-  VisitPartInputs(part, p, x, u, terrain, trig, learned, [&](V& v) {
-    const Column& c = inputs[i++];
-    v = c.is_double ? tape->Leaf(static_cast<const double*>(c.data), c.stride)
-                    : tape->Leaf(static_cast<const float*>(c.data), c.stride);
-    leaves->push_back(v.id);
-  });
-  outputs->clear();
+  VisitPartInputs(part, p, x, u, terrain, trig, learned, leaf);
   // The functions BeliefStep calls, in its order (belief_step.h).
   const ForceModelTerms<V> terms = ParametricForceTerms(p, x, trig);
   const Forces<V> fp = ParametricForcesFromTerms(p, spec.options, x, u, terrain, terms);
@@ -57,7 +87,8 @@ void Record(const StepSpec& spec, Part part, bool jacobians, int rows, const Col
   }
   const Derivative<V> d = StateDerivativeFromForces(p, spec.options, x, u, terrain, learned, fp, trig);
   for (const V& v : d.total) outputs->push_back(v.id);
-  for (const V& v : d.xdot) outputs->push_back(v.id);
+  const V dt = math::constant(x[0], spec.dt);
+  for (int k = 0; k < kStateSize; ++k) outputs->push_back((x[k] + d.xdot[k] * dt).id);  // BeliefStep's Euler step
   if (!jacobians) return;
   belief::SquareMat<V, 4> A;
   std::array<std::array<V, kMaxPi>, 4> G;
@@ -78,23 +109,25 @@ math::Tape<F>& ThreadTape() {
 
 int OutputCount(const StepSpec& spec, Part part, bool jacobians) {
   if (part == Part::kPriorForces) return kForceSize;
+  if (part == Part::kCovariance) return 16;
   return int{kForceSize} + int{kStateSize} + (jacobians ? 16 + 4 * spec.pi_count : 0);
 }
 
 template <class F>
-void Forward(const StepSpec& spec, Part part, bool jacobians, int rows, const Column* inputs, F* outputs) {
+void Forward(const StepSpec& spec, Part part, bool jacobians, double roll_gain, int rows, const Column* inputs,
+             F* outputs) {
   math::Tape<F>& tape = ThreadTape<F>();
   std::vector<int32_t> leaves, outs;
-  Record(spec, part, jacobians, rows, inputs, &tape, &leaves, &outs);
+  Record(spec, part, jacobians, roll_gain, rows, inputs, &tape, &leaves, &outs);
   for (std::size_t k = 0; k < outs.size(); ++k) std::copy_n(tape.values(outs[k]), rows, outputs + k * static_cast<std::size_t>(rows));
 }
 
 template <class F>
-void Backward(const StepSpec& spec, Part part, bool jacobians, int rows, const Column* inputs, const F* output_grads,
-              const GradColumn<F>* grads) {
+void Backward(const StepSpec& spec, Part part, bool jacobians, double roll_gain, int rows, const Column* inputs,
+              const F* output_grads, const GradColumn<F>* grads) {
   math::Tape<F>& tape = ThreadTape<F>();
   std::vector<int32_t> leaves, outs;
-  Record(spec, part, jacobians, rows, inputs, &tape, &leaves, &outs);
+  Record(spec, part, jacobians, roll_gain, rows, inputs, &tape, &leaves, &outs);
   thread_local std::vector<F> adjoint;
   adjoint.assign(static_cast<std::size_t>(tape.size()) * rows, F(0));
   for (std::size_t k = 0; k < outs.size(); ++k) {
@@ -103,7 +136,7 @@ void Backward(const StepSpec& spec, Part part, bool jacobians, int rows, const C
     for (int r = 0; r < rows; ++r) a[r] += g[r];
   }
   tape.Backward(&adjoint);
-  const int n = InputCount(part);
+  const int n = InputCount(spec, part, roll_gain);
   for (int i = 0; i < n; ++i) {
     const GradColumn<F>& out = grads[i];
     if (out.data == nullptr) continue;
@@ -307,9 +340,11 @@ template void NetBackward<double>(const NetLayout&, const NetParams<double>&, in
                                   const double*, const double*, const double*, const double*, double*, double*, double*,
                                   const NetGrads<double>&);
 
-template void Forward<float>(const StepSpec&, Part, bool, int, const Column*, float*);
-template void Forward<double>(const StepSpec&, Part, bool, int, const Column*, double*);
-template void Backward<float>(const StepSpec&, Part, bool, int, const Column*, const float*, const GradColumn<float>*);
-template void Backward<double>(const StepSpec&, Part, bool, int, const Column*, const double*, const GradColumn<double>*);
+template void Forward<float>(const StepSpec&, Part, bool, double, int, const Column*, float*);
+template void Forward<double>(const StepSpec&, Part, bool, double, int, const Column*, double*);
+template void Backward<float>(const StepSpec&, Part, bool, double, int, const Column*, const float*,
+                              const GradColumn<float>*);
+template void Backward<double>(const StepSpec&, Part, bool, double, int, const Column*, const double*,
+                               const GradColumn<double>*);
 
 }  // namespace beliefdrive::learn::fused

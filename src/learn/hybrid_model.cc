@@ -385,14 +385,14 @@ bool FusedColumns(const std::vector<Tensor>& inputs, int64_t* rows, std::vector<
 /// (fused::OutputCount rows) in `dtype`.
 struct FusedPart : torch::autograd::Function<FusedPart> {
   template <class F>
-  static void Run(const StepSpec& spec, fused::Part part, bool jacobians, int rows, const std::vector<fused::Column>& c,
-                  Tensor* out) {
-    fused::Forward<F>(spec, part, jacobians, rows, c.data(), out->data_ptr<F>());
+  static void Run(const StepSpec& spec, fused::Part part, bool jacobians, double roll_gain, int rows,
+                  const std::vector<fused::Column>& c, Tensor* out) {
+    fused::Forward<F>(spec, part, jacobians, roll_gain, rows, c.data(), out->data_ptr<F>());
   }
 
   static torch::autograd::variable_list forward(torch::autograd::AutogradContext* ctx, torch::TensorList inputs,
-                                                int64_t spec_address, int64_t part, bool jacobians, int64_t rows,
-                                                int64_t dtype) {
+                                                int64_t spec_address, int64_t part, bool jacobians, double roll_gain,
+                                                int64_t rows, int64_t dtype) {
     const auto* spec = reinterpret_cast<const StepSpec*>(spec_address);
     const std::vector<Tensor> in(inputs.begin(), inputs.end());
     std::vector<fused::Column> columns;
@@ -401,14 +401,15 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
     const auto type = static_cast<torch::ScalarType>(dtype);
     const auto p = static_cast<fused::Part>(part);
     Tensor out = torch::empty({fused::OutputCount(*spec, p, jacobians), rows}, torch::TensorOptions().dtype(type));
-    if (type == torch::kFloat64) Run<double>(*spec, p, jacobians, static_cast<int>(rows), columns, &out);
-    else Run<float>(*spec, p, jacobians, static_cast<int>(rows), columns, &out);
+    if (type == torch::kFloat64) Run<double>(*spec, p, jacobians, roll_gain, static_cast<int>(rows), columns, &out);
+    else Run<float>(*spec, p, jacobians, roll_gain, static_cast<int>(rows), columns, &out);
     ctx->save_for_backward(in);
     // The StepSpec is the model's member (HybridBeliefModelImpl::spec_), which outlives the graph
     // of any forward pass it evaluates.
     ctx->saved_data["spec"] = spec_address;
     ctx->saved_data["part"] = part;
     ctx->saved_data["jacobians"] = jacobians;
+    ctx->saved_data["roll_gain"] = roll_gain;
     ctx->saved_data["rows"] = rows;
     ctx->saved_data["dtype"] = dtype;
     return {out};
@@ -419,6 +420,7 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
     const auto* spec = reinterpret_cast<const StepSpec*>(ctx->saved_data["spec"].toInt());
     const auto part = static_cast<fused::Part>(ctx->saved_data["part"].toInt());
     const bool jacobians = ctx->saved_data["jacobians"].toBool();
+    const double roll_gain = ctx->saved_data["roll_gain"].toDouble();
     const int64_t rows = ctx->saved_data["rows"].toInt();
     const auto type = static_cast<torch::ScalarType>(ctx->saved_data["dtype"].toInt());
     const std::vector<Tensor> in = ctx->get_saved_variables();
@@ -435,7 +437,8 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
                       : torch::empty({rows}, torch::TensorOptions().dtype(type));
       targets[i] = {out[i].data_ptr<F>(), reduce};
     }
-    fused::Backward<F>(*spec, part, jacobians, static_cast<int>(rows), columns.data(), g.data_ptr<F>(), targets.data());
+    fused::Backward<F>(*spec, part, jacobians, roll_gain, static_cast<int>(rows), columns.data(), g.data_ptr<F>(),
+                       targets.data());
     for (std::size_t i = 0; i < in.size(); ++i)
       if (out[i].defined() && out[i].scalar_type() != in[i].scalar_type()) out[i] = out[i].to(in[i].scalar_type());
     return out;
@@ -445,7 +448,7 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
                                                  torch::autograd::variable_list grads) {
     const auto type = static_cast<torch::ScalarType>(ctx->saved_data["dtype"].toInt());
     std::vector<Tensor> out = type == torch::kFloat64 ? Gradients<double>(ctx, grads[0]) : Gradients<float>(ctx, grads[0]);
-    out.resize(out.size() + 5);  // spec, part, jacobians, rows, dtype: not tensors
+    out.resize(out.size() + 6);  // spec, part, jacobians, roll_gain, rows, dtype: not tensors
     return out;
   }
 };
@@ -691,7 +694,9 @@ struct TorchStepNets {
         d.parametric = fp;
         const std::vector<Tensor> e = out.narrow(0, 0, int{kForceSize} + int{kStateSize}).unbind(0);
         for (int k = 0; k < kForceSize; ++k) d.total[k] = e[static_cast<std::size_t>(k)];
-        for (int k = 0; k < kStateSize; ++k) d.xdot[k] = e[static_cast<std::size_t>(kForceSize + k)];
+        State<Tensor> next;  // the Euler step, for Euler (d.xdot stays unset)
+        for (int k = 0; k < kStateSize; ++k) next[k] = e[static_cast<std::size_t>(kForceSize + k)];
+        fused_next = next;
         if (jacobians) {
           const int64_t rows = out.size(1), M = s.pi_count, at = int{kForceSize} + int{kStateSize};
           belief::SquareMat<Tensor, 4> A;
@@ -704,6 +709,40 @@ struct TorchStepNets {
       }
     }
     return vehicle::StateDerivativeFromForces(p, s.options, x, u, terrain, learned, fp, trig);
+  }
+  void Euler(const State<Tensor>& x, const vehicle::Derivative<Tensor>& d, double dt, State<Tensor>* next) {
+    if (fused_next) {  // evaluated by Rates
+      *next = *fused_next;
+      fused_next.reset();
+      return;
+    }
+    const Tensor h = torch::full_like(x[kPx], dt).detach();
+    for (int k = 0; k < kStateSize; ++k) (*next)[k] = x[k] + d.xdot[k] * h;
+  }
+  void Covariance(const StepSpec& s, const NoiseConstants<Tensor>& noise, const std::array<std::array<Tensor, kMaxPi>, 4>& G,
+                  const std::array<Tensor, kMaxPi>& q, const std::array<Tensor, kPacked4>& qprime, const Tensor& lateral,
+                  const belief::SquareMat<Tensor, 4>& A, belief::SquareMat<Tensor, 4>* P) {
+    if (!fused) {
+      *P = CovarianceStep(s, noise, G, q, qprime, lateral, A, *P);
+      return;
+    }
+    RECORD_USER_SCOPE("bd::covariance");
+    belief::SquareMat<Tensor, 4> p = *P, a = A;
+    std::array<std::array<Tensor, kMaxPi>, 4> g = G;
+    std::array<Tensor, kMaxPi> qv = q;
+    std::array<Tensor, kPacked4> qp = qprime;
+    NoiseConstants<Tensor> k = noise;
+    Tensor lat = lateral;
+    std::vector<Tensor> in;
+    in.reserve(96);
+    fused::VisitCovarianceInputs(s, noise.roll_gain > 0.0, p, a, g, qv, qp, k, lat, [&](Tensor& t) { in.push_back(t); });
+    int64_t rows = 0;
+    std::vector<fused::Column> columns;
+    if (!FusedColumns(in, &rows, &columns)) throw std::logic_error("fused covariance: inputs are not CPU scalars or [rows]");
+    const Tensor out = FusedPart::apply(torch::TensorList(in), reinterpret_cast<int64_t>(spec),
+                                        static_cast<int64_t>(fused::Part::kCovariance), false, noise.roll_gain, rows,
+                                        static_cast<int64_t>(lateral.scalar_type()))[0];
+    torch_math::Unsplit(out.view({4, 4, rows}), 4, P);
   }
   /// The part as a FusedPart node.
   Tensor Fused(fused::Part part, bool jacobians, const std::vector<Tensor>& in) const {
@@ -719,7 +758,7 @@ struct TorchStepNets {
     }();
     const torch::ScalarType type = in[param_count + kPx].scalar_type();  // the state's (after the params)
     return FusedPart::apply(torch::TensorList(in), reinterpret_cast<int64_t>(spec), static_cast<int64_t>(part),
-                            jacobians, rows, static_cast<int64_t>(type))[0];
+                            jacobians, 0.0, rows, static_cast<int64_t>(type))[0];
   }
   void Jacobians(const StepSpec& s, const Params<Tensor>& p, const State<Tensor>& x, const Controls<Tensor>& u,
                  const TerrainInputs<Tensor>& terrain, const LearnedTerms<Tensor>& learned,
@@ -738,6 +777,7 @@ struct TorchStepNets {
   /// The physics and the networks as fused nodes (HybridBeliefModelImpl::fused_physics() and the
   /// pass on the CPU); else the tensor operations of the generic functions and modules.
   bool fused = false;
+  std::optional<State<Tensor>> fused_next = std::nullopt;
   std::optional<std::pair<belief::SquareMat<Tensor, 4>, std::array<std::array<Tensor, kMaxPi>, 4>>> fused_jacobians = std::nullopt;
   // Training is open loop; a RolloutEnvironment's gains give the runtime's A - B K E.
   void ClosedLoop(const State<Tensor>& x, const vehicle::StateTrig<Tensor>& trig, belief::SquareMat<Tensor, 4>* A) {

@@ -455,6 +455,31 @@ TEST(HybridModel, FusedPhysicsEqualsTheTensorOperations) {
   }
 }
 
+TEST(HybridModel, FusedPhysicsOnAMapWithGainsAndSideSlopeNoise) {
+  // A map (terrain inputs that depend on the state through MapTerrain's tensor operations, so the
+  // fused parts' terrain inputs carry gradients), closed-loop gains on A, and the side-slope
+  // inflation of Q (roll_gain > 0, an extra input of the covariance part).
+  constexpr int64_t nx = 40, ny = 40;
+  const double res = 2.0, top = 40.0;
+  std::vector<float> cells;
+  for (int64_t j = 0; j < ny; ++j)
+    for (int64_t i = 0; i < nx; ++i) {
+      const double x = top - (static_cast<double>(i) + 0.5) * res, y = top - (static_cast<double>(j) + 0.5) * res;
+      const double gx = 0.15 * std::cos(0.2 * x), gy = 0.1 * std::sin(0.15 * y);  // dz/dx, dz/dy
+      const double norm = std::sqrt(gx * gx + gy * gy + 1.0);
+      cells.insert(cells.end(), {static_cast<float>(0.75 * std::sin(0.2 * x) - 0.67 * std::cos(0.15 * y)),
+                                 static_cast<float>(-gx / norm), static_cast<float>(-gy / norm), static_cast<float>(1.0 / norm)});
+    }
+  const RolloutEnvironment env = RolloutEnvironment::On({cells, nx, ny, top, top, res}, torch::kFloat64,
+                                                        vehicle::FeedbackGains::SpeedAndSteer(2.0, 0.3, 1.0));
+  HybridBeliefModel model(Bline(), PerturbedForceConstants());
+  model->set_roll_gain(300.0);
+  const TrajectoryBatch b = SyntheticBatch(4, HistorySteps(Bline()), 10, 80, 0.05);
+  const PassResult fused = FwdBwd(model, b, true, {}, &env), tensor = FwdBwd(model, b, false, {}, &env);
+  ExpectSamePass(fused, tensor, "map, gains, roll gain");
+  EXPECT_GT(RelativeDifference(fused.means, FwdBwd(model, b, true).means), 1e-3) << "the map changed nothing";
+}
+
 TEST(HybridModel, FusedPhysicsUnderGroupsAndInFloat32) {
   HybridBeliefModel model(Bline(), PerturbedForceConstants());
   const TrajectoryBatch b = SyntheticBatch(6, HistorySteps(Bline()), 10, 79, 0.05);

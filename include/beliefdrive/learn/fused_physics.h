@@ -12,8 +12,9 @@
 // Layouts. Inputs are columns: `rows` values of one scalar of the step (stride 0: one value for all
 // rows), in the order of VisitPartInputs. Outputs are [OutputCount][rows], row-major:
 //   kPriorForces: F' (4)
-//   kRates:       F = F' + zeta_mu (4), dx/dt (16), then with Jacobians A (4 x 4, row-major) and
+//   kRates:       F = F' + zeta_mu (4), x + dt dx/dt (16), then with Jacobians A (4 x 4, row-major) and
 //                 G (4 x M, row-major, M = spec.pi_count)
+//   kCovariance:  P+ (4 x 4, row-major)
 #pragma once
 
 #include <cstdint>
@@ -26,7 +27,33 @@ namespace beliefdrive::learn::fused {
 enum class Part : uint8_t {
   kPriorForces,  ///< F' = f^(x, u, eta)
   kRates,        ///< F, dx/dt and (optionally) A, G from x, u, eta and the learned terms
+  kCovariance,   ///< P+ from P, A, G, q, Q' and the noise constants (CovarianceStep)
 };
+
+/// The inputs of kCovariance, the same way: P (4 x 4, row-major), A (4 x 4), with use_G G (4 x M,
+/// row-major), q (M) and c_sigma (M), with use_Qprime Q' (10) and c_kappa (4 x 4), and with a
+/// side-slope gain the lateral normal component. `lateral` is read only with roll_gain > 0.
+template <class T, class F>
+void VisitCovarianceInputs(const StepSpec& spec, bool roll_gain, belief::SquareMat<T, 4>& P, belief::SquareMat<T, 4>& A,
+                           std::array<std::array<T, kMaxPi>, 4>& G, std::array<T, kMaxPi>& q,
+                           std::array<T, kPacked4>& qprime, NoiseConstants<T>& noise, T& lateral, F&& f) {
+  for (auto& row : P)
+    for (T& v : row) f(v);
+  for (auto& row : A)
+    for (T& v : row) f(v);
+  if (spec.use_G) {
+    for (auto& row : G)
+      for (int m = 0; m < spec.pi_count; ++m) f(row[static_cast<std::size_t>(m)]);
+    for (int m = 0; m < spec.pi_count; ++m) f(q[static_cast<std::size_t>(m)]);
+    for (int m = 0; m < spec.pi_count; ++m) f(noise.c_sigma[static_cast<std::size_t>(m)]);
+  }
+  if (spec.use_Qprime) {
+    for (T& v : qprime) f(v);
+    for (auto& row : noise.c_kappa)
+      for (T& v : row) f(v);
+  }
+  if (roll_gain) f(lateral);
+}
 
 /// Calls f(T&) for every input scalar of a part, in the column order: the params (ForEachParam
 /// order), the state (16), the controls (3), the terrain (normal 3, ground_z 4, wheel normals
@@ -71,16 +98,18 @@ struct GradColumn {
   bool reduce = false;
 };
 
-/// The part's outputs for `rows` rows (outputs: OutputCount x rows).
+/// The part's outputs for `rows` rows (outputs: OutputCount x rows). roll_gain: kCovariance's
+/// NoiseConstants::roll_gain (not an input column: it is not trained).
 template <class F>
-void Forward(const StepSpec& spec, Part part, bool jacobians, int rows, const Column* inputs, F* outputs);
+void Forward(const StepSpec& spec, Part part, bool jacobians, double roll_gain, int rows, const Column* inputs,
+             F* outputs);
 
 /// The vector-Jacobian product: output_grads (OutputCount x rows, row-major) times d(outputs) /
 /// d(inputs), written to grads[i] for every input i with grads[i].data set. Re-evaluates the
 /// part (the forward keeps nothing).
 template <class F>
-void Backward(const StepSpec& spec, Part part, bool jacobians, int rows, const Column* inputs, const F* output_grads,
-              const GradColumn<F>* grads);
+void Backward(const StepSpec& spec, Part part, bool jacobians, double roll_gain, int rows, const Column* inputs,
+              const F* output_grads, const GradColumn<F>* grads);
 
 }  // namespace beliefdrive::learn::fused
 

@@ -336,6 +336,26 @@ struct StepOutputs {
   vehicle::Forces<T> forces;  ///< F = F' + zeta_mu (vehicle dynamics; the CV model leaves it unset)
 };
 
+/// P+ = A P A^T + Q dt with Q from q, Q' (ProcessNoise) and the side-slope inflation at the
+/// terrain normal's lateral component `lateral` (NoiseConstants::roll_gain).
+template <class T>
+[[gnu::always_inline]] inline belief::SquareMat<T, 4> CovarianceStep(const StepSpec& spec, const NoiseConstants<T>& noise,
+                                                                     const std::array<std::array<T, kMaxPi>, 4>& G,
+                                                                     const std::array<T, kMaxPi>& q,
+                                                                     const std::array<T, kPacked4>& qprime, const T& lateral,
+                                                                     const belief::SquareMat<T, 4>& A,
+                                                                     const belief::SquareMat<T, 4>& P) {
+  const T& like = lateral;
+  belief::SquareMat<T, 4> Q = ProcessNoise(spec, G, q, qprime, noise, like);
+  if (noise.roll_gain > 0.0) {
+    const T lateral2 = lateral * lateral;
+    const T inflation = math::constant(like, 1.0) + math::constant(like, noise.roll_gain) * lateral2 * lateral2;
+    for (auto& row : Q)
+      for (T& v : row) v = v * inflation;
+  }
+  return belief::Propagate(P, A, Q, spec.dt);
+}
+
 namespace detail {
 // The step's physics through the Nets policy's hooks where it has them (BeliefStep's comment),
 // else the vehicle functions. Inlined, so that the hook-less runtime kernels compile as the
@@ -400,6 +420,11 @@ template <class Nets, class T>
 ///                       const TerrainInputs<T>&, const LearnedTerms<T>&, const Forces<T>& fp,
 ///                       const StateTrig<T>&);
 ///       // StateDerivativeFromForces (xdot and total are what the step reads)
+///   void Euler(const State<T>& x, const Derivative<T>& d, double dt, State<T>* next);
+///       // next = x + dt d.xdot
+///   void Covariance(const StepSpec&, const NoiseConstants<T>&, const G&, const q&, const qprime&,
+///                   const T& lateral, const SquareMat<T, 4>& A, SquareMat<T, 4>* P);
+///       // *P = CovarianceStep(...)
 ///
 /// The zeta_e / zeta_delta inputs are the state at t; A and G are evaluated with zeta_mu held
 /// fixed (the paper linearises the parametric dynamics); the delay terms enter only the delay-state
@@ -465,8 +490,12 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
       nets.Uncertainty(features, unc_raw.data());
       have_unc = true;
     }
-    const T dt = math::constant(like, spec.dt);
-    for (int k = 0; k < kStateSize; ++k) next[k] = xt[k] + deriv.xdot[k] * dt;
+    if constexpr (requires { nets.Euler(xt, deriv, spec.dt, &next); }) {
+      nets.Euler(xt, deriv, spec.dt, &next);
+    } else {
+      const T dt = math::constant(like, spec.dt);
+      for (int k = 0; k < kStateSize; ++k) next[k] = xt[k] + deriv.xdot[k] * dt;
+    }
     if (spec.use_A || spec.use_G) {
       belief::SquareMat<T, 4> J = A;
       nets.Jacobians(spec, p, xt, u, terrain, learned, terms, &J, &G);
@@ -490,14 +519,10 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
   for (int m = 0; m < M; ++m) q[m] = have_unc ? unc_raw[m] : noise.const_q[m] + zero;
   if (spec.use_Qprime)
     for (int i = 0; i < kPacked4; ++i) qprime[i] = have_unc ? unc_raw[M + i] : noise.const_qprime[i] + zero;
-  belief::SquareMat<T, 4> Q = ProcessNoise(spec, G, q, qprime, noise, like);
-  if (noise.roll_gain > 0.0) {
-    const T lateral2 = terrain.normal[1] * terrain.normal[1];
-    const T inflation = math::constant(like, 1.0) + math::constant(like, noise.roll_gain) * lateral2 * lateral2;
-    for (auto& row : Q)
-      for (T& v : row) v = v * inflation;
-  }
-  *P = belief::Propagate(*P, A, Q, spec.dt);
+  if constexpr (requires { nets.Covariance(spec, noise, G, q, qprime, terrain.normal[1], A, P); })
+    nets.Covariance(spec, noise, G, q, qprime, terrain.normal[1], A, P);
+  else
+    *P = CovarianceStep(spec, noise, G, q, qprime, terrain.normal[1], A, *P);
   *x = next;
   return out;
 }
