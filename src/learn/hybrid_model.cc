@@ -380,6 +380,13 @@ bool FusedColumns(const std::vector<Tensor>& inputs, int64_t* rows, std::vector<
   return true;
 }
 
+/// The StepSpec a FusedPart node evaluates, kept alive by every node that needs it for its
+/// backward (the model may be gone before the graph is).
+struct SpecHolder : torch::CustomClassHolder {
+  explicit SpecHolder(const StepSpec& s) : spec(s) {}
+  StepSpec spec;
+};
+
 /// One part of one step as an autograd node: forward evaluates it (fused::Forward), backward
 /// re-evaluates it and returns the vector-Jacobian product (fused::Backward). Output: [K, rows]
 /// (fused::OutputCount rows) in `dtype`.
@@ -391,9 +398,10 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
   }
 
   static torch::autograd::variable_list forward(torch::autograd::AutogradContext* ctx, torch::TensorList inputs,
-                                                int64_t spec_address, int64_t part, bool jacobians, double roll_gain,
+                                                const c10::intrusive_ptr<SpecHolder>& holder, int64_t part,
+                                                bool jacobians, double roll_gain,
                                                 int64_t rows, int64_t dtype) {
-    const auto* spec = reinterpret_cast<const StepSpec*>(spec_address);
+    const StepSpec* spec = &holder->spec;
     const std::vector<Tensor> in(inputs.begin(), inputs.end());
     std::vector<fused::Column> columns;
     int64_t n = 0;
@@ -404,9 +412,7 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
     if (type == torch::kFloat64) Run<double>(*spec, p, jacobians, roll_gain, static_cast<int>(rows), columns, &out);
     else Run<float>(*spec, p, jacobians, roll_gain, static_cast<int>(rows), columns, &out);
     ctx->save_for_backward(in);
-    // The StepSpec is the model's member (HybridBeliefModelImpl::spec_), which outlives the graph
-    // of any forward pass it evaluates.
-    ctx->saved_data["spec"] = spec_address;
+    ctx->saved_data["spec"] = c10::IValue::make_capsule(holder);
     ctx->saved_data["part"] = part;
     ctx->saved_data["jacobians"] = jacobians;
     ctx->saved_data["roll_gain"] = roll_gain;
@@ -417,7 +423,8 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
 
   template <class F>
   static std::vector<Tensor> Gradients(torch::autograd::AutogradContext* ctx, const Tensor& grad) {
-    const auto* spec = reinterpret_cast<const StepSpec*>(ctx->saved_data["spec"].toInt());
+    const c10::intrusive_ptr<torch::CustomClassHolder> capsule = ctx->saved_data["spec"].toCapsule();
+    const StepSpec* spec = &static_cast<const SpecHolder*>(capsule.get())->spec;
     const auto part = static_cast<fused::Part>(ctx->saved_data["part"].toInt());
     const bool jacobians = ctx->saved_data["jacobians"].toBool();
     const double roll_gain = ctx->saved_data["roll_gain"].toDouble();
@@ -739,7 +746,7 @@ struct TorchStepNets {
     int64_t rows = 0;
     std::vector<fused::Column> columns;
     if (!FusedColumns(in, &rows, &columns)) throw std::logic_error("fused covariance: inputs are not CPU scalars or [rows]");
-    const Tensor out = FusedPart::apply(torch::TensorList(in), reinterpret_cast<int64_t>(spec),
+    const Tensor out = FusedPart::apply(torch::TensorList(in), spec_holder,
                                         static_cast<int64_t>(fused::Part::kCovariance), false, noise.roll_gain, rows,
                                         static_cast<int64_t>(lateral.scalar_type()))[0];
     torch_math::Unsplit(out.view({4, 4, rows}), 4, P);
@@ -757,7 +764,7 @@ struct TorchStepNets {
       return n;
     }();
     const torch::ScalarType type = in[param_count + kPx].scalar_type();  // the state's (after the params)
-    return FusedPart::apply(torch::TensorList(in), reinterpret_cast<int64_t>(spec), static_cast<int64_t>(part),
+    return FusedPart::apply(torch::TensorList(in), spec_holder, static_cast<int64_t>(part),
                             jacobians, 0.0, rows, static_cast<int64_t>(type))[0];
   }
   void Jacobians(const StepSpec& s, const Params<Tensor>& p, const State<Tensor>& x, const Controls<Tensor>& u,
@@ -777,6 +784,7 @@ struct TorchStepNets {
   /// The physics and the networks as fused nodes (HybridBeliefModelImpl::fused_physics() and the
   /// pass on the CPU); else the tensor operations of the generic functions and modules.
   bool fused = false;
+  c10::intrusive_ptr<SpecHolder> spec_holder = {};  ///< a copy of *spec for the fused nodes (set with fused)
   std::optional<State<Tensor>> fused_next = std::nullopt;
   std::optional<std::pair<belief::SquareMat<Tensor, 4>, std::array<std::array<Tensor, kMaxPi>, 4>>> fused_jacobians = std::nullopt;
   // Training is open loop; a RolloutEnvironment's gains give the runtime's A - B K E.
@@ -1224,6 +1232,7 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
   // ---- the shared belief step (belief_step.h); the networks run as batched tensor ops.
   TorchStepNets nets{n.mean, n.unc, n.delay, &spec_, &pi_, &hm, &cm, &hu, &cu, groups};
   nets.fused = fused_physics_ && bt.x0.device().is_cpu();
+  if (nets.fused) nets.spec_holder = c10::make_intrusive<SpecHolder>(spec_);
   if (environment != nullptr && environment->gains) {
     nets.gains = &*environment->gains;
     nets.params = &params;
