@@ -604,7 +604,9 @@ std::vector<Tensor> PartInputs(fused::Part part, Params<Tensor> p, State<Tensor>
 }
 
 /// The Nets policy of learn::BeliefStep (belief_step.h) for the torch model: features stacked into
-/// [B, F], the torch modules, outputs split back into [B] columns; A and G by stacked tensor duals.
+/// [B, F], outputs split back into [B] columns. With `fused` (CPU passes) the networks, the
+/// physics, the Euler step and the covariance step are FusedNet / FusedPart nodes; otherwise the
+/// torch modules and the tensor operations of the generic functions (A and G written out).
 struct TorchStepNets {
   StepNet mean, unc;
   DelayNet delay;
@@ -696,24 +698,22 @@ struct TorchStepNets {
       RECORD_USER_SCOPE("bd::physics");
       const bool jacobians = s.use_A || s.use_G;
       const Tensor out = Fused(fused::Part::kRates, jacobians, PartInputs(fused::Part::kRates, p, x, u, terrain, trig, learned));
-      {
-        vehicle::Derivative<Tensor> d;
-        d.parametric = fp;
-        const std::vector<Tensor> e = out.narrow(0, 0, int{kForceSize} + int{kStateSize}).unbind(0);
-        for (int k = 0; k < kForceSize; ++k) d.total[k] = e[static_cast<std::size_t>(k)];
-        State<Tensor> next;  // the Euler step, for Euler (d.xdot stays unset)
-        for (int k = 0; k < kStateSize; ++k) next[k] = e[static_cast<std::size_t>(kForceSize + k)];
-        fused_next = next;
-        if (jacobians) {
-          const int64_t rows = out.size(1), M = s.pi_count, at = int{kForceSize} + int{kStateSize};
-          belief::SquareMat<Tensor, 4> A;
-          torch_math::Unsplit(out.narrow(0, at, 16).view({4, 4, rows}), 4, &A);
-          std::array<std::array<Tensor, kMaxPi>, 4> G;
-          if (M > 0) torch_math::Unsplit(out.narrow(0, at + 16, 4 * M).view({4, M, rows}), static_cast<int>(M), &G);
-          fused_jacobians = {A, G};
-        }
-        return d;
+      vehicle::Derivative<Tensor> d;  // total and parametric; xdot stays unset (Euler takes the step)
+      d.parametric = fp;
+      const std::vector<Tensor> e = out.narrow(0, 0, int{kForceSize} + int{kStateSize}).unbind(0);
+      for (int k = 0; k < kForceSize; ++k) d.total[k] = e[static_cast<std::size_t>(k)];
+      State<Tensor> next;
+      for (int k = 0; k < kStateSize; ++k) next[k] = e[static_cast<std::size_t>(kForceSize + k)];
+      fused_next = next;
+      if (jacobians) {
+        const int64_t rows = out.size(1), M = s.pi_count, at = int{kForceSize} + int{kStateSize};
+        belief::SquareMat<Tensor, 4> A;
+        torch_math::Unsplit(out.narrow(0, at, 16).view({4, 4, rows}), 4, &A);
+        std::array<std::array<Tensor, kMaxPi>, 4> G;
+        if (M > 0) torch_math::Unsplit(out.narrow(0, at + 16, 4 * M).view({4, M, rows}), static_cast<int>(M), &G);
+        fused_jacobians = {A, G};
       }
+      return d;
     }
     return vehicle::StateDerivativeFromForces(p, s.options, x, u, terrain, learned, fp, trig);
   }
