@@ -81,22 +81,31 @@ void Record(const StepSpec& spec, Part part, bool jacobians, double roll_gain, i
   // The functions BeliefStep calls, in its order (belief_step.h).
   const ForceModelTerms<V> terms = ParametricForceTerms(p, x, trig);
   const Forces<V> fp = ParametricForcesFromTerms(p, spec.options, x, u, terrain, terms);
+  // A network's features, as BeliefStep builds them.
+  auto push_features = [&](const Forces<V>& forces) {
+    StepFeatures<V> f = BaseFeatures(x, u, terrain.normal);
+    if (spec.prior_inputs) AppendForceFeatures(forces, &f);
+    for (int k = 0; k < spec.feature_count(); ++k) outputs->push_back(f[static_cast<std::size_t>(k)].id);
+  };
   if (part == Part::kPriorForces) {
     for (const V& v : fp) outputs->push_back(v.id);
+    if (spec.has_mean_net) push_features(fp);
     return;
   }
   const Derivative<V> d = StateDerivativeFromForces(p, spec.options, x, u, terrain, learned, fp, trig);
   for (const V& v : d.total) outputs->push_back(v.id);
   const V dt = math::constant(x[0], spec.dt);
   for (int k = 0; k < kStateSize; ++k) outputs->push_back((x[k] + d.xdot[k] * dt).id);  // BeliefStep's Euler step
-  if (!jacobians) return;
-  belief::SquareMat<V, 4> A;
-  std::array<std::array<V, kMaxPi>, 4> G;
-  AnalyticBeliefJacobians(spec, p, x, u, terrain, learned, terms, &A, &G);
-  for (const auto& row : A)
-    for (const V& v : row) outputs->push_back(v.id);
-  for (const auto& row : G)
-    for (int m = 0; m < spec.pi_count; ++m) outputs->push_back(row[static_cast<std::size_t>(m)].id);
+  if (jacobians) {
+    belief::SquareMat<V, 4> A;
+    std::array<std::array<V, kMaxPi>, 4> G;
+    AnalyticBeliefJacobians(spec, p, x, u, terrain, learned, terms, &A, &G);
+    for (const auto& row : A)
+      for (const V& v : row) outputs->push_back(v.id);
+    for (const auto& row : G)
+      for (int m = 0; m < spec.pi_count; ++m) outputs->push_back(row[static_cast<std::size_t>(m)].id);
+  }
+  if (spec.has_unc_net) push_features(d.total);
 }
 
 template <class F>
@@ -108,9 +117,10 @@ math::Tape<F>& ThreadTape() {
 }  // namespace
 
 int OutputCount(const StepSpec& spec, Part part, bool jacobians) {
-  if (part == Part::kPriorForces) return kForceSize;
+  if (part == Part::kPriorForces) return kForceSize + (spec.has_mean_net ? spec.feature_count() : 0);
   if (part == Part::kCovariance) return 16;
-  return int{kForceSize} + int{kStateSize} + (jacobians ? 16 + 4 * spec.pi_count : 0);
+  return int{kForceSize} + int{kStateSize} + (jacobians ? 16 + 4 * spec.pi_count : 0) +
+         (spec.has_unc_net ? spec.feature_count() : 0);
 }
 
 template <class F>
@@ -230,6 +240,24 @@ std::ptrdiff_t GradSize(const NetLayout& L, bool grouped, std::ptrdiff_t per_gro
 
 }  // namespace
 
+/// Rows [r0, r0 + n) of x ([rows, F], or [F, rows] when feature-major).
+template <class F>
+Mat<F> InputRows(const NetLayout& L, const F* x, int rows, std::ptrdiff_t r0, int n) {
+  if (!L.x_feature_major) return Eigen::Map<const Mat<F>>(x + r0 * L.in, n, L.in);
+  using ColMajor = Eigen::Matrix<F, Eigen::Dynamic, Eigen::Dynamic, Eigen::ColMajor>;
+  return Eigen::Map<const ColMajor, 0, Eigen::OuterStride<>>(x + r0, n, L.in, Eigen::OuterStride<>(rows));
+}
+template <class F>
+void WriteInputRows(const NetLayout& L, const Mat<F>& d, int rows, std::ptrdiff_t r0, F* dx) {
+  const int n = static_cast<int>(d.rows());
+  if (!L.x_feature_major) {
+    Eigen::Map<Mat<F>>(dx + r0 * L.in, n, L.in) = d;
+    return;
+  }
+  using ColMajor = Eigen::Matrix<F, Eigen::Dynamic, Eigen::Dynamic, Eigen::ColMajor>;
+  Eigen::Map<ColMajor, 0, Eigen::OuterStride<>>(dx + r0, n, L.in, Eigen::OuterStride<>(rows)) = d;
+}
+
 template <class F>
 void NetForward(const NetLayout& L, const NetParams<F>& P, int rows, const F* x, const F* h, const F* c, F* y, F* h_out,
                 F* c_out) {
@@ -237,7 +265,7 @@ void NetForward(const NetLayout& L, const NetParams<F>& P, int rows, const F* x,
   GroupPass<F> a;
   for (int grp = 0; grp < L.groups; ++grp) {
     const std::ptrdiff_t r0 = static_cast<std::ptrdiff_t>(grp) * n;
-    const Eigen::Map<const Mat<F>> X(x + r0 * L.in, n, L.in);
+    const Mat<F> X = InputRows(L, x, rows, r0, n);
     const Mat<F> empty;
     if (L.recurrent) {
       const Eigen::Map<const Mat<F>> Hm(h + r0 * H, n, H), Cm(c + r0 * H, n, H);
@@ -277,7 +305,7 @@ void NetBackward(const NetLayout& L, const NetParams<F>& P, int rows, const F* x
   GroupPass<F> a;
   for (int grp = 0; grp < L.groups; ++grp) {
     const std::ptrdiff_t r0 = static_cast<std::ptrdiff_t>(grp) * n;
-    const Eigen::Map<const Mat<F>> X(x + r0 * L.in, n, L.in);
+    const Mat<F> X = InputRows(L, x, rows, r0, n);
     const Mat<F> empty;
     Mat<F> Hm, Cm;
     if (L.recurrent) {
@@ -301,7 +329,7 @@ void NetBackward(const NetLayout& L, const NetParams<F>& P, int rows, const F* x
       dU = dZ * Weight(P.w[l], grp, o, in);
     }
     if (!L.recurrent) {
-      if (dx != nullptr) Eigen::Map<Mat<F>>(dx + r0 * L.in, n, L.in) = dU;
+      if (dx != nullptr) WriteInputRows<F>(L, dU, rows, r0, dx);
       continue;
     }
     const Mat<F> dHn = dU.rightCols(H) + Eigen::Map<const Mat<F>>(dh_out + r0 * H, n, H);
@@ -323,8 +351,7 @@ void NetBackward(const NetLayout& L, const NetParams<F>& P, int rows, const F* x
     const RowVec<F> db = dA.colwise().sum();
     AddInto(G.b_ih, P.b_ih.grouped, grp, db.data(), 4 * H);
     AddInto(G.b_hh, P.b_hh.grouped, grp, db.data(), 4 * H);
-    if (dx != nullptr)
-      Eigen::Map<Mat<F>>(dx + r0 * L.in, n, L.in) = dU.leftCols(L.in) + dA * Weight(P.w_ih, grp, 4 * H, L.in);
+    if (dx != nullptr) WriteInputRows<F>(L, dU.leftCols(L.in) + dA * Weight(P.w_ih, grp, 4 * H, L.in), rows, r0, dx);
     if (dh != nullptr) Eigen::Map<Mat<F>>(dh + r0 * H, n, H) = dA * Weight(P.w_hh, grp, 4 * H, H);
     if (dc != nullptr) Eigen::Map<Mat<F>>(dc + r0 * H, n, H) = dCn.cwiseProduct(a.f);
   }

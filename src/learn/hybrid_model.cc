@@ -465,11 +465,13 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
 /// w_ih, w_hh, b_ih, b_hh, then each head layer's weight and bias; each parameter shared ([out,
 /// in], [out]) or a group leaf ([G, out, in], [G, out]). Outputs: y, and recurrent h', c'.
 struct FusedNet : torch::autograd::Function<FusedNet> {
-  static std::vector<Tensor> Apply(std::vector<Tensor> in, bool recurrent, int64_t hidden) {
+  /// feature_major: x is [F, rows] (a fused part's feature rows) instead of [rows, F].
+  static std::vector<Tensor> Apply(std::vector<Tensor> in, bool recurrent, int64_t hidden, bool feature_major = false) {
     for (Tensor& t : in)
       if (!t.is_contiguous()) t = t.contiguous();
-    return apply(torch::TensorList(in), recurrent, hidden);
+    return apply(torch::TensorList(in), recurrent, hidden, feature_major);
   }
+  static int64_t Rows(const std::vector<Tensor>& in, bool feature_major) { return in[0].size(feature_major ? 1 : 0); }
 
   /// Whether input k (a parameter) is a weight (2 dims shared) or a bias (1 dim shared).
   static bool IsWeight(std::size_t k, bool recurrent) {
@@ -500,10 +502,11 @@ struct FusedNet : torch::autograd::Function<FusedNet> {
     return p;
   }
 
-  static fused::NetLayout Layout(const std::vector<Tensor>& in, bool recurrent, int64_t hidden) {
+  static fused::NetLayout Layout(const std::vector<Tensor>& in, bool recurrent, int64_t hidden, bool feature_major) {
     fused::NetLayout L;
     L.recurrent = recurrent;
-    L.in = static_cast<int>(in[0].size(1));
+    L.x_feature_major = feature_major;
+    L.in = static_cast<int>(in[0].size(feature_major ? 0 : 1));
     L.hidden = static_cast<int>(hidden);
     for (std::size_t k = recurrent ? 7 : 1; k < in.size(); k += 2) L.widths.push_back(static_cast<int>(in[k].size(-2)));
     for (std::size_t k = recurrent ? 3 : 1; k < in.size(); ++k)
@@ -512,9 +515,9 @@ struct FusedNet : torch::autograd::Function<FusedNet> {
   }
 
   template <class F>
-  static std::vector<Tensor> Forward(const std::vector<Tensor>& in, bool recurrent, int64_t hidden) {
-    const fused::NetLayout L = Layout(in, recurrent, hidden);
-    const int64_t rows = in[0].size(0);
+  static std::vector<Tensor> Forward(const std::vector<Tensor>& in, bool recurrent, int64_t hidden, bool feature_major) {
+    const fused::NetLayout L = Layout(in, recurrent, hidden, feature_major);
+    const int64_t rows = Rows(in, feature_major);
     const auto opt = in[0].options();
     Tensor y = torch::empty({rows, L.widths.back()}, opt);
     std::vector<Tensor> out = {y};
@@ -532,7 +535,7 @@ struct FusedNet : torch::autograd::Function<FusedNet> {
   }
 
   static torch::autograd::variable_list forward(torch::autograd::AutogradContext* ctx, torch::TensorList inputs,
-                                                bool recurrent, int64_t hidden) {
+                                                bool recurrent, int64_t hidden, bool feature_major) {
     const std::vector<Tensor> in(inputs.begin(), inputs.end());
     for (const Tensor& t : in)
       TORCH_CHECK(t.device().is_cpu() && t.is_contiguous() && t.scalar_type() == in[0].scalar_type(),
@@ -540,17 +543,19 @@ struct FusedNet : torch::autograd::Function<FusedNet> {
     ctx->save_for_backward(in);
     ctx->saved_data["recurrent"] = recurrent;
     ctx->saved_data["hidden"] = hidden;
-    return in[0].scalar_type() == torch::kFloat64 ? Forward<double>(in, recurrent, hidden)
-                                                  : Forward<float>(in, recurrent, hidden);
+    ctx->saved_data["feature_major"] = feature_major;
+    return in[0].scalar_type() == torch::kFloat64 ? Forward<double>(in, recurrent, hidden, feature_major)
+                                                  : Forward<float>(in, recurrent, hidden, feature_major);
   }
 
   template <class F>
   static std::vector<Tensor> Backward(torch::autograd::AutogradContext* ctx, const torch::autograd::variable_list& grads) {
     const bool recurrent = ctx->saved_data["recurrent"].toBool();
     const int64_t hidden = ctx->saved_data["hidden"].toInt();
+    const bool feature_major = ctx->saved_data["feature_major"].toBool();
     const std::vector<Tensor> in = ctx->get_saved_variables();
-    const fused::NetLayout L = Layout(in, recurrent, hidden);
-    const int64_t rows = in[0].size(0);
+    const fused::NetLayout L = Layout(in, recurrent, hidden, feature_major);
+    const int64_t rows = Rows(in, feature_major);
     std::vector<Tensor> out(in.size());
     auto buffer = [&](std::size_t i) -> F* {
       if (!ctx->needs_input_grad(i)) return nullptr;
@@ -588,7 +593,7 @@ struct FusedNet : torch::autograd::Function<FusedNet> {
                                                  torch::autograd::variable_list grads) {
     const bool f64 = ctx->get_saved_variables()[0].scalar_type() == torch::kFloat64;
     std::vector<Tensor> out = f64 ? Backward<double>(ctx, grads) : Backward<float>(ctx, grads);
-    out.resize(out.size() + 2);  // recurrent, hidden: not tensors
+    out.resize(out.size() + 3);  // recurrent, hidden, feature_major: not tensors
     return out;
   }
 };
@@ -623,13 +628,27 @@ struct TorchStepNets {
   }
   // RECORD_USER_SCOPE: the scopes of torch's profiler (and of train_bench's BM_TrainOps); a flag
   // check when no profiler is attached.
+  // With fused parts the features are rows of the part that computed their forces ([F, rows]).
   void Mean(const StepFeatures<Tensor>& f, Tensor* out) {
     RECORD_USER_SCOPE("bd::networks");
-    Split(StepNetOutput(mean, Stack(f, spec->feature_count()), hm, cm), out);
+    const bool rows = mean_features.defined();
+    Split(StepNetOutput(mean, rows ? mean_features : Stack(f, spec->feature_count()), hm, cm, rows), out);
+    mean_features = Tensor();
   }
   void Uncertainty(const StepFeatures<Tensor>& f, Tensor* out) {
     RECORD_USER_SCOPE("bd::networks");
-    Split(StepNetOutput(unc, Stack(f, spec->feature_count()), hu, cu), out);
+    const bool rows = unc_features.defined();
+    Split(StepNetOutput(unc, rows ? unc_features : Stack(f, spec->feature_count()), hu, cu, rows), out);
+    unc_features = Tensor();
+  }
+  // The features on the vehicle dynamics come from the fused parts (no tensor operations here).
+  StepFeatures<Tensor> BaseFeatures(const StepSpec& s, const State<Tensor>& x, const Controls<Tensor>& u,
+                                    const vehicle::Vec3<Tensor>& eta) const {
+    if (fused && s.vehicle()) return {};
+    return learn::BaseFeatures(x, u, eta);
+  }
+  void AppendForceFeatures(const Forces<Tensor>& F, StepFeatures<Tensor>* f) const {
+    if (!fused) learn::AppendForceFeatures(F, f);
   }
   Tensor Engine(const std::array<Tensor, 3>& in) {
     RECORD_USER_SCOPE("bd::networks");
@@ -651,7 +670,7 @@ struct TorchStepNets {
       in->push_back(Param(layer->bias));
     }
   }
-  Tensor StepNetOutput(StepNet& net, const Tensor& x, Tensor* h, Tensor* c) {
+  Tensor StepNetOutput(StepNet& net, const Tensor& x, Tensor* h, Tensor* c, bool feature_major = false) {
     if (!fused) return net->forward(x, *h, *c, groups);
     std::vector<Tensor> in = {x};
     if (net->recurrent()) {
@@ -659,7 +678,7 @@ struct TorchStepNets {
                            Param(net->cell->bias_hh)});
     }
     AppendHead(net->head, &in);
-    const std::vector<Tensor> out = FusedNet::Apply(std::move(in), net->recurrent(), net->hidden);
+    const std::vector<Tensor> out = FusedNet::Apply(std::move(in), net->recurrent(), net->hidden, feature_major);
     if (net->recurrent()) {
       *h = out[1];
       *c = out[2];
@@ -685,7 +704,8 @@ struct TorchStepNets {
       RECORD_USER_SCOPE("bd::physics");
       const Tensor out = Fused(fused::Part::kPriorForces, false,
                                PartInputs(fused::Part::kPriorForces, p, x, u, terrain, trig, LearnedTerms<Tensor>{}));
-      const std::vector<Tensor> e = out.unbind(0);
+      const std::vector<Tensor> e = out.narrow(0, 0, kForceSize).unbind(0);
+      if (s.has_mean_net) mean_features = out.narrow(0, kForceSize, s.feature_count());
       return {e[0], e[1], e[2], e[3]};
     }
     return vehicle::ParametricForcesFromTerms(p, s.options, x, u, terrain, terms);
@@ -712,6 +732,10 @@ struct TorchStepNets {
         std::array<std::array<Tensor, kMaxPi>, 4> G;
         if (M > 0) torch_math::Unsplit(out.narrow(0, at + 16, 4 * M).view({4, M, rows}), static_cast<int>(M), &G);
         fused_jacobians = {A, G};
+      }
+      if (s.has_unc_net) {
+        const int64_t at = int{kForceSize} + int{kStateSize} + (jacobians ? 16 + 4 * s.pi_count : 0);
+        unc_features = out.narrow(0, at, s.feature_count());
       }
       return d;
     }
@@ -786,6 +810,7 @@ struct TorchStepNets {
   bool fused = false;
   c10::intrusive_ptr<SpecHolder> spec_holder = {};  ///< a copy of *spec for the fused nodes (set with fused)
   std::optional<State<Tensor>> fused_next = std::nullopt;
+  Tensor mean_features = {}, unc_features = {};  ///< [F, rows] from PriorForces / Rates, for the next Mean / Uncertainty
   std::optional<std::pair<belief::SquareMat<Tensor, 4>, std::array<std::array<Tensor, kMaxPi>, 4>>> fused_jacobians = std::nullopt;
   // Training is open loop; a RolloutEnvironment's gains give the runtime's A - B K E.
   void ClosedLoop(const State<Tensor>& x, const vehicle::StateTrig<Tensor>& trig, belief::SquareMat<Tensor, 4>* A) {

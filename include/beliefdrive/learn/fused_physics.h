@@ -11,9 +11,11 @@
 //
 // Layouts. Inputs are columns: `rows` values of one scalar of the step (stride 0: one value for all
 // rows), in the order of VisitPartInputs. Outputs are [OutputCount][rows], row-major:
-//   kPriorForces: F' (4)
+//   kPriorForces: F' (4), then with a mean network its features (spec.feature_count(): BaseFeatures
+//                 and, with prior inputs, F' as AppendForceFeatures scales it)
 //   kRates:       F = F' + zeta_mu (4), x + dt dx/dt (16), then with Jacobians A (4 x 4, row-major) and
-//                 G (4 x M, row-major, M = spec.pi_count)
+//                 G (4 x M, row-major, M = spec.pi_count), then with an uncertainty network its
+//                 features (BaseFeatures and, with prior inputs, F)
 //   kCovariance:  P+ (4 x 4, row-major)
 #pragma once
 
@@ -124,6 +126,7 @@ namespace beliefdrive::learn::fused {
 
 struct NetLayout {
   bool recurrent = false;
+  bool x_feature_major = false;  ///< x (and dx) as [F, rows] instead of [rows, F]
   int in = 0;               ///< F: width of x
   int hidden = 0;           ///< H (recurrent)
   std::vector<int> widths;  ///< output width of each head layer (tanh on all but the last)

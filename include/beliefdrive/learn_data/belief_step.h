@@ -357,6 +357,18 @@ template <class T>
 }
 
 namespace detail {
+template <class Nets, class T>
+[[gnu::always_inline]] inline StepFeatures<T> StepBaseFeatures(Nets& nets, const StepSpec& spec,
+                                                              const vehicle::State<T>& x, const vehicle::Controls<T>& u,
+                                                              const vehicle::Vec3<T>& eta) {
+  if constexpr (requires { nets.BaseFeatures(spec, x, u, eta); }) return nets.BaseFeatures(spec, x, u, eta);
+  else return BaseFeatures(x, u, eta);
+}
+template <class Nets, class T>
+[[gnu::always_inline]] inline void StepAppendForceFeatures(Nets& nets, const vehicle::Forces<T>& F, StepFeatures<T>* f) {
+  if constexpr (requires { nets.AppendForceFeatures(F, f); }) nets.AppendForceFeatures(F, f);
+  else AppendForceFeatures(F, f);
+}
 // The step's physics through the Nets policy's hooks where it has them (BeliefStep's comment),
 // else the vehicle functions. Inlined, so that the hook-less runtime kernels compile as the
 // direct calls.
@@ -420,6 +432,9 @@ template <class Nets, class T>
 ///                       const TerrainInputs<T>&, const LearnedTerms<T>&, const Forces<T>& fp,
 ///                       const StateTrig<T>&);
 ///       // StateDerivativeFromForces (xdot and total are what the step reads)
+///   StepFeatures<T> BaseFeatures(const StepSpec&, const State<T>&, const Controls<T>&, const Vec3<T>& eta);
+///   void AppendForceFeatures(const Forces<T>&, StepFeatures<T>*);
+///       // the networks' features (BaseFeatures, AppendForceFeatures)
 ///   void Euler(const State<T>& x, const Derivative<T>& d, double dt, State<T>* next);
 ///       // next = x + dt d.xdot
 ///   void Covariance(const StepSpec&, const NoiseConstants<T>&, const G&, const q&, const qprime&,
@@ -443,7 +458,7 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
   const T like = xt[kPx];
   const T zero = math::constant(like, 0.0);
   StepOutputs<T> out;
-  StepFeatures<T> features = BaseFeatures(xt, u, terrain.normal);
+  StepFeatures<T> features = detail::StepBaseFeatures(nets, spec, xt, u, terrain.normal);
   std::array<T, 6 + kMaxPi + kPacked4> mean_raw;  // mean_out (+ unc_out when combined)
   std::array<T, kMaxPi + kPacked4> unc_raw;
   bool have_unc = false;
@@ -466,7 +481,7 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
       case EngineDelay::kLearned: learned.rpm_rate = EngineRate(p, xt, u, nets.Engine(EngineNetInputs(xt, u))); break;
     }
     if (spec.steer == SteerDelay::kLearned) learned.steer_accel = SteerAccel(p, xt, nets.Steer(SteerNetInputs(xt, u)));
-    if (spec.prior_inputs) AppendForceFeatures(fp, &features);
+    if (spec.prior_inputs) detail::StepAppendForceFeatures(nets, fp, &features);
     if (spec.has_mean_net) {
       nets.Mean(features, mean_raw.data());
       if (spec.force_space) {
@@ -486,7 +501,7 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
     const Derivative<T> deriv = detail::StepRates(nets, spec, p, xt, u, terrain, learned, fp, trig);
     out.forces = deriv.total;
     if (spec.has_unc_net) {
-      if (spec.prior_inputs) AppendForceFeatures(deriv.total, &features);
+      if (spec.prior_inputs) detail::StepAppendForceFeatures(nets, deriv.total, &features);
       nets.Uncertainty(features, unc_raw.data());
       have_unc = true;
     }
