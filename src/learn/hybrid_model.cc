@@ -362,22 +362,70 @@ namespace {
 // ---- the step's physics as fused autograd nodes (learn/fused_physics.h) ------------------------
 
 /// The columns of a part's inputs when they can take the fused path: defined CPU tensors of float
-/// or double, each one value or `rows` values (1-D, any stride). False otherwise.
-bool FusedColumns(const std::vector<Tensor>& inputs, int64_t* rows, std::vector<fused::Column>* columns) {
+/// or double, each one value or `rows` values (1-D, any stride). With `param_columns` > 0,
+/// inputs[0] is the params as one matrix (ParamMatrix: [P] or [P, rows], contiguous) and gives
+/// the first P columns. False otherwise.
+bool FusedColumns(const std::vector<Tensor>& inputs, int64_t param_columns, int64_t* rows,
+                  std::vector<fused::Column>* columns) {
   int64_t n = 1;
-  for (const Tensor& t : inputs) {
-    if (!t.defined() || !t.device().is_cpu() || t.dim() > 1) return false;
+  for (std::size_t i = 0; i < inputs.size(); ++i) {
+    const Tensor& t = inputs[i];
+    if (!t.defined() || !t.device().is_cpu()) return false;
     if (t.scalar_type() != torch::kFloat32 && t.scalar_type() != torch::kFloat64) return false;
-    if (t.numel() == 1) continue;
-    if (n != 1 && t.numel() != n) return false;
-    n = t.numel();
+    const bool matrix = i == 0 && param_columns > 0;
+    if (matrix) {
+      if (!t.is_contiguous() || t.size(0) != param_columns || t.dim() > 2) return false;
+      if (t.dim() == 1) continue;
+    } else if (t.dim() > 1) {
+      return false;
+    }
+    const int64_t r = matrix ? t.size(1) : t.numel();
+    if (r == 1) continue;
+    if (n != 1 && r != n) return false;
+    n = r;
   }
   if (n > std::numeric_limits<int>::max()) return false;
   columns->clear();
-  for (const Tensor& t : inputs)
-    columns->push_back({t.data_ptr(), t.numel() == 1 ? 0 : t.stride(0), t.scalar_type() == torch::kFloat64});
+  for (std::size_t i = 0; i < inputs.size(); ++i) {
+    const Tensor& t = inputs[i];
+    const bool f64 = t.scalar_type() == torch::kFloat64;
+    if (i == 0 && param_columns > 0) {
+      const int64_t width = t.dim() == 2 ? t.size(1) : 1;
+      for (int64_t k = 0; k < param_columns; ++k)
+        columns->push_back({static_cast<const char*>(t.data_ptr()) + k * width * t.element_size(), width == 1 ? 0 : 1, f64});
+      continue;
+    }
+    columns->push_back({t.data_ptr(), t.numel() == 1 ? 0 : t.stride(0), f64});
+  }
   *rows = n;
   return true;
+}
+
+/// The params as one tensor for the fused parts: [P] when every one is a single value, else
+/// [P, rows] (grouped ones per row, the others expanded): one input, one gradient buffer and one
+/// accumulation per part and step instead of one per fit constant.
+Tensor ParamMatrix(const Params<Tensor>& p) {
+  std::vector<Tensor> v;
+  Params<Tensor> copy = p;
+  int64_t rows = 1;
+  ForEachParam(copy, [&](std::string_view, Tensor& t) {
+    v.push_back(t.reshape({-1}));
+    rows = std::max(rows, t.numel());
+  });
+  if (rows == 1) return torch::cat(v);
+  for (Tensor& t : v) t = t.expand({rows});
+  return torch::stack(v);
+}
+
+/// Number of vehicle::Params fields.
+std::size_t ParamCount() {
+  static const std::size_t n = [] {
+    Params<int> p{};
+    std::size_t k = 0;
+    ForEachParam(p, [&](std::string_view, int&) { ++k; });
+    return k;
+  }();
+  return n;
 }
 
 /// The StepSpec a FusedPart node evaluates, kept alive by every node that needs it for its
@@ -399,13 +447,13 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
 
   static torch::autograd::variable_list forward(torch::autograd::AutogradContext* ctx, torch::TensorList inputs,
                                                 const c10::intrusive_ptr<SpecHolder>& holder, int64_t part,
-                                                bool jacobians, double roll_gain,
+                                                bool jacobians, double roll_gain, int64_t param_columns,
                                                 int64_t rows, int64_t dtype) {
     const StepSpec* spec = &holder->spec;
     const std::vector<Tensor> in(inputs.begin(), inputs.end());
     std::vector<fused::Column> columns;
     int64_t n = 0;
-    TORCH_CHECK(FusedColumns(in, &n, &columns) && n == rows, "FusedPart: inputs changed shape");
+    TORCH_CHECK(FusedColumns(in, param_columns, &n, &columns) && n == rows, "FusedPart: inputs changed shape");
     const auto type = static_cast<torch::ScalarType>(dtype);
     const auto p = static_cast<fused::Part>(part);
     Tensor out = torch::empty({fused::OutputCount(*spec, p, jacobians), rows}, torch::TensorOptions().dtype(type));
@@ -416,6 +464,7 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
     ctx->saved_data["part"] = part;
     ctx->saved_data["jacobians"] = jacobians;
     ctx->saved_data["roll_gain"] = roll_gain;
+    ctx->saved_data["param_columns"] = param_columns;
     ctx->saved_data["rows"] = rows;
     ctx->saved_data["dtype"] = dtype;
     return {out};
@@ -428,21 +477,34 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
     const auto part = static_cast<fused::Part>(ctx->saved_data["part"].toInt());
     const bool jacobians = ctx->saved_data["jacobians"].toBool();
     const double roll_gain = ctx->saved_data["roll_gain"].toDouble();
+    const int64_t param_columns = ctx->saved_data["param_columns"].toInt();
     const int64_t rows = ctx->saved_data["rows"].toInt();
     const auto type = static_cast<torch::ScalarType>(ctx->saved_data["dtype"].toInt());
     const std::vector<Tensor> in = ctx->get_saved_variables();
     std::vector<fused::Column> columns;
     int64_t n = 0;
-    TORCH_CHECK(FusedColumns(in, &n, &columns) && n == rows, "FusedPart: saved inputs changed shape");
+    TORCH_CHECK(FusedColumns(in, param_columns, &n, &columns) && n == rows, "FusedPart: saved inputs changed shape");
     const Tensor g = grad.to(type).contiguous();
     std::vector<Tensor> out(in.size());
-    std::vector<fused::GradColumn<F>> targets(in.size());
+    std::vector<fused::GradColumn<F>> targets(columns.size());  // per column
+    const auto opts = torch::TensorOptions().dtype(type);
+    std::size_t column = 0;
     for (std::size_t i = 0; i < in.size(); ++i) {
-      if (!ctx->needs_input_grad(i)) continue;
-      const bool reduce = in[i].numel() == 1;
-      out[i] = reduce ? torch::empty(in[i].sizes(), torch::TensorOptions().dtype(type))
-                      : torch::empty({rows}, torch::TensorOptions().dtype(type));
-      targets[i] = {out[i].data_ptr<F>(), reduce};
+      const bool matrix = i == 0 && param_columns > 0;
+      const int64_t width = matrix ? param_columns : 1;
+      if (ctx->needs_input_grad(i)) {
+        if (matrix) {
+          out[i] = torch::empty(in[i].sizes(), opts);  // [P] (summed over the rows) or [P, rows]
+          const bool reduce = in[i].dim() == 1;
+          for (int64_t k = 0; k < width; ++k)
+            targets[column + static_cast<std::size_t>(k)] = {out[i].data_ptr<F>() + k * (reduce ? 1 : rows), reduce};
+        } else {
+          const bool reduce = in[i].numel() == 1;
+          out[i] = reduce ? torch::empty(in[i].sizes(), opts) : torch::empty({rows}, opts);
+          targets[column] = {out[i].data_ptr<F>(), reduce};
+        }
+      }
+      column += static_cast<std::size_t>(width);
     }
     fused::Backward<F>(*spec, part, jacobians, roll_gain, static_cast<int>(rows), columns.data(), g.data_ptr<F>(),
                        targets.data());
@@ -455,7 +517,7 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
                                                  torch::autograd::variable_list grads) {
     const auto type = static_cast<torch::ScalarType>(ctx->saved_data["dtype"].toInt());
     std::vector<Tensor> out = type == torch::kFloat64 ? Gradients<double>(ctx, grads[0]) : Gradients<float>(ctx, grads[0]);
-    out.resize(out.size() + 6);  // spec, part, jacobians, roll_gain, rows, dtype: not tensors
+    out.resize(out.size() + 7);  // spec, part, jacobians, roll_gain, param_columns, rows, dtype: not tensors
     return out;
   }
 };
@@ -769,27 +831,27 @@ struct TorchStepNets {
     fused::VisitCovarianceInputs(s, noise.roll_gain > 0.0, p, a, g, qv, qp, k, lat, [&](Tensor& t) { in.push_back(t); });
     int64_t rows = 0;
     std::vector<fused::Column> columns;
-    if (!FusedColumns(in, &rows, &columns)) throw std::logic_error("fused covariance: inputs are not CPU scalars or [rows]");
+    if (!FusedColumns(in, 0, &rows, &columns))
+      throw std::logic_error("fused covariance: inputs are not CPU scalars or [rows]");
     const Tensor out = FusedPart::apply(torch::TensorList(in), spec_holder,
-                                        static_cast<int64_t>(fused::Part::kCovariance), false, noise.roll_gain, rows,
-                                        static_cast<int64_t>(lateral.scalar_type()))[0];
+                                        static_cast<int64_t>(fused::Part::kCovariance), false, noise.roll_gain,
+                                        int64_t{0}, rows, static_cast<int64_t>(lateral.scalar_type()))[0];
     torch_math::Unsplit(out.view({4, 4, rows}), 4, P);
   }
   /// The part as a FusedPart node.
-  Tensor Fused(fused::Part part, bool jacobians, const std::vector<Tensor>& in) const {
+  /// `in`: the part's inputs in fused::VisitPartInputs order; its params are replaced by
+  /// param_matrix (ParamMatrix of the same params).
+  Tensor Fused(fused::Part part, bool jacobians, std::vector<Tensor> in) const {
+    const std::size_t P = ParamCount();
+    in.erase(in.begin() + 1, in.begin() + static_cast<std::ptrdiff_t>(P));
+    in[0] = param_matrix;
     int64_t rows = 0;
     std::vector<fused::Column> columns;
-    if (!FusedColumns(in, &rows, &columns))
+    if (!FusedColumns(in, static_cast<int64_t>(P), &rows, &columns))
       throw std::logic_error("fused physics: the step's tensors are not CPU float/double scalars or [rows]");
-    static const std::size_t param_count = [] {
-      Params<int> p{};
-      std::size_t n = 0;
-      ForEachParam(p, [&](std::string_view, int&) { ++n; });
-      return n;
-    }();
-    const torch::ScalarType type = in[param_count + kPx].scalar_type();  // the state's (after the params)
-    return FusedPart::apply(torch::TensorList(in), spec_holder, static_cast<int64_t>(part),
-                            jacobians, 0.0, rows, static_cast<int64_t>(type))[0];
+    const torch::ScalarType type = in[1 + kPx].scalar_type();  // the state's (after the params)
+    return FusedPart::apply(torch::TensorList(in), spec_holder, static_cast<int64_t>(part), jacobians, 0.0,
+                            static_cast<int64_t>(P), rows, static_cast<int64_t>(type))[0];
   }
   void Jacobians(const StepSpec& s, const Params<Tensor>& p, const State<Tensor>& x, const Controls<Tensor>& u,
                  const TerrainInputs<Tensor>& terrain, const LearnedTerms<Tensor>& learned,
@@ -808,6 +870,7 @@ struct TorchStepNets {
   /// The physics and the networks as fused nodes (HybridBeliefModelImpl::fused_physics() and the
   /// pass on the CPU); else the tensor operations of the generic functions and modules.
   bool fused = false;
+  Tensor param_matrix = {};  ///< ParamMatrix of the pass's params (set with fused)
   c10::intrusive_ptr<SpecHolder> spec_holder = {};  ///< a copy of *spec for the fused nodes (set with fused)
   std::optional<State<Tensor>> fused_next = std::nullopt;
   Tensor mean_features = {}, unc_features = {};  ///< [F, rows] from PriorForces / Rates, for the next Mean / Uncertainty
@@ -1257,7 +1320,10 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
   // ---- the shared belief step (belief_step.h); the networks run as batched tensor ops.
   TorchStepNets nets{n.mean, n.unc, n.delay, &spec_, &pi_, &hm, &cm, &hu, &cu, groups};
   nets.fused = fused_physics_ && bt.x0.device().is_cpu();
-  if (nets.fused) nets.spec_holder = c10::make_intrusive<SpecHolder>(spec_);
+  if (nets.fused) {
+    nets.spec_holder = c10::make_intrusive<SpecHolder>(spec_);
+    nets.param_matrix = ParamMatrix(params);
+  }
   if (environment != nullptr && environment->gains) {
     nets.gains = &*environment->gains;
     nets.params = &params;
