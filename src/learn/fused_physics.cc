@@ -14,7 +14,7 @@ namespace {
 
 using namespace vehicle;
 
-int InputCount(const StepSpec& spec, Part part, double roll_gain) {
+int InputCount(const StepSpec& spec, Part part, const PartOptions& options) {
   if (part == Part::kCovariance) {
     belief::SquareMat<int, 4> P{}, A{};
     std::array<std::array<int, kMaxPi>, 4> G{};
@@ -22,7 +22,7 @@ int InputCount(const StepSpec& spec, Part part, double roll_gain) {
     std::array<int, kPacked4> qprime{};
     NoiseConstants<int> noise{};
     int lateral = 0, n = 0;
-    VisitCovarianceInputs(spec, roll_gain > 0.0, P, A, G, q, qprime, noise, lateral, [&](int&) { ++n; });
+    VisitCovarianceInputs(spec, options.roll_gain > 0.0, P, A, G, q, qprime, noise, lateral, [&](int&) { ++n; });
     return n;
   }
   Params<int> p{};
@@ -32,15 +32,17 @@ int InputCount(const StepSpec& spec, Part part, double roll_gain) {
   StateTrig<int> trig{};
   LearnedTerms<int> learned{};
   int n = 0;
-  VisitPartInputs(part, p, x, u, terrain, trig, learned, [&](int&) { ++n; });
+  VisitPartInputs(part, options.trig_from_state, p, x, u, terrain, trig, learned, [&](int&) { ++n; });
   return n;
 }
 
 /// Records the part on `tape` from the input columns: leaves[i] is input i's node, outputs[k]
 /// output k's node (OutputCount entries).
 template <class F>
-void Record(const StepSpec& spec, Part part, bool jacobians, double roll_gain, int rows, const Column* inputs,
+void Record(const StepSpec& spec, Part part, const PartOptions& options, int rows, const Column* inputs,
             math::Tape<F>* tape, std::vector<int32_t>* leaves, std::vector<int32_t>* outputs) {
+  const bool jacobians = options.jacobians;
+  const double roll_gain = options.roll_gain;
   using V = math::TapeVar<F>;
   tape->Reset(rows);
   leaves->clear();
@@ -77,7 +79,8 @@ void Record(const StepSpec& spec, Part part, bool jacobians, double roll_gain, i
   TerrainInputs<V> terrain;
   StateTrig<V> trig;
   LearnedTerms<V> learned;
-  VisitPartInputs(part, p, x, u, terrain, trig, learned, leaf);
+  VisitPartInputs(part, options.trig_from_state, p, x, u, terrain, trig, learned, leaf);
+  if (options.trig_from_state) trig = StateTrigOf(p, x);
   // The functions BeliefStep calls, in its order (belief_step.h).
   const ForceModelTerms<V> terms = ParametricForceTerms(p, x, trig);
   const Forces<V> fp = ParametricForcesFromTerms(p, spec.options, x, u, terrain, terms);
@@ -116,7 +119,8 @@ math::Tape<F>& ThreadTape() {
 
 }  // namespace
 
-int OutputCount(const StepSpec& spec, Part part, bool jacobians) {
+int OutputCount(const StepSpec& spec, Part part, const PartOptions& options) {
+  const bool jacobians = options.jacobians;
   if (part == Part::kPriorForces) return kForceSize + (spec.has_mean_net ? spec.feature_count() : 0);
   if (part == Part::kCovariance) return 16;
   return int{kForceSize} + int{kStateSize} + (jacobians ? 16 + 4 * spec.pi_count : 0) +
@@ -124,20 +128,19 @@ int OutputCount(const StepSpec& spec, Part part, bool jacobians) {
 }
 
 template <class F>
-void Forward(const StepSpec& spec, Part part, bool jacobians, double roll_gain, int rows, const Column* inputs,
-             F* outputs) {
+void Forward(const StepSpec& spec, Part part, const PartOptions& options, int rows, const Column* inputs, F* outputs) {
   math::Tape<F>& tape = ThreadTape<F>();
   std::vector<int32_t> leaves, outs;
-  Record(spec, part, jacobians, roll_gain, rows, inputs, &tape, &leaves, &outs);
+  Record(spec, part, options, rows, inputs, &tape, &leaves, &outs);
   for (std::size_t k = 0; k < outs.size(); ++k) std::copy_n(tape.values(outs[k]), rows, outputs + k * static_cast<std::size_t>(rows));
 }
 
 template <class F>
-void Backward(const StepSpec& spec, Part part, bool jacobians, double roll_gain, int rows, const Column* inputs,
+void Backward(const StepSpec& spec, Part part, const PartOptions& options, int rows, const Column* inputs,
               const F* output_grads, const GradColumn<F>* grads) {
   math::Tape<F>& tape = ThreadTape<F>();
   std::vector<int32_t> leaves, outs;
-  Record(spec, part, jacobians, roll_gain, rows, inputs, &tape, &leaves, &outs);
+  Record(spec, part, options, rows, inputs, &tape, &leaves, &outs);
   thread_local std::vector<F> adjoint;
   adjoint.assign(static_cast<std::size_t>(tape.size()) * rows, F(0));
   for (std::size_t k = 0; k < outs.size(); ++k) {
@@ -146,7 +149,7 @@ void Backward(const StepSpec& spec, Part part, bool jacobians, double roll_gain,
     for (int r = 0; r < rows; ++r) a[r] += g[r];
   }
   tape.Backward(&adjoint);
-  const int n = InputCount(spec, part, roll_gain);
+  const int n = InputCount(spec, part, options);
   for (int i = 0; i < n; ++i) {
     const GradColumn<F>& out = grads[i];
     if (out.data == nullptr) continue;
@@ -367,11 +370,11 @@ template void NetBackward<double>(const NetLayout&, const NetParams<double>&, in
                                   const double*, const double*, const double*, const double*, double*, double*, double*,
                                   const NetGrads<double>&);
 
-template void Forward<float>(const StepSpec&, Part, bool, double, int, const Column*, float*);
-template void Forward<double>(const StepSpec&, Part, bool, double, int, const Column*, double*);
-template void Backward<float>(const StepSpec&, Part, bool, double, int, const Column*, const float*,
+template void Forward<float>(const StepSpec&, Part, const PartOptions&, int, const Column*, float*);
+template void Forward<double>(const StepSpec&, Part, const PartOptions&, int, const Column*, double*);
+template void Backward<float>(const StepSpec&, Part, const PartOptions&, int, const Column*, const float*,
                               const GradColumn<float>*);
-template void Backward<double>(const StepSpec&, Part, bool, double, int, const Column*, const double*,
+template void Backward<double>(const StepSpec&, Part, const PartOptions&, int, const Column*, const double*,
                                const GradColumn<double>*);
 
 }  // namespace beliefdrive::learn::fused

@@ -439,16 +439,18 @@ struct SpecHolder : torch::CustomClassHolder {
 /// re-evaluates it and returns the vector-Jacobian product (fused::Backward). Output: [K, rows]
 /// (fused::OutputCount rows) in `dtype`.
 struct FusedPart : torch::autograd::Function<FusedPart> {
-  template <class F>
-  static void Run(const StepSpec& spec, fused::Part part, bool jacobians, double roll_gain, int rows,
-                  const std::vector<fused::Column>& c, Tensor* out) {
-    fused::Forward<F>(spec, part, jacobians, roll_gain, rows, c.data(), out->data_ptr<F>());
+  static fused::PartOptions Options(bool jacobians, double roll_gain, bool trig_from_state) {
+    fused::PartOptions o;
+    o.jacobians = jacobians;
+    o.roll_gain = roll_gain;
+    o.trig_from_state = trig_from_state;
+    return o;
   }
 
   static torch::autograd::variable_list forward(torch::autograd::AutogradContext* ctx, torch::TensorList inputs,
                                                 const c10::intrusive_ptr<SpecHolder>& holder, int64_t part,
-                                                bool jacobians, double roll_gain, int64_t param_columns,
-                                                int64_t rows, int64_t dtype) {
+                                                bool jacobians, double roll_gain, bool trig_from_state,
+                                                int64_t param_columns, int64_t rows, int64_t dtype) {
     const StepSpec* spec = &holder->spec;
     const std::vector<Tensor> in(inputs.begin(), inputs.end());
     std::vector<fused::Column> columns;
@@ -456,14 +458,18 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
     TORCH_CHECK(FusedColumns(in, param_columns, &n, &columns) && n == rows, "FusedPart: inputs changed shape");
     const auto type = static_cast<torch::ScalarType>(dtype);
     const auto p = static_cast<fused::Part>(part);
-    Tensor out = torch::empty({fused::OutputCount(*spec, p, jacobians), rows}, torch::TensorOptions().dtype(type));
-    if (type == torch::kFloat64) Run<double>(*spec, p, jacobians, roll_gain, static_cast<int>(rows), columns, &out);
-    else Run<float>(*spec, p, jacobians, roll_gain, static_cast<int>(rows), columns, &out);
+    const fused::PartOptions options = Options(jacobians, roll_gain, trig_from_state);
+    Tensor out = torch::empty({fused::OutputCount(*spec, p, options), rows}, torch::TensorOptions().dtype(type));
+    if (type == torch::kFloat64)
+      fused::Forward<double>(*spec, p, options, static_cast<int>(rows), columns.data(), out.data_ptr<double>());
+    else
+      fused::Forward<float>(*spec, p, options, static_cast<int>(rows), columns.data(), out.data_ptr<float>());
     ctx->save_for_backward(in);
     ctx->saved_data["spec"] = c10::IValue::make_capsule(holder);
     ctx->saved_data["part"] = part;
     ctx->saved_data["jacobians"] = jacobians;
     ctx->saved_data["roll_gain"] = roll_gain;
+    ctx->saved_data["trig_from_state"] = trig_from_state;
     ctx->saved_data["param_columns"] = param_columns;
     ctx->saved_data["rows"] = rows;
     ctx->saved_data["dtype"] = dtype;
@@ -476,7 +482,8 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
     const StepSpec* spec = &static_cast<const SpecHolder*>(capsule.get())->spec;
     const auto part = static_cast<fused::Part>(ctx->saved_data["part"].toInt());
     const bool jacobians = ctx->saved_data["jacobians"].toBool();
-    const double roll_gain = ctx->saved_data["roll_gain"].toDouble();
+    const fused::PartOptions options = Options(jacobians, ctx->saved_data["roll_gain"].toDouble(),
+                                               ctx->saved_data["trig_from_state"].toBool());
     const int64_t param_columns = ctx->saved_data["param_columns"].toInt();
     const int64_t rows = ctx->saved_data["rows"].toInt();
     const auto type = static_cast<torch::ScalarType>(ctx->saved_data["dtype"].toInt());
@@ -506,8 +513,7 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
       }
       column += static_cast<std::size_t>(width);
     }
-    fused::Backward<F>(*spec, part, jacobians, roll_gain, static_cast<int>(rows), columns.data(), g.data_ptr<F>(),
-                       targets.data());
+    fused::Backward<F>(*spec, part, options, static_cast<int>(rows), columns.data(), g.data_ptr<F>(), targets.data());
     for (std::size_t i = 0; i < in.size(); ++i)
       if (out[i].defined() && out[i].scalar_type() != in[i].scalar_type()) out[i] = out[i].to(in[i].scalar_type());
     return out;
@@ -517,7 +523,7 @@ struct FusedPart : torch::autograd::Function<FusedPart> {
                                                  torch::autograd::variable_list grads) {
     const auto type = static_cast<torch::ScalarType>(ctx->saved_data["dtype"].toInt());
     std::vector<Tensor> out = type == torch::kFloat64 ? Gradients<double>(ctx, grads[0]) : Gradients<float>(ctx, grads[0]);
-    out.resize(out.size() + 7);  // spec, part, jacobians, roll_gain, param_columns, rows, dtype: not tensors
+    out.resize(out.size() + 8);  // spec, part, jacobians, roll_gain, trig_from_state, param_columns, rows, dtype
     return out;
   }
 };
@@ -661,12 +667,12 @@ struct FusedNet : torch::autograd::Function<FusedNet> {
 };
 
 /// A part's inputs in fused::VisitPartInputs order.
-std::vector<Tensor> PartInputs(fused::Part part, Params<Tensor> p, State<Tensor> x, Controls<Tensor> u,
-                               TerrainInputs<Tensor> terrain, vehicle::StateTrig<Tensor> trig,
+std::vector<Tensor> PartInputs(fused::Part part, bool trig_from_state, Params<Tensor> p, State<Tensor> x,
+                               Controls<Tensor> u, TerrainInputs<Tensor> terrain, vehicle::StateTrig<Tensor> trig,
                                LearnedTerms<Tensor> learned) {
   std::vector<Tensor> in;
   in.reserve(128);
-  fused::VisitPartInputs(part, p, x, u, terrain, trig, learned, [&](Tensor& t) { in.push_back(t); });
+  fused::VisitPartInputs(part, trig_from_state, p, x, u, terrain, trig, learned, [&](Tensor& t) { in.push_back(t); });
   return in;
 }
 
@@ -765,7 +771,7 @@ struct TorchStepNets {
     if (fused) {
       RECORD_USER_SCOPE("bd::physics");
       const Tensor out = Fused(fused::Part::kPriorForces, false,
-                               PartInputs(fused::Part::kPriorForces, p, x, u, terrain, trig, LearnedTerms<Tensor>{}));
+                               PartInputs(fused::Part::kPriorForces, trig_from_state, p, x, u, terrain, trig, LearnedTerms<Tensor>{}));
       const std::vector<Tensor> e = out.narrow(0, 0, kForceSize).unbind(0);
       if (s.has_mean_net) mean_features = out.narrow(0, kForceSize, s.feature_count());
       return {e[0], e[1], e[2], e[3]};
@@ -779,7 +785,7 @@ struct TorchStepNets {
     if (fused) {
       RECORD_USER_SCOPE("bd::physics");
       const bool jacobians = s.use_A || s.use_G;
-      const Tensor out = Fused(fused::Part::kRates, jacobians, PartInputs(fused::Part::kRates, p, x, u, terrain, trig, learned));
+      const Tensor out = Fused(fused::Part::kRates, jacobians, PartInputs(fused::Part::kRates, trig_from_state, p, x, u, terrain, trig, learned));
       vehicle::Derivative<Tensor> d;  // total and parametric; xdot stays unset (Euler takes the step)
       d.parametric = fp;
       const std::vector<Tensor> e = out.narrow(0, 0, int{kForceSize} + int{kStateSize}).unbind(0);
@@ -787,6 +793,7 @@ struct TorchStepNets {
       State<Tensor> next;
       for (int k = 0; k < kStateSize; ++k) next[k] = e[static_cast<std::size_t>(kForceSize + k)];
       fused_next = next;
+      state_rows = out.narrow(0, kForceSize, kStateSize);
       if (jacobians) {
         const int64_t rows = out.size(1), M = s.pi_count, at = int{kForceSize} + int{kStateSize};
         belief::SquareMat<Tensor, 4> A;
@@ -834,7 +841,7 @@ struct TorchStepNets {
     if (!FusedColumns(in, 0, &rows, &columns))
       throw std::logic_error("fused covariance: inputs are not CPU scalars or [rows]");
     const Tensor out = FusedPart::apply(torch::TensorList(in), spec_holder,
-                                        static_cast<int64_t>(fused::Part::kCovariance), false, noise.roll_gain,
+                                        static_cast<int64_t>(fused::Part::kCovariance), false, noise.roll_gain, false,
                                         int64_t{0}, rows, static_cast<int64_t>(lateral.scalar_type()))[0];
     torch_math::Unsplit(out.view({4, 4, rows}), 4, P);
   }
@@ -851,7 +858,7 @@ struct TorchStepNets {
       throw std::logic_error("fused physics: the step's tensors are not CPU float/double scalars or [rows]");
     const torch::ScalarType type = in[1 + kPx].scalar_type();  // the state's (after the params)
     return FusedPart::apply(torch::TensorList(in), spec_holder, static_cast<int64_t>(part), jacobians, 0.0,
-                            static_cast<int64_t>(P), rows, static_cast<int64_t>(type))[0];
+                            trig_from_state, static_cast<int64_t>(P), rows, static_cast<int64_t>(type))[0];
   }
   void Jacobians(const StepSpec& s, const Params<Tensor>& p, const State<Tensor>& x, const Controls<Tensor>& u,
                  const TerrainInputs<Tensor>& terrain, const LearnedTerms<Tensor>& learned,
@@ -870,6 +877,10 @@ struct TorchStepNets {
   /// The physics and the networks as fused nodes (HybridBeliefModelImpl::fused_physics() and the
   /// pass on the CPU); else the tensor operations of the generic functions and modules.
   bool fused = false;
+  /// The physics parts evaluate the state's trigonometry themselves (set with fused when nothing
+  /// else of the step reads it: no map, no gains, vehicle dynamics); the step's trig is then unset.
+  bool trig_from_state = false;
+  Tensor state_rows = {};    ///< [16, rows]: the fused step's next state (the views fused_next holds)
   Tensor param_matrix = {};  ///< ParamMatrix of the pass's params (set with fused)
   c10::intrusive_ptr<SpecHolder> spec_holder = {};  ///< a copy of *spec for the fused nodes (set with fused)
   std::optional<State<Tensor>> fused_next = std::nullopt;
@@ -1323,6 +1334,7 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
   if (nets.fused) {
     nets.spec_holder = c10::make_intrusive<SpecHolder>(spec_);
     nets.param_matrix = ParamMatrix(params);
+    nets.trig_from_state = environment == nullptr && spec_.vehicle();
   }
   if (environment != nullptr && environment->gains) {
     nets.gains = &*environment->gains;
@@ -1332,7 +1344,7 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
     Controls<Tensor> u;
     for (int k = 0; k < kControlSize; ++k) u[k] = batch.controls.select(1, t).select(1, k);
     // The state's sin/cos once per step, for the terrain and the whole belief step.
-    const vehicle::StateTrig<Tensor> trig = vehicle::StateTrigOf(params, x);
+    const vehicle::StateTrig<Tensor> trig = nets.trig_from_state ? vehicle::StateTrig<Tensor>{} : vehicle::StateTrigOf(params, x);
     TerrainInputs<Tensor> terrain;
     if (on_map) {
       terrain = MapTerrain(*environment, params, x, trig);
@@ -1347,7 +1359,9 @@ ForwardResult HybridBeliefModelImpl::forward(const TrajectoryBatch& batch, const
       }
     }
     BeliefStep(spec_, params, noise, nets, u, terrain, trig, &x, &P);
-    means.push_back(torch::stack(std::vector<Tensor>(x.begin(), x.end()), 1));
+    // [B, 16]: the fused step's state rows as they are (x holds their views), or the entries stacked.
+    means.push_back(nets.state_rows.defined() ? nets.state_rows.t() : torch::stack(std::vector<Tensor>(x.begin(), x.end()), 1));
+    nets.state_rows = Tensor();
     covs.push_back(stack_p(P));
   }
 

@@ -57,14 +57,21 @@ void VisitCovarianceInputs(const StepSpec& spec, bool roll_gain, belief::SquareM
   if (roll_gain) f(lateral);
 }
 
+/// How a part is evaluated (not input columns: none of it is trained).
+struct PartOptions {
+  bool jacobians = false;        ///< kRates: A and G too (use_A or use_G)
+  double roll_gain = 0.0;        ///< kCovariance: NoiseConstants::roll_gain
+  bool trig_from_state = false;  ///< kPriorForces, kRates: StateTrigOf(p, x) in the part (no trig columns)
+};
+
 /// Calls f(T&) for every input scalar of a part, in the column order: the params (ForEachParam
 /// order), the state (16), the controls (3), the terrain (normal 3, ground_z 4, wheel normals
-/// 4 x 3), the state's trigonometry (9), and for kRates the learned terms (force 4, derivative 6,
-/// rpm_rate, steer_accel).
+/// 4 x 3), the state's trigonometry (9, unless trig_from_state), and for kRates the learned terms
+/// (force 4, derivative 6, rpm_rate, steer_accel).
 template <class T, class F>
-void VisitPartInputs(Part part, vehicle::Params<T>& p, vehicle::State<T>& x, vehicle::Controls<T>& u,
-                     vehicle::TerrainInputs<T>& terrain, vehicle::StateTrig<T>& trig, vehicle::LearnedTerms<T>& learned,
-                     F&& f) {
+void VisitPartInputs(Part part, bool trig_from_state, vehicle::Params<T>& p, vehicle::State<T>& x,
+                     vehicle::Controls<T>& u, vehicle::TerrainInputs<T>& terrain, vehicle::StateTrig<T>& trig,
+                     vehicle::LearnedTerms<T>& learned, F&& f) {
   vehicle::ForEachParam(p, [&](auto, T& v) { f(v); });
   for (T& v : x) f(v);
   for (T& v : u) f(v);
@@ -72,9 +79,10 @@ void VisitPartInputs(Part part, vehicle::Params<T>& p, vehicle::State<T>& x, veh
   for (T& v : terrain.ground_z) f(v);
   for (auto& n : terrain.wheel_normal)
     for (T& v : n) f(v);
-  for (T* v : {&trig.sin_yaw, &trig.cos_yaw, &trig.sin_roll, &trig.cos_roll, &trig.sin_pitch, &trig.cos_pitch,
-               &trig.wheel_angle, &trig.sin_wheel, &trig.cos_wheel})
-    f(*v);
+  if (!trig_from_state)
+    for (T* v : {&trig.sin_yaw, &trig.cos_yaw, &trig.sin_roll, &trig.cos_roll, &trig.sin_pitch, &trig.cos_pitch,
+                 &trig.wheel_angle, &trig.sin_wheel, &trig.cos_wheel})
+      f(*v);
   if (part != Part::kRates) return;
   for (T& v : learned.force) f(v);
   for (T& v : learned.derivative) f(v);
@@ -83,7 +91,7 @@ void VisitPartInputs(Part part, vehicle::Params<T>& p, vehicle::State<T>& x, veh
 }
 
 /// Number of output rows of a part.
-int OutputCount(const StepSpec& spec, Part part, bool jacobians);
+int OutputCount(const StepSpec& spec, Part part, const PartOptions& options);
 
 /// One input column: element r at data + r * stride, float or double.
 struct Column {
@@ -100,17 +108,15 @@ struct GradColumn {
   bool reduce = false;
 };
 
-/// The part's outputs for `rows` rows (outputs: OutputCount x rows). roll_gain: kCovariance's
-/// NoiseConstants::roll_gain (not an input column: it is not trained).
+/// The part's outputs for `rows` rows (outputs: OutputCount x rows).
 template <class F>
-void Forward(const StepSpec& spec, Part part, bool jacobians, double roll_gain, int rows, const Column* inputs,
-             F* outputs);
+void Forward(const StepSpec& spec, Part part, const PartOptions& options, int rows, const Column* inputs, F* outputs);
 
 /// The vector-Jacobian product: output_grads (OutputCount x rows, row-major) times d(outputs) /
 /// d(inputs), written to grads[i] for every input i with grads[i].data set. Re-evaluates the
 /// part (the forward keeps nothing).
 template <class F>
-void Backward(const StepSpec& spec, Part part, bool jacobians, double roll_gain, int rows, const Column* inputs,
+void Backward(const StepSpec& spec, Part part, const PartOptions& options, int rows, const Column* inputs,
               const F* output_grads, const GradColumn<F>* grads);
 
 }  // namespace beliefdrive::learn::fused
