@@ -434,7 +434,8 @@ template <class Nets, class T>
 ///       // StateDerivativeFromForces (xdot and total are what the step reads)
 ///   StepFeatures<T> BaseFeatures(const StepSpec&, const State<T>&, const Controls<T>&, const Vec3<T>& eta);
 ///   void AppendForceFeatures(const Forces<T>&, StepFeatures<T>*);
-///       // the networks' features (BaseFeatures, AppendForceFeatures)
+///       // the networks' features (BaseFeatures, AppendForceFeatures); a policy whose Mean and
+///       // Uncertainty take their features elsewhere (the fused parts' rows) may leave them unset
 ///   void Euler(const State<T>& x, const Derivative<T>& d, double dt, State<T>* next);
 ///       // next = x + dt d.xdot
 ///   void Covariance(const StepSpec&, const NoiseConstants<T>&, const G&, const q&, const qprime&,
