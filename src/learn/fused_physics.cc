@@ -97,8 +97,7 @@ void Record(const StepSpec& spec, Part part, const PartOptions& options, int row
   }
   const Derivative<V> d = StateDerivativeFromForces(p, spec.options, x, u, terrain, learned, fp, trig);
   for (const V& v : d.total) outputs->push_back(v.id);
-  const V dt = math::constant(x[0], spec.dt);
-  for (int k = 0; k < kStateSize; ++k) outputs->push_back((x[k] + d.xdot[k] * dt).id);  // BeliefStep's Euler step
+  for (const V& v : EulerStep(x, d.xdot, spec.dt)) outputs->push_back(v.id);
   if (jacobians) {
     belief::SquareMat<V, 4> A;
     std::array<std::array<V, kMaxPi>, 4> G;

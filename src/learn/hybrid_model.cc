@@ -406,9 +406,8 @@ bool FusedColumns(const std::vector<Tensor>& inputs, int64_t param_columns, int6
 /// accumulation per part and step instead of one per fit constant.
 Tensor ParamMatrix(const Params<Tensor>& p) {
   std::vector<Tensor> v;
-  Params<Tensor> copy = p;
   int64_t rows = 1;
-  ForEachParam(copy, [&](std::string_view, Tensor& t) {
+  ForEachParam(p, [&](std::string_view, const Tensor& t) {
     v.push_back(t.reshape({-1}));
     rows = std::max(rows, t.numel());
   });
@@ -548,7 +547,7 @@ struct FusedNet : torch::autograd::Function<FusedNet> {
   }
 
   template <class F>
-  static fused::NetParams<F> Params(const fused::NetLayout& L, const std::vector<Tensor>& in) {
+  static fused::NetParams<F> ParamsOf(const fused::NetLayout& L, const std::vector<Tensor>& in) {
     fused::NetParams<F> p;
     std::size_t k = L.recurrent ? 3 : 1;
     auto param = [&] {
@@ -596,7 +595,7 @@ struct FusedNet : torch::autograd::Function<FusedNet> {
       h_out = out[1].data_ptr<F>();
       c_out = out[2].data_ptr<F>();
     }
-    fused::NetForward<F>(L, Params<F>(L, in), static_cast<int>(rows), in[0].data_ptr<F>(),
+    fused::NetForward<F>(L, ParamsOf<F>(L, in), static_cast<int>(rows), in[0].data_ptr<F>(),
                          recurrent ? in[1].data_ptr<F>() : nullptr, recurrent ? in[2].data_ptr<F>() : nullptr,
                          y.data_ptr<F>(), h_out, c_out);
     return out;
@@ -650,7 +649,7 @@ struct FusedNet : torch::autograd::Function<FusedNet> {
     const Tensor dy = grads[0].contiguous();
     const Tensor dh_out = recurrent ? grads[1].contiguous() : Tensor();
     const Tensor dc_out = recurrent ? grads[2].contiguous() : Tensor();
-    fused::NetBackward<F>(L, Params<F>(L, in), static_cast<int>(rows), in[0].data_ptr<F>(),
+    fused::NetBackward<F>(L, ParamsOf<F>(L, in), static_cast<int>(rows), in[0].data_ptr<F>(),
                           recurrent ? in[1].data_ptr<F>() : nullptr, recurrent ? in[2].data_ptr<F>() : nullptr,
                           dy.data_ptr<F>(), recurrent ? dh_out.data_ptr<F>() : nullptr,
                           recurrent ? dc_out.data_ptr<F>() : nullptr, dx, dh, dc, g);
@@ -666,13 +665,16 @@ struct FusedNet : torch::autograd::Function<FusedNet> {
   }
 };
 
-/// A part's inputs in fused::VisitPartInputs order.
-std::vector<Tensor> PartInputs(fused::Part part, bool trig_from_state, Params<Tensor> p, State<Tensor> x,
-                               Controls<Tensor> u, TerrainInputs<Tensor> terrain, vehicle::StateTrig<Tensor> trig,
-                               LearnedTerms<Tensor> learned) {
-  std::vector<Tensor> in;
-  in.reserve(128);
-  fused::VisitPartInputs(part, trig_from_state, p, x, u, terrain, trig, learned, [&](Tensor& t) { in.push_back(t); });
+/// A part's inputs in fused::VisitPartInputs order, the params as one matrix (ParamMatrix) first.
+/// (`p` is not visited: param_matrix holds it.)
+std::vector<Tensor> PartInputs(fused::Part part, bool trig_from_state, const Tensor& param_matrix,
+                               const Params<Tensor>& p, const State<Tensor>& x, const Controls<Tensor>& u,
+                               const TerrainInputs<Tensor>& terrain, const vehicle::StateTrig<Tensor>& trig,
+                               const LearnedTerms<Tensor>& learned) {
+  std::vector<Tensor> in = {param_matrix};
+  in.reserve(72);
+  fused::VisitPartInputs(part, trig_from_state, p, x, u, terrain, trig, learned,
+                         [&](const Tensor& t) { in.push_back(t); }, false);
   return in;
 }
 
@@ -771,7 +773,7 @@ struct TorchStepNets {
     if (fused) {
       RECORD_USER_SCOPE("bd::physics");
       const Tensor out = Fused(fused::Part::kPriorForces, false,
-                               PartInputs(fused::Part::kPriorForces, trig_from_state, p, x, u, terrain, trig, LearnedTerms<Tensor>{}));
+                               PartInputs(fused::Part::kPriorForces, trig_from_state, param_matrix, p, x, u, terrain, trig, LearnedTerms<Tensor>{}));
       const std::vector<Tensor> e = out.narrow(0, 0, kForceSize).unbind(0);
       if (s.has_mean_net) mean_features = out.narrow(0, kForceSize, s.feature_count());
       return {e[0], e[1], e[2], e[3]};
@@ -785,14 +787,11 @@ struct TorchStepNets {
     if (fused) {
       RECORD_USER_SCOPE("bd::physics");
       const bool jacobians = s.use_A || s.use_G;
-      const Tensor out = Fused(fused::Part::kRates, jacobians, PartInputs(fused::Part::kRates, trig_from_state, p, x, u, terrain, trig, learned));
+      const Tensor out = Fused(fused::Part::kRates, jacobians, PartInputs(fused::Part::kRates, trig_from_state, param_matrix, p, x, u, terrain, trig, learned));
       vehicle::Derivative<Tensor> d;  // total and parametric; xdot stays unset (Euler takes the step)
       d.parametric = fp;
-      const std::vector<Tensor> e = out.narrow(0, 0, int{kForceSize} + int{kStateSize}).unbind(0);
+      const std::vector<Tensor> e = out.narrow(0, 0, kForceSize).unbind(0);  // F; Euler takes the state rows
       for (int k = 0; k < kForceSize; ++k) d.total[k] = e[static_cast<std::size_t>(k)];
-      State<Tensor> next;
-      for (int k = 0; k < kStateSize; ++k) next[k] = e[static_cast<std::size_t>(kForceSize + k)];
-      fused_next = next;
       state_rows = out.narrow(0, kForceSize, kStateSize);
       if (jacobians) {
         const int64_t rows = out.size(1), M = s.pi_count, at = int{kForceSize} + int{kStateSize};
@@ -811,13 +810,12 @@ struct TorchStepNets {
     return vehicle::StateDerivativeFromForces(p, s.options, x, u, terrain, learned, fp, trig);
   }
   void Euler(const State<Tensor>& x, const vehicle::Derivative<Tensor>& d, double dt, State<Tensor>* next) {
-    if (fused_next) {  // evaluated by Rates
-      *next = *fused_next;
-      fused_next.reset();
+    if (state_rows.defined()) {  // evaluated by Rates
+      const std::vector<Tensor> rows = state_rows.unbind(0);
+      for (int k = 0; k < kStateSize; ++k) (*next)[k] = rows[static_cast<std::size_t>(k)];
       return;
     }
-    const Tensor h = torch::full_like(x[kPx], dt).detach();
-    for (int k = 0; k < kStateSize; ++k) (*next)[k] = x[k] + d.xdot[k] * h;
+    *next = EulerStep(x, d.xdot, dt);
   }
   void Covariance(const StepSpec& s, const NoiseConstants<Tensor>& noise, const std::array<std::array<Tensor, kMaxPi>, 4>& G,
                   const std::array<Tensor, kMaxPi>& q, const std::array<Tensor, kPacked4>& qprime, const Tensor& lateral,
@@ -827,15 +825,11 @@ struct TorchStepNets {
       return;
     }
     RECORD_USER_SCOPE("bd::covariance");
-    belief::SquareMat<Tensor, 4> p = *P, a = A;
-    std::array<std::array<Tensor, kMaxPi>, 4> g = G;
-    std::array<Tensor, kMaxPi> qv = q;
-    std::array<Tensor, kPacked4> qp = qprime;
-    NoiseConstants<Tensor> k = noise;
-    Tensor lat = lateral;
     std::vector<Tensor> in;
     in.reserve(96);
-    fused::VisitCovarianceInputs(s, noise.roll_gain > 0.0, p, a, g, qv, qp, k, lat, [&](Tensor& t) { in.push_back(t); });
+    const belief::SquareMat<Tensor, 4>& p = *P;
+    fused::VisitCovarianceInputs(s, noise.roll_gain > 0.0, p, A, G, q, qprime, noise, lateral,
+                                 [&](const Tensor& t) { in.push_back(t); });
     int64_t rows = 0;
     std::vector<fused::Column> columns;
     if (!FusedColumns(in, 0, &rows, &columns))
@@ -845,13 +839,9 @@ struct TorchStepNets {
                                         int64_t{0}, rows, static_cast<int64_t>(lateral.scalar_type()))[0];
     torch_math::Unsplit(out.view({4, 4, rows}), 4, P);
   }
-  /// The part as a FusedPart node.
-  /// `in`: the part's inputs in fused::VisitPartInputs order; its params are replaced by
-  /// param_matrix (ParamMatrix of the same params).
-  Tensor Fused(fused::Part part, bool jacobians, std::vector<Tensor> in) const {
+  /// The part as a FusedPart node; `in` from PartInputs.
+  Tensor Fused(fused::Part part, bool jacobians, const std::vector<Tensor>& in) const {
     const std::size_t P = ParamCount();
-    in.erase(in.begin() + 1, in.begin() + static_cast<std::ptrdiff_t>(P));
-    in[0] = param_matrix;
     int64_t rows = 0;
     std::vector<fused::Column> columns;
     if (!FusedColumns(in, static_cast<int64_t>(P), &rows, &columns))
@@ -880,10 +870,11 @@ struct TorchStepNets {
   /// The physics parts evaluate the state's trigonometry themselves (set with fused when nothing
   /// else of the step reads it: no map, no gains, vehicle dynamics); the step's trig is then unset.
   bool trig_from_state = false;
-  Tensor state_rows = {};    ///< [16, rows]: the fused step's next state (the views fused_next holds)
+  /// [16, rows]: the fused step's next state (Rates sets it, Euler hands out its rows, the pass
+  /// keeps it as the step's mean and clears it).
+  Tensor state_rows = {};
   Tensor param_matrix = {};  ///< ParamMatrix of the pass's params (set with fused)
   c10::intrusive_ptr<SpecHolder> spec_holder = {};  ///< a copy of *spec for the fused nodes (set with fused)
-  std::optional<State<Tensor>> fused_next = std::nullopt;
   Tensor mean_features = {}, unc_features = {};  ///< [F, rows] from PriorForces / Rates, for the next Mean / Uncertainty
   std::optional<std::pair<belief::SquareMat<Tensor, 4>, std::array<std::array<Tensor, kMaxPi>, 4>>> fused_jacobians = std::nullopt;
   // Training is open loop; a RolloutEnvironment's gains give the runtime's A - B K E.

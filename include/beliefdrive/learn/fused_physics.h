@@ -35,14 +35,14 @@ enum class Part : uint8_t {
 /// The inputs of kCovariance, the same way: P (4 x 4, row-major), A (4 x 4), with use_G G (4 x M,
 /// row-major), q (M) and c_sigma (M), with use_Qprime Q' (10) and c_kappa (4 x 4), and with a
 /// side-slope gain the lateral normal component. `lateral` is read only with roll_gain > 0.
-template <class T, class F>
-void VisitCovarianceInputs(const StepSpec& spec, bool roll_gain, belief::SquareMat<T, 4>& P, belief::SquareMat<T, 4>& A,
-                           std::array<std::array<T, kMaxPi>, 4>& G, std::array<T, kMaxPi>& q,
-                           std::array<T, kPacked4>& qprime, NoiseConstants<T>& noise, T& lateral, F&& f) {
+/// (Each argument may be const: the torch model lists its tensors, the tape fills its variables.)
+template <class Mat4, class Gmat, class Qvec, class Qpvec, class Noise, class T, class F>
+void VisitCovarianceInputs(const StepSpec& spec, bool roll_gain, Mat4& P, Mat4& A, Gmat& G, Qvec& q, Qpvec& qprime,
+                           Noise& noise, T& lateral, F&& f) {
   for (auto& row : P)
-    for (T& v : row) f(v);
+    for (auto& v : row) f(v);
   for (auto& row : A)
-    for (T& v : row) f(v);
+    for (auto& v : row) f(v);
   if (spec.use_G) {
     for (auto& row : G)
       for (int m = 0; m < spec.pi_count; ++m) f(row[static_cast<std::size_t>(m)]);
@@ -50,9 +50,9 @@ void VisitCovarianceInputs(const StepSpec& spec, bool roll_gain, belief::SquareM
     for (int m = 0; m < spec.pi_count; ++m) f(noise.c_sigma[static_cast<std::size_t>(m)]);
   }
   if (spec.use_Qprime) {
-    for (T& v : qprime) f(v);
+    for (auto& v : qprime) f(v);
     for (auto& row : noise.c_kappa)
-      for (T& v : row) f(v);
+      for (auto& v : row) f(v);
   }
   if (roll_gain) f(lateral);
 }
@@ -68,24 +68,25 @@ struct PartOptions {
 /// order), the state (16), the controls (3), the terrain (normal 3, ground_z 4, wheel normals
 /// 4 x 3), the state's trigonometry (9, unless trig_from_state), and for kRates the learned terms
 /// (force 4, derivative 6, rpm_rate, steer_accel).
-template <class T, class F>
-void VisitPartInputs(Part part, bool trig_from_state, vehicle::Params<T>& p, vehicle::State<T>& x,
-                     vehicle::Controls<T>& u, vehicle::TerrainInputs<T>& terrain, vehicle::StateTrig<T>& trig,
-                     vehicle::LearnedTerms<T>& learned, F&& f) {
-  vehicle::ForEachParam(p, [&](auto, T& v) { f(v); });
-  for (T& v : x) f(v);
-  for (T& v : u) f(v);
-  for (T& v : terrain.normal) f(v);
-  for (T& v : terrain.ground_z) f(v);
+/// (Each argument may be const, as for VisitCovarianceInputs; `with_params` false skips the
+/// params, which the torch model passes as one matrix.)
+template <class Params_, class State_, class Controls_, class Terrain_, class Trig_, class Learned_, class F>
+void VisitPartInputs(Part part, bool trig_from_state, Params_& p, State_& x, Controls_& u, Terrain_& terrain,
+                     Trig_& trig, Learned_& learned, F&& f, bool with_params = true) {
+  if (with_params) vehicle::ForEachParam(p, [&](auto, auto& v) { f(v); });
+  for (auto& v : x) f(v);
+  for (auto& v : u) f(v);
+  for (auto& v : terrain.normal) f(v);
+  for (auto& v : terrain.ground_z) f(v);
   for (auto& n : terrain.wheel_normal)
-    for (T& v : n) f(v);
+    for (auto& v : n) f(v);
   if (!trig_from_state)
-    for (T* v : {&trig.sin_yaw, &trig.cos_yaw, &trig.sin_roll, &trig.cos_roll, &trig.sin_pitch, &trig.cos_pitch,
-                 &trig.wheel_angle, &trig.sin_wheel, &trig.cos_wheel})
+    for (auto* v : {&trig.sin_yaw, &trig.cos_yaw, &trig.sin_roll, &trig.cos_roll, &trig.sin_pitch, &trig.cos_pitch,
+                    &trig.wheel_angle, &trig.sin_wheel, &trig.cos_wheel})
       f(*v);
   if (part != Part::kRates) return;
-  for (T& v : learned.force) f(v);
-  for (T& v : learned.derivative) f(v);
+  for (auto& v : learned.force) f(v);
+  for (auto& v : learned.derivative) f(v);
   f(learned.rpm_rate);
   f(learned.steer_accel);
 }

@@ -336,6 +336,16 @@ struct StepOutputs {
   vehicle::Forces<T> forces;  ///< F = F' + zeta_mu (vehicle dynamics; the CV model leaves it unset)
 };
 
+/// The forward-Euler step x + dt xdot (the paper integrates with forward Euler).
+template <class T>
+[[gnu::always_inline]] inline vehicle::State<T> EulerStep(const vehicle::State<T>& x, const vehicle::State<T>& xdot,
+                                                         double dt) {
+  const T h = math::constant(x[0], dt);
+  vehicle::State<T> next;
+  for (int k = 0; k < vehicle::kStateSize; ++k) next[k] = x[k] + xdot[k] * h;
+  return next;
+}
+
 /// P+ = A P A^T + Q dt with Q from q, Q' (ProcessNoise) and the side-slope inflation at the
 /// terrain normal's lateral component `lateral` (NoiseConstants::roll_gain).
 template <class T>
@@ -437,7 +447,7 @@ template <class Nets, class T>
 ///       // the networks' features (BaseFeatures, AppendForceFeatures); a policy whose Mean and
 ///       // Uncertainty take their features elsewhere (the fused parts' rows) may leave them unset
 ///   void Euler(const State<T>& x, const Derivative<T>& d, double dt, State<T>* next);
-///       // next = x + dt d.xdot
+///       // next = EulerStep(x, d.xdot, dt)
 ///   void Covariance(const StepSpec&, const NoiseConstants<T>&, const G&, const q&, const qprime&,
 ///                   const T& lateral, const SquareMat<T, 4>& A, SquareMat<T, 4>* P);
 ///       // *P = CovarianceStep(...)
@@ -506,12 +516,10 @@ StepOutputs<T> BeliefStep(const StepSpec& spec, const vehicle::Params<T>& p, con
       nets.Uncertainty(features, unc_raw.data());
       have_unc = true;
     }
-    if constexpr (requires { nets.Euler(xt, deriv, spec.dt, &next); }) {
+    if constexpr (requires { nets.Euler(xt, deriv, spec.dt, &next); })
       nets.Euler(xt, deriv, spec.dt, &next);
-    } else {
-      const T dt = math::constant(like, spec.dt);
-      for (int k = 0; k < kStateSize; ++k) next[k] = xt[k] + deriv.xdot[k] * dt;
-    }
+    else
+      next = EulerStep(xt, deriv.xdot, spec.dt);
     if (spec.use_A || spec.use_G) {
       belief::SquareMat<T, 4> J = A;
       nets.Jacobians(spec, p, xt, u, terrain, learned, terms, &J, &G);

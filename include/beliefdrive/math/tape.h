@@ -155,11 +155,12 @@ class Tape {
 
   /// Reverse sweep: on entry adjoint[id * rows + r] holds d(loss)/d(node id, row r) for the seeded
   /// outputs (zero elsewhere; sized size() * rows()); on return it holds it for every node.
-  void Backward(std::vector<F>* adjoint) const {
+  void Backward(std::vector<F>* adjoint) {
     assert(adjoint->size() == values_.size());
     F* adj = adjoint->data();
     const int n = rows_;
-    std::vector<uint8_t> touched(nodes_.size(), 0);
+    std::vector<uint8_t>& touched = touched_;  // whether a node has received an adjoint
+    touched.assign(nodes_.size(), 0);
     for (int32_t id = size() - 1; id >= 0; --id) {
       const Node& nd = nodes_[static_cast<std::size_t>(id)];
       if (nd.op == Op::kLeaf) continue;
@@ -250,6 +251,7 @@ class Tape {
   std::vector<F> values_;   ///< node-major: node id's rows at [id * rows, (id + 1) * rows)
   std::vector<uint8_t> masks_;
   int32_t mask_count_ = 0;
+  std::vector<uint8_t> touched_;  ///< Backward's scratch, kept for its capacity
 };
 
 template <class F>
