@@ -45,9 +45,9 @@ DenseLayer<float> RandomLayer(int in, int out, math::Rng& rng) {
 }
 
 TEST(Network, BatchTanhAndSigmoidMatchDoubleReferenceOverTheWholeRange) {
-  // The float batches use Eigen's rational approximations without their branches (math/scalar.h);
-  // against std::tanh and the logistic in double on a dense grid through the clamps (|x| ~ 8 and
-  // 15.7) and beyond.
+  // The float batches use the networks' 7/6 rational (network.h: tanh, and the logistic as
+  // 1/2 + tanh(x/2)/2); against std::tanh and the logistic in double on a dense grid through the
+  // clamps (|x| = 6.9 and 13.8) and beyond.
   using B = xsimd::batch<float>;
   constexpr int W = static_cast<int>(B::size);
   alignas(64) float in[W], tanh_out[W], sig_out[W];
@@ -66,8 +66,8 @@ TEST(Network, BatchTanhAndSigmoidMatchDoubleReferenceOverTheWholeRange) {
       EXPECT_LE(sig_out[l], 1.0f) << x;
     }
   }
-  EXPECT_LT(worst_tanh, 4e-7);
-  EXPECT_LT(worst_sig, 2e-7);
+  EXPECT_LT(worst_tanh, 1.3e-6);
+  EXPECT_LT(worst_sig, 7e-7);
   // Below -9 the sigmoid is the clamped rational, not exp(x): tiny in absolute terms (what a gate
   // that scales a bounded cell state sees), its relative accuracy given up.
   EXPECT_LT(worst_sig_tail, 1.3e-4);
