@@ -257,7 +257,9 @@ TEST(ProcessNoise, BatchMatchesScalarPerLane) {
       const auto Q = StructuredProcessNoise(Mat<float, 4, 0>{}, Vec<float, 0>{}, Vec<float, 0>{}, qp[l], scale, o);
       for (std::size_t r = 0; r < 4; ++r)
         for (std::size_t c = 0; c < 4; ++c)
-          EXPECT_NEAR(testing::Lane(Qb[r][c], l), Q[r][c], 1e-6f) << NoiseFormName(form) << " lane " << l;
+          // The batch's tanh and logistic are rationals within 1.2e-6 and 6e-7 (math/scalar.h);
+          // Q sums products of up to four of them, scaled by 0.5.
+          EXPECT_NEAR(testing::Lane(Qb[r][c], l), Q[r][c], 4e-6f) << NoiseFormName(form) << " lane " << l;
     }
   }
 }

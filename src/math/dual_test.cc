@@ -94,10 +94,10 @@ TEST(Dual, SincosMatchesSinAndCosAndTheirDerivatives) {
   }
 }
 
-// The float batches' tanh (Eigen's rational through ScalarOps, which the tire and rolling-resistance
-// terms and the networks use) against std::tanh in double over [-12, 12]: within 5e-7 absolute everywhere, exact
-// sign symmetry, within 2e-7 relative below |x| < 4e-4 (no identity branch there), and never
-// beyond +-1; also as a dual (value and derivative 1 - tanh^2).
+// The float batches' tanh (the 7/6 rational through ScalarOps, which the tire and rolling-resistance
+// terms and the networks use) against std::tanh in double over [-12, 12]: within 1.3e-6 absolute
+// everywhere, exact sign symmetry, within 2e-7 relative below |x| < 4e-4 (no identity branch
+// there), and never beyond +-1; also as a dual (value and derivative 1 - tanh^2).
 TEST(FloatBatchTanh, MatchesDoubleTanh) {
   using B = xsimd::batch<float>;
   constexpr std::size_t W = B::size;
@@ -117,15 +117,15 @@ TEST(FloatBatchTanh, MatchesDoubleTanh) {
       }
     }
   }
-  EXPECT_LT(worst, 5e-7) << worst;  // 3.8e-7 measured (SSE2 build)
+  EXPECT_LT(worst, 1.3e-6) << worst;  // 1.18e-6 in a float evaluation of the fit
   alignas(64) float xs[W];
   for (std::size_t i = 0; i < W; ++i) xs[i] = 0.37f * static_cast<float>(i) - 2.9f;
   using DB = Dual<B, 1>;
   const DB r = math::tanh(DB::Seed(B::load_aligned(xs), 0));
   for (std::size_t i = 0; i < W; ++i) {
     const double t = std::tanh(static_cast<double>(xs[i]));
-    EXPECT_NEAR(r.v.get(i), t, 4e-7);
-    EXPECT_NEAR(r.d[0].get(i), 1.0 - t * t, 1e-6);
+    EXPECT_NEAR(r.v.get(i), t, 1.3e-6);
+    EXPECT_NEAR(r.d[0].get(i), 1.0 - t * t, 2.6e-6);  // 2 |tanh| times the value's error
   }
 }
 

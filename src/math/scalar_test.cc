@@ -100,9 +100,9 @@ TEST(FloatBatchTan, MatchesDoubleTan) {
   }
 }
 
-// The networks' sigmoid (the rational, clamped on both sides): within 2e-7 absolute of the double
-// logistic over [-40, 40], inside [0, 1], exactly 1 - sigmoid(-x) symmetric around 1/2 up to one
-// rounding, and NaN in gives NaN out. tanh propagates NaN too.
+// The float batches' sigmoid (1/2 + tanh(x/2)/2 by the tanh's rational, clamped on both sides;
+// the networks' gates and the process noise use it): within 7e-7 absolute of the double logistic
+// over [-40, 40], inside [0, 1], and NaN in gives NaN out. tanh propagates NaN too.
 TEST(FloatBatchLogistic, MatchesDoubleAndPropagatesNan) {
   const std::vector<float> xs = Grid(-40.0, 40.0, 80'000);
   const std::vector<float> y = Map(xs, [](const B& x) { return detail::RationalLogistic(x); });
@@ -113,12 +113,12 @@ TEST(FloatBatchLogistic, MatchesDoubleAndPropagatesNan) {
     ASSERT_GE(y[i], 0.0f) << xs[i];
     ASSERT_LE(y[i], 1.0f) << xs[i];
   }
-  EXPECT_LT(worst, 2e-7) << worst;
+  EXPECT_LT(worst, 7e-7) << worst;  // 5.9e-7 in a float evaluation of the fit
   std::vector<float> bad(W, 1.0f);
   bad[0] = std::numeric_limits<float>::quiet_NaN();
   EXPECT_TRUE(std::isnan(Map(bad, [](const B& x) { return detail::RationalLogistic(x); })[0]));
   EXPECT_TRUE(std::isnan(Map(bad, [](const B& x) { return math::tanh(x); })[0]));
-  EXPECT_NEAR(Map(bad, [](const B& x) { return detail::RationalLogistic(x); })[1], 1.0 / (1.0 + std::exp(-1.0)), 2e-7);
+  EXPECT_NEAR(Map(bad, [](const B& x) { return detail::RationalLogistic(x); })[1], 1.0 / (1.0 + std::exp(-1.0)), 7e-7);
 }
 
 }  // namespace

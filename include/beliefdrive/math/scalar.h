@@ -75,33 +75,30 @@ inline xsimd::batch<float, A> ClampedOddOverEven(const xsimd::batch<float, A>& a
   return (x * num) / den;
 }
 
-/// tanh on float batches: Eigen's rational approximation (generic_fast_tanh_float: 13/6 on the
-/// clamped range, the same coefficients and clamp), without its identity branch below |x| < 4e-4,
-/// where the rational itself is within 1.3e-7 relative of tanh. Four fewer instructions a call
-/// (abs, compare, mask to vector, blend).
+/// tanh on float batches: a 7/6 odd rational, minimax in absolute error on [-6.9, 6.9] with
+/// p(x) = x (1 + O(x^2)) and q(0) = 1 (so relative accuracy for tiny inputs, which the tire terms
+/// at small slip want), clamped beyond; absolute error 1.2e-6, |tanh| < 1, odd to the bit, NaN in
+/// gives NaN out. It replaced Eigen's 13/6 (4e-7), whose three more multiply-adds made ~7 % of the
+/// rollout (the networks' ~110 activations a step: docs/performance.md, "2026-12-24 (6)"); a
+/// network's next layer sums ~20 such values in float, and the rollout stays within 5e-5 of
+/// LibTorch's float64 (RuntimeParity). Coefficients: tools/profiling/fit_network_tanh.py.
 template <class A>
 inline xsimd::batch<float, A> RationalTanh(const xsimd::batch<float, A>& a) {
-  return ClampedOddOverEven(a, kFusedFma<A> ? 7.99881172180175781f : 7.90531110763549805f,
-                            std::array<float, 7>{-2.76076847742355e-16f, 2.00018790482477e-13f, -8.60467152213735e-11f,
-                                                 5.12229709037114e-08f, 1.48572235717979e-05f, 6.37261928875436e-04f,
-                                                 4.89352455891786e-03f},
-                            std::array<float, 4>{1.19825839466702e-06f, 1.18534705686654e-04f, 2.26843463243900e-03f,
-                                                 4.89352518554385e-03f});
+  return ClampedOddOverEven(a, 6.9f,
+                            std::array<float, 4>{4.0481699093503663e-06f, 0.002303842808526772f, 0.12333954767804967f, 1.0f},
+                            std::array<float, 4>{0.00014516851798706935f, 0.021201305683175697f, 0.45666679089118467f, 1.0f});
 }
 
-/// The logistic sigmoid on float batches: Eigen's rational (scalar_logistic_op<float>: 9/10 on
-/// the clamped range, shifted by 1/2), clamped on both sides instead of its exp branch below -9,
-/// so that it takes no branch. The rational is odd about 1/2, so the lower clamp gives exactly 0
-/// where the upper gives 1; absolute error ~1.5e-7 everywhere (the relative accuracy of the tiny
-/// values below -9 is given up, which a gate that scales a bounded value does not see).
+/// The logistic sigmoid on float batches as 1/2 + tanh(x/2)/2 by RationalTanh's rational (its
+/// coefficients rescaled to x), clamped at 13.8: absolute error 6e-7 everywhere, in
+/// [4.8e-7, 1 - 4.8e-7] beyond the clamps; takes no branch. The relative accuracy of the tiny values
+/// below -9 is given up, which a gate that scales a bounded value does not see.
 template <class A>
 inline xsimd::batch<float, A> RationalLogistic(const xsimd::batch<float, A>& a) {
   using B = xsimd::batch<float, A>;
-  return ClampedOddOverEven(a, kFusedFma<A> ? 15.7243833541870117f : 15.6437711715698242f,
-                            std::array<float, 5>{4.37031012579801e-11f, 1.15627324459942e-07f, 6.08574864600143e-05f,
-                                                 8.51377133304701e-03f, 2.48287947061529e-01f},
-                            std::array<float, 6>{6.10247389755681e-13f, 5.76102136993427e-09f, 6.29106785017040e-06f,
-                                                 1.70198817374094e-03f, 1.16817656904453e-01f, 9.93151921023180e-01f}) +
+  return ClampedOddOverEven(a, 13.8f,
+                            std::array<float, 4>{1.5813163708399869e-08f, 3.5997543883230812e-05f, 0.0077087217298781041f, 0.25f},
+                            std::array<float, 4>{2.2682580935479586e-06f, 0.001325081605198481f, 0.11416669772279617f, 1.0f}) +
          B(0.5f);
 }
 
@@ -186,11 +183,10 @@ struct ScalarOps<xsimd::batch<T, A>> {
       return xsimd::tan(x);
     }
   }
-  /// Float batches: Eigen's rational approximation written out without its branch
-  /// (detail::RationalTanh: 13/6 on [-7.9988, 7.9988], clamped beyond; absolute error ~4e-7).
-  /// About a third of the instructions of xsimd::tanh (exp, division, a select of two branches),
-  /// which the networks and the tire and rolling-resistance terms pay on every lane
-  /// (docs/performance.md, "2026-12-23" and "2026-12-24 (2)").
+  /// Float batches: detail::RationalTanh (a 7/6 rational, clamped beyond |x| = 6.9; absolute error
+  /// 1.2e-6). About a quarter of the instructions of xsimd::tanh (exp, division, a select of two
+  /// branches), which the networks and the tire and rolling-resistance terms pay on every lane
+  /// (docs/performance.md, "2026-12-23", "2026-12-24 (2)" and "(6)").
   static B tanh(const B& x) {
     if constexpr (std::is_same_v<T, float>) {
       return detail::RationalTanh(x);

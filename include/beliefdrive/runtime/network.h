@@ -15,7 +15,6 @@
 #pragma once
 
 #include <algorithm>
-#include <array>
 #include <cassert>
 #include <string>
 #include <type_traits>
@@ -37,34 +36,10 @@ inline xsimd::batch<S, A> MulAdd(const xsimd::batch<S, A>& a, const xsimd::batch
   return xsimd::fma(a, b, c);
 }
 
-namespace detail {
-/// tanh on float batches for the networks' activations: a 7/6 odd rational, minimax in absolute
-/// error on [-6.9, 6.9] with p(x) = x (1 + O(x^2)) and q(0) = 1 (relative accuracy for
-/// tiny inputs), clamped beyond; absolute error 1.2e-6, |tanh| < 1. Three multiply-adds fewer than
-/// math::tanh's 13/6 (Eigen's, 4e-7), which the activations' chains made 6 % of the rollout
-/// (docs/performance.md, "2026-12-24 (6)"); a network's next layer sums ~20 such values in float,
-/// and the rollout stays within 5e-5 of LibTorch's float64 (RuntimeParity). The physics' tanh
-/// (tires, rolling resistance) keeps math::tanh. Coefficients: tools/profiling/fit_network_tanh.py.
-template <class A>
-inline xsimd::batch<float, A> NetworkTanh(const xsimd::batch<float, A>& x) {
-  return math::detail::ClampedOddOverEven(
-      x, 6.9f, std::array<float, 4>{4.0481699093503663e-06f, 0.002303842808526772f, 0.12333954767804967f, 1.0f},
-      std::array<float, 4>{0.00014516851798706935f, 0.021201305683175697f, 0.45666679089118467f, 1.0f});
-}
-/// The logistic on float batches as 1/2 + tanh(x / 2) / 2 by the same rational (its coefficients
-/// rescaled to x): absolute error 6e-7, in [4.8e-7, 1 - 4.8e-7] beyond the clamp at 13.8.
-template <class A>
-inline xsimd::batch<float, A> NetworkLogistic(const xsimd::batch<float, A>& x) {
-  using B = xsimd::batch<float, A>;
-  return math::detail::ClampedOddOverEven(
-             x, 13.8f, std::array<float, 4>{1.5813163708399869e-08f, 3.5997543883230812e-05f, 0.0077087217298781041f, 0.25f},
-             std::array<float, 4>{2.2682580935479586e-06f, 0.001325081605198481f, 0.11416669772279617f, 1.0f}) +
-         B(0.5f);
-}
-}  // namespace detail
-
-/// tanh of the network activations: detail::NetworkTanh on float SIMD batches. Double batches (the
-/// 1e-9 parity path) use 1 - 2 / (1 + exp(2|x|)); scalars math::tanh.
+/// tanh of the network activations. Float SIMD batches use math::tanh, a 7/6 rational
+/// (math::detail::RationalTanh; absolute error 1.2e-6, what the next layer's float sum of ~20
+/// values sees anyway). Double batches (the 1e-9 parity path) use 1 - 2 / (1 + exp(2|x|));
+/// scalars math::tanh.
 template <class T>
 inline T Tanh(const T& x) {
   return math::tanh(x);
@@ -73,7 +48,7 @@ template <class S, class A>
 inline xsimd::batch<S, A> Tanh(const xsimd::batch<S, A>& x) {
   using B = xsimd::batch<S, A>;
   if constexpr (std::is_same_v<S, float>) {
-    return detail::NetworkTanh(x);
+    return math::tanh(x);
   } else {
     const B one(S(1));
     const B ax = xsimd::abs(x);
@@ -81,8 +56,9 @@ inline xsimd::batch<S, A> Tanh(const xsimd::batch<S, A>& x) {
     return xsimd::copysign(r, x);
   }
 }
-/// The logistic sigmoid, 1 / (1 + exp(-x)): detail::NetworkLogistic on float SIMD batches (the
-/// gates scale bounded states, so the relative accuracy of tiny values is not needed).
+/// The logistic sigmoid, 1 / (1 + exp(-x)); on float SIMD batches 1/2 + tanh(x/2)/2 by the same
+/// rational (math::detail::RationalLogistic: absolute error 6e-7; the gates scale bounded states,
+/// so the relative accuracy of tiny values is not needed).
 template <class T>
 inline T Sigmoid(const T& x) {
   return math::sigmoid(x);
@@ -90,7 +66,7 @@ inline T Sigmoid(const T& x) {
 template <class S, class A>
 inline xsimd::batch<S, A> Sigmoid(const xsimd::batch<S, A>& x) {
   if constexpr (std::is_same_v<S, float>) {
-    return detail::NetworkLogistic(x);
+    return math::detail::RationalLogistic(x);
   } else {
     return math::sigmoid(x);
   }
