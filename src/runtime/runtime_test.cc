@@ -45,7 +45,7 @@ DenseLayer<float> RandomLayer(int in, int out, math::Rng& rng) {
 }
 
 TEST(Network, BatchTanhAndSigmoidMatchDoubleReferenceOverTheWholeRange) {
-  // The float batches use the networks' 7/6 rational (network.h: tanh, and the logistic as
+  // The float batches use the 7/6 rational (math/scalar.h: tanh, and the logistic as
   // 1/2 + tanh(x/2)/2); against std::tanh and the logistic in double on a dense grid through the
   // clamps (|x| = 6.9 and 13.8) and beyond.
   using B = xsimd::batch<float>;

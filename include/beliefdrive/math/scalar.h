@@ -81,7 +81,7 @@ inline xsimd::batch<float, A> ClampedOddOverEven(const xsimd::batch<float, A>& a
 /// gives NaN out. It replaced Eigen's 13/6 (4e-7), whose three more multiply-adds made ~7 % of the
 /// rollout (the networks' ~110 activations a step: docs/performance.md, "2026-12-24 (6)"); a
 /// network's next layer sums ~20 such values in float, and the rollout stays within 5e-5 of
-/// LibTorch's float64 (RuntimeParity). Coefficients: tools/profiling/fit_network_tanh.py.
+/// LibTorch's float64 (RuntimeParity). Coefficients: tools/profiling/fit_float_tanh.py.
 template <class A>
 inline xsimd::batch<float, A> RationalTanh(const xsimd::batch<float, A>& a) {
   return ClampedOddOverEven(a, 6.9f,

@@ -1,5 +1,5 @@
 #!/usr/bin/python3
-"""Fits the networks' float tanh (include/beliefdrive/runtime/network.h, detail::NetworkTanh).
+"""Fits the float batches' tanh (include/beliefdrive/math/scalar.h, math::detail::RationalTanh).
 
 tanh(x) ~ x p(x^2) / q(x^2) on [0, c], p(0) = q(0) = 1, clamped to [-c, c] beyond: minimax in
 absolute error by the differential-correction linear programmes (scipy's HiGHS) on a grid, for
@@ -7,7 +7,7 @@ each clamp c on a grid; the clamp whose coefficients, rounded to float and evalu
 Horner, give the smallest error on [0, 20] wins. Prints the coefficients (highest power first, as
 math::detail::ClampedOddOverEven takes them) for tanh and for the logistic as 1/2 + tanh(x/2)/2.
 
-    /usr/bin/python3 tools/profiling/fit_network_tanh.py [--p 3] [--q 3]
+    /usr/bin/python3 tools/profiling/fit_float_tanh.py [--p 3] [--q 3]
 """
 import argparse
 
