@@ -242,12 +242,14 @@ std::ptrdiff_t GradSize(const NetLayout& L, bool grouped, std::ptrdiff_t per_gro
 
 }  // namespace
 
-/// Rows [r0, r0 + n) of x ([rows, F], or [F, rows] when feature-major).
+/// Rows [r0, r0 + n) of x ([rows, F] in place; [F, rows] when feature-major, then gathered into
+/// *scratch).
 template <class F>
-Mat<F> InputRows(const NetLayout& L, const F* x, int rows, std::ptrdiff_t r0, int n) {
+Eigen::Map<const Mat<F>> InputRows(const NetLayout& L, const F* x, int rows, std::ptrdiff_t r0, int n, Mat<F>* scratch) {
   if (!L.x_feature_major) return Eigen::Map<const Mat<F>>(x + r0 * L.in, n, L.in);
   using ColMajor = Eigen::Matrix<F, Eigen::Dynamic, Eigen::Dynamic, Eigen::ColMajor>;
-  return Eigen::Map<const ColMajor, 0, Eigen::OuterStride<>>(x + r0, n, L.in, Eigen::OuterStride<>(rows));
+  *scratch = Eigen::Map<const ColMajor, 0, Eigen::OuterStride<>>(x + r0, n, L.in, Eigen::OuterStride<>(rows));
+  return Eigen::Map<const Mat<F>>(scratch->data(), n, L.in);
 }
 template <class F>
 void WriteInputRows(const NetLayout& L, const Mat<F>& d, int rows, std::ptrdiff_t r0, F* dx) {
@@ -267,7 +269,8 @@ void NetForward(const NetLayout& L, const NetParams<F>& P, int rows, const F* x,
   GroupPass<F> a;
   for (int grp = 0; grp < L.groups; ++grp) {
     const std::ptrdiff_t r0 = static_cast<std::ptrdiff_t>(grp) * n;
-    const Mat<F> X = InputRows(L, x, rows, r0, n);
+    Mat<F> x_rows;
+    const Eigen::Map<const Mat<F>> X = InputRows(L, x, rows, r0, n, &x_rows);
     const Mat<F> empty;
     if (L.recurrent) {
       const Eigen::Map<const Mat<F>> Hm(h + r0 * H, n, H), Cm(c + r0 * H, n, H);
@@ -307,7 +310,8 @@ void NetBackward(const NetLayout& L, const NetParams<F>& P, int rows, const F* x
   GroupPass<F> a;
   for (int grp = 0; grp < L.groups; ++grp) {
     const std::ptrdiff_t r0 = static_cast<std::ptrdiff_t>(grp) * n;
-    const Mat<F> X = InputRows(L, x, rows, r0, n);
+    Mat<F> x_rows;
+    const Eigen::Map<const Mat<F>> X = InputRows(L, x, rows, r0, n, &x_rows);
     const Mat<F> empty;
     Mat<F> Hm, Cm;
     if (L.recurrent) {

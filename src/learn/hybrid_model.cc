@@ -830,25 +830,24 @@ struct TorchStepNets {
     const belief::SquareMat<Tensor, 4>& p = *P;
     fused::VisitCovarianceInputs(s, noise.roll_gain > 0.0, p, A, G, q, qprime, noise, lateral,
                                  [&](const Tensor& t) { in.push_back(t); });
-    int64_t rows = 0;
-    std::vector<fused::Column> columns;
-    if (!FusedColumns(in, 0, &rows, &columns))
-      throw std::logic_error("fused covariance: inputs are not CPU scalars or [rows]");
-    const Tensor out = FusedPart::apply(torch::TensorList(in), spec_holder,
-                                        static_cast<int64_t>(fused::Part::kCovariance), false, noise.roll_gain, false,
-                                        int64_t{0}, rows, static_cast<int64_t>(lateral.scalar_type()))[0];
-    torch_math::Unsplit(out.view({4, 4, rows}), 4, P);
+    const Tensor out = ApplyPart(fused::Part::kCovariance, false, noise.roll_gain, false, 0, in,
+                                 lateral.scalar_type());
+    torch_math::Unsplit(out.view({4, 4, out.size(1)}), 4, P);
   }
-  /// The part as a FusedPart node; `in` from PartInputs.
+  /// A physics part as a FusedPart node; `in` from PartInputs (the params as one matrix first).
   Tensor Fused(fused::Part part, bool jacobians, const std::vector<Tensor>& in) const {
-    const std::size_t P = ParamCount();
+    const torch::ScalarType type = in[1 + kPx].scalar_type();  // the state's (after the params)
+    return ApplyPart(part, jacobians, 0.0, trig_from_state, static_cast<int64_t>(ParamCount()), in, type);
+  }
+  /// Any part as a FusedPart node with outputs in `type`; `param_columns` as FusedColumns takes it.
+  Tensor ApplyPart(fused::Part part, bool jacobians, double roll_gain, bool trig, int64_t param_columns,
+                   const std::vector<Tensor>& in, torch::ScalarType type) const {
     int64_t rows = 0;
     std::vector<fused::Column> columns;
-    if (!FusedColumns(in, static_cast<int64_t>(P), &rows, &columns))
-      throw std::logic_error("fused physics: the step's tensors are not CPU float/double scalars or [rows]");
-    const torch::ScalarType type = in[1 + kPx].scalar_type();  // the state's (after the params)
-    return FusedPart::apply(torch::TensorList(in), spec_holder, static_cast<int64_t>(part), jacobians, 0.0,
-                            trig_from_state, static_cast<int64_t>(P), rows, static_cast<int64_t>(type))[0];
+    if (!FusedColumns(in, param_columns, &rows, &columns))
+      throw std::logic_error("fused step: the part's tensors are not CPU float/double scalars or [rows]");
+    return FusedPart::apply(torch::TensorList(in), spec_holder, static_cast<int64_t>(part), jacobians, roll_gain, trig,
+                            param_columns, rows, static_cast<int64_t>(type))[0];
   }
   void Jacobians(const StepSpec& s, const Params<Tensor>& p, const State<Tensor>& x, const Controls<Tensor>& u,
                  const TerrainInputs<Tensor>& terrain, const LearnedTerms<Tensor>& learned,
