@@ -8,10 +8,9 @@
 #include <numbers>
 #include <stdexcept>
 #include <utility>
+#include <vector>
 
 #include <fmt/format.h>
-#include <kiss_fft.h>
-#include <kiss_fftr.h>
 #include <tbb/blocked_range.h>
 #include <tbb/enumerable_thread_specific.h>
 #include <tbb/info.h>
@@ -20,6 +19,7 @@
 
 #include "beliefdrive/math/rng.h"
 #include "beliefdrive/runtime/belief_model.h"
+#include "colored_kernel.h"
 #include "kernel_choice.h"
 #include "normal_kernel.h"
 
@@ -37,38 +37,34 @@ namespace beliefdrive::control {
 
 namespace {
 
-/// Per thread: the FFT plan for one horizon (kissfft keeps scratch space in it, so it is not
-/// shareable) and its buffers. Even T uses the real inverse transform (kiss_fftri, which needs an
-/// even size) on the half spectrum [T/2 + 1]; odd T the complex one on the full Hermitian
-/// spectrum [T]. kissfft's inverse is unscaled; the 1/T is folded into the amplitudes.
+/// Per thread: the colored-noise engine for one horizon (colored_kernel.h; its kissfft plan keeps
+/// scratch space, so it is not shareable) and the buffers.
 struct Workspace {
-  struct FreePlan {
-    void operator()(void* plan) const { kiss_fft_free(plan); }
-  };
-  int plan_size = 0;
-  std::unique_ptr<void, FreePlan> plan;
-  std::vector<kiss_fft_cpx> spectrum, complex_out;
-  /// noise [T]; normals [T + 1], the last one 0 (the spectrum reads one past the draws, times a
-  /// zero gain); interleaved [T][U]: one sample's noise in the output layout.
-  std::vector<float> noise, normals, interleaved;
+  std::unique_ptr<detail::LaneNoise> lanes;
+  int lanes_horizon = 0;
+  /// noise [T] (white); interleaved [T][U]: one sample's noise in the output layout; lane_noise
+  /// [U][T][W]: a group's colored noise, lane-major.
+  std::vector<float> noise, interleaved, lane_noise;
+  /// The stream keys and the mean rows of a group's lanes.
+  std::vector<uint64_t> keys;
+  std::vector<const float*> means;
 
   void Resize(int horizon, int controls) {
     // resize() to the same size keeps the storage: no allocation once the horizon is stable.
     noise.resize(static_cast<std::size_t>(horizon));
-    normals.resize(static_cast<std::size_t>(horizon) + 1);
-    normals[static_cast<std::size_t>(horizon)] = 0.0f;
     interleaved.resize(static_cast<std::size_t>(horizon) * controls);
-    if (plan_size == horizon || horizon < 2) return;
-    plan_size = horizon;
-    if (horizon % 2 == 0) {
-      plan.reset(kiss_fftr_alloc(horizon, 1, nullptr, nullptr));
-      spectrum.resize(static_cast<std::size_t>(horizon / 2 + 1));
-    } else {
-      plan.reset(kiss_fft_alloc(horizon, 1, nullptr, nullptr));
-      spectrum.resize(static_cast<std::size_t>(horizon));
-      complex_out.resize(static_cast<std::size_t>(horizon));
+  }
+  /// The colored-noise engine of the widest ISA for this horizon, and its group buffers.
+  detail::LaneNoise& Lanes(detail::LaneNoiseFactory make, int horizon, int controls) {
+    if (!lanes || lanes_horizon != horizon) {
+      lanes = make(horizon);
+      lanes_horizon = horizon;
     }
-    if (!plan) throw std::bad_alloc();
+    const std::size_t width = static_cast<std::size_t>(lanes->width());
+    lane_noise.resize(static_cast<std::size_t>(controls) * horizon * width);
+    keys.resize(width);
+    means.resize(width);
+    return *lanes;
   }
 };
 
@@ -133,9 +129,14 @@ struct ControlSampler::Impl {
   /// one elementwise product with the normals. unit_gain: unit variance (UnitNoise); sample_gain:
   /// times std_dev[k] (Sample). For white noise the gain is the one value [1].
   std::vector<std::vector<float>> unit_gain, sample_gain;
-  /// The normals kernel of the widest ISA this CPU runs.
+  /// The normals and colored-noise kernels of the widest ISA this CPU runs.
   detail::NormalFillFn normals =
       detail::ChooseKernel(runtime::Isa::kAuto, detail::NormalsSse2, detail::NormalsAvx2, detail::NormalsAvx512);
+  detail::LaneNoiseFactory lane_noise =
+      detail::ChooseKernel(runtime::Isa::kAuto, detail::LaneNoiseSse2, detail::LaneNoiseAvx2, detail::LaneNoiseAvx512);
+  /// Samples per colored-noise group: the lanes of that ISA's registers.
+  int group_width = detail::ChooseKernel(
+      runtime::Isa::kAuto, [] { return 4; }, [] { return 8; }, [] { return 16; });
   tbb::enumerable_thread_specific<Workspace> workspaces;
   std::vector<float> decay_pow;   ///< [T] decay^t of the offset removal (0 when off), per horizon
   /// Per horizon, in the output layout [T][U] and in float (so that every output lies within
@@ -181,6 +182,14 @@ struct ControlSampler::Impl {
     }
     primitive_rows.clear();
     for (const std::vector<double>& primitive : o.primitives) primitive_rows.push_back(row(primitive));
+    color_pairs.clear();
+    for (int k = 0; k < U; ++k) {
+      if (!(o.std_dev[static_cast<std::size_t>(k)] > 0.0)) continue;
+      if (!color_pairs.empty() && color_pairs.back().second < 0)
+        color_pairs.back().second = k;
+      else
+        color_pairs.push_back({k, -1});
+    }
     const int bins = T / 2 + 1;
     const bool even = T % 2 == 0;
     // T dt f_lo, so that f_j / f_lo = j / tf (exactly j for the default f_lo = 1 / (T dt)).
@@ -216,37 +225,36 @@ struct ControlSampler::Impl {
     }
   }
 
-  /// The noise of one control (horizon T, Build(T) done), times `gain` (unit_gain or
-  /// sample_gain of the control), from the rng's current position into ws.noise, consuming T
-  /// Normal() draws (the stream layout at the top of the file).
-  void Draw(const SamplingOptions& o, const std::vector<float>& gain, int T, math::Rng& rng, Workspace& ws) const {
+  /// White noise of one control (horizon T): `gain` (the one value of unit_gain or sample_gain)
+  /// times the rng's next T normals (the stream layout above), into ws.noise.
+  void DrawWhite(float gain, int T, math::Rng& rng, Workspace& ws) const {
     float* e = ws.noise.data();
-    if (o.kind == NoiseKind::kGaussian) {
-      normals(rng, e, T);  // white: the normals are the noise
-      const float g = gain[0];
-      for (int t = 0; t < T; ++t) e[t] *= g;
-      return;
+    normals(rng, e, T);
+    for (int t = 0; t < T; ++t) e[t] *= gain;
+  }
+
+  /// The controls' pairs for DrawColored (Build): the controls with std_dev > 0 in order, two per
+  /// complex transform (second = -1 for an odd one out). A control with std_dev 0 is in none, so
+  /// its samples get exactly zero noise, not its partner's rounding.
+  std::vector<std::pair<int, int>> color_pairs;
+
+  /// Colored noise of the controls in `pairs` for the W samples whose stream keys are in ws.keys,
+  /// times `gains` (unit_gain or sample_gain), into ws.lane_noise [U][T][W]: one complex transform
+  /// per pair (colored_kernel.h). Control k reads its stream from value 2 ceil(T/2) k + 1 on (the
+  /// layout above).
+  void DrawColored(const std::vector<std::pair<int, int>>& pairs, const std::vector<std::vector<float>>& gains, int T,
+                   Workspace& ws) const {
+    detail::LaneNoise& lanes = *ws.lanes;
+    const std::size_t plane = static_cast<std::size_t>(T) * lanes.width();
+    const uint64_t per_control = 2 * static_cast<uint64_t>((T + 1) / 2);
+    for (const auto& [a, b] : pairs) {
+      const bool two = b >= 0;
+      lanes.Colored(ws.keys.data(), per_control * static_cast<uint64_t>(a), gains[static_cast<std::size_t>(a)].data(),
+                    ws.lane_noise.data() + static_cast<std::size_t>(a) * plane,
+                    two ? per_control * static_cast<uint64_t>(b) : 0,
+                    two ? gains[static_cast<std::size_t>(b)].data() : nullptr,
+                    two ? ws.lane_noise.data() + static_cast<std::size_t>(b) * plane : nullptr);
     }
-    const float* z = ws.normals.data();  // [T + 1], z[T] = 0
-    normals(rng, ws.normals.data(), T);
-    const float* g = gain.data();
-    const int floats = static_cast<int>(gain.size());  // 2 (T/2 + 1)
-    if (T == 1) {
-      e[0] = g[0] * z[0];  // the DC bin alone: no FFT for the trivial size
-      return;
-    }
-    kiss_fft_cpx* X = ws.spectrum.data();
-    const int bins = floats / 2;
-    X[0] = {g[0] * z[0], 0.0f};
-    // For even T the last bin's imaginary part reads z[T] = 0 with gain 0.
-    for (int j = 1; j < bins; ++j) X[j] = {g[2 * j] * z[2 * j - 1], g[2 * j + 1] * z[2 * j]};
-    if (T % 2 == 0) {
-      kiss_fftri(static_cast<kiss_fftr_cfg>(ws.plan.get()), X, e);
-      return;
-    }
-    for (int j = 1; j < bins; ++j) X[T - j] = {X[j].r, -X[j].i};  // the Hermitian half the real transform implies
-    kiss_fft(static_cast<kiss_fft_cfg>(ws.plan.get()), X, ws.complex_out.data());
-    for (int t = 0; t < T; ++t) e[t] = ws.complex_out[static_cast<std::size_t>(t)].r;
   }
 
   /// An arena of min(threads, the machine's default concurrency) (more only oversubscribes, and
@@ -317,57 +325,105 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
   for (float v : nominal) nominal_finite = nominal_finite && std::isfinite(v);
   const std::vector<float>& decay_pow = impl.decay_pow;
 
-  auto run = [&](int n0, int n1) {
-    Workspace& ws = impl.workspaces.local();
-    ws.Resize(horizon, U);
-    for (int n = n0; n < n1; ++n) {
-      float* v = out.data() + static_cast<std::size_t>(n) * step;
-      float* raw = unclamped.empty() ? nullptr : unclamped.data() + static_cast<std::size_t>(n) * step;
-      if (n == 0) {
-        std::copy(nominal.begin(), nominal.end(), v);
-        if (raw != nullptr) std::copy(nominal.begin(), nominal.end(), raw);
-        continue;
-      }
-      // The sample's mean [T][U]: zeros for noise only, a primitive's constant command c_m (file
-      // comment), else the nominal.
-      const bool noise_only = n <= zero_mean;
-      const float* mean = nominal.data();
-      if (noise_only)
-        mean = impl.zero_row.data();
-      else if (n <= primitive_end)
-        mean = impl.primitive_rows[static_cast<std::size_t>(n - zero_mean - 1) % o.primitives.size()].data();
-      math::Rng rng(math::StreamSeed(seed, iteration, static_cast<uint64_t>(n)));
-      // Per control: sd (e_t - e_0 d^t) (sd is in the gain), into the [t][k] layout.
-      float* noise = ws.interleaved.data();
-      for (int k = 0; k < U; ++k) {
-        impl.Draw(o, impl.sample_gain[static_cast<std::size_t>(k)], horizon, rng, ws);
-        const float* e = ws.noise.data();
-        const float* dp = decay_pow.data();
-        const float e0 = e[0];
-        for (int t = 0; t < horizon; ++t) noise[static_cast<std::size_t>(t) * U + k] = e[t] - e0 * dp[t];
-      }
-      // mean + noise, clamped, over the whole [T][U] row (contiguous: the compiler vectorises it).
-      const float* lo = impl.lo_row.data();
-      const float* hi = impl.hi_row.data();
-      const bool clamp_all = nominal_finite || mean != nominal.data();
-      if (raw != nullptr)
-        for (std::size_t i = 0; i < step; ++i) raw[i] = mean[i] + noise[i];
-      if (clamp_all) {
-        for (std::size_t i = 0; i < step; ++i) v[i] = Clamp(mean[i] + noise[i], lo[i], hi[i]);
-      } else {
-        // A non-finite nominal entry stays non-finite (not clamped), so the controller sees it.
-        for (std::size_t i = 0; i < step; ++i) {
-          const float value = mean[i] + noise[i];
-          v[i] = std::isfinite(mean[i]) ? Clamp(value, lo[i], hi[i]) : value;
-        }
+  // Sample n from its noise [T][U] (offsets not yet removed): v = clamp(mean + noise).
+  // The mean [T][U] of sample n >= 1: zeros for noise only, a primitive's constant command c_m
+  // (file comment), else the nominal.
+  auto mean_row = [&](int n) -> const float* {
+    if (n <= zero_mean) return impl.zero_row.data();
+    if (n <= primitive_end)
+      return impl.primitive_rows[static_cast<std::size_t>(n - zero_mean - 1) % o.primitives.size()].data();
+    return nominal.data();
+  };
+  auto finish = [&](int n, float* noise) {
+    float* v = out.data() + static_cast<std::size_t>(n) * step;
+    float* raw = unclamped.empty() ? nullptr : unclamped.data() + static_cast<std::size_t>(n) * step;
+    const float* mean = mean_row(n);
+    // Offset removal per control: e_t - e_0 d^t.
+    const float* dp = decay_pow.data();
+    for (int k = 0; k < U; ++k) {
+      const float e0 = noise[k];
+      for (int t = 0; t < horizon; ++t) noise[static_cast<std::size_t>(t) * U + k] -= e0 * dp[t];
+    }
+    // mean + noise, clamped, over the whole [T][U] row (contiguous: the compiler vectorises it).
+    const float* lo = impl.lo_row.data();
+    const float* hi = impl.hi_row.data();
+    const bool clamp_all = nominal_finite || mean != nominal.data();
+    if (raw != nullptr)
+      for (std::size_t i = 0; i < step; ++i) raw[i] = mean[i] + noise[i];
+    if (clamp_all) {
+      for (std::size_t i = 0; i < step; ++i) v[i] = Clamp(mean[i] + noise[i], lo[i], hi[i]);
+    } else {
+      // A non-finite nominal entry stays non-finite (not clamped), so the controller sees it.
+      for (std::size_t i = 0; i < step; ++i) {
+        const float value = mean[i] + noise[i];
+        v[i] = std::isfinite(mean[i]) ? Clamp(value, lo[i], hi[i]) : value;
       }
     }
   };
+  auto copy_nominal = [&] {
+    std::copy(nominal.begin(), nominal.end(), out.begin());
+    if (!unclamped.empty()) std::copy(nominal.begin(), nominal.end(), unclamped.begin());
+  };
+  // White noise: sample by sample (each its own stream), sd e_t per control into [t][k].
+  auto run_white = [&](int n0, int n1) {
+    Workspace& ws = impl.workspaces.local();
+    ws.Resize(horizon, U);
+    for (int n = n0; n < n1; ++n) {
+      if (n == 0) {
+        copy_nominal();
+        continue;
+      }
+      math::Rng rng(math::StreamSeed(seed, iteration, static_cast<uint64_t>(n)));
+      float* noise = ws.interleaved.data();
+      for (int k = 0; k < U; ++k) {
+        impl.DrawWhite(impl.sample_gain[static_cast<std::size_t>(k)][0], horizon, rng, ws);
+        const float* e = ws.noise.data();
+        for (int t = 0; t < horizon; ++t) noise[static_cast<std::size_t>(t) * U + k] = e[t];
+      }
+      finish(n, noise);
+    }
+  };
+  // Colored noise: groups g of W samples (gW .. gW + W - 1, fixed whatever the threads), one SIMD
+  // lane each; a partial last group pads its lanes with its last sample's stream.
+  const int W = impl.group_width;
+  auto run_colored = [&](int g0, int g1) {
+    Workspace& ws = impl.workspaces.local();
+    ws.Resize(horizon, U);
+    ws.Lanes(impl.lane_noise, horizon, U);
+    // Controls without noise (std_dev 0, in no pair) stay zero.
+    std::fill(ws.lane_noise.begin(), ws.lane_noise.end(), 0.0f);
+    for (int g = g0; g < g1; ++g) {
+      const int n_begin = g * W, lanes = std::min(W, samples - n_begin);
+      for (int l = 0; l < W; ++l)
+        ws.keys[static_cast<std::size_t>(l)] =
+            math::StreamSeed(seed, iteration, static_cast<uint64_t>(n_begin + std::min(l, lanes - 1)));
+      impl.DrawColored(impl.color_pairs, impl.sample_gain, horizon, ws);
+      // Sample 0's lane is computed with the nominal as its mean and then replaced by the nominal.
+      bool shared = true;
+      for (int l = 0; l < lanes; ++l) {
+        ws.means[static_cast<std::size_t>(l)] = mean_row(std::max(n_begin + l, 1));
+        shared = shared && ws.means[static_cast<std::size_t>(l)] == ws.means[0];
+      }
+      const std::size_t first = static_cast<std::size_t>(n_begin) * step;
+      ws.lanes->Finish(ws.lane_noise.data(), U, ws.means.data(), shared, impl.lo_row.data(), impl.hi_row.data(),
+                       decay_pow.data(), lanes, out.data() + first,
+                       unclamped.empty() ? nullptr : unclamped.data() + first, step);
+      if (n_begin == 0) copy_nominal();
+    }
+  };
+  const bool colored = o.kind == NoiseKind::kColored;
+  const int items = colored ? (samples + W - 1) / W : samples;
+  auto run = [&](int i0, int i1) {
+    if (colored)
+      run_colored(i0, i1);
+    else
+      run_white(i0, i1);
+  };
   if (threads == 1) {
-    run(0, samples);
+    run(0, items);
   } else {
     impl.Arena(threads).execute([&] {
-      tbb::parallel_for(tbb::blocked_range<int>(0, samples, 8),
+      tbb::parallel_for(tbb::blocked_range<int>(0, items, colored ? 1 : 8),
                         [&](const tbb::blocked_range<int>& range) { run(range.begin(), range.end()); });
     });
   }
@@ -384,15 +440,27 @@ void ControlSampler::UnitNoise(int control, int horizon, uint64_t key, std::span
         fmt::format("ControlSampler::UnitNoise: out holds {} values, the horizon is {}", out.size(), horizon));
   Impl& impl = *impl_;
   impl.Build(options_, horizon);
-  math::Rng rng(key);
-  // Skip the draws of controls 0..control-1 (2 ceil(T/2) stream values each), so this is exactly
-  // the noise Sample() uses for this control in the sample whose stream key is `key`.
-  const uint64_t skip = 2ull * static_cast<uint64_t>((horizon + 1) / 2) * static_cast<uint64_t>(control);
-  for (uint64_t i = 0; i < skip; ++i) rng();
   Workspace& ws = impl.workspaces.local();
   ws.Resize(horizon, options_.controls());
-  impl.Draw(options_, impl.unit_gain[static_cast<std::size_t>(control)], horizon, rng, ws);
-  std::copy(ws.noise.begin(), ws.noise.end(), out.begin());
+  if (options_.kind != NoiseKind::kColored) {
+    // Skip the draws of controls 0..control-1 (2 ceil(T/2) stream values each), so this is exactly
+    // the noise Sample() uses for this control in the sample whose stream key is `key`.
+    math::Rng rng(key);
+    rng.Discard(2ull * static_cast<uint64_t>((horizon + 1) / 2) * static_cast<uint64_t>(control));
+    impl.DrawWhite(impl.unit_gain[static_cast<std::size_t>(control)][0], horizon, rng, ws);
+    std::copy(ws.noise.begin(), ws.noise.end(), out.begin());
+    return;
+  }
+  // Colored: a group whose lanes all take this stream, through Sample()'s pair of this control, so
+  // the values are Sample()'s to the bit (before its std_dev); a control without noise alone.
+  detail::LaneNoise& lanes = ws.Lanes(impl.lane_noise, horizon, options_.controls());
+  std::fill(ws.keys.begin(), ws.keys.end(), key);
+  std::vector<std::pair<int, int>> pair = {{control, -1}};
+  for (const auto& p : impl.color_pairs)
+    if (p.first == control || p.second == control) pair = {p};
+  impl.DrawColored(pair, impl.unit_gain, horizon, ws);
+  const float* e = ws.lane_noise.data() + static_cast<std::size_t>(control) * horizon * lanes.width();
+  for (int t = 0; t < horizon; ++t) out[static_cast<std::size_t>(t)] = e[static_cast<std::size_t>(t) * lanes.width()];
 }
 
 }  // namespace beliefdrive::control
