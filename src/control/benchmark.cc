@@ -131,6 +131,7 @@ ControlBenchReport RunControlBenchmark(const ControlBenchOptions& o) {
     BicycleState x;
     x.x = {kSceneStartX, 0.0, 0.0, 5.0};
     Drive(mppi, x, o.iterations, &timing, &r.safe_stops);
+    r.fused = mppi.status().fused;
     const runtime::Isa isa = runtime::BestIsa();  // the bicycle kernels follow the CPU (kernels_*.cc)
     r.isa = std::string(runtime::IsaName(isa));
     // Per sample-step: yaw-rate (mul, tan argument, mul), 3 FMAs, 2 muls, the speed update

@@ -40,10 +40,13 @@ bool BicycleParams::IsValid(std::string* error) const {
 struct BicycleDynamics::Impl {
   tbb::task_arena arena;
   detail::BicycleRolloutFn rollout;
+  detail::BicycleFusedFn fused;
   explicit Impl(int threads)
       : arena(std::min(threads, tbb::info::default_concurrency())),
         rollout(detail::ChooseKernel(runtime::Isa::kAuto, detail::BicycleRolloutSse2, detail::BicycleRolloutAvx2,
-                                     detail::BicycleRolloutAvx512)) {}
+                                     detail::BicycleRolloutAvx512)),
+        fused(detail::ChooseKernel(runtime::Isa::kAuto, detail::BicycleFusedSse2, detail::BicycleFusedAvx2,
+                                   detail::BicycleFusedAvx512)) {}
 };
 
 BicycleDynamics::BicycleDynamics(BicycleParams params, int threads) : params_(params) {
@@ -119,6 +122,24 @@ void MapGoalCost::Evaluate(const BicycleState&, const BicycleTrajectory& traj, s
       for (int c = r.begin(); c != r.end(); ++c)
         impl_->cost(options_, impl_->map, traj.states.data(), controls.data(), N, T, c * kChunk,
                     std::min(N, (c + 1) * kChunk), costs.data());
+    });
+  });
+}
+
+void BicycleDynamics::RolloutAndCost(const State& x0, std::span<const float> controls, int N, int T, MapGoalCost& cost,
+                                     std::span<float> costs, Trajectory* out) {
+  if (N < 1 || T < 1 || controls.size() != static_cast<std::size_t>(N) * T * kControls)
+    throw std::invalid_argument("BicycleDynamics::RolloutAndCost: controls must be [N][T][3]");
+  if (costs.size() != static_cast<std::size_t>(N))
+    throw std::invalid_argument("BicycleDynamics::RolloutAndCost: costs must hold N values");
+  out->samples = N;
+  out->horizon = T;
+  out->states.clear();
+  impl_->arena.execute([&] {
+    tbb::parallel_for(tbb::blocked_range<int>(0, (N + kChunk - 1) / kChunk), [&](const tbb::blocked_range<int>& r) {
+      for (int c = r.begin(); c != r.end(); ++c)
+        impl_->fused(params_, cost.options_, cost.impl_->map, x0, controls.data(), N, T, c * kChunk,
+                     std::min(N, (c + 1) * kChunk), costs.data());
     });
   });
 }

@@ -164,7 +164,7 @@ void LaneNormals(const uint64_t* keys, uint64_t first, int n, float* z) {
 /// rows[r] (lane l: element r of lane l's run) as each lane's run of 16 consecutive floats at
 /// dst + l * stride, for l < lanes: a register transpose on AVX-512, element by element elsewhere.
 template <class Arch>
-void StoreTransposed(const xsimd::batch<float, Arch>* rows, int lanes, float* dst, std::size_t stride) {
+[[gnu::always_inline]] inline void StoreTransposed(const xsimd::batch<float, Arch>* rows, int lanes, float* dst, std::size_t stride) {
   using B = xsimd::batch<float, Arch>;
   constexpr int W = static_cast<int>(B::size);
 #if defined(__AVX512F__)
@@ -249,9 +249,8 @@ class LaneNoiseOf final : public LaneNoise {
       for (int l = 0; l < W; ++l) m[l] = means[std::min(l, lanes - 1)][i];
       return B::load_aligned(m);
     };
-    // raw and out of value i of every lane (i = t U + k).
-    auto value = [&](int i, B* clamped) {
-      const int t = i / U, k = i % U;
+    // raw and out of value i = t U + k of every lane.
+    auto value = [&](int i, int t, int k, B* clamped) {
       const float* e = noise + static_cast<std::size_t>(k) * plane;
       const B mu = mean(i);
       const B v = mu + xsimd::fnma(B::load_unaligned(e), B(decay_pow[t]), B::load_unaligned(e + static_cast<std::size_t>(t) * W));
@@ -261,15 +260,22 @@ class LaneNoiseOf final : public LaneNoise {
     };
     B rows[16], clamped[16];
     int i0 = 0;
+    int t = 0, k = 0;  // of i0 + r, advanced with it
     for (; i0 + 16 <= count; i0 += 16) {
-      for (int r = 0; r < 16; ++r) rows[r] = value(i0 + r, &clamped[r]);
+      for (int r = 0; r < 16; ++r) {
+        rows[r] = value(i0 + r, t, k, &clamped[r]);
+        if (++k == U) {
+          k = 0;
+          ++t;
+        }
+      }
       if (raw != nullptr) StoreTransposed<Arch>(rows, lanes, raw + i0, stride);
       StoreTransposed<Arch>(clamped, lanes, out + i0, stride);
     }
     alignas(64) float v[W];
     for (int i = i0; i < count; ++i) {
       B c;
-      const B x = value(i, &c);
+      const B x = value(i, i / U, i % U, &c);
       if (raw != nullptr) {
         x.store_aligned(v);
         for (int l = 0; l < lanes; ++l) raw[static_cast<std::size_t>(l) * stride + i] = v[l];

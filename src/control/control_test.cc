@@ -225,6 +225,57 @@ TEST(Mppi, TheBicycleGoesAroundALethalDisc) {
   EXPECT_GT(closest, 3.0) << "the path entered the disc";
 }
 
+TEST(Mppi, TheFusedBicycleCostsAreTheWrittenRolloutsCostsToTheBit) {
+  // RolloutAndCost against Rollout + Evaluate: partial register blocks (N = 301), lethal and
+  // off-map cells, a sample with a NaN control (+inf both ways), 1 and 2 threads.
+  terrain::GridMap map = OpenMap();
+  AddDisc(map, 10.0, 0.5, 3.0);
+  const int N = 301, T = 90;
+  SamplingOptions so;
+  so.std_dev = {0.5, 0.3, 0.8};
+  ControlSampler sampler(so);
+  std::vector<float> nominal(T * 3, 0.0f), controls(static_cast<std::size_t>(N) * T * 3);
+  for (int t = 0; t < T; ++t) nominal[t * 3] = 0.6f;
+  sampler.Sample(nominal, N, T, 3, 0, controls);
+  controls[(static_cast<std::size_t>(17) * T + 40) * 3 + 2] = kNaN;
+  BicycleState x;
+  x.x = {0.0, 0.0, 0.05, 4.0};
+  for (int threads : {1, 2}) {
+    BicycleDynamics dyn({}, threads);
+    MapGoalCost cost(map, {.goal = {35.0, -5.0}, .target_speed = 6.0}, threads);
+    BicycleTrajectory traj, none;
+    std::vector<float> written(N), fused(N);
+    dyn.Rollout(x, controls, N, T, &traj);
+    cost.Evaluate(x, traj, controls, written);
+    dyn.RolloutAndCost(x, controls, N, T, cost, fused, &none);
+    EXPECT_TRUE(none.states.empty());
+    EXPECT_EQ(none.samples, N);
+    int lethal = 0;
+    for (int n = 0; n < N; ++n) {
+      lethal += written[n] >= 1000.0f ? 1 : 0;
+      EXPECT_EQ(std::bit_cast<uint32_t>(fused[n]), std::bit_cast<uint32_t>(written[n]))
+          << "threads " << threads << " sample " << n << ": " << fused[n] << " vs " << written[n];
+    }
+    EXPECT_TRUE(std::isinf(fused[17]));
+    EXPECT_GT(lethal, 0) << "some samples cross the disc";
+    EXPECT_LT(lethal, N - 1) << "and some do not";
+  }
+  // Through Mppi: fused and written iterations choose the same plan.
+  std::vector<float> plans[2];
+  for (int fused = 0; fused < 2; ++fused) {
+    BicycleDynamics dyn({}, 2);
+    MapGoalCost cost(map, {.goal = {35.0, -5.0}}, 2);
+    MppiOptions mo = BicycleMppi(200, 60, 2);
+    mo.fused = fused == 1;
+    Mppi<BicycleDynamics, MapGoalCost> mppi(&dyn, &cost, mo);
+    mppi.SetState(x, 0.0);
+    for (int k = 0; k < 3; ++k) EXPECT_EQ(mppi.Optimize().fused, fused == 1);
+    plans[fused].assign(mppi.Nominal().begin(), mppi.Nominal().end());
+    EXPECT_EQ(mppi.SampleTrajectories().states.empty(), fused == 1);
+  }
+  EXPECT_EQ(plans[0], plans[1]);
+}
+
 TEST(Mppi, ResultsDoNotDependOnTheThreadCount) {
   terrain::GridMap map = OpenMap();
   AddDisc(map, 12.0, 1.0, 2.0);

@@ -1,5 +1,5 @@
 // The control kernels for avx2: the RzrCost block costs (rzr_kernel.h), the sampler's normals
-// (normal_kernel.h) and colored noise (colored_kernel.h), the bicycle's rollout and cost (bicycle_kernel.h). The compile flags are set in CMakeLists.txt.
+// (normal_kernel.h) and colored noise (colored_kernel.h), the bicycle's rollout and cost, apart and fused (bicycle_kernel.h). The compile flags are set in CMakeLists.txt.
 #include "bicycle_kernel.h"
 #include "colored_kernel.h"
 #include "normal_kernel.h"
@@ -12,4 +12,5 @@ NormalFillFn NormalsAvx2() { return &FillNormals<xsimd::fma3<xsimd::avx2>>; }
 LaneNoiseFactory LaneNoiseAvx2() { return &MakeLaneNoise<xsimd::fma3<xsimd::avx2>>; }
 BicycleRolloutFn BicycleRolloutAvx2() { return &BicycleRolloutBlocks<xsimd::fma3<xsimd::avx2>>; }
 BicycleCostFn BicycleCostAvx2() { return &BicycleCostBlocks<xsimd::fma3<xsimd::avx2>>; }
+BicycleFusedFn BicycleFusedAvx2() { return &BicycleFusedBlocks<xsimd::fma3<xsimd::avx2>>; }
 }  // namespace beliefdrive::control::detail

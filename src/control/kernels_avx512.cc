@@ -1,5 +1,5 @@
 // The control kernels for avx512: the RzrCost block costs (rzr_kernel.h), the sampler's normals
-// (normal_kernel.h) and colored noise (colored_kernel.h), the bicycle's rollout and cost (bicycle_kernel.h). The compile flags are set in CMakeLists.txt.
+// (normal_kernel.h) and colored noise (colored_kernel.h), the bicycle's rollout and cost, apart and fused (bicycle_kernel.h). The compile flags are set in CMakeLists.txt.
 #include "bicycle_kernel.h"
 #include "colored_kernel.h"
 #include "normal_kernel.h"
@@ -12,4 +12,5 @@ NormalFillFn NormalsAvx512() { return &FillNormals<xsimd::avx512f>; }
 LaneNoiseFactory LaneNoiseAvx512() { return &MakeLaneNoise<xsimd::avx512f>; }
 BicycleRolloutFn BicycleRolloutAvx512() { return &BicycleRolloutBlocks<xsimd::avx512f>; }
 BicycleCostFn BicycleCostAvx512() { return &BicycleCostBlocks<xsimd::avx512f>; }
+BicycleFusedFn BicycleFusedAvx512() { return &BicycleFusedBlocks<xsimd::avx512f>; }
 }  // namespace beliefdrive::control::detail

@@ -50,6 +50,8 @@ struct BicycleTrajectory {
   }
 };
 
+class MapGoalCost;
+
 class BicycleDynamics {
  public:
   using State = BicycleState;
@@ -65,6 +67,10 @@ class BicycleDynamics {
   bool Valid(const State& x) const;
   /// controls [N][T][3]; non-finite controls propagate as NaN into that sample.
   void Rollout(const State& x0, std::span<const float> controls, int N, int T, Trajectory* out);
+  /// The costs cost.Evaluate gives on Rollout's trajectory, to the bit, from the rollout's
+  /// registers (MppiOptions::fused): no state is written; `out` only gets N and T.
+  void RolloutAndCost(const State& x0, std::span<const float> controls, int N, int T, MapGoalCost& cost,
+                      std::span<float> costs, Trajectory* out);
 
  private:
   struct Impl;
@@ -96,6 +102,7 @@ class MapGoalCost {
                 std::span<float> costs);
 
  private:
+  friend class BicycleDynamics;  // RolloutAndCost reads the options and the map view
   struct Impl;
   MapGoalCostOptions options_;
   std::unique_ptr<Impl> impl_;
