@@ -155,6 +155,7 @@ class Mppi {
     costs_.resize(N);
     weights_.resize(N);
     update_.resize(T * kU);
+    partials_.resize((N + kUpdateBlock - 1) / kUpdateBlock * T * kU);
     action_ = last_action_;
   }
 
@@ -277,29 +278,35 @@ class Mppi {
   void UpdateNominal() {
     const int N = options_.samples, T = options_.horizon;
     const std::size_t stride = static_cast<std::size_t>(T) * kU;
-    // u*_i = sum_n w_n v~_{n,i} over a range of i; every element sums its samples in order n = 0..N-1,
-    // so splitting the [T][U] elements between threads changes no bit of the result.
-    auto accumulate = [&](std::size_t i0, std::size_t i1) {
-      std::fill(update_.begin() + static_cast<std::ptrdiff_t>(i0), update_.begin() + static_cast<std::ptrdiff_t>(i1), 0.0);
-      double* u = update_.data();
-      for (int n = 0; n < N; ++n) {
+    // u*_i = sum_n w_n v~_{n,i}. Blocks of kUpdateBlock samples (fixed, whatever the thread count)
+    // each sum their samples in order n into their own partial [T][U], reading whole sample rows
+    // front to back; the partials are then added in block order. So the threads change no bit.
+    const int blocks = (N + kUpdateBlock - 1) / kUpdateBlock;  // partials_ holds them (constructor)
+    auto block_sum = [&](int b) {
+      double* u = partials_.data() + static_cast<std::size_t>(b) * stride;
+      std::fill(u, u + stride, 0.0);
+      for (int n = b * kUpdateBlock; n < std::min(N, (b + 1) * kUpdateBlock); ++n) {
         const double w = weights_[static_cast<std::size_t>(n)];
         if (w == 0.0) continue;
         const float* v = unclamped_.data() + static_cast<std::size_t>(n) * stride;
-        for (std::size_t i = i0; i < i1; ++i) u[i] += w * static_cast<double>(v[i]);
+        for (std::size_t i = 0; i < stride; ++i) u[i] += w * static_cast<double>(v[i]);
       }
     };
     const int threads = std::min(options_.threads, tbb::info::default_concurrency());
-    if (threads <= 1) {
-      accumulate(0, stride);
+    if (threads <= 1 || blocks == 1) {
+      for (int b = 0; b < blocks; ++b) block_sum(b);
     } else {
       if (!update_arena_) update_arena_ = std::make_unique<tbb::task_arena>(threads);
-      // Chunks of 64 elements (a 512-byte double line group), split statically: one share per thread.
       update_arena_->execute([&] {
-        tbb::parallel_for(tbb::blocked_range<std::size_t>(0, stride, 64),
-                          [&](const tbb::blocked_range<std::size_t>& r) { accumulate(r.begin(), r.end()); },
-                          tbb::static_partitioner());
+        tbb::parallel_for(tbb::blocked_range<int>(0, blocks), [&](const tbb::blocked_range<int>& r) {
+          for (int b = r.begin(); b != r.end(); ++b) block_sum(b);
+        });
       });
+    }
+    std::copy(partials_.begin(), partials_.begin() + static_cast<std::ptrdiff_t>(stride), update_.begin());
+    for (int b = 1; b < blocks; ++b) {
+      const double* u = partials_.data() + static_cast<std::size_t>(b) * stride;
+      for (std::size_t i = 0; i < stride; ++i) update_[i] += u[i];
     }
     smoother_.Apply(update_, T, kU);
     const SamplingOptions& s = options_.sampling;
@@ -338,6 +345,9 @@ class Mppi {
   bool primitives_active_ = true;
   std::vector<float> nominal_, controls_, unclamped_, costs_, action_, last_action_;
   std::vector<double> weights_, update_;
+  std::vector<double> partials_;  ///< the update's per-block sums [blocks][T][U]
+  /// Samples per block of the update's sum (UpdateNominal).
+  static constexpr int kUpdateBlock = 256;
   Trajectory trajectory_{}, nominal_trajectory_{};
   MppiStatus status_;
 };
