@@ -129,14 +129,16 @@ struct ControlSampler::Impl {
   /// one elementwise product with the normals. unit_gain: unit variance (UnitNoise); sample_gain:
   /// times std_dev[k] (Sample). For white noise the gain is the one value [1].
   std::vector<std::vector<float>> unit_gain, sample_gain;
-  /// The normals and colored-noise kernels of the widest ISA this CPU runs.
-  detail::NormalFillFn normals =
-      detail::ChooseKernel(runtime::Isa::kAuto, detail::NormalsSse2, detail::NormalsAvx2, detail::NormalsAvx512);
-  detail::LaneNoiseFactory lane_noise =
-      detail::ChooseKernel(runtime::Isa::kAuto, detail::LaneNoiseSse2, detail::LaneNoiseAvx2, detail::LaneNoiseAvx512);
-  /// Samples per colored-noise group: the lanes of that ISA's registers.
-  int group_width = detail::ChooseKernel(
-      runtime::Isa::kAuto, [] { return 4; }, [] { return 8; }, [] { return 16; });
+  /// The normals and colored-noise kernels of one ISA, and the samples per colored-noise group
+  /// (the lanes of that ISA's registers).
+  detail::NormalFillFn normals;
+  detail::LaneNoiseFactory lane_noise;
+  int group_width;
+  explicit Impl(runtime::Isa isa)
+      : normals(detail::ChooseKernel(isa, detail::NormalsSse2, detail::NormalsAvx2, detail::NormalsAvx512)),
+        lane_noise(detail::ChooseKernel(isa, detail::LaneNoiseSse2, detail::LaneNoiseAvx2, detail::LaneNoiseAvx512)),
+        group_width(detail::ChooseKernel(
+            isa, [] { return 4; }, [] { return 8; }, [] { return 16; })) {}
   tbb::enumerable_thread_specific<Workspace> workspaces;
   std::vector<float> decay_pow;   ///< [T] decay^t of the offset removal (0 when off), per horizon
   /// Per horizon, in the output layout [T][U] and in float (so that every output lies within
@@ -269,10 +271,14 @@ struct ControlSampler::Impl {
   }
 };
 
-ControlSampler::ControlSampler(SamplingOptions options) : options_(std::move(options)) {
+ControlSampler::ControlSampler(SamplingOptions options) : ControlSampler(std::move(options), runtime::Isa::kAuto) {}
+
+ControlSampler::ControlSampler(SamplingOptions options, runtime::Isa isa) : options_(std::move(options)) {
   std::string error;
   if (!options_.IsValid(&error)) throw std::invalid_argument(error);
-  impl_ = std::make_unique<Impl>();
+  if (!runtime::IsaSupported(isa))
+    throw std::invalid_argument(fmt::format("ControlSampler: this CPU cannot run the {} kernels", runtime::IsaName(isa)));
+  impl_ = std::make_unique<Impl>(isa);
 }
 
 ControlSampler::~ControlSampler() = default;

@@ -15,11 +15,20 @@
 #include <vector>
 
 #include "beliefdrive/math/rng.h"
+#include "beliefdrive/runtime/belief_model.h"
 
 namespace beliefdrive::control {
 namespace {
 
 constexpr double kPi = std::numbers::pi;
+
+/// The kernels this CPU runs (the sampler's normals and colored noise exist per ISA).
+std::vector<runtime::Isa> Isas() {
+  std::vector<runtime::Isa> out;
+  for (runtime::Isa isa : {runtime::Isa::kSse2, runtime::Isa::kAvx2, runtime::Isa::kAvx512})
+    if (runtime::IsaSupported(isa)) out.push_back(isa);
+  return out;
+}
 
 /// Limits far outside the noise, so that nothing is clamped.
 SamplingOptions Unclamped(NoiseKind kind = NoiseKind::kColored) {
@@ -122,11 +131,12 @@ std::vector<double> ReferenceColored(double beta, double f_min, double dt, int c
 
 TEST(ControlSampler, ColoredNoiseMatchesTheDirectInverseDft) {
   // Odd sizes, sizes 2 mod 4 and multiples of 4 take different kissfft paths; T = 1 has no FFT.
+  for (runtime::Isa isa : Isas())
   for (double f_min : {0.0, 0.05, 2.0}) {
     SamplingOptions o = Unclamped();
     o.exponent = {0.0, 1.0, 1.7};
     o.f_min = f_min;
-    ControlSampler s(o);
+    ControlSampler s(o, isa);
     for (int T : {1, 2, 3, 4, 5, 6, 7, 8, 9, 12, 250, 256}) {
       for (int k = 0; k < 3; ++k) {
         const uint64_t key = math::StreamSeed(11, static_cast<uint64_t>(T), static_cast<uint64_t>(k));
@@ -134,7 +144,8 @@ TEST(ControlSampler, ColoredNoiseMatchesTheDirectInverseDft) {
         s.UnitNoise(k, T, key, e);
         const std::vector<double> ref = ReferenceColored(o.exponent[k], f_min, o.dt, k, T, key);
         for (int t = 0; t < T; ++t)
-          ASSERT_NEAR(e[t], ref[t], 2e-5) << "T " << T << " control " << k << " t " << t << " f_min " << f_min;
+          ASSERT_NEAR(e[t], ref[t], 2e-5) << runtime::IsaName(isa) << " T " << T << " control " << k << " t " << t
+                                          << " f_min " << f_min;
       }
     }
   }
@@ -143,14 +154,15 @@ TEST(ControlSampler, ColoredNoiseMatchesTheDirectInverseDft) {
 TEST(ControlSampler, WhiteNoiseIsTheStreamsNormals) {
   // kGaussian: control k of the sample with key K is the stream's normals of that control (both
   // Box-Muller outputs of each pair), to the accuracy of xsimd's log/sin/cos against libm's.
-  ControlSampler s(Unclamped(NoiseKind::kGaussian));
+  for (runtime::Isa isa : Isas())
   for (int T : {37, 40}) {
+    ControlSampler s(Unclamped(NoiseKind::kGaussian), isa);
     const uint64_t key = math::StreamSeed(3, 4, 5);
     for (int k = 0; k < 3; ++k) {
       ReferenceNormals rng(key, T, k);
       std::vector<double> e(T);
       s.UnitNoise(k, T, key, e);
-      for (int t = 0; t < T; ++t) EXPECT_NEAR(e[t], rng.Next(), 4e-6) << k << " " << t;
+      for (int t = 0; t < T; ++t) EXPECT_NEAR(e[t], rng.Next(), 4e-6) << runtime::IsaName(isa) << " " << k << " " << t;
     }
   }
 }
@@ -392,16 +404,17 @@ TEST(ControlSampler, PrimitiveSamplesAreTheNoiseAroundConstantCommands) {
 
 // Test 4: offset removal e_t - e_0 d^t, checked against UnitNoise of each sample's stream.
 TEST(ControlSampler, InitialOffsetRemoval) {
-  const int T = 30, N = 64;
+  const int T = 30, N = 61;  // a partial last group for every register width
   const uint64_t seed = 17, iteration = 4;
   const std::vector<float> nominal = Nominal(T);
   for (NoiseKind kind : {NoiseKind::kColored, NoiseKind::kGaussian}) {
     for (double decay : {1.0, 0.5}) {
       for (bool remove : {true, false}) {
+       for (runtime::Isa isa : Isas()) {
         SamplingOptions o = Unclamped(kind);
         o.remove_initial_offset = remove;
         o.offset_decay = decay;
-        ControlSampler s(o);
+        ControlSampler s(o, isa);
         const std::vector<float> out = SampleBatch(s, nominal, N, T, seed, iteration, 2);
         const int zero_mean = s.ZeroMeanSamples(N);
         ASSERT_EQ(zero_mean, 6);
@@ -419,9 +432,50 @@ TEST(ControlSampler, InitialOffsetRemoval) {
               const double base = n <= zero_mean ? 0.0 : nominal[3 * t + k];
               const double removed = remove ? e[0] * std::pow(decay, t) : 0.0;
               const double expected = base + o.std_dev[k] * (e[t] - removed);
-              ASSERT_NEAR(At(out, T, n, t, k), expected, 2e-6) << n << " " << k << " " << t;
+              ASSERT_NEAR(At(out, T, n, t, k), expected, 2e-6) << runtime::IsaName(isa) << " " << n << " " << k << " " << t;
             }
           }
+       }
+      }
+    }
+  }
+}
+
+TEST(ControlSampler, EveryKernelGivesTheSameSamples) {
+  // The SSE2, AVX2 and AVX-512 kernels (4, 8 and 16 samples per colored-noise group) against the
+  // widest: partial groups (N = 203), groups that mix zero-mean, primitive and nominal samples,
+  // clamping, offset removal, a control without noise, and non-finite nominal entries. They agree
+  // to float rounding (xsimd's log and sin/cos per ISA, the FFT's sums), and on which entries are
+  // not finite.
+  const int N = 203, T = 50;
+  std::vector<float> nominal = Nominal(T);
+  nominal[3 * 7 + 1] = std::numeric_limits<float>::quiet_NaN();
+  nominal[3 * 9 + 2] = -std::numeric_limits<float>::infinity();
+  for (NoiseKind kind : {NoiseKind::kColored, NoiseKind::kGaussian}) {
+    SamplingOptions o;
+    o.kind = kind;
+    o.std_dev = {0.5, 0.0, 0.9};
+    o.remove_initial_offset = true;
+    o.offset_decay = 0.8;
+    o.zero_mean_fraction = 0.1;
+    o.primitives = {{0.3, 0.0, -1.0}, {0.6, 0.0, 0.5}};
+    o.primitive_fraction = 0.1;
+    std::vector<float> reference, reference_raw;
+    for (runtime::Isa isa : Isas()) {
+      ControlSampler s(o, isa);
+      std::vector<float> out(static_cast<std::size_t>(N) * T * 3), raw(out.size());
+      s.Sample(nominal, N, T, 9, 3, out, 2, raw);
+      if (reference.empty()) {
+        reference = out;
+        reference_raw = raw;
+        continue;
+      }
+      for (std::size_t i = 0; i < out.size(); ++i) {
+        ASSERT_EQ(std::isfinite(out[i]), std::isfinite(reference[i])) << runtime::IsaName(isa) << " " << i;
+        if (std::isfinite(out[i])) {
+          ASSERT_NEAR(out[i], reference[i], 2e-5) << runtime::IsaName(isa) << " " << i;
+          ASSERT_NEAR(raw[i], reference_raw[i], 2e-5) << runtime::IsaName(isa) << " " << i;
+        }
       }
     }
   }

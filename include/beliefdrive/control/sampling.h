@@ -48,6 +48,10 @@
 #include <string>
 #include <vector>
 
+namespace beliefdrive::runtime {
+enum class Isa;  // runtime/belief_model.h
+}  // namespace beliefdrive::runtime
+
 namespace beliefdrive::control {
 
 enum class NoiseKind { kGaussian, kColored };
@@ -97,6 +101,9 @@ class ControlSampler {
  public:
   /// @throws std::invalid_argument (IsValid's message) for invalid options.
   explicit ControlSampler(SamplingOptions options);
+  /// With the kernels of `isa` (normals and colored noise; kAuto: the widest this CPU runs, as the
+  /// other constructor). @throws std::invalid_argument if the CPU cannot run it.
+  ControlSampler(SamplingOptions options, runtime::Isa isa);
   ~ControlSampler();
   ControlSampler(ControlSampler&&) noexcept;
   ControlSampler& operator=(ControlSampler&&) noexcept;
