@@ -41,19 +41,19 @@ struct BicycleDynamics::Impl {
   tbb::task_arena arena;
   detail::BicycleRolloutFn rollout;
   detail::BicycleFusedFn fused;
-  explicit Impl(int threads)
+  Impl(int threads, runtime::Isa isa)
       : arena(std::min(threads, tbb::info::default_concurrency())),
-        rollout(detail::ChooseKernel(runtime::Isa::kAuto, detail::BicycleRolloutSse2, detail::BicycleRolloutAvx2,
+        rollout(detail::ChooseKernel(isa, detail::BicycleRolloutSse2, detail::BicycleRolloutAvx2,
                                      detail::BicycleRolloutAvx512)),
-        fused(detail::ChooseKernel(runtime::Isa::kAuto, detail::BicycleFusedSse2, detail::BicycleFusedAvx2,
-                                   detail::BicycleFusedAvx512)) {}
+        fused(detail::ChooseKernel(isa, detail::BicycleFusedSse2, detail::BicycleFusedAvx2, detail::BicycleFusedAvx512)) {}
 };
 
-BicycleDynamics::BicycleDynamics(BicycleParams params, int threads) : params_(params) {
+BicycleDynamics::BicycleDynamics(BicycleParams params, int threads, runtime::Isa isa) : params_(params) {
   std::string error;
   if (!params_.IsValid(&error)) throw std::invalid_argument(error);
   if (threads < 1) throw std::invalid_argument("threads: must be >= 1");
-  impl_ = std::make_unique<Impl>(threads);
+  if (!runtime::IsaSupported(isa)) throw std::invalid_argument("isa: this CPU cannot run the chosen kernels");
+  impl_ = std::make_unique<Impl>(threads, isa);
 }
 BicycleDynamics::~BicycleDynamics() = default;
 
@@ -89,19 +89,19 @@ struct MapGoalCost::Impl {
   tbb::task_arena arena;
   detail::BicycleCostMap map;
   detail::BicycleCostFn cost;
-  explicit Impl(int threads)
+  Impl(int threads, runtime::Isa isa)
       : arena(std::min(threads, tbb::info::default_concurrency())),
-        cost(detail::ChooseKernel(runtime::Isa::kAuto, detail::BicycleCostSse2, detail::BicycleCostAvx2,
-                                  detail::BicycleCostAvx512)) {}
+        cost(detail::ChooseKernel(isa, detail::BicycleCostSse2, detail::BicycleCostAvx2, detail::BicycleCostAvx512)) {}
 };
 
-MapGoalCost::MapGoalCost(const terrain::GridMap& map, MapGoalCostOptions options, int threads)
+MapGoalCost::MapGoalCost(const terrain::GridMap& map, MapGoalCostOptions options, int threads, runtime::Isa isa)
     : options_(std::move(options)) {
   std::string error;
   if (!options_.IsValid(&error)) throw std::invalid_argument(error);
   if (!map.Has(terrain::layers::kLethal)) throw std::invalid_argument("map: needs a 'lethal' layer");
   if (threads < 1) throw std::invalid_argument("threads: must be >= 1");
-  impl_ = std::make_unique<Impl>(threads);
+  if (!runtime::IsaSupported(isa)) throw std::invalid_argument("isa: this CPU cannot run the chosen kernels");
+  impl_ = std::make_unique<Impl>(threads, isa);
   (void)map.Sampler(terrain::layers::kLethal);  // throws if the layer was resized
   impl_->map.lethal = map.Get(terrain::layers::kLethal).data();
   impl_->map.size_x = map.size()(0);

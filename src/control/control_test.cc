@@ -227,7 +227,7 @@ TEST(Mppi, TheBicycleGoesAroundALethalDisc) {
 
 TEST(Mppi, TheFusedBicycleCostsAreTheWrittenRolloutsCostsToTheBit) {
   // RolloutAndCost against Rollout + Evaluate: partial register blocks (N = 301), lethal and
-  // off-map cells, a sample with a NaN control (+inf both ways), 1 and 2 threads.
+  // off-map cells, a sample with a NaN control (+inf both ways), every ISA, 1 and 2 threads.
   terrain::GridMap map = OpenMap();
   AddDisc(map, 10.0, 0.5, 3.0);
   const int N = 301, T = 90;
@@ -240,9 +240,13 @@ TEST(Mppi, TheFusedBicycleCostsAreTheWrittenRolloutsCostsToTheBit) {
   controls[(static_cast<std::size_t>(17) * T + 40) * 3 + 2] = kNaN;
   BicycleState x;
   x.x = {0.0, 0.0, 0.05, 4.0};
+  int compared = 0;
+  for (runtime::Isa isa : {runtime::Isa::kSse2, runtime::Isa::kAvx2, runtime::Isa::kAvx512})
   for (int threads : {1, 2}) {
-    BicycleDynamics dyn({}, threads);
-    MapGoalCost cost(map, {.goal = {35.0, -5.0}, .target_speed = 6.0}, threads);
+    if (!runtime::IsaSupported(isa)) continue;
+    ++compared;
+    BicycleDynamics dyn({}, threads, isa);
+    MapGoalCost cost(map, {.goal = {35.0, -5.0}, .target_speed = 6.0}, threads, isa);
     BicycleTrajectory traj, none;
     std::vector<float> written(N), fused(N);
     dyn.Rollout(x, controls, N, T, &traj);
@@ -254,12 +258,14 @@ TEST(Mppi, TheFusedBicycleCostsAreTheWrittenRolloutsCostsToTheBit) {
     for (int n = 0; n < N; ++n) {
       lethal += written[n] >= 1000.0f ? 1 : 0;
       EXPECT_EQ(std::bit_cast<uint32_t>(fused[n]), std::bit_cast<uint32_t>(written[n]))
-          << "threads " << threads << " sample " << n << ": " << fused[n] << " vs " << written[n];
+          << runtime::IsaName(isa) << " threads " << threads << " sample " << n << ": " << fused[n] << " vs "
+          << written[n];
     }
     EXPECT_TRUE(std::isinf(fused[17]));
     EXPECT_GT(lethal, 0) << "some samples cross the disc";
     EXPECT_LT(lethal, N - 1) << "and some do not";
   }
+  EXPECT_GE(compared, 2);
   // Through Mppi: fused and written iterations choose the same plan.
   std::vector<float> plans[2];
   for (int fused = 0; fused < 2; ++fused) {

@@ -21,6 +21,7 @@
 
 #include <Eigen/Core>
 
+#include "beliefdrive/runtime/belief_model.h"
 #include "beliefdrive/terrain/grid_map.h"
 
 namespace beliefdrive::control {
@@ -59,7 +60,9 @@ class BicycleDynamics {
   static constexpr int kControls = 3;
 
   /// @throws std::invalid_argument for invalid params or threads < 1.
-  explicit BicycleDynamics(BicycleParams params = {}, int threads = 1);
+  /// `isa` picks the per-ISA rollout kernels (kAuto: the widest this CPU runs).
+  /// @throws std::invalid_argument for invalid params, threads < 1 or an ISA this CPU cannot run.
+  explicit BicycleDynamics(BicycleParams params = {}, int threads = 1, runtime::Isa isa = runtime::Isa::kAuto);
   ~BicycleDynamics();
 
   double dt() const { return params_.dt; }
@@ -95,7 +98,8 @@ class MapGoalCost {
  public:
   /// @param map must outlive the cost; needs a `lethal` layer.
   /// @throws std::invalid_argument for invalid options or a missing layer.
-  MapGoalCost(const terrain::GridMap& map, MapGoalCostOptions options, int threads = 1);
+  MapGoalCost(const terrain::GridMap& map, MapGoalCostOptions options, int threads = 1,
+              runtime::Isa isa = runtime::Isa::kAuto);
   ~MapGoalCost();
   void set_goal(const Eigen::Vector2d& goal) { options_.goal = goal; }
   void Evaluate(const BicycleState& x0, const BicycleTrajectory& traj, std::span<const float> controls,

@@ -81,7 +81,8 @@ concept CostFunction = requires(C& c, const typename D::State& x, const typename
 };
 
 /// Dynamics that can evaluate cost C while they roll out: costs equal to C::Evaluate's on the
-/// written trajectory, without writing it (BeliefRzrDynamics with RzrCost).
+/// written trajectory, without writing it (BeliefRzrDynamics with RzrCost, BicycleDynamics with
+/// MapGoalCost).
 template <class D, class C>
 concept FusedDynamicsCost = requires(D& d, C& c, const typename D::State& x, std::span<const float> controls, int n,
                                      std::span<float> costs, typename D::Trajectory* traj) {
@@ -95,7 +96,7 @@ struct MppiOptions {
   double lambda = 1.0;     ///< temperature (> 0)
   uint64_t seed = 1;       ///< sampling stream (recorded in outputs)
   int threads = 1;         ///< for sampling and the update (dynamics and cost have their own)
-  /// Where the dynamics and the cost can run fused (FusedDynamicsCost: the belief RZR pair), cost
+  /// Where the dynamics and the cost can run fused (FusedDynamicsCost: both shipped pairs), cost
   /// each step while the rollout produces it instead of writing every step and reading it back;
   /// the costs are the same bit for bit, but SampleTrajectories() then holds no steps.
   bool fused = true;

@@ -11,8 +11,9 @@
 // non-zero frequency 1 / (T dt), and f_0 = 0 is always raised), random Gaussian real and imaginary
 // parts (the imaginary parts at f = 0 and, for even T, at the Nyquist frequency are zero, as a real
 // signal requires, and their real parts are scaled by sqrt(2) so that every bin has the same expected
-// power), transformed back by an inverse real FFT (kissfft, Debian's libkissfft-dev, BSD-3-Clause;
-// in float), and normalised by the analytic standard deviation of that process, so that every time
+// power), transformed back by an inverse FFT (kissfft's C++ template from Debian's libkissfft-dev,
+// BSD-3-Clause, in float on SIMD lanes: one lane per sample, two controls per complex transform;
+// src/control/colored_kernel.h), and normalised by the analytic standard deviation of that process, so that every time
 // step has unit variance before the scaling by std_dev[k]. beta = 0 is white noise, 1 pink, 2 brown.
 // (The method of Timmer & Koenig 1995 as the `colorednoise` package implements it.)
 //
@@ -94,8 +95,8 @@ struct SamplingOptions {
 };
 
 /// Draws [N][T][U] control batches around a nominal sequence. Holds precomputed spectra and FFT
-/// plans for one horizon; Sample() allocates nothing once the horizon and thread count are stable (per-thread FFT
-/// buffers are reused). Not thread-safe itself (one sampler per controller); Sample() runs its own
+/// plans for one horizon; Sample() allocates nothing once the horizon and thread count are stable
+/// (per-thread FFT buffers are reused). Not thread-safe itself (one sampler per controller); Sample() runs its own
 /// parallel loop.
 class ControlSampler {
  public:
