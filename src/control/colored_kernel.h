@@ -1,10 +1,8 @@
-// Colored noise for several samples at once (sampling.cc), compiled once per instruction set
+// Control noise for several samples at once (sampling.cc), compiled once per instruction set
 // (kernels_sse2.cc, kernels_avx2.cc, kernels_avx512.cc) and chosen at run time.
 //
 // One SIMD lane per sample: lane l of a group holds sample l's stream (math::Rng with key
-// keys[l]). The normals are those of normal_kernel.h (the same stream values, the same float
-// Box-Muller arithmetic per lane, so the same bits), laid out lane-major ([m][W]: draw m of every
-// lane). The inverse DFT is kissfft's C++ template (kissfft.hh of Debian's libkissfft-dev,
+// keys[l]); the normals come from normal_kernel.h, lane-major ([m][W]: draw m of every lane). The inverse DFT is kissfft's C++ template (kissfft.hh of Debian's libkissfft-dev,
 // BSD-3-Clause) instantiated on a lane type: its mixed-radix butterflies then transform W
 // sequences per instruction. Two controls share one complex transform: for Hermitian spectra X
 // and Y, IDFT(X + iY) = x + iy with x and y real, so the real part is control a's noise and the
@@ -22,15 +20,13 @@
 #include <kissfft/kissfft.hh>
 #include <xsimd/xsimd.hpp>
 
-#include "beliefdrive/math/hash.h"
-#include "beliefdrive/math/rng.h"
 #include "beliefdrive/math/simd_transpose.h"
 #include "normal_kernel.h"
 
 namespace beliefdrive::control::detail {
 
-/// The colored noise of up to width() samples (see the file comment); one per thread and horizon
-/// (the kissfft plan keeps scratch space).
+/// The noise of up to width() samples (see the file comment); one per thread and horizon (the
+/// kissfft plan keeps scratch space).
 class LaneNoise {
  public:
   virtual ~LaneNoise() = default;
@@ -43,6 +39,9 @@ class LaneNoise {
   /// out_b[t * W + l], t < T. out_b is not written without gain_b.
   virtual void Colored(const uint64_t* keys, uint64_t first_a, const float* gain_a, float* out_a, uint64_t first_b,
                        const float* gain_b, float* out_b) = 0;
+  /// White noise: gain times the normals of draws first + 1 .. first + 2 ceil(T/2) of each lane's
+  /// stream, into out[t * W + l], t < T.
+  virtual void White(const uint64_t* keys, uint64_t first, float gain, float* out) = 0;
   /// The samples of a group: for lane l < lanes and i = t U + k,
   ///   raw_l[i] = mean_l[i] + (e_{k,t} - e_{k,0} decay_pow[t]),
   ///   out_l[i] = clamp(raw_l[i], lo[i], hi[i]) where mean_l[i] is finite, else raw_l[i]
@@ -113,53 +112,6 @@ struct FftLane {
   friend FftLane cos(const FftLane& a) { return FftLane(xsimd::cos(a.v)); }
   friend FftLane sin(const FftLane& a) { return FftLane(xsimd::sin(a.v)); }
 };
-
-/// The top 24 bits of value `index` of the W streams keys[0..W) (value k of key K is
-/// SplitMix64(K + k gamma), math::Rng), as floats (exact).
-template <class Arch>
-xsimd::batch<float, Arch> LaneTop24(const uint64_t* keys, uint64_t index) {
-  using B = xsimd::batch<float, Arch>;
-  constexpr int W = static_cast<int>(B::size);
-#if defined(__AVX512F__) && defined(__AVX512DQ__)
-  if constexpr (W == 16) {
-    const __m512i step = _mm512_set1_epi64(static_cast<long long>(index * math::kGoldenGamma + math::kGoldenGamma));
-    const __m512i m1 = _mm512_set1_epi64(static_cast<long long>(0xbf58476d1ce4e5b9ULL));
-    const __m512i m2 = _mm512_set1_epi64(static_cast<long long>(0x94d049bb133111ebULL));
-    __m256i half[2];
-    for (int h = 0; h < 2; ++h) {
-      // SplitMix64(key + k gamma) (math/hash.h), whose first step adds gamma once more.
-      __m512i z = _mm512_add_epi64(_mm512_loadu_si512(keys + 8 * h), step);
-      z = _mm512_mullo_epi64(_mm512_xor_si512(z, _mm512_srli_epi64(z, 30)), m1);
-      z = _mm512_mullo_epi64(_mm512_xor_si512(z, _mm512_srli_epi64(z, 27)), m2);
-      z = _mm512_xor_si512(z, _mm512_srli_epi64(z, 31));
-      half[h] = _mm512_cvtepi64_epi32(_mm512_srli_epi64(z, 40));
-    }
-    return B(_mm512_cvtepi32_ps(_mm512_inserti64x4(_mm512_castsi256_si512(half[0]), half[1], 1)));
-  }
-#endif
-  alignas(64) float bits[W];
-  for (int l = 0; l < W; ++l) bits[l] = static_cast<float>(math::SplitMix64(keys[l] + math::kGoldenGamma * index) >> 40);
-  return B::load_aligned(bits);
-}
-
-/// z[m * W + l] for m < 2 ceil(n / 2): the normals of stream values first + 1 .. of each lane's
-/// stream, pair p from values first + 2p + 1 (u1) and first + 2p + 2 (u2), by FillNormals'
-/// arithmetic (normal_kernel.h).
-template <class Arch>
-void LaneNormals(const uint64_t* keys, uint64_t first, int n, float* z) {
-  using B = xsimd::batch<float, Arch>;
-  constexpr int W = static_cast<int>(B::size);
-  const B minus_two(-2.0f), unit(1.0f / 16777216.0f), one(1.0f);
-  const int pairs = (n + 1) / 2;
-  for (int p = 0; p < pairs; ++p) {
-    const B top1 = LaneTop24<Arch>(keys, first + 2 * static_cast<uint64_t>(p) + 1);
-    const B top2 = LaneTop24<Arch>(keys, first + 2 * static_cast<uint64_t>(p) + 2);
-    const B r = xsimd::sqrt(minus_two * xsimd::log(one - top1 * unit));
-    const auto [sine, cosine] = SinCosTwoPi(top2 * unit);
-    (r * cosine).store_aligned(z + static_cast<std::size_t>(2 * p) * W);
-    (r * sine).store_aligned(z + static_cast<std::size_t>(2 * p + 1) * W);
-  }
-}
 
 /// rows[r] (lane l: element r of lane l's run) as each lane's run of 16 consecutive floats at
 /// dst + l * stride, for l < lanes: a register transpose on AVX-512, element by element elsewhere.
@@ -237,6 +189,13 @@ class LaneNoiseOf final : public LaneNoise {
     }
   }
 
+  void White(const uint64_t* keys, uint64_t first, float gain, float* out) override {
+    LaneNormals<Arch>(keys, first, T_, za_.data());
+    const B g(gain);
+    for (int t = 0; t < T_; ++t)
+      (g * B::load_aligned(za_.data() + static_cast<std::size_t>(t) * W)).store_unaligned(out + static_cast<std::size_t>(t) * W);
+  }
+
   void Finish(const float* noise, int U, const float* const* means, bool shared, const float* lo, const float* hi,
               const float* decay_pow, int lanes, float* out, float* raw, std::size_t stride) override {
     const int T = T_;
@@ -254,6 +213,8 @@ class LaneNoiseOf final : public LaneNoise {
       const float* e = noise + static_cast<std::size_t>(k) * plane;
       const B mu = mean(i);
       const B v = mu + xsimd::fnma(B::load_unaligned(e), B(decay_pow[t]), B::load_unaligned(e + static_cast<std::size_t>(t) * W));
+      // The limits in float, the type of the output, so that every output lies within
+      // [float(u_min), float(u_max)]; NaN stays NaN (both comparisons are false).
       const B l(lo[i]), h(hi[i]);
       *clamped = xsimd::select(xsimd::isfinite(mu), xsimd::select(v < l, l, xsimd::select(v > h, h, v)), v);
       return v;

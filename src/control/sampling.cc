@@ -4,7 +4,6 @@
 #include <cmath>
 #include <cstddef>
 #include <memory>
-#include <new>
 #include <numbers>
 #include <stdexcept>
 #include <utility>
@@ -21,7 +20,6 @@
 #include "beliefdrive/runtime/belief_model.h"
 #include "colored_kernel.h"
 #include "kernel_choice.h"
-#include "normal_kernel.h"
 
 namespace beliefdrive::control {
 
@@ -29,32 +27,28 @@ namespace beliefdrive::control {
 // order, each drawing T standard normals z_0 .. z_{T-1} from P = ceil(T/2) stream-value pairs
 // (2P values), so control k starts at stream value 2kP + 1 whatever the kind. Pair p gives both
 // Box-Muller outputs in float (normal_kernel.h: half the transcendental calls of
-// math::Rng::Normal, vectorised, on the widest ISA the CPU has; results are bit-identical for a
-// seed on one machine, and agree across ISAs to float rounding). The normals are used in the order:
+// math::Rng::Normal, one sample per SIMD lane, on the ISA the sampler was made for; results are
+// bit-identical for a seed on one machine, and agree across ISAs to float rounding). The samples
+// are drawn in groups of one register's lanes (colored_kernel.h). The normals are used in order:
 //   white:   e_0, ..., e_{T-1};
 //   colored: Re X_0, then (Re X_j, Im X_j) for j = 1 .. ceil(T/2) - 1, then Re X_{T/2} for even T
 //            (1 + 2 (ceil(T/2) - 1) + [T even] = T draws).
 
 namespace {
 
-/// Per thread: the colored-noise engine for one horizon (colored_kernel.h; its kissfft plan keeps
-/// scratch space, so it is not shareable) and the buffers.
+/// Per thread: the noise engine of one ISA for one horizon (colored_kernel.h; its kissfft plan
+/// keeps scratch space, so it is not shareable) and a group's buffers.
 struct Workspace {
   std::unique_ptr<detail::LaneNoise> lanes;
   int lanes_horizon = 0;
-  /// noise [T] (white); interleaved [T][U]: one sample's noise in the output layout; lane_noise
-  /// [U][T][W]: a group's colored noise, lane-major.
-  std::vector<float> noise, interleaved, lane_noise;
+  /// A group's noise [U][T][W], lane-major.
+  std::vector<float> lane_noise;
   /// The stream keys and the mean rows of a group's lanes.
   std::vector<uint64_t> keys;
   std::vector<const float*> means;
 
-  void Resize(int horizon, int controls) {
-    // resize() to the same size keeps the storage: no allocation once the horizon is stable.
-    noise.resize(static_cast<std::size_t>(horizon));
-    interleaved.resize(static_cast<std::size_t>(horizon) * controls);
-  }
-  /// The colored-noise engine of the widest ISA for this horizon, and its group buffers.
+  /// The engine for this horizon and the group buffers (resize() to the same size keeps the
+  /// storage: no allocation once the horizon is stable).
   detail::LaneNoise& Lanes(detail::LaneNoiseFactory make, int horizon, int controls) {
     if (!lanes || lanes_horizon != horizon) {
       lanes = make(horizon);
@@ -67,10 +61,6 @@ struct Workspace {
     return *lanes;
   }
 };
-
-/// Limits compared in float, the type of the output, so that every output lies within
-/// [float(u_min), float(u_max)]. NaN stays NaN (both comparisons are false).
-inline float Clamp(float v, float lo, float hi) { return v < lo ? lo : (v > hi ? hi : v); }
 
 }  // namespace
 
@@ -129,14 +119,11 @@ struct ControlSampler::Impl {
   /// one elementwise product with the normals. unit_gain: unit variance (UnitNoise); sample_gain:
   /// times std_dev[k] (Sample). For white noise the gain is the one value [1].
   std::vector<std::vector<float>> unit_gain, sample_gain;
-  /// The normals and colored-noise kernels of one ISA, and the samples per colored-noise group
-  /// (the lanes of that ISA's registers).
-  detail::NormalFillFn normals;
+  /// The noise kernels of one ISA, and the samples per group (the lanes of that ISA's registers).
   detail::LaneNoiseFactory lane_noise;
   int group_width;
   explicit Impl(runtime::Isa isa)
-      : normals(detail::ChooseKernel(isa, detail::NormalsSse2, detail::NormalsAvx2, detail::NormalsAvx512)),
-        lane_noise(detail::ChooseKernel(isa, detail::LaneNoiseSse2, detail::LaneNoiseAvx2, detail::LaneNoiseAvx512)),
+      : lane_noise(detail::ChooseKernel(isa, detail::LaneNoiseSse2, detail::LaneNoiseAvx2, detail::LaneNoiseAvx512)),
         group_width(detail::ChooseKernel(
             isa, [] { return 4; }, [] { return 8; }, [] { return 16; })) {}
   tbb::enumerable_thread_specific<Workspace> workspaces;
@@ -227,12 +214,16 @@ struct ControlSampler::Impl {
     }
   }
 
-  /// White noise of one control (horizon T): `gain` (the one value of unit_gain or sample_gain)
-  /// times the rng's next T normals (the stream layout above), into ws.noise.
-  void DrawWhite(float gain, int T, math::Rng& rng, Workspace& ws) const {
-    float* e = ws.noise.data();
-    normals(rng, e, T);
-    for (int t = 0; t < T; ++t) e[t] *= gain;
+  /// White noise of every control for the W samples whose stream keys are in ws.keys, times
+  /// `gains` (unit_gain or sample_gain: one value per control), into ws.lane_noise [U][T][W].
+  /// Control k reads its stream from value 2 ceil(T/2) k + 1 on (the layout above).
+  void DrawWhite(const std::vector<std::vector<float>>& gains, int T, int U, Workspace& ws) const {
+    detail::LaneNoise& lanes = *ws.lanes;
+    const std::size_t plane = static_cast<std::size_t>(T) * lanes.width();
+    const uint64_t per_control = 2 * static_cast<uint64_t>((T + 1) / 2);
+    for (int k = 0; k < U; ++k)
+      lanes.White(ws.keys.data(), per_control * static_cast<uint64_t>(k), gains[static_cast<std::size_t>(k)][0],
+                  ws.lane_noise.data() + static_cast<std::size_t>(k) * plane);
   }
 
   /// The controls' pairs for DrawColored (Build): the controls with std_dev > 0 in order, two per
@@ -325,76 +316,27 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
   const int zero_mean = ZeroMeanSamples(samples);
   const int primitive_end = zero_mean + (primitives ? PrimitiveSamples(samples) : 0);  // primitive samples: (zero_mean, primitive_end]
 
-  // The nominal's finiteness is checked once: a non-finite entry stays non-finite (not clamped),
-  // so the controller's check sees it.
-  bool nominal_finite = true;
-  for (float v : nominal) nominal_finite = nominal_finite && std::isfinite(v);
   const std::vector<float>& decay_pow = impl.decay_pow;
-
-  // Sample n from its noise [T][U] (offsets not yet removed): v = clamp(mean + noise).
   // The mean [T][U] of sample n >= 1: zeros for noise only, a primitive's constant command c_m
-  // (file comment), else the nominal.
+  // (file comment), else the nominal. A non-finite nominal entry stays non-finite in the samples
+  // built on it (Finish does not clamp it), so the controller's check sees it.
   auto mean_row = [&](int n) -> const float* {
     if (n <= zero_mean) return impl.zero_row.data();
     if (n <= primitive_end)
       return impl.primitive_rows[static_cast<std::size_t>(n - zero_mean - 1) % o.primitives.size()].data();
     return nominal.data();
   };
-  auto finish = [&](int n, float* noise) {
-    float* v = out.data() + static_cast<std::size_t>(n) * step;
-    float* raw = unclamped.empty() ? nullptr : unclamped.data() + static_cast<std::size_t>(n) * step;
-    const float* mean = mean_row(n);
-    // Offset removal per control: e_t - e_0 d^t.
-    const float* dp = decay_pow.data();
-    for (int k = 0; k < U; ++k) {
-      const float e0 = noise[k];
-      for (int t = 0; t < horizon; ++t) noise[static_cast<std::size_t>(t) * U + k] -= e0 * dp[t];
-    }
-    // mean + noise, clamped, over the whole [T][U] row (contiguous: the compiler vectorises it).
-    const float* lo = impl.lo_row.data();
-    const float* hi = impl.hi_row.data();
-    const bool clamp_all = nominal_finite || mean != nominal.data();
-    if (raw != nullptr)
-      for (std::size_t i = 0; i < step; ++i) raw[i] = mean[i] + noise[i];
-    if (clamp_all) {
-      for (std::size_t i = 0; i < step; ++i) v[i] = Clamp(mean[i] + noise[i], lo[i], hi[i]);
-    } else {
-      // A non-finite nominal entry stays non-finite (not clamped), so the controller sees it.
-      for (std::size_t i = 0; i < step; ++i) {
-        const float value = mean[i] + noise[i];
-        v[i] = std::isfinite(mean[i]) ? Clamp(value, lo[i], hi[i]) : value;
-      }
-    }
-  };
+
   auto copy_nominal = [&] {
     std::copy(nominal.begin(), nominal.end(), out.begin());
     if (!unclamped.empty()) std::copy(nominal.begin(), nominal.end(), unclamped.begin());
   };
-  // White noise: sample by sample (each its own stream), sd e_t per control into [t][k].
-  auto run_white = [&](int n0, int n1) {
-    Workspace& ws = impl.workspaces.local();
-    ws.Resize(horizon, U);
-    for (int n = n0; n < n1; ++n) {
-      if (n == 0) {
-        copy_nominal();
-        continue;
-      }
-      math::Rng rng(math::StreamSeed(seed, iteration, static_cast<uint64_t>(n)));
-      float* noise = ws.interleaved.data();
-      for (int k = 0; k < U; ++k) {
-        impl.DrawWhite(impl.sample_gain[static_cast<std::size_t>(k)][0], horizon, rng, ws);
-        const float* e = ws.noise.data();
-        for (int t = 0; t < horizon; ++t) noise[static_cast<std::size_t>(t) * U + k] = e[t];
-      }
-      finish(n, noise);
-    }
-  };
-  // Colored noise: groups g of W samples (gW .. gW + W - 1, fixed whatever the threads), one SIMD
-  // lane each; a partial last group pads its lanes with its last sample's stream.
+  // Groups g of W samples (gW .. gW + W - 1, fixed whatever the threads), one SIMD lane each; a
+  // partial last group pads its lanes with its last sample's stream.
   const int W = impl.group_width;
-  auto run_colored = [&](int g0, int g1) {
+  const bool colored = o.kind == NoiseKind::kColored;
+  auto run = [&](int g0, int g1) {
     Workspace& ws = impl.workspaces.local();
-    ws.Resize(horizon, U);
     ws.Lanes(impl.lane_noise, horizon, U);
     // Controls without noise (std_dev 0, in no pair) stay zero.
     std::fill(ws.lane_noise.begin(), ws.lane_noise.end(), 0.0f);
@@ -403,7 +345,10 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
       for (int l = 0; l < W; ++l)
         ws.keys[static_cast<std::size_t>(l)] =
             math::StreamSeed(seed, iteration, static_cast<uint64_t>(n_begin + std::min(l, lanes - 1)));
-      impl.DrawColored(impl.color_pairs, impl.sample_gain, horizon, ws);
+      if (colored)
+        impl.DrawColored(impl.color_pairs, impl.sample_gain, horizon, ws);
+      else
+        impl.DrawWhite(impl.sample_gain, horizon, U, ws);
       // Sample 0's lane is computed with the nominal as its mean and then replaced by the nominal.
       bool shared = true;
       for (int l = 0; l < lanes; ++l) {
@@ -417,19 +362,12 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
       if (n_begin == 0) copy_nominal();
     }
   };
-  const bool colored = o.kind == NoiseKind::kColored;
-  const int items = colored ? (samples + W - 1) / W : samples;
-  auto run = [&](int i0, int i1) {
-    if (colored)
-      run_colored(i0, i1);
-    else
-      run_white(i0, i1);
-  };
+  const int groups = (samples + W - 1) / W;
   if (threads == 1) {
-    run(0, items);
+    run(0, groups);
   } else {
     impl.Arena(threads).execute([&] {
-      tbb::parallel_for(tbb::blocked_range<int>(0, items, colored ? 1 : 8),
+      tbb::parallel_for(tbb::blocked_range<int>(0, groups),
                         [&](const tbb::blocked_range<int>& range) { run(range.begin(), range.end()); });
     });
   }
@@ -447,25 +385,21 @@ void ControlSampler::UnitNoise(int control, int horizon, uint64_t key, std::span
   Impl& impl = *impl_;
   impl.Build(options_, horizon);
   Workspace& ws = impl.workspaces.local();
-  ws.Resize(horizon, options_.controls());
-  if (options_.kind != NoiseKind::kColored) {
-    // Skip the draws of controls 0..control-1 (2 ceil(T/2) stream values each), so this is exactly
-    // the noise Sample() uses for this control in the sample whose stream key is `key`.
-    math::Rng rng(key);
-    rng.Discard(2ull * static_cast<uint64_t>((horizon + 1) / 2) * static_cast<uint64_t>(control));
-    impl.DrawWhite(impl.unit_gain[static_cast<std::size_t>(control)][0], horizon, rng, ws);
-    std::copy(ws.noise.begin(), ws.noise.end(), out.begin());
-    return;
-  }
-  // Colored: a group whose lanes all take this stream, through Sample()'s pair of this control, so
-  // the values are Sample()'s to the bit (before its std_dev); a control without noise alone.
   detail::LaneNoise& lanes = ws.Lanes(impl.lane_noise, horizon, options_.controls());
   std::fill(ws.keys.begin(), ws.keys.end(), key);
+  const float* e = ws.lane_noise.data() + static_cast<std::size_t>(control) * horizon * lanes.width();
+  if (options_.kind != NoiseKind::kColored) {
+    // The noise Sample() uses for this control in the sample whose stream key is `key`.
+    impl.DrawWhite(impl.unit_gain, horizon, options_.controls(), ws);
+    for (int t = 0; t < horizon; ++t) out[static_cast<std::size_t>(t)] = e[static_cast<std::size_t>(t) * lanes.width()];
+    return;
+  }
+  // Colored: every lane takes this stream, through Sample()'s pair of this control, so the values
+  // are Sample()'s to the bit (before its std_dev); a control without noise alone.
   std::vector<std::pair<int, int>> pair = {{control, -1}};
   for (const auto& p : impl.color_pairs)
     if (p.first == control || p.second == control) pair = {p};
   impl.DrawColored(pair, impl.unit_gain, horizon, ws);
-  const float* e = ws.lane_noise.data() + static_cast<std::size_t>(control) * horizon * lanes.width();
   for (int t = 0; t < horizon; ++t) out[static_cast<std::size_t>(t)] = e[static_cast<std::size_t>(t) * lanes.width()];
 }
 
