@@ -62,6 +62,22 @@ MppiOptions BicycleMppi(int samples, int horizon, int threads = 1) {
   return o;
 }
 
+/// Three Mppi iterations from x fused and written (MppiOptions::fused) choose the same plan, and
+/// fused iterations keep no sample steps (`empty` of SampleTrajectories()).
+template <class D, class C, class Empty>
+void ExpectTheSamePlanFusedAndWritten(D* dyn, C* cost, MppiOptions mo, const typename D::State& x, Empty empty) {
+  std::vector<float> plans[2];
+  for (int fused = 0; fused < 2; ++fused) {
+    mo.fused = fused == 1;
+    Mppi<D, C> mppi(dyn, cost, mo);
+    mppi.SetState(x, 0.0);
+    for (int k = 0; k < 3; ++k) EXPECT_EQ(mppi.Optimize().fused, fused == 1);
+    plans[fused].assign(mppi.Nominal().begin(), mppi.Nominal().end());
+    EXPECT_EQ(empty(mppi.SampleTrajectories()), fused == 1);
+  }
+  EXPECT_EQ(plans[0], plans[1]);
+}
+
 /// Closed loop of the bicycle under the controller: returns the visited positions.
 std::vector<Eigen::Vector2d> DriveBicycle(Mppi<BicycleDynamics, MapGoalCost>& mppi, BicycleDynamics& plant,
                                           BicycleState x, int steps, const Eigen::Vector2d& goal, double accept = 1.5) {
@@ -267,19 +283,10 @@ TEST(Mppi, TheFusedBicycleCostsAreTheWrittenRolloutsCostsToTheBit) {
   }
   EXPECT_GE(compared, 2);
   // Through Mppi: fused and written iterations choose the same plan.
-  std::vector<float> plans[2];
-  for (int fused = 0; fused < 2; ++fused) {
-    BicycleDynamics dyn({}, 2);
-    MapGoalCost cost(map, {.goal = {35.0, -5.0}}, 2);
-    MppiOptions mo = BicycleMppi(200, 60, 2);
-    mo.fused = fused == 1;
-    Mppi<BicycleDynamics, MapGoalCost> mppi(&dyn, &cost, mo);
-    mppi.SetState(x, 0.0);
-    for (int k = 0; k < 3; ++k) EXPECT_EQ(mppi.Optimize().fused, fused == 1);
-    plans[fused].assign(mppi.Nominal().begin(), mppi.Nominal().end());
-    EXPECT_EQ(mppi.SampleTrajectories().states.empty(), fused == 1);
-  }
-  EXPECT_EQ(plans[0], plans[1]);
+  BicycleDynamics dyn({}, 2);
+  MapGoalCost cost(map, {.goal = {35.0, -5.0}}, 2);
+  ExpectTheSamePlanFusedAndWritten(&dyn, &cost, BicycleMppi(200, 60, 2), x,
+                                   [](const BicycleTrajectory& t) { return t.states.empty(); });
 }
 
 TEST(Mppi, ResultsDoNotDependOnTheThreadCount) {
@@ -841,22 +848,13 @@ TEST(CostKernel, FusedCostingEqualsEvaluateOnTheWrittenRolloutBitForBit) {
   }
   EXPECT_GE(compared, 6);
   // Through Mppi: fused and written iterations choose the same plan; fused keeps no steps.
-  std::vector<float> plans[2];
-  for (int fused = 0; fused < 2; ++fused) {
-    BeliefRzrDynamics dyn(model, {2, runtime::Isa::kAuto});
-    dyn.set_terrain(&view);
-    RzrCost cost(model.params(), model.config().dt, {}, 2);
-    cost.SetMap(scene);
-    cost.SetGoal({kSceneGoalX, 0.0});
-    MppiOptions mo = BeliefMppi(64, 80);
-    mo.fused = fused == 1;
-    Mppi<BeliefRzrDynamics, RzrCost> mppi(&dyn, &cost, mo);
-    mppi.SetState(x, 0.0);
-    for (int k = 0; k < 3; ++k) EXPECT_EQ(mppi.Optimize().fused, fused == 1);
-    plans[fused].assign(mppi.Nominal().begin(), mppi.Nominal().end());
-    EXPECT_EQ(mppi.SampleTrajectories().mean.empty(), fused == 1);
-  }
-  EXPECT_EQ(plans[0], plans[1]);
+  BeliefRzrDynamics dyn(model, {2, runtime::Isa::kAuto});
+  dyn.set_terrain(&view);
+  RzrCost cost(model.params(), model.config().dt, {}, 2);
+  cost.SetMap(scene);
+  cost.SetGoal({kSceneGoalX, 0.0});
+  ExpectTheSamePlanFusedAndWritten(&dyn, &cost, BeliefMppi(64, 80), x,
+                                   [](const runtime::RolloutResult<float>& t) { return t.mean.empty(); });
 }
 
 // ---------------------------------------------------------------------------------------------
