@@ -43,7 +43,6 @@ BicycleFusedFn BicycleFusedSse2();
 BicycleFusedFn BicycleFusedAvx2();
 BicycleFusedFn BicycleFusedAvx512();
 
-
 namespace {
 
 /// One block of W samples: the state registers, one step of the bicycle, and the cost terms. The
@@ -58,25 +57,40 @@ struct BicycleBlock {
   struct Dynamics {
     B vdt, accel, decel, drag, steer_gain, inv_l, vmax, zero;
     explicit Dynamics(const BicycleParams& p)
-        : vdt(static_cast<float>(p.dt)), accel(static_cast<float>(p.max_accel)),
-          decel(static_cast<float>(p.max_decel * p.dt)), drag(static_cast<float>(p.drag)),
-          steer_gain(static_cast<float>(p.max_steer)), inv_l(static_cast<float>(1.0 / p.wheel_base)),
-          vmax(static_cast<float>(p.max_speed)), zero(0.0f) {}
+        : vdt(static_cast<float>(p.dt)),
+          accel(static_cast<float>(p.max_accel)),
+          decel(static_cast<float>(p.max_decel * p.dt)),
+          drag(static_cast<float>(p.drag)),
+          steer_gain(static_cast<float>(p.max_steer)),
+          inv_l(static_cast<float>(1.0 / p.wheel_base)),
+          vmax(static_cast<float>(p.max_speed)),
+          zero(0.0f) {}
   };
   struct Cost {
     B target, w_speed, w_steer, lethal_cost, w_goal, gx, gy, top_x, top_y, inv_res, sx, sy, zero;
     const BicycleCostMap* map;
     Cost(const MapGoalCostOptions& o, const BicycleCostMap& m)
-        : target(static_cast<float>(o.target_speed)), w_speed(static_cast<float>(o.speed_weight)),
-          w_steer(static_cast<float>(o.steer_weight)), lethal_cost(static_cast<float>(o.lethal_cost)),
-          w_goal(static_cast<float>(o.goal_weight)), gx(static_cast<float>(o.goal.x())), gy(static_cast<float>(o.goal.y())),
-          top_x(static_cast<float>(m.top_x)), top_y(static_cast<float>(m.top_y)), inv_res(static_cast<float>(m.inv_res)),
-          sx(static_cast<float>(m.size_x)), sy(static_cast<float>(m.size_y)), zero(0.0f), map(&m) {}
+        : target(static_cast<float>(o.target_speed)),
+          w_speed(static_cast<float>(o.speed_weight)),
+          w_steer(static_cast<float>(o.steer_weight)),
+          lethal_cost(static_cast<float>(o.lethal_cost)),
+          w_goal(static_cast<float>(o.goal_weight)),
+          gx(static_cast<float>(o.goal.x())),
+          gy(static_cast<float>(o.goal.y())),
+          top_x(static_cast<float>(m.top_x)),
+          top_y(static_cast<float>(m.top_y)),
+          inv_res(static_cast<float>(m.inv_res)),
+          sx(static_cast<float>(m.size_x)),
+          sy(static_cast<float>(m.size_y)),
+          zero(0.0f),
+          map(&m) {}
   };
 
   B x, y, yaw, v;
   explicit BicycleBlock(const BicycleState& x0)
-      : x(static_cast<float>(x0.x[kBx])), y(static_cast<float>(x0.x[kBy])), yaw(static_cast<float>(x0.x[kByaw])),
+      : x(static_cast<float>(x0.x[kBx])),
+        y(static_cast<float>(x0.x[kBy])),
+        yaw(static_cast<float>(x0.x[kByaw])),
         v(static_cast<float>(x0.x[kBv])) {}
 
   /// The state after one step of dt under the controls.
@@ -114,7 +128,8 @@ struct BicycleBlock {
   static void StoreCosts(const B& sum, int valid, float* costs) {
     alignas(64) float lane[W];
     sum.store_aligned(lane);
-    for (int l = 0; l < valid; ++l) costs[l] = std::isfinite(lane[l]) ? lane[l] : std::numeric_limits<float>::infinity();
+    for (int l = 0; l < valid; ++l)
+      costs[l] = std::isfinite(lane[l]) ? lane[l] : std::numeric_limits<float>::infinity();
   }
   /// Offsets of the lanes' control rows in [N][T][3] (+ k), padding lanes repeating the last.
   static I ControlIndex(int n0, int valid, int T, int k) {

@@ -2,11 +2,15 @@
 // (kernels_sse2.cc, kernels_avx2.cc, kernels_avx512.cc) and chosen at run time.
 //
 // One SIMD lane per sample: lane l of a group holds sample l's stream (math::Rng with key
-// keys[l]); the normals come from normal_kernel.h, lane-major ([m][W]: draw m of every lane). The inverse DFT is kissfft's C++ template (kissfft.hh of Debian's libkissfft-dev,
-// BSD-3-Clause) instantiated on a lane type: its mixed-radix butterflies then transform W
-// sequences per instruction. Two controls share one complex transform: for Hermitian spectra X
-// and Y, IDFT(X + iY) = x + iy with x and y real, so the real part is control a's noise and the
-// imaginary part control b's (exact in real arithmetic; in float the parts mix at rounding level).
+// keys[l]); the normals come from normal_kernel.h, lane-major ([m][W]: draw m of every lane). The
+// inverse DFT is kissfft's C++ template (kissfft.hh of Debian's libkissfft-dev, BSD-3-Clause)
+// instantiated on a lane type: its mixed-radix butterflies then transform W sequences per
+// instruction. (std::complex of a class type is left unspecified by the standard; libstdc++'s
+// generic template, which kissfft.hh uses, is plain per-component arithmetic, and the tests hold
+// the results to a double-precision DFT.) Two controls share one complex transform: for Hermitian
+// spectra X and Y, IDFT(X + iY) = x + iy with x and y real, so the real part is control a's noise
+// and the imaginary part control b's (exact in real arithmetic; in float the parts mix at rounding
+// level).
 #pragma once
 
 #include <algorithm>
@@ -72,7 +76,7 @@ struct FftLane {
   FftLane() : v(0.0f) {}
   FftLane(const B& b) : v(b) {}  // NOLINT(google-explicit-constructor): kissfft converts implicitly
   template <class A, std::enable_if_t<std::is_arithmetic_v<A>, int> = 0>
-  FftLane(A a) : v(static_cast<float>(a)) {}  // NOLINT(google-explicit-constructor)
+  FftLane(A a) : v(static_cast<float>(a)) {}                         // NOLINT(google-explicit-constructor)
   operator double() const { return static_cast<double>(v.get(0)); }  // NOLINT(google-explicit-constructor)
 
   friend FftLane operator+(const FftLane& a, const FftLane& b) { return FftLane(a.v + b.v); }
@@ -116,7 +120,8 @@ struct FftLane {
 /// rows[r] (lane l: element r of lane l's run) as each lane's run of 16 consecutive floats at
 /// dst + l * stride, for l < lanes: a register transpose on AVX-512, element by element elsewhere.
 template <class Arch>
-[[gnu::always_inline]] inline void StoreTransposed(const xsimd::batch<float, Arch>* rows, int lanes, float* dst, std::size_t stride) {
+[[gnu::always_inline]] inline void StoreTransposed(const xsimd::batch<float, Arch>* rows, int lanes, float* dst,
+                                                   std::size_t stride) {
   using B = xsimd::batch<float, Arch>;
   constexpr int W = static_cast<int>(B::size);
 #if defined(__AVX512F__)
@@ -192,8 +197,10 @@ class LaneNoiseOf final : public LaneNoise {
   void White(const uint64_t* keys, uint64_t first, float gain, float* out) override {
     LaneNormals<Arch>(keys, first, T_, za_.data());
     const B g(gain);
-    for (int t = 0; t < T_; ++t)
-      (g * B::load_aligned(za_.data() + static_cast<std::size_t>(t) * W)).store_unaligned(out + static_cast<std::size_t>(t) * W);
+    for (int t = 0; t < T_; ++t) {
+      const std::size_t at = static_cast<std::size_t>(t) * W;
+      (g * B::load_aligned(za_.data() + at)).store_unaligned(out + at);
+    }
   }
 
   void Finish(const float* noise, int U, const float* const* means, bool shared, const float* lo, const float* hi,
@@ -212,7 +219,8 @@ class LaneNoiseOf final : public LaneNoise {
     auto value = [&](int i, int t, int k, B* clamped) {
       const float* e = noise + static_cast<std::size_t>(k) * plane;
       const B mu = mean(i);
-      const B v = mu + xsimd::fnma(B::load_unaligned(e), B(decay_pow[t]), B::load_unaligned(e + static_cast<std::size_t>(t) * W));
+      const B e0 = B::load_unaligned(e), et = B::load_unaligned(e + static_cast<std::size_t>(t) * W);
+      const B v = mu + xsimd::fnma(e0, B(decay_pow[t]), et);
       // The limits in float, the type of the output, so that every output lies within
       // [float(u_min), float(u_max)]; NaN stays NaN (both comparisons are false).
       const B l(lo[i]), h(hi[i]);

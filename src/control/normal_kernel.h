@@ -34,12 +34,11 @@ inline std::pair<B, B> SinCosTwoPi(const B& u) {
   const B q = xsimd::nearbyint(u * B(4.0f));
   const B x = B(static_cast<float>(2.0 * std::numbers::pi)) * xsimd::fnma(q, B(0.25f), u);
   const B x2 = x * x;
-  const B sine = xsimd::fma(x * x2, xsimd::fma(xsimd::fma(B(-1.9515295891e-4f), x2, B(8.3321608736e-3f)), x2,
-                                               B(-1.6666654611e-1f)),
-                            x);
+  const B sine = xsimd::fma(
+      x * x2, xsimd::fma(xsimd::fma(B(-1.9515295891e-4f), x2, B(8.3321608736e-3f)), x2, B(-1.6666654611e-1f)), x);
   const B cosine = xsimd::fma(
-      x2 * x2, xsimd::fma(xsimd::fma(B(2.443315711809948e-5f), x2, B(-1.388731625493765e-3f)), x2,
-                          B(4.166664568298827e-2f)),
+      x2 * x2,
+      xsimd::fma(xsimd::fma(B(2.443315711809948e-5f), x2, B(-1.388731625493765e-3f)), x2, B(4.166664568298827e-2f)),
       xsimd::fnma(B(0.5f), x2, B(1.0f)));
   // The quadrant q mod 4 in float (q = 4 is quadrant 0); the comparisons are exact.
   const B quadrant = xsimd::fnma(B(4.0f), xsimd::floor(q * B(0.25f)), q);
@@ -74,7 +73,8 @@ xsimd::batch<float, Arch> LaneTop24(const uint64_t* keys, uint64_t index) {
   }
 #endif
   alignas(64) float bits[W];
-  for (int l = 0; l < W; ++l) bits[l] = static_cast<float>(math::SplitMix64(keys[l] + math::kGoldenGamma * index) >> 40);
+  for (int l = 0; l < W; ++l)
+    bits[l] = static_cast<float>(math::SplitMix64(keys[l] + math::kGoldenGamma * index) >> 40);
   return B::load_aligned(bits);
 }
 

@@ -30,7 +30,8 @@ inline void Transpose16x16(__m512 r[16]) {
   // Then a 4 x 4 transpose of the 128-bit blocks of t[j], t[4 + j], t[8 + j], t[12 + j].
   for (int j = 0; j < 4; ++j) {
     const __m512 e0 = _mm512_shuffle_f32x4(t[j], t[4 + j], 0x44), e1 = _mm512_shuffle_f32x4(t[j], t[4 + j], 0xEE);
-    const __m512 e2 = _mm512_shuffle_f32x4(t[8 + j], t[12 + j], 0x44), e3 = _mm512_shuffle_f32x4(t[8 + j], t[12 + j], 0xEE);
+    const __m512 e2 = _mm512_shuffle_f32x4(t[8 + j], t[12 + j], 0x44),
+                 e3 = _mm512_shuffle_f32x4(t[8 + j], t[12 + j], 0xEE);
     r[j] = _mm512_shuffle_f32x4(e0, e2, 0x88);
     r[4 + j] = _mm512_shuffle_f32x4(e0, e2, 0xDD);
     r[8 + j] = _mm512_shuffle_f32x4(e1, e3, 0x88);
