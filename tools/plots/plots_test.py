@@ -446,6 +446,45 @@ class PlotsTest(unittest.TestCase):
             rows = {row["group"]: row for row in csv.DictReader(f)}
         self.assertEqual(int(rows["roll <= 0.6 rad"]["windows"]), 4)
 
+    def test_coverage_by_terrain_groups_windows_by_rear_slip(self):
+        # A log with v_x = 4 m/s whose rear wheels spin at 4 / 0.32 rad/s (no slip) until t = 8 s and
+        # at 1.5 times that after (slip 0.5). Windows start 0.2 s (the history) before their
+        # prediction: t0 = 2 starts rolling, t0 = 7.9 and 12 start slipping.
+        d = self.out("cov_slip")
+        log = os.path.join(d, "episode.csv")
+        with open(log, "w", encoding="utf-8") as f:
+            f.write("# units: s,rad,id,m/s,rad/s,rad/s\nt,roll,terrain_class,v_x,wheel_speed_rl,wheel_speed_rr\n")
+            for i in range(1001):
+                t = i * 0.02
+                spin = 4.0 / 0.32 * (1.5 if t >= 8.0 else 1.0)
+                f.write(f"{t:.2f},0.0,0,4.0,{spin},{spin}\n")
+        os.makedirs(os.path.join(d, "m"), exist_ok=True)
+        windows = [(2.0, 0.9, 1.0, 1.0), (7.9, 0.5, 0.7, 4.0), (12.0, 0.3, 0.4, 6.0)]
+        with open(os.path.join(d, "m", "trajectories.csv"), "w", encoding="utf-8") as f:
+            f.write("trajectory,source,t0_s,nll,final_distance_m,inside_68,inside_95\n")
+            for k, (t0, c68, c95, dist) in enumerate(windows):
+                f.write(f"{k},{log},{t0},-1.0,{dist},{c68},{c95}\n")
+        out_csv = os.path.join(d, "groups.csv")
+        r = run_script(COVERAGE_BY_TERRAIN, d, "--csv", out_csv)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(out_csv, encoding="utf-8") as f:
+            rows = {row["group"]: row for row in csv.DictReader(f)}
+        self.assertEqual(int(rows["rear slip <= 0.1"]["windows"]), 1)
+        self.assertEqual(int(rows["rear slip > 0.1"]["windows"]), 2)
+        self.assertAlmostEqual(float(rows["rear slip > 0.1"]["coverage_95"]), (0.7 + 0.4) / 2)
+        # A split above the slip of 0.5 puts every window below it; without a history the window
+        # from 7.9 s starts its prediction before the slip.
+        r = run_script(COVERAGE_BY_TERRAIN, d, "--slip-split", "0.6", "--csv", out_csv)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(out_csv, encoding="utf-8") as f:
+            rows = {row["group"]: row for row in csv.DictReader(f)}
+        self.assertEqual(int(rows["rear slip <= 0.6"]["windows"]), 3)
+        r = run_script(COVERAGE_BY_TERRAIN, d, "--history", "0.0", "--csv", out_csv)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(out_csv, encoding="utf-8") as f:
+            rows = {row["group"]: row for row in csv.DictReader(f)}
+        self.assertEqual(int(rows["rear slip > 0.1"]["windows"]), 1, "7.9 s starts before the slip")
+
     def test_coverage_by_terrain_errors(self):
         d = self.write_eval("cov_eval_bad", [(0.0, 0.9, 1.0, 1.0)])
         with open(os.path.join(d, "episode.csv"), "w", encoding="utf-8") as f:
