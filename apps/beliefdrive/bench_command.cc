@@ -185,7 +185,7 @@ void RegisterBenchCommands(CLI::App& app) {
   ctl->add_option("--horizon", c->bench.horizon, "Steps T (default: the controller's)")->check(CLI::PositiveNumber);
   ctl->add_option("--threads", c->bench.threads, "Worker threads (default: hardware threads)")->check(CLI::PositiveNumber);
   ctl->add_option("--iterations", c->bench.iterations, "Timed controller calls")->capture_default_str()->check(CLI::PositiveNumber);
-  ctl->add_option("--isa", c->isa, "Rollout kernel: auto, sse2, avx2, avx512")->capture_default_str();
+  ctl->add_option("--isa", c->isa, "Rollout (and the bicycle's cost) kernel: auto, sse2, avx2, avx512")->capture_default_str();
   ctl->add_option("--seed", c->bench.seed, "Scene and sampling seed")->capture_default_str();
   ctl->add_flag("--unfused", c->unfused, "Write the sample rollouts and cost them after (mppi.fused: false): the split");
   ctl->add_flag("--json", c->json, "One JSON object on stdout");

@@ -122,17 +122,17 @@ ControlBenchReport RunControlBenchmark(const ControlBenchOptions& o) {
     const auto& nominal = mppi.NominalTrajectory();
     r.final_speed_mps = nominal.Mean(nominal.horizon, vehicle::kVx, 0);
   } else {
-    BicycleDynamics dynamics(config.bicycle, threads);
+    BicycleDynamics dynamics(config.bicycle, threads, o.isa);
     MapGoalCostOptions cost_options = config.bicycle_cost;
     cost_options.goal = {kSceneGoalX, 0.0};
-    MapGoalCost cost(scene, cost_options, threads);
+    MapGoalCost cost(scene, cost_options, threads, o.isa);
     config.mppi.sampling.dt = dynamics.dt();
     Mppi<BicycleDynamics, MapGoalCost> mppi(&dynamics, &cost, config.mppi);
     BicycleState x;
     x.x = {kSceneStartX, 0.0, 0.0, 5.0};
     Drive(mppi, x, o.iterations, &timing, &r.safe_stops);
     r.fused = mppi.status().fused;
-    const runtime::Isa isa = runtime::BestIsa();  // the bicycle kernels follow the CPU (kernels_*.cc)
+    const runtime::Isa isa = o.isa == runtime::Isa::kAuto ? runtime::BestIsa() : o.isa;  // rollout and cost kernels
     r.isa = std::string(runtime::IsaName(isa));
     // Per sample-step: yaw-rate (mul, tan argument, mul), 3 FMAs, 2 muls, the speed update
     // (fma, 2 mul, sub), braking (2 selects, max/min, sub/add), clip: about 20 flops plus the
