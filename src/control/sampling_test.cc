@@ -151,6 +151,41 @@ TEST(ControlSampler, ColoredNoiseMatchesTheDirectInverseDft) {
   }
 }
 
+TEST(ControlSampler, ControlsArePairedForAnyControlCount) {
+  // Sample() pairs the controls with noise two per complex transform; with U = 1, 2, 4 and 5
+  // controls (one left alone for odd U) and one without noise, every control's noise is the
+  // direct inverse DFT of its own stream's spectrum, and a control with std_dev 0 has none.
+  const int T = 40, N = 21;
+  for (runtime::Isa isa : Isas())
+    for (int U : {1, 2, 4, 5}) {
+      SamplingOptions o;
+      o.std_dev.assign(U, 0.4);
+      o.exponent.assign(U, 1.3);
+      o.u_min.assign(U, -100.0);
+      o.u_max.assign(U, 100.0);
+      o.zero_mean_fraction = 1.0;  // the noise alone
+      const int silent = U >= 4 ? 2 : -1;
+      if (silent >= 0) o.std_dev[silent] = 0.0;
+      ControlSampler s(o, isa);
+      std::vector<float> nominal(static_cast<std::size_t>(T) * U, 0.0f), out(nominal.size() * N);
+      s.Sample(nominal, N, T, 5, 6, out, 2);
+      for (int n = 1; n < N; ++n)
+        for (int k = 0; k < U; ++k) {
+          const std::vector<double> ref =
+              ReferenceColored(o.exponent[k], 0.0, o.dt, k, T, math::StreamSeed(5, 6, static_cast<uint64_t>(n)));
+          for (int t = 0; t < T; ++t) {
+            const float v = out[(static_cast<std::size_t>(n) * T + t) * U + k];
+            if (k == silent) {
+              ASSERT_EQ(v, 0.0f) << U << " " << n << " " << t;
+            } else {
+              ASSERT_NEAR(v, o.std_dev[k] * ref[t], 1e-5)
+                  << runtime::IsaName(isa) << " U " << U << " sample " << n << " control " << k << " t " << t;
+            }
+          }
+        }
+    }
+}
+
 TEST(ControlSampler, WhiteNoiseIsTheStreamsNormals) {
   // kGaussian: control k of the sample with key K is the stream's normals of that control (both
   // Box-Muller outputs of each pair), to the accuracy of xsimd's log/sin/cos against libm's.
