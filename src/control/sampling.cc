@@ -112,9 +112,9 @@ struct ControlSampler::Impl {
   /// Horizon the gains were built for (0: none yet).
   int horizon = 0;
   /// Per control k, for colored noise: the gain of each float of the half spectrum [2 (T/2 + 1)]
-  /// (kiss_fft_cpx pairs: Re X_0, Im X_0, Re X_1, Im X_1, ...), the power-law amplitude with the
-  /// sqrt(2) of the real-only bins and the normalisation to unit variance folded in (Build), and
-  /// 0 for the imaginary parts that the real transform ignores (X_0, and X_{T/2} for even T). Float
+  /// (pairs Re X_0, Im X_0, Re X_1, Im X_1, ...), the power-law amplitude with the sqrt(2) of the
+  /// real-only bins and the normalisation to unit variance folded in (Build), and 0 for the
+  /// imaginary parts a real signal's spectrum lacks (X_0, and X_{T/2} for even T). Float
   /// m > 0 takes normal m - 1 and float 0 normal 0 (the stream layout above), so the spectrum is
   /// one elementwise product with the normals. unit_gain: unit variance (UnitNoise); sample_gain:
   /// times std_dev[k] (Sample). For white noise the gain is the one value [1].
