@@ -289,6 +289,39 @@ TEST(Mppi, TheFusedBicycleCostsAreTheWrittenRolloutsCostsToTheBit) {
                                    [](const BicycleTrajectory& t) { return t.states.empty(); });
 }
 
+TEST(Mppi, TheUpdateIsTheWeightedSumOfTheSamples) {
+  // u* = sum_n w_n v_n over every sample (the update sums blocks of 256 samples: N = 600 makes
+  // three, the last one partial), against a sum in the other order in long double. Limits far
+  // outside the noise, so the samples are their unclamped values and the plan is not clamped.
+  terrain::GridMap map = OpenMap();
+  AddDisc(map, 12.0, 1.0, 2.0);
+  BicycleState x;
+  x.x = {0.0, 0.0, 0.1, 3.0};
+  const int N = 600, T = 40;
+  for (int threads : {1, 2}) {
+    BicycleDynamics dyn({}, threads);
+    MapGoalCost cost(map, {.goal = {30.0, 0.0}}, threads);
+    MppiOptions mo = BicycleMppi(N, T, threads);
+    mo.iterations = 1;
+    mo.sampling.u_min = {-100.0, -100.0, -100.0};
+    mo.sampling.u_max = {100.0, 100.0, 100.0};
+    Mppi<BicycleDynamics, MapGoalCost> mppi(&dyn, &cost, mo);
+    mppi.SetState(x, 0.0);
+    ASSERT_FALSE(mppi.Optimize().safe_stop);
+    const auto w = mppi.Weights();
+    const auto v = mppi.SampleControls();
+    int weighted = 0;
+    for (int n = 0; n < N; ++n) weighted += w[n] > 1e-6 ? 1 : 0;
+    EXPECT_GT(weighted, 10) << "the check needs many samples to carry weight";
+    for (int i = 0; i < T * 3; ++i) {
+      long double ref = 0.0L;
+      for (int n = N - 1; n >= 0; --n) ref += static_cast<long double>(w[n]) * v[static_cast<std::size_t>(n) * T * 3 + i];
+      EXPECT_NEAR(mppi.Nominal()[i], static_cast<double>(ref), 1e-6 * std::max(1.0, std::abs(static_cast<double>(ref))))
+          << "threads " << threads << " element " << i;
+    }
+  }
+}
+
 TEST(Mppi, ResultsDoNotDependOnTheThreadCount) {
   terrain::GridMap map = OpenMap();
   AddDisc(map, 12.0, 1.0, 2.0);
