@@ -19,6 +19,16 @@ namespace {
 // Samples per parallel task: whole registers of every ISA, large enough to amortise the task.
 constexpr int kChunk = 256;
 
+/// fn(n_begin, n_end) for the chunks of kChunk samples of [0, N), in the arena's threads.
+template <class Fn>
+void ForEachChunk(tbb::task_arena& arena, int N, const Fn& fn) {
+  arena.execute([&] {
+    tbb::parallel_for(tbb::blocked_range<int>(0, (N + kChunk - 1) / kChunk), [&](const tbb::blocked_range<int>& r) {
+      for (int c = r.begin(); c != r.end(); ++c) fn(c * kChunk, std::min(N, (c + 1) * kChunk));
+    });
+  });
+}
+
 bool Fail(std::string* error, const std::string& m) {
   if (error != nullptr) *error = m;
   return false;
@@ -27,8 +37,8 @@ bool Fail(std::string* error, const std::string& m) {
 }  // namespace
 
 bool BicycleParams::IsValid(std::string* error) const {
-  const std::pair<const char*, double> positive[] = {{"wheel_base", wheel_base}, {"max_steer", max_steer},
-                                                     {"max_speed", max_speed}, {"dt", dt}};
+  const std::pair<const char*, double> positive[] = {
+      {"wheel_base", wheel_base}, {"max_steer", max_steer}, {"max_speed", max_speed}, {"dt", dt}};
   for (const auto& [name, v] : positive)
     if (!std::isfinite(v) || v <= 0.0) return Fail(error, std::string("bicycle.") + name + ": must be finite and > 0");
   const std::pair<const char*, double> nonneg[] = {{"max_accel", max_accel}, {"max_decel", max_decel}, {"drag", drag}};
@@ -45,7 +55,8 @@ struct BicycleDynamics::Impl {
       : arena(std::min(threads, tbb::info::default_concurrency())),
         rollout(detail::ChooseKernel(isa, detail::BicycleRolloutSse2, detail::BicycleRolloutAvx2,
                                      detail::BicycleRolloutAvx512)),
-        fused(detail::ChooseKernel(isa, detail::BicycleFusedSse2, detail::BicycleFusedAvx2, detail::BicycleFusedAvx512)) {}
+        fused(detail::ChooseKernel(isa, detail::BicycleFusedSse2, detail::BicycleFusedAvx2,
+                                   detail::BicycleFusedAvx512)) {}
 };
 
 BicycleDynamics::BicycleDynamics(BicycleParams params, int threads, runtime::Isa isa) : params_(params) {
@@ -67,18 +78,16 @@ void BicycleDynamics::Rollout(const State& x0, std::span<const float> controls, 
   out->samples = N;
   out->horizon = T;
   out->states.resize(static_cast<std::size_t>(T + 1) * kBicycleStateSize * N);
-  impl_->arena.execute([&] {
-    tbb::parallel_for(tbb::blocked_range<int>(0, (N + kChunk - 1) / kChunk), [&](const tbb::blocked_range<int>& r) {
-      for (int c = r.begin(); c != r.end(); ++c)
-        impl_->rollout(params_, x0, controls.data(), N, T, c * kChunk, std::min(N, (c + 1) * kChunk), out->states.data());
-    });
-  });
+  ForEachChunk(impl_->arena, N,
+               [&](int n0, int n1) { impl_->rollout(params_, x0, controls.data(), N, T, n0, n1, out->states.data()); });
 }
 
 bool MapGoalCostOptions::IsValid(std::string* error) const {
   if (!goal.allFinite()) return Fail(error, "cost.goal: must be finite");
-  const std::pair<const char*, double> nonneg[] = {{"target_speed", target_speed}, {"speed_weight", speed_weight},
-                                                   {"steer_weight", steer_weight}, {"lethal_cost", lethal_cost},
+  const std::pair<const char*, double> nonneg[] = {{"target_speed", target_speed},
+                                                   {"speed_weight", speed_weight},
+                                                   {"steer_weight", steer_weight},
+                                                   {"lethal_cost", lethal_cost},
                                                    {"goal_weight", goal_weight}};
   for (const auto& [name, v] : nonneg)
     if (!std::isfinite(v) || v < 0.0) return Fail(error, std::string("cost.") + name + ": must be finite and >= 0");
@@ -117,12 +126,8 @@ void MapGoalCost::Evaluate(const BicycleState&, const BicycleTrajectory& traj, s
   const int N = traj.samples, T = traj.horizon;
   if (costs.size() != static_cast<std::size_t>(N) || controls.size() != static_cast<std::size_t>(N) * T * 3)
     throw std::invalid_argument("MapGoalCost::Evaluate: sizes disagree with the trajectory");
-  impl_->arena.execute([&] {
-    tbb::parallel_for(tbb::blocked_range<int>(0, (N + kChunk - 1) / kChunk), [&](const tbb::blocked_range<int>& r) {
-      for (int c = r.begin(); c != r.end(); ++c)
-        impl_->cost(options_, impl_->map, traj.states.data(), controls.data(), N, T, c * kChunk,
-                    std::min(N, (c + 1) * kChunk), costs.data());
-    });
+  ForEachChunk(impl_->arena, N, [&](int n0, int n1) {
+    impl_->cost(options_, impl_->map, traj.states.data(), controls.data(), N, T, n0, n1, costs.data());
   });
 }
 
@@ -135,12 +140,8 @@ void BicycleDynamics::RolloutAndCost(const State& x0, std::span<const float> con
   out->samples = N;
   out->horizon = T;
   out->states.clear();
-  impl_->arena.execute([&] {
-    tbb::parallel_for(tbb::blocked_range<int>(0, (N + kChunk - 1) / kChunk), [&](const tbb::blocked_range<int>& r) {
-      for (int c = r.begin(); c != r.end(); ++c)
-        impl_->fused(params_, cost.options_, cost.impl_->map, x0, controls.data(), N, T, c * kChunk,
-                     std::min(N, (c + 1) * kChunk), costs.data());
-    });
+  ForEachChunk(impl_->arena, N, [&](int n0, int n1) {
+    impl_->fused(params_, cost.options_, cost.impl_->map, x0, controls.data(), T, n0, n1, costs.data());
   });
 }
 

@@ -37,7 +37,7 @@ BicycleCostFn BicycleCostAvx512();
 /// Rollout and cost fused (BicycleDynamics::RolloutAndCost): the costs of samples [n_begin, n_end)
 /// into costs[n], equal to BicycleCostFn's on BicycleRolloutFn's states, without writing them.
 using BicycleFusedFn = void (*)(const BicycleParams& p, const MapGoalCostOptions& o, const BicycleCostMap& map,
-                                const BicycleState& x0, const float* controls, int N, int T, int n_begin, int n_end,
+                                const BicycleState& x0, const float* controls, int T, int n_begin, int n_end,
                                 float* costs);
 BicycleFusedFn BicycleFusedSse2();
 BicycleFusedFn BicycleFusedAvx2();
@@ -211,9 +211,7 @@ void BicycleCostBlocks(const MapGoalCostOptions& o, const BicycleCostMap& map, c
 
 template <class Arch>
 void BicycleFusedBlocks(const BicycleParams& p, const MapGoalCostOptions& o, const BicycleCostMap& map,
-                        const BicycleState& x0, const float* controls, int N, int T, int n_begin, int n_end,
-                        float* costs) {
-  (void)N;
+                        const BicycleState& x0, const float* controls, int T, int n_begin, int n_end, float* costs) {
   using Block = BicycleBlock<Arch>;
   using B = typename Block::B;
   using I = typename Block::I;

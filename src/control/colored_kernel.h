@@ -152,7 +152,8 @@ class LaneNoiseOf final : public LaneNoise {
         fft_(static_cast<std::size_t>(horizon), /*inverse=*/true),
         spectrum_(static_cast<std::size_t>(horizon)),
         signal_(static_cast<std::size_t>(horizon)),
-        // 2 ceil(T/2) draws and one zero: the Nyquist bin's imaginary part reads draw T with gain 0.
+        // 2 ceil(T/2) draws and one more row, zero from here on (LaneNormals never writes it): the
+        // Nyquist bin's imaginary part reads draw T with gain 0.
         za_(static_cast<std::size_t>(2 * ((horizon + 1) / 2) + 1) * W),
         zb_(za_.size()) {}
 
@@ -161,14 +162,9 @@ class LaneNoiseOf final : public LaneNoise {
   void Colored(const uint64_t* keys, uint64_t first_a, const float* gain_a, float* out_a, uint64_t first_b,
                const float* gain_b, float* out_b) override {
     const int T = T_, bins = T / 2 + 1;
-    const std::size_t last = static_cast<std::size_t>(2 * ((T + 1) / 2)) * W;
     LaneNormals<Arch>(keys, first_a, T, za_.data());
-    for (int l = 0; l < W; ++l) za_[last + l] = 0.0f;
     const bool two = gain_b != nullptr;
-    if (two) {
-      LaneNormals<Arch>(keys, first_b, T, zb_.data());
-      for (int l = 0; l < W; ++l) zb_[last + l] = 0.0f;
-    }
+    if (two) LaneNormals<Arch>(keys, first_b, T, zb_.data());
     // Bin j of a control: Re = g[2j] z[2j - 1] (z[0] for j = 0), Im = g[2j + 1] z[2j] (0 for j = 0).
     auto bin = [&](const float* g, const float* z, int j) {
       if (j == 0) return std::pair<B, B>(B(g[0]) * B::load_aligned(z), B(0.0f));

@@ -120,12 +120,11 @@ struct ControlSampler::Impl {
   /// times std_dev[k] (Sample). For white noise the gain is the one value [1].
   std::vector<std::vector<float>> unit_gain, sample_gain;
   /// The noise kernels of one ISA, and the samples per group (the lanes of that ISA's registers).
-  detail::LaneNoiseFactory lane_noise;
+  detail::LaneNoiseFactory make_lanes;
   int group_width;
   explicit Impl(runtime::Isa isa)
-      : lane_noise(detail::ChooseKernel(isa, detail::LaneNoiseSse2, detail::LaneNoiseAvx2, detail::LaneNoiseAvx512)),
-        group_width(detail::ChooseKernel(
-            isa, [] { return 4; }, [] { return 8; }, [] { return 16; })) {}
+      : make_lanes(detail::ChooseKernel(isa, detail::LaneNoiseSse2, detail::LaneNoiseAvx2, detail::LaneNoiseAvx512)),
+        group_width(runtime::IsaFloatLanes(isa)) {}
   tbb::enumerable_thread_specific<Workspace> workspaces;
   std::vector<float> decay_pow;   ///< [T] decay^t of the offset removal (0 when off), per horizon
   /// Per horizon, in the output layout [T][U] and in float (so that every output lies within
@@ -214,16 +213,17 @@ struct ControlSampler::Impl {
     }
   }
 
+  /// The first stream value control k of a sample draws after (its draws start one further): each
+  /// control takes 2 ceil(T/2) values (the layout above).
+  static uint64_t StreamOffset(int T, int k) { return 2 * static_cast<uint64_t>((T + 1) / 2) * static_cast<uint64_t>(k); }
+
   /// White noise of every control for the W samples whose stream keys are in ws.keys, times
   /// `gains` (unit_gain or sample_gain: one value per control), into ws.lane_noise [U][T][W].
-  /// Control k reads its stream from value 2 ceil(T/2) k + 1 on (the layout above).
-  void DrawWhite(const std::vector<std::vector<float>>& gains, int T, int U, Workspace& ws) const {
+  void DrawWhite(const std::vector<std::vector<float>>& gains, int T, Workspace& ws) const {
     detail::LaneNoise& lanes = *ws.lanes;
     const std::size_t plane = static_cast<std::size_t>(T) * lanes.width();
-    const uint64_t per_control = 2 * static_cast<uint64_t>((T + 1) / 2);
-    for (int k = 0; k < U; ++k)
-      lanes.White(ws.keys.data(), per_control * static_cast<uint64_t>(k), gains[static_cast<std::size_t>(k)][0],
-                  ws.lane_noise.data() + static_cast<std::size_t>(k) * plane);
+    for (std::size_t k = 0; k < gains.size(); ++k)
+      lanes.White(ws.keys.data(), StreamOffset(T, static_cast<int>(k)), gains[k][0], ws.lane_noise.data() + k * plane);
   }
 
   /// The controls' pairs for DrawColored (Build): the controls with std_dev > 0 in order, two per
@@ -233,20 +233,20 @@ struct ControlSampler::Impl {
 
   /// Colored noise of the controls in `pairs` for the W samples whose stream keys are in ws.keys,
   /// times `gains` (unit_gain or sample_gain), into ws.lane_noise [U][T][W]: one complex transform
-  /// per pair (colored_kernel.h). Control k reads its stream from value 2 ceil(T/2) k + 1 on (the
-  /// layout above).
+  /// per pair (colored_kernel.h); the planes of the controls in no pair are zeroed.
   void DrawColored(const std::vector<std::pair<int, int>>& pairs, const std::vector<std::vector<float>>& gains, int T,
                    Workspace& ws) const {
     detail::LaneNoise& lanes = *ws.lanes;
     const std::size_t plane = static_cast<std::size_t>(T) * lanes.width();
-    const uint64_t per_control = 2 * static_cast<uint64_t>((T + 1) / 2);
+    auto at = [&](int k) { return ws.lane_noise.data() + static_cast<std::size_t>(k) * plane; };
+    for (int k = 0; k < static_cast<int>(gains.size()); ++k)
+      if (std::none_of(pairs.begin(), pairs.end(), [k](const auto& p) { return p.first == k || p.second == k; }))
+        std::fill(at(k), at(k) + plane, 0.0f);
     for (const auto& [a, b] : pairs) {
       const bool two = b >= 0;
-      lanes.Colored(ws.keys.data(), per_control * static_cast<uint64_t>(a), gains[static_cast<std::size_t>(a)].data(),
-                    ws.lane_noise.data() + static_cast<std::size_t>(a) * plane,
-                    two ? per_control * static_cast<uint64_t>(b) : 0,
-                    two ? gains[static_cast<std::size_t>(b)].data() : nullptr,
-                    two ? ws.lane_noise.data() + static_cast<std::size_t>(b) * plane : nullptr);
+      lanes.Colored(ws.keys.data(), StreamOffset(T, a), gains[static_cast<std::size_t>(a)].data(), at(a),
+                    two ? StreamOffset(T, b) : 0, two ? gains[static_cast<std::size_t>(b)].data() : nullptr,
+                    two ? at(b) : nullptr);
     }
   }
 
@@ -337,9 +337,7 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
   const bool colored = o.kind == NoiseKind::kColored;
   auto run = [&](int g0, int g1) {
     Workspace& ws = impl.workspaces.local();
-    ws.Lanes(impl.lane_noise, horizon, U);
-    // Controls without noise (std_dev 0, in no pair) stay zero.
-    std::fill(ws.lane_noise.begin(), ws.lane_noise.end(), 0.0f);
+    ws.Lanes(impl.make_lanes, horizon, U);
     for (int g = g0; g < g1; ++g) {
       const int n_begin = g * W, lanes = std::min(W, samples - n_begin);
       for (int l = 0; l < W; ++l)
@@ -348,7 +346,7 @@ void ControlSampler::Sample(std::span<const float> nominal, int samples, int hor
       if (colored)
         impl.DrawColored(impl.color_pairs, impl.sample_gain, horizon, ws);
       else
-        impl.DrawWhite(impl.sample_gain, horizon, U, ws);
+        impl.DrawWhite(impl.sample_gain, horizon, ws);
       // Sample 0's lane is computed with the nominal as its mean and then replaced by the nominal.
       bool shared = true;
       for (int l = 0; l < lanes; ++l) {
@@ -385,21 +383,19 @@ void ControlSampler::UnitNoise(int control, int horizon, uint64_t key, std::span
   Impl& impl = *impl_;
   impl.Build(options_, horizon);
   Workspace& ws = impl.workspaces.local();
-  detail::LaneNoise& lanes = ws.Lanes(impl.lane_noise, horizon, options_.controls());
+  detail::LaneNoise& lanes = ws.Lanes(impl.make_lanes, horizon, options_.controls());
   std::fill(ws.keys.begin(), ws.keys.end(), key);
   const float* e = ws.lane_noise.data() + static_cast<std::size_t>(control) * horizon * lanes.width();
   if (options_.kind != NoiseKind::kColored) {
-    // The noise Sample() uses for this control in the sample whose stream key is `key`.
-    impl.DrawWhite(impl.unit_gain, horizon, options_.controls(), ws);
-    for (int t = 0; t < horizon; ++t) out[static_cast<std::size_t>(t)] = e[static_cast<std::size_t>(t) * lanes.width()];
-    return;
+    impl.DrawWhite(impl.unit_gain, horizon, ws);
+  } else {
+    // Every lane takes this stream, through Sample()'s pair of this control, so the values are
+    // Sample()'s to the bit (before its std_dev); a control without noise alone.
+    std::vector<std::pair<int, int>> pair = {{control, -1}};
+    for (const auto& p : impl.color_pairs)
+      if (p.first == control || p.second == control) pair = {p};
+    impl.DrawColored(pair, impl.unit_gain, horizon, ws);
   }
-  // Colored: every lane takes this stream, through Sample()'s pair of this control, so the values
-  // are Sample()'s to the bit (before its std_dev); a control without noise alone.
-  std::vector<std::pair<int, int>> pair = {{control, -1}};
-  for (const auto& p : impl.color_pairs)
-    if (p.first == control || p.second == control) pair = {p};
-  impl.DrawColored(pair, impl.unit_gain, horizon, ws);
   for (int t = 0; t < horizon; ++t) out[static_cast<std::size_t>(t)] = e[static_cast<std::size_t>(t) * lanes.width()];
 }
 
