@@ -26,6 +26,7 @@ struct BenchModelOptions {
   bool open_loop = false;
   bool flat = false;
   bool no_libtorch = false;
+  bool generic_kernel = false;
   int libtorch_repeats = 3;  // median of 3: one LibTorch rollout varies by +-20 % between runs here
 };
 
@@ -33,6 +34,7 @@ void RunBenchModel(BenchModelOptions& o) {
   o.bench.isa = runtime::ParseIsa(o.isa);
   o.bench.closed_loop = !o.open_loop;
   o.bench.terrain = !o.flat;
+  o.bench.compiled_structures = !o.generic_kernel;
   const runtime::BeliefModel model = runtime::BeliefModel::Load(o.model);
   const runtime::ModelBenchResult r = runtime::BenchmarkModel(model, o.bench);
   double torch_rate = 0.0;
@@ -61,6 +63,7 @@ void RunBenchModel(BenchModelOptions& o) {
   if (o.json) {
     std::printf("%s\n",
                 fmt::format("{{\"model\": \"{}\", \"samples\": {}, \"horizon\": {}, \"threads\": {}, \"isa\": \"{}\", "
+                            "\"kernel\": \"{}\", "
                             "\"seed\": {}, \"closed_loop\": {}, \"terrain\": {}, \"sample_steps_per_s\": {:.6g}, "
                             "\"ms_per_rollout\": {:.6g}, \"ms_per_rollout_flat\": {:.6g}, "
                             "\"flops_per_sample_step\": {}, \"transcendentals_per_sample_step\": {}, "
@@ -68,8 +71,8 @@ void RunBenchModel(BenchModelOptions& o) {
                             "\"terrain_time_share\": {:.4f}, \"gflops\": {:.6g}, \"peak_gflops\": {:.6g}, "
                             "\"peak_fraction\": {:.6g}, \"libtorch_sample_steps_per_s\": {}, \"libtorch_ratio\": {}, "
                             "\"allocator\": \"{}\"}}",
-                            o.model, r.samples, r.horizon, r.threads, r.isa, r.seed, o.bench.closed_loop, o.bench.terrain,
-                            r.sample_steps_per_s, r.ms_per_rollout, r.ms_per_rollout_flat, r.flops.arithmetic,
+                            o.model, r.samples, r.horizon, r.threads, r.isa, r.kernel, r.seed, o.bench.closed_loop,
+                            o.bench.terrain, r.sample_steps_per_s, r.ms_per_rollout, r.ms_per_rollout_flat, r.flops.arithmetic,
                             r.flops.transcendentals, net_share, jac_share, terrain_share, r.gflops, r.peak_gflops,
                             peak_fraction, torch_rate > 0 ? fmt::format("{:.6g}", torch_rate) : "null",
                             torch_rate > 0 ? fmt::format("{:.4g}", r.sample_steps_per_s / torch_rate) : "null",
@@ -77,8 +80,8 @@ void RunBenchModel(BenchModelOptions& o) {
                     .c_str());
     return;
   }
-  std::printf("model %s: %d samples x %d steps, %d thread(s), %s kernel, %s, %s\n", o.model.c_str(), r.samples,
-              r.horizon, r.threads, r.isa.c_str(), o.bench.closed_loop ? "closed-loop gains" : "open loop",
+  std::printf("model %s: %d samples x %d steps, %d thread(s), %s kernel (%s structure), %s, %s\n", o.model.c_str(),
+              r.samples, r.horizon, r.threads, r.isa.c_str(), r.kernel.c_str(), o.bench.closed_loop ? "closed-loop gains" : "open loop",
               o.bench.terrain ? "hilly map" : "flat ground");
   std::printf("  %.3f ms per rollout, %.2f M sample-steps/s (flat ground: %.3f ms; terrain queries %.0f%% of the time)\n",
               r.ms_per_rollout, r.sample_steps_per_s * 1e-6, r.ms_per_rollout_flat, 100.0 * terrain_share);
@@ -172,6 +175,8 @@ void RegisterBenchCommands(CLI::App& app) {
   cmd->add_flag("--open-loop", o->open_loop, "No closed-loop gains");
   cmd->add_flag("--flat", o->flat, "Flat ground instead of the built-in hilly map");
   cmd->add_flag("--no-libtorch", o->no_libtorch, "Skip the LibTorch comparison");
+  cmd->add_flag("--generic-kernel", o->generic_kernel,
+                "Run the generic kernel even for a structure the kernels are compiled for (bline, bline+)");
   cmd->add_option("--libtorch-repeats", o->libtorch_repeats, "Timed LibTorch rollouts (median)")->capture_default_str();
   cmd->add_flag("--json", o->json, "One JSON object on stdout");
   cmd->callback([o] { RunBenchModel(*o); });

@@ -66,8 +66,9 @@ ModelBenchResult BenchmarkModel(const BeliefModel& model, const ModelBenchOption
   r.horizon = o.horizon;
   r.threads = o.threads;
   r.seed = o.seed;
-  RolloutEngine engine(model, {o.threads, o.isa});
+  RolloutEngine engine(model, {o.threads, o.isa, o.compiled_structures});
   r.isa = std::string(IsaName(engine.isa()));
+  r.kernel = engine.float_kernel();
   const std::vector<double> controls = RandomWalkControls(o.samples, o.horizon, o.seed);
   r.controls.assign(controls.begin(), controls.end());
   const auto view = std::make_shared<const TerrainView>(BenchmarkMap());

@@ -5,9 +5,45 @@
 
 #include <cstdint>
 
+#include "beliefdrive/learn_data/belief_step.h"
 #include "beliefdrive/runtime/belief_model.h"
 
 namespace beliefdrive::runtime::detail {
+
+/// The structures the float kernels are also compiled for with the spec known at compile time, so
+/// that the step's branches on it fold and its loops over pi have fixed trip counts (+8-9 % on
+/// bline, docs/performance.md "2026-12-24 (8)"). Any other structure runs the generic kernel,
+/// which reads the spec at run time; both compute the same step (RolloutModels tests).
+inline constexpr learn::StepSpec kBaselineSpec = [] {
+  learn::StepSpec s;  // vehicle dynamics in force space, parametric, A, G, I-LSTM nets, learned delays
+  s.has_mean_net = s.has_unc_net = true;
+  s.mean_out = vehicle::kForceSize;
+  s.pi_count = 4;
+  for (int m = 0; m < 4; ++m) s.pi[m] = vehicle::kBaselinePi[m];
+  s.unc_out = s.pi_count;
+  s.options.learned_engine = s.options.learned_steer = true;
+  return s;
+}();
+/// bline: the paper's baseline (models/bline.bdm, the default model everywhere).
+inline constexpr learn::StepSpec kBlineSpec = kBaselineSpec;
+/// bline+: the baseline with Q' (models/bline_plus.bdm).
+inline constexpr learn::StepSpec kBlinePlusSpec = [] {
+  learn::StepSpec s = kBaselineSpec;
+  s.use_Qprime = true;
+  s.unc_out = s.pi_count + learn::kPacked4;
+  return s;
+}();
+
+/// Which compiled structure a spec is: 0 none (the generic kernel), 1 bline, 2 bline+.
+inline int CompiledSpecOf(const learn::StepSpec& spec) {
+  if (spec == kBlineSpec) return 1;
+  if (spec == kBlinePlusSpec) return 2;
+  return 0;
+}
+inline const char* CompiledSpecName(int index) {
+  constexpr const char* kNames[] = {"generic", "bline", "bline_plus"};
+  return kNames[index];
+}
 
 /// One thread's share of a rollout: blocks [begin, end) of one register of samples each.
 template <class S>
@@ -20,6 +56,7 @@ struct KernelJob {
   const double* param_values = nullptr;  ///< vehicle::Params fields in ForEachParam order
   void* scratch = nullptr;               ///< KernelScratchBytes(model, horizon), 64-byte aligned
   int64_t* unknown_terrain_queries = nullptr;  ///< this thread's counter
+  int compiled_spec = 0;                 ///< CompiledSpecOf(model spec), or 0 for the generic kernel
 };
 
 struct KernelTable {

@@ -160,15 +160,37 @@ int QueryTerrain(const TerrainView& view, const vehicle::Params<T>& p, const veh
   return unknown;
 }
 
+/// Where the kernel reads the step's spec: from the model (the generic kernel) or a compiled-in
+/// constant (kernel_table.h, kBlineSpec ...).
+struct ModelSpec {
+  static const learn::StepSpec& Of(const BeliefModel& m) { return m.spec(); }
+};
+template <const learn::StepSpec& kSpec>
+struct CompiledSpec {
+  static const learn::StepSpec& Of(const BeliefModel&) { return kSpec; }
+};
+
 template <class Arch>
 struct ArchKernel {
   template <class S>
   static void Run(const KernelJob<S>& job, int block_begin, int block_end) {
+    // Float only: the double kernels are the 1e-9 parity reference, not a speed path.
+    if constexpr (std::is_same_v<S, float>) {
+      switch (job.compiled_spec) {
+        case 1: return RunWith<S, CompiledSpec<kBlineSpec>>(job, block_begin, block_end);
+        case 2: return RunWith<S, CompiledSpec<kBlinePlusSpec>>(job, block_begin, block_end);
+        default: break;
+      }
+    }
+    RunWith<S, ModelSpec>(job, block_begin, block_end);
+  }
+  template <class S, class Spec>
+  static void RunWith(const KernelJob<S>& job, int block_begin, int block_end) {
     using T = xsimd::batch<S, Arch>;
     constexpr int W = static_cast<int>(T::size);
     using namespace vehicle;
     const BeliefModel& model = *job.model;
-    const learn::StepSpec& spec = model.spec();
+    const learn::StepSpec& spec = Spec::Of(model);
     const CompiledNets<S>& nets = model.nets<S>();
     const RolloutRequest<S>& req = *job.request;
     RolloutResult<S>& res = *job.result;

@@ -519,6 +519,69 @@ TEST_P(RolloutModels, WheelForcesAreThoseOfTheMeanOnTheMap) {
 INSTANTIATE_TEST_SUITE_P(ShippedModels, RolloutModels,
                          ::testing::Values("bline.bdm", "parametric.bdm", "constant_velocity.bdm"));
 
+// ---- compiled structures -----------------------------------------------------------------------------
+
+class CompiledStructures : public ::testing::TestWithParam<std::pair<std::string, std::string>> {};
+
+TEST_P(CompiledStructures, RunTheGenericKernelsStepOnEveryIsa) {
+  // The kernel compiled for the model's structure (the spec folded at compile time) computes what
+  // the generic kernel computes: mean, covariance, forces and wheel forces, on the map with
+  // closed-loop gains, on every ISA. N is not a multiple of the lanes.
+  const auto& [file, kernel] = GetParam();
+  const BeliefModel model = BeliefModel::Load(ModelPath(file));
+  const int N = 37, T = 80;
+  const std::vector<float> u = RandomControls<float>(N, T, 9);
+  const terrain::GridMap map = HillMap();
+  const TerrainView view(map);
+  const vehicle::FeedbackGains gains = vehicle::FeedbackGains::SpeedAndSteer(1.0, 0.3, 1.0);
+  RolloutRequest<float> req = MakeRequest(model, u, N, T);
+  req.terrain = &view;
+  req.gains = &gains;
+  req.wheel_forces = true;
+  for (Isa isa : {Isa::kSse2, Isa::kAvx2, Isa::kAvx512}) {
+    if (!IsaSupported(isa)) continue;
+    RolloutEngine compiled(model, {2, isa});
+    RolloutEngine generic(model, {2, isa, false});
+    ASSERT_EQ(compiled.float_kernel(), kernel) << "the model's structure is not the one compiled in";
+    ASSERT_EQ(generic.float_kernel(), "generic");
+    RolloutResult<float> a, b;
+    compiled.Rollout(req, &a);
+    generic.Rollout(req, &b);
+    ASSERT_FALSE(a.mean.empty());
+    if (isa == Isa::kSse2) {
+      // Without FMA the compiler has no contraction to choose: the same source is the same
+      // arithmetic, bit for bit (vector equality: a NaN anywhere fails too).
+      EXPECT_EQ(a.mean, b.mean);
+      EXPECT_EQ(a.cov, b.cov);
+      EXPECT_EQ(a.forces, b.forces);
+      EXPECT_EQ(a.wheel_forces, b.wheel_forces);
+    } else {
+      // With -ffp-contract=fast, GCC fuses multiply-adds where the inlined body lets it, which the
+      // folded spec changes: float rounding, grown over T steps.
+      EXPECT_LT(MaxScaledDifference(a, b, 16), 1e-5) << IsaName(isa);
+      EXPECT_LT(MaxScaledDifference(a, b, 10), 1e-5) << IsaName(isa);
+      for (int k = 0; k < vehicle::kForceSize; ++k) {
+        double scale = 1e-12, diff = 0.0;  // relative to the force's largest magnitude (F_y crosses zero)
+        for (int t = 0; t < T; ++t)
+          for (int n = 0; n < N; ++n) {
+            scale = std::max(scale, std::abs(static_cast<double>(b.Force(t, k, n))));
+            diff = std::max(diff, std::abs(static_cast<double>(a.Force(t, k, n)) - b.Force(t, k, n)));
+          }
+        EXPECT_LT(diff / scale, 1e-5) << IsaName(isa) << " force " << k;
+      }
+    }
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(ShippedModels, CompiledStructures,
+                         ::testing::Values(std::pair<std::string, std::string>{"bline.bdm", "bline"},
+                                           std::pair<std::string, std::string>{"bline_plus.bdm", "bline_plus"}));
+
+TEST(CompiledStructures, OtherStructuresRunTheGenericKernel) {
+  for (const char* file : {"parametric.bdm", "constant_velocity.bdm"})
+    EXPECT_EQ(RolloutEngine(BeliefModel::Load(ModelPath(file))).float_kernel(), "generic") << file;
+}
+
 // ---- terrain ---------------------------------------------------------------------------------------
 
 TEST(Terrain, ViewQueriesMatchTheGridMapsBilinearInterpolation) {

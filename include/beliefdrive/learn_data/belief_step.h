@@ -136,6 +136,7 @@ struct StepSpec {
   bool vehicle() const { return dynamics == Dynamics::kVehicle; }
   /// Width of the step features: 17 with prior inputs on the vehicle model, else 13.
   int feature_count() const { return kBaseFeatures + (prior_inputs && vehicle() ? vehicle::kForceSize : 0); }
+  bool operator==(const StepSpec&) const = default;
 };
 
 /// The StepSpec of a valid config. @throws std::invalid_argument if pi has more than kMaxPi entries.

@@ -25,11 +25,13 @@ struct ModelBenchOptions {
   bool closed_loop = true;  ///< closed-loop gains (the controller's configuration)
   bool terrain = true;      ///< the built-in map (false: flat ground)
   uint64_t seed = 1;        ///< controls
+  bool compiled_structures = true;  ///< RolloutOptions::compiled_structures (false: the generic kernel)
 };
 
 struct ModelBenchResult {
   int samples = 0, horizon = 0, threads = 0;
   std::string isa;
+  std::string kernel;  ///< RolloutEngine::float_kernel(): "bline", "bline_plus" or "generic"
   uint64_t seed = 0;
   double ms_per_rollout = 0.0;        ///< median
   double sample_steps_per_s = 0.0;

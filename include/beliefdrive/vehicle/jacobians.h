@@ -19,6 +19,7 @@ struct PiVariable {
   enum class Kind { kState, kForce };
   Kind kind;
   int index;  ///< StateIndex (not in x~) or ForceIndex
+  bool operator==(const PiVariable&) const = default;
 };
 
 /// The paper's baseline pi = [b, delta, v_y, F_x].

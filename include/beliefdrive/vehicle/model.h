@@ -22,6 +22,7 @@ struct ModelOptions {
   double dt = 0.02;             ///< Euler step [s]; also sets the brake damper threshold
   bool learned_engine = false;  ///< de/dt from LearnedTerms::rpm_rate instead of the parametric lag
   bool learned_steer = false;   ///< steering term from LearnedTerms::steer_accel instead of -c d(delta)/dt
+  bool operator==(const ModelOptions&) const = default;
 };
 
 /// What the vehicle sees of the terrain at this state (from the perceived map at run time, from the
