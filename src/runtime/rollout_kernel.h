@@ -170,6 +170,18 @@ struct CompiledSpec {
   static const learn::StepSpec& Of(const BeliefModel&) { return kSpec; }
 };
 
+/// Which optional parts a rollout has: read from the request (AnyShape), or fixed at compile time
+/// for the two uses of the compiled structures, so that their step loop holds no code for the
+/// others (+1-3 %): results on a map (`bench model`, the tests) and a sink with wheel forces on a
+/// map (the controller, control/rzr.cc). Both have no per-step normals.
+struct AnyShape {
+  static constexpr bool kFixed = false, kSink = false, kWheelForces = false;
+};
+template <bool kSinkOn, bool kWheelForcesOn>
+struct MapShape {
+  static constexpr bool kFixed = true, kSink = kSinkOn, kWheelForces = kWheelForcesOn;
+};
+
 template <class Arch>
 struct ArchKernel {
   template <class S>
@@ -177,14 +189,23 @@ struct ArchKernel {
     // Float only: the double kernels are the 1e-9 parity reference, not a speed path.
     if constexpr (std::is_same_v<S, float>) {
       switch (job.compiled_spec) {
-        case 1: return RunWith<S, CompiledSpec<kBlineSpec>>(job, block_begin, block_end);
-        case 2: return RunWith<S, CompiledSpec<kBlinePlusSpec>>(job, block_begin, block_end);
+        case 1: return RunShaped<S, CompiledSpec<kBlineSpec>>(job, block_begin, block_end);
+        case 2: return RunShaped<S, CompiledSpec<kBlinePlusSpec>>(job, block_begin, block_end);
         default: break;
       }
     }
-    RunWith<S, ModelSpec>(job, block_begin, block_end);
+    RunWith<S, ModelSpec, AnyShape>(job, block_begin, block_end);
   }
   template <class S, class Spec>
+  static void RunShaped(const KernelJob<S>& job, int block_begin, int block_end) {
+    const RolloutRequest<S>& req = *job.request;
+    if (req.normals.empty() && req.terrain != nullptr) {
+      if (req.sink == nullptr && !req.wheel_forces) return RunWith<S, Spec, MapShape<false, false>>(job, block_begin, block_end);
+      if (req.sink != nullptr && req.wheel_forces) return RunWith<S, Spec, MapShape<true, true>>(job, block_begin, block_end);
+    }
+    RunWith<S, Spec, AnyShape>(job, block_begin, block_end);
+  }
+  template <class S, class Spec, class Shape>
   static void RunWith(const KernelJob<S>& job, int block_begin, int block_end) {
     using T = xsimd::batch<S, Arch>;
     constexpr int W = static_cast<int>(T::size);
@@ -208,6 +229,11 @@ struct ArchKernel {
     // A sink's staging (BlockSteps), float rollouts only: rows of W lanes.
     const RolloutSink* sink = nullptr;
     if constexpr (std::is_same_v<S, float>) sink = req.sink;
+    // The request's optional parts; constants for a fixed shape (the caller has checked them).
+    const bool with_sink = Shape::kFixed ? Shape::kSink : sink != nullptr;
+    const bool with_normals = !Shape::kFixed && !req.normals.empty();
+    const bool on_flat_ground = !Shape::kFixed && req.terrain == nullptr;
+    const bool with_wheel_forces = Shape::kFixed ? Shape::kWheelForces : req.wheel_forces;
     constexpr int C = kSinkChunkSteps;
     S* stage_mean = reinterpret_cast<S*>(net_scratch + nets.scratch);
     S* stage_cov = stage_mean + (C + 1) * 16 * W;
@@ -250,7 +276,7 @@ struct ArchKernel {
         }
       };
       transpose_in(req.controls, ctl);
-      if (!req.normals.empty()) transpose_in(req.normals, nrm);
+      if (with_normals) transpose_in(req.normals, nrm);
       State<T> x;
       for (int k = 0; k < kStateSize; ++k) x[k] = T(static_cast<S>((*job.x0)[k]));
       belief::SquareMat<T, 4> P;
@@ -266,7 +292,7 @@ struct ArchKernel {
       }
       int slot0 = 0;  // sink: the state index of staging slot 0
       auto store = [&](S* dst, const T& v) {
-        if (sink != nullptr) return v.store_aligned(dst);  // the staging, read back within the chunk
+        if (with_sink) return v.store_aligned(dst);  // the staging, read back within the chunk
         // Whole registers, also for a last partial block: its lanes lie inside the result's tile
         // (padding past `samples`). The outputs are written once and read after the rollout:
         // non-temporal stores skip the read-for-ownership of each line and keep the caches for the
@@ -282,9 +308,9 @@ struct ArchKernel {
       };
       // Row stride and destinations: the result's tile rows (RolloutResult), or the staging slots.
       static_assert(RolloutResult<S>::kTile % W == 0, "a block must fit in one tile");
-      const std::size_t row = sink != nullptr ? static_cast<std::size_t>(W) : RolloutResult<S>::kRow;
+      const std::size_t row = with_sink ? static_cast<std::size_t>(W) : RolloutResult<S>::kRow;
       auto dst = [&](S* result, S* stage, int steps, int t, int components) {
-        return sink != nullptr ? stage + static_cast<std::size_t>(t - slot0) * components * W
+        return with_sink ? stage + static_cast<std::size_t>(t - slot0) * components * W
                                : result + RolloutResult<S>::Offset(steps, components, t, n0);
       };
       auto store_state = [&](int t) {
@@ -301,19 +327,19 @@ struct ArchKernel {
         // The state's sin/cos once per step, for the terrain query and the whole belief step.
         const StateTrig<T> trig = StateTrigOf(p, x);
         TerrainInputs<T> terrain;
-        if (!req.normals.empty()) {
+        if (with_normals) {
           terrain.normal = {nrm[t * 3], nrm[t * 3 + 1], nrm[t * 3 + 2]};
           for (int w = 0; w < kWheelCount; ++w) {
             terrain.ground_z[w] = x[kPz];
             terrain.wheel_normal[w] = terrain.normal;
           }
-        } else if (req.terrain == nullptr) {
+        } else if (on_flat_ground) {
           terrain = TerrainInputs<T>::Flat(x[kPz]);
           for (int w = 0; w < kWheelCount; ++w) terrain.ground_z[w] = x[kPz];
         } else {
           unknown += QueryTerrain(*req.terrain, p, x, trig, valid, &terrain);
         }
-        if (req.wheel_forces) {
+        if (with_wheel_forces) {
           const WheelForces<T> wf = ComputeWheelForces(p, x, terrain, Suspension(p, x, terrain, trig), trig);
           S* wd = dst(res.wheel_forces.data(), stage_wheel, H, t, 12);
           for (int w = 0; w < kWheelCount; ++w) {
@@ -326,7 +352,7 @@ struct ArchKernel {
         S* f = dst(res.forces.data(), stage_forces, H, t, 4);
         for (int k = 0; k < kForceSize; ++k) store(f + static_cast<std::size_t>(k) * row, spec.vehicle() ? out.forces[k] : T(S(0)));
         store_state(t + 1);
-        if (sink != nullptr && (t + 1 - slot0 == C || t + 1 == H)) {
+        if (with_sink && (t + 1 - slot0 == C || t + 1 == H)) {
           if constexpr (std::is_same_v<S, float>) {
             BlockSteps steps;
             steps.n0 = n0;
@@ -337,7 +363,7 @@ struct ArchKernel {
             steps.mean = stage_mean;
             steps.cov = stage_cov;
             steps.forces = stage_forces;
-            steps.wheel_forces = req.wheel_forces ? stage_wheel : nullptr;
+            steps.wheel_forces = with_wheel_forces ? stage_wheel : nullptr;
             sink->consume(sink->context, steps);
           }
           // The last state opens the next chunk.

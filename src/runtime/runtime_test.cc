@@ -537,37 +537,42 @@ TEST_P(CompiledStructures, RunTheGenericKernelsStepOnEveryIsa) {
   RolloutRequest<float> req = MakeRequest(model, u, N, T);
   req.terrain = &view;
   req.gains = &gains;
-  req.wheel_forces = true;
-  for (Isa isa : {Isa::kSse2, Isa::kAvx2, Isa::kAvx512}) {
-    if (!IsaSupported(isa)) continue;
-    RolloutEngine compiled(model, {2, isa});
-    RolloutEngine generic(model, {2, isa, false});
-    ASSERT_EQ(compiled.float_kernel(), kernel) << "the model's structure is not the one compiled in";
-    ASSERT_EQ(generic.float_kernel(), "generic");
-    RolloutResult<float> a, b;
-    compiled.Rollout(req, &a);
-    generic.Rollout(req, &b);
-    ASSERT_FALSE(a.mean.empty());
-    if (isa == Isa::kSse2) {
-      // Without FMA the compiler has no contraction to choose: the same source is the same
-      // arithmetic, bit for bit (vector equality: a NaN anywhere fails too).
-      EXPECT_EQ(a.mean, b.mean);
-      EXPECT_EQ(a.cov, b.cov);
-      EXPECT_EQ(a.forces, b.forces);
-      EXPECT_EQ(a.wheel_forces, b.wheel_forces);
-    } else {
-      // With -ffp-contract=fast, GCC fuses multiply-adds where the inlined body lets it, which the
-      // folded spec changes: float rounding, grown over T steps.
-      EXPECT_LT(MaxScaledDifference(a, b, 16), 1e-5) << IsaName(isa);
-      EXPECT_LT(MaxScaledDifference(a, b, 10), 1e-5) << IsaName(isa);
-      for (int k = 0; k < vehicle::kForceSize; ++k) {
-        double scale = 1e-12, diff = 0.0;  // relative to the force's largest magnitude (F_y crosses zero)
-        for (int t = 0; t < T; ++t)
-          for (int n = 0; n < N; ++n) {
-            scale = std::max(scale, std::abs(static_cast<double>(b.Force(t, k, n))));
-            diff = std::max(diff, std::abs(static_cast<double>(a.Force(t, k, n)) - b.Force(t, k, n)));
-          }
-        EXPECT_LT(diff / scale, 1e-5) << IsaName(isa) << " force " << k;
+  // Without wheel forces: the kernel for results on a map (bench model); with them, the one that
+  // reads the request's options (the controller's sink shape is held to it bit for bit by
+  // RolloutModels.ASinkSeesEveryStepAsTheResultWouldHoldIt).
+  for (bool wheel_forces : {false, true}) {
+    req.wheel_forces = wheel_forces;
+    for (Isa isa : {Isa::kSse2, Isa::kAvx2, Isa::kAvx512}) {
+      if (!IsaSupported(isa)) continue;
+      RolloutEngine compiled(model, {2, isa});
+      RolloutEngine generic(model, {2, isa, false});
+      ASSERT_EQ(compiled.float_kernel(), kernel) << "the model's structure is not the one compiled in";
+      ASSERT_EQ(generic.float_kernel(), "generic");
+      RolloutResult<float> a, b;
+      compiled.Rollout(req, &a);
+      generic.Rollout(req, &b);
+      ASSERT_FALSE(a.mean.empty());
+      if (isa == Isa::kSse2) {
+        // Without FMA the compiler has no contraction to choose: the same source is the same
+        // arithmetic, bit for bit (vector equality: a NaN anywhere fails too).
+        EXPECT_EQ(a.mean, b.mean);
+        EXPECT_EQ(a.cov, b.cov);
+        EXPECT_EQ(a.forces, b.forces);
+        EXPECT_EQ(a.wheel_forces, b.wheel_forces);
+      } else {
+        // With -ffp-contract=fast, GCC fuses multiply-adds where the inlined body lets it, which the
+        // folded spec changes: float rounding, grown over T steps.
+        EXPECT_LT(MaxScaledDifference(a, b, 16), 1e-5) << IsaName(isa);
+        EXPECT_LT(MaxScaledDifference(a, b, 10), 1e-5) << IsaName(isa);
+        for (int k = 0; k < vehicle::kForceSize; ++k) {
+          double scale = 1e-12, diff = 0.0;  // relative to the force's largest magnitude (F_y crosses zero)
+          for (int t = 0; t < T; ++t)
+            for (int n = 0; n < N; ++n) {
+              scale = std::max(scale, std::abs(static_cast<double>(b.Force(t, k, n))));
+              diff = std::max(diff, std::abs(static_cast<double>(a.Force(t, k, n)) - b.Force(t, k, n)));
+            }
+          EXPECT_LT(diff / scale, 1e-5) << IsaName(isa) << " force " << k;
+        }
       }
     }
   }
