@@ -65,6 +65,9 @@ struct KernelTable {
   int float_lanes = 0;
   int double_lanes = 0;
   double (*peak_gflops_one_thread)() = nullptr;
+  /// The networks' float tanh and sigmoid as this ISA's kernels evaluate them, for n values (a
+  /// multiple of float_lanes): what the tests hold to the double reference on every ISA.
+  void (*activations)(const float* x, int n, float* tanh_out, float* sigmoid_out) = nullptr;
 };
 
 KernelTable Sse2Kernels();

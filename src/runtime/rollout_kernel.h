@@ -396,6 +396,15 @@ struct ArchKernel {
     return 2.0 * T::size * kChains * static_cast<double>(iters) / std::chrono::duration<double>(t1 - t0).count() * 1e-9;
   }
 
+  static void Activations(const float* x, int n, float* tanh_out, float* sigmoid_out) {
+    using T = xsimd::batch<float, Arch>;
+    for (int i = 0; i + static_cast<int>(T::size) <= n; i += static_cast<int>(T::size)) {
+      const T v = T::load_unaligned(x + i);
+      Tanh(v).store_unaligned(tanh_out + i);
+      Sigmoid(v).store_unaligned(sigmoid_out + i);
+    }
+  }
+
   static KernelTable Table() {
     KernelTable t;
     t.run_float = &Run<float>;
@@ -403,6 +412,7 @@ struct ArchKernel {
     t.float_lanes = static_cast<int>(xsimd::batch<float, Arch>::size);
     t.double_lanes = static_cast<int>(xsimd::batch<double, Arch>::size);
     t.peak_gflops_one_thread = &PeakGflopsOneThread;
+    t.activations = &Activations;
     return t;
   }
 };

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <sstream>
 
 #include "beliefdrive/io/error.h"
@@ -15,6 +16,7 @@
 #include "beliefdrive/runtime/benchmark.h"
 #include "beliefdrive/terrain/layers.h"
 #include "beliefdrive/terrain/normals.h"
+#include "kernel_table.h"
 
 namespace beliefdrive::runtime {
 namespace {
@@ -47,38 +49,57 @@ DenseLayer<float> RandomLayer(int in, int out, math::Rng& rng) {
 TEST(Network, BatchTanhAndSigmoidMatchDoubleReferenceOverTheWholeRange) {
   // The float batches use the 7/6 rational (math/scalar.h: tanh, and the logistic as
   // 1/2 + tanh(x/2)/2); against std::tanh and the logistic in double on a dense grid through the
-  // clamps (|x| = 6.9 and 13.8) and beyond.
-  using B = xsimd::batch<float>;
-  constexpr int W = static_cast<int>(B::size);
-  alignas(64) float in[W], tanh_out[W], sig_out[W];
-  double worst_tanh = 0.0, worst_sig = 0.0, worst_sig_tail = 0.0;
-  for (int k = 0; k < 40000; k += W) {
-    for (int l = 0; l < W; ++l) in[l] = -20.0f + 40.0f * static_cast<float>(k + l) / 40000.0f;
-    Tanh(B::load_aligned(in)).store_aligned(tanh_out);
-    Sigmoid(B::load_aligned(in)).store_aligned(sig_out);
-    for (int l = 0; l < W; ++l) {
-      const double x = in[l], sig = 1.0 / (1.0 + std::exp(-x));
-      worst_tanh = std::max(worst_tanh, std::abs(tanh_out[l] - std::tanh(x)));
-      worst_sig = std::max(worst_sig, std::abs(sig_out[l] - sig));
-      if (x < -9.0) worst_sig_tail = std::max(worst_sig_tail, static_cast<double>(sig_out[l]));
-      EXPECT_LE(std::abs(tanh_out[l]), 1.0f) << x;
-      EXPECT_GE(sig_out[l], 0.0f) << x;
-      EXPECT_LE(sig_out[l], 1.0f) << x;
+  // clamps (|x| = 6.9 and 13.8) and beyond, as each ISA's kernels compile them (the AVX-512 clamp
+  // is one vrangeps).
+  constexpr int kCount = 40000;  // a multiple of every width
+  std::vector<float> in(kCount), tanh_out(kCount), sig_out(kCount);
+  for (int k = 0; k < kCount; ++k) in[k] = -20.0f + 40.0f * static_cast<float>(k) / kCount;
+  for (Isa isa : {Isa::kSse2, Isa::kAvx2, Isa::kAvx512}) {
+    if (!IsaSupported(isa)) continue;
+    const detail::KernelTable kernels = isa == Isa::kSse2   ? detail::Sse2Kernels()
+                                        : isa == Isa::kAvx2 ? detail::Avx2Kernels()
+                                                            : detail::Avx512Kernels();
+    kernels.activations(in.data(), kCount, tanh_out.data(), sig_out.data());
+    double worst_tanh = 0.0, worst_sig = 0.0, worst_sig_tail = 0.0;
+    for (int k = 0; k < kCount; ++k) {
+      const double x = in[k], sig = 1.0 / (1.0 + std::exp(-x));
+      worst_tanh = std::max(worst_tanh, std::abs(tanh_out[k] - std::tanh(x)));
+      worst_sig = std::max(worst_sig, std::abs(sig_out[k] - sig));
+      if (x < -9.0) worst_sig_tail = std::max(worst_sig_tail, static_cast<double>(sig_out[k]));
+      ASSERT_LT(std::abs(tanh_out[k]), 1.0f) << IsaName(isa) << " " << x;
+      ASSERT_GE(sig_out[k], 0.0f) << IsaName(isa) << " " << x;
+      ASSERT_LE(sig_out[k], 1.0f) << IsaName(isa) << " " << x;
     }
-  }
-  EXPECT_LT(worst_tanh, 1.3e-6);
-  EXPECT_LT(worst_sig, 7e-7);
-  // Below -9 the sigmoid is the clamped rational, not exp(x): tiny in absolute terms (what a gate
-  // that scales a bounded cell state sees), its relative accuracy given up.
-  EXPECT_LT(worst_sig_tail, 1.3e-4);
-  // Odd symmetry and the relative accuracy of tiny inputs.
-  alignas(64) float pos[W], neg[W];
-  for (int l = 0; l < W; ++l) in[l] = 1e-5f * static_cast<float>(l + 1);
-  Tanh(B::load_aligned(in)).store_aligned(pos);
-  Tanh(-B::load_aligned(in)).store_aligned(neg);
-  for (int l = 0; l < W; ++l) {
-    EXPECT_EQ(pos[l], -neg[l]);
-    EXPECT_NEAR(pos[l], in[l], 2e-7 * in[l]);
+    EXPECT_LT(worst_tanh, 1.3e-6) << IsaName(isa);
+    EXPECT_LT(worst_sig, 7e-7) << IsaName(isa);
+    // Below -9 the sigmoid is the clamped rational, not exp(x): tiny in absolute terms (what a gate
+    // that scales a bounded cell state sees), its relative accuracy given up.
+    EXPECT_LT(worst_sig_tail, 1.3e-4) << IsaName(isa);
+    // Odd symmetry (signed zeros too), the relative accuracy of tiny inputs, and NaN and the
+    // infinities through the clamp.
+    const int W = kernels.float_lanes;
+    std::vector<float> tiny(W), pos(W), neg(W), sig(W);
+    for (int l = 0; l < W; ++l) tiny[l] = 1e-5f * static_cast<float>(l + 1);
+    kernels.activations(tiny.data(), W, pos.data(), sig.data());
+    for (float& v : tiny) v = -v;
+    kernels.activations(tiny.data(), W, neg.data(), sig.data());
+    for (int l = 0; l < W; ++l) {
+      EXPECT_EQ(pos[l], -neg[l]) << IsaName(isa);
+      EXPECT_NEAR(pos[l], -tiny[l], 2e-7 * -tiny[l]) << IsaName(isa);
+    }
+    std::vector<float> special(W, 0.5f);
+    special[0] = std::numeric_limits<float>::quiet_NaN();
+    special[1] = std::numeric_limits<float>::infinity();
+    special[2] = -std::numeric_limits<float>::infinity();
+    special[3] = -0.0f;
+    kernels.activations(special.data(), W, pos.data(), sig.data());
+    EXPECT_TRUE(std::isnan(pos[0]) && std::isnan(sig[0])) << IsaName(isa);
+    EXPECT_GT(pos[1], 0.99999f) << IsaName(isa);
+    EXPECT_LT(pos[1], 1.0f) << IsaName(isa);
+    EXPECT_EQ(pos[2], -pos[1]) << IsaName(isa);
+    EXPECT_TRUE(pos[3] == 0.0f && std::signbit(pos[3])) << IsaName(isa);
+    EXPECT_NEAR(sig[1], 1.0f, 1e-6) << IsaName(isa);
+    EXPECT_NEAR(sig[2], 0.0f, 1e-6) << IsaName(isa);
   }
 }
 
