@@ -528,7 +528,7 @@ RolloutEngine::RolloutEngine(const BeliefModel& model, RolloutOptions options)
 RolloutEngine::~RolloutEngine() = default;
 
 std::string RolloutEngine::float_kernel() const {
-  return detail::CompiledSpecName(options_.compiled_structures ? detail::CompiledSpecOf(model_.spec()) : 0);
+  return detail::CompiledSpecName(options_.compiled_structures && isa_ == Isa::kAvx512 ? detail::CompiledSpecOf(model_.spec()) : 0);
 }
 
 std::vector<double> SteadyHistory(const BeliefModel& model, const vehicle::State<double>& x0,
@@ -617,7 +617,7 @@ void RolloutEngine::RolloutImpl(const RolloutRequest<S>& req, RolloutResult<S>* 
     const auto addr = reinterpret_cast<std::uintptr_t>(buf.data());
     job.scratch = buf.data() + ((64 - addr % 64) % 64);
     job.unknown_terrain_queries = &impl_->unknown[static_cast<std::size_t>(slot)];
-    job.compiled_spec = options_.compiled_structures ? detail::CompiledSpecOf(model_.spec()) : 0;
+    job.compiled_spec = options_.compiled_structures && isa_ == Isa::kAvx512 ? detail::CompiledSpecOf(model_.spec()) : 0;
     if constexpr (std::is_same_v<S, float>) k.run_float(job, b0, b1);
     else k.run_double(job, b0, b1);
   };

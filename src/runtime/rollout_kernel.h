@@ -186,8 +186,11 @@ template <class Arch>
 struct ArchKernel {
   template <class S>
   static void Run(const KernelJob<S>& job, int block_begin, int block_end) {
-    // Float only: the double kernels are the 1e-9 parity reference, not a speed path.
-    if constexpr (std::is_same_v<S, float>) {
+    // Float on AVX-512 only: the double kernels are the 1e-9 parity reference, not a speed path,
+    // and on AVX2 the extra kernels cost more than they save (GCC then no longer inlines the one
+    // belief step of the generic kernel: 14.2 -> 13.5 M sample-steps/s, compiled or generic;
+    // docs/performance.md, "2026-12-24 (8)").
+    if constexpr (std::is_same_v<S, float> && std::is_base_of_v<xsimd::avx512f, Arch>) {
       switch (job.compiled_spec) {
         case 1: return RunShaped<S, CompiledSpec<kBlineSpec>>(job, block_begin, block_end);
         case 2: return RunShaped<S, CompiledSpec<kBlinePlusSpec>>(job, block_begin, block_end);

@@ -545,9 +545,10 @@ INSTANTIATE_TEST_SUITE_P(ShippedModels, RolloutModels,
 class CompiledStructures : public ::testing::TestWithParam<std::pair<std::string, std::string>> {};
 
 TEST_P(CompiledStructures, RunTheGenericKernelsStepOnEveryIsa) {
-  // The kernel compiled for the model's structure (the spec folded at compile time) computes what
-  // the generic kernel computes: mean, covariance, forces and wheel forces, on the map with
-  // closed-loop gains, on every ISA. N is not a multiple of the lanes.
+  // The AVX-512 kernel compiled for the model's structure (the spec folded at compile time)
+  // computes what the generic kernel computes: mean, covariance, forces and wheel forces, on the
+  // map with closed-loop gains. On the other ISAs both engines run the generic kernel. N is not a
+  // multiple of the lanes.
   const auto& [file, kernel] = GetParam();
   const BeliefModel model = BeliefModel::Load(ModelPath(file));
   const int N = 37, T = 80;
@@ -567,15 +568,16 @@ TEST_P(CompiledStructures, RunTheGenericKernelsStepOnEveryIsa) {
       if (!IsaSupported(isa)) continue;
       RolloutEngine compiled(model, {2, isa});
       RolloutEngine generic(model, {2, isa, false});
-      ASSERT_EQ(compiled.float_kernel(), kernel) << "the model's structure is not the one compiled in";
+      // AVX-512 only: on AVX2 and SSE2 every structure runs the generic kernel.
+      ASSERT_EQ(compiled.float_kernel(), isa == Isa::kAvx512 ? kernel : "generic")
+          << IsaName(isa) << ": the model's structure is not the one compiled in";
       ASSERT_EQ(generic.float_kernel(), "generic");
       RolloutResult<float> a, b;
       compiled.Rollout(req, &a);
       generic.Rollout(req, &b);
       ASSERT_FALSE(a.mean.empty());
-      if (isa == Isa::kSse2) {
-        // Without FMA the compiler has no contraction to choose: the same source is the same
-        // arithmetic, bit for bit (vector equality: a NaN anywhere fails too).
+      if (isa != Isa::kAvx512) {
+        // The same kernel on both engines (vector equality: a NaN anywhere fails too).
         EXPECT_EQ(a.mean, b.mean);
         EXPECT_EQ(a.cov, b.cov);
         EXPECT_EQ(a.forces, b.forces);

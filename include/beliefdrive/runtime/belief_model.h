@@ -296,8 +296,8 @@ struct RolloutResult {
 struct RolloutOptions {
   int threads = 1;     ///< worker threads (TBB arena)
   Isa isa = Isa::kAuto;
-  /// Float rollouts of the shipped structures (bline, bline+) run kernels compiled for that
-  /// structure (the same step, the spec folded at compile time: docs/runtime.md, "Compiled
+  /// Float rollouts of the shipped structures (bline, bline+) on AVX-512 run kernels compiled for
+  /// that structure (the same step, the spec folded at compile time: docs/runtime.md, "Compiled
   /// structures"); false runs the generic kernel for every model, the reference the tests hold
   /// them to.
   bool compiled_structures = true;
@@ -315,8 +315,8 @@ class RolloutEngine {
 
   Isa isa() const { return isa_; }
   int threads() const { return options_.threads; }
-  /// The kernel float rollouts of this model run: "bline" or "bline_plus" (a compiled structure)
-  /// or "generic". Double rollouts always run the generic kernel.
+  /// The kernel float rollouts of this model run: "bline" or "bline_plus" (a compiled structure,
+  /// AVX-512 only) or "generic". Double rollouts always run the generic kernel.
   std::string float_kernel() const;
 
   /// @throws std::invalid_argument for sizes that disagree (controls, history, normals) or
