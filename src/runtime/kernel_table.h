@@ -10,12 +10,17 @@
 
 namespace beliefdrive::runtime::detail {
 
-/// The structures the float kernels are also compiled for with the spec known at compile time, so
-/// that the step's branches on it fold and its loops over pi have fixed trip counts (+8-9 % on
-/// bline, docs/performance.md "2026-12-24 (8)"). Any other structure runs the generic kernel,
-/// which reads the spec at run time; both compute the same step (RolloutModels tests).
-inline constexpr learn::StepSpec kBaselineSpec = [] {
-  learn::StepSpec s;  // vehicle dynamics in force space, parametric, A, G, I-LSTM nets, learned delays
+// The structures the float AVX-512 kernels are also compiled for, with the spec known at compile
+// time: the step's branches on it fold, its loops over pi get fixed trip counts, G and q stay in
+// registers (+10-11 % on bline: docs/runtime.md "Compiled structures", docs/performance.md
+// "2026-12-24 (8)"). Any other structure runs the generic kernel, which reads the spec at run
+// time; both run the same learn::BeliefStep (CompiledStructures tests).
+
+/// bline: the paper's baseline (models/bline.bdm, the default model everywhere): vehicle dynamics
+/// in force space, parametric, A and G, pi = [b, delta, v_y, F_x], I-LSTM mean and uncertainty
+/// networks, learned delays.
+inline constexpr learn::StepSpec kBlineSpec = [] {
+  learn::StepSpec s;
   s.has_mean_net = s.has_unc_net = true;
   s.mean_out = vehicle::kForceSize;
   s.pi_count = 4;
@@ -24,11 +29,9 @@ inline constexpr learn::StepSpec kBaselineSpec = [] {
   s.options.learned_engine = s.options.learned_steer = true;
   return s;
 }();
-/// bline: the paper's baseline (models/bline.bdm, the default model everywhere).
-inline constexpr learn::StepSpec kBlineSpec = kBaselineSpec;
 /// bline+: the baseline with Q' (models/bline_plus.bdm).
 inline constexpr learn::StepSpec kBlinePlusSpec = [] {
-  learn::StepSpec s = kBaselineSpec;
+  learn::StepSpec s = kBlineSpec;
   s.use_Qprime = true;
   s.unc_out = s.pi_count + learn::kPacked4;
   return s;
