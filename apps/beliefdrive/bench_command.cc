@@ -72,17 +72,18 @@ void RunBenchModel(BenchModelOptions& o) {
                             "\"peak_fraction\": {:.6g}, \"libtorch_sample_steps_per_s\": {}, \"libtorch_ratio\": {}, "
                             "\"allocator\": \"{}\"}}",
                             o.model, r.samples, r.horizon, r.threads, r.isa, r.kernel, r.seed, o.bench.closed_loop,
-                            o.bench.terrain, r.sample_steps_per_s, r.ms_per_rollout, r.ms_per_rollout_flat, r.flops.arithmetic,
-                            r.flops.transcendentals, net_share, jac_share, terrain_share, r.gflops, r.peak_gflops,
-                            peak_fraction, torch_rate > 0 ? fmt::format("{:.6g}", torch_rate) : "null",
+                            o.bench.terrain, r.sample_steps_per_s, r.ms_per_rollout, r.ms_per_rollout_flat,
+                            r.flops.arithmetic, r.flops.transcendentals, net_share, jac_share, terrain_share, r.gflops,
+                            r.peak_gflops, peak_fraction, torch_rate > 0 ? fmt::format("{:.6g}", torch_rate) : "null",
                             torch_rate > 0 ? fmt::format("{:.4g}", r.sample_steps_per_s / torch_rate) : "null",
                             io::MallocName())
                     .c_str());
     return;
   }
-  std::printf("model %s: %d samples x %d steps, %d thread(s), %s kernel (%s structure), %s, %s\n", o.model.c_str(),
-              r.samples, r.horizon, r.threads, r.isa.c_str(), r.kernel.c_str(), o.bench.closed_loop ? "closed-loop gains" : "open loop",
-              o.bench.terrain ? "hilly map" : "flat ground");
+  const std::string kernel = r.kernel == "generic" ? r.kernel : "compiled for " + r.kernel;
+  std::printf("model %s: %d samples x %d steps, %d thread(s), %s kernel (%s), %s, %s\n", o.model.c_str(), r.samples,
+              r.horizon, r.threads, r.isa.c_str(), kernel.c_str(),
+              o.bench.closed_loop ? "closed-loop gains" : "open loop", o.bench.terrain ? "hilly map" : "flat ground");
   std::printf("  %.3f ms per rollout, %.2f M sample-steps/s (flat ground: %.3f ms; terrain queries %.0f%% of the time)\n",
               r.ms_per_rollout, r.sample_steps_per_s * 1e-6, r.ms_per_rollout_flat, 100.0 * terrain_share);
   std::printf("  %llu flops + %llu transcendental calls per sample-step (networks %.0f%%, Jacobians %.0f%%, "

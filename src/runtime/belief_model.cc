@@ -513,6 +513,13 @@ struct RolloutEngine::Impl {
   std::vector<int64_t> unknown;
 };
 
+namespace {
+/// The compiled structure (kernel_table.h) an engine's float rollouts run: AVX-512 only.
+int CompiledSpecFor(const RolloutOptions& options, Isa isa, const learn::StepSpec& spec) {
+  return options.compiled_structures && isa == Isa::kAvx512 ? detail::CompiledSpecOf(spec) : 0;
+}
+}  // namespace
+
 RolloutEngine::RolloutEngine(const BeliefModel& model, RolloutOptions options)
     : model_(model), options_(options), isa_(options.isa == Isa::kAuto ? BestIsa() : options.isa) {
   if (options_.threads < 1) throw std::invalid_argument("RolloutEngine: threads must be >= 1");
@@ -528,7 +535,7 @@ RolloutEngine::RolloutEngine(const BeliefModel& model, RolloutOptions options)
 RolloutEngine::~RolloutEngine() = default;
 
 std::string RolloutEngine::float_kernel() const {
-  return detail::CompiledSpecName(options_.compiled_structures && isa_ == Isa::kAvx512 ? detail::CompiledSpecOf(model_.spec()) : 0);
+  return detail::CompiledSpecName(CompiledSpecFor(options_, isa_, model_.spec()));
 }
 
 std::vector<double> SteadyHistory(const BeliefModel& model, const vehicle::State<double>& x0,
@@ -617,7 +624,7 @@ void RolloutEngine::RolloutImpl(const RolloutRequest<S>& req, RolloutResult<S>* 
     const auto addr = reinterpret_cast<std::uintptr_t>(buf.data());
     job.scratch = buf.data() + ((64 - addr % 64) % 64);
     job.unknown_terrain_queries = &impl_->unknown[static_cast<std::size_t>(slot)];
-    job.compiled_spec = options_.compiled_structures && isa_ == Isa::kAvx512 ? detail::CompiledSpecOf(model_.spec()) : 0;
+    job.compiled_spec = CompiledSpecFor(options_, isa_, model_.spec());
     if constexpr (std::is_same_v<S, float>) k.run_float(job, b0, b1);
     else k.run_double(job, b0, b1);
   };

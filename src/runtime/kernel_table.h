@@ -59,7 +59,7 @@ struct KernelJob {
   const double* param_values = nullptr;  ///< vehicle::Params fields in ForEachParam order
   void* scratch = nullptr;               ///< KernelScratchBytes(model, horizon), 64-byte aligned
   int64_t* unknown_terrain_queries = nullptr;  ///< this thread's counter
-  int compiled_spec = 0;                 ///< CompiledSpecOf(model spec), or 0 for the generic kernel
+  int compiled_spec = 0;                       ///< CompiledSpecOf(model spec), or 0 for the generic kernel
 };
 
 struct KernelTable {

@@ -192,9 +192,12 @@ struct ArchKernel {
     // docs/performance.md, "2026-12-24 (8)").
     if constexpr (std::is_same_v<S, float> && std::is_base_of_v<xsimd::avx512f, Arch>) {
       switch (job.compiled_spec) {
-        case 1: return RunShaped<S, CompiledSpec<kBlineSpec>>(job, block_begin, block_end);
-        case 2: return RunShaped<S, CompiledSpec<kBlinePlusSpec>>(job, block_begin, block_end);
-        default: break;
+        case 1:
+          return RunShaped<S, CompiledSpec<kBlineSpec>>(job, block_begin, block_end);
+        case 2:
+          return RunShaped<S, CompiledSpec<kBlinePlusSpec>>(job, block_begin, block_end);
+        default:
+          break;
       }
     }
     RunWith<S, ModelSpec, AnyShape>(job, block_begin, block_end);
@@ -203,8 +206,10 @@ struct ArchKernel {
   static void RunShaped(const KernelJob<S>& job, int block_begin, int block_end) {
     const RolloutRequest<S>& req = *job.request;
     if (req.normals.empty() && req.terrain != nullptr) {
-      if (req.sink == nullptr && !req.wheel_forces) return RunWith<S, Spec, MapShape<false, false>>(job, block_begin, block_end);
-      if (req.sink != nullptr && req.wheel_forces) return RunWith<S, Spec, MapShape<true, true>>(job, block_begin, block_end);
+      if (req.sink == nullptr && !req.wheel_forces)
+        return RunWith<S, Spec, MapShape<false, false>>(job, block_begin, block_end);
+      if (req.sink != nullptr && req.wheel_forces)
+        return RunWith<S, Spec, MapShape<true, true>>(job, block_begin, block_end);
     }
     RunWith<S, Spec, AnyShape>(job, block_begin, block_end);
   }
@@ -314,7 +319,7 @@ struct ArchKernel {
       const std::size_t row = with_sink ? static_cast<std::size_t>(W) : RolloutResult<S>::kRow;
       auto dst = [&](S* result, S* stage, int steps, int t, int components) {
         return with_sink ? stage + static_cast<std::size_t>(t - slot0) * components * W
-                               : result + RolloutResult<S>::Offset(steps, components, t, n0);
+                         : result + RolloutResult<S>::Offset(steps, components, t, n0);
       };
       auto store_state = [&](int t) {
         S* m = dst(res.mean.data(), stage_mean, H + 1, t, 16);
