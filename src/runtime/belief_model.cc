@@ -69,22 +69,21 @@ Isa BestIsa() {
   return Isa::kSse2;  // every x86-64 has SSE2
 }
 
-namespace {
-
-detail::KernelTable KernelsFor(Isa isa) {
+detail::KernelTable detail::KernelsFor(Isa isa) {
   switch (isa == Isa::kAuto ? BestIsa() : isa) {
-    case Isa::kAvx512: return detail::Avx512Kernels();
-    case Isa::kAvx2: return detail::Avx2Kernels();
-    default: return detail::Sse2Kernels();
+    case Isa::kAvx512:
+      return Avx512Kernels();
+    case Isa::kAvx2:
+      return Avx2Kernels();
+    default:
+      return Sse2Kernels();
   }
 }
 
-}  // namespace
-
-int IsaFloatLanes(Isa isa) { return KernelsFor(isa).float_lanes; }
+int IsaFloatLanes(Isa isa) { return detail::KernelsFor(isa).float_lanes; }
 
 double MeasurePeakGflops(Isa isa, int threads) {
-  const detail::KernelTable k = KernelsFor(isa);
+  const detail::KernelTable k = detail::KernelsFor(isa);
   std::vector<double> per(static_cast<std::size_t>(std::max(threads, 1)));
   std::vector<std::thread> pool;
   for (std::size_t t = 0; t < per.size(); ++t) pool.emplace_back([&per, t, &k] { per[t] = k.peak_gflops_one_thread(); });
@@ -507,18 +506,12 @@ struct RolloutEngine::Impl {
   explicit Impl(int threads) : arena(std::min(threads, tbb::info::default_concurrency())) {}  // more only oversubscribes
   tbb::task_arena arena;
   detail::KernelTable kernels;
+  detail::CompiledStructure structure = detail::CompiledStructure::kGeneric;  ///< of float rollouts
   std::vector<double> param_values;
   /// One 64-byte-aligned scratch buffer and one unknown-terrain counter per arena slot.
   std::vector<std::vector<unsigned char>> scratch;
   std::vector<int64_t> unknown;
 };
-
-namespace {
-/// The compiled structure (kernel_table.h) an engine's float rollouts run: AVX-512 only.
-int CompiledSpecFor(const RolloutOptions& options, Isa isa, const learn::StepSpec& spec) {
-  return options.compiled_structures && isa == Isa::kAvx512 ? detail::CompiledSpecOf(spec) : 0;
-}
-}  // namespace
 
 RolloutEngine::RolloutEngine(const BeliefModel& model, RolloutOptions options)
     : model_(model), options_(options), isa_(options.isa == Isa::kAuto ? BestIsa() : options.isa) {
@@ -526,7 +519,10 @@ RolloutEngine::RolloutEngine(const BeliefModel& model, RolloutOptions options)
   if (!IsaSupported(isa_))
     throw std::invalid_argument(fmt::format("RolloutEngine: this CPU cannot run the {} kernel", IsaName(isa_)));
   impl_ = std::make_unique<Impl>(options_.threads);
-  impl_->kernels = KernelsFor(isa_);
+  impl_->kernels = detail::KernelsFor(isa_);
+  // The compiled structures are float AVX-512 kernels only (rollout_kernel.h, ArchKernel::Run).
+  if (options_.compiled_structures && isa_ == Isa::kAvx512)
+    impl_->structure = detail::CompiledStructureOf(model.spec());
   impl_->param_values = ParamValues(model.params());
   impl_->scratch.resize(static_cast<std::size_t>(options_.threads));
   impl_->unknown.resize(static_cast<std::size_t>(options_.threads));
@@ -534,9 +530,7 @@ RolloutEngine::RolloutEngine(const BeliefModel& model, RolloutOptions options)
 
 RolloutEngine::~RolloutEngine() = default;
 
-std::string RolloutEngine::float_kernel() const {
-  return detail::CompiledSpecName(CompiledSpecFor(options_, isa_, model_.spec()));
-}
+std::string RolloutEngine::float_kernel() const { return detail::CompiledStructureName(impl_->structure); }
 
 std::vector<double> SteadyHistory(const BeliefModel& model, const vehicle::State<double>& x0,
                                   const vehicle::Controls<double>& u) {
@@ -624,7 +618,7 @@ void RolloutEngine::RolloutImpl(const RolloutRequest<S>& req, RolloutResult<S>* 
     const auto addr = reinterpret_cast<std::uintptr_t>(buf.data());
     job.scratch = buf.data() + ((64 - addr % 64) % 64);
     job.unknown_terrain_queries = &impl_->unknown[static_cast<std::size_t>(slot)];
-    job.compiled_spec = CompiledSpecFor(options_, isa_, model_.spec());
+    job.structure = impl_->structure;
     if constexpr (std::is_same_v<S, float>) k.run_float(job, b0, b1);
     else k.run_double(job, b0, b1);
   };

@@ -37,15 +37,25 @@ inline constexpr learn::StepSpec kBlinePlusSpec = [] {
   return s;
 }();
 
-/// Which compiled structure a spec is: 0 none (the generic kernel), 1 bline, 2 bline+.
-inline int CompiledSpecOf(const learn::StepSpec& spec) {
-  if (spec == kBlineSpec) return 1;
-  if (spec == kBlinePlusSpec) return 2;
-  return 0;
+/// The kernel a float rollout runs: the generic one or a compiled structure.
+enum class CompiledStructure { kGeneric, kBline, kBlinePlus };
+
+/// Which compiled structure a spec is (kGeneric for any other).
+inline CompiledStructure CompiledStructureOf(const learn::StepSpec& spec) {
+  if (spec == kBlineSpec) return CompiledStructure::kBline;
+  if (spec == kBlinePlusSpec) return CompiledStructure::kBlinePlus;
+  return CompiledStructure::kGeneric;
 }
-inline const char* CompiledSpecName(int index) {
-  constexpr const char* kNames[] = {"generic", "bline", "bline_plus"};
-  return kNames[index];
+inline const char* CompiledStructureName(CompiledStructure s) {
+  switch (s) {
+    case CompiledStructure::kBline:
+      return "bline";
+    case CompiledStructure::kBlinePlus:
+      return "bline_plus";
+    case CompiledStructure::kGeneric:
+      break;
+  }
+  return "generic";
 }
 
 /// One thread's share of a rollout: blocks [begin, end) of one register of samples each.
@@ -59,7 +69,7 @@ struct KernelJob {
   const double* param_values = nullptr;  ///< vehicle::Params fields in ForEachParam order
   void* scratch = nullptr;               ///< KernelScratchBytes(model, horizon), 64-byte aligned
   int64_t* unknown_terrain_queries = nullptr;  ///< this thread's counter
-  int compiled_spec = 0;                       ///< CompiledSpecOf(model spec), or 0 for the generic kernel
+  CompiledStructure structure = CompiledStructure::kGeneric;  ///< RolloutEngine's choice (float, AVX-512)
 };
 
 struct KernelTable {
@@ -76,6 +86,8 @@ struct KernelTable {
 KernelTable Sse2Kernels();
 KernelTable Avx2Kernels();
 KernelTable Avx512Kernels();
+/// The table of an ISA (kAuto: BestIsa()); the CPU must support it.
+KernelTable KernelsFor(Isa isa);
 
 /// Registers of a sink's staging buffers (BlockSteps): kSinkChunkSteps + 1 slots of the 16 states
 /// and 10 covariance entries, kSinkChunkSteps of the 4 forces and 12 wheel forces.

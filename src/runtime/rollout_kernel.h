@@ -191,12 +191,12 @@ struct ArchKernel {
     // belief step of the generic kernel: 14.2 -> 13.5 M sample-steps/s, compiled or generic;
     // docs/performance.md, "2026-12-24 (8)").
     if constexpr (std::is_same_v<S, float> && std::is_base_of_v<xsimd::avx512f, Arch>) {
-      switch (job.compiled_spec) {
-        case 1:
+      switch (job.structure) {
+        case CompiledStructure::kBline:
           return RunShaped<S, CompiledSpec<kBlineSpec>>(job, block_begin, block_end);
-        case 2:
+        case CompiledStructure::kBlinePlus:
           return RunShaped<S, CompiledSpec<kBlinePlusSpec>>(job, block_begin, block_end);
-        default:
+        case CompiledStructure::kGeneric:
           break;
       }
     }

@@ -56,9 +56,7 @@ TEST(Network, BatchTanhAndSigmoidMatchDoubleReferenceOverTheWholeRange) {
   for (int k = 0; k < kCount; ++k) in[k] = -20.0f + 40.0f * static_cast<float>(k) / kCount;
   for (Isa isa : {Isa::kSse2, Isa::kAvx2, Isa::kAvx512}) {
     if (!IsaSupported(isa)) continue;
-    const detail::KernelTable kernels = isa == Isa::kSse2   ? detail::Sse2Kernels()
-                                        : isa == Isa::kAvx2 ? detail::Avx2Kernels()
-                                                            : detail::Avx512Kernels();
+    const detail::KernelTable kernels = detail::KernelsFor(isa);
     kernels.activations(in.data(), kCount, tanh_out.data(), sig_out.data());
     double worst_tanh = 0.0, worst_sig = 0.0, worst_sig_tail = 0.0;
     for (int k = 0; k < kCount; ++k) {
