@@ -75,6 +75,21 @@ void ParseFeatures(io::YamlMap& w, sim::WorldFeatures& f) {
         m.Finish();
       }
   if (auto n = w.Find("trail")) f.trail = Points(*n);
+  // Bushes lining the designed trail (sim::BushesAlongTrail), added to the explicit bushes.
+  if (auto n = w.Find("trail_border")) {
+    io::YamlMap m = n->Map();
+    sim::TrailBorder border;
+    m.Get("offset_m", border.offset_m);
+    m.Get("spacing_m", border.spacing_m);
+    m.Get("radius_m", border.radius_m);
+    m.Get("risk", border.risk);
+    m.Get("open_m", border.open_m);
+    m.Finish();
+    if (f.trail.size() < 2) n->Fail("needs world.trail, the polyline it lines (at least two points)");
+    if (const std::string why = border.Error(); !why.empty()) n->Fail(why);
+    const std::vector<sim::Bush> lining = sim::BushesAlongTrail(f.trail, border);
+    f.bushes.insert(f.bushes.end(), lining.begin(), lining.end());
+  }
   if (auto n = w.Find("corridors"))
     for (const io::YamlNode& t : n->Sequence()) {
       io::YamlMap m = t.Map();

@@ -1083,6 +1083,49 @@ static std::string FeaturesError(const WorldFeatures& f, double half) {
   return {};
 }
 
+std::string TrailBorder::Error() const {
+  const auto in = [](double v, double lo, double hi) { return std::isfinite(v) && v > lo && v <= hi; };
+  if (!in(offset_m, 0.0, 50.0)) return fmt::format("offset_m: must be in (0, 50] m, got {}", offset_m);
+  if (!std::isfinite(spacing_m) || spacing_m < 0.5 || spacing_m > 100.0)
+    return fmt::format("spacing_m: must be in [0.5, 100] m, got {}", spacing_m);
+  if (!in(radius_m, 0.0, 10.0)) return fmt::format("radius_m: must be in (0, 10] m, got {}", radius_m);
+  if (!in(risk, 0.0, 1.0)) return fmt::format("risk: must be in (0, 1], got {}", risk);
+  if (!std::isfinite(open_m) || open_m < 0.0) return fmt::format("open_m: must be finite and >= 0 m, got {}", open_m);
+  return {};
+}
+
+std::vector<Bush> BushesAlongTrail(const std::vector<Vector2d>& trail, const TrailBorder& border) {
+  if (const std::string why = border.Error(); !why.empty()) throw std::invalid_argument("trail border: " + why);
+  if (trail.size() < 2) throw std::invalid_argument("trail border: the trail needs at least two points");
+  double length = 0.0;
+  for (std::size_t k = 0; k + 1 < trail.size(); ++k) length += (trail[k + 1] - trail[k]).norm();
+  const double centre = border.offset_m + border.radius_m;
+  // A bush is kept if no part of the line is nearer than its intended distance; the tolerance
+  // absorbs the rounding of the point on its own segment.
+  const double keep = centre - 1e-9 * std::max(1.0, centre);
+  std::vector<Bush> bushes;
+  std::size_t seg = 0;
+  double seg_start = 0.0;  // arc length at trail[seg]
+  for (int i = 0;; ++i) {
+    const double s = border.open_m + i * border.spacing_m;  // arc length [m]
+    if (s > length - border.open_m) break;
+    while (seg + 2 < trail.size() && seg_start + (trail[seg + 1] - trail[seg]).norm() < s) {
+      seg_start += (trail[seg + 1] - trail[seg]).norm();
+      ++seg;
+    }
+    const Vector2d a = trail[seg], b = trail[seg + 1];
+    const double len = (b - a).norm();
+    if (len <= 0.0) continue;
+    const Vector2d along = (b - a) / len, normal(-along.y(), along.x());
+    const Vector2d p = a + std::clamp(s - seg_start, 0.0, len) * along;
+    for (const double side : {1.0, -1.0}) {
+      const Vector2d q = p + side * centre * normal;
+      if (DistanceToPolyline(q, trail) >= keep) bushes.push_back({q, border.radius_m, border.risk});
+    }
+  }
+  return bushes;
+}
+
 std::span<const std::string_view> RequiredWorldLayers() {
   static constexpr std::string_view kLayers[] = {
       L::kElevation, L::kNormalX, L::kNormalY, L::kNormalZ, L::kSlope, L::kRoughness, L::kTerrainClass,

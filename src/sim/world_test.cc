@@ -842,6 +842,61 @@ TEST(WorldFeatures, RandomObjectsKeepClearOfCorridorsAndTheTrailCanBeGiven) {
   EXPECT_EQ(w.map.AtPosition(L::kTrail, 0.0, 10.0), 0.0f);
 }
 
+// A straight trail: one bush per side every spacing_m of the lined length, at offset + radius
+// from the line (closed form). A right-angle bend: the bushes that would stand on the inside of
+// the corner, nearer the other leg than the offset, are left out; none is nearer the line than
+// offset + radius (brute force over a dense resampling of the line, not the function's distance).
+TEST(WorldFeatures, TrailBorderLinesBothSidesAndLeavesTheInsideOfABendOpen) {
+  TrailBorder border;
+  border.offset_m = 1.5;
+  border.spacing_m = 2.5;
+  border.radius_m = 0.5;
+  border.open_m = 8.0;
+  const std::vector<Bush> straight = BushesAlongTrail({Vector2d(0.0, 0.0), Vector2d(100.0, 0.0)}, border);
+  const int per_side = static_cast<int>(std::floor((100.0 - 2.0 * 8.0) / 2.5)) + 1;  // s = 8, 10.5, ..., <= 92
+  ASSERT_EQ(straight.size(), static_cast<std::size_t>(2 * per_side));
+  for (int i = 0; i < per_side; ++i)
+    for (int side = 0; side < 2; ++side) {
+      const Bush& b = straight[2 * i + side];
+      EXPECT_NEAR(b.position.x(), 8.0 + 2.5 * i, 1e-12);
+      EXPECT_NEAR(b.position.y(), side == 0 ? 2.0 : -2.0, 1e-12);
+      EXPECT_EQ(b.radius, 0.5);
+      EXPECT_EQ(b.risk, border.risk);
+    }
+
+  const std::vector<Vector2d> bend{Vector2d(0.0, 0.0), Vector2d(50.0, 0.0), Vector2d(50.0, 50.0)};
+  const std::vector<Bush> lined = BushesAlongTrail(bend, border);
+  auto distance_to_bend = [&](const Vector2d& q) {
+    double d = std::numeric_limits<double>::infinity();
+    for (int k = 0; k <= 100000; ++k) {
+      const double t = k / 1000.0;  // arc length along the two legs [m]
+      const Vector2d p = t <= 50.0 ? Vector2d(t, 0.0) : Vector2d(50.0, t - 50.0);
+      d = std::min(d, (q - p).norm());
+    }
+    return d;
+  };
+  int inside_corner = 0;
+  for (const Bush& b : lined) {
+    EXPECT_GE(distance_to_bend(b.position), 2.0 - 1e-3) << b.position.transpose();
+    // The corner's inner square (48, 50] x (0, 2): nearer both legs than 2 m.
+    if (b.position.x() > 48.0 + 1e-6 && b.position.x() <= 50.0 && b.position.y() > 0.0 && b.position.y() < 2.0 - 1e-6) ++inside_corner;
+  }
+  EXPECT_EQ(inside_corner, 0) << "the inside of the left turn at (50, 0) stays open";
+  // Same length as the straight trail, so the bend only loses the corner's inner bushes.
+  EXPECT_LT(lined.size(), straight.size());
+  EXPECT_GE(lined.size(), straight.size() - 4);
+
+  TrailBorder bad = border;
+  bad.radius_m = 0.0;
+  EXPECT_NE(bad.Error().find("radius_m"), std::string::npos);
+  EXPECT_THROW(BushesAlongTrail(bend, bad), std::invalid_argument);
+  bad = border;
+  bad.spacing_m = 0.1;
+  EXPECT_NE(bad.Error().find("spacing_m"), std::string::npos);
+  EXPECT_TRUE(border.Error().empty());
+  EXPECT_THROW(BushesAlongTrail({Vector2d(0.0, 0.0)}, border), std::invalid_argument);
+}
+
 TEST(WorldFeatures, InvalidFeaturesAreNamed) {
   auto error_of = [](const WorldOptions& o) {
     std::string e;

@@ -74,6 +74,26 @@ struct Corridor {
   double half_width_m = 3.0;
 };
 
+/// Bushes lining both sides of a trail (a trail through vegetation: the paper's trail course,
+/// whose width limits the speed at which the uncertainty ellipse fits, docs/closed-loop.md).
+struct TrailBorder {
+  double offset_m = 1.8;   ///< [m] from the centre line to the bushes' near edge, (0, 50]
+  double spacing_m = 2.5;  ///< [m] of arc length between bushes on one side, [0.5, 100]
+  double radius_m = 0.8;   ///< [m] bush radius, (0, 10]
+  double risk = 0.6;       ///< (0, 1], as Bush::risk
+  double open_m = 8.0;     ///< [m] of trail left unlined at each end (the start and the goal), >= 0
+  /// Empty, or what is wrong, naming the field ("offset_m: must be in (0, 50] m").
+  std::string Error() const;
+};
+
+/// The bushes of `border` along the polyline `trail` (at least two points): every spacing_m of
+/// arc length from open_m to the length less open_m, one on each side at offset_m + radius_m from
+/// the centre line, along the normal of the segment it lies on. A bush that would come closer than
+/// that to another part of the line (the inside of a bend, a loop) is left out, so no bush is
+/// nearer the centre line than offset_m. Deterministic; no random numbers.
+/// @throws std::invalid_argument if border.Error() is not empty or the trail has under two points.
+std::vector<Bush> BushesAlongTrail(const std::vector<Eigen::Vector2d>& trail, const TrailBorder& border);
+
 /// Designed features added to a generated world (the scenarios of configs/scenarios/): the
 /// random background of the type stays (scaled by object_density), the explicit objects are
 /// placed as given. The defaults change nothing: GenerateWorld gives the same world as without.
