@@ -271,8 +271,9 @@ TEST(Scenario, ShippedScenariosLoadAndABadFieldIsNamed) {
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {hills: [{x: 20, y: 5, radius: 10}]}\n").find("height"), std::string::npos);
   // world.trail_border adds the lining to the explicit bushes: 50 m of trail, 8 m open at each end,
   // a bush every 5 m on each side at 1.8 + 0.8 m from the line (the defaults).
-  const Scenario lined =
-      ParseScenario(std::string("waypoints: [[40, 0]]\nworld: {trail: [[-20, 0], [30, 0]], trail_border: {spacing_m: 5}}\n"), "lined.yaml");
+  const Scenario lined = ParseScenario(
+      std::string("waypoints: [[40, 0]]\nworld: {trail: [[-20, 0], [30, 0]], trail_border: {spacing_m: 5}}\n"),
+      "lined.yaml");
   ASSERT_EQ(lined.world.features.bushes.size(), 14u);
   for (std::size_t k = 0; k < 14; ++k) {
     EXPECT_NEAR(lined.world.features.bushes[k].position.x(), -12.0 + 5.0 * static_cast<double>(k / 2), 1e-12);
@@ -280,9 +281,11 @@ TEST(Scenario, ShippedScenariosLoadAndABadFieldIsNamed) {
   }
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {trail_border: {offset_m: 1.5}}\n").find("needs world.trail"),
             std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {trail: [[0, 0], [50, 0]], trail_border: {ofset_m: 1.5}}\n").find("ofset_m"),
+  EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {trail: [[0, 0], [50, 0]], trail_border: {ofset_m: 1.5}}\n")
+                .find("ofset_m"),
             std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {trail: [[0, 0], [50, 0]], trail_border: {risk: 2}}\n").find("risk: must be"),
+  EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {trail: [[0, 0], [50, 0]], trail_border: {risk: 2}}\n")
+                .find("risk: must be"),
             std::string::npos);
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nzones: [{name: gap, center: [1, 2], radius_m: 0}]\n").find("zones[0].radius_m"),
             std::string::npos);

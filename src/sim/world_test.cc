@@ -879,7 +879,8 @@ TEST(WorldFeatures, TrailBorderLinesBothSidesAndLeavesTheInsideOfABendOpen) {
   for (const Bush& b : lined) {
     EXPECT_GE(distance_to_bend(b.position), 2.0 - 1e-3) << b.position.transpose();
     // The corner's inner square (48, 50] x (0, 2): nearer both legs than 2 m.
-    if (b.position.x() > 48.0 + 1e-6 && b.position.x() <= 50.0 && b.position.y() > 0.0 && b.position.y() < 2.0 - 1e-6) ++inside_corner;
+    if (b.position.x() > 48.0 + 1e-6 && b.position.x() <= 50.0 && b.position.y() > 0.0 && b.position.y() < 2.0 - 1e-6)
+      ++inside_corner;
   }
   EXPECT_EQ(inside_corner, 0) << "the inside of the left turn at (50, 0) stays open";
   // Same length as the straight trail, so the bend only loses the corner's inner bushes.
