@@ -42,6 +42,7 @@ cost:
   max_speed: 13.4
   slip_epsilon: 0.001
   cost_to_go_weight: 5.0
+  goal_time_weight: 1.0                 # per second before the mean reaches the final goal (docs/control.md)
   terminal_stride: 5                    # the terminal's candidate time points: every 5th step and the last
   wheel_query_ahead: 0.32
   terms:                                # weight, thresholds [min, max), quadratic, penalty above max

@@ -160,6 +160,7 @@ ControllerConfig ParseControllerConfig(const io::YamlNode& root, const std::stri
   co.Get("slip_epsilon", o.slip_epsilon);
   co.Get("cost_to_go_weight", o.cost_to_go_weight);
   co.Get("terminal_stride", o.terminal_stride);
+  co.Get("goal_time_weight", o.goal_time_weight);
   co.Get("wheel_query_ahead", o.wheel_query_ahead);
   io::YamlMap terms = co.Section("terms");
   ReadTerm(terms, "force_up", o.force_up);

@@ -716,6 +716,51 @@ TEST(CostToGoTerminal, ANextWaypointMakesThePlanDriveThroughTheGoal) {
   EXPECT_THROW(cost.SetNextGoal({40.0, 0.0}, 0.0), std::invalid_argument);
 }
 
+// cost.goal_time_weight: at the final goal (SetGoal with an acceptance radius, no next waypoint)
+// the terminal adds w * goal_time_weight * (time before the mean first comes within the radius),
+// the whole horizon for a plan that never does; so of two plans that end on the goal the one that
+// arrives sooner costs less by exactly the time difference, and off (no radius, or a next
+// waypoint) both cost the same.
+TEST(CostToGoTerminal, TheGoalTimeWeightPrefersArrivingSooner) {
+  const vehicle::Params<double> p = vehicle::DefaultParams();
+  RzrCostOptions o;
+  o.terminal_stride = 1;
+  o.goal_time_weight = 2.0;
+  RzrCost cost(p, 0.02, o);
+  const terrain::GridMap map = OpenMap();
+  cost.SetMap(map);
+  cost.SetGoal({20.0, 0.0}, 1.0);
+  // Over 100 steps: `soon` reaches x = 20 at step 20 (first within 1 m at step 19: x = 19.5),
+  // `late` at step 80 (first within 1 m at step 73), `never` stays at x = 10.
+  runtime::RolloutResult<float> r;
+  r.Resize(3, 100, false);
+  for (int t = 0; t <= 100; ++t) {
+    r.MeanAt(t, 0)[vehicle::kPx * r.kRow] = static_cast<float>(10.0 + 10.0 * std::min(t / 20.0, 1.0));
+    r.MeanAt(t, 1)[vehicle::kPx * r.kRow] = static_cast<float>(10.0 + 10.0 * std::min(t / 80.0, 1.0));
+    r.MeanAt(t, 2)[vehicle::kPx * r.kRow] = 10.0f;
+  }
+  const double w = o.cost_to_go_weight, dt = 0.02;
+  EXPECT_NEAR(cost.TerminalCost(r, 1) - cost.TerminalCost(r, 0), w * 2.0 * dt * (73 - 19), 1e-4);
+  RzrCostOptions off = o;
+  off.goal_time_weight = 0.0;
+  RzrCost untimed(p, 0.02, off);
+  untimed.SetMap(map);
+  untimed.SetGoal({20.0, 0.0}, 1.0);
+  EXPECT_NEAR(cost.TerminalCost(r, 2) - untimed.TerminalCost(r, 2), w * 2.0 * dt * 100, 1e-4) << "never arrives";
+  EXPECT_NEAR(untimed.TerminalCost(r, 1), untimed.TerminalCost(r, 0), 1e-6);
+  cost.SetGoal({20.0, 0.0});  // no radius: off
+  EXPECT_NEAR(cost.TerminalCost(r, 1), cost.TerminalCost(r, 0), 1e-6);
+  cost.SetGoal({20.0, 0.0}, 1.0);
+  cost.SetNextGoal({40.0, 0.0}, 1.0);  // through the goal: the next waypoint's lattice decides
+  EXPECT_NEAR(cost.TerminalCost(r, 1), cost.TerminalCost(r, 0), 1e-6);
+  EXPECT_THROW(cost.SetGoal({20.0, 0.0}, -1.0), std::invalid_argument);
+  RzrCostOptions bad = o;
+  bad.goal_time_weight = -1.0;
+  std::string error;
+  EXPECT_FALSE(bad.IsValid(&error));
+  EXPECT_NE(error.find("cost.goal_time_weight"), std::string::npos) << error;
+}
+
 TEST(CostToGoTerminal, IsTheBestTimePointOfTheMean) {
   const vehicle::Params<double> p = vehicle::DefaultParams();
   RzrCostOptions o;

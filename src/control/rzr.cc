@@ -166,6 +166,7 @@ bool RzrCostOptions::IsValid(std::string* error) const {
                                                    {"cost.speed_scale_floor", speed_scale_floor},
                                                    {"cost.negative_speed_factor", negative_speed_factor},
                                                    {"cost.cost_to_go_weight", cost_to_go_weight},
+                                                   {"cost.goal_time_weight", goal_time_weight},
                                                    {"cost.wheel_query_ahead", wheel_query_ahead}};
   for (const auto& [name, v] : nonneg)
     if (!std::isfinite(v) || v < 0.0) return Fail(error, std::string(name) + ": must be finite and >= 0");
@@ -246,6 +247,7 @@ struct RzrCost::Impl {
   bool use_next = false;
   float next_offset = 0.0f;                   ///< C_next(goal)
   double acceptance = 1.0;                    ///< [m]
+  double goal_acceptance = 0.0;               ///< [m] the goal's, for goal_time_weight (SetGoal)
 
   explicit Impl(int threads) : arena(std::min(threads, tbb::info::default_concurrency())) {}
 
@@ -261,14 +263,22 @@ struct RzrCost::Impl {
   struct TerminalState {
     float best = kInf;
     bool visited = false;
+    int arrival = -1;  ///< first step within the final goal's acceptance (goal_time_weight), -1: none
   };
+  /// Whether the terminal charges the time before arriving (the final goal: no next waypoint).
+  bool GoalTimeOn() const { return !use_next && goal_acceptance > 0.0 && data.options.goal_time_weight > 0.0; }
   /// Step t (0..horizon) of one sample's mean pose into its minimum: the lattice at every
   /// terminal_stride-th step and the last; through the goal (SetNextGoal) the visit is checked at
   /// every step. Callers that skip the steps between strides (without the next goal) get the same.
   void TerminalStep(TerminalState* s, int t, int horizon, float x, float y, float yaw) const {
     const int stride = data.options.terminal_stride;
     if (!use_next) {
-      if (t % stride == 0 || t == horizon) s->best = std::min(s->best, PoseCost(*cost_to_go, x, y, yaw));
+      if (t % stride != 0 && t != horizon) return;
+      s->best = std::min(s->best, PoseCost(*cost_to_go, x, y, yaw));
+      if (s->arrival < 0 && GoalTimeOn()) {
+        const double dx = x - data.goal.x(), dy = y - data.goal.y();
+        if (dx * dx + dy * dy < goal_acceptance * goal_acceptance) s->arrival = t;
+      }
       return;
     }
     const float r2 = static_cast<float>(acceptance * acceptance);
@@ -278,7 +288,12 @@ struct RzrCost::Impl {
     s->best = std::min(s->best, s->visited ? PoseCost(*cost_to_go_next, x, y, yaw)
                                            : PoseCost(*cost_to_go, x, y, yaw) + next_offset);
   }
-  double TerminalValue(const TerminalState& s) const { return data.options.cost_to_go_weight * static_cast<double>(s.best); }
+  /// w * (best + goal_time_weight * the time before arriving) over a horizon of `horizon` steps.
+  double TerminalValue(const TerminalState& s, int horizon) const {
+    double value = static_cast<double>(s.best);
+    if (GoalTimeOn()) value += data.options.goal_time_weight * static_cast<double>(data.dt) * (s.arrival >= 0 ? s.arrival : horizon);
+    return data.options.cost_to_go_weight * value;
+  }
 
   /// Phi of one sample: min over t of the lattice cost at the mean pose.
   double Terminal(const runtime::RolloutResult<float>& r, int n) const {
@@ -287,7 +302,7 @@ struct RzrCost::Impl {
     const int stride = use_next ? 1 : data.options.terminal_stride;
     for (int t = 0; t <= r.horizon; t = t < r.horizon && t + stride > r.horizon ? r.horizon : t + stride)
       TerminalStep(&s, t, r.horizon, r.Mean(t, vehicle::kPx, n), r.Mean(t, vehicle::kPy, n), r.Mean(t, vehicle::kYaw, n));
-    return TerminalValue(s);
+    return TerminalValue(s, r.horizon);
   }
 
   // ---- fused evaluation (RzrCost::BeginFused): per-sample accumulators, filled by the sink
@@ -442,8 +457,10 @@ void RzrCost::BuildLattices(bool goal, bool next) {
   }
 }
 
-void RzrCost::SetGoal(const Eigen::Vector2d& goal) {
+void RzrCost::SetGoal(const Eigen::Vector2d& goal, double acceptance_m) {
   if (!goal.allFinite()) throw std::invalid_argument("goal: must be finite");
+  if (!std::isfinite(acceptance_m) || acceptance_m < 0.0) throw std::invalid_argument("acceptance_m: must be finite and >= 0");
+  impl_->goal_acceptance = acceptance_m;
   goal_ = goal;
   has_goal_ = true;
   has_next_ = false;
@@ -502,7 +519,7 @@ void RzrCost::FinishFused(std::span<float> costs) {
     float cost = im.fused_crashed[n] == Impl::kNotCosted || (im.fused_crashed[n] != 0 && options_.mean_lethal_is_infinite)
                      ? kInf
                      : im.fused_sums[n];
-    cost += static_cast<float>(on ? im.TerminalValue(im.fused_terminal[n]) : 0.0);
+    cost += static_cast<float>(on ? im.TerminalValue(im.fused_terminal[n], im.fused_horizon) : 0.0);
     costs[n] = std::isfinite(cost) ? cost : kInf;
   }
 }

@@ -230,7 +230,7 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
       cost.SetMap(map);  // rebuilds the goal's lattices on the new map
     }
     if (!goal_set) {
-      cost.SetGoal(waypoints[next_waypoint]);
+      cost.SetGoal(waypoints[next_waypoint], sc.acceptance_m);
       if (next_waypoint + 1 < waypoints.size()) cost.SetNextGoal(waypoints[next_waypoint + 1], sc.acceptance_m);
       goal_set = true;
     }

@@ -138,6 +138,14 @@ struct RzrCostOptions {
   CostTerm trail_heading{0.0, 0.0, 2.0, false, 0.0};         ///< 1 - cos(heading error) [-]
   double cost_to_go_weight = 5.0;     ///< per metre-equivalent of the lattice cost (closed-loop runs: 1 passed the goal by 3 m)
   int terminal_stride = 5;            ///< the terminal's candidate time points: every k-th step and the last
+  /// [metre-equivalents of the lattice per s] charged to the terminal for the time a plan's mean
+  /// spends outside the final goal's acceptance disc (SetGoal's acceptance_m; no next waypoint):
+  /// Phi += w * goal_time_weight * t_arrival (the horizon if it never arrives). Without it the
+  /// best time point makes arriving at 1 s as good as at 5 s, and near the final goal the plan put
+  /// off arriving at every call: a sage course (seed 8404) stood 3.7 m short of its goal for 70 s
+  /// (docs/control.md, "Decisions"). A plan that does not arrive pays the same as every other, so
+  /// it changes nothing away from the goal. 0: off.
+  double goal_time_weight = 0.0;
   CostToGoOptions cost_to_go;
   belief::SigmaPointOptions sigma_points;
   bool unscented = true;              ///< false: the distributional terms on the mean only (baseline (a))
@@ -245,8 +253,9 @@ class RzrCost {
   /// from them; a map without `lethal` and `elevation` is all unknown.
   void SetMap(const terrain::GridMap& map);
   /// The goal waypoint [m, map frame]; rebuilds the lattice (Dijkstra) on the current map. Clears
-  /// the next waypoint.
-  void SetGoal(const Eigen::Vector2d& goal);
+  /// the next waypoint. `acceptance_m` (> 0) is the radius within which the goal counts as reached,
+  /// for goal_time_weight; 0: none (the time term off).
+  void SetGoal(const Eigen::Vector2d& goal, double acceptance_m = 0.0);
   /// The waypoint after the goal, so that a plan drives through the goal instead of stopping on
   /// it: a second lattice to `next`, and the terminal cost of a trajectory becomes
   ///   Phi = w * min_t ( visited_t ? C_next(p_t, psi_t) : C_goal(p_t, psi_t) + C_next(goal) ),
