@@ -291,7 +291,8 @@ struct RzrCost::Impl {
   /// w * (best + goal_time_weight * the time before arriving) over a horizon of `horizon` steps.
   double TerminalValue(const TerminalState& s, int horizon) const {
     double value = static_cast<double>(s.best);
-    if (GoalTimeOn()) value += data.options.goal_time_weight * static_cast<double>(data.dt) * (s.arrival >= 0 ? s.arrival : horizon);
+    if (GoalTimeOn())
+      value += data.options.goal_time_weight * static_cast<double>(data.dt) * (s.arrival >= 0 ? s.arrival : horizon);
     return data.options.cost_to_go_weight * value;
   }
 
@@ -459,7 +460,8 @@ void RzrCost::BuildLattices(bool goal, bool next) {
 
 void RzrCost::SetGoal(const Eigen::Vector2d& goal, double acceptance_m) {
   if (!goal.allFinite()) throw std::invalid_argument("goal: must be finite");
-  if (!std::isfinite(acceptance_m) || acceptance_m < 0.0) throw std::invalid_argument("acceptance_m: must be finite and >= 0");
+  if (!std::isfinite(acceptance_m) || acceptance_m < 0.0)
+    throw std::invalid_argument("acceptance_m: must be finite and >= 0");
   impl_->goal_acceptance = acceptance_m;
   goal_ = goal;
   has_goal_ = true;

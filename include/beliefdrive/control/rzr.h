@@ -12,7 +12,8 @@
 // zero spread), the other 12 states from the mean, and Risk one of belief::RiskMeasure (CVaR by
 // default). The terminal cost is Phi = cost_to_go_weight * min_t CostToGo(mean p_t), the best time
 // point at which the trajectory joins the lattice (cost_to_go.h), over t = 0, k, 2k, ... and T
-// (k = terminal_stride; 0.1 s by default, about the lattice spacing at speed).
+// (k = terminal_stride; 0.1 s by default, about the lattice spacing at speed), plus
+// cost_to_go_weight * goal_time_weight * the time before the mean reaches the final goal.
 //
 // Terms, each a CostTerm (value v -> 0 below min, weight * ((v - min) / (max - min))^k between,
 // k = 2 for quadratic terms (slip, roll/pitch speed limits, forces, speed) and 1 otherwise, and
