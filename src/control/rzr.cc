@@ -246,8 +246,9 @@ struct RzrCost::Impl {
   const CostToGo* cost_to_go_next = nullptr;  ///< to the waypoint after the goal (SetNextGoal)
   bool use_next = false;
   float next_offset = 0.0f;                   ///< C_next(goal)
-  double acceptance = 1.0;                    ///< [m]
-  double goal_acceptance = 0.0;               ///< [m] the goal's, for goal_time_weight (SetGoal)
+  /// [m] the goal's acceptance radius (SetGoal, SetNextGoal): the visit that switches to the next
+  /// lattice, and the arrival that ends goal_time_weight's clock; 0: none given.
+  double acceptance = 0.0;
 
   explicit Impl(int threads) : arena(std::min(threads, tbb::info::default_concurrency())) {}
 
@@ -262,31 +263,26 @@ struct RzrCost::Impl {
   /// Phi's running minimum of one sample over the steps seen so far.
   struct TerminalState {
     float best = kInf;
-    bool visited = false;
-    int arrival = -1;  ///< first step within the final goal's acceptance (goal_time_weight), -1: none
+    int arrival = -1;  ///< first step checked within the goal's acceptance, -1: none yet
   };
   /// Whether the terminal charges the time before arriving (the final goal: no next waypoint).
-  bool GoalTimeOn() const { return !use_next && goal_acceptance > 0.0 && data.options.goal_time_weight > 0.0; }
+  bool GoalTimeOn() const { return !use_next && acceptance > 0.0 && data.options.goal_time_weight > 0.0; }
   /// Step t (0..horizon) of one sample's mean pose into its minimum: the lattice at every
-  /// terminal_stride-th step and the last; through the goal (SetNextGoal) the visit is checked at
-  /// every step. Callers that skip the steps between strides (without the next goal) get the same.
+  /// terminal_stride-th step and the last. The arrival is checked at every step through the goal
+  /// (SetNextGoal: it switches the lattice), at those steps for goal_time_weight, else never.
+  /// Callers that skip the steps between strides (without the next goal) get the same.
   void TerminalStep(TerminalState* s, int t, int horizon, float x, float y, float yaw) const {
-    const int stride = data.options.terminal_stride;
-    if (!use_next) {
-      if (t % stride != 0 && t != horizon) return;
-      s->best = std::min(s->best, PoseCost(*cost_to_go, x, y, yaw));
-      if (s->arrival < 0 && GoalTimeOn()) {
-        const double dx = x - data.goal.x(), dy = y - data.goal.y();
-        if (dx * dx + dy * dy < goal_acceptance * goal_acceptance) s->arrival = t;
-      }
-      return;
+    const bool candidate = t % data.options.terminal_stride == 0 || t == horizon;
+    if (s->arrival < 0 && (use_next || (candidate && GoalTimeOn()))) {
+      const float r2 = static_cast<float>(acceptance * acceptance);
+      const float dx = x - static_cast<float>(data.goal.x()), dy = y - static_cast<float>(data.goal.y());
+      if (dx * dx + dy * dy < r2) s->arrival = t;
     }
-    const float r2 = static_cast<float>(acceptance * acceptance);
-    const float dx = x - static_cast<float>(data.goal.x()), dy = y - static_cast<float>(data.goal.y());
-    s->visited = s->visited || dx * dx + dy * dy < r2;
-    if (t % stride != 0 && t != horizon) return;
-    s->best = std::min(s->best, s->visited ? PoseCost(*cost_to_go_next, x, y, yaw)
-                                           : PoseCost(*cost_to_go, x, y, yaw) + next_offset);
+    if (!candidate) return;
+    if (!use_next) s->best = std::min(s->best, PoseCost(*cost_to_go, x, y, yaw));
+    else
+      s->best = std::min(s->best, s->arrival >= 0 ? PoseCost(*cost_to_go_next, x, y, yaw)
+                                                  : PoseCost(*cost_to_go, x, y, yaw) + next_offset);
   }
   /// w * (best + goal_time_weight * the time before arriving) over a horizon of `horizon` steps.
   double TerminalValue(const TerminalState& s, int horizon) const {
@@ -453,7 +449,6 @@ void RzrCost::BuildLattices(bool goal, bool next) {
     if (std::isfinite(offset)) {
       impl_->use_next = true;
       impl_->next_offset = offset;
-      impl_->acceptance = acceptance_m_;
     }
   }
 }
@@ -462,7 +457,7 @@ void RzrCost::SetGoal(const Eigen::Vector2d& goal, double acceptance_m) {
   if (!goal.allFinite()) throw std::invalid_argument("goal: must be finite");
   if (!std::isfinite(acceptance_m) || acceptance_m < 0.0)
     throw std::invalid_argument("acceptance_m: must be finite and >= 0");
-  impl_->goal_acceptance = acceptance_m;
+  impl_->acceptance = acceptance_m;
   goal_ = goal;
   has_goal_ = true;
   has_next_ = false;
@@ -477,7 +472,7 @@ void RzrCost::SetNextGoal(const Eigen::Vector2d& next, double acceptance_m) {
   if (!has_goal_) throw std::logic_error("SetNextGoal: set the goal first");
   next_ = next;
   has_next_ = true;
-  acceptance_m_ = acceptance_m;
+  impl_->acceptance = acceptance_m;
   BuildLattices(false, true);
 }
 

@@ -165,6 +165,12 @@ double SegmentDistance(const Vector2d& a, const Vector2d& b, const Vector2d& c, 
                    DistanceToSegment(d, a, b)});
 }
 
+double PolylineLength(const std::vector<Vector2d>& pts) {
+  double len = 0.0;
+  for (std::size_t k = 0; k + 1 < pts.size(); ++k) len += (pts[k + 1] - pts[k]).norm();
+  return len;
+}
+
 double DistanceToPolyline(const Vector2d& p, const std::vector<Vector2d>& pts) {
   double d = kInf;
   for (std::size_t k = 0; k + 1 < pts.size(); ++k) d = std::min(d, DistanceToSegment(p, pts[k], pts[k + 1]));
@@ -1097,8 +1103,7 @@ std::string TrailBorder::Error() const {
 std::vector<Bush> BushesAlongTrail(const std::vector<Vector2d>& trail, const TrailBorder& border) {
   if (const std::string why = border.Error(); !why.empty()) throw std::invalid_argument("trail border: " + why);
   if (trail.size() < 2) throw std::invalid_argument("trail border: the trail needs at least two points");
-  double length = 0.0;
-  for (std::size_t k = 0; k + 1 < trail.size(); ++k) length += (trail[k + 1] - trail[k]).norm();
+  const double length = PolylineLength(trail);
   const double centre = border.offset_m + border.radius_m;
   // A bush is kept if no part of the line is nearer than its intended distance; the tolerance
   // absorbs the rounding of the point on its own segment.
@@ -1158,11 +1163,7 @@ bool WorldFeatures::empty() const {
          mud.empty() && groves.empty() && thickets.empty() && trail.empty() && corridors.empty();
 }
 
-double World::TrailLength() const {
-  double len = 0.0;
-  for (std::size_t k = 0; k + 1 < trail.size(); ++k) len += (trail[k + 1] - trail[k]).norm();
-  return len;
-}
+double World::TrailLength() const { return PolylineLength(trail); }
 
 World GenerateWorld(const WorldOptions& options) {
   std::string error;

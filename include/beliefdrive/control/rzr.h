@@ -255,7 +255,7 @@ class RzrCost {
   void SetMap(const terrain::GridMap& map);
   /// The goal waypoint [m, map frame]; rebuilds the lattice (Dijkstra) on the current map. Clears
   /// the next waypoint. `acceptance_m` (> 0) is the radius within which the goal counts as reached,
-  /// for goal_time_weight; 0: none (the time term off).
+  /// for goal_time_weight; 0: none (the time term off). SetNextGoal's radius replaces it.
   void SetGoal(const Eigen::Vector2d& goal, double acceptance_m = 0.0);
   /// The waypoint after the goal, so that a plan drives through the goal instead of stopping on
   /// it: a second lattice to `next`, and the terminal cost of a trajectory becomes
@@ -298,7 +298,6 @@ class RzrCost {
   CostToGo cost_to_go_next_;
   bool has_next_ = false;
   Eigen::Vector2d next_{0.0, 0.0};
-  double acceptance_m_ = 1.0;
   void BuildLattices(bool goal, bool next);  ///< rebuilds the named lattices on the current map
   runtime::Isa isa_ = runtime::Isa::kSse2;
 };
