@@ -1,5 +1,6 @@
 // `beliefdrive drive`: one closed-loop run of the risk-aware controller on the MuJoCo plant
 // (docs/drive.md): a scenario, a model and a controller in, a run report out.
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <memory>
@@ -54,6 +55,9 @@ void RunDriveCommand(const std::string& scenario_path, const std::string& model_
               s.goal_reached ? "goal reached" : ("ended: " + s.termination).c_str(), s.duration_s, s.distance_m,
               s.mean_speed_mps, s.median_speed_mps, s.max_speed_mps, s.collisions, s.rollovers, s.safe_stops,
               s.mean_iteration_ms);
+  if (std::isfinite(s.min_tree_clearance_m))
+    std::printf("  %d close call(s) (a trunk within %.2f m), nearest trunk %.2f m from the vehicle\n", s.close_calls,
+                r.scenario.close_call_m, s.min_tree_clearance_m);
   if (!s.zones.empty()) {
     std::printf("  mean speed: %.2f m/s in the open", s.open_mean_speed_mps);
     for (const drive::ZoneSummary& z : s.zones) std::printf(", %.2f m/s in %s (%.1f s)", z.mean_speed_mps, z.name.c_str(), z.time_s);

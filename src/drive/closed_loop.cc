@@ -103,6 +103,34 @@ WaypointTracker::Event WaypointTracker::Update(const Eigen::Vector2d& estimate, 
   return event;
 }
 
+VehicleOutline VehicleOutline::Of(const sim::PlantParams& p) {
+  VehicleOutline o;
+  o.front_m = p.cg_to_front + p.wheel_radius;
+  o.rear_m = (p.wheel_base - p.cg_to_front) + p.wheel_radius;
+  o.half_width_m = p.half_track + 0.5 * p.wheel_width;
+  return o;
+}
+
+double TreeClearance(const VehicleOutline& outline, const Eigen::Vector3d& pose, const sim::Tree& tree) {
+  // The trunk's centre in the body frame, then its distance to the rectangle [-rear, front] x
+  // [-half_width, half_width] (0 inside), less the trunk's radius.
+  const double c = std::cos(pose.z()), s = std::sin(pose.z());
+  const double dx = tree.position.x() - pose.x(), dy = tree.position.y() - pose.y();
+  const double bx = c * dx + s * dy, by = -s * dx + c * dy;
+  const double ox = std::max({bx - outline.front_m, -outline.rear_m - bx, 0.0});
+  const double oy = std::max(std::abs(by) - outline.half_width_m, 0.0);
+  return std::max(std::hypot(ox, oy) - tree.radius, 0.0);
+}
+
+void CloseCallCounter::Add(double clearance_m) {
+  if (!inside_ && clearance_m < threshold_m_) {
+    inside_ = true;
+    ++count_;
+  } else if (inside_ && clearance_m > threshold_m_ + rearm_m_) {
+    inside_ = false;
+  }
+}
+
 using io::JsonString;
 
 std::string DriveSummary::ToJson() const {
@@ -112,14 +140,14 @@ std::string DriveSummary::ToJson() const {
                              zone_list.empty() ? "" : ",", JsonString(z.name), z.mean_speed_mps, z.time_s);
   return fmt::format(
       "{{\n  \"scenario\": {},\n  \"controller\": {},\n  \"goal_reached\": {},\n  \"waypoints_reached\": {},\n  \"waypoints_passed\": {},\n  \"waypoints_skipped\": {},\n  \"collisions\": {},\n"
-      "  \"rollovers\": {},\n  \"safe_stops\": {},\n  \"distance_m\": {:.3f},\n  \"duration_s\": {:.3f},\n"
+      "  \"rollovers\": {},\n  \"safe_stops\": {},\n  \"close_calls\": {},\n  \"min_tree_clearance_m\": {},\n  \"distance_m\": {:.3f},\n  \"duration_s\": {:.3f},\n"
       "  \"mean_speed_mps\": {:.4f},\n  \"median_speed_mps\": {:.4f},\n  \"max_speed_mps\": {:.4f},\n"
       "  \"limiter_fraction\": {:.4f},\n  \"max_abs_vy_mps\": {:.4f},\n  \"max_roll_rad\": {:.4f},\n"
       "  \"max_pitch_rad\": {:.4f},\n  \"mean_iteration_ms\": {:.3f},\n  \"open_mean_speed_mps\": {:.4f},\n"
       "  \"zones\": [{}{}],\n  \"termination\": {},\n  \"detail\": {},\n  \"seed\": {}\n}}\n",
       JsonString(scenario), JsonString(controller), goal_reached, waypoints_reached, waypoints_passed, waypoints_skipped, collisions,
-      rollovers, safe_stops,
-      distance_m, duration_s, mean_speed_mps, median_speed_mps, max_speed_mps, limiter_fraction, max_abs_vy_mps,
+      rollovers, safe_stops, close_calls,
+      std::isfinite(min_tree_clearance_m) ? fmt::format("{:.3f}", min_tree_clearance_m) : std::string("null"), distance_m, duration_s, mean_speed_mps, median_speed_mps, max_speed_mps, limiter_fraction, max_abs_vy_mps,
       max_roll_rad, max_pitch_rad, mean_iteration_ms, open_mean_speed_mps, zone_list, zones.empty() ? "" : "\n  ",
       JsonString(termination), JsonString(detail), seed);
 }
@@ -198,6 +226,11 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
   double open_speed_sum = 0.0;
   int open_steps = 0;
   Eigen::Vector2d last_true(plant.state().x[kPx], plant.state().x[kPy]);
+  // Clearance to the world's trunks (truth), each 50 Hz step.
+  const VehicleOutline outline = VehicleOutline::Of(plant_params);
+  const double outline_radius = std::hypot(std::max(outline.front_m, outline.rear_m), outline.half_width_m);
+  CloseCallCounter close_calls(sc.close_call_m);
+  double min_clearance = std::numeric_limits<double>::infinity();
 
   for (int k = 0; k <= steps; ++k) {
     const double t = k * dt;
@@ -298,6 +331,18 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
         }
       if (!in_zone) open_speed_sum += vx, ++open_steps;
     }
+    {
+      const Eigen::Vector3d pose(truth.x[kPx], truth.x[kPy], truth.x[vehicle::kYaw]);
+      double clearance = std::numeric_limits<double>::infinity();
+      for (const sim::Tree& tree : world.trees) {
+        // A lower bound from the outline's circumscribed circle skips the trunks farther away
+        // than the nearest so far.
+        const double bound = (tree.position - pose.head<2>()).norm() - outline_radius - tree.radius;
+        if (bound < clearance) clearance = std::min(clearance, TreeClearance(outline, pose, tree));
+      }
+      if (std::isfinite(clearance)) close_calls.Add(clearance);
+      min_clearance = std::min(min_clearance, clearance);
+    }
     s.max_speed_mps = std::max(s.max_speed_mps, vx);
     s.max_abs_vy_mps = std::max(s.max_abs_vy_mps, std::abs(truth.x[vehicle::kVy]));
     s.max_roll_rad = std::max(s.max_roll_rad, std::abs(truth.x[vehicle::kRoll]));
@@ -324,6 +369,8 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
       break;
     }
   }
+  s.close_calls = close_calls.count();
+  s.min_tree_clearance_m = std::isfinite(min_clearance) ? min_clearance : std::numeric_limits<double>::quiet_NaN();
   double sum = 0.0;
   for (double v : speeds) sum += v;
   s.mean_speed_mps = speeds.empty() ? 0.0 : sum / static_cast<double>(speeds.size());

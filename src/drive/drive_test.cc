@@ -4,12 +4,17 @@
 
 #include <cmath>
 #include <filesystem>
+#include <limits>
+#include <numbers>
+
+#include <Eigen/Geometry>
 
 #include "beliefdrive/drive/closed_loop.h"
 #include "beliefdrive/io/atomic_file.h"
 #include "beliefdrive/io/csv.h"
 #include "beliefdrive/io/error.h"
 #include "beliefdrive/io/temp_dir.h"
+#include "beliefdrive/sim/dataset.h"
 #include "beliefdrive/sim/world.h"
 #include "beliefdrive/terrain/layers.h"
 #include "beliefdrive/terrain/normals.h"
@@ -125,6 +130,97 @@ TEST(Drive, AShortScenarioReachesItsGoalWithoutCollision) {
   EXPECT_GT(r.log.size(), 100u);
 }
 
+// The clearance to a trunk by brute force: the outline's boundary sampled every millimetre in
+// world coordinates, nearest sample to the trunk's centre, less its radius (0 if the centre is
+// inside the rectangle or the boundary within the radius).
+double BruteForceClearance(const VehicleOutline& o, const Eigen::Vector3d& pose, const sim::Tree& tree) {
+  const Eigen::Rotation2Dd r(pose.z());
+  const Eigen::Vector2d corners[4] = {{o.front_m, o.half_width_m}, {-o.rear_m, o.half_width_m},
+                                      {-o.rear_m, -o.half_width_m}, {o.front_m, -o.half_width_m}};
+  const Eigen::Vector2d local = r.inverse() * (tree.position - pose.head<2>());
+  if (local.x() <= o.front_m && local.x() >= -o.rear_m && std::abs(local.y()) <= o.half_width_m) return 0.0;
+  double best = std::numeric_limits<double>::infinity();
+  for (int e = 0; e < 4; ++e) {
+    const Eigen::Vector2d a = corners[e], b = corners[(e + 1) % 4];
+    const int n = static_cast<int>((b - a).norm() / 1e-3);
+    for (int k = 0; k <= n; ++k) {
+      const Eigen::Vector2d q = pose.head<2>() + r * (a + (b - a) * (static_cast<double>(k) / n));
+      best = std::min(best, (q - tree.position).norm());
+    }
+  }
+  return std::max(best - tree.radius, 0.0);
+}
+
+TEST(Clearance, ATrunksClearanceFromTheOutlineMatchesClosedFormsAndBruteForce) {
+  const VehicleOutline o = VehicleOutline::Of(sim::PlantParams{});
+  const sim::PlantParams p;
+  EXPECT_NEAR(o.front_m, p.cg_to_front + p.wheel_radius, 1e-12);
+  EXPECT_GT(o.rear_m, 1.5);  // the chassis box's half length lies inside the wheels' footprint
+  EXPECT_GT(o.half_width_m, 0.75);
+  const double r = 0.2;
+  // Closed forms at yaw 0 and at yaw pi/2 (the same geometry turned).
+  EXPECT_NEAR(TreeClearance(o, {0, 0, 0}, {{5.0, 0.0}, r, 5.0}), 5.0 - o.front_m - r, 1e-12);
+  EXPECT_NEAR(TreeClearance(o, {0, 0, 0}, {{-4.0, 0.0}, r, 5.0}), 4.0 - o.rear_m - r, 1e-12);
+  EXPECT_NEAR(TreeClearance(o, {0, 0, 0}, {{0.3, -2.0}, r, 5.0}), 2.0 - o.half_width_m - r, 1e-12);
+  EXPECT_NEAR(TreeClearance(o, {1, 2, 0}, {{1.0 + o.front_m + 3.0, 2.0 + o.half_width_m + 4.0}, r, 5.0}), 5.0 - r, 1e-12);
+  EXPECT_NEAR(TreeClearance(o, {0, 0, std::numbers::pi / 2}, {{0.0, 5.0}, r, 5.0}), 5.0 - o.front_m - r, 1e-12);
+  EXPECT_NEAR(TreeClearance(o, {0, 0, std::numbers::pi / 2}, {{2.0, 0.0}, r, 5.0}), 2.0 - o.half_width_m - r, 1e-12);
+  EXPECT_EQ(TreeClearance(o, {0, 0, 0.3}, {{0.5, 0.1}, r, 5.0}), 0.0);                  // under the vehicle
+  EXPECT_EQ(TreeClearance(o, {0, 0, 0}, {{o.front_m + 0.1, 0.0}, r, 5.0}), 0.0);         // touching the bumper
+  // Random poses and trunks against the sampled boundary.
+  std::uint64_t state = 12345;
+  auto uniform = [&](double lo, double hi) {
+    state = state * 6364136223846793005ULL + 1442695040888963407ULL;
+    return lo + (hi - lo) * static_cast<double>(state >> 11) / 9007199254740992.0;
+  };
+  for (int trial = 0; trial < 200; ++trial) {
+    const Eigen::Vector3d pose(uniform(-20, 20), uniform(-20, 20), uniform(-std::numbers::pi, std::numbers::pi));
+    const sim::Tree tree{pose.head<2>() + Eigen::Vector2d(uniform(-6, 6), uniform(-6, 6)), uniform(0.05, 0.6), 5.0};
+    EXPECT_NEAR(TreeClearance(o, pose, tree), BruteForceClearance(o, pose, tree), 1e-3) << "trial " << trial;
+  }
+}
+
+TEST(Clearance, ACloseCallIsCountedOncePerApproach) {
+  const std::vector<double> series = {2.0, 0.4, 0.45, 0.6, 0.3, 1.2, 0.2, 0.9};
+  CloseCallCounter with_rearm(0.5, 0.5), without(0.5, 0.0);
+  for (double c : series) {
+    with_rearm.Add(c);
+    without.Add(c);
+  }
+  EXPECT_EQ(with_rearm.count(), 2);  // 0.4 .. 0.3 is one approach (0.6 < 1.0), 0.2 the second
+  EXPECT_EQ(without.count(), 3);     // every crossing of 0.5 from above
+}
+
+// A trunk 3 m beside the straight route: the loop's clearance is that of its logged true poses.
+TEST(Drive, TheSummaryReportsTheClearanceToTrunksAlongTheTruePath) {
+  const runtime::BeliefModel model = runtime::BeliefModel::Load(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
+  Scenario s = ShortScenario();
+  s.world.features.trees.push_back({{12.0, 3.0}, 0.3, 6.0});
+  s.close_call_m = 3.0;
+  const DriveResult r = RunDrive(s, model, TestController());
+  const DriveSummary& sum = r.summary;
+  ASSERT_TRUE(sum.goal_reached) << sum.ToJson();
+  const sim::World world = sim::GenerateWorld(r.scenario.world);
+  const VehicleOutline o = VehicleOutline::Of(sim::PlantParams{});
+  const auto& channels = sim::DatasetChannels();
+  auto column = [&](std::string_view name) {
+    for (std::size_t k = 0; k < channels.size(); ++k)
+      if (channels[k].name == name) return k;
+    ADD_FAILURE() << name;
+    return std::size_t{0};
+  };
+  const std::size_t cx = column("true_p_x"), cy = column("true_p_y"), cyaw = column("true_yaw");
+  double expected = std::numeric_limits<double>::infinity();
+  for (std::size_t row = 0; row + 1 < r.log.size(); ++row) {  // the last row (at the goal) ends the loop unchecked
+    const Eigen::Vector3d pose(r.log[row][cx], r.log[row][cy], r.log[row][cyaw]);
+    for (const sim::Tree& t : world.trees) expected = std::min(expected, BruteForceClearance(o, pose, t));
+  }
+  EXPECT_NEAR(sum.min_tree_clearance_m, expected, 2e-3);
+  EXPECT_LT(sum.min_tree_clearance_m, 3.0 - o.half_width_m);  // the trunk beside the route, passed
+  EXPECT_GE(sum.close_calls, 1);
+  EXPECT_NE(sum.ToJson().find("\"close_calls\": " + std::to_string(sum.close_calls)), std::string::npos);
+}
+
 // A U-turn from standstill (docs/closed-loop.md, known failure 4): the goal 25 m behind the start.
 // The shipped controller turns (the heading term of the cost-to-go and the sampling primitives);
 // without both it stands: no sample near a standing nominal turns, and facing away costs nothing.
@@ -135,7 +231,7 @@ TEST(Drive, AUTurnFromStandstillReachesTheGoalBehind) {
 #endif
   const runtime::BeliefModel model = runtime::BeliefModel::Load(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
   Scenario s = ShortScenario();
-  s.start.z() = M_PI;
+  s.start.z() = std::numbers::pi;
   s.time_limit_s = 16.0;
   control::ControllerConfig c = TestController();
   c.mppi.horizon = 250;  // the shipped 5 s: a 4 s plan does not turn far enough to pay for itself
@@ -293,6 +389,9 @@ TEST(Scenario, ShippedScenariosLoadAndABadFieldIsNamed) {
   EXPECT_NE(error_of("procedural: {leg_m: [50, 10]}\n").find("procedural.leg_m"), std::string::npos);
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nreport: {prediction_times_s: [-1]}\n").find("report.prediction_times_s[0]"),
             std::string::npos);
+  EXPECT_NE(error_of("waypoints: [[10, 0]]\nreport: {close_call_m: 0}\n").find("report.close_call_m"), std::string::npos);
+  EXPECT_NEAR(ParseScenario(std::string("waypoints: [[10, 0]]\nreport: {close_call_m: 1.25}\n"), "ok.yaml").close_call_m, 1.25,
+              0.0);
 }
 
 // Seed 3333 drew a last leg up a 0.62 rad hillside that stalled every controller (docs/closed-loop.md,
@@ -381,12 +480,12 @@ TEST(Scenario, AProceduralCourseIsDrawnFromTheSeed) {
     // configured yaw.
     const Eigen::Vector2d first = r.waypoints.front() - r.start.head<2>();
     EXPECT_NEAR(r.start.z(), std::atan2(first.y(), first.x()), 1e-12) << "seed " << seed;
-    EXPECT_LE(std::abs(std::remainder(r.start.z() - base.start.z(), 2.0 * M_PI)), base.procedural->max_turn_rad + 1e-9);
+    EXPECT_LE(std::abs(std::remainder(r.start.z() - base.start.z(), 2.0 * std::numbers::pi)), base.procedural->max_turn_rad + 1e-9);
     double heading = r.start.z();
     Eigen::Vector2d from = r.start.head<2>();
     for (const Eigen::Vector2d& w : r.waypoints) {
       const double h = std::atan2(w.y() - from.y(), w.x() - from.x());
-      EXPECT_LE(std::abs(std::remainder(h - heading, 2.0 * M_PI)), base.procedural->max_turn_rad + 1e-9) << "seed " << seed;
+      EXPECT_LE(std::abs(std::remainder(h - heading, 2.0 * std::numbers::pi)), base.procedural->max_turn_rad + 1e-9) << "seed " << seed;
       EXPECT_LE(w.cwiseAbs().maxCoeff(), 0.5 * r.world.size_m - 20.0 + 1e-9) << "seed " << seed;
       heading = h;
       from = w;

@@ -129,6 +129,7 @@ bool Scenario::IsValid(std::string* error) const {
   for (std::size_t i = 0; i < prediction_times_s.size(); ++i)
     if (!std::isfinite(prediction_times_s[i]) || prediction_times_s[i] < 0.0)
       return fail("report.prediction_times_s[" + std::to_string(i) + "]: must be finite and >= 0");
+  if (!std::isfinite(close_call_m) || close_call_m <= 0.0 || close_call_m > 5.0) return fail("report.close_call_m: must be in (0, 5] m");
   for (std::size_t i = 0; i < waypoints.size(); ++i)
     if (!waypoints[i].allFinite()) return fail("waypoints[" + std::to_string(i) + "]: must be finite");
   if (!start.allFinite()) return fail("start: must be finite");
@@ -239,6 +240,7 @@ Scenario ParseScenario(const io::YamlNode& root, const std::string& source) {
     s.prediction_times_s.clear();
     for (const io::YamlNode& t : times->Sequence()) s.prediction_times_s.push_back(t.Number());
   }
+  report.Get("close_call_m", s.close_call_m);
   report.Finish();
   top.Finish();
   std::string error;

@@ -81,6 +81,9 @@ struct Scenario {
   std::vector<Zone> zones;
   std::optional<ProceduralCourse> procedural;
   std::vector<double> prediction_times_s{2.0, 6.0, 12.0};  ///< controller calls whose prediction the report keeps [s]
+  /// A close call: the vehicle's outline passing within this distance of a tree trunk (the
+  /// world's truth, not the perceived map; a collision's approach counts too) [m], in (0, 5].
+  double close_call_m = 0.5;
 
   /// False with a reason naming the field ("waypoints: at least one", ...).
   bool IsValid(std::string* error) const;
@@ -111,6 +114,11 @@ struct DriveSummary {
   int waypoints_passed = 0;      ///< missed by more than acceptance_m but passed (pass_radius_m)
   int waypoints_skipped = 0;     ///< unreachable: stood near for stall_skip_s (pass_radius_m)
   int collisions = 0, rollovers = 0, safe_stops = 0;
+  /// Episodes of the outline passing within Scenario::close_call_m of a trunk (CloseCallCounter).
+  int close_calls = 0;
+  /// Least distance between the vehicle's outline and any trunk over the run [m] (0: touched);
+  /// NaN (JSON null) in a world without trees.
+  double min_tree_clearance_m = 0.0;
   double distance_m = 0.0, duration_s = 0.0;
   double mean_speed_mps = 0.0, median_speed_mps = 0.0, max_speed_mps = 0.0;
   double limiter_fraction = 0.0;  ///< time within the limiter band below the speed limit
@@ -147,6 +155,33 @@ struct DriveResult {
   std::vector<Prediction> predictions;
   control::RzrCostOptions cost;          ///< the cost's limits, for the figures
   double speed_limit_mps = 0.0;          ///< the plant's speed limiter
+};
+
+/// The vehicle's outline in the ground plane, in the body frame from the CG (x forward, y left):
+/// the wheels' footprint, which contains the chassis box (1.5 m x 0.75 m half sizes) [m].
+struct VehicleOutline {
+  double front_m = 0.0, rear_m = 0.0, half_width_m = 0.0;
+  /// Front axle + wheel radius, rear axle + wheel radius, half track + half the tyre width.
+  static VehicleOutline Of(const sim::PlantParams& p);
+};
+
+/// Distance from the outline at pose (x [m], y [m], yaw [rad]) to the trunk's surface [m]; 0 where
+/// they overlap.
+double TreeClearance(const VehicleOutline& outline, const Eigen::Vector3d& pose, const sim::Tree& tree);
+
+/// Counts close calls in a clearance series: an episode begins when the clearance falls below
+/// `threshold_m` and ends once it exceeds threshold_m + rearm_m (so a trunk passed slowly counts
+/// once, not at every step it hovers around the threshold).
+class CloseCallCounter {
+ public:
+  explicit CloseCallCounter(double threshold_m, double rearm_m = 0.5) : threshold_m_(threshold_m), rearm_m_(rearm_m) {}
+  void Add(double clearance_m);
+  int count() const { return count_; }
+
+ private:
+  double threshold_m_, rearm_m_;
+  bool inside_ = false;
+  int count_ = 0;
 };
 
 /// Which waypoint the route is at, from the position estimate: reached within acceptance_m, or
