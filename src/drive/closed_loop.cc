@@ -122,11 +122,11 @@ double TreeClearance(const VehicleOutline& outline, const Eigen::Vector3d& pose,
   return std::max(std::hypot(ox, oy) - tree.radius, 0.0);
 }
 
-void CloseCallCounter::Add(double clearance_m) {
-  if (!inside_ && clearance_m < threshold_m_) {
+void EpisodeCounter::Add(double value) {
+  if (!inside_ && value < enter_below_) {
     inside_ = true;
     ++count_;
-  } else if (inside_ && clearance_m > threshold_m_ + rearm_m_) {
+  } else if (inside_ && value > leave_above_) {
     inside_ = false;
   }
 }
@@ -140,14 +140,17 @@ std::string DriveSummary::ToJson() const {
                              zone_list.empty() ? "" : ",", JsonString(z.name), z.mean_speed_mps, z.time_s);
   return fmt::format(
       "{{\n  \"scenario\": {},\n  \"controller\": {},\n  \"goal_reached\": {},\n  \"waypoints_reached\": {},\n  \"waypoints_passed\": {},\n  \"waypoints_skipped\": {},\n  \"collisions\": {},\n"
-      "  \"rollovers\": {},\n  \"safe_stops\": {},\n  \"close_calls\": {},\n  \"min_tree_clearance_m\": {},\n  \"distance_m\": {:.3f},\n  \"duration_s\": {:.3f},\n"
+      "  \"rollovers\": {},\n  \"safe_stops\": {},\n  \"close_calls\": {},\n  \"min_tree_clearance_m\": {},\n"
+      "  \"limit_violations\": {},\n  \"limit_excess_s\": {:.2f},\n  \"max_limit_excess_mps\": {:.3f},\n"
+      "  \"distance_m\": {:.3f},\n  \"duration_s\": {:.3f},\n"
       "  \"mean_speed_mps\": {:.4f},\n  \"median_speed_mps\": {:.4f},\n  \"max_speed_mps\": {:.4f},\n"
       "  \"limiter_fraction\": {:.4f},\n  \"max_abs_vy_mps\": {:.4f},\n  \"max_roll_rad\": {:.4f},\n"
       "  \"max_pitch_rad\": {:.4f},\n  \"mean_iteration_ms\": {:.3f},\n  \"open_mean_speed_mps\": {:.4f},\n"
       "  \"zones\": [{}{}],\n  \"termination\": {},\n  \"detail\": {},\n  \"seed\": {}\n}}\n",
       JsonString(scenario), JsonString(controller), goal_reached, waypoints_reached, waypoints_passed, waypoints_skipped, collisions,
       rollovers, safe_stops, close_calls,
-      std::isfinite(min_tree_clearance_m) ? fmt::format("{:.3f}", min_tree_clearance_m) : std::string("null"), distance_m, duration_s, mean_speed_mps, median_speed_mps, max_speed_mps, limiter_fraction, max_abs_vy_mps,
+      std::isfinite(min_tree_clearance_m) ? fmt::format("{:.3f}", min_tree_clearance_m) : std::string("null"),
+      limit_violations, limit_excess_s, max_limit_excess_mps, distance_m, duration_s, mean_speed_mps, median_speed_mps, max_speed_mps, limiter_fraction, max_abs_vy_mps,
       max_roll_rad, max_pitch_rad, mean_iteration_ms, open_mean_speed_mps, zone_list, zones.empty() ? "" : "\n  ",
       JsonString(termination), JsonString(detail), seed);
 }
@@ -229,7 +232,10 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
   // Clearance to the world's trunks (truth), each 50 Hz step.
   const VehicleOutline outline = VehicleOutline::Of(plant_params);
   const double outline_radius = std::hypot(std::max(outline.front_m, outline.rear_m), outline.half_width_m);
-  CloseCallCounter close_calls(sc.close_call_m);
+  EpisodeCounter close_calls(sc.close_call_m, sc.close_call_m + 0.5);
+  // The true speed against the cost's roll and pitch safety limits, each 50 Hz step.
+  EpisodeCounter limit_violations(-sc.limit_margin_mps, 0.0);
+  int limit_excess_steps = 0;
   double min_clearance = std::numeric_limits<double>::infinity();
 
   for (int k = 0; k <= steps; ++k) {
@@ -342,6 +348,14 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
       }
       if (std::isfinite(clearance)) close_calls.Add(clearance);
       min_clearance = std::min(min_clearance, clearance);
+      const double limit = control::SafetySpeedLimit(config.cost, truth.x[vehicle::kRoll], truth.x[vehicle::kPitch]);
+      if (std::isfinite(limit)) {
+        limit_violations.Add(limit - vx);
+        if (vx > limit) ++limit_excess_steps;
+        s.max_limit_excess_mps = std::max(s.max_limit_excess_mps, vx - limit);
+      } else {
+        limit_violations.Add(std::numeric_limits<double>::infinity());
+      }
     }
     s.max_speed_mps = std::max(s.max_speed_mps, vx);
     s.max_abs_vy_mps = std::max(s.max_abs_vy_mps, std::abs(truth.x[vehicle::kVy]));
@@ -370,6 +384,8 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
     }
   }
   s.close_calls = close_calls.count();
+  s.limit_violations = limit_violations.count();
+  s.limit_excess_s = limit_excess_steps * dt;
   s.min_tree_clearance_m = std::isfinite(min_clearance) ? min_clearance : std::numeric_limits<double>::quiet_NaN();
   double sum = 0.0;
   for (double v : speeds) sum += v;

@@ -182,7 +182,7 @@ TEST(Clearance, ATrunksClearanceFromTheOutlineMatchesClosedFormsAndBruteForce) {
 
 TEST(Clearance, ACloseCallIsCountedOncePerApproach) {
   const std::vector<double> series = {2.0, 0.4, 0.45, 0.6, 0.3, 1.2, 0.2, 0.9};
-  CloseCallCounter with_rearm(0.5, 0.5), without(0.5, 0.0);
+  EpisodeCounter with_rearm(0.5, 1.0), without(0.5, 0.5);
   for (double c : series) {
     with_rearm.Add(c);
     without.Add(c);
@@ -191,13 +191,35 @@ TEST(Clearance, ACloseCallIsCountedOncePerApproach) {
   EXPECT_EQ(without.count(), 3);     // every crossing of 0.5 from above
 }
 
+// The paper's safety speed limits (section "Safety Speed Limits"), written out: roll 0.15 -> 0.3 rad
+// gives 6 -> 2 m/s, uphill pitch 0.3 -> 0.8 rad 8 -> 4 m/s, downhill 0.2 -> 0.4 rad 4 -> 2 m/s.
+TEST(SafetyLimits, TheSpeedLimitAtARollAndPitchIsTheLeastOfThePapersRamps) {
+  const control::RzrCostOptions o;
+  const double inf = std::numeric_limits<double>::infinity();
+  EXPECT_EQ(control::SafetySpeedLimit(o, 0.1, 0.0), inf);
+  EXPECT_EQ(control::SafetySpeedLimit(o, 0.0, -0.25), inf);       // uphill below its ramp
+  EXPECT_NEAR(control::SafetySpeedLimit(o, 0.225, 0.0), 4.0, 1e-12);
+  EXPECT_NEAR(control::SafetySpeedLimit(o, -0.225, 0.0), 4.0, 1e-12);  // either side
+  EXPECT_NEAR(control::SafetySpeedLimit(o, 0.9, 0.0), 2.0, 1e-12);     // beyond the ramp's end
+  EXPECT_NEAR(control::SafetySpeedLimit(o, 0.0, -0.55), 6.0, 1e-12);   // uphill: pitch < 0
+  EXPECT_NEAR(control::SafetySpeedLimit(o, 0.0, 0.3), 3.0, 1e-12);     // downhill
+  EXPECT_NEAR(control::SafetySpeedLimit(o, 0.2, 0.3), 3.0, 1e-12);     // min(4.67, 3)
+  EXPECT_NEAR(control::SafetySpeedLimit(o, 0.28, 0.25), 2.0 + 4.0 * (0.02 / 0.15), 1e-12);  // min(2.53, 3.5)
+}
+
 // A trunk 3 m beside the straight route: the loop's clearance is that of its logged true poses.
 TEST(Drive, TheSummaryReportsTheClearanceToTrunksAlongTheTruePath) {
   const runtime::BeliefModel model = runtime::BeliefModel::Load(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
   Scenario s = ShortScenario();
   s.world.features.trees.push_back({{12.0, 3.0}, 0.3, 6.0});
   s.close_call_m = 3.0;
-  const DriveResult r = RunDrive(s, model, TestController());
+  // Safety ramps that bind on the desert's gentle terrain (full from 0.05 rad), so the loop's
+  // limit accounting sees speeds above them.
+  control::ControllerConfig c = TestController();
+  const control::SpeedRamp low{0.0, 0.05, 6.0, 3.0};
+  c.cost.roll_limit = c.cost.pitch_uphill_limit = c.cost.pitch_downhill_limit = low;
+  s.limit_margin_mps = 0.25;
+  const DriveResult r = RunDrive(s, model, c);
   const DriveSummary& sum = r.summary;
   ASSERT_TRUE(sum.goal_reached) << sum.ToJson();
   const sim::World world = sim::GenerateWorld(r.scenario.world);
@@ -210,11 +232,25 @@ TEST(Drive, TheSummaryReportsTheClearanceToTrunksAlongTheTruePath) {
     return std::size_t{0};
   };
   const std::size_t cx = column("true_p_x"), cy = column("true_p_y"), cyaw = column("true_yaw");
+  const std::size_t croll = column("true_roll"), cpitch = column("true_pitch"), cvx = column("true_v_x");
   double expected = std::numeric_limits<double>::infinity();
+  int above = 0;
+  double max_excess = 0.0;
   for (std::size_t row = 0; row + 1 < r.log.size(); ++row) {  // the last row (at the goal) ends the loop unchecked
     const Eigen::Vector3d pose(r.log[row][cx], r.log[row][cy], r.log[row][cyaw]);
     for (const sim::Tree& t : world.trees) expected = std::min(expected, BruteForceClearance(o, pose, t));
+    // The ramps above written out: 6 m/s at 0 rad to 3 m/s at 0.05 rad and beyond, the least over
+    // |roll|, the uphill and the downhill pitch (all three ramps are the same here).
+    const double angle = std::max(std::abs(r.log[row][croll]), std::abs(r.log[row][cpitch]));
+    const double limit = 6.0 - 3.0 * std::min(angle / 0.05, 1.0);
+    above += r.log[row][cvx] > limit;
+    max_excess = std::max(max_excess, r.log[row][cvx] - limit);
   }
+  EXPECT_GT(above, 10) << "the test's ramps bind";
+  EXPECT_NEAR(sum.limit_excess_s, above * 0.02, 1e-9);
+  EXPECT_NEAR(sum.max_limit_excess_mps, max_excess, 1e-9);
+  EXPECT_GE(sum.limit_violations, max_excess > 0.25 ? 1 : 0);
+  EXPECT_LE(sum.limit_violations, above);
   EXPECT_NEAR(sum.min_tree_clearance_m, expected, 2e-3);
   EXPECT_LT(sum.min_tree_clearance_m, 3.0 - o.half_width_m);  // the trunk beside the route, passed
   EXPECT_GE(sum.close_calls, 1);
@@ -390,6 +426,8 @@ TEST(Scenario, ShippedScenariosLoadAndABadFieldIsNamed) {
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nreport: {prediction_times_s: [-1]}\n").find("report.prediction_times_s[0]"),
             std::string::npos);
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nreport: {close_call_m: 0}\n").find("report.close_call_m"), std::string::npos);
+  EXPECT_NE(error_of("waypoints: [[10, 0]]\nreport: {limit_margin_mps: -1}\n").find("report.limit_margin_mps"),
+            std::string::npos);
   EXPECT_NEAR(ParseScenario(std::string("waypoints: [[10, 0]]\nreport: {close_call_m: 1.25}\n"), "ok.yaml").close_call_m, 1.25,
               0.0);
 }
@@ -532,6 +570,10 @@ TEST(RunReport, WritesWhatTheFiguresAndCompareRead) {
   WriteRunReport(r, a);
   r.summary.controller = "other";
   r.summary.mean_speed_mps = 4.25;
+  r.summary.safe_stops = 3;
+  r.summary.close_calls = 17;
+  r.summary.min_tree_clearance_m = 0.4321;
+  r.summary.limit_violations = 5;
   WriteRunReport(r, b);
   for (const char* f : {"summary.json", "log.csv", "report.json", "predictions.csv", "plan_costs.csv", "world_preview.png"})
     EXPECT_TRUE(std::filesystem::exists(std::filesystem::path(a) / f)) << f;
@@ -551,6 +593,7 @@ TEST(RunReport, WritesWhatTheFiguresAndCompareRead) {
   EXPECT_NE(cmp.markdown.find("| run_a |"), std::string::npos) << cmp.markdown;
   EXPECT_NE(cmp.markdown.find("| other |"), std::string::npos) << cmp.markdown;
   EXPECT_NE(cmp.markdown.find("| 4.25 |"), std::string::npos) << cmp.markdown;
+  EXPECT_NE(cmp.markdown.find("| 3 | 17 | 0.43 | 5 |"), std::string::npos) << cmp.markdown;  // safe stops .. limit violations
   EXPECT_NE(cmp.markdown.find("zone_near_mean_speed_mps"), std::string::npos) << cmp.markdown;
   EXPECT_TRUE(std::filesystem::exists(dir.path() / "cmp" / "compare.csv"));
   // A run whose summary lacks a field is named with the field.

@@ -130,6 +130,8 @@ bool Scenario::IsValid(std::string* error) const {
     if (!std::isfinite(prediction_times_s[i]) || prediction_times_s[i] < 0.0)
       return fail("report.prediction_times_s[" + std::to_string(i) + "]: must be finite and >= 0");
   if (!std::isfinite(close_call_m) || close_call_m <= 0.0 || close_call_m > 5.0) return fail("report.close_call_m: must be in (0, 5] m");
+  if (!std::isfinite(limit_margin_mps) || limit_margin_mps <= 0.0 || limit_margin_mps > 5.0)
+    return fail("report.limit_margin_mps: must be in (0, 5] m/s");
   for (std::size_t i = 0; i < waypoints.size(); ++i)
     if (!waypoints[i].allFinite()) return fail("waypoints[" + std::to_string(i) + "]: must be finite");
   if (!start.allFinite()) return fail("start: must be finite");
@@ -241,6 +243,7 @@ Scenario ParseScenario(const io::YamlNode& root, const std::string& source) {
     for (const io::YamlNode& t : times->Sequence()) s.prediction_times_s.push_back(t.Number());
   }
   report.Get("close_call_m", s.close_call_m);
+  report.Get("limit_margin_mps", s.limit_margin_mps);
   report.Finish();
   top.Finish();
   std::string error;

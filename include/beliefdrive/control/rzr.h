@@ -89,6 +89,8 @@ T CostTerm::operator()(const T& v) const {
 /// m/s]; no limit below angle_start, speed_end beyond angle_end.
 struct SpeedRamp {
   double angle_start, angle_end, speed_start, speed_end;
+  /// The limit at `angle` [rad]: +inf below angle_start (the cost kernel's RampLimit, in double).
+  double LimitAt(double angle) const;
 };
 
 /// The older stack's speed heuristics (the closed-loop baseline (a), docs/closed-loop.md): a speed
@@ -161,6 +163,11 @@ struct RzrCostOptions {
   /// False with a reason naming the field (e.g. "cost.slip.max: must be > min") otherwise.
   bool IsValid(std::string* error) const;
 };
+
+/// The cost's safety speed limit at a roll and pitch [rad] (pitch > 0: nose down, downhill): the
+/// least of the roll ramp at |roll|, the uphill ramp at -pitch and the downhill ramp at pitch [m/s];
+/// +inf where no ramp applies. What the closed loop holds the true speed against.
+double SafetySpeedLimit(const RzrCostOptions& options, double roll, double pitch);
 
 /// The belief state the controller starts from: x0 and the history the init network reads.
 struct BeliefRzrState {

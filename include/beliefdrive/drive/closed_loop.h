@@ -84,6 +84,9 @@ struct Scenario {
   /// A close call: the vehicle's outline passing within this distance of a tree trunk (the
   /// world's truth, not the perceived map; a collision's approach counts too) [m], in (0, 5].
   double close_call_m = 0.5;
+  /// A safety-limit violation: the true v_x above the cost's roll and pitch speed limit
+  /// (control::SafetySpeedLimit at the true roll and pitch) by more than this [m/s], in (0, 5].
+  double limit_margin_mps = 0.5;
 
   /// False with a reason naming the field ("waypoints: at least one", ...).
   bool IsValid(std::string* error) const;
@@ -114,8 +117,12 @@ struct DriveSummary {
   int waypoints_passed = 0;      ///< missed by more than acceptance_m but passed (pass_radius_m)
   int waypoints_skipped = 0;     ///< unreachable: stood near for stall_skip_s (pass_radius_m)
   int collisions = 0, rollovers = 0, safe_stops = 0;
-  /// Episodes of the outline passing within Scenario::close_call_m of a trunk (CloseCallCounter).
+  /// Episodes of the outline passing within Scenario::close_call_m of a trunk (EpisodeCounter).
   int close_calls = 0;
+  /// Episodes of the true v_x above the safety speed limit by Scenario::limit_margin_mps
+  /// (EpisodeCounter), the time above the limit at all [s] and the largest excess [m/s] (0: never).
+  int limit_violations = 0;
+  double limit_excess_s = 0.0, max_limit_excess_mps = 0.0;
   /// Least distance between the vehicle's outline and any trunk over the run [m] (0: touched);
   /// NaN (JSON null) in a world without trees.
   double min_tree_clearance_m = 0.0;
@@ -169,17 +176,19 @@ struct VehicleOutline {
 /// they overlap.
 double TreeClearance(const VehicleOutline& outline, const Eigen::Vector3d& pose, const sim::Tree& tree);
 
-/// Counts close calls in a clearance series: an episode begins when the clearance falls below
-/// `threshold_m` and ends once it exceeds threshold_m + rearm_m (so a trunk passed slowly counts
-/// once, not at every step it hovers around the threshold).
-class CloseCallCounter {
+/// Counts the episodes of a series that fall below `enter_below`; an episode ends once the value
+/// exceeds `leave_above` (>= enter_below), so a value hovering about the threshold counts once.
+/// Close calls: the clearance to trunks, entering below close_call_m and leaving 0.5 m above it.
+/// Safety-limit violations: the speed margin (limit - v_x), entering below -limit_margin_mps and
+/// leaving above 0 (back under the limit).
+class EpisodeCounter {
  public:
-  explicit CloseCallCounter(double threshold_m, double rearm_m = 0.5) : threshold_m_(threshold_m), rearm_m_(rearm_m) {}
-  void Add(double clearance_m);
+  EpisodeCounter(double enter_below, double leave_above) : enter_below_(enter_below), leave_above_(leave_above) {}
+  void Add(double value);
   int count() const { return count_; }
 
  private:
-  double threshold_m_, rearm_m_;
+  double enter_below_, leave_above_;
   bool inside_ = false;
   int count_ = 0;
 };
