@@ -58,8 +58,10 @@ void RunDriveCommand(const std::string& scenario_path, const std::string& model_
   if (std::isfinite(s.min_tree_clearance_m))
     std::printf("  %d close call(s) (a trunk within %.2f m), nearest trunk %.2f m from the vehicle\n", s.close_calls,
                 r.scenario.close_call_m, s.min_tree_clearance_m);
-  std::printf("  %d safety-limit violation(s) (v_x above the roll/pitch speed limit by %.2f m/s), %.1f s above it, at most %.2f m/s\n",
-              s.limit_violations, r.scenario.limit_margin_mps, s.limit_excess_s, s.max_limit_excess_mps);
+  std::printf(
+      "  %d safety-limit violation(s) (v_x above the roll/pitch speed limit by %.2f m/s), %.1f s above it, at most "
+      "%.2f m/s\n",
+      s.limit_violations, r.scenario.limit_margin_mps, s.limit_excess_s, s.max_limit_excess_mps);
   if (!s.zones.empty()) {
     std::printf("  mean speed: %.2f m/s in the open", s.open_mean_speed_mps);
     for (const drive::ZoneSummary& z : s.zones) std::printf(", %.2f m/s in %s (%.1f s)", z.mean_speed_mps, z.name.c_str(), z.time_s);

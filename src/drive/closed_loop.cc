@@ -139,7 +139,8 @@ std::string DriveSummary::ToJson() const {
     zone_list += fmt::format("{}\n    {{\"name\": {}, \"mean_speed_mps\": {:.4f}, \"time_s\": {:.3f}}}",
                              zone_list.empty() ? "" : ",", JsonString(z.name), z.mean_speed_mps, z.time_s);
   return fmt::format(
-      "{{\n  \"scenario\": {},\n  \"controller\": {},\n  \"goal_reached\": {},\n  \"waypoints_reached\": {},\n  \"waypoints_passed\": {},\n  \"waypoints_skipped\": {},\n  \"collisions\": {},\n"
+      "{{\n  \"scenario\": {},\n  \"controller\": {},\n  \"goal_reached\": {},\n  \"waypoints_reached\": {},\n  "
+      "\"waypoints_passed\": {},\n  \"waypoints_skipped\": {},\n  \"collisions\": {},\n"
       "  \"rollovers\": {},\n  \"safe_stops\": {},\n  \"close_calls\": {},\n  \"min_tree_clearance_m\": {},\n"
       "  \"limit_violations\": {},\n  \"limit_excess_s\": {:.2f},\n  \"max_limit_excess_mps\": {:.3f},\n"
       "  \"distance_m\": {:.3f},\n  \"duration_s\": {:.3f},\n"
@@ -147,12 +148,12 @@ std::string DriveSummary::ToJson() const {
       "  \"limiter_fraction\": {:.4f},\n  \"max_abs_vy_mps\": {:.4f},\n  \"max_roll_rad\": {:.4f},\n"
       "  \"max_pitch_rad\": {:.4f},\n  \"mean_iteration_ms\": {:.3f},\n  \"open_mean_speed_mps\": {:.4f},\n"
       "  \"zones\": [{}{}],\n  \"termination\": {},\n  \"detail\": {},\n  \"seed\": {}\n}}\n",
-      JsonString(scenario), JsonString(controller), goal_reached, waypoints_reached, waypoints_passed, waypoints_skipped, collisions,
-      rollovers, safe_stops, close_calls,
+      JsonString(scenario), JsonString(controller), goal_reached, waypoints_reached, waypoints_passed,
+      waypoints_skipped, collisions, rollovers, safe_stops, close_calls,
       std::isfinite(min_tree_clearance_m) ? fmt::format("{:.3f}", min_tree_clearance_m) : std::string("null"),
-      limit_violations, limit_excess_s, max_limit_excess_mps, distance_m, duration_s, mean_speed_mps, median_speed_mps, max_speed_mps, limiter_fraction, max_abs_vy_mps,
-      max_roll_rad, max_pitch_rad, mean_iteration_ms, open_mean_speed_mps, zone_list, zones.empty() ? "" : "\n  ",
-      JsonString(termination), JsonString(detail), seed);
+      limit_violations, limit_excess_s, max_limit_excess_mps, distance_m, duration_s, mean_speed_mps, median_speed_mps,
+      max_speed_mps, limiter_fraction, max_abs_vy_mps, max_roll_rad, max_pitch_rad, mean_iteration_ms,
+      open_mean_speed_mps, zone_list, zones.empty() ? "" : "\n  ", JsonString(termination), JsonString(detail), seed);
 }
 
 DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model, const control::ControllerConfig& config_in,

@@ -135,8 +135,10 @@ TEST(Drive, AShortScenarioReachesItsGoalWithoutCollision) {
 // inside the rectangle or the boundary within the radius).
 double BruteForceClearance(const VehicleOutline& o, const Eigen::Vector3d& pose, const sim::Tree& tree) {
   const Eigen::Rotation2Dd r(pose.z());
-  const Eigen::Vector2d corners[4] = {{o.front_m, o.half_width_m}, {-o.rear_m, o.half_width_m},
-                                      {-o.rear_m, -o.half_width_m}, {o.front_m, -o.half_width_m}};
+  const Eigen::Vector2d corners[4] = {{o.front_m, o.half_width_m},
+                                      {-o.rear_m, o.half_width_m},
+                                      {-o.rear_m, -o.half_width_m},
+                                      {o.front_m, -o.half_width_m}};
   const Eigen::Vector2d local = r.inverse() * (tree.position - pose.head<2>());
   if (local.x() <= o.front_m && local.x() >= -o.rear_m && std::abs(local.y()) <= o.half_width_m) return 0.0;
   double best = std::numeric_limits<double>::infinity();
@@ -162,11 +164,12 @@ TEST(Clearance, ATrunksClearanceFromTheOutlineMatchesClosedFormsAndBruteForce) {
   EXPECT_NEAR(TreeClearance(o, {0, 0, 0}, {{5.0, 0.0}, r, 5.0}), 5.0 - o.front_m - r, 1e-12);
   EXPECT_NEAR(TreeClearance(o, {0, 0, 0}, {{-4.0, 0.0}, r, 5.0}), 4.0 - o.rear_m - r, 1e-12);
   EXPECT_NEAR(TreeClearance(o, {0, 0, 0}, {{0.3, -2.0}, r, 5.0}), 2.0 - o.half_width_m - r, 1e-12);
-  EXPECT_NEAR(TreeClearance(o, {1, 2, 0}, {{1.0 + o.front_m + 3.0, 2.0 + o.half_width_m + 4.0}, r, 5.0}), 5.0 - r, 1e-12);
+  EXPECT_NEAR(TreeClearance(o, {1, 2, 0}, {{1.0 + o.front_m + 3.0, 2.0 + o.half_width_m + 4.0}, r, 5.0}), 5.0 - r,
+              1e-12);
   EXPECT_NEAR(TreeClearance(o, {0, 0, std::numbers::pi / 2}, {{0.0, 5.0}, r, 5.0}), 5.0 - o.front_m - r, 1e-12);
   EXPECT_NEAR(TreeClearance(o, {0, 0, std::numbers::pi / 2}, {{2.0, 0.0}, r, 5.0}), 2.0 - o.half_width_m - r, 1e-12);
-  EXPECT_EQ(TreeClearance(o, {0, 0, 0.3}, {{0.5, 0.1}, r, 5.0}), 0.0);                  // under the vehicle
-  EXPECT_EQ(TreeClearance(o, {0, 0, 0}, {{o.front_m + 0.1, 0.0}, r, 5.0}), 0.0);         // touching the bumper
+  EXPECT_EQ(TreeClearance(o, {0, 0, 0.3}, {{0.5, 0.1}, r, 5.0}), 0.0);            // under the vehicle
+  EXPECT_EQ(TreeClearance(o, {0, 0, 0}, {{o.front_m + 0.1, 0.0}, r, 5.0}), 0.0);  // touching the bumper
   // Random poses and trunks against the sampled boundary.
   std::uint64_t state = 12345;
   auto uniform = [&](double lo, double hi) {
@@ -197,19 +200,20 @@ TEST(SafetyLimits, TheSpeedLimitAtARollAndPitchIsTheLeastOfThePapersRamps) {
   const control::RzrCostOptions o;
   const double inf = std::numeric_limits<double>::infinity();
   EXPECT_EQ(control::SafetySpeedLimit(o, 0.1, 0.0), inf);
-  EXPECT_EQ(control::SafetySpeedLimit(o, 0.0, -0.25), inf);       // uphill below its ramp
+  EXPECT_EQ(control::SafetySpeedLimit(o, 0.0, -0.25), inf);  // uphill below its ramp
   EXPECT_NEAR(control::SafetySpeedLimit(o, 0.225, 0.0), 4.0, 1e-12);
-  EXPECT_NEAR(control::SafetySpeedLimit(o, -0.225, 0.0), 4.0, 1e-12);  // either side
-  EXPECT_NEAR(control::SafetySpeedLimit(o, 0.9, 0.0), 2.0, 1e-12);     // beyond the ramp's end
-  EXPECT_NEAR(control::SafetySpeedLimit(o, 0.0, -0.55), 6.0, 1e-12);   // uphill: pitch < 0
-  EXPECT_NEAR(control::SafetySpeedLimit(o, 0.0, 0.3), 3.0, 1e-12);     // downhill
-  EXPECT_NEAR(control::SafetySpeedLimit(o, 0.2, 0.3), 3.0, 1e-12);     // min(4.67, 3)
+  EXPECT_NEAR(control::SafetySpeedLimit(o, -0.225, 0.0), 4.0, 1e-12);                       // either side
+  EXPECT_NEAR(control::SafetySpeedLimit(o, 0.9, 0.0), 2.0, 1e-12);                          // beyond the ramp's end
+  EXPECT_NEAR(control::SafetySpeedLimit(o, 0.0, -0.55), 6.0, 1e-12);                        // uphill: pitch < 0
+  EXPECT_NEAR(control::SafetySpeedLimit(o, 0.0, 0.3), 3.0, 1e-12);                          // downhill
+  EXPECT_NEAR(control::SafetySpeedLimit(o, 0.2, 0.3), 3.0, 1e-12);                          // min(4.67, 3)
   EXPECT_NEAR(control::SafetySpeedLimit(o, 0.28, 0.25), 2.0 + 4.0 * (0.02 / 0.15), 1e-12);  // min(2.53, 3.5)
 }
 
 // A trunk 3 m beside the straight route: the loop's clearance is that of its logged true poses.
 TEST(Drive, TheSummaryReportsTheClearanceToTrunksAlongTheTruePath) {
-  const runtime::BeliefModel model = runtime::BeliefModel::Load(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
+  const runtime::BeliefModel model =
+      runtime::BeliefModel::Load(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
   Scenario s = ShortScenario();
   s.world.features.trees.push_back({{12.0, 3.0}, 0.3, 6.0});
   s.close_call_m = 3.0;
@@ -425,11 +429,13 @@ TEST(Scenario, ShippedScenariosLoadAndABadFieldIsNamed) {
   EXPECT_NE(error_of("procedural: {leg_m: [50, 10]}\n").find("procedural.leg_m"), std::string::npos);
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nreport: {prediction_times_s: [-1]}\n").find("report.prediction_times_s[0]"),
             std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nreport: {close_call_m: 0}\n").find("report.close_call_m"), std::string::npos);
+  EXPECT_NE(error_of("waypoints: [[10, 0]]\nreport: {close_call_m: 0}\n").find("report.close_call_m"),
+            std::string::npos);
   EXPECT_NE(error_of("waypoints: [[10, 0]]\nreport: {limit_margin_mps: -1}\n").find("report.limit_margin_mps"),
             std::string::npos);
-  EXPECT_NEAR(ParseScenario(std::string("waypoints: [[10, 0]]\nreport: {close_call_m: 1.25}\n"), "ok.yaml").close_call_m, 1.25,
-              0.0);
+  EXPECT_NEAR(
+      ParseScenario(std::string("waypoints: [[10, 0]]\nreport: {close_call_m: 1.25}\n"), "ok.yaml").close_call_m, 1.25,
+      0.0);
 }
 
 // Seed 3333 drew a last leg up a 0.62 rad hillside that stalled every controller (docs/closed-loop.md,
@@ -518,12 +524,14 @@ TEST(Scenario, AProceduralCourseIsDrawnFromTheSeed) {
     // configured yaw.
     const Eigen::Vector2d first = r.waypoints.front() - r.start.head<2>();
     EXPECT_NEAR(r.start.z(), std::atan2(first.y(), first.x()), 1e-12) << "seed " << seed;
-    EXPECT_LE(std::abs(std::remainder(r.start.z() - base.start.z(), 2.0 * std::numbers::pi)), base.procedural->max_turn_rad + 1e-9);
+    EXPECT_LE(std::abs(std::remainder(r.start.z() - base.start.z(), 2.0 * std::numbers::pi)),
+              base.procedural->max_turn_rad + 1e-9);
     double heading = r.start.z();
     Eigen::Vector2d from = r.start.head<2>();
     for (const Eigen::Vector2d& w : r.waypoints) {
       const double h = std::atan2(w.y() - from.y(), w.x() - from.x());
-      EXPECT_LE(std::abs(std::remainder(h - heading, 2.0 * std::numbers::pi)), base.procedural->max_turn_rad + 1e-9) << "seed " << seed;
+      EXPECT_LE(std::abs(std::remainder(h - heading, 2.0 * std::numbers::pi)), base.procedural->max_turn_rad + 1e-9)
+          << "seed " << seed;
       EXPECT_LE(w.cwiseAbs().maxCoeff(), 0.5 * r.world.size_m - 20.0 + 1e-9) << "seed " << seed;
       heading = h;
       from = w;
@@ -593,7 +601,8 @@ TEST(RunReport, WritesWhatTheFiguresAndCompareRead) {
   EXPECT_NE(cmp.markdown.find("| run_a |"), std::string::npos) << cmp.markdown;
   EXPECT_NE(cmp.markdown.find("| other |"), std::string::npos) << cmp.markdown;
   EXPECT_NE(cmp.markdown.find("| 4.25 |"), std::string::npos) << cmp.markdown;
-  EXPECT_NE(cmp.markdown.find("| 3 | 17 | 0.43 | 5 |"), std::string::npos) << cmp.markdown;  // safe stops .. limit violations
+  EXPECT_NE(cmp.markdown.find("| 3 | 17 | 0.43 | 5 |"), std::string::npos)
+      << cmp.markdown;  // safe stops .. limit violations
   EXPECT_NE(cmp.markdown.find("zone_near_mean_speed_mps"), std::string::npos) << cmp.markdown;
   EXPECT_TRUE(std::filesystem::exists(dir.path() / "cmp" / "compare.csv"));
   // A run whose summary lacks a field is named with the field.

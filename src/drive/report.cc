@@ -34,7 +34,8 @@ struct RunRow {
   std::string label, scenario, controller, termination;
   bool goal_reached = false;
   int collisions = 0, rollovers = 0;
-  std::string safe_stops = "-", close_calls = "-", min_clearance = "-", limit_violations = "-";  ///< "-": absent (an older run) or null
+  std::string safe_stops = "-", close_calls = "-", min_clearance = "-",
+              limit_violations = "-";  ///< "-": absent (an older run) or null
   double distance_m = 0, duration_s = 0, mean_speed = 0, median_speed = 0, open_speed = 0, max_vy = 0, max_roll = 0,
          max_pitch = 0, limiter = 0, iteration_ms = 0;
   std::vector<std::pair<std::string, double>> zones;  ///< zone name, mean speed
@@ -155,20 +156,48 @@ CompareResult CompareRuns(const std::vector<std::string>& runs, const std::vecto
     for (const auto& z : rows.back().zones)
       if (std::find(zone_names.begin(), zone_names.end(), z.first) == zone_names.end()) zone_names.push_back(z.first);
   }
-  std::vector<std::string> columns = {"run", "scenario", "controller", "goal", "collisions", "rollovers", "safe_stops",
-                                      "close_calls", "min_tree_clearance_m", "limit_violations", "distance_m",
-                                      "duration_s", "mean_speed_mps", "median_speed_mps", "open_mean_speed_mps",
-                                      "max_abs_vy_mps", "max_roll_rad", "max_pitch_rad", "limiter_fraction", "iteration_ms"};
+  std::vector<std::string> columns = {"run",
+                                      "scenario",
+                                      "controller",
+                                      "goal",
+                                      "collisions",
+                                      "rollovers",
+                                      "safe_stops",
+                                      "close_calls",
+                                      "min_tree_clearance_m",
+                                      "limit_violations",
+                                      "distance_m",
+                                      "duration_s",
+                                      "mean_speed_mps",
+                                      "median_speed_mps",
+                                      "open_mean_speed_mps",
+                                      "max_abs_vy_mps",
+                                      "max_roll_rad",
+                                      "max_pitch_rad",
+                                      "limiter_fraction",
+                                      "iteration_ms"};
   for (const std::string& z : zone_names) columns.push_back("zone_" + z + "_mean_speed_mps");
   auto cells = [&](const RunRow& r) {
-    std::vector<std::string> c = {r.label, r.scenario, r.controller, r.goal_reached ? "yes" : "no (" + r.termination + ")",
-                                  std::to_string(r.collisions), std::to_string(r.rollovers), r.safe_stops,
-                                  r.close_calls, r.min_clearance, r.limit_violations,
-                                  fmt::format("{:.1f}", r.distance_m), fmt::format("{:.1f}", r.duration_s),
-                                  fmt::format("{:.2f}", r.mean_speed), fmt::format("{:.2f}", r.median_speed),
-                                  fmt::format("{:.2f}", r.open_speed), fmt::format("{:.2f}", r.max_vy),
-                                  fmt::format("{:.3f}", r.max_roll), fmt::format("{:.3f}", r.max_pitch),
-                                  fmt::format("{:.3f}", r.limiter), fmt::format("{:.1f}", r.iteration_ms)};
+    std::vector<std::string> c = {r.label,
+                                  r.scenario,
+                                  r.controller,
+                                  r.goal_reached ? "yes" : "no (" + r.termination + ")",
+                                  std::to_string(r.collisions),
+                                  std::to_string(r.rollovers),
+                                  r.safe_stops,
+                                  r.close_calls,
+                                  r.min_clearance,
+                                  r.limit_violations,
+                                  fmt::format("{:.1f}", r.distance_m),
+                                  fmt::format("{:.1f}", r.duration_s),
+                                  fmt::format("{:.2f}", r.mean_speed),
+                                  fmt::format("{:.2f}", r.median_speed),
+                                  fmt::format("{:.2f}", r.open_speed),
+                                  fmt::format("{:.2f}", r.max_vy),
+                                  fmt::format("{:.3f}", r.max_roll),
+                                  fmt::format("{:.3f}", r.max_pitch),
+                                  fmt::format("{:.3f}", r.limiter),
+                                  fmt::format("{:.1f}", r.iteration_ms)};
     for (const std::string& z : zone_names) {
       std::string v = "-";
       for (const auto& [name, speed] : r.zones)

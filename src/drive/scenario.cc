@@ -129,7 +129,8 @@ bool Scenario::IsValid(std::string* error) const {
   for (std::size_t i = 0; i < prediction_times_s.size(); ++i)
     if (!std::isfinite(prediction_times_s[i]) || prediction_times_s[i] < 0.0)
       return fail("report.prediction_times_s[" + std::to_string(i) + "]: must be finite and >= 0");
-  if (!std::isfinite(close_call_m) || close_call_m <= 0.0 || close_call_m > 5.0) return fail("report.close_call_m: must be in (0, 5] m");
+  if (!std::isfinite(close_call_m) || close_call_m <= 0.0 || close_call_m > 5.0)
+    return fail("report.close_call_m: must be in (0, 5] m");
   if (!std::isfinite(limit_margin_mps) || limit_margin_mps <= 0.0 || limit_margin_mps > 5.0)
     return fail("report.limit_margin_mps: must be in (0, 5] m/s");
   for (std::size_t i = 0; i < waypoints.size(); ++i)
