@@ -30,12 +30,6 @@ bool Fail(std::string* error, const std::string& m) {
 
 }  // namespace
 
-double SpeedRamp::LimitAt(double angle) const {
-  if (!(angle >= angle_start)) return std::numeric_limits<double>::infinity();
-  const double f = std::min((angle - angle_start) / (angle_end - angle_start), 1.0);
-  return speed_start + f * (speed_end - speed_start);
-}
-
 double SafetySpeedLimit(const RzrCostOptions& o, double roll, double pitch) {
   return std::min({o.roll_limit.LimitAt(std::abs(roll)), o.pitch_uphill_limit.LimitAt(-pitch),
                    o.pitch_downhill_limit.LimitAt(pitch)});

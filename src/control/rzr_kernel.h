@@ -120,12 +120,7 @@ inline CostCell UnknownCell(const CostMapData& d) { return CostCell{-1.0f, -1.0f
 
 /// The speed limit of a ramp at `angle`: none below angle_start (+inf), then linear from
 /// speed_start to speed_end, speed_end beyond angle_end.
-inline float RampLimit(const SpeedRamp& r, float angle) {
-  const float a0 = static_cast<float>(r.angle_start), a1 = static_cast<float>(r.angle_end);
-  if (angle < a0) return kInf;
-  const float f = std::min((angle - a0) / (a1 - a0), 1.0f);
-  return static_cast<float>(r.speed_start) + f * static_cast<float>(r.speed_end - r.speed_start);
-}
+inline float RampLimit(const SpeedRamp& r, float angle) { return r.LimitAt(angle); }
 template <class T>
 T RampLimit(const SpeedRamp& r, const T& angle) {
   if constexpr (std::is_floating_point_v<T>) {

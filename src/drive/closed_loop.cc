@@ -347,16 +347,13 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
         const double bound = (tree.position - pose.head<2>()).norm() - outline_radius - tree.radius;
         if (bound < clearance) clearance = std::min(clearance, TreeClearance(outline, pose, tree));
       }
-      if (std::isfinite(clearance)) close_calls.Add(clearance);
+      close_calls.Add(clearance);  // +inf without trees: never a close call
       min_clearance = std::min(min_clearance, clearance);
+      // +inf where no ramp applies: an infinite margin, never above the limit.
       const double limit = control::SafetySpeedLimit(config.cost, truth.x[vehicle::kRoll], truth.x[vehicle::kPitch]);
-      if (std::isfinite(limit)) {
-        limit_violations.Add(limit - vx);
-        if (vx > limit) ++limit_excess_steps;
-        s.max_limit_excess_mps = std::max(s.max_limit_excess_mps, vx - limit);
-      } else {
-        limit_violations.Add(std::numeric_limits<double>::infinity());
-      }
+      limit_violations.Add(limit - vx);
+      if (vx > limit) ++limit_excess_steps;
+      s.max_limit_excess_mps = std::max(s.max_limit_excess_mps, vx - limit);
     }
     s.max_speed_mps = std::max(s.max_speed_mps, vx);
     s.max_abs_vy_mps = std::max(s.max_abs_vy_mps, std::abs(truth.x[vehicle::kVy]));

@@ -43,6 +43,8 @@
 // controller stops safely. Any NaN state, covariance or force of a sample makes its cost +infinity.
 #pragma once
 
+#include <algorithm>
+#include <limits>
 #include <memory>
 #include <span>
 #include <string>
@@ -89,8 +91,15 @@ T CostTerm::operator()(const T& v) const {
 /// m/s]; no limit below angle_start, speed_end beyond angle_end.
 struct SpeedRamp {
   double angle_start, angle_end, speed_start, speed_end;
-  /// The limit at `angle` [rad]: +inf below angle_start (the cost kernel's RampLimit, in double).
-  double LimitAt(double angle) const;
+  /// The limit at `angle` [rad] in F's precision: +inf below angle_start. The one formula of the
+  /// cost kernel (float) and of the closed loop's safety accounting (double, SafetySpeedLimit).
+  template <class F>
+  F LimitAt(F angle) const {
+    const F a0 = static_cast<F>(angle_start), a1 = static_cast<F>(angle_end);
+    if (angle < a0) return std::numeric_limits<F>::infinity();
+    const F f = std::min((angle - a0) / (a1 - a0), F(1));
+    return static_cast<F>(speed_start) + f * static_cast<F>(speed_end - speed_start);
+  }
 };
 
 /// The older stack's speed heuristics (the closed-loop baseline (a), docs/closed-loop.md): a speed
