@@ -33,6 +33,13 @@ closed_loop:
   k_speed: 2.0
   k_lateral: 0.3
   k_yaw: 1.0
+recovery:                               # after a stall (control/recovery.h, docs/control.md)
+  enabled: true
+  window_s: 8.0                         # [s] with under min_progress_m of displacement: a stall
+  min_progress_m: 1.0
+  duration_s: 10.0                      # [s] of recovery per stall
+  reverse_allowance_mps: 2.5            # [m/s] rolling back this fast costs no speed penalty meanwhile
+  mean_only: true                       # the distributional terms on the mean meanwhile
 cost:
   risk: {measure: cvar, alpha: 1.0}
   sigma_point_scale: 2.0

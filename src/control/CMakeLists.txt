@@ -2,7 +2,7 @@
 # dynamics concept and a cost concept, the paper's cost function on unscented-transform sigma
 # points, the cost-to-go lattice. Uses runtime, belief, vehicle and terrain; never sim or learn.
 beliefdrive_add_module(control
-  SOURCES sampling.cc cost_to_go.cc smoothing.cc mppi.cc bicycle.cc rzr.cc kernels_sse2.cc kernels_avx2.cc kernels_avx512.cc config.cc benchmark.cc
+  SOURCES sampling.cc cost_to_go.cc smoothing.cc mppi.cc bicycle.cc rzr.cc recovery.cc kernels_sse2.cc kernels_avx2.cc kernels_avx512.cc config.cc benchmark.cc
   DEPS beliefdrive_runtime beliefdrive_belief beliefdrive_vehicle beliefdrive_terrain beliefdrive_io Eigen3::Eigen TBB::tbb fmt::fmt)
 # kissfft's float real inverse FFT for the colored noise (sampling.cc); private, its
 # kiss_fft_scalar=float definition stays inside the module.

@@ -44,6 +44,7 @@ bool ControllerConfig::IsValid(std::string* error) const {
   if (!mppi.IsValid(error)) return false;
   if (!cost.IsValid(error)) return false;
   if (!bicycle.IsValid(error)) return false;
+  if (!recovery.IsValid(error)) return false;
   if (!bicycle_cost.IsValid(error)) return false;
   const std::pair<const char*, double> gains[] = {{"closed_loop.k_speed", closed_loop.k_speed},
                                                   {"closed_loop.k_lateral", closed_loop.k_lateral},
@@ -120,6 +121,15 @@ ControllerConfig ParseControllerConfig(const io::YamlNode& root, const std::stri
   cl.Get("k_yaw", c.closed_loop.k_yaw);
   cl.Finish();
 
+  io::YamlMap rc = top.Section("recovery");
+  rc.Get("enabled", c.recovery.enabled);
+  rc.Get("window_s", c.recovery.window_s);
+  rc.Get("min_progress_m", c.recovery.min_progress_m);
+  rc.Get("duration_s", c.recovery.duration_s);
+  rc.Get("reverse_allowance_mps", c.recovery.reverse_allowance_mps);
+  rc.Get("mean_only", c.recovery.mean_only);
+  rc.Finish();
+
   io::YamlMap co = top.Section("cost");
   RzrCostOptions& o = c.cost;
   {
@@ -156,6 +166,7 @@ ControllerConfig ParseControllerConfig(const io::YamlNode& root, const std::stri
   co.Get("speed_scale_floor", o.speed_scale_floor);
   co.Get("mean_lethal_is_infinite", o.mean_lethal_is_infinite);
   co.Get("negative_speed_factor", o.negative_speed_factor);
+  co.Get("reverse_allowance_mps", o.reverse_allowance_mps);
   co.Get("max_speed", o.max_speed);
   co.Get("slip_epsilon", o.slip_epsilon);
   co.Get("cost_to_go_weight", o.cost_to_go_weight);

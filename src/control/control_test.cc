@@ -17,6 +17,7 @@
 #include "beliefdrive/control/bicycle.h"
 #include "beliefdrive/control/config.h"
 #include "beliefdrive/control/mppi.h"
+#include "beliefdrive/control/recovery.h"
 #include "beliefdrive/control/rzr.h"
 #include "beliefdrive/io/error.h"
 #include "beliefdrive/io/temp_dir.h"
@@ -625,6 +626,159 @@ TEST(CostTerms, MeanOnlyCostingIgnoresTheSpreadButNotItsNaN) {
   for (double c : a.sigma_costs) EXPECT_EQ(c, a.sigma_costs[0]);
   spread.CovAt(1, 0)[0] = kNaN;
   EXPECT_TRUE(std::isnan(mean_only.ExplainStep(spread, 0, 1).risk));
+}
+
+TEST(CostTerms, TheReverseAllowanceLetsThatMuchBackwardSpeedGoFree) {
+  const vehicle::Params<double> p = vehicle::DefaultParams();
+  RzrCostOptions o = OnlyTerms();
+  RzrCost cost(p, 0.02, o);
+  cost.SetMap(OpenMap());
+  vehicle::State<double> back{};
+  back[vehicle::kVx] = -0.4;
+  const runtime::RolloutResult<float> r = OneStep(back, back);
+  // Excess 5 * 0.4 = 2 over [0, 3], quadratic, weight 5.
+  EXPECT_NEAR(cost.ExplainStep(r, 0, 1).speed, 5.0 * std::pow(2.0 / 3.0, 2), 1e-4);
+  cost.set_reverse_allowance(0.2);  // excess 5 * (0.4 - 0.2) = 1
+  EXPECT_NEAR(cost.ExplainStep(r, 0, 1).speed, 5.0 * std::pow(1.0 / 3.0, 2), 1e-4);
+  EXPECT_DOUBLE_EQ(cost.options().reverse_allowance_mps, 0.2);
+  cost.set_reverse_allowance(0.5);
+  EXPECT_NEAR(cost.ExplainStep(r, 0, 1).speed, 0.0, 1e-9);
+  // A forward speed over its limit is not touched by the allowance: 5 m/s against 4 m/s at
+  // roll 0.225 rad (6 - 4 * 0.075 / 0.15).
+  vehicle::State<double> fast{};
+  fast[vehicle::kVx] = 5.0;
+  fast[vehicle::kRoll] = 0.225;
+  EXPECT_NEAR(cost.ExplainStep(OneStep(fast, fast), 0, 1).speed, 5.0 * std::pow(1.0 / 3.0, 2), 1e-3);
+  EXPECT_THROW(cost.set_reverse_allowance(-0.1), std::invalid_argument);
+  EXPECT_THROW(cost.set_reverse_allowance(kNaN), std::invalid_argument);
+  o.reverse_allowance_mps = -1.0;
+  std::string error;
+  EXPECT_FALSE(o.IsValid(&error));
+  EXPECT_NE(error.find("cost.reverse_allowance_mps"), std::string::npos) << error;
+}
+
+// Positions at 10 Hz from t0 to t1 [s] along x at speed v [m/s]; the times at which the recovery
+// was active.
+std::vector<double> ActiveTimes(StallRecovery& r, double t0, double t1, double v, double x0 = 0.0) {
+  std::vector<double> active;
+  for (int k = 0; t0 + 0.1 * k <= t1 + 1e-9; ++k) {
+    const double t = t0 + 0.1 * k;
+    if (r.Update(t, Eigen::Vector2d(x0 + v * (t - t0), 2.0))) active.push_back(t);
+  }
+  return active;
+}
+
+TEST(StallRecovery, StandingForTheWindowStartsOneRecoveryOfItsDurationThenReArms) {
+  StallRecovery r(StallRecoveryOptions{});  // 8 s window, 1 m, 10 s
+  const std::vector<double> active = ActiveTimes(r, 0.0, 30.0, 0.0);
+  ASSERT_FALSE(active.empty());
+  EXPECT_NEAR(active.front(), 8.0, 1e-9) << "not before the window has passed";
+  // Active over [8, 18); re-armed at 18, stalled again at 26.
+  int first_span = 0;
+  for (double t : active) first_span += t < 18.0 - 1e-9 ? 1 : 0;
+  EXPECT_EQ(first_span, 100);
+  EXPECT_NEAR(active[static_cast<std::size_t>(first_span)], 26.0, 1e-9);
+  EXPECT_EQ(r.stalls(), 2);
+}
+
+TEST(StallRecovery, ProgressRestartsTheWindow) {
+  // 0.2 m/s: a metre every 5 s, inside the window every time.
+  StallRecovery moving(StallRecoveryOptions{});
+  EXPECT_TRUE(ActiveTimes(moving, 0.0, 60.0, 0.2).empty());
+  EXPECT_EQ(moving.stalls(), 0);
+  // 0.1 m/s: 0.8 m in 8 s is not progress.
+  StallRecovery creeping(StallRecoveryOptions{});
+  const std::vector<double> active = ActiveTimes(creeping, 0.0, 9.0, 0.1);
+  ASSERT_FALSE(active.empty());
+  EXPECT_NEAR(active.front(), 8.0, 1e-9);
+  // Standing after moving: the window starts at the last progress (a displacement of over 1 m,
+  // 0.2 m per observation: within 0.6 s before the stop at 20 s), not at t = 0.
+  StallRecovery stopped(StallRecoveryOptions{});
+  EXPECT_TRUE(ActiveTimes(stopped, 0.0, 20.0, 2.0).empty());
+  const std::vector<double> later = ActiveTimes(stopped, 20.1, 40.0, 0.0, 40.0);
+  ASSERT_FALSE(later.empty());
+  EXPECT_GE(later.front(), 27.4 - 1e-9);
+  EXPECT_LE(later.front(), 28.0 + 1e-9);
+}
+
+TEST(StallRecovery, ARecoveryRelaxesTheReversePenaltyAndCostsTheMeanThenRestoresTheFile) {
+  const vehicle::Params<double> p = vehicle::DefaultParams();
+  terrain::GridMap map = OpenMap();
+  AddDisc(map, 1.0, 0.6, 1.0, L::kRisk, 1.0f);
+  vehicle::State<double> x{};
+  x[vehicle::kVx] = -0.4;
+  runtime::RolloutResult<float> spread = OneStep(x, x);
+  const float P[10] = {0.3f, 0.05f, 0.0f, 0.0f, 0.3f, 0.0f, 0.0f, 0.02f, 0.0f, 0.5f};
+  for (int k = 0; k < 10; ++k) spread.CovAt(1, 0)[k * spread.kRow] = P[k];
+  const RzrCostOptions configured = OnlyTerms();
+  RzrCost cost(p, 0.02, configured);
+  cost.SetMap(map);
+  RzrCostOptions mean_options = configured;
+  mean_options.unscented = false;
+  mean_options.reverse_allowance_mps = 2.5;
+  RzrCost reference(p, 0.02, mean_options);  // what the cost should be while recovering
+  reference.SetMap(map);
+  const RzrStepTerms normal = cost.ExplainStep(spread, 0, 1);
+
+  for (const bool enabled : {true, false}) {
+    StallRecoveryOptions ro;
+    ro.enabled = enabled;
+    StallRecovery r(ro);
+    for (int k = 0; k <= 80; ++k) r.Update(0.1 * k, Eigen::Vector2d(3.0, 4.0));  // stands 8 s
+    EXPECT_EQ(r.stalls(), 1);
+    EXPECT_EQ(r.active(), enabled);
+    r.ApplyTo(configured, &cost);
+    const RzrStepTerms s = cost.ExplainStep(spread, 0, 1);
+    if (enabled) {
+      EXPECT_NEAR(s.risk, reference.ExplainStep(spread, 0, 1).risk, 1e-5 * (1.0 + s.risk));
+      EXPECT_NEAR(s.speed, 0.0, 1e-9) << "0.4 m/s backwards is inside the 2.5 m/s allowance";
+      EXPECT_LT(s.risk, normal.risk - 1.0) << "the spread into the risk disc no longer counts";
+    } else {
+      EXPECT_EQ(s.risk, normal.risk) << "a disabled recovery leaves the cost alone";
+    }
+    // Once the recovery is over (10 s later), the file's options are back.
+    for (int k = 81; k <= 200; ++k) r.Update(0.1 * k, Eigen::Vector2d(3.0, 4.0 + 0.5 * (k - 80)));
+    EXPECT_FALSE(r.active());
+    r.ApplyTo(configured, &cost);
+    EXPECT_EQ(cost.ExplainStep(spread, 0, 1).risk, normal.risk);
+    EXPECT_TRUE(cost.options().unscented);
+    EXPECT_EQ(cost.options().reverse_allowance_mps, 0.0);
+  }
+}
+
+TEST(StallRecovery, TheControllerFilesRecoverySectionReachesTheCost) {
+  const ControllerConfig c = ParseControllerConfig(
+      "recovery: {window_s: 2.0, min_progress_m: 0.5, duration_s: 3.0, reverse_allowance_mps: 0.2, mean_only: false}\n",
+      "rec.yaml");
+  StallRecovery r(c.recovery);
+  std::vector<double> active;
+  for (int k = 0; k <= 60; ++k)
+    if (r.Update(0.1 * k, Eigen::Vector2d(0.0, 0.0))) active.push_back(0.1 * k);
+  ASSERT_FALSE(active.empty());
+  EXPECT_NEAR(active.front(), 2.0, 1e-9);
+  EXPECT_NEAR(active.back(), 4.9, 1e-9) << "3 s of recovery: [2, 5)";
+  RzrCost cost(vehicle::DefaultParams(), 0.02, OnlyTerms());
+  cost.SetMap(OpenMap());
+  // Re-armed at 5 s, so the next stall is at 7 s.
+  for (int k = 61; k <= 71; ++k) r.Update(0.1 * k, Eigen::Vector2d(0.0, 0.0));
+  ASSERT_TRUE(r.active());
+  EXPECT_EQ(r.stalls(), 2);
+  r.ApplyTo(c.cost, &cost);
+  EXPECT_TRUE(cost.options().unscented) << "mean_only: false";
+  vehicle::State<double> back{};
+  back[vehicle::kVx] = -0.4;  // excess 5 * (0.4 - 0.2) = 1
+  EXPECT_NEAR(cost.ExplainStep(OneStep(back, back), 0, 1).speed, 5.0 * std::pow(1.0 / 3.0, 2), 1e-4);
+  for (const char* bad : {"recovery: {window_s: 0}\n", "recovery: {min_progress_m: -1}\n", "recovery: {duration_s: .nan}\n",
+                          "recovery: {reverse_allowance_mps: -0.5}\n", "recovery: {patience: 3}\n"}) {
+    try {
+      ParseControllerConfig(bad, "bad.yaml");
+      ADD_FAILURE() << bad;
+    } catch (const io::InputError& e) {
+      const std::string what = e.what();
+      EXPECT_NE(what.find("bad.yaml"), std::string::npos) << what;
+      EXPECT_NE(what.find("recovery"), std::string::npos) << what;
+    }
+  }
 }
 
 TEST(HazardSpeedRules, MatchABruteForceDistanceAndDensity) {

@@ -170,6 +170,7 @@ bool RzrCostOptions::IsValid(std::string* error) const {
   const std::pair<const char*, double> nonneg[] = {{"cost.lethal_cost", lethal_cost},
                                                    {"cost.speed_scale_floor", speed_scale_floor},
                                                    {"cost.negative_speed_factor", negative_speed_factor},
+                                                   {"cost.reverse_allowance_mps", reverse_allowance_mps},
                                                    {"cost.cost_to_go_weight", cost_to_go_weight},
                                                    {"cost.goal_time_weight", goal_time_weight},
                                                    {"cost.wheel_query_ahead", wheel_query_ahead}};
@@ -348,6 +349,17 @@ struct RzrCost::Impl {
     }
   }
 };
+
+void RzrCost::set_reverse_allowance(double mps) {
+  if (!std::isfinite(mps) || mps < 0.0) throw std::invalid_argument("reverse allowance: must be finite and >= 0 m/s");
+  options_.reverse_allowance_mps = mps;
+  impl_->data.options.reverse_allowance_mps = mps;  // what the kernels read at each evaluation
+}
+
+void RzrCost::set_unscented(bool unscented) {
+  options_.unscented = unscented;
+  impl_->data.options.unscented = unscented;
+}
 
 RzrCost::RzrCost(const vehicle::Params<double>& geometry, double dt, RzrCostOptions options, int threads,
                  runtime::Isa isa)

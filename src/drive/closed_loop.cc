@@ -141,7 +141,8 @@ std::string DriveSummary::ToJson() const {
   return fmt::format(
       "{{\n  \"scenario\": {},\n  \"controller\": {},\n  \"goal_reached\": {},\n  \"waypoints_reached\": {},\n  "
       "\"waypoints_passed\": {},\n  \"waypoints_skipped\": {},\n  \"collisions\": {},\n"
-      "  \"rollovers\": {},\n  \"safe_stops\": {},\n  \"close_calls\": {},\n  \"min_tree_clearance_m\": {},\n"
+      "  \"rollovers\": {},\n  \"safe_stops\": {},\n  \"stalls\": {},\n  \"recovery_s\": {:.2f},\n  \"close_calls\": {},\n"
+      "  \"min_tree_clearance_m\": {},\n"
       "  \"limit_violations\": {},\n  \"limit_excess_s\": {:.2f},\n  \"max_limit_excess_mps\": {:.3f},\n"
       "  \"distance_m\": {:.3f},\n  \"duration_s\": {:.3f},\n"
       "  \"mean_speed_mps\": {:.4f},\n  \"median_speed_mps\": {:.4f},\n  \"max_speed_mps\": {:.4f},\n"
@@ -149,7 +150,7 @@ std::string DriveSummary::ToJson() const {
       "  \"max_pitch_rad\": {:.4f},\n  \"mean_iteration_ms\": {:.3f},\n  \"open_mean_speed_mps\": {:.4f},\n"
       "  \"zones\": [{}{}],\n  \"termination\": {},\n  \"detail\": {},\n  \"seed\": {}\n}}\n",
       JsonString(scenario), JsonString(controller), goal_reached, waypoints_reached, waypoints_passed,
-      waypoints_skipped, collisions, rollovers, safe_stops, close_calls,
+      waypoints_skipped, collisions, rollovers, safe_stops, stalls, recovery_s, close_calls,
       std::isfinite(min_tree_clearance_m) ? fmt::format("{:.3f}", min_tree_clearance_m) : std::string("null"),
       limit_violations, limit_excess_s, max_limit_excess_mps, distance_m, duration_s, mean_speed_mps, median_speed_mps,
       max_speed_mps, limiter_fraction, max_abs_vy_mps, max_roll_rad, max_pitch_rad, mean_iteration_ms,
@@ -188,6 +189,7 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
                                       config.closed_loop.enabled ? &gains : nullptr);
   control::RzrCost cost(model.params(), model.config().dt, config.cost, config.mppi.threads);
   control::Mppi<control::BeliefRzrDynamics, control::RzrCost> mppi(&dynamics, &cost, config.mppi);
+  control::StallRecovery recovery(config.recovery);
   std::unique_ptr<runtime::TerrainView> view;
 
   const double dt = plant_params.control_dt;
@@ -237,6 +239,7 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
   // The true speed against the cost's roll and pitch safety limits, each 50 Hz step.
   EpisodeCounter limit_violations(-sc.limit_margin_mps, 0.0);
   int limit_excess_steps = 0;
+  int recovery_steps = 0;  // 50 Hz steps with a stall recovery active
   double min_clearance = std::numeric_limits<double>::infinity();
 
   for (int k = 0; k <= steps; ++k) {
@@ -283,6 +286,8 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
       for (std::size_t f = history.size() - static_cast<std::size_t>(frames); f < history.size(); ++f)
         state.history.insert(state.history.end(), history[f].begin(), history[f].end());
       const auto t0 = std::chrono::steady_clock::now();
+      recovery.Update(t, est);
+      recovery.ApplyTo(config.cost, &cost);
       mppi.SetState(state, t);
       const double below = config.mppi.sampling.primitive_below_speed;
       mppi.set_primitives_active(below <= 0.0 || std::abs(m.estimate[vehicle::kVx]) < below);
@@ -291,6 +296,7 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
       iteration_ms += ms;
       ++iterations;
       if (status.safe_stop) ++s.safe_stops;
+      s.stalls = recovery.stalls();
       if (next_prediction < prediction_times.size() && t + 1e-9 >= prediction_times[next_prediction]) {
         const runtime::RolloutResult<float>& planned = mppi.NominalTrajectory();
         result.predictions.push_back(MakePrediction(planned, t, model.config().dt, config.cost));
@@ -355,6 +361,7 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
       if (vx > limit) ++limit_excess_steps;
       s.max_limit_excess_mps = std::max(s.max_limit_excess_mps, vx - limit);
     }
+    if (recovery.active()) ++recovery_steps;
     s.max_speed_mps = std::max(s.max_speed_mps, vx);
     s.max_abs_vy_mps = std::max(s.max_abs_vy_mps, std::abs(truth.x[vehicle::kVy]));
     s.max_roll_rad = std::max(s.max_roll_rad, std::abs(truth.x[vehicle::kRoll]));
@@ -384,6 +391,7 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
   s.close_calls = close_calls.count();
   s.limit_violations = limit_violations.count();
   s.limit_excess_s = limit_excess_steps * dt;
+  s.recovery_s = recovery_steps * dt;
   s.min_tree_clearance_m = std::isfinite(min_clearance) ? min_clearance : std::numeric_limits<double>::quiet_NaN();
   double sum = 0.0;
   for (double v : speeds) sum += v;

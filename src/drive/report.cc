@@ -34,7 +34,7 @@ struct RunRow {
   std::string label, scenario, controller, termination;
   bool goal_reached = false;
   int collisions = 0, rollovers = 0;
-  std::string safe_stops = "-", close_calls = "-", min_clearance = "-",
+  std::string safe_stops = "-", stalls = "-", close_calls = "-", min_clearance = "-",
               limit_violations = "-";  ///< "-": absent (an older run) or null
   double distance_m = 0, duration_s = 0, mean_speed = 0, median_speed = 0, open_speed = 0, max_vy = 0, max_roll = 0,
          max_pitch = 0, limiter = 0, iteration_ms = 0;
@@ -54,6 +54,7 @@ RunRow ReadRun(const std::string& run, const std::string& label) {
   r.collisions = m.Require<int>("collisions");
   r.rollovers = m.Require<int>("rollovers");
   if (auto v = m.Find("safe_stops")) r.safe_stops = std::to_string(v->As<int>());
+  if (auto v = m.Find("stalls")) r.stalls = std::to_string(v->As<int>());
   if (auto v = m.Find("close_calls")) r.close_calls = std::to_string(v->As<int>());
   if (auto v = m.Find("min_tree_clearance_m")) r.min_clearance = fmt::format("{:.2f}", v->As<double>());
   if (auto v = m.Find("limit_violations")) r.limit_violations = std::to_string(v->As<int>());
@@ -163,6 +164,7 @@ CompareResult CompareRuns(const std::vector<std::string>& runs, const std::vecto
                                       "collisions",
                                       "rollovers",
                                       "safe_stops",
+                                      "stalls",
                                       "close_calls",
                                       "min_tree_clearance_m",
                                       "limit_violations",
@@ -185,6 +187,7 @@ CompareResult CompareRuns(const std::vector<std::string>& runs, const std::vecto
                                   std::to_string(r.collisions),
                                   std::to_string(r.rollovers),
                                   r.safe_stops,
+                                  r.stalls,
                                   r.close_calls,
                                   r.min_clearance,
                                   r.limit_violations,

@@ -11,6 +11,7 @@
 
 #include "beliefdrive/control/bicycle.h"
 #include "beliefdrive/control/mppi.h"
+#include "beliefdrive/control/recovery.h"
 #include "beliefdrive/control/rzr.h"
 #include "beliefdrive/io/yaml.h"
 #include "beliefdrive/vehicle/jacobians.h"
@@ -33,6 +34,7 @@ struct ControllerConfig {
   MppiOptions mppi;
   ClosedLoopGains closed_loop;
   RzrCostOptions cost;             ///< belief RZR
+  StallRecoveryOptions recovery;   ///< what the closed loop does after a stall (recovery.h)
   BicycleParams bicycle;           ///< bicycle dynamics
   MapGoalCostOptions bicycle_cost; ///< bicycle cost
 

@@ -24,7 +24,8 @@
 //              on the risk layer; times the speed scale max(|v|, speed_scale_floor) (|v| of the point)
 //   Wheel      the same at each wheel's query point (front of the wheel, full 6-DOF pose), summed
 //   Speed      `speed` on the excess v_x - v_lim (> 0), with negative v_x counted
-//              negative_speed_factor times: excess = max(v_x - v_lim, 0) + f max(-v_x, 0); v_lim is
+//              negative_speed_factor times beyond the reverse allowance a (0 unless a stall
+//              recovery is on, recovery.h): excess = max(v_x - v_lim, 0) + f max(-v_x - a, 0); v_lim is
 //              the minimum of the map's max_speed over the wheels and the roll and pitch limits
 //              (linear in |roll| from 0.15 to 0.3 rad: 6 -> 2 m/s; uphill pitch 0.3 -> 0.8 rad:
 //              8 -> 4 m/s; downhill 0.2 -> 0.4 rad: 4 -> 2 m/s; no limit below a ramp's start,
@@ -139,6 +140,9 @@ struct RzrCostOptions {
   bool mean_lethal_is_infinite = true;
   CostTerm speed{5.0, 0.0, 3.0, true, 50.0};                 ///< excess speed [m/s]
   double negative_speed_factor = 5.0;
+  /// [m/s] backward speed free of the speed term (a in the file comment); the loop raises it
+  /// during a stall recovery (control/recovery.h).
+  double reverse_allowance_mps = 0.0;
   SpeedRamp roll_limit{0.15, 0.3, 6.0, 2.0};
   SpeedRamp pitch_uphill_limit{0.3, 0.8, 8.0, 4.0};
   SpeedRamp pitch_downhill_limit{0.2, 0.4, 4.0, 2.0};
@@ -265,6 +269,11 @@ class RzrCost {
   ~RzrCost();
 
   const RzrCostOptions& options() const { return options_; }
+  /// Sets options().reverse_allowance_mps for the following evaluations (a stall recovery).
+  /// @throws std::invalid_argument unless finite and >= 0.
+  void set_reverse_allowance(double mps);
+  /// Sets options().unscented for the following evaluations (a stall recovery costs the mean).
+  void set_unscented(bool unscented);
   /// Packs the perceived map's cost layers (copied; the map need not outlive the call) and
   /// rebuilds the cost-to-go lattice when a goal is set. Missing layers: no lethal/risk/max-speed
   /// from them; a map without `lethal` and `elevation` is all unknown.

@@ -117,6 +117,10 @@ struct DriveSummary {
   int waypoints_passed = 0;      ///< missed by more than acceptance_m but passed (pass_radius_m)
   int waypoints_skipped = 0;     ///< unreachable: stood near for stall_skip_s (pass_radius_m)
   int collisions = 0, rollovers = 0, safe_stops = 0;
+  /// Stalls: less than recovery.min_progress_m of the estimate's displacement in recovery.window_s
+  /// (control::StallRecovery); each starts a recovery when the controller's recovery is enabled.
+  int stalls = 0;
+  double recovery_s = 0.0;  ///< time with a recovery active [s] (its cost on the mean, reverse allowed)
   /// Episodes of the outline passing within Scenario::close_call_m of a trunk (EpisodeCounter).
   int close_calls = 0;
   /// Episodes of the true v_x above the safety speed limit by Scenario::limit_margin_mps
