@@ -56,8 +56,8 @@ void RunDriveCommand(const std::string& scenario_path, const std::string& model_
               s.mean_speed_mps, s.median_speed_mps, s.max_speed_mps, s.collisions, s.rollovers, s.safe_stops,
               s.mean_iteration_ms);
   if (s.stalls > 0)
-    std::printf("  %d stall(s) (under %.1f m in %.0f s), %.1f s in recovery\n", s.stalls, controller.recovery.min_progress_m,
-                controller.recovery.window_s, s.recovery_s);
+    std::printf("  %d stall(s) (under %.1f m in %.0f s), %.1f s in recovery\n", s.stalls,
+                controller.recovery.min_progress_m, controller.recovery.window_s, s.recovery_s);
   if (std::isfinite(s.min_tree_clearance_m))
     std::printf("  %d close call(s) (a trunk within %.2f m), nearest trunk %.2f m from the vehicle\n", s.close_calls,
                 r.scenario.close_call_m, s.min_tree_clearance_m);

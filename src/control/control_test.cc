@@ -768,8 +768,9 @@ TEST(StallRecovery, TheControllerFilesRecoverySectionReachesTheCost) {
   vehicle::State<double> back{};
   back[vehicle::kVx] = -0.4;  // excess 5 * (0.4 - 0.2) = 1
   EXPECT_NEAR(cost.ExplainStep(OneStep(back, back), 0, 1).speed, 5.0 * std::pow(1.0 / 3.0, 2), 1e-4);
-  for (const char* bad : {"recovery: {window_s: 0}\n", "recovery: {min_progress_m: -1}\n", "recovery: {duration_s: .nan}\n",
-                          "recovery: {reverse_allowance_mps: -0.5}\n", "recovery: {patience: 3}\n"}) {
+  for (const char* bad :
+       {"recovery: {window_s: 0}\n", "recovery: {min_progress_m: -1}\n", "recovery: {duration_s: .nan}\n",
+        "recovery: {reverse_allowance_mps: -0.5}\n", "recovery: {patience: 3}\n"}) {
     try {
       ParseControllerConfig(bad, "bad.yaml");
       ADD_FAILURE() << bad;

@@ -292,8 +292,9 @@ struct Kernel {
     out.wheel = wheel_sum * scale;
     out.lethal = lethal;
 
-    const T excess = math::max(vx - limit, zero) + math::constant(px, o.negative_speed_factor) *
-                                                           math::max(-vx - math::constant(px, o.reverse_allowance_mps), zero);
+    const T excess =
+        math::max(vx - limit, zero) + math::constant(px, o.negative_speed_factor) *
+                                          math::max(-vx - math::constant(px, o.reverse_allowance_mps), zero);
     out.speed = d.terms.speed(excess);
 
     const T shift = (vx * vx * sh.tan_wheel * math::constant(px, 1.0 / (g.wheel_base * g.gravity)) + sh.roll_offset) *

@@ -141,7 +141,8 @@ std::string DriveSummary::ToJson() const {
   return fmt::format(
       "{{\n  \"scenario\": {},\n  \"controller\": {},\n  \"goal_reached\": {},\n  \"waypoints_reached\": {},\n  "
       "\"waypoints_passed\": {},\n  \"waypoints_skipped\": {},\n  \"collisions\": {},\n"
-      "  \"rollovers\": {},\n  \"safe_stops\": {},\n  \"stalls\": {},\n  \"recovery_s\": {:.2f},\n  \"close_calls\": {},\n"
+      "  \"rollovers\": {},\n  \"safe_stops\": {},\n  \"stalls\": {},\n  \"recovery_s\": {:.2f},\n  \"close_calls\": "
+      "{},\n"
       "  \"min_tree_clearance_m\": {},\n"
       "  \"limit_violations\": {},\n  \"limit_excess_s\": {:.2f},\n  \"max_limit_excess_mps\": {:.3f},\n"
       "  \"distance_m\": {:.3f},\n  \"duration_s\": {:.3f},\n"

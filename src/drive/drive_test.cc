@@ -2,6 +2,7 @@
 // goal without collision, determinism under the fixed compute-time model, scenario validation.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <limits>
@@ -319,6 +320,49 @@ TEST(Drive, TheRiskAwareControllerSlowsInTheNarrowGap) {
   EXPECT_EQ(sum.collisions, 0) << sum.ToJson();
   EXPECT_GT(sum.zones[1].time_s, 0.5) << "the vehicle drove through the gap";
   EXPECT_LT(sum.zones[1].mean_speed_mps, 0.8 * sum.zones[0].mean_speed_mps) << sum.ToJson();
+}
+
+// Procedural course 13740 starts facing up a hillside steeper than the lattice climbs (pitch
+// -0.47 rad): every plan that moves first rolls back, which the cost counts five times, so the
+// shipped controller stood there for the whole run (docs/closed-loop.md, known failure 10). With
+// the stall recovery it rolls back and turns across the slope once the stall is declared.
+TEST(Drive, AStalledHillStartRecoversByRollingBack) {
+#if defined(__SANITIZE_ADDRESS__)
+  // The shipped 2048 x 250 controller (the smaller test controller takes other plans here):
+  // about 20 s in release, many minutes under ASan. The release build covers it.
+  GTEST_SKIP() << "too slow under AddressSanitizer; run in the release build";
+#endif
+  const runtime::BeliefModel model =
+      runtime::BeliefModel::Load(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
+  Scenario s = LoadScenario(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/scenarios/procedural.yaml");
+  s.seed = 13740;
+  s.time_limit_s = 20.0;
+  s.prediction_times_s.clear();
+  control::ControllerConfig c =
+      control::LoadControllerConfig(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/controllers/default.yaml");
+  c.recovery.window_s = 4.0;  // declared sooner than the shipped 8 s, to keep the test short
+  const DriveResult recovered = RunDrive(s, model, c);
+  EXPECT_EQ(recovered.summary.stalls, 1) << recovered.summary.ToJson();
+  EXPECT_NEAR(recovered.summary.recovery_s, c.recovery.duration_s, 0.2) << recovered.summary.ToJson();
+  EXPECT_EQ(recovered.summary.collisions + recovered.summary.rollovers, 0) << recovered.summary.ToJson();
+  EXPECT_GT(recovered.summary.distance_m, 15.0) << recovered.summary.ToJson();
+  // The true backward speed of the roll-back, from the log.
+  const std::vector<sim::Channel>& channels = sim::DatasetChannels();
+  const auto vx_column = static_cast<std::size_t>(
+      std::find_if(channels.begin(), channels.end(),
+                   [](const sim::Channel& ch) { return std::string_view(ch.name) == "true_v_x"; }) -
+      channels.begin());
+  ASSERT_LT(vx_column, channels.size());
+  double min_vx = 0.0;
+  for (const std::vector<double>& row : recovered.log) min_vx = std::min(min_vx, row[vx_column]);
+  EXPECT_LT(min_vx, -0.5) << "it rolled back";
+
+  c.recovery.enabled = false;
+  s.time_limit_s = 12.0;
+  const DriveResult stood = RunDrive(s, model, c);
+  EXPECT_LT(stood.summary.distance_m, 2.0) << stood.summary.ToJson();
+  EXPECT_EQ(stood.summary.stalls, 1) << "a disabled recovery still counts the stall";
+  EXPECT_EQ(stood.summary.recovery_s, 0.0);
 }
 
 // The vehicle drives along y = 0 towards a waypoint at (10, 5) that it cannot reach, stops at
