@@ -141,9 +141,8 @@ std::string DriveSummary::ToJson() const {
   return fmt::format(
       "{{\n  \"scenario\": {},\n  \"controller\": {},\n  \"goal_reached\": {},\n  \"waypoints_reached\": {},\n  "
       "\"waypoints_passed\": {},\n  \"waypoints_skipped\": {},\n  \"collisions\": {},\n"
-      "  \"rollovers\": {},\n  \"safe_stops\": {},\n  \"stalls\": {},\n  \"recovery_s\": {:.2f},\n  \"close_calls\": "
-      "{},\n"
-      "  \"min_tree_clearance_m\": {},\n"
+      "  \"rollovers\": {},\n  \"safe_stops\": {},\n  \"stalls\": {},\n  \"recovery_s\": {:.2f},\n"
+      "  \"close_calls\": {},\n  \"min_tree_clearance_m\": {},\n"
       "  \"limit_violations\": {},\n  \"limit_excess_s\": {:.2f},\n  \"max_limit_excess_mps\": {:.3f},\n"
       "  \"distance_m\": {:.3f},\n  \"duration_s\": {:.3f},\n"
       "  \"mean_speed_mps\": {:.4f},\n  \"median_speed_mps\": {:.4f},\n  \"max_speed_mps\": {:.4f},\n"
@@ -286,9 +285,9 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
       state.history.reserve(static_cast<std::size_t>(frames) * kHistoryChannels);
       for (std::size_t f = history.size() - static_cast<std::size_t>(frames); f < history.size(); ++f)
         state.history.insert(state.history.end(), history[f].begin(), history[f].end());
-      const auto t0 = std::chrono::steady_clock::now();
       recovery.Update(t, est);
       recovery.ApplyTo(config.cost, &cost);
+      const auto t0 = std::chrono::steady_clock::now();
       mppi.SetState(state, t);
       const double below = config.mppi.sampling.primitive_below_speed;
       mppi.set_primitives_active(below <= 0.0 || std::abs(m.estimate[vehicle::kVx]) < below);

@@ -15,6 +15,7 @@
 #include "beliefdrive/io/csv.h"
 #include "beliefdrive/io/error.h"
 #include "beliefdrive/io/temp_dir.h"
+#include "beliefdrive/io/yaml.h"
 #include "beliefdrive/sim/dataset.h"
 #include "beliefdrive/sim/world.h"
 #include "beliefdrive/terrain/layers.h"
@@ -623,6 +624,8 @@ TEST(RunReport, WritesWhatTheFiguresAndCompareRead) {
   r.summary.controller = "other";
   r.summary.mean_speed_mps = 4.25;
   r.summary.safe_stops = 3;
+  r.summary.stalls = 2;
+  r.summary.recovery_s = 20.0;
   r.summary.close_calls = 17;
   r.summary.min_tree_clearance_m = 0.4321;
   r.summary.limit_violations = 5;
@@ -645,8 +648,11 @@ TEST(RunReport, WritesWhatTheFiguresAndCompareRead) {
   EXPECT_NE(cmp.markdown.find("| run_a |"), std::string::npos) << cmp.markdown;
   EXPECT_NE(cmp.markdown.find("| other |"), std::string::npos) << cmp.markdown;
   EXPECT_NE(cmp.markdown.find("| 4.25 |"), std::string::npos) << cmp.markdown;
-  EXPECT_NE(cmp.markdown.find("| 3 | 17 | 0.43 | 5 |"), std::string::npos)
-      << cmp.markdown;  // safe stops .. limit violations
+  EXPECT_NE(cmp.markdown.find("| 3 | 2 | 17 | 0.43 | 5 |"), std::string::npos)
+      << cmp.markdown;  // safe stops, stalls .. limit violations
+  io::YamlMap b_summary = io::LoadYamlFile((std::filesystem::path(b) / "summary.json").string()).Map();
+  EXPECT_EQ(b_summary.Require<int>("stalls"), 2);
+  EXPECT_DOUBLE_EQ(b_summary.Require<double>("recovery_s"), 20.0);
   EXPECT_NE(cmp.markdown.find("zone_near_mean_speed_mps"), std::string::npos) << cmp.markdown;
   EXPECT_TRUE(std::filesystem::exists(dir.path() / "cmp" / "compare.csv"));
   // A run whose summary lacks a field is named with the field.

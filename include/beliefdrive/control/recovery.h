@@ -34,7 +34,7 @@ struct StallRecoveryOptions {
   bool enabled = true;
   double window_s = 8.0;               ///< [s] without progress before a stall is declared
   double min_progress_m = 1.0;         ///< [m] of displacement that counts as progress
-  double duration_s = 10.0;            ///< [s] of relaxed reverse penalty per stall
+  double duration_s = 10.0;            ///< [s] of recovery per stall
   double reverse_allowance_mps = 2.5;  ///< [m/s] of backward speed free of the speed term meanwhile
   bool mean_only = true;               ///< cost the distributional terms on the mean meanwhile
   /// False with the field named (e.g. "recovery.window_s: must be finite and > 0") otherwise.
