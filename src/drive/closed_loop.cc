@@ -296,7 +296,6 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
       iteration_ms += ms;
       ++iterations;
       if (status.safe_stop) ++s.safe_stops;
-      s.stalls = recovery.stalls();
       if (next_prediction < prediction_times.size() && t + 1e-9 >= prediction_times[next_prediction]) {
         const runtime::RolloutResult<float>& planned = mppi.NominalTrajectory();
         result.predictions.push_back(MakePrediction(planned, t, model.config().dt, config.cost));
@@ -391,6 +390,7 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
   s.close_calls = close_calls.count();
   s.limit_violations = limit_violations.count();
   s.limit_excess_s = limit_excess_steps * dt;
+  s.stalls = recovery.stalls();
   s.recovery_s = recovery_steps * dt;
   s.min_tree_clearance_m = std::isfinite(min_clearance) ? min_clearance : std::numeric_limits<double>::quiet_NaN();
   double sum = 0.0;

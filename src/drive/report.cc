@@ -157,50 +157,40 @@ CompareResult CompareRuns(const std::vector<std::string>& runs, const std::vecto
     for (const auto& z : rows.back().zones)
       if (std::find(zone_names.begin(), zone_names.end(), z.first) == zone_names.end()) zone_names.push_back(z.first);
   }
-  std::vector<std::string> columns = {"run",
-                                      "scenario",
-                                      "controller",
-                                      "goal",
-                                      "collisions",
-                                      "rollovers",
-                                      "safe_stops",
-                                      "stalls",
-                                      "close_calls",
-                                      "min_tree_clearance_m",
-                                      "limit_violations",
-                                      "distance_m",
-                                      "duration_s",
-                                      "mean_speed_mps",
-                                      "median_speed_mps",
-                                      "open_mean_speed_mps",
-                                      "max_abs_vy_mps",
-                                      "max_roll_rad",
-                                      "max_pitch_rad",
-                                      "limiter_fraction",
-                                      "iteration_ms"};
+  // One entry per fixed column: its name and how a run fills it (zone columns follow).
+  struct Column {
+    const char* name;
+    std::string (*cell)(const RunRow&);
+  };
+  static constexpr Column kColumns[] = {
+      {"run", [](const RunRow& r) { return r.label; }},
+      {"scenario", [](const RunRow& r) { return r.scenario; }},
+      {"controller", [](const RunRow& r) { return r.controller; }},
+      {"goal", [](const RunRow& r) { return r.goal_reached ? std::string("yes") : "no (" + r.termination + ")"; }},
+      {"collisions", [](const RunRow& r) { return std::to_string(r.collisions); }},
+      {"rollovers", [](const RunRow& r) { return std::to_string(r.rollovers); }},
+      {"safe_stops", [](const RunRow& r) { return r.safe_stops; }},
+      {"stalls", [](const RunRow& r) { return r.stalls; }},
+      {"close_calls", [](const RunRow& r) { return r.close_calls; }},
+      {"min_tree_clearance_m", [](const RunRow& r) { return r.min_clearance; }},
+      {"limit_violations", [](const RunRow& r) { return r.limit_violations; }},
+      {"distance_m", [](const RunRow& r) { return fmt::format("{:.1f}", r.distance_m); }},
+      {"duration_s", [](const RunRow& r) { return fmt::format("{:.1f}", r.duration_s); }},
+      {"mean_speed_mps", [](const RunRow& r) { return fmt::format("{:.2f}", r.mean_speed); }},
+      {"median_speed_mps", [](const RunRow& r) { return fmt::format("{:.2f}", r.median_speed); }},
+      {"open_mean_speed_mps", [](const RunRow& r) { return fmt::format("{:.2f}", r.open_speed); }},
+      {"max_abs_vy_mps", [](const RunRow& r) { return fmt::format("{:.2f}", r.max_vy); }},
+      {"max_roll_rad", [](const RunRow& r) { return fmt::format("{:.3f}", r.max_roll); }},
+      {"max_pitch_rad", [](const RunRow& r) { return fmt::format("{:.3f}", r.max_pitch); }},
+      {"limiter_fraction", [](const RunRow& r) { return fmt::format("{:.3f}", r.limiter); }},
+      {"iteration_ms", [](const RunRow& r) { return fmt::format("{:.1f}", r.iteration_ms); }},
+  };
+  std::vector<std::string> columns;
+  for (const Column& c : kColumns) columns.emplace_back(c.name);
   for (const std::string& z : zone_names) columns.push_back("zone_" + z + "_mean_speed_mps");
   auto cells = [&](const RunRow& r) {
-    std::vector<std::string> c = {r.label,
-                                  r.scenario,
-                                  r.controller,
-                                  r.goal_reached ? "yes" : "no (" + r.termination + ")",
-                                  std::to_string(r.collisions),
-                                  std::to_string(r.rollovers),
-                                  r.safe_stops,
-                                  r.stalls,
-                                  r.close_calls,
-                                  r.min_clearance,
-                                  r.limit_violations,
-                                  fmt::format("{:.1f}", r.distance_m),
-                                  fmt::format("{:.1f}", r.duration_s),
-                                  fmt::format("{:.2f}", r.mean_speed),
-                                  fmt::format("{:.2f}", r.median_speed),
-                                  fmt::format("{:.2f}", r.open_speed),
-                                  fmt::format("{:.2f}", r.max_vy),
-                                  fmt::format("{:.3f}", r.max_roll),
-                                  fmt::format("{:.3f}", r.max_pitch),
-                                  fmt::format("{:.3f}", r.limiter),
-                                  fmt::format("{:.1f}", r.iteration_ms)};
+    std::vector<std::string> c;
+    for (const Column& column : kColumns) c.push_back(column.cell(r));
     for (const std::string& z : zone_names) {
       std::string v = "-";
       for (const auto& [name, speed] : r.zones)
