@@ -1,4 +1,5 @@
 // Scenario files (configs/scenarios/*.yaml; docs/drive.md lists the fields).
+#include <algorithm>
 #include <cmath>
 #include <functional>
 #include <memory>
@@ -101,6 +102,64 @@ void ParseFeatures(io::YamlMap& w, sim::WorldFeatures& f) {
     }
 }
 
+double SegmentDistance(const Eigen::Vector2d& q, const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+  const Eigen::Vector2d ab = b - a;
+  const double len2 = ab.squaredNorm();
+  const double t = len2 > 0.0 ? std::clamp((q - a).dot(ab) / len2, 0.0, 1.0) : 0.0;
+  return (q - (a + t * ab)).norm();
+}
+
+// The gates of a drawn route (ProceduralCourse::Gates) into the world's features, each with a zone
+// `gateK` (K = 1, 2, ...) of 8 m radius at its centre. `points`: the start and the waypoints;
+// `half`: the half side of the square the barriers stay in [m].
+void AddGates(const ProceduralCourse::Gates& g, const std::vector<Eigen::Vector2d>& points, double half, math::Rng& rng,
+              sim::WorldFeatures& features, std::vector<Zone>& zones) {
+  // The narrow_gap scenario's sizes: 0.4 m trunks every 2.5 m, a 3 m by 1.5 m ditch, and a hill of
+  // 12 m radius 7 m to the trunks' side, whose steepest slope (at radius / sqrt(3) = 6.9 m) is at the gap.
+  constexpr double kTrunkRadius = 0.4, kTrunkSpacing = 2.5, kDitchWidth = 3.0, kDitchDepth = 1.5;
+  constexpr double kHillOffset = 7.0, kHillRadius = 12.0;
+  // [m] between a barrier and every other leg, so that a gate blocks only its own leg.
+  constexpr double kOtherLegClearance = 6.0;
+  constexpr int kTries = 8;  // placements per leg before the leg goes without a gate
+  std::vector<Eigen::Vector2d> centres;
+  for (std::size_t leg = 0; leg + 1 < points.size(); ++leg) {
+    if (!rng.Bernoulli(g.leg_fraction)) continue;
+    const Eigen::Vector2d a = points[leg], b = points[leg + 1];
+    const Eigen::Vector2d dir = (b - a).normalized();
+    const Eigen::Vector2d left(-dir.y(), dir.x());
+    for (int attempt = 0; attempt < kTries; ++attempt) {
+      const double along = rng.Uniform(0.35, 0.65);    // of the leg: 14 m or more from its ends
+      const double gap = rng.Uniform(g.gap_min_m, g.gap_max_m);
+      const double offset = rng.Uniform(-0.5, 0.5);    // [m] the gap's centre off the straight leg
+      const double side = rng.Bernoulli(0.5) ? 1.0 : -1.0;  // trunks to the left (+1) or the right
+      const double hill = rng.Uniform(g.hill_min_m, g.hill_max_m);
+      const Eigen::Vector2d centre = a + along * (b - a) + offset * left;
+      const Eigen::Vector2d out = side * left;  // from the gap towards the trunks
+      const Eigen::Vector2d first_trunk = centre + (0.5 * gap + kTrunkRadius) * out;
+      const Eigen::Vector2d ditch_start = centre - (0.5 * gap + 0.5 * kDitchWidth) * out;  // its bank at the gap
+      bool clear = true;
+      for (double d = 0.0; d <= g.barrier_m && clear; d += 1.0)
+        for (const Eigen::Vector2d& q : {Eigen::Vector2d(first_trunk + d * out), Eigen::Vector2d(ditch_start - d * out)}) {
+          if (std::abs(q.x()) > half || std::abs(q.y()) > half) clear = false;
+          for (std::size_t other = 0; other + 1 < points.size(); ++other)
+            if (other != leg && SegmentDistance(q, points[other], points[other + 1]) < kOtherLegClearance + 0.5 * kDitchWidth)
+              clear = false;
+        }
+      for (const Eigen::Vector2d& e : centres)
+        if ((e - centre).norm() < 2.0 * (g.barrier_m + gap)) clear = false;
+      if (!clear) continue;
+      const int trunks = static_cast<int>(std::floor(g.barrier_m / kTrunkSpacing)) + 1;
+      for (int k = 0; k < trunks; ++k)
+        features.trees.push_back({first_trunk + (k * kTrunkSpacing) * out, kTrunkRadius, k % 2 == 0 ? 9.0 : 8.0});
+      features.ditches.push_back({ditch_start, ditch_start - g.barrier_m * out, kDitchWidth, kDitchDepth});
+      if (hill > 0.0) features.hills.push_back({centre + kHillOffset * out, kHillRadius, hill});
+      centres.push_back(centre);
+      zones.push_back({"gate" + std::to_string(centres.size()), centre, 8.0});
+      break;
+    }
+  }
+}
+
 }  // namespace
 
 bool Scenario::IsValid(std::string* error) const {
@@ -124,6 +183,17 @@ bool Scenario::IsValid(std::string* error) const {
     if (!std::isfinite(c.max_turn_rad) || c.max_turn_rad < 0.0 || c.max_turn_rad > 3.15) return fail("procedural.max_turn_rad: must be in [0, pi]");
     if (!std::isfinite(c.max_slope_rad) || c.max_slope_rad < 0.0 || c.max_slope_rad >= 1.57)
       return fail("procedural.max_slope_rad: must be in [0, pi/2) (0: no check)");
+    const ProceduralCourse::Gates& g = c.gates;
+    if (!std::isfinite(g.leg_fraction) || g.leg_fraction < 0.0 || g.leg_fraction > 1.0)
+      return fail("procedural.gates.leg_fraction: must be in [0, 1]");
+    if (!std::isfinite(g.gap_min_m) || !std::isfinite(g.gap_max_m) || g.gap_min_m <= 0.0 || g.gap_max_m < g.gap_min_m ||
+        g.gap_max_m > 20.0)
+      return fail("procedural.gates.gap_m: must be [min, max] with 0 < min <= max <= 20 m");
+    if (!std::isfinite(g.barrier_m) || g.barrier_m <= 0.0 || g.barrier_m > 100.0)
+      return fail("procedural.gates.barrier_m: must be in (0, 100] m");
+    if (!std::isfinite(g.hill_min_m) || !std::isfinite(g.hill_max_m) || g.hill_min_m < 0.0 || g.hill_max_m < g.hill_min_m ||
+        g.hill_max_m > 10.0)
+      return fail("procedural.gates.hill_m: must be [min, max] with 0 <= min <= max <= 10 m");
     if (!world_dir.empty()) return fail("procedural: generates its world; world_dir must not be set");
   }
   for (std::size_t i = 0; i < prediction_times_s.size(); ++i)
@@ -235,6 +305,22 @@ Scenario ParseScenario(const io::YamlNode& root, const std::string& source) {
     }
     m.Get("max_turn_rad", c.max_turn_rad);
     m.Get("max_slope_rad", c.max_slope_rad);
+    if (auto gates = m.Find("gates")) {
+      io::YamlMap gm = gates->Map();
+      gm.Get("leg_fraction", c.gates.leg_fraction);
+      if (auto gap = gm.Find("gap_m")) {
+        const std::vector<io::YamlNode> lh = gap->Sequence(2);
+        c.gates.gap_min_m = lh[0].Number();
+        c.gates.gap_max_m = lh[1].Number();
+      }
+      gm.Get("barrier_m", c.gates.barrier_m);
+      if (auto hill = gm.Find("hill_m")) {
+        const std::vector<io::YamlNode> lh = hill->Sequence(2);
+        c.gates.hill_min_m = lh[0].Number();
+        c.gates.hill_max_m = lh[1].Number();
+      }
+      gm.Finish();
+    }
     m.Finish();
     s.procedural = c;
   }
@@ -256,7 +342,7 @@ Scenario ResolveScenario(const Scenario& in) {
   Scenario s = in;
   if (s.procedural) {
     // Streams of the scenario seed for the course (the loop's own streams are 1..4).
-    enum : uint64_t { kCourseTypeStream = 21, kCourseWorldStream = 22, kCourseRouteStream = 23 };
+    enum : uint64_t { kCourseTypeStream = 21, kCourseWorldStream = 22, kCourseRouteStream = 23, kCourseGateStream = 24 };
     const ProceduralCourse& c = *s.procedural;
     math::Rng type_rng(s.seed, kCourseTypeStream);
     s.world.type = c.types[static_cast<std::size_t>(type_rng.Int(0, static_cast<int>(c.types.size()) - 1))];
@@ -323,6 +409,13 @@ Scenario ResolveScenario(const Scenario& in) {
     // leg was drawn from the configured yaw, so every later turn keeps its limit.
     s.start.z() = std::atan2(s.waypoints.front().y() - s.start.y(), s.waypoints.front().x() - s.start.x());
     if (s.keep_route_clear_m == 0.0) s.keep_route_clear_m = 3.0;
+    if (c.gates.leg_fraction > 0.0) {
+      // Their own stream: a course without gates is the same course as before they existed.
+      math::Rng gate_rng(s.seed, kCourseGateStream);
+      std::vector<Eigen::Vector2d> points{s.start.head<2>()};
+      points.insert(points.end(), s.waypoints.begin(), s.waypoints.end());
+      AddGates(c.gates, points, half, gate_rng, s.world.features, s.zones);
+    }
     s.name = s.name + "_" + sim::WorldTypeName(s.world.type) + "_seed" + std::to_string(s.seed);
   }
   if (s.keep_route_clear_m > 0.0 && s.world_dir.empty()) {

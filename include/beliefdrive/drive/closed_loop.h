@@ -48,6 +48,17 @@ struct ProceduralCourse {
   /// Steepest base-terrain slope a leg may cross [rad] (sim::BaseElevation::SlopeAt over 3 m, the
   /// wheelbase, sampled every metre along the straight leg); a steeper leg is redrawn. 0: no check.
   double max_slope_rad = 0.0;
+  /// Narrow passages on the route, the paper's narrow gap drawn anew on each leg that gets one
+  /// (docs/closed-loop.md, "Gated courses"): across the leg, a line of trunks on one side and a
+  /// vehicle-sized ditch (3 m wide, 1.5 m deep) on the other leave a gap of gap_m between the
+  /// trunks' edge and the ditch's bank; a hill on the trunks' side puts the gap on a side slope
+  /// with the ditch downhill. The world's random objects still keep clear of the route.
+  struct Gates {
+    double leg_fraction = 0.0;                   ///< chance that a leg gets a gate, [0, 1]; 0: none
+    double gap_min_m = 3.4, gap_max_m = 4.6;     ///< trunk edge to ditch bank [m]
+    double barrier_m = 20.0;                     ///< how far the trunks and the ditch each run to the side [m]
+    double hill_min_m = 0.0, hill_max_m = 2.5;   ///< the side slope's hill height [m] (2.5: 0.31 rad at its steepest)
+  } gates;
 };
 
 /// A scenario (configs/scenarios/*.yaml): the world, the start, the waypoints and the loop's
