@@ -599,6 +599,110 @@ TEST(Scenario, AProceduralCourseIsDrawnFromTheSeed) {
     for (const Eigen::Vector2d& w : ra.waypoints) EXPECT_GT((t.position - w).norm(), 3.0);
 }
 
+// procedural_gates.yaml: procedural.yaml's courses with the paper's narrow gap on some legs. Each
+// gate is checked from the features it added (the nearest trunk's edge and the ditch's bank on
+// opposite sides of the leg, gap_m apart between them), and in the generated world (a trunk is a
+// lethal cell, the ditch is 1.5 m deep, the gap is neither).
+TEST(Scenario, AGatedCourseHasTheDrawnNarrowGapAcrossItsLegs) {
+  const std::string dir = std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/scenarios/";
+  const Scenario plain = LoadScenario(dir + "procedural.yaml"), gated = LoadScenario(dir + "procedural_gates.yaml");
+  ASSERT_TRUE(gated.procedural.has_value());
+  const ProceduralCourse::Gates& g = gated.procedural->gates;
+  ASSERT_GT(g.leg_fraction, 0.0);
+  auto cross = [](const Eigen::Vector2d& u, const Eigen::Vector2d& v) { return u.x() * v.y() - u.y() * v.x(); };
+  auto segment_distance = [](const Eigen::Vector2d& q, const Eigen::Vector2d& a, const Eigen::Vector2d& b) {
+    const double t = std::clamp((q - a).dot(b - a) / (b - a).squaredNorm(), 0.0, 1.0);
+    return (q - (a + t * (b - a))).norm();
+  };
+  int legs = 0, gates = 0;
+  for (uint64_t seed = 1; seed <= 40; ++seed) {
+    Scenario p = plain, q = gated;
+    p.seed = q.seed = seed;
+    const Scenario rp = ResolveScenario(p), rq = ResolveScenario(q);
+    // The gates draw from their own stream: the world and the route are procedural.yaml's.
+    ASSERT_EQ(rq.waypoints, rp.waypoints) << seed;
+    ASSERT_EQ(rq.world.seed, rp.world.seed) << seed;
+    ASSERT_EQ(rq.world.type, rp.world.type) << seed;
+    EXPECT_TRUE(rp.zones.empty());
+    EXPECT_TRUE(rp.world.features.trees.empty() && rp.world.features.ditches.empty());
+    std::vector<Eigen::Vector2d> points{rq.start.head<2>()};
+    points.insert(points.end(), rq.waypoints.begin(), rq.waypoints.end());
+    legs += static_cast<int>(rq.waypoints.size());
+    ASSERT_EQ(rq.world.features.ditches.size(), rq.zones.size()) << seed;
+    for (std::size_t k = 0; k < rq.zones.size(); ++k) {
+      ++gates;
+      const Eigen::Vector2d c = rq.zones[k].center;
+      EXPECT_EQ(rq.zones[k].name, "gate" + std::to_string(k + 1));
+      // The leg the gate is on: within 0.5 m of the straight leg, 35-65 % along it.
+      std::size_t leg = points.size();
+      for (std::size_t l = 0; l + 1 < points.size(); ++l)
+        if (segment_distance(c, points[l], points[l + 1]) <= 0.5 + 1e-9) leg = l;
+      ASSERT_LT(leg, points.size()) << "seed " << seed << " gate " << k;
+      const Eigen::Vector2d a = points[leg], b = points[leg + 1];
+      const double along = (c - a).dot(b - a) / (b - a).squaredNorm();
+      EXPECT_GE(along, 0.35 - 0.02);
+      EXPECT_LE(along, 0.65 + 0.02);
+      const sim::Ditch& ditch = rq.world.features.ditches[k];
+      const double bank = segment_distance(c, ditch.start, ditch.end) - 0.5 * ditch.width;
+      double trunk_edge = 1e9;
+      const sim::Tree* nearest = nullptr;
+      for (const sim::Tree& t : rq.world.features.trees)
+        if ((t.position - c).norm() - t.radius < trunk_edge) {
+          trunk_edge = (t.position - c).norm() - t.radius;
+          nearest = &t;
+        }
+      ASSERT_NE(nearest, nullptr);
+      EXPECT_GE(trunk_edge + bank, g.gap_min_m - 1e-9) << "seed " << seed << " gate " << k;
+      EXPECT_LE(trunk_edge + bank, g.gap_max_m + 1e-9) << "seed " << seed << " gate " << k;
+      EXPECT_NEAR(trunk_edge, bank, 1.0 + 1e-9) << "the gap's centre is within 0.5 m of the leg's line";
+      EXPECT_LT(cross(b - a, nearest->position - a) * cross(b - a, ditch.start - a), 0.0) << "on opposite sides";
+      // Across the leg: the barriers run barrier_m to each side, and keep 6 m from every other leg.
+      EXPECT_NEAR((ditch.end - ditch.start).norm(), g.barrier_m, 1e-9);
+      EXPECT_NEAR(std::abs((ditch.end - ditch.start).normalized().dot((b - a).normalized())), 0.0, 1e-9);
+      for (std::size_t l = 0; l + 1 < points.size(); ++l)
+        if (l != leg) {
+          EXPECT_GE(segment_distance(ditch.end, points[l], points[l + 1]), 6.0 + 1.5 - 1e-9) << "seed " << seed;
+        }
+    }
+  }
+  EXPECT_GT(gates, legs / 4) << "about leg_fraction of the legs, less those a gate does not fit";
+  EXPECT_LE(gates, legs);
+  // In the generated world: the trunks are lethal cells and the ditch is its depth below the gap.
+  Scenario one = gated;
+  for (uint64_t seed = 1; one.zones.empty(); ++seed) {
+    one = gated;
+    one.seed = seed;
+    one = ResolveScenario(one);
+  }
+  const sim::World world = sim::GenerateWorld(one.world);
+  const Eigen::Vector2d c = one.zones[0].center;
+  const sim::Ditch& ditch = one.world.features.ditches[0];
+  auto at = [&](std::string_view layer, const Eigen::Vector2d& q) { return world.map.AtPosition(layer, q.x(), q.y()); };
+  const Eigen::Vector2d ditch_middle = ditch.start + 0.5 * (ditch.end - ditch.start);
+  const sim::BaseElevation base(one.world);  // the terrain before the ditches (and the small bumps)
+  EXPECT_LT(at(terrain::layers::kElevation, ditch_middle), base(ditch_middle) - 1.0) << "the ditch is vehicle deep";
+  EXPECT_NEAR(at(terrain::layers::kElevation, c), base(c), 0.2) << "the gap is at ground level";
+  EXPECT_FALSE(at(terrain::layers::kLethal, c) > 0.0) << "the gap is open";
+  int lethal_trunks = 0;
+  for (const sim::Tree& t : one.world.features.trees)
+    if ((t.position - c).norm() < g.barrier_m + 5.0) lethal_trunks += at(terrain::layers::kLethal, t.position) > 0.0;
+  EXPECT_GE(lethal_trunks, static_cast<int>(g.barrier_m / 2.5));
+  // Bad fields are named.
+  auto error_of = [](const std::string& text) {
+    try {
+      ParseScenario(text, "bad.yaml");
+    } catch (const io::InputError& e) {
+      return std::string(e.what());
+    }
+    return std::string("no error");
+  };
+  EXPECT_NE(error_of("procedural: {gates: {gap_m: [5, 3]}}\n").find("procedural.gates.gap_m"), std::string::npos);
+  EXPECT_NE(error_of("procedural: {gates: {leg_fraction: 1.5}}\n").find("procedural.gates.leg_fraction"), std::string::npos);
+  EXPECT_NE(error_of("procedural: {gates: {barrier_m: 0}}\n").find("procedural.gates.barrier_m"), std::string::npos);
+  EXPECT_NE(error_of("procedural: {gates: {hill_m: [-1, 2]}}\n").find("procedural.gates.hill_m"), std::string::npos);
+  EXPECT_NE(error_of("procedural: {gates: {leg_fracton: 0.5}}\n").find("leg_fracton"), std::string::npos);
+}
+
 TEST(RunReport, WritesWhatTheFiguresAndCompareRead) {
   const runtime::BeliefModel model = runtime::BeliefModel::Load(std::string(BELIEFDRIVE_SOURCE_DIR) + "/models/bline.bdm");
   Scenario s = ShortScenario();
