@@ -839,6 +839,64 @@ TEST(HazardSpeedRules, SlowTheCostNearHazardsOnlyWhenEnabled) {
   EXPECT_GT(rules.ExplainStep(r, 0, 1).speed, 1.0);
 }
 
+TEST(LethalMargin, TheSquaredCellDistanceIsTheBruteForceOne) {
+  Eigen::Matrix<bool, Eigen::Dynamic, Eigen::Dynamic> source = Eigen::Matrix<bool, Eigen::Dynamic, Eigen::Dynamic>::Constant(23, 17, false);
+  EXPECT_TRUE(std::isinf(SquaredCellDistance(source)(4, 5))) << "no source: +inf";
+  const std::vector<std::pair<int, int>> cells = {{0, 0}, {7, 12}, {8, 12}, {20, 3}, {22, 16}};
+  for (const auto& [i, j] : cells) source(i, j) = true;
+  const Eigen::MatrixXd d2 = SquaredCellDistance(source);
+  for (int j = 0; j < 17; ++j)
+    for (int i = 0; i < 23; ++i) {
+      double best = std::numeric_limits<double>::infinity();
+      for (const auto& [a, b] : cells) best = std::min(best, double((i - a) * (i - a) + (j - b) * (j - b)));
+      EXPECT_EQ(d2(i, j), best) << i << ", " << j;
+    }
+}
+
+// A body point in a known cell whose centre is within lethal_margin_m of a lethal cell's centre
+// costs lethal_cost (times the speed scale) like the lethal cell itself; farther, nothing. Checked
+// at body positions every 5 cm along a line past a single lethal cell, against the distance of
+// the cell centres computed here.
+TEST(LethalMargin, ACellWithinTheMarginOfALethalCellIsLethalToTheBody) {
+  const vehicle::Params<double> p = vehicle::DefaultParams();
+  terrain::GridMap map = OpenMap();
+  const Eigen::Vector2d trunk(20.1, 5.1);
+  const auto trunk_index = map.IndexOf(trunk);
+  ASSERT_TRUE(trunk_index.has_value());
+  map.Get(L::kLethal)((*trunk_index)(0), (*trunk_index)(1)) = 1.0f;
+  const Eigen::Vector2d trunk_centre = map.PositionOf(*trunk_index);
+  for (double margin : {0.0, 0.6, 1.1}) {
+    RzrCostOptions o = OnlyTerms();
+    o.lethal_margin_m = margin;
+    RzrCost cost(p, 0.02, o);
+    cost.SetMap(map);
+    int lethal = 0;
+    for (double dx = -2.0; dx <= 2.0; dx += 0.05) {
+      vehicle::State<double> x{};
+      x[vehicle::kPx] = trunk.x() + dx;
+      x[vehicle::kPy] = trunk.y() + 0.3;  // the wheels are 0.6 m or more to the side, the body cell 1 off
+      x[vehicle::kVx] = 2.2;
+      const auto index = map.IndexOf(Eigen::Vector2d(x[vehicle::kPx], x[vehicle::kPy]));
+      ASSERT_TRUE(index.has_value());
+      const double distance = (map.PositionOf(*index) - trunk_centre).norm();
+      const bool expected = distance <= margin + 1e-9;  // 0 in the lethal cell itself
+      const double body = cost.ExplainStep(OneStep(x, x), 0, 1).body;
+      EXPECT_NEAR(body, expected ? 1000.0 * 2.2 : 0.0, 1e-2) << "margin " << margin << " dx " << dx;
+      lethal += expected;
+    }
+    if (margin == 0.0) {
+      EXPECT_EQ(lethal, 0) << "the line passes the lethal cell's neighbour";
+    } else {
+      EXPECT_GT(lethal, static_cast<int>(2.0 * (margin - 0.3) / 0.05)) << margin;
+    }
+  }
+  RzrCostOptions bad = OnlyTerms();
+  bad.lethal_margin_m = -0.1;
+  std::string error;
+  EXPECT_FALSE(bad.IsValid(&error));
+  EXPECT_NE(error.find("cost.lethal_margin_m"), std::string::npos) << error;
+}
+
 TEST(CostToGoTerminal, ANextWaypointMakesThePlanDriveThroughTheGoal) {
   const vehicle::Params<double> p = vehicle::DefaultParams();
   RzrCostOptions o;
@@ -1186,6 +1244,7 @@ TEST(Config, TheShippedControllersLoadAndBadFieldsAreNamed) {
   EXPECT_NE(error_of("sampling:\n  std_dev: [0.1, -0.2, 0.3]\n").find("std_dev[1]"), std::string::npos);
   EXPECT_NE(error_of("mppi:\n  lamda: 2\n").find("lamda"), std::string::npos);
   EXPECT_NE(error_of("cost:\n  sigma_point_scale: 0\n").find("sigma_point_scale"), std::string::npos);
+  EXPECT_NE(error_of("cost:\n  lethal_margin_m: -0.5\n").find("cost.lethal_margin_m"), std::string::npos);
   EXPECT_NE(error_of("cost:\n  hazard_speed_rules: {near_m: 5, far_m: 2}\n").find("cost.hazard_speed_rules.far_m"),
             std::string::npos);
   EXPECT_NE(error_of("cost:\n  hazard_speed_rules: {enable: true}\n").find("enable"), std::string::npos);

@@ -105,23 +105,13 @@ double Ramp(double x, double x0, double x1, double y0, double y1) {
 
 }  // namespace
 
-void ApplyHazardSpeedRules(const HazardSpeedRules& rules, const Eigen::MatrixXf& lethal, const Eigen::MatrixXf* risk,
-                           double resolution, Eigen::MatrixXf* max_speed) {
-  const int sx = static_cast<int>(lethal.rows()), sy = static_cast<int>(lethal.cols());
-  if (max_speed->rows() != sx || max_speed->cols() != sy || (risk != nullptr && (risk->rows() != sx || risk->cols() != sy)))
-    throw std::invalid_argument("ApplyHazardSpeedRules: layer sizes disagree");
+Eigen::MatrixXd SquaredCellDistance(const Eigen::Matrix<bool, Eigen::Dynamic, Eigen::Dynamic>& source) {
+  const int sx = static_cast<int>(source.rows()), sy = static_cast<int>(source.cols());
   constexpr double kInfD = std::numeric_limits<double>::infinity();
   Eigen::MatrixXd f(sx, sy);
-  Eigen::MatrixXi hazard(sx, sy);
   for (int j = 0; j < sy; ++j)
-    for (int i = 0; i < sx; ++i) {
-      const float l = lethal(i, j);
-      const float r = risk != nullptr ? (*risk)(i, j) : 0.0f;
-      const bool h = (!std::isnan(l) && l > 0.0f) || (!std::isnan(r) && r >= rules.risk_threshold);
-      hazard(i, j) = h ? 1 : 0;
-      f(i, j) = h ? 0.0 : kInfD;
-    }
-  // Squared distance in cells: rows then columns.
+    for (int i = 0; i < sx; ++i) f(i, j) = source(i, j) ? 0.0 : kInfD;
+  // Rows then columns.
   const int n = std::max(sx, sy);
   std::vector<double> line, out;
   std::vector<int> v(static_cast<std::size_t>(n));
@@ -139,11 +129,28 @@ void ApplyHazardSpeedRules(const HazardSpeedRules& rules, const Eigen::MatrixXf&
     DistanceTransform1d(line, out, v, z);
     for (int j = 0; j < sy; ++j) f(i, j) = out[static_cast<std::size_t>(j)];
   }
+  return f;
+}
+
+void ApplyHazardSpeedRules(const HazardSpeedRules& rules, const Eigen::MatrixXf& lethal, const Eigen::MatrixXf* risk,
+                           double resolution, Eigen::MatrixXf* max_speed) {
+  const int sx = static_cast<int>(lethal.rows()), sy = static_cast<int>(lethal.cols());
+  if (max_speed->rows() != sx || max_speed->cols() != sy || (risk != nullptr && (risk->rows() != sx || risk->cols() != sy)))
+    throw std::invalid_argument("ApplyHazardSpeedRules: layer sizes disagree");
+  constexpr double kInfD = std::numeric_limits<double>::infinity();
+  Eigen::Matrix<bool, Eigen::Dynamic, Eigen::Dynamic> hazard(sx, sy);
+  for (int j = 0; j < sy; ++j)
+    for (int i = 0; i < sx; ++i) {
+      const float l = lethal(i, j);
+      const float r = risk != nullptr ? (*risk)(i, j) : 0.0f;
+      hazard(i, j) = (!std::isnan(l) && l > 0.0f) || (!std::isnan(r) && r >= rules.risk_threshold);
+    }
+  const Eigen::MatrixXd f = SquaredCellDistance(hazard);
   // Hazard counts in the square by a summed-area table (sx+1 x sy+1).
   const int R = std::max(0, static_cast<int>(std::lround(rules.density_radius_m / resolution)));
   Eigen::MatrixXi sat = Eigen::MatrixXi::Zero(sx + 1, sy + 1);
   for (int j = 0; j < sy; ++j)
-    for (int i = 0; i < sx; ++i) sat(i + 1, j + 1) = hazard(i, j) + sat(i, j + 1) + sat(i + 1, j) - sat(i, j);
+    for (int i = 0; i < sx; ++i) sat(i + 1, j + 1) = (hazard(i, j) ? 1 : 0) + sat(i, j + 1) + sat(i + 1, j) - sat(i, j);
   for (int j = 0; j < sy; ++j)
     for (int i = 0; i < sx; ++i) {
       const int i0 = std::max(0, i - R), i1 = std::min(sx, i + R + 1), j0 = std::max(0, j - R), j1 = std::min(sy, j + R + 1);
@@ -168,6 +175,7 @@ bool RzrCostOptions::IsValid(std::string* error) const {
   for (const auto& [name, term] : terms)
     if (!term->IsValid(name, error)) return false;
   const std::pair<const char*, double> nonneg[] = {{"cost.lethal_cost", lethal_cost},
+                                                   {"cost.lethal_margin_m", lethal_margin_m},
                                                    {"cost.speed_scale_floor", speed_scale_floor},
                                                    {"cost.negative_speed_factor", negative_speed_factor},
                                                    {"cost.reverse_allowance_mps", reverse_allowance_mps},
@@ -427,6 +435,20 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
     const float v = (*l)(i, j);
     return std::isnan(v) ? fallback : v;
   };
+  // The lethal margin: the squared cell distance to the nearest known lethal cell of each layer.
+  const double margin_cells2 = std::pow(options_.lethal_margin_m / map.resolution(), 2);
+  Eigen::MatrixXd body_distance2, wheel_distance2;
+  auto distance2 = [&](const Eigen::MatrixXf* l) {
+    Eigen::Matrix<bool, Eigen::Dynamic, Eigen::Dynamic> hit(sx, sy);
+    for (int j = 0; j < sy; ++j)
+      for (int i = 0; i < sx; ++i) hit(i, j) = l != nullptr && !std::isnan((*l)(i, j)) && (*l)(i, j) > 0.0f;
+    return SquaredCellDistance(hit);
+  };
+  if (options_.lethal_margin_m > 0.0) {
+    body_distance2 = distance2(body_lethal);
+    wheel_distance2 = wheel_lethal == body_lethal ? body_distance2 : distance2(wheel_lethal);
+  }
+  auto near_lethal = [&](const Eigen::MatrixXd& d2, int i, int j) { return d2.size() > 0 && d2(i, j) <= margin_cells2; };
   im.heading.clear();
   if (heading != nullptr) im.heading.assign(static_cast<std::size_t>(sx) * sy, NAN);
   for (int j = 0; j < sy; ++j)
@@ -435,9 +457,10 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
       detail::CostCell c = detail::UnknownCell(im);
       const bool known = known_from != nullptr && !std::isnan((*known_from)(i, j));
       if (!known) continue;  // stays Unknown(): lethal for body and wheels
-      const bool body_hit = value(body_lethal, i, j, 0.0f) > 0.0f;
+      const bool body_hit = value(body_lethal, i, j, 0.0f) > 0.0f || near_lethal(body_distance2, i, j);
       // A NaN in a separate wheel-lethal layer is unknown, hence lethal for the wheels.
-      const bool wheel_hit = wheel_lethal != nullptr && (std::isnan((*wheel_lethal)(i, j)) || (*wheel_lethal)(i, j) > 0.0f);
+      const bool wheel_hit = (wheel_lethal != nullptr && (std::isnan((*wheel_lethal)(i, j)) || (*wheel_lethal)(i, j) > 0.0f)) ||
+                             near_lethal(wheel_distance2, i, j);
       c.body_code = body_hit ? -1.0f : std::max(value(body_risk, i, j, 0.0f), 0.0f);
       c.wheel_code = wheel_hit ? -1.0f : std::max(value(wheel_risk, i, j, 0.0f), 0.0f);
       c.max_speed = value(max_speed, i, j, im.default_max_speed);

@@ -127,6 +127,10 @@ struct HazardSpeedRules {
 void ApplyHazardSpeedRules(const HazardSpeedRules& rules, const Eigen::MatrixXf& lethal, const Eigen::MatrixXf* risk,
                            double resolution, Eigen::MatrixXf* max_speed);
 
+/// The exact squared Euclidean distance [cells^2] from each cell's centre to the nearest cell with
+/// `source` true (+inf where there is none), by Felzenszwalb and Huttenlocher's transform.
+Eigen::MatrixXd SquaredCellDistance(const Eigen::Matrix<bool, Eigen::Dynamic, Eigen::Dynamic>& source);
+
 struct RzrCostOptions {
   CostTerm force_up{1.0, 6000.0, 14000.0, true, 100.0};      ///< [N]
   CostTerm force_front{1.0, 3000.0, 8000.0, true, 100.0};    ///< [N]
@@ -136,6 +140,11 @@ struct RzrCostOptions {
   CostTerm body_risk{20.0, 0.0, 1.0, false, 0.0};            ///< risk layer [-]
   CostTerm wheel_risk{10.0, 0.0, 1.0, false, 0.0};           ///< risk layer [-]
   double lethal_cost = 1000.0;        ///< per lethal or unknown query (body or wheel), per m/s of speed scale
+  /// [m] a known cell whose centre lies within this distance of a lethal cell's centre is lethal
+  /// too, for the body and wheel queries (an inflated costmap; the lattice keeps the map's own
+  /// lethal cells). The body and wheel points do not span the vehicle's outline: the tyres' outer
+  /// edges are wheel_width / 2 beyond the wheel points. 0: the map's lethal cells only.
+  double lethal_margin_m = 0.0;
   double speed_scale_floor = 1.0;     ///< [m/s] the map costs' |v| factor is at least this
   bool mean_lethal_is_infinite = true;
   CostTerm speed{5.0, 0.0, 3.0, true, 50.0};                 ///< excess speed [m/s]
