@@ -56,6 +56,7 @@ cost:
     density_high: 0.15
     dense_speed: 4.0
   lethal_cost: 1000.0
+  lethal_margin_m: 0.3                  # [m] inflated lethal cells: the tyre's outer edge (0.125 m beyond the wheel point) and half a 0.25 m cell's diagonal (docs/control.md)
   speed_scale_floor: 1.0
   mean_lethal_is_infinite: true
   negative_speed_factor: 5.0

@@ -43,6 +43,7 @@ cost:
   risk: {measure: cvar, alpha: 1.0}
   sigma_point_scale: 2.0
   lethal_cost: 1000.0
+  lethal_margin_m: 0.3                  # [m] inflated lethal cells: the tyre's outer edge (0.125 m beyond the wheel point) and half a 0.25 m cell's diagonal (docs/control.md)
   speed_scale_floor: 1.0
   mean_lethal_is_infinite: true
   negative_speed_factor: 5.0
