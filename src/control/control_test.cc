@@ -890,6 +890,23 @@ TEST(LethalMargin, ACellWithinTheMarginOfALethalCellIsLethalToTheBody) {
       EXPECT_GT(lethal, static_cast<int>(2.0 * (margin - 0.3) / 0.05)) << margin;
     }
   }
+  // The wheels read the inflated cells too: a lethal cell 0.5 m to the left of the front-left
+  // wheel's query point (two cells off) is lethal to that wheel with a 0.6 m margin, not without.
+  vehicle::State<double> x{};
+  x[vehicle::kPx] = 30.0;
+  x[vehicle::kVx] = 2.2;
+  const auto wheels = vehicle::WheelQueryPoints(p, x, 0.32);
+  terrain::GridMap beside = OpenMap();
+  const auto cell = beside.IndexOf(Eigen::Vector2d(wheels[vehicle::kFrontLeft][0], wheels[vehicle::kFrontLeft][1] + 0.5));
+  ASSERT_TRUE(cell.has_value());
+  beside.Get(L::kLethal)((*cell)(0), (*cell)(1)) = 1.0f;
+  for (double margin : {0.0, 0.6}) {
+    RzrCostOptions o = OnlyTerms();
+    o.lethal_margin_m = margin;
+    RzrCost cost(p, 0.02, o);
+    cost.SetMap(beside);
+    EXPECT_NEAR(cost.ExplainStep(OneStep(x, x), 0, 1).wheel, margin > 0.0 ? 1000.0 * 2.2 : 0.0, 1e-2) << margin;
+  }
   RzrCostOptions bad = OnlyTerms();
   bad.lethal_margin_m = -0.1;
   std::string error;
