@@ -61,6 +61,19 @@ void RunDriveCommand(const std::string& scenario_path, const std::string& model_
   if (std::isfinite(s.min_tree_clearance_m))
     std::printf("  %d close call(s) (a trunk within %.2f m), nearest trunk %.2f m from the vehicle\n", s.close_calls,
                 r.scenario.close_call_m, s.min_tree_clearance_m);
+  // Where the incidents were (all of them in summary.json), the first few here; a safe stop lasting
+  // several controller calls is one line.
+  constexpr int kIncidentLines = 8;
+  int lines = 0;
+  for (std::size_t k = 0; k < s.incidents.size() && lines < kIncidentLines; ++k) {
+    const drive::Incident& e = s.incidents[k];
+    if (k > 0 && e.kind == "safe_stop" && s.incidents[k - 1].kind == "safe_stop") continue;
+    std::printf("  %s at t %.1f s, (%.1f, %.1f)", e.kind.c_str(), e.t_s, e.position.x(), e.position.y());
+    if (std::isfinite(e.clearance_m)) std::printf(", %.2f m from the trunk", e.clearance_m);
+    std::printf("\n");
+    ++lines;
+  }
+  if (lines == kIncidentLines) std::printf("  ... (every incident: summary.json \"incidents\")\n");
   std::printf(
       "  %d safety-limit violation(s) (v_x above the roll/pitch speed limit by %.2f m/s), %.1f s above it, at most "
       "%.2f m/s\n",

@@ -134,10 +134,15 @@ void EpisodeCounter::Add(double value) {
 using io::JsonString;
 
 std::string DriveSummary::ToJson() const {
-  std::string zone_list;
+  std::string zone_list, incident_list;
   for (const ZoneSummary& z : zones)
     zone_list += fmt::format("{}\n    {{\"name\": {}, \"mean_speed_mps\": {:.4f}, \"time_s\": {:.3f}}}",
                              zone_list.empty() ? "" : ",", JsonString(z.name), z.mean_speed_mps, z.time_s);
+  for (const Incident& e : incidents)
+    incident_list += fmt::format(
+        "{}\n    {{\"kind\": {}, \"t_s\": {:.2f}, \"x\": {:.3f}, \"y\": {:.3f}, \"clearance_m\": {}}}",
+        incident_list.empty() ? "" : ",", JsonString(e.kind), e.t_s, e.position.x(), e.position.y(),
+        std::isfinite(e.clearance_m) ? fmt::format("{:.3f}", e.clearance_m) : std::string("null"));
   return fmt::format(
       "{{\n  \"scenario\": {},\n  \"controller\": {},\n  \"goal_reached\": {},\n  \"waypoints_reached\": {},\n  "
       "\"waypoints_passed\": {},\n  \"waypoints_skipped\": {},\n  \"collisions\": {},\n"
@@ -148,13 +153,14 @@ std::string DriveSummary::ToJson() const {
       "  \"mean_speed_mps\": {:.4f},\n  \"median_speed_mps\": {:.4f},\n  \"max_speed_mps\": {:.4f},\n"
       "  \"limiter_fraction\": {:.4f},\n  \"max_abs_vy_mps\": {:.4f},\n  \"max_roll_rad\": {:.4f},\n"
       "  \"max_pitch_rad\": {:.4f},\n  \"mean_iteration_ms\": {:.3f},\n  \"open_mean_speed_mps\": {:.4f},\n"
-      "  \"zones\": [{}{}],\n  \"termination\": {},\n  \"detail\": {},\n  \"seed\": {}\n}}\n",
+      "  \"zones\": [{}{}],\n  \"incidents\": [{}{}],\n  \"termination\": {},\n  \"detail\": {},\n  \"seed\": {}\n}}\n",
       JsonString(scenario), JsonString(controller), goal_reached, waypoints_reached, waypoints_passed,
       waypoints_skipped, collisions, rollovers, safe_stops, stalls, recovery_s, close_calls,
       std::isfinite(min_tree_clearance_m) ? fmt::format("{:.3f}", min_tree_clearance_m) : std::string("null"),
       limit_violations, limit_excess_s, max_limit_excess_mps, distance_m, duration_s, mean_speed_mps, median_speed_mps,
       max_speed_mps, limiter_fraction, max_abs_vy_mps, max_roll_rad, max_pitch_rad, mean_iteration_ms,
-      open_mean_speed_mps, zone_list, zones.empty() ? "" : "\n  ", JsonString(termination), JsonString(detail), seed);
+      open_mean_speed_mps, zone_list, zones.empty() ? "" : "\n  ", incident_list, incidents.empty() ? "" : "\n  ",
+      JsonString(termination), JsonString(detail), seed);
 }
 
 DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model, const control::ControllerConfig& config_in,
@@ -236,6 +242,8 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
   const VehicleOutline outline = VehicleOutline::Of(plant_params);
   const double outline_radius = std::hypot(std::max(outline.front_m, outline.rear_m), outline.half_width_m);
   EpisodeCounter close_calls(sc.close_call_m, sc.close_call_m + 0.5);
+  std::size_t close_call_incident = 0;  // the current close call's entry in s.incidents
+  constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
   // The true speed against the cost's roll and pitch safety limits, each 50 Hz step.
   EpisodeCounter limit_violations(-sc.limit_margin_mps, 0.0);
   int limit_excess_steps = 0;
@@ -285,7 +293,9 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
       state.history.reserve(static_cast<std::size_t>(frames) * kHistoryChannels);
       for (std::size_t f = history.size() - static_cast<std::size_t>(frames); f < history.size(); ++f)
         state.history.insert(state.history.end(), history[f].begin(), history[f].end());
+      const int stalls_before = recovery.stalls();
       recovery.Update(t, est);
+      if (recovery.stalls() > stalls_before) s.incidents.push_back({"stall", t, last_true, kNaN});
       recovery.ApplyTo(config.cost, &cost);
       const auto t0 = std::chrono::steady_clock::now();
       mppi.SetState(state, t);
@@ -295,7 +305,10 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
       const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
       iteration_ms += ms;
       ++iterations;
-      if (status.safe_stop) ++s.safe_stops;
+      if (status.safe_stop) {
+        ++s.safe_stops;
+        s.incidents.push_back({"safe_stop", t, last_true, kNaN});
+      }
       if (next_prediction < prediction_times.size() && t + 1e-9 >= prediction_times[next_prediction]) {
         const runtime::RolloutResult<float>& planned = mppi.NominalTrajectory();
         result.predictions.push_back(MakePrediction(planned, t, model.config().dt, config.cost));
@@ -352,7 +365,16 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
         const double bound = (tree.position - pose.head<2>()).norm() - outline_radius - tree.radius;
         if (bound < clearance) clearance = std::min(clearance, TreeClearance(outline, pose, tree));
       }
+      const int close_calls_before = close_calls.count();
       close_calls.Add(clearance);  // +inf without trees: never a close call
+      if (close_calls.count() > close_calls_before) {
+        close_call_incident = s.incidents.size();
+        s.incidents.push_back({"close_call", t, pose.head<2>(), clearance});
+      } else if (close_calls.inside() && clearance < s.incidents[close_call_incident].clearance_m) {
+        s.incidents[close_call_incident].t_s = t;  // the episode's closest point
+        s.incidents[close_call_incident].position = pose.head<2>();
+        s.incidents[close_call_incident].clearance_m = clearance;
+      }
       min_clearance = std::min(min_clearance, clearance);
       // +inf where no ramp applies: an infinite margin, never above the limit.
       const double limit = control::SafetySpeedLimit(config.cost, truth.x[vehicle::kRoll], truth.x[vehicle::kPitch]);
@@ -383,6 +405,8 @@ DriveResult RunDrive(const Scenario& scenario, const runtime::BeliefModel& model
       s.detail = next.event_detail;
       if (next.event == sim::PlantEvent::kCrash) ++s.collisions;
       if (next.event == sim::PlantEvent::kRollover) ++s.rollovers;
+      if (next.event == sim::PlantEvent::kCrash || next.event == sim::PlantEvent::kRollover)
+        s.incidents.push_back({next.event == sim::PlantEvent::kCrash ? "collision" : "rollover", t + dt, now, kNaN});
       s.duration_s = t + dt;
       break;
     }

@@ -261,6 +261,36 @@ TEST(Drive, TheSummaryReportsTheClearanceToTrunksAlongTheTruePath) {
   EXPECT_LT(sum.min_tree_clearance_m, 3.0 - o.half_width_m);  // the trunk beside the route, passed
   EXPECT_GE(sum.close_calls, 1);
   EXPECT_NE(sum.ToJson().find("\"close_calls\": " + std::to_string(sum.close_calls)), std::string::npos);
+  // Each close call is an incident at its episode's closest point: the log row there has that
+  // clearance (recomputed), and the least of them is the run's least clearance.
+  int close_call_incidents = 0;
+  double least = std::numeric_limits<double>::infinity();
+  for (const Incident& e : sum.incidents) {
+    if (e.kind != "close_call") continue;
+    ++close_call_incidents;
+    least = std::min(least, e.clearance_m);
+    EXPECT_LT(e.clearance_m, s.close_call_m);
+    const std::size_t row = static_cast<std::size_t>(std::lround(e.t_s / 0.02));
+    ASSERT_LT(row, r.log.size());
+    EXPECT_NEAR(r.log[row][cx], e.position.x(), 1e-9);
+    EXPECT_NEAR(r.log[row][cy], e.position.y(), 1e-9);
+    double here = std::numeric_limits<double>::infinity();
+    const Eigen::Vector3d pose(r.log[row][cx], r.log[row][cy], r.log[row][cyaw]);
+    for (const sim::Tree& t : world.trees) here = std::min(here, BruteForceClearance(o, pose, t));
+    EXPECT_NEAR(e.clearance_m, here, 2e-3);
+  }
+  EXPECT_EQ(close_call_incidents, sum.close_calls);
+  EXPECT_NEAR(least, sum.min_tree_clearance_m, 1e-9);
+  // summary.json lists them: read back as YAML (JSON is YAML 1.2 flow syntax).
+  io::YamlMap json = io::ParseYaml(sum.ToJson(), "summary.json").Map();
+  const std::vector<io::YamlNode> listed = json.Required("incidents").Sequence();
+  ASSERT_EQ(listed.size(), sum.incidents.size());
+  for (std::size_t k = 0; k < listed.size(); ++k) {
+    io::YamlMap m = listed[k].Map();
+    EXPECT_EQ(m.Require<std::string>("kind"), sum.incidents[k].kind);
+    EXPECT_NEAR(m.Require<double>("t_s"), sum.incidents[k].t_s, 0.006);
+    EXPECT_NEAR(m.Require<double>("x"), sum.incidents[k].position.x(), 6e-4);
+  }
 }
 
 // A U-turn from standstill (docs/closed-loop.md, known failure 4): the goal 25 m behind the start.

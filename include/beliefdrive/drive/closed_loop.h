@@ -10,6 +10,7 @@
 
 #include <array>
 #include <cstdint>
+#include <limits>
 #include <optional>
 #include <functional>
 #include <string>
@@ -120,6 +121,15 @@ struct ZoneSummary {
   double time_s = 0.0;          ///< time spent inside [s]
 };
 
+/// One incident of a run, where and when it happened (DriveSummary::incidents).
+struct Incident {
+  std::string kind;  ///< collision | rollover | safe_stop | stall | close_call
+  double t_s = 0.0;  ///< simulated time [s]: a close call's closest point, a stall's detection
+  Eigen::Vector2d position{0.0, 0.0};  ///< the true position then [m]
+  /// A close call's least clearance between the outline and the trunk [m]; NaN (null) otherwise.
+  double clearance_m = std::numeric_limits<double>::quiet_NaN();
+};
+
 struct DriveSummary {
   std::string scenario;
   std::string controller;  ///< the controller file's name (or "default")
@@ -148,6 +158,9 @@ struct DriveSummary {
   double mean_iteration_ms = 0.0;  ///< measured controller time per call
   double open_mean_speed_mps = 0.0;  ///< mean v_x outside every zone
   std::vector<ZoneSummary> zones;
+  /// Every collision, rollover, safe stop (one per controller call that gave one), stall and
+  /// close call, in time order: what the counts above count, with where and when.
+  std::vector<Incident> incidents;
   std::string termination;         ///< goal | time_limit | crash | rollover | simulation_failure
   std::string detail;
   uint64_t seed = 0;
@@ -201,6 +214,7 @@ class EpisodeCounter {
   EpisodeCounter(double enter_below, double leave_above) : enter_below_(enter_below), leave_above_(leave_above) {}
   void Add(double value);
   int count() const { return count_; }
+  bool inside() const { return inside_; }  ///< in an episode (entered, not yet left)
 
  private:
   double enter_below_, leave_above_;
