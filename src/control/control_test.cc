@@ -840,7 +840,8 @@ TEST(HazardSpeedRules, SlowTheCostNearHazardsOnlyWhenEnabled) {
 }
 
 TEST(LethalMargin, TheSquaredCellDistanceIsTheBruteForceOne) {
-  Eigen::Matrix<bool, Eigen::Dynamic, Eigen::Dynamic> source = Eigen::Matrix<bool, Eigen::Dynamic, Eigen::Dynamic>::Constant(23, 17, false);
+  Eigen::Matrix<bool, Eigen::Dynamic, Eigen::Dynamic> source =
+      Eigen::Matrix<bool, Eigen::Dynamic, Eigen::Dynamic>::Constant(23, 17, false);
   EXPECT_TRUE(std::isinf(SquaredCellDistance(source)(4, 5))) << "no source: +inf";
   const std::vector<std::pair<int, int>> cells = {{0, 0}, {7, 12}, {8, 12}, {20, 3}, {22, 16}};
   for (const auto& [i, j] : cells) source(i, j) = true;
@@ -897,7 +898,8 @@ TEST(LethalMargin, ACellWithinTheMarginOfALethalCellIsLethalToTheBody) {
   x[vehicle::kVx] = 2.2;
   const auto wheels = vehicle::WheelQueryPoints(p, x, 0.32);
   terrain::GridMap beside = OpenMap();
-  const auto cell = beside.IndexOf(Eigen::Vector2d(wheels[vehicle::kFrontLeft][0], wheels[vehicle::kFrontLeft][1] + 0.5));
+  const auto cell =
+      beside.IndexOf(Eigen::Vector2d(wheels[vehicle::kFrontLeft][0], wheels[vehicle::kFrontLeft][1] + 0.5));
   ASSERT_TRUE(cell.has_value());
   beside.Get(L::kLethal)((*cell)(0), (*cell)(1)) = 1.0f;
   for (double margin : {0.0, 0.6}) {

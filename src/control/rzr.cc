@@ -135,7 +135,8 @@ Eigen::MatrixXd SquaredCellDistance(const Eigen::Matrix<bool, Eigen::Dynamic, Ei
 void ApplyHazardSpeedRules(const HazardSpeedRules& rules, const Eigen::MatrixXf& lethal, const Eigen::MatrixXf* risk,
                            double resolution, Eigen::MatrixXf* max_speed) {
   const int sx = static_cast<int>(lethal.rows()), sy = static_cast<int>(lethal.cols());
-  if (max_speed->rows() != sx || max_speed->cols() != sy || (risk != nullptr && (risk->rows() != sx || risk->cols() != sy)))
+  if (max_speed->rows() != sx || max_speed->cols() != sy ||
+      (risk != nullptr && (risk->rows() != sx || risk->cols() != sy)))
     throw std::invalid_argument("ApplyHazardSpeedRules: layer sizes disagree");
   constexpr double kInfD = std::numeric_limits<double>::infinity();
   Eigen::Matrix<bool, Eigen::Dynamic, Eigen::Dynamic> hazard(sx, sy);
@@ -448,7 +449,9 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
     body_distance2 = distance2(body_lethal);
     wheel_distance2 = wheel_lethal == body_lethal ? body_distance2 : distance2(wheel_lethal);
   }
-  auto near_lethal = [&](const Eigen::MatrixXd& d2, int i, int j) { return d2.size() > 0 && d2(i, j) <= margin_cells2; };
+  auto near_lethal = [&](const Eigen::MatrixXd& d2, int i, int j) {
+    return d2.size() > 0 && d2(i, j) <= margin_cells2;
+  };
   im.heading.clear();
   if (heading != nullptr) im.heading.assign(static_cast<std::size_t>(sx) * sy, NAN);
   for (int j = 0; j < sy; ++j)
@@ -459,8 +462,9 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
       if (!known) continue;  // stays Unknown(): lethal for body and wheels
       const bool body_hit = value(body_lethal, i, j, 0.0f) > 0.0f || near_lethal(body_distance2, i, j);
       // A NaN in a separate wheel-lethal layer is unknown, hence lethal for the wheels.
-      const bool wheel_hit = (wheel_lethal != nullptr && (std::isnan((*wheel_lethal)(i, j)) || (*wheel_lethal)(i, j) > 0.0f)) ||
-                             near_lethal(wheel_distance2, i, j);
+      const bool wheel_hit =
+          (wheel_lethal != nullptr && (std::isnan((*wheel_lethal)(i, j)) || (*wheel_lethal)(i, j) > 0.0f)) ||
+          near_lethal(wheel_distance2, i, j);
       c.body_code = body_hit ? -1.0f : std::max(value(body_risk, i, j, 0.0f), 0.0f);
       c.wheel_code = wheel_hit ? -1.0f : std::max(value(wheel_risk, i, j, 0.0f), 0.0f);
       c.max_speed = value(max_speed, i, j, im.default_max_speed);

@@ -139,10 +139,10 @@ std::string DriveSummary::ToJson() const {
     zone_list += fmt::format("{}\n    {{\"name\": {}, \"mean_speed_mps\": {:.4f}, \"time_s\": {:.3f}}}",
                              zone_list.empty() ? "" : ",", JsonString(z.name), z.mean_speed_mps, z.time_s);
   for (const Incident& e : incidents)
-    incident_list += fmt::format(
-        "{}\n    {{\"kind\": {}, \"t_s\": {:.2f}, \"x\": {:.3f}, \"y\": {:.3f}, \"clearance_m\": {}}}",
-        incident_list.empty() ? "" : ",", JsonString(e.kind), e.t_s, e.position.x(), e.position.y(),
-        std::isfinite(e.clearance_m) ? fmt::format("{:.3f}", e.clearance_m) : std::string("null"));
+    incident_list +=
+        fmt::format("{}\n    {{\"kind\": {}, \"t_s\": {:.2f}, \"x\": {:.3f}, \"y\": {:.3f}, \"clearance_m\": {}}}",
+                    incident_list.empty() ? "" : ",", JsonString(e.kind), e.t_s, e.position.x(), e.position.y(),
+                    std::isfinite(e.clearance_m) ? fmt::format("{:.3f}", e.clearance_m) : std::string("null"));
   return fmt::format(
       "{{\n  \"scenario\": {},\n  \"controller\": {},\n  \"goal_reached\": {},\n  \"waypoints_reached\": {},\n  "
       "\"waypoints_passed\": {},\n  \"waypoints_skipped\": {},\n  \"collisions\": {},\n"

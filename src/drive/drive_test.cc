@@ -433,6 +433,16 @@ TEST(WaypointTracker, AnUnreachableWaypointIsSkippedAfterTheStallTime) {
   EXPECT_LT(at, 13.1);
 }
 
+// The error ParseScenario gives for a scenario text ("no error" if none).
+std::string ScenarioErrorOf(const std::string& text) {
+  try {
+    ParseScenario(text, "bad.yaml");
+  } catch (const io::InputError& e) {
+    return std::string(e.what());
+  }
+  return std::string("no error");
+}
+
 TEST(Scenario, ShippedScenariosLoadAndABadFieldIsNamed) {
   int shipped = 0;
   for (const auto& entry : std::filesystem::directory_iterator(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/scenarios")) {
@@ -455,31 +465,31 @@ TEST(Scenario, ShippedScenariosLoadAndABadFieldIsNamed) {
   } catch (const std::invalid_argument& e) {
     EXPECT_NE(std::string(e.what()).find("waypoints[1]"), std::string::npos) << e.what();
   }
-  auto error_of = [](const std::string& text) {
-    try {
-      ParseScenario(text, "bad.yaml");
-    } catch (const io::InputError& e) {
-      return std::string(e.what());
-    }
-    return std::string("no error");
-  };
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nacceptance_m: -1\n").find("acceptance_m"), std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nacceptance_m: 3\npass_radius_m: 2\n").find("pass_radius_m"), std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nstall_skip_s: 10\n").find("stall_skip_s: needs pass_radius_m"),
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nacceptance_m: -1\n").find("acceptance_m"), std::string::npos);
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nacceptance_m: 3\npass_radius_m: 2\n").find("pass_radius_m"),
             std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\npass_radius_m: 5\nstall_skip_s: -1\n").find("stall_skip_s"), std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nperception: {range_m: 0}\n").find("perception.range_m"), std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nloop: {compute_time: sometimes}\n").find("loop.compute_time"), std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nwaypionts: 3\n").find("waypionts"), std::string::npos);
-  EXPECT_NE(error_of("start: {x: 1}\n").find("waypoints"), std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {type: moon}\n").find("moon"), std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {trees: [{x: 1, y: 20, radius: -1}]}\n").find("features.trees[0].radius"),
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nstall_skip_s: 10\n").find("stall_skip_s: needs pass_radius_m"),
             std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {ditches: [{start: [0, 5], end: [9, 5], widht: 2}]}\n").find("widht"),
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\npass_radius_m: 5\nstall_skip_s: -1\n").find("stall_skip_s"),
             std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {hills: [{x: 20, y: 5, radius: 10, height: 6}]}\n").find("features.hills[0].height"),
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nperception: {range_m: 0}\n").find("perception.range_m"),
             std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {hills: [{x: 20, y: 5, radius: 10}]}\n").find("height"), std::string::npos);
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nloop: {compute_time: sometimes}\n").find("loop.compute_time"),
+            std::string::npos);
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nwaypionts: 3\n").find("waypionts"), std::string::npos);
+  EXPECT_NE(ScenarioErrorOf("start: {x: 1}\n").find("waypoints"), std::string::npos);
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nworld: {type: moon}\n").find("moon"), std::string::npos);
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nworld: {trees: [{x: 1, y: 20, radius: -1}]}\n")
+                .find("features.trees[0].radius"),
+            std::string::npos);
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nworld: {ditches: [{start: [0, 5], end: [9, 5], widht: 2}]}\n")
+                .find("widht"),
+            std::string::npos);
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nworld: {hills: [{x: 20, y: 5, radius: 10, height: 6}]}\n")
+                .find("features.hills[0].height"),
+            std::string::npos);
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nworld: {hills: [{x: 20, y: 5, radius: 10}]}\n").find("height"),
+            std::string::npos);
   // world.trail_border adds the lining to the explicit bushes: 50 m of trail, 8 m open at each end,
   // a bush every 5 m on each side at 1.8 + 0.8 m from the line (the defaults).
   const Scenario lined = ParseScenario(
@@ -490,23 +500,25 @@ TEST(Scenario, ShippedScenariosLoadAndABadFieldIsNamed) {
     EXPECT_NEAR(lined.world.features.bushes[k].position.x(), -12.0 + 5.0 * static_cast<double>(k / 2), 1e-12);
     EXPECT_NEAR(std::abs(lined.world.features.bushes[k].position.y()), 2.6, 1e-12);
   }
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {trail_border: {offset_m: 1.5}}\n").find("needs world.trail"),
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nworld: {trail_border: {offset_m: 1.5}}\n").find("needs world.trail"),
             std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {trail: [[0, 0], [50, 0]], trail_border: {ofset_m: 1.5}}\n")
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nworld: {trail: [[0, 0], [50, 0]], trail_border: {ofset_m: 1.5}}\n")
                 .find("ofset_m"),
             std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nworld: {trail: [[0, 0], [50, 0]], trail_border: {risk: 2}}\n")
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nworld: {trail: [[0, 0], [50, 0]], trail_border: {risk: 2}}\n")
                 .find("risk: must be"),
             std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nzones: [{name: gap, center: [1, 2], radius_m: 0}]\n").find("zones[0].radius_m"),
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nzones: [{name: gap, center: [1, 2], radius_m: 0}]\n")
+                .find("zones[0].radius_m"),
             std::string::npos);
-  EXPECT_NE(error_of("procedural: {types: [moon]}\n").find("moon"), std::string::npos);
-  EXPECT_NE(error_of("procedural: {leg_m: [50, 10]}\n").find("procedural.leg_m"), std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nreport: {prediction_times_s: [-1]}\n").find("report.prediction_times_s[0]"),
+  EXPECT_NE(ScenarioErrorOf("procedural: {types: [moon]}\n").find("moon"), std::string::npos);
+  EXPECT_NE(ScenarioErrorOf("procedural: {leg_m: [50, 10]}\n").find("procedural.leg_m"), std::string::npos);
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nreport: {prediction_times_s: [-1]}\n")
+                .find("report.prediction_times_s[0]"),
             std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nreport: {close_call_m: 0}\n").find("report.close_call_m"),
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nreport: {close_call_m: 0}\n").find("report.close_call_m"),
             std::string::npos);
-  EXPECT_NE(error_of("waypoints: [[10, 0]]\nreport: {limit_margin_mps: -1}\n").find("report.limit_margin_mps"),
+  EXPECT_NE(ScenarioErrorOf("waypoints: [[10, 0]]\nreport: {limit_margin_mps: -1}\n").find("report.limit_margin_mps"),
             std::string::npos);
   EXPECT_NEAR(
       ParseScenario(std::string("waypoints: [[10, 0]]\nreport: {close_call_m: 1.25}\n"), "ok.yaml").close_call_m, 1.25,
@@ -718,19 +730,15 @@ TEST(Scenario, AGatedCourseHasTheDrawnNarrowGapAcrossItsLegs) {
     if ((t.position - c).norm() < g.barrier_m + 5.0) lethal_trunks += at(terrain::layers::kLethal, t.position) > 0.0;
   EXPECT_GE(lethal_trunks, static_cast<int>(g.barrier_m / 2.5));
   // Bad fields are named.
-  auto error_of = [](const std::string& text) {
-    try {
-      ParseScenario(text, "bad.yaml");
-    } catch (const io::InputError& e) {
-      return std::string(e.what());
-    }
-    return std::string("no error");
-  };
-  EXPECT_NE(error_of("procedural: {gates: {gap_m: [5, 3]}}\n").find("procedural.gates.gap_m"), std::string::npos);
-  EXPECT_NE(error_of("procedural: {gates: {leg_fraction: 1.5}}\n").find("procedural.gates.leg_fraction"), std::string::npos);
-  EXPECT_NE(error_of("procedural: {gates: {barrier_m: 0}}\n").find("procedural.gates.barrier_m"), std::string::npos);
-  EXPECT_NE(error_of("procedural: {gates: {hill_m: [-1, 2]}}\n").find("procedural.gates.hill_m"), std::string::npos);
-  EXPECT_NE(error_of("procedural: {gates: {leg_fracton: 0.5}}\n").find("leg_fracton"), std::string::npos);
+  EXPECT_NE(ScenarioErrorOf("procedural: {gates: {gap_m: [5, 3]}}\n").find("procedural.gates.gap_m"),
+            std::string::npos);
+  EXPECT_NE(ScenarioErrorOf("procedural: {gates: {leg_fraction: 1.5}}\n").find("procedural.gates.leg_fraction"),
+            std::string::npos);
+  EXPECT_NE(ScenarioErrorOf("procedural: {gates: {barrier_m: 0}}\n").find("procedural.gates.barrier_m"),
+            std::string::npos);
+  EXPECT_NE(ScenarioErrorOf("procedural: {gates: {hill_m: [-1, 2]}}\n").find("procedural.gates.hill_m"),
+            std::string::npos);
+  EXPECT_NE(ScenarioErrorOf("procedural: {gates: {leg_fracton: 0.5}}\n").find("leg_fracton"), std::string::npos);
 }
 
 TEST(RunReport, WritesWhatTheFiguresAndCompareRead) {

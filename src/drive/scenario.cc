@@ -3,8 +3,8 @@
 #include <cmath>
 #include <functional>
 #include <memory>
-#include <utility>
 #include <stdexcept>
+#include <utility>
 
 #include <fmt/format.h>
 
@@ -18,6 +18,12 @@ namespace {
 Eigen::Vector2d Point(const io::YamlNode& node) {
   const std::vector<io::YamlNode> xy = node.Sequence(2);
   return {xy[0].Number(), xy[1].Number()};
+}
+// A [min, max] pair.
+void Range(const io::YamlNode& node, double& lo, double& hi) {
+  const std::vector<io::YamlNode> lh = node.Sequence(2);
+  lo = lh[0].Number();
+  hi = lh[1].Number();
 }
 std::vector<Eigen::Vector2d> Points(const io::YamlNode& node) {
   std::vector<Eigen::Vector2d> pts;
@@ -128,9 +134,9 @@ void AddGates(const ProceduralCourse::Gates& g, const std::vector<Eigen::Vector2
     const Eigen::Vector2d dir = (b - a).normalized();
     const Eigen::Vector2d left(-dir.y(), dir.x());
     for (int attempt = 0; attempt < kTries; ++attempt) {
-      const double along = rng.Uniform(0.35, 0.65);    // of the leg: 14 m or more from its ends
+      const double along = rng.Uniform(0.35, 0.65);  // of the leg: 14 m or more from its ends
       const double gap = rng.Uniform(g.gap_min_m, g.gap_max_m);
-      const double offset = rng.Uniform(-0.5, 0.5);    // [m] the gap's centre off the straight leg
+      const double offset = rng.Uniform(-0.5, 0.5);         // [m] the gap's centre off the straight leg
       const double side = rng.Bernoulli(0.5) ? 1.0 : -1.0;  // trunks to the left (+1) or the right
       const double hill = rng.Uniform(g.hill_min_m, g.hill_max_m);
       const Eigen::Vector2d centre = a + along * (b - a) + offset * left;
@@ -139,10 +145,12 @@ void AddGates(const ProceduralCourse::Gates& g, const std::vector<Eigen::Vector2
       const Eigen::Vector2d ditch_start = centre - (0.5 * gap + 0.5 * kDitchWidth) * out;  // its bank at the gap
       bool clear = true;
       for (double d = 0.0; d <= g.barrier_m && clear; d += 1.0)
-        for (const Eigen::Vector2d& q : {Eigen::Vector2d(first_trunk + d * out), Eigen::Vector2d(ditch_start - d * out)}) {
+        for (const Eigen::Vector2d& q :
+             {Eigen::Vector2d(first_trunk + d * out), Eigen::Vector2d(ditch_start - d * out)}) {
           if (std::abs(q.x()) > half || std::abs(q.y()) > half) clear = false;
           for (std::size_t other = 0; other + 1 < points.size(); ++other)
-            if (other != leg && SegmentDistance(q, points[other], points[other + 1]) < kOtherLegClearance + 0.5 * kDitchWidth)
+            if (other != leg &&
+                SegmentDistance(q, points[other], points[other + 1]) < kOtherLegClearance + 0.5 * kDitchWidth)
               clear = false;
         }
       for (const Eigen::Vector2d& e : centres)
@@ -191,8 +199,8 @@ bool Scenario::IsValid(std::string* error) const {
       return fail("procedural.gates.gap_m: must be [min, max] with 0 < min <= max <= 20 m");
     if (!std::isfinite(g.barrier_m) || g.barrier_m <= 0.0 || g.barrier_m > 100.0)
       return fail("procedural.gates.barrier_m: must be in (0, 100] m");
-    if (!std::isfinite(g.hill_min_m) || !std::isfinite(g.hill_max_m) || g.hill_min_m < 0.0 || g.hill_max_m < g.hill_min_m ||
-        g.hill_max_m > 10.0)
+    if (!std::isfinite(g.hill_min_m) || !std::isfinite(g.hill_max_m) || g.hill_min_m < 0.0 ||
+        g.hill_max_m < g.hill_min_m || g.hill_max_m > 10.0)
       return fail("procedural.gates.hill_m: must be [min, max] with 0 <= min <= max <= 10 m");
     if (!world_dir.empty()) return fail("procedural: generates its world; world_dir must not be set");
   }
@@ -298,27 +306,15 @@ Scenario ParseScenario(const io::YamlNode& root, const std::string& source) {
       }
     }
     m.Get("waypoints", c.waypoints);
-    if (auto leg = m.Find("leg_m")) {
-      const std::vector<io::YamlNode> lh = leg->Sequence(2);
-      c.leg_min_m = lh[0].Number();
-      c.leg_max_m = lh[1].Number();
-    }
+    if (auto leg = m.Find("leg_m")) Range(*leg, c.leg_min_m, c.leg_max_m);
     m.Get("max_turn_rad", c.max_turn_rad);
     m.Get("max_slope_rad", c.max_slope_rad);
     if (auto gates = m.Find("gates")) {
       io::YamlMap gm = gates->Map();
       gm.Get("leg_fraction", c.gates.leg_fraction);
-      if (auto gap = gm.Find("gap_m")) {
-        const std::vector<io::YamlNode> lh = gap->Sequence(2);
-        c.gates.gap_min_m = lh[0].Number();
-        c.gates.gap_max_m = lh[1].Number();
-      }
+      if (auto gap = gm.Find("gap_m")) Range(*gap, c.gates.gap_min_m, c.gates.gap_max_m);
       gm.Get("barrier_m", c.gates.barrier_m);
-      if (auto hill = gm.Find("hill_m")) {
-        const std::vector<io::YamlNode> lh = hill->Sequence(2);
-        c.gates.hill_min_m = lh[0].Number();
-        c.gates.hill_max_m = lh[1].Number();
-      }
+      if (auto hill = gm.Find("hill_m")) Range(*hill, c.gates.hill_min_m, c.gates.hill_max_m);
       gm.Finish();
     }
     m.Finish();
@@ -342,7 +338,12 @@ Scenario ResolveScenario(const Scenario& in) {
   Scenario s = in;
   if (s.procedural) {
     // Streams of the scenario seed for the course (the loop's own streams are 1..4).
-    enum : uint64_t { kCourseTypeStream = 21, kCourseWorldStream = 22, kCourseRouteStream = 23, kCourseGateStream = 24 };
+    enum : uint64_t {
+      kCourseTypeStream = 21,
+      kCourseWorldStream = 22,
+      kCourseRouteStream = 23,
+      kCourseGateStream = 24
+    };
     const ProceduralCourse& c = *s.procedural;
     math::Rng type_rng(s.seed, kCourseTypeStream);
     s.world.type = c.types[static_cast<std::size_t>(type_rng.Int(0, static_cast<int>(c.types.size()) - 1))];

@@ -10,9 +10,9 @@
 
 #include <array>
 #include <cstdint>
+#include <functional>
 #include <limits>
 #include <optional>
-#include <functional>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -55,10 +55,10 @@ struct ProceduralCourse {
   /// trunks' edge and the ditch's bank; a hill on the trunks' side puts the gap on a side slope
   /// with the ditch downhill. The world's random objects still keep clear of the route.
   struct Gates {
-    double leg_fraction = 0.0;                   ///< chance that a leg gets a gate, [0, 1]; 0: none
-    double gap_min_m = 3.4, gap_max_m = 4.6;     ///< trunk edge to ditch bank [m]
-    double barrier_m = 20.0;                     ///< how far the trunks and the ditch each run to the side [m]
-    double hill_min_m = 0.0, hill_max_m = 2.5;   ///< the side slope's hill height [m] (2.5: 0.31 rad at its steepest)
+    double leg_fraction = 0.0;                  ///< chance that a leg gets a gate, [0, 1]; 0: none
+    double gap_min_m = 3.4, gap_max_m = 4.6;    ///< trunk edge to ditch bank [m]
+    double barrier_m = 20.0;                    ///< how far the trunks and the ditch each run to the side [m]
+    double hill_min_m = 0.0, hill_max_m = 2.5;  ///< the side slope's hill height [m] (2.5: 0.31 rad at its steepest)
   } gates;
 };
 
@@ -123,8 +123,8 @@ struct ZoneSummary {
 
 /// One incident of a run, where and when it happened (DriveSummary::incidents).
 struct Incident {
-  std::string kind;  ///< collision | rollover | safe_stop | stall | close_call
-  double t_s = 0.0;  ///< simulated time [s]: a close call's closest point, a stall's detection
+  std::string kind;                    ///< collision | rollover | safe_stop | stall | close_call
+  double t_s = 0.0;                    ///< simulated time [s]: a close call's closest point, a stall's detection
   Eigen::Vector2d position{0.0, 0.0};  ///< the true position then [m]
   /// A close call's least clearance between the outline and the trunk [m]; NaN (null) otherwise.
   double clearance_m = std::numeric_limits<double>::quiet_NaN();
@@ -159,7 +159,8 @@ struct DriveSummary {
   double open_mean_speed_mps = 0.0;  ///< mean v_x outside every zone
   std::vector<ZoneSummary> zones;
   /// Every collision, rollover, safe stop (one per controller call that gave one), stall and
-  /// close call, in time order: what the counts above count, with where and when.
+  /// close call, in the order they began (a close call where its approach began, with the time
+  /// of its closest point): what the counts above count, with where and when.
   std::vector<Incident> incidents;
   std::string termination;         ///< goal | time_limit | crash | rollover | simulation_failure
   std::string detail;
