@@ -730,15 +730,13 @@ TEST(Scenario, AGatedCourseHasTheDrawnNarrowGapAcrossItsLegs) {
     if ((t.position - c).norm() < g.barrier_m + 5.0) lethal_trunks += at(terrain::layers::kLethal, t.position) > 0.0;
   EXPECT_GE(lethal_trunks, static_cast<int>(g.barrier_m / 2.5));
   // Bad fields are named.
-  EXPECT_NE(ScenarioErrorOf("procedural: {gates: {gap_m: [5, 3]}}\n").find("procedural.gates.gap_m"),
-            std::string::npos);
-  EXPECT_NE(ScenarioErrorOf("procedural: {gates: {leg_fraction: 1.5}}\n").find("procedural.gates.leg_fraction"),
-            std::string::npos);
-  EXPECT_NE(ScenarioErrorOf("procedural: {gates: {barrier_m: 0}}\n").find("procedural.gates.barrier_m"),
-            std::string::npos);
-  EXPECT_NE(ScenarioErrorOf("procedural: {gates: {hill_m: [-1, 2]}}\n").find("procedural.gates.hill_m"),
-            std::string::npos);
-  EXPECT_NE(ScenarioErrorOf("procedural: {gates: {leg_fracton: 0.5}}\n").find("leg_fracton"), std::string::npos);
+  const std::pair<const char*, const char*> bad[] = {
+      {"procedural: {gates: {gap_m: [5, 3]}}\n", "procedural.gates.gap_m"},
+      {"procedural: {gates: {leg_fraction: 1.5}}\n", "procedural.gates.leg_fraction"},
+      {"procedural: {gates: {barrier_m: 0}}\n", "procedural.gates.barrier_m"},
+      {"procedural: {gates: {hill_m: [-1, 2]}}\n", "procedural.gates.hill_m"},
+      {"procedural: {gates: {leg_fracton: 0.5}}\n", "leg_fracton"}};
+  for (const auto& [text, field] : bad) EXPECT_NE(ScenarioErrorOf(text).find(field), std::string::npos) << text;
 }
 
 TEST(RunReport, WritesWhatTheFiguresAndCompareRead) {
