@@ -164,6 +164,8 @@ ControllerConfig ParseControllerConfig(const io::YamlNode& root, const std::stri
   }
   co.Get("lethal_cost", o.lethal_cost);
   co.Get("lethal_margin_m", o.lethal_margin_m);
+  co.Get("lethal_halo_m", o.lethal_halo_m);
+  co.Get("lethal_halo_risk", o.lethal_halo_risk);
   co.Get("speed_scale_floor", o.speed_scale_floor);
   co.Get("mean_lethal_is_infinite", o.mean_lethal_is_infinite);
   co.Get("negative_speed_factor", o.negative_speed_factor);

@@ -9,6 +9,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <limits>
 #include <numbers>
 #include <numeric>
@@ -914,6 +915,79 @@ TEST(LethalMargin, ACellWithinTheMarginOfALethalCellIsLethalToTheBody) {
   std::string error;
   EXPECT_FALSE(bad.IsValid(&error));
   EXPECT_NE(error.find("cost.lethal_margin_m"), std::string::npos) << error;
+}
+
+// The halo: a known cell whose centre lies d beyond the margin of a lethal cell's centre (0 <= d
+// < halo) has risk max(map risk, halo_risk * (1 - d / halo)) for the body. Checked at body
+// positions every 5 cm past a single lethal cell against the cell-centre distance computed here,
+// over a map risk of 0.1 everywhere; a parsed controller file's halo changes the cost the same way.
+TEST(LethalMargin, TheHaloAddsRiskFallingLinearlyBeyondTheMargin) {
+  const vehicle::Params<double> p = vehicle::DefaultParams();
+  terrain::GridMap map = OpenMap();
+  map.Get(L::kRisk).setConstant(0.1f);
+  const Eigen::Vector2d trunk(20.1, 5.1);
+  const auto trunk_index = map.IndexOf(trunk);
+  ASSERT_TRUE(trunk_index.has_value());
+  map.Get(L::kLethal)((*trunk_index)(0), (*trunk_index)(1)) = 1.0f;
+  const Eigen::Vector2d trunk_centre = map.PositionOf(*trunk_index);
+  const double margin = 0.3, speed = 2.2, body_weight = RzrCostOptions{}.body_risk.weight;
+  struct Case {
+    double halo_m, halo_risk;
+  };
+  for (const Case c : {Case{0.0, 0.5}, Case{0.8, 0.0}, Case{0.8, 0.5}, Case{1.2, 1.0}}) {
+    RzrCostOptions o = OnlyTerms();
+    o.lethal_margin_m = margin;
+    o.lethal_halo_m = c.halo_m;
+    o.lethal_halo_risk = c.halo_risk;
+    RzrCost cost(p, 0.02, o);
+    cost.SetMap(map);
+    int in_halo = 0;
+    for (double dx = -2.5; dx <= 2.5; dx += 0.05) {
+      vehicle::State<double> x{};
+      x[vehicle::kPx] = trunk.x() + dx;
+      x[vehicle::kPy] = trunk.y() + 0.3;  // the body cell one off the trunk's row
+      x[vehicle::kVx] = speed;
+      const auto index = map.IndexOf(Eigen::Vector2d(x[vehicle::kPx], x[vehicle::kPy]));
+      ASSERT_TRUE(index.has_value());
+      const double beyond = (map.PositionOf(*index) - trunk_centre).norm() - margin;
+      double risk = 0.1;
+      if (beyond <= 1e-9) {
+        risk = -1.0;  // within the margin: lethal
+      } else if (c.halo_m > 0.0 && beyond < c.halo_m) {
+        risk = std::max(risk, c.halo_risk * (1.0 - beyond / c.halo_m));
+        in_halo += risk > 0.1;
+      }
+      const double expected = risk < 0.0 ? 1000.0 * speed : body_weight * risk * speed;
+      EXPECT_NEAR(cost.ExplainStep(OneStep(x, x), 0, 1).body, expected, 1e-3)
+          << "halo " << c.halo_m << " risk " << c.halo_risk << " dx " << dx;
+    }
+    if (c.halo_m > 0.0 && c.halo_risk > 0.0) {
+      EXPECT_GT(in_halo, 10) << "the line crosses the halo where it exceeds the map's risk";
+    } else {
+      EXPECT_EQ(in_halo, 0);
+    }
+  }
+  // A controller file's halo reaches the cost: 0.15 m past the margin, 0.5 * (1 - 0.15 / 0.6).
+  const ControllerConfig parsed = ParseControllerConfig(
+      "cost:\n  lethal_margin_m: 0.3\n  lethal_halo_m: 0.6\n  lethal_halo_risk: 0.5\n  cost_to_go_weight: 0\n",
+      "halo.yaml");
+  RzrCost from_file(p, 0.02, parsed.cost);
+  from_file.SetMap(map);
+  vehicle::State<double> x{};
+  x[vehicle::kPx] = trunk_centre.x() + 0.45;  // a cell centre 0.5 m away: 0.2 m past the margin
+  x[vehicle::kPy] = trunk_centre.y();
+  x[vehicle::kVx] = speed;
+  EXPECT_NEAR(from_file.ExplainStep(OneStep(x, x), 0, 1).body, body_weight * 0.5 * (1.0 - 0.2 / 0.6) * speed, 1e-3);
+  for (const auto& [field, set] : std::vector<std::pair<std::string, std::function<void(RzrCostOptions&)>>>{
+           {"cost.lethal_halo_m", [](RzrCostOptions& b) { b.lethal_halo_m = -0.1; }},
+           {"cost.lethal_halo_risk", [](RzrCostOptions& b) { b.lethal_halo_risk = 1.5; }},
+           {"cost.lethal_halo_risk", [](RzrCostOptions& b) { b.lethal_halo_risk = kNaN; }}}) {
+    RzrCostOptions bad = OnlyTerms();
+    set(bad);
+    std::string error;
+    EXPECT_FALSE(bad.IsValid(&error)) << field;
+    EXPECT_NE(error.find(field), std::string::npos) << error;
+  }
 }
 
 TEST(CostToGoTerminal, ANextWaypointMakesThePlanDriveThroughTheGoal) {

@@ -177,6 +177,7 @@ bool RzrCostOptions::IsValid(std::string* error) const {
     if (!term->IsValid(name, error)) return false;
   const std::pair<const char*, double> nonneg[] = {{"cost.lethal_cost", lethal_cost},
                                                    {"cost.lethal_margin_m", lethal_margin_m},
+                                                   {"cost.lethal_halo_m", lethal_halo_m},
                                                    {"cost.speed_scale_floor", speed_scale_floor},
                                                    {"cost.negative_speed_factor", negative_speed_factor},
                                                    {"cost.reverse_allowance_mps", reverse_allowance_mps},
@@ -186,6 +187,8 @@ bool RzrCostOptions::IsValid(std::string* error) const {
   for (const auto& [name, v] : nonneg)
     if (!std::isfinite(v) || v < 0.0) return Fail(error, std::string(name) + ": must be finite and >= 0");
   if (!std::isfinite(max_speed) || max_speed <= 0.0) return Fail(error, "cost.max_speed: must be finite and > 0");
+  if (!(lethal_halo_risk >= 0.0 && lethal_halo_risk <= 1.0))
+    return Fail(error, "cost.lethal_halo_risk: must be in [0, 1]");
   if (terminal_stride < 1) return Fail(error, "cost.terminal_stride: must be >= 1, got " + std::to_string(terminal_stride));
   if (!std::isfinite(slip_epsilon) || slip_epsilon <= 0.0) return Fail(error, "cost.slip_epsilon: must be finite and > 0");
   const std::pair<const char*, const SpeedRamp*> ramps[] = {{"cost.roll_limit", &roll_limit},
@@ -445,12 +448,20 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
       for (int i = 0; i < sx; ++i) hit(i, j) = l != nullptr && !std::isnan((*l)(i, j)) && (*l)(i, j) > 0.0f;
     return SquaredCellDistance(hit);
   };
-  if (options_.lethal_margin_m > 0.0) {
+  const bool halo_on = options_.lethal_halo_m > 0.0 && options_.lethal_halo_risk > 0.0;
+  if (options_.lethal_margin_m > 0.0 || halo_on) {
     body_distance2 = distance2(body_lethal);
     wheel_distance2 = wheel_lethal == body_lethal ? body_distance2 : distance2(wheel_lethal);
   }
   auto near_lethal = [&](const Eigen::MatrixXd& d2, int i, int j) {
-    return d2.size() > 0 && d2(i, j) <= margin_cells2;
+    return options_.lethal_margin_m > 0.0 && d2.size() > 0 && d2(i, j) <= margin_cells2;
+  };
+  // The halo's risk at cell (i, j): linear from lethal_halo_risk at the margin to 0 a halo beyond.
+  auto halo = [&](const Eigen::MatrixXd& d2, int i, int j) {
+    if (!halo_on || d2.size() == 0) return 0.0f;
+    const double beyond = std::sqrt(d2(i, j)) * map.resolution() - options_.lethal_margin_m;
+    if (!(beyond < options_.lethal_halo_m)) return 0.0f;  // also +inf: no lethal cell
+    return static_cast<float>(options_.lethal_halo_risk * (1.0 - std::max(beyond, 0.0) / options_.lethal_halo_m));
   };
   im.heading.clear();
   if (heading != nullptr) im.heading.assign(static_cast<std::size_t>(sx) * sy, NAN);
@@ -465,8 +476,8 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
       const bool wheel_hit =
           (wheel_lethal != nullptr && (std::isnan((*wheel_lethal)(i, j)) || (*wheel_lethal)(i, j) > 0.0f)) ||
           near_lethal(wheel_distance2, i, j);
-      c.body_code = body_hit ? -1.0f : std::max(value(body_risk, i, j, 0.0f), 0.0f);
-      c.wheel_code = wheel_hit ? -1.0f : std::max(value(wheel_risk, i, j, 0.0f), 0.0f);
+      c.body_code = body_hit ? -1.0f : std::max({value(body_risk, i, j, 0.0f), 0.0f, halo(body_distance2, i, j)});
+      c.wheel_code = wheel_hit ? -1.0f : std::max({value(wheel_risk, i, j, 0.0f), 0.0f, halo(wheel_distance2, i, j)});
       c.max_speed = value(max_speed, i, j, im.default_max_speed);
       c.trail = value(trail, i, j, 0.0f);
       im.Fill(k, c);

@@ -145,6 +145,12 @@ struct RzrCostOptions {
   /// lethal cells). The body and wheel points do not span the vehicle's outline: the tyres' outer
   /// edges are wheel_width / 2 beyond the wheel points. 0: the map's lethal cells only.
   double lethal_margin_m = 0.0;
+  /// [m] a risk halo beyond the margin: a known cell whose centre lies d beyond the margin of a
+  /// lethal cell's centre, 0 <= d < lethal_halo_m, has risk at least lethal_halo_risk * (1 - d /
+  /// lethal_halo_m) for the body and wheel queries (the body_risk and wheel_risk terms, scaled by
+  /// |v| and distance like all map costs: passing close costs less slowly). 0: none.
+  double lethal_halo_m = 0.0;
+  double lethal_halo_risk = 0.0;      ///< [-] the halo's risk at the margin's edge, in [0, 1]
   double speed_scale_floor = 1.0;     ///< [m/s] the map costs' |v| factor is at least this
   bool mean_lethal_is_infinite = true;
   CostTerm speed{5.0, 0.0, 3.0, true, 50.0};                 ///< excess speed [m/s]
