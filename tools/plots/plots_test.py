@@ -20,6 +20,7 @@ COMPARE_RUNS = os.path.join(HERE, "compare_runs.py")
 TRAINING_CURVES = os.path.join(HERE, "training_curves.py")
 ABLATION_FINDINGS = os.path.join(HERE, "ablation_findings.py")
 COVERAGE_BY_TERRAIN = os.path.join(HERE, "coverage_by_terrain.py")
+PLAN_CALIBRATION = os.path.join(HERE, "plan_calibration.py")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 DRIVE_PNGS = ["speed_vx.png", "speed_vy.png", "uncertainty.png", "profiles.png"]
 
@@ -497,6 +498,61 @@ class PlotsTest(unittest.TestCase):
         r = run_script(COVERAGE_BY_TERRAIN, self.out("cov_empty"))
         self.assertEqual(r.returncode, 1)
         self.assertIn("trajectories.csv", r.stderr)
+
+    def write_calibration_run(self, name, predictions):
+        """A true path along x at 5 m/s, 0.2 m left of y = 0; predictions: (t_s, tau, x, y, yaw, P_xx, P_xy, P_yy)."""
+        run = self.out(name)
+        with open(os.path.join(run, "log.csv"), "w", encoding="utf-8") as f:
+            f.write("t,true_p_x,true_p_y\n")
+            for k in range(501):
+                f.write(f"{0.02 * k},{0.1 * k},0.2\n")
+        with open(os.path.join(run, "predictions.csv"), "w", encoding="utf-8") as f:
+            f.write("t_s,step,t_pred_s,x,y,yaw,P_xx,P_xy,P_yy\n")
+            for step, (t0, tau, x, y, yaw, pxx, pxy, pyy) in enumerate(predictions):
+                f.write(f"{t0},{step},{t0 + tau},{x},{y},{yaw},{pxx},{pxy},{pyy}\n")
+        return run
+
+    def test_plan_calibration_normalises_in_the_plans_heading_frame(self):
+        pc = load_module("plan_calibration_under_test", PLAN_CALIBRATION)
+        # Heading +x: the 0.2 m offset is lateral (left), sigma_lat 0.08 -> z_lat 2.5. Heading +y: the
+        # same offset is longitudinal, and the covariance's y variance is the longitudinal one.
+        run = self.write_calibration_run("calib", [
+            (1.0, 0.5, 7.5, 0.0, 0.0, 0.09, 0.0, 0.0064),
+            (2.0, 0.5, 12.5, 0.0, math.pi / 2, 0.01, 0.0, 0.16),
+            (2.0, 1.0, 15.3, 0.2, 0.0, 0.04, 0.01, 0.04),
+            (9.8, 1.0, 54.0, 0.0, 0.0, 0.04, 0.0, 0.04),   # t + tau past the log's end: left out
+        ])
+        e = pc.errors(run, [0.5, 1.0])
+        self.assertEqual(len(e[0.5]), 2)
+        for got, want in zip(e[0.5][0], (0.0, 0.2, 0.3, 0.08)):
+            self.assertAlmostEqual(got, want)
+        for got, want in zip(e[0.5][1], (0.2, 0.0, 0.4, 0.1)):   # lateral = -x: 0 here
+            self.assertAlmostEqual(got, want)
+        self.assertEqual(len(e[1.0]), 1)
+        self.assertAlmostEqual(e[1.0][0][0], -0.3)
+        self.assertAlmostEqual(e[1.0][0][1], 0.0)
+        r = run_script(PLAN_CALIBRATION, run, "--taus", "0.5")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        row = [l for l in r.stdout.splitlines() if l.startswith("| 0.5 |")]
+        self.assertEqual(len(row), 1, r.stdout)
+        cells = [c.strip() for c in row[0].strip("|").split("|")]
+        self.assertEqual(cells[1], "2")
+        self.assertEqual(cells[7], f"{math.sqrt((2.5 ** 2 + 0.0) / 2):.2f}")   # RMS z_lat of 2.5 and 0
+        self.assertEqual(cells[8], "0.50")                                       # |z| > 2: one of two
+
+    def test_plan_calibration_errors(self):
+        run = self.write_calibration_run("calib_bad", [(1.0, 0.5, 7.5, 0.0, 0.0, -0.09, 0.0, 0.01)])
+        r = run_script(PLAN_CALIBRATION, run, "--taus", "0.5")
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("predictions.csv", r.stderr)
+        self.assertIn("non-positive", r.stderr)
+        os.remove(os.path.join(run, "log.csv"))
+        r = run_script(PLAN_CALIBRATION, run)
+        self.assertEqual(r.returncode, 1)
+        self.assertIn("log.csv", r.stderr)
+        self.assertNotIn("Traceback", r.stderr)
+        self.assertEqual(run_script(PLAN_CALIBRATION).returncode, 2)
+        self.assertEqual(run_script(PLAN_CALIBRATION, run, "--taus", "a,b").returncode, 2)
 
     def test_ellipse_axes(self):
         a, b, angle = self.dr.ellipse_axes([[4.0, 0.0], [0.0, 1.0]])   # 2-sigma
