@@ -1244,34 +1244,54 @@ TEST(CostKernel, FusedCostingEqualsEvaluateOnTheWrittenRolloutBitForBit) {
 // ---------------------------------------------------------------------------------------------
 // The sigma-point scale and the plan
 
-TEST(BeliefMppi, ALargerSigmaPointScaleKeepsThePlanFartherFromALethalCell) {
-  const runtime::BeliefModel model = runtime::BeliefModel::Load(ModelPath("bline.bdm"));
+/// The least distance [m] of the plan's mean from the centre of a 0.6 m tree 0.6 m beside the
+/// straight line to the goal, after 8 iterations from 5 m/s, with `options` as the cost.
+double PlanClearanceOfATreeBeside(const runtime::BeliefModel& model, const RzrCostOptions& options) {
   terrain::GridMap map = OpenMap();
   const Eigen::Vector2d tree(10.0, 0.6);
   AddDisc(map, tree.x(), tree.y(), 0.6);
   const BeliefRzrState x = MovingBeliefState(model, 5.0);
+  BeliefRzrDynamics dyn(model, {2, runtime::Isa::kAuto});
+  RzrCost cost(model.params(), model.config().dt, options, 2);
+  cost.SetMap(map);
+  cost.SetGoal({45.0, 0.0});
+  MppiOptions mo = BeliefMppi(512, 150);
+  mo.threads = 2;
+  mo.lambda = 1.0;
+  mo.initial_control = {0.3, 0.0, 0.0};
+  Mppi<BeliefRzrDynamics, RzrCost> mppi(&dyn, &cost, mo);
+  mppi.SetState(x, 0.0);
+  for (int k = 0; k < 8; ++k) EXPECT_FALSE(mppi.Optimize().safe_stop);
+  const auto& nominal = mppi.NominalTrajectory();
+  double d = 1e9;
+  for (int t = 0; t <= nominal.horizon; ++t)
+    d = std::min(d, std::hypot(nominal.Mean(t, vehicle::kPx, 0) - tree.x(), nominal.Mean(t, vehicle::kPy, 0) - tree.y()));
+  return d;
+}
+
+TEST(BeliefMppi, ALargerSigmaPointScaleKeepsThePlanFartherFromALethalCell) {
+  const runtime::BeliefModel model = runtime::BeliefModel::Load(ModelPath("bline.bdm"));
   auto closest = [&](double scale) {
-    BeliefRzrDynamics dyn(model, {2, runtime::Isa::kAuto});
     RzrCostOptions o;
     o.sigma_points.sigma_point_scale = scale;
-    RzrCost cost(model.params(), model.config().dt, o, 2);
-    cost.SetMap(map);
-    cost.SetGoal({45.0, 0.0});
-    MppiOptions mo = BeliefMppi(512, 150);
-    mo.threads = 2;
-    mo.lambda = 1.0;
-    mo.initial_control = {0.3, 0.0, 0.0};
-    Mppi<BeliefRzrDynamics, RzrCost> mppi(&dyn, &cost, mo);
-    mppi.SetState(x, 0.0);
-    for (int k = 0; k < 8; ++k) EXPECT_FALSE(mppi.Optimize().safe_stop);
-    const auto& nominal = mppi.NominalTrajectory();
-    double d = 1e9;
-    for (int t = 0; t <= nominal.horizon; ++t)
-      d = std::min(d, std::hypot(nominal.Mean(t, vehicle::kPx, 0) - tree.x(), nominal.Mean(t, vehicle::kPy, 0) - tree.y()));
-    return d;
+    return PlanClearanceOfATreeBeside(model, o);
   };
   const double near = closest(0.5), far = closest(3.0);
   EXPECT_GT(far, near + 0.2) << "scale 0.5: " << near << " m, scale 3: " << far << " m";
+}
+
+// The halo's risk makes the plan keep farther from the tree than the margin alone does.
+TEST(BeliefMppi, TheLethalHaloKeepsThePlanFartherFromALethalCell) {
+  const runtime::BeliefModel model = runtime::BeliefModel::Load(ModelPath("bline.bdm"));
+  auto closest = [&](double halo_m) {
+    RzrCostOptions o;
+    o.lethal_margin_m = 0.3;
+    o.lethal_halo_m = halo_m;
+    o.lethal_halo_risk = 0.5;
+    return PlanClearanceOfATreeBeside(model, o);
+  };
+  const double without = closest(0.0), with = closest(1.0);
+  EXPECT_GT(with, without + 0.2) << "without the halo: " << without << " m, with 1 m: " << with << " m";
 }
 
 // ---------------------------------------------------------------------------------------------
