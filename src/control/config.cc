@@ -166,6 +166,8 @@ ControllerConfig ParseControllerConfig(const io::YamlNode& root, const std::stri
   co.Get("lethal_margin_m", o.lethal_margin_m);
   co.Get("lethal_halo_m", o.lethal_halo_m);
   co.Get("lethal_halo_risk", o.lethal_halo_risk);
+  co.Get("lethal_halo_speed_near", o.lethal_halo_speed_near);
+  co.Get("lethal_halo_speed_far", o.lethal_halo_speed_far);
   co.Get("speed_scale_floor", o.speed_scale_floor);
   co.Get("mean_lethal_is_infinite", o.mean_lethal_is_infinite);
   co.Get("negative_speed_factor", o.negative_speed_factor);

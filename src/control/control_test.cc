@@ -990,6 +990,76 @@ TEST(LethalMargin, TheHaloAddsRiskFallingLinearlyBeyondTheMargin) {
   }
 }
 
+// The halo's speed limit: the front-left wheel's query point at distances past a lethal cell; its
+// cell's limit rises linearly from speed_near at the margin to speed_far a halo beyond, checked
+// through the speed term at 7 m/s against the cell-centre distance computed here. The other
+// wheels are farther from the cell, so their limits are higher.
+TEST(LethalMargin, TheHaloSpeedLimitRisesLinearlyBeyondTheMargin) {
+  const vehicle::Params<double> p = vehicle::DefaultParams();
+  const double margin = 0.3, halo = 0.6, near = 2.0, far = 6.0, speed = 7.0;
+  const RzrCostOptions defaults;
+  int limited = 0;
+  for (double offset = 0.05; offset <= 1.5; offset += 0.1) {
+    vehicle::State<double> x{};
+    x[vehicle::kPx] = 30.0;
+    x[vehicle::kVx] = speed;
+    const auto wheels = vehicle::WheelQueryPoints(p, x, defaults.wheel_query_ahead);
+    const Eigen::Vector2d wheel(wheels[vehicle::kFrontLeft][0], wheels[vehicle::kFrontLeft][1]);
+    terrain::GridMap map = OpenMap();
+    const auto cell = map.IndexOf(Eigen::Vector2d(wheel.x(), wheel.y() + offset));
+    const auto wheel_cell = map.IndexOf(wheel);
+    ASSERT_TRUE(cell.has_value() && wheel_cell.has_value());
+    map.Get(L::kLethal)((*cell)(0), (*cell)(1)) = 1.0f;
+    const double beyond = (map.PositionOf(*wheel_cell) - map.PositionOf(*cell)).norm() - margin;
+    if (beyond <= 1e-9) continue;  // within the margin: lethal, not a speed limit
+    const double limit = beyond < halo ? near + (far - near) * beyond / halo : defaults.max_speed;
+    limited += beyond < halo;
+    RzrCostOptions o = OnlyTerms();
+    o.lethal_margin_m = margin;
+    o.lethal_halo_m = halo;
+    o.lethal_halo_speed_near = near;
+    o.lethal_halo_speed_far = far;
+    RzrCost cost(p, 0.02, o);
+    cost.SetMap(map);
+    EXPECT_NEAR(cost.ExplainStep(OneStep(x, x), 0, 1).speed, defaults.speed(std::max(speed - limit, 0.0)), 1e-4)
+        << "offset " << offset << " beyond " << beyond;
+    o.lethal_halo_speed_far = 0.0;  // off: no limit
+    RzrCost off(p, 0.02, o);
+    off.SetMap(map);
+    EXPECT_NEAR(off.ExplainStep(OneStep(x, x), 0, 1).speed, 0.0, 1e-9) << offset;
+  }
+  EXPECT_GE(limited, 4) << "the offsets cross the halo";
+  // The shipped default's halo reaches the cost: a lethal cell 0.75 m (3 cells) left of the wheel's
+  // cell, 0.45 m past the margin: 2 + 4 * 0.45 / 0.6 = 5 m/s.
+  const ControllerConfig def = LoadControllerConfig(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/controllers/default.yaml");
+  EXPECT_EQ(def.cost.lethal_halo_risk, 0.0);
+  vehicle::State<double> x{};
+  x[vehicle::kPx] = 30.0;
+  x[vehicle::kVx] = speed;
+  const auto wheels = vehicle::WheelQueryPoints(p, x, def.cost.wheel_query_ahead);
+  terrain::GridMap map = OpenMap();
+  const Eigen::Vector2d wheel(wheels[vehicle::kFrontLeft][0], wheels[vehicle::kFrontLeft][1]);
+  const auto wheel_cell = map.IndexOf(wheel), beside = map.IndexOf(wheel + Eigen::Vector2d(0.0, 0.75));
+  ASSERT_TRUE(wheel_cell.has_value() && beside.has_value());
+  ASSERT_NEAR((map.PositionOf(*beside) - map.PositionOf(*wheel_cell)).norm(), 0.75, 1e-9);
+  map.Get(L::kLethal)((*beside)(0), (*beside)(1)) = 1.0f;
+  RzrCostOptions shipped = def.cost;
+  shipped.cost_to_go_weight = 0.0;
+  RzrCost cost(p, 0.02, shipped);
+  cost.SetMap(map);
+  EXPECT_NEAR(cost.ExplainStep(OneStep(x, x), 0, 1).speed,
+              shipped.speed(speed - (def.cost.lethal_halo_speed_near +
+                                     (def.cost.lethal_halo_speed_far - def.cost.lethal_halo_speed_near) *
+                                         (0.75 - def.cost.lethal_margin_m) / def.cost.lethal_halo_m)),
+              1e-4);
+  RzrCostOptions bad = OnlyTerms();
+  bad.lethal_halo_speed_near = 7.0;
+  bad.lethal_halo_speed_far = 6.0;
+  std::string error;
+  EXPECT_FALSE(bad.IsValid(&error));
+  EXPECT_NE(error.find("cost.lethal_halo_speed_near"), std::string::npos) << error;
+}
+
 TEST(CostToGoTerminal, ANextWaypointMakesThePlanDriveThroughTheGoal) {
   const vehicle::Params<double> p = vehicle::DefaultParams();
   RzrCostOptions o;

@@ -178,6 +178,8 @@ bool RzrCostOptions::IsValid(std::string* error) const {
   const std::pair<const char*, double> nonneg[] = {{"cost.lethal_cost", lethal_cost},
                                                    {"cost.lethal_margin_m", lethal_margin_m},
                                                    {"cost.lethal_halo_m", lethal_halo_m},
+                                                   {"cost.lethal_halo_speed_near", lethal_halo_speed_near},
+                                                   {"cost.lethal_halo_speed_far", lethal_halo_speed_far},
                                                    {"cost.speed_scale_floor", speed_scale_floor},
                                                    {"cost.negative_speed_factor", negative_speed_factor},
                                                    {"cost.reverse_allowance_mps", reverse_allowance_mps},
@@ -189,6 +191,8 @@ bool RzrCostOptions::IsValid(std::string* error) const {
   if (!std::isfinite(max_speed) || max_speed <= 0.0) return Fail(error, "cost.max_speed: must be finite and > 0");
   if (!(lethal_halo_risk >= 0.0 && lethal_halo_risk <= 1.0))
     return Fail(error, "cost.lethal_halo_risk: must be in [0, 1]");
+  if (lethal_halo_speed_far > 0.0 && !(lethal_halo_speed_near <= lethal_halo_speed_far))
+    return Fail(error, "cost.lethal_halo_speed_near: must be <= cost.lethal_halo_speed_far");
   if (terminal_stride < 1) return Fail(error, "cost.terminal_stride: must be >= 1, got " + std::to_string(terminal_stride));
   if (!std::isfinite(slip_epsilon) || slip_epsilon <= 0.0) return Fail(error, "cost.slip_epsilon: must be finite and > 0");
   const std::pair<const char*, const SpeedRamp*> ramps[] = {{"cost.roll_limit", &roll_limit},
@@ -449,7 +453,8 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
     return SquaredCellDistance(hit);
   };
   const bool halo_on = options_.lethal_halo_m > 0.0 && options_.lethal_halo_risk > 0.0;
-  if (options_.lethal_margin_m > 0.0 || halo_on) {
+  const bool halo_speed_on = options_.lethal_halo_m > 0.0 && options_.lethal_halo_speed_far > 0.0;
+  if (options_.lethal_margin_m > 0.0 || halo_on || halo_speed_on) {
     body_distance2 = distance2(body_lethal);
     wheel_distance2 = wheel_lethal == body_lethal ? body_distance2 : distance2(wheel_lethal);
   }
@@ -462,6 +467,14 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
     const double beyond = std::sqrt(d2(i, j)) * map.resolution() - options_.lethal_margin_m;
     if (!(beyond < options_.lethal_halo_m)) return 0.0f;  // also +inf: no lethal cell
     return static_cast<float>(options_.lethal_halo_risk * (1.0 - std::max(beyond, 0.0) / options_.lethal_halo_m));
+  };
+  // The halo's speed limit for the wheels at cell (i, j): +inf beyond the halo.
+  auto halo_speed = [&](int i, int j) {
+    if (!halo_speed_on || wheel_distance2.size() == 0) return std::numeric_limits<float>::infinity();
+    const double beyond = std::sqrt(wheel_distance2(i, j)) * map.resolution() - options_.lethal_margin_m;
+    if (!(beyond < options_.lethal_halo_m)) return std::numeric_limits<float>::infinity();
+    const double w = std::max(beyond, 0.0) / options_.lethal_halo_m;
+    return static_cast<float>(options_.lethal_halo_speed_near + w * (options_.lethal_halo_speed_far - options_.lethal_halo_speed_near));
   };
   im.heading.clear();
   if (heading != nullptr) im.heading.assign(static_cast<std::size_t>(sx) * sy, NAN);
@@ -478,7 +491,7 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
           near_lethal(wheel_distance2, i, j);
       c.body_code = body_hit ? -1.0f : std::max({value(body_risk, i, j, 0.0f), 0.0f, halo(body_distance2, i, j)});
       c.wheel_code = wheel_hit ? -1.0f : std::max({value(wheel_risk, i, j, 0.0f), 0.0f, halo(wheel_distance2, i, j)});
-      c.max_speed = value(max_speed, i, j, im.default_max_speed);
+      c.max_speed = std::min(value(max_speed, i, j, im.default_max_speed), halo_speed(i, j));
       c.trail = value(trail, i, j, 0.0f);
       im.Fill(k, c);
       if (heading != nullptr) im.heading[k] = (*heading)(i, j);

@@ -151,6 +151,11 @@ struct RzrCostOptions {
   /// |v| and distance like all map costs: passing close costs less slowly). 0: none.
   double lethal_halo_m = 0.0;
   double lethal_halo_risk = 0.0;      ///< [-] the halo's risk at the margin's edge, in [0, 1]
+  /// [m/s] a speed limit in the halo for the wheels (the map's max_speed where lower): rising
+  /// linearly from lethal_halo_speed_near at the margin's edge to lethal_halo_speed_far at the
+  /// halo's outer edge; none beyond. lethal_halo_speed_far 0: no limit.
+  double lethal_halo_speed_near = 0.0;
+  double lethal_halo_speed_far = 0.0;
   double speed_scale_floor = 1.0;     ///< [m/s] the map costs' |v| factor is at least this
   bool mean_lethal_is_infinite = true;
   CostTerm speed{5.0, 0.0, 3.0, true, 50.0};                 ///< excess speed [m/s]
