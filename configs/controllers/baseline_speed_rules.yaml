@@ -57,8 +57,8 @@ cost:
     dense_speed: 4.0
   lethal_cost: 1000.0
   lethal_margin_m: 0.3                  # [m] inflated lethal cells: the tyre's outer edge (0.125 m beyond the wheel point) and half a 0.25 m cell's diagonal (docs/control.md)
-  lethal_halo_m: 0.6                    # [m] beyond the margin, risk falling from lethal_halo_risk to 0: passing a trunk
-  lethal_halo_risk: 0.5                 # closer than a close call's 0.5 m costs, more at speed (docs/control.md)
+  lethal_halo_m: 0.6                    # [m] beyond the margin, a risk falling from lethal_halo_risk to 0:
+  lethal_halo_risk: 0.2                 # passing a trunk closely costs, in proportion to the speed (docs/control.md)
   speed_scale_floor: 1.0
   mean_lethal_is_infinite: true
   negative_speed_factor: 5.0

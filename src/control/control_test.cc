@@ -1029,10 +1029,12 @@ TEST(LethalMargin, TheHaloSpeedLimitRisesLinearlyBeyondTheMargin) {
     EXPECT_NEAR(off.ExplainStep(OneStep(x, x), 0, 1).speed, 0.0, 1e-9) << offset;
   }
   EXPECT_GE(limited, 4) << "the offsets cross the halo";
-  // The shipped default's halo reaches the cost: a lethal cell 0.75 m (3 cells) left of the wheel's
-  // cell, 0.45 m past the margin: 2 + 4 * 0.45 / 0.6 = 5 m/s.
-  const ControllerConfig def = LoadControllerConfig(std::string(BELIEFDRIVE_SOURCE_DIR) + "/configs/controllers/default.yaml");
-  EXPECT_EQ(def.cost.lethal_halo_risk, 0.0);
+  // A controller file's halo speed reaches the cost: a lethal cell 0.75 m (3 cells) left of the
+  // wheel's cell, 0.45 m past the margin: 2 + 4 * 0.45 / 0.6 = 5 m/s.
+  const ControllerConfig def = ParseControllerConfig(
+      "cost:\n  lethal_margin_m: 0.3\n  lethal_halo_m: 0.6\n  lethal_halo_speed_near: 2.0\n"
+      "  lethal_halo_speed_far: 6.0\n",
+      "halo_speed.yaml");
   vehicle::State<double> x{};
   x[vehicle::kPx] = 30.0;
   x[vehicle::kVx] = speed;
@@ -1043,15 +1045,11 @@ TEST(LethalMargin, TheHaloSpeedLimitRisesLinearlyBeyondTheMargin) {
   ASSERT_TRUE(wheel_cell.has_value() && beside.has_value());
   ASSERT_NEAR((map.PositionOf(*beside) - map.PositionOf(*wheel_cell)).norm(), 0.75, 1e-9);
   map.Get(L::kLethal)((*beside)(0), (*beside)(1)) = 1.0f;
-  RzrCostOptions shipped = def.cost;
-  shipped.cost_to_go_weight = 0.0;
-  RzrCost cost(p, 0.02, shipped);
+  RzrCostOptions parsed = def.cost;
+  parsed.cost_to_go_weight = 0.0;
+  RzrCost cost(p, 0.02, parsed);
   cost.SetMap(map);
-  EXPECT_NEAR(cost.ExplainStep(OneStep(x, x), 0, 1).speed,
-              shipped.speed(speed - (def.cost.lethal_halo_speed_near +
-                                     (def.cost.lethal_halo_speed_far - def.cost.lethal_halo_speed_near) *
-                                         (0.75 - def.cost.lethal_margin_m) / def.cost.lethal_halo_m)),
-              1e-4);
+  EXPECT_NEAR(cost.ExplainStep(OneStep(x, x), 0, 1).speed, parsed.speed(speed - (2.0 + 4.0 * 0.45 / 0.6)), 1e-4);
   RzrCostOptions bad = OnlyTerms();
   bad.lethal_halo_speed_near = 7.0;
   bad.lethal_halo_speed_far = 6.0;
