@@ -148,7 +148,7 @@ struct RzrCostOptions {
   /// [m] a risk halo beyond the margin: a known cell whose centre lies d beyond the margin of a
   /// lethal cell's centre, 0 <= d < lethal_halo_m, has risk at least lethal_halo_risk * (1 - d /
   /// lethal_halo_m) for the body and wheel queries (the body_risk and wheel_risk terms, scaled by
-  /// |v| and distance like all map costs: passing close costs less slowly). 0: none.
+  /// |v| and distance like all map costs: a slower close pass costs less). 0: none.
   double lethal_halo_m = 0.0;
   double lethal_halo_risk = 0.0;      ///< [-] the halo's risk at the margin's edge, in [0, 1]
   /// [m/s] a speed limit in the halo for the wheels (the map's max_speed where lower): rising
