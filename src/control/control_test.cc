@@ -1333,7 +1333,8 @@ double PlanClearanceOfATreeBeside(const runtime::BeliefModel& model, const RzrCo
   const auto& nominal = mppi.NominalTrajectory();
   double d = 1e9;
   for (int t = 0; t <= nominal.horizon; ++t)
-    d = std::min(d, std::hypot(nominal.Mean(t, vehicle::kPx, 0) - tree.x(), nominal.Mean(t, vehicle::kPy, 0) - tree.y()));
+    d = std::min(d,
+                 std::hypot(nominal.Mean(t, vehicle::kPx, 0) - tree.x(), nominal.Mean(t, vehicle::kPy, 0) - tree.y()));
   return d;
 }
 

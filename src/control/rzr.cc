@@ -474,7 +474,8 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
     const double beyond = std::sqrt(wheel_distance2(i, j)) * map.resolution() - options_.lethal_margin_m;
     if (!(beyond < options_.lethal_halo_m)) return std::numeric_limits<float>::infinity();
     const double w = std::max(beyond, 0.0) / options_.lethal_halo_m;
-    return static_cast<float>(options_.lethal_halo_speed_near + w * (options_.lethal_halo_speed_far - options_.lethal_halo_speed_near));
+    return static_cast<float>(options_.lethal_halo_speed_near +
+                              w * (options_.lethal_halo_speed_far - options_.lethal_halo_speed_near));
   };
   im.heading.clear();
   if (heading != nullptr) im.heading.assign(static_cast<std::size_t>(sx) * sy, NAN);

@@ -150,7 +150,7 @@ struct RzrCostOptions {
   /// lethal_halo_m) for the body and wheel queries (the body_risk and wheel_risk terms, scaled by
   /// |v| and distance like all map costs: a slower close pass costs less). 0: none.
   double lethal_halo_m = 0.0;
-  double lethal_halo_risk = 0.0;      ///< [-] the halo's risk at the margin's edge, in [0, 1]
+  double lethal_halo_risk = 0.0;  ///< [-] the halo's risk at the margin's edge, in [0, 1]
   /// [m/s] a speed limit in the halo for the wheels (the map's max_speed where lower): rising
   /// linearly from lethal_halo_speed_near at the margin's edge to lethal_halo_speed_far at the
   /// halo's outer edge; none beyond. lethal_halo_speed_far 0: no limit.
