@@ -461,21 +461,24 @@ void RzrCost::SetMap(const terrain::GridMap& map) {
   auto near_lethal = [&](const Eigen::MatrixXd& d2, int i, int j) {
     return options_.lethal_margin_m > 0.0 && d2.size() > 0 && d2(i, j) <= margin_cells2;
   };
-  // The halo's risk at cell (i, j): linear from lethal_halo_risk at the margin to 0 a halo beyond.
-  auto halo = [&](const Eigen::MatrixXd& d2, int i, int j) {
-    if (!halo_on || d2.size() == 0) return 0.0f;
+  // Where cell (i, j) lies across the halo: 0 at the margin's edge (or inside it), 1 and more at
+  // and beyond the halo's outer edge (+inf without a lethal cell or a halo).
+  auto across_halo = [&](const Eigen::MatrixXd& d2, int i, int j) {
+    if (d2.size() == 0 || !(options_.lethal_halo_m > 0.0)) return std::numeric_limits<double>::infinity();
     const double beyond = std::sqrt(d2(i, j)) * map.resolution() - options_.lethal_margin_m;
-    if (!(beyond < options_.lethal_halo_m)) return 0.0f;  // also +inf: no lethal cell
-    return static_cast<float>(options_.lethal_halo_risk * (1.0 - std::max(beyond, 0.0) / options_.lethal_halo_m));
+    return std::max(beyond, 0.0) / options_.lethal_halo_m;
   };
-  // The halo's speed limit for the wheels at cell (i, j): +inf beyond the halo.
+  // The halo's risk: linear from lethal_halo_risk at the margin to 0 a halo beyond.
+  auto halo = [&](const Eigen::MatrixXd& d2, int i, int j) {
+    const double w = halo_on ? across_halo(d2, i, j) : 1.0;
+    return w < 1.0 ? static_cast<float>(options_.lethal_halo_risk * (1.0 - w)) : 0.0f;
+  };
+  // The halo's speed limit for the wheels: +inf beyond the halo.
   auto halo_speed = [&](int i, int j) {
-    if (!halo_speed_on || wheel_distance2.size() == 0) return std::numeric_limits<float>::infinity();
-    const double beyond = std::sqrt(wheel_distance2(i, j)) * map.resolution() - options_.lethal_margin_m;
-    if (!(beyond < options_.lethal_halo_m)) return std::numeric_limits<float>::infinity();
-    const double w = std::max(beyond, 0.0) / options_.lethal_halo_m;
-    return static_cast<float>(options_.lethal_halo_speed_near +
-                              w * (options_.lethal_halo_speed_far - options_.lethal_halo_speed_near));
+    const double w = halo_speed_on ? across_halo(wheel_distance2, i, j) : 1.0;
+    return w < 1.0 ? static_cast<float>(options_.lethal_halo_speed_near +
+                                        w * (options_.lethal_halo_speed_far - options_.lethal_halo_speed_near))
+                   : std::numeric_limits<float>::infinity();
   };
   im.heading.clear();
   if (heading != nullptr) im.heading.assign(static_cast<std::size_t>(sx) * sy, NAN);
